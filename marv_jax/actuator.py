@@ -1,0 +1,37 @@
+"""Moving-mass position servo with position and rate limits (DESIGN §6)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from marv_jax.vehicle import Actuator
+
+
+def limited_command_m(a: Actuator, r_cmd_m):
+    """clip(r_c, ±r_max), m (DESIGN §6)."""
+    return jnp.clip(r_cmd_m, -a.r_max_m, a.r_max_m)
+
+
+def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m):
+    """The servo's unlimited rate demand ω_a/(2ζ_a) (clip(r_c) − r), m/s."""
+    return a.omega_a / (2.0 * a.zeta_a) * (limited_command_m(a, r_cmd_m) - r_m)
+
+
+def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps):
+    """r̈ = 2ζ_aω_a [clip(ω_a/(2ζ_a)(clip(r_c, ±r_max) − r), ±ṙ_max) − ṙ] (DESIGN §6), m/s².
+
+    Element-wise, so one call serves both moving axes (y, z). Equals the linear servo
+    r̈ = ω_a²(r_c − r) − 2ζ_aω_aṙ whenever neither limit is active.
+    """
+    rate = jnp.clip(servo_rate_demand_mps(a, r_cmd_m, r_m), -a.rate_max_mps, a.rate_max_mps)
+    return 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
+
+
+def at_position_limit(a: Actuator, r_cmd_m):
+    """True where the command is clipped at ±r_max."""
+    return jnp.abs(r_cmd_m) > a.r_max_m
+
+
+def at_rate_limit(a: Actuator, r_cmd_m, r_m):
+    """True where the servo's rate demand is clipped at ±ṙ_max."""
+    return jnp.abs(servo_rate_demand_mps(a, r_cmd_m, r_m)) > a.rate_max_mps

@@ -1,0 +1,121 @@
+"""Environment: gravity, the U.S. Standard Atmosphere 1976 with a density factor, the wind envelope.
+
+All functions are pure and jittable; altitude is geometric, in metres (DESIGN §3).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from marv_jax.tree import pytree_dataclass
+
+G0_MPS2 = 9.80665
+EARTH_RADIUS_M = 6_371_000.0  # gravity model radius R_E (DESIGN §3)
+
+# U.S. Standard Atmosphere 1976, geopotential layers to 84.852 km (= 86 km geometric).
+_R0_GEOPOTENTIAL_M = 6_356_766.0  # the standard's effective Earth radius for geopotential height
+_R_AIR = 8.31432 / 0.0289644  # J/(kg K): R* / M0 of the standard
+_GAMMA_AIR = 1.4
+_LAYER_BASE_M = np.array([0.0, 11_000.0, 20_000.0, 32_000.0, 47_000.0, 51_000.0, 71_000.0,
+                          84_852.0])
+_LAYER_LAPSE_KPM = np.array([-6.5e-3, 0.0, 1.0e-3, 2.8e-3, 0.0, -2.8e-3, -2.0e-3, 0.0])
+
+
+def _layer_bases() -> tuple[np.ndarray, np.ndarray]:
+    """Base temperature (K) and pressure (Pa) of each layer, integrated from sea level."""
+    t = [288.15]
+    p = [101_325.0]
+    for i in range(len(_LAYER_BASE_M) - 1):
+        dh = _LAYER_BASE_M[i + 1] - _LAYER_BASE_M[i]
+        lapse = _LAYER_LAPSE_KPM[i]
+        t_top = t[i] + lapse * dh
+        if lapse == 0.0:
+            p_top = p[i] * np.exp(-G0_MPS2 * dh / (_R_AIR * t[i]))
+        else:
+            p_top = p[i] * (t_top / t[i]) ** (-G0_MPS2 / (_R_AIR * lapse))
+        t.append(t_top)
+        p.append(p_top)
+    return np.array(t), np.array(p)
+
+
+_LAYER_T_K, _LAYER_P_PA = _layer_bases()
+
+# Paper Table 1: wind envelope with 99 % probability.
+WIND_TABLE_ALT_M = np.array([1, 3, 5, 7, 9, 11, 12, 13, 14, 15, 20, 30, 40, 50, 80]) * 1000.0
+WIND_TABLE_SPEED_MPS = np.array([28, 38, 56, 68, 88, 88, 92, 88, 88, 70, 41, 60, 90, 120, 120],
+                                dtype=float)
+
+
+@pytree_dataclass
+class Atmosphere:
+    """Density dispersion: ρ = density_factor · ρ_US76(h) (the paper disperses ±10 %)."""
+
+    density_factor: float = 1.0
+
+
+@pytree_dataclass
+class Wind:
+    """Horizontal wind w_g = scale · W(h) · (cos χ, 0, sin χ) (DESIGN §3).
+
+    ``scale`` = 1 is the Table 1 envelope, 0 is calm; ``azimuth_rad`` is χ, the direction the
+    wind blows *towards*, measured from the down-range axis x_g towards the cross-range z_g.
+    """
+
+    scale: float = 0.0
+    azimuth_rad: float = 0.0
+
+
+def gravity_mps2(alt_m):
+    """g(h) = g0 (R_E/(R_E+h))² (DESIGN §3), m/s², positive magnitude along −y_g."""
+    return G0_MPS2 * (EARTH_RADIUS_M / (EARTH_RADIUS_M + alt_m)) ** 2
+
+
+def us76(alt_m):
+    """U.S. Standard Atmosphere 1976 at geometric altitude ``alt_m`` (scalar or array).
+
+    Returns (density kg/m³, temperature K, pressure Pa, speed of sound m/s).
+
+    Range: the standard's geopotential layers from 0 to 84.852 km geopotential (86 km geometric).
+    Above it the temperature is held at its 86 km value (186.9 K) and the pressure decays
+    isothermally, so density stays positive, continuous and decreasing; below sea level the first
+    layer is extrapolated. Both extensions are ours, not part of the standard.
+    """
+    h = jnp.asarray(alt_m)
+    hgp = _R0_GEOPOTENTIAL_M * h / (_R0_GEOPOTENTIAL_M + h)  # geopotential altitude
+    idx = jnp.clip(jnp.searchsorted(jnp.asarray(_LAYER_BASE_M), hgp, side="right") - 1, 0,
+                   len(_LAYER_BASE_M) - 1)
+    base = jnp.asarray(_LAYER_BASE_M)[idx]
+    lapse = jnp.asarray(_LAYER_LAPSE_KPM)[idx]
+    t_base = jnp.asarray(_LAYER_T_K)[idx]
+    p_base = jnp.asarray(_LAYER_P_PA)[idx]
+    dh = hgp - base
+    temp = t_base + lapse * dh
+    isothermal = lapse == 0.0
+    safe_lapse = jnp.where(isothermal, 1.0, lapse)
+    # Gradient (power-law) and isothermal (exponential) layers as one log-pressure expression.
+    log_ratio = jnp.where(
+        isothermal,
+        -G0_MPS2 * dh / (_R_AIR * t_base),
+        (-G0_MPS2 / (_R_AIR * safe_lapse)) * jnp.log(temp / t_base),
+    )
+    pressure = p_base * jnp.exp(log_ratio)
+    density = pressure / (_R_AIR * temp)
+    sound = jnp.sqrt(_GAMMA_AIR * _R_AIR * temp)
+    return density, temp, pressure, sound
+
+
+def density_kgpm3(p: Atmosphere, rho_std):
+    """Dispersed density ρ = k_ρ ρ_std (DESIGN §3)."""
+    return p.density_factor * rho_std
+
+
+def wind_speed_envelope_mps(alt_m):
+    """W(h): paper Table 1 interpolated linearly in altitude, end values held (DESIGN §3)."""
+    return jnp.interp(alt_m, jnp.asarray(WIND_TABLE_ALT_M), jnp.asarray(WIND_TABLE_SPEED_MPS))
+
+
+def wind_ground_mps(p: Wind, alt_m):
+    """w_g = k_w W(h) (cos χ, 0, sin χ) in ground axes (DESIGN §3), shape (3,), m/s."""
+    w = p.scale * wind_speed_envelope_mps(alt_m)
+    return jnp.stack([w * jnp.cos(p.azimuth_rad), jnp.zeros_like(w), w * jnp.sin(p.azimuth_rad)])

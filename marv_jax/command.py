@@ -1,0 +1,89 @@
+"""Roll command profiles, the command trigger and the second-order prefilter (DESIGN §8).
+
+The command is ``roll0`` until the command time t_c, then follows its profile in τ = t − t_c.
+t_c is fixed (``trigger = "time"``) or latched by the simulation when the dynamic pressure rises
+through, or the altitude falls through, a threshold; until then it is +∞.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from marv_jax.tree import pytree_dataclass, static_field
+
+PROFILES = ("step", "ramp", "steps")
+TRIGGERS = ("time", "dynamic_pressure", "altitude")
+
+
+@pytree_dataclass
+class Command:
+    """Roll command (angles in rad, times in s).
+
+    profile (static): "step" (to ``final_rad``), "ramp" (at ``rate_radps`` to ``final_rad``),
+    "steps" (piecewise constant: ``step_values_rad[k]`` from τ ≥ ``step_times_s[k]``).
+    shaped (static): pass the profile through the prefilter ω_c = ``shaping_omega``,
+    ζ_c = ``shaping_zeta``; otherwise the raw profile is the reference γ̄.
+    trigger (static): "time" (t_c = ``time_s``), "dynamic_pressure" (q ≥ ``trigger_q_pa``),
+    "altitude" (h ≤ ``trigger_alt_m``).
+    """
+
+    final_rad: float = float(np.deg2rad(40.0))
+    rate_radps: float = float(np.deg2rad(20.0))
+    step_times_s: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(1))
+    step_values_rad: jnp.ndarray = dataclasses.field(
+        default_factory=lambda: np.full(1, np.deg2rad(40.0)))
+    shaping_omega: float = 10.0
+    shaping_zeta: float = 1.0
+    time_s: float = 0.0
+    trigger_q_pa: float = 1.0e5
+    trigger_alt_m: float = 30_000.0
+    profile: str = static_field("step")
+    shaped: bool = static_field(False)
+    trigger: str = static_field("time")
+
+
+def final_value_rad(c: Command):
+    """γ_f, the command's final value, rad (metrics are measured against it, DESIGN §10)."""
+    if c.profile == "steps":
+        return c.step_values_rad[-1]
+    return c.final_rad
+
+
+def initial_command_time_s(c: Command):
+    """t_c before the run: ``time_s`` for a time trigger, +∞ for a latched one."""
+    if c.trigger == "time":
+        return jnp.asarray(c.time_s)
+    return jnp.asarray(jnp.inf)
+
+
+def trigger_fired(c: Command, q_pa, alt_m):
+    """Whether a dynamic-pressure or altitude trigger condition holds now (bool scalar)."""
+    if c.trigger == "dynamic_pressure":
+        return q_pa >= c.trigger_q_pa
+    if c.trigger == "altitude":
+        return alt_m <= c.trigger_alt_m
+    return jnp.asarray(False)
+
+
+def raw_command_rad(c: Command, t_s, t_cmd_s, roll0_rad):
+    """The unshaped command γ_c(t), rad: ``roll0`` before t_c, the profile after."""
+    tau = t_s - t_cmd_s
+    if c.profile == "step":
+        value = jnp.asarray(c.final_rad)
+    elif c.profile == "ramp":
+        delta = c.final_rad - roll0_rad
+        value = roll0_rad + jnp.sign(delta) * jnp.minimum(c.rate_radps * jnp.maximum(tau, 0.0),
+                                                          jnp.abs(delta))
+    else:  # "steps": a static number of breakpoints
+        value = jnp.asarray(roll0_rad)
+        for k in range(np.shape(c.step_times_s)[0]):
+            value = jnp.where(tau >= c.step_times_s[k], c.step_values_rad[k], value)
+    return jnp.where(tau >= 0.0, value, roll0_rad)
+
+
+def prefilter_accel(c: Command, u_rad, y_rad, y_dot_radps):
+    """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (DESIGN §8), rad/s²."""
+    return c.shaping_omega**2 * (u_rad - y_rad) - 2.0 * c.shaping_zeta * c.shaping_omega * y_dot_radps

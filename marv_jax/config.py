@@ -1,0 +1,344 @@
+"""Scenario configuration: the YAML boundary (DESIGN §8 of the guidelines: parse once, validate,
+convert to parameters).
+
+The schema is generated from the parameter dataclasses, so every scalar the model has is a YAML
+key under the same section and name, with two unit rules at the boundary: a parameter ``*_rad``
+is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/off) become
+``Literal``/``bool`` fields. Unknown keys are errors. ``sim.duration_s`` and ``sim.dt_s`` set the
+(static) step count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+import jax.numpy as jnp
+import numpy as np
+import pydantic
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from marv_jax import command as command_mod
+from marv_jax import tlc
+from marv_jax.atmosphere import Atmosphere, Wind
+from marv_jax.command import Command
+from marv_jax.simulate import Environment, Initial, MassAxisCommand, MassCommand, Params
+from marv_jax.tlc import Controller, NominalModel
+from marv_jax.vehicle import Actuator, Aero, Vehicle
+
+_DEG = 180.0 / math.pi
+
+# Sections of the scenario: YAML key → parameter dataclass (the attribute of Params).
+SECTIONS: dict[str, type] = {
+    "vehicle": Vehicle, "aero": Aero, "atmosphere": Atmosphere, "wind": Wind,
+    "actuator": Actuator, "initial": Initial, "mass_command": MassCommand,
+    "controller": Controller, "command": Command,
+}
+_CHOICES = {
+    ("command", "profile"): command_mod.PROFILES,
+    ("command", "trigger"): command_mod.TRIGGERS,
+    ("controller", "kind"): tlc.KINDS,
+    ("controller", "reference"): tlc.REFERENCES,
+    ("controller", "bandwidth"): tlc.BANDWIDTHS,
+}
+# Parameters that must stay positive (a relative dispersion may not cross zero for these).
+POSITIVE = {
+    "vehicle.mass_kg", "vehicle.moving_mass_kg", "vehicle.inertia_x_kgm2",
+    "vehicle.inertia_y_kgm2", "vehicle.inertia_z_kgm2", "vehicle.length_m",
+    "vehicle.ref_area_m2", "atmosphere.density_factor", "actuator.omega_a", "actuator.zeta_a",
+    "actuator.rate_max_mps", "actuator.r_max_m", "actuator.r_stop_m", "controller.zeta",
+    "controller.omega_n", "controller.omega_diff", "controller.omega_n_final",
+    "controller.omega_n_tau_s", "controller.pd_design_q_pa", "command.shaping_omega",
+    "command.shaping_zeta", "initial.speed_mps",
+}
+NON_NEGATIVE = {"wind.scale", "vehicle.moving_mass_inertia_kgm2", "command.rate_dps"}
+
+
+class ConfigError(Exception):
+    """A scenario or campaign that cannot be used; the message names the file and the key."""
+
+
+def yaml_name(field_name: str) -> tuple[str, float]:
+    """Parameter field name → (YAML key, factor from SI to YAML units)."""
+    if field_name.endswith("_radps"):
+        return field_name[: -len("_radps")] + "_dps", _DEG
+    if field_name.endswith("_rad"):
+        return field_name[: -len("_rad")] + "_deg", _DEG
+    return field_name, 1.0
+
+
+def _is_array_field(f: dataclasses.Field) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING
+
+
+def _default(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory()
+
+
+def _section_model(cls: type, path: str) -> type[BaseModel]:
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        key, factor = yaml_name(f.name)
+        full = f"{path}.{key}"
+        default = _default(f)
+        if dataclasses.is_dataclass(default):
+            sub = _section_model(type(default), full)
+            fields[key] = (sub, Field(default_factory=sub))
+            continue
+        if f.metadata.get("static"):
+            choices = _CHOICES.get((path.split(".")[0], f.name))
+            typ = Literal[choices] if choices else type(default)  # type: ignore[valid-type]
+            fields[key] = (typ, default)
+            continue
+        if _is_array_field(f):
+            fields[key] = (list[float], [float(v) * factor for v in np.ravel(default)])
+            continue
+        kw: dict[str, Any] = {}
+        if full in POSITIVE:
+            kw["gt"] = 0.0
+        elif full in NON_NEGATIVE:
+            kw["ge"] = 0.0
+        fields[key] = (float, Field(float(default) * factor, allow_inf_nan=False, **kw))
+    name = "".join(part.title().replace("_", "") for part in path.split(".")) + "Config"
+    return create_model(name, __config__=ConfigDict(extra="forbid"), **fields)
+
+
+class EnvironmentConfig(BaseModel):
+    """Switches: aerodynamics, gravity and wind on/off."""
+
+    model_config = ConfigDict(extra="forbid")
+    aerodynamics: bool = True
+    gravity: bool = True
+    wind: bool = True
+
+
+class SimConfig(BaseModel):
+    """Run length and fixed RK4 step."""
+
+    model_config = ConfigDict(extra="forbid")
+    duration_s: float = Field(10.0, gt=0.0, allow_inf_nan=False)
+    dt_s: float = Field(1e-3, gt=0.0, allow_inf_nan=False)
+    save_every: int = Field(10, ge=1, description="history decimation for `marv simulate`")
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+
+_section_fields = {key: (_section_model(cls, key), Field(default_factory=_section_model(cls, key)))
+                   for key, cls in SECTIONS.items()}
+
+
+class _ScenarioBase(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = "scenario"
+    description: str = ""
+    environment: EnvironmentConfig = Field(default_factory=EnvironmentConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+    @pydantic.model_validator(mode="after")
+    def _consistent(self):
+        ctrl = self.controller  # type: ignore[attr-defined]
+        cmd = self.command  # type: ignore[attr-defined]
+        if ctrl.reference == "prefilter" and not cmd.shaped:
+            raise ValueError("controller.reference: 'prefilter' needs command.shaped: true")
+        if cmd.profile == "steps":
+            if len(cmd.step_times_s) != len(cmd.step_values_deg) or not cmd.step_times_s:
+                raise ValueError("command.step_times_s and command.step_values_deg must be "
+                                 "non-empty lists of the same length")
+            if list(cmd.step_times_s) != sorted(cmd.step_times_s):
+                raise ValueError("command.step_times_s must be increasing")
+        act = self.actuator  # type: ignore[attr-defined]
+        if act.r_stop_m < act.r_max_m:
+            raise ValueError("actuator.r_stop_m must be ≥ actuator.r_max_m")
+        return self
+
+
+Scenario = create_model("Scenario", __base__=_ScenarioBase, **_section_fields)
+
+
+# --- YAML → validated host object ----------------------------------------------------------------
+
+def _yaml_line(text: str, loc: tuple) -> int | None:
+    """1-based line of the key at ``loc`` in the YAML ``text`` (deepest key that exists)."""
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError:
+        return None
+    line = None
+    for key in loc:
+        if not isinstance(node, yaml.MappingNode):
+            break
+        for k, v in node.value:
+            if k.value == str(key):
+                line = k.start_mark.line + 1
+                node = v
+                break
+        else:
+            break
+    return line
+
+
+def format_validation_error(err: pydantic.ValidationError, source: str, text: str | None) -> str:
+    lines = []
+    for e in err.errors():
+        loc = tuple(str(x) for x in e["loc"])
+        key = ".".join(loc) if loc else "(top level)"
+        where = ""
+        if text is not None and loc:
+            line = _yaml_line(text, loc)
+            if line is not None:
+                where = f" (line {line})"
+        lines.append(f"{source}: key '{key}'{where}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def read_yaml(path: str | Path) -> tuple[dict, str]:
+    """Read a YAML mapping with ``yaml.safe_load``; ConfigError names the file on failure."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read file ({exc.strerror or exc})") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data, text
+
+
+def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> dict:
+    """Apply ``PATH=VALUE`` overrides (VALUE parsed as YAML) to a raw config mapping."""
+    data = dict(data)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"{source}: '{item}' is not PATH=VALUE")
+        path, raw = item.split("=", 1)
+        keys = path.strip().split(".")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{source}: key '{path}': bad value {raw!r}") from exc
+        node = data
+        for k in keys[:-1]:
+            child = node.get(k)
+            child = dict(child) if isinstance(child, dict) else {}
+            node[k] = child
+            node = child
+        node[keys[-1]] = value
+    return data
+
+
+def validate(model: type[BaseModel], data: dict, source: str, text: str | None = None):
+    try:
+        return model.model_validate(data)
+    except pydantic.ValidationError as err:
+        raise ConfigError(format_validation_error(err, source, text)) from None
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None):
+    """Read, override and validate a scenario file → ``Scenario``."""
+    data, text = read_yaml(path)
+    data = apply_overrides(data, overrides or [])
+    return validate(Scenario, data, str(path), text)
+
+
+# --- validated host object → parameters ---------------------------------------------------------
+
+def _section_params(cls: type, cfg: BaseModel, dtype):
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        key, factor = yaml_name(f.name)
+        value = getattr(cfg, key)
+        default = _default(f)
+        if dataclasses.is_dataclass(default):
+            kwargs[f.name] = _section_params(type(default), value, dtype)
+        elif f.metadata.get("static"):
+            kwargs[f.name] = value
+        else:
+            kwargs[f.name] = jnp.asarray(np.asarray(value, dtype=float) / factor, dtype=dtype)
+    return cls(**kwargs)
+
+
+def unsteady_aero_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
+    """The α̇/β̇ moment terms are evaluated only if a scenario sets or disperses them."""
+    return (sc.aero.mz_alphadot != 0.0 or sc.aero.my_betadot != 0.0
+            or any(p in ("aero.mz_alphadot", "aero.my_betadot") for p in dispersed))
+
+
+def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = ()) -> Params:
+    """Scenario → ``Params`` (SI units, arrays of ``dtype``). The controller's nominal model is
+    the scenario's own (undispersed) vehicle, aerodynamics and density factor."""
+    sections = {key: _section_params(cls, getattr(sc, key), dtype) for key, cls in SECTIONS.items()}
+    env = Environment(aerodynamics=sc.environment.aerodynamics, gravity=sc.environment.gravity,
+                      wind=sc.environment.wind,
+                      unsteady_aero=unsteady_aero_needed(sc, dispersed))
+    model = NominalModel(vehicle=sections["vehicle"], aero=sections["aero"],
+                         density_factor=sections["atmosphere"].density_factor)
+    return Params(**sections, model=model, env=env, dt_s=float(sc.sim.dt_s),
+                  n_steps=sc.sim.n_steps)
+
+
+def resolved_dict(sc) -> dict:
+    """The full resolved scenario as plain data (every number included): reproduces the run."""
+    return sc.model_dump(mode="json")
+
+
+def scalar_paths() -> dict[str, float]:
+    """Every dispersable YAML path → its factor from SI to YAML units."""
+    out: dict[str, float] = {}
+
+    def walk(cls, prefix):
+        for f in dataclasses.fields(cls):
+            key, factor = yaml_name(f.name)
+            default = _default(f)
+            if dataclasses.is_dataclass(default):
+                walk(type(default), f"{prefix}.{key}")
+            elif not f.metadata.get("static") and not _is_array_field(f):
+                out[f"{prefix}.{key}"] = factor
+
+    for key, cls in SECTIONS.items():
+        walk(cls, key)
+    return out
+
+
+def param_attr_path(yaml_path: str) -> tuple[tuple[str, ...], float]:
+    """YAML path ('wind.azimuth_deg') → attribute path in Params (('wind', 'azimuth_rad')) and
+    the factor SI → YAML."""
+    paths = scalar_paths()
+    if yaml_path not in paths:
+        raise KeyError(yaml_path)
+    parts = yaml_path.split(".")
+    attrs = [parts[0]]
+    cls: Any = SECTIONS[parts[0]]
+    for part in parts[1:]:
+        for f in dataclasses.fields(cls):
+            if yaml_name(f.name)[0] == part:
+                attrs.append(f.name)
+                default = _default(f)
+                cls = type(default) if dataclasses.is_dataclass(default) else None
+                break
+    return tuple(attrs), paths[yaml_path]
+
+
+def with_leaf(obj: Any, attrs: tuple[str, ...], value: Any) -> Any:
+    """Copy of a nested frozen dataclass with the leaf at ``attrs`` replaced."""
+    if len(attrs) == 1:
+        return dataclasses.replace(obj, **{attrs[0]: value})
+    return dataclasses.replace(obj, **{attrs[0]: with_leaf(getattr(obj, attrs[0]), attrs[1:],
+                                                          value)})
+
+
+__all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_dict",
+           "scalar_paths", "param_attr_path", "with_leaf", "apply_overrides", "validate",
+           "read_yaml", "SimConfig", "EnvironmentConfig", "MassAxisCommand", "MassCommand"]

@@ -1,0 +1,127 @@
+"""Two-body dynamics of the shell and the moving mass (paper eqs. 10 and 13, corrected: DESIGN §5).
+
+All vectors are in body axes unless the name ends in ``_g``. ``P`` is the mass's position
+relative to O, Ṗ and P̈ its derivatives relative to the body.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from marv_jax.tree import pytree_dataclass
+from marv_jax.vehicle import Vehicle, mass_ratio, reduced_mass_kg
+
+
+@pytree_dataclass
+class State:
+    """Continuous state of one vehicle (DESIGN §2); SI units, body axes for body quantities.
+
+    pos_g_m (3,): position of O in ground axes (x down-range, y up, z cross-range).
+    vel_g_mps (3,): velocity of O in ground axes.
+    euler_rad (3,): (pitch ϑ, yaw ψ, roll γ).
+    omega_radps (3,): body rates ω_b.
+    mass_pos_m (2,): moving-mass position (q along body y, r along body z).
+    mass_vel_mps (2,): their rates relative to the body.
+    ctrl (4,): controller filter states (prefilter γ, γ̇; the two pseudo-differentiators).
+    """
+
+    pos_g_m: jnp.ndarray
+    vel_g_mps: jnp.ndarray
+    euler_rad: jnp.ndarray
+    omega_radps: jnp.ndarray
+    mass_pos_m: jnp.ndarray
+    mass_vel_mps: jnp.ndarray
+    ctrl: jnp.ndarray
+
+
+def mass_position_body(v: Vehicle, mass_pos_m):
+    """P_b = (l, q, r), m, shape (3,) (DESIGN §2)."""
+    return jnp.concatenate([jnp.reshape(v.track_x_m, (1,)) * jnp.ones_like(mass_pos_m[:1]),
+                            mass_pos_m])
+
+
+def lift_to_3(yz):
+    """(q̇, ṙ) → (0, q̇, ṙ): the track is fixed along x."""
+    return jnp.concatenate([jnp.zeros_like(yz[:1]), yz])
+
+
+def hat_inertia(P):
+    """Ĵ(P) = |P|² I − P Pᵀ, m², shape (3, 3) (DESIGN §5)."""
+    return jnp.dot(P, P) * jnp.eye(3, dtype=P.dtype) - jnp.outer(P, P)
+
+
+def shell_inertia(v: Vehicle):
+    """J + J_m0 I: the shell's inertia about O plus the mass's own (non-rotating) inertia."""
+    return jnp.diag(jnp.stack([v.inertia_x_kgm2, v.inertia_y_kgm2, v.inertia_z_kgm2])
+                    + v.moving_mass_inertia_kgm2)
+
+
+def system_inertia(v: Vehicle, P):
+    """J_s = J + µ Ĵ(P), kg·m², shape (3, 3) (DESIGN §5)."""
+    return shell_inertia(v) + reduced_mass_kg(v) * hat_inertia(P)
+
+
+def solve_sym3(A, b):
+    """Solve the 3×3 system A x = b by the adjugate (cheaper than LU for one small solve)."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c10 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c12 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c20 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c21 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    adj = jnp.array([[c00, c10, c20], [c01, c11, c21], [c02, c12, c22]])
+    return adj @ b / det
+
+
+def rotational_rhs(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
+    """Right-hand side of paper eq. (13), corrected (DESIGN §5), N·m, shape (3,):
+
+    M_b − (m/(M+m)) P × F_b − µ P × P̈ − 2µ P × (ω × Ṗ) − ω × (J_s ω).
+    """
+    mu = reduced_mass_kg(v)
+    J_s = system_inertia(v, P)
+    return (M_b - mass_ratio(v) * jnp.cross(P, F_b) - mu * jnp.cross(P, P_ddot)
+            - 2.0 * mu * jnp.cross(P, jnp.cross(omega, P_dot)) - jnp.cross(omega, J_s @ omega))
+
+
+def angular_acceleration(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
+    """ω̇ solving J_s ω̇ = rotational_rhs (paper eq. 13, DESIGN §5), rad/s², shape (3,)."""
+    return solve_sym3(system_inertia(v, P),
+                      rotational_rhs(v, omega, P, P_dot, P_ddot, M_b, F_b))
+
+
+def relative_acceleration_body(omega, omega_dot, P, P_dot, P_ddot):
+    """ω̇×P + ω×(ω×P) + 2ω×Ṗ + P̈: the mass's acceleration relative to O, body axes, m/s²."""
+    return (jnp.cross(omega_dot, P) + jnp.cross(omega, jnp.cross(omega, P))
+            + 2.0 * jnp.cross(omega, P_dot) + P_ddot)
+
+
+def translational_acceleration(v: Vehicle, C_bg, omega, omega_dot, P, P_dot, P_ddot, F_g, G_g):
+    """v̇_g of O from paper eq. (10), m/s², ground axes, shape (3,):
+
+    (M+m) v̇_g = F_g + G_g − m C_b^g [ω̇×P + ω×(ω×P) + 2ω×Ṗ + P̈].
+    """
+    total = v.mass_kg + v.moving_mass_kg
+    rel = relative_acceleration_body(omega, omega_dot, P, P_dot, P_ddot)
+    return (F_g + G_g - v.moving_mass_kg * (C_bg @ rel)) / total
+
+
+# --- Invariants (DESIGN §5): used by the tests, cheap enough to log ------------------------------
+
+def angular_momentum_cm_body(v: Vehicle, omega, P, P_dot):
+    """H_C = J ω + µ Ĵ(P) ω + µ P × Ṗ about the system centre of mass, body axes, kg·m²/s."""
+    return system_inertia(v, P) @ omega + reduced_mass_kg(v) * jnp.cross(P, P_dot)
+
+
+def system_cm_ground(v: Vehicle, pos_g, C_bg, P):
+    """r_C = r_g + (m/(M+m)) C_b^g P, ground axes, m."""
+    return pos_g + mass_ratio(v) * (C_bg @ P)
+
+
+def rotational_energy(v: Vehicle, omega, P):
+    """½ ωᵀ J_s ω (mass locked), J."""
+    return 0.5 * omega @ (system_inertia(v, P) @ omega)

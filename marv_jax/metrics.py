@@ -1,0 +1,192 @@
+"""Per-run metrics (DESIGN §10), computed online inside the scan, and the same from a history.
+
+Roll error is measured against the command's final value γ_f from the command time t_c:
+overshoot max(0, sign(Δγ)(γ − γ_f)); rise time 10 %→90 % of Δγ = γ_f − γ_0; settling time: the
+last time |γ − γ_f| > 2 % |Δγ|, from t_c (NaN, status ``not_settled``, when still outside the
+band at the end); steady-state error: mean |γ − γ_f| over the last 10 % of the run.
+Actuator use, flight envelope and a status (the first failure seen, with its time) complete a row.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from marv_jax.tree import pytree_dataclass
+
+STATUS_NAMES = ("ok", "nonfinite", "singular_attitude", "below_ground", "mass_past_stroke",
+                "trigger_not_reached", "not_settled")
+STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}
+FATAL = ("nonfinite", "singular_attitude", "below_ground")  # these freeze the run
+SETTLING_BAND = 0.02  # of |Δγ|
+RISE_LOW, RISE_HIGH = 0.1, 0.9
+STEADY_STATE_FRACTION = 0.1  # last 10 % of the run
+
+METRIC_COLUMNS = (
+    "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
+    "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
+    "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
+    "min_alt_m", "command_time_s", "status_time_s",
+)
+
+
+@pytree_dataclass
+class Running:
+    """Running reductions carried through the scan (all scalars)."""
+
+    max_dev_rad: jnp.ndarray
+    t_rise_low_s: jnp.ndarray
+    t_rise_high_s: jnp.ndarray
+    t_last_out_s: jnp.ndarray
+    last_out: jnp.ndarray
+    ss_sum_rad: jnp.ndarray
+    ss_count: jnp.ndarray
+    last_err_rad: jnp.ndarray
+    max_track_err_rad: jnp.ndarray
+    peak_mass_m: jnp.ndarray
+    peak_mass_rate_mps: jnp.ndarray
+    sat_count: jnp.ndarray
+    rate_count: jnp.ndarray
+    max_alpha_rad: jnp.ndarray
+    max_beta_rad: jnp.ndarray
+    max_q_pa: jnp.ndarray
+    min_alt_m: jnp.ndarray
+
+
+def init_running(dtype) -> Running:
+    """Initial reductions (−∞ maxima, +∞ first-crossing times)."""
+    z = jnp.zeros((), dtype)
+    inf = jnp.asarray(jnp.inf, dtype)
+    return Running(max_dev_rad=-inf, t_rise_low_s=inf, t_rise_high_s=inf, t_last_out_s=-inf,
+                   last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
+                   max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
+                   rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf)
+
+
+def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_rad, t_ss_s,
+                   active) -> Running:
+    """Fold one sample (signals ``sig`` at time ``t_s``) into the reductions.
+
+    ``active`` is False once a fatal failure has frozen the run; ``t_ss_s`` starts the
+    steady-state window.
+    """
+    def upd(new, old):
+        return jnp.where(active, new, old)
+
+    delta = roll_final_rad - roll0_rad
+    sgn = jnp.where(delta >= 0, 1.0, -1.0)
+    roll = sig["roll_rad"]
+    after = active & (t_s >= t_cmd_s)
+    err = roll - roll_final_rad
+    progress = sgn * (roll - roll0_rad)
+    out_band = jnp.abs(err) > SETTLING_BAND * jnp.abs(delta)
+    in_ss = after & (t_s >= t_ss_s)
+    return Running(
+        max_dev_rad=jnp.where(after, jnp.maximum(m.max_dev_rad, sgn * err), m.max_dev_rad),
+        t_rise_low_s=jnp.where(after & (progress >= RISE_LOW * jnp.abs(delta)),
+                               jnp.minimum(m.t_rise_low_s, t_s), m.t_rise_low_s),
+        t_rise_high_s=jnp.where(after & (progress >= RISE_HIGH * jnp.abs(delta)),
+                                jnp.minimum(m.t_rise_high_s, t_s), m.t_rise_high_s),
+        t_last_out_s=jnp.where(after & out_band, t_s, m.t_last_out_s),
+        last_out=jnp.where(after, out_band, m.last_out),
+        ss_sum_rad=jnp.where(in_ss, m.ss_sum_rad + jnp.abs(err), m.ss_sum_rad),
+        ss_count=jnp.where(in_ss, m.ss_count + 1.0, m.ss_count),
+        last_err_rad=jnp.where(after, err, m.last_err_rad),
+        max_track_err_rad=jnp.where(
+            after, jnp.maximum(m.max_track_err_rad, jnp.abs(roll - sig["roll_ref_rad"])),
+            m.max_track_err_rad),
+        peak_mass_m=upd(jnp.maximum(m.peak_mass_m, jnp.abs(sig["mass_z_m"])), m.peak_mass_m),
+        peak_mass_rate_mps=upd(jnp.maximum(m.peak_mass_rate_mps, jnp.abs(sig["mass_vz_mps"])),
+                               m.peak_mass_rate_mps),
+        sat_count=upd(m.sat_count + sig["at_position_limit"], m.sat_count),
+        rate_count=upd(m.rate_count + sig["at_rate_limit"], m.rate_count),
+        max_alpha_rad=upd(jnp.maximum(m.max_alpha_rad, jnp.abs(sig["alpha_rad"])), m.max_alpha_rad),
+        max_beta_rad=upd(jnp.maximum(m.max_beta_rad, jnp.abs(sig["beta_rad"])), m.max_beta_rad),
+        max_q_pa=upd(jnp.maximum(m.max_q_pa, sig["q_pa"]), m.max_q_pa),
+        min_alt_m=upd(jnp.minimum(m.min_alt_m, sig["alt_m"]), m.min_alt_m),
+    )
+
+
+def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, status_t_s,
+             t_end_s, closed_loop: bool = True):
+    """Metrics dict of scalars and the final status code (DESIGN §10).
+
+    ``closed_loop`` (static): the roll-tracking statuses (trigger never reached, never settled)
+    only apply when an autopilot flies the command.
+    """
+    delta = jnp.abs(roll_final_rad - roll0_rad)
+    safe_delta = jnp.where(delta > 0, delta, jnp.nan)
+    overshoot = jnp.maximum(0.0, m.max_dev_rad)
+    overshoot = jnp.where(jnp.isfinite(m.max_dev_rad), overshoot, jnp.nan)
+    triggered = jnp.isfinite(t_cmd_s)
+    settled = triggered & ~m.last_out
+    settling = jnp.where(jnp.isfinite(m.t_last_out_s), m.t_last_out_s - t_cmd_s, 0.0)
+    settling = jnp.where(settled, settling, jnp.nan)
+    rise = jnp.where(jnp.isfinite(m.t_rise_high_s) & jnp.isfinite(m.t_rise_low_s),
+                     m.t_rise_high_s - m.t_rise_low_s, jnp.nan)
+    ok = (status == STATUS["ok"]) & closed_loop
+    status = jnp.where(ok & ~triggered, STATUS["trigger_not_reached"], status)
+    status_t_s = jnp.where(ok & ~triggered, t_end_s, status_t_s)
+    ok = (status == STATUS["ok"]) & closed_loop
+    status = jnp.where(ok & ~settled, STATUS["not_settled"], status)
+    status_t_s = jnp.where(ok & ~settled, t_end_s, status_t_s)
+    deg = 180.0 / jnp.pi
+    metrics = {
+        "overshoot_deg": overshoot * deg,
+        "overshoot_pct": 100.0 * overshoot / safe_delta,
+        "rise_time_s": rise,
+        "settling_time_s": settling,
+        "steady_state_error_deg": jnp.where(m.ss_count > 0, m.ss_sum_rad / m.ss_count,
+                                            jnp.nan) * deg,
+        "final_error_deg": jnp.where(triggered, m.last_err_rad, jnp.nan) * deg,
+        "max_tracking_error_deg": m.max_track_err_rad * deg,
+        "peak_mass_offset_m": m.peak_mass_m,
+        "peak_mass_rate_mps": m.peak_mass_rate_mps,
+        "saturation_time_s": m.sat_count * dt_s,
+        "rate_limit_time_s": m.rate_count * dt_s,
+        "max_alpha_deg": m.max_alpha_rad * deg,
+        "max_beta_deg": m.max_beta_rad * deg,
+        "max_q_pa": m.max_q_pa,
+        "min_alt_m": m.min_alt_m,
+        "command_time_s": jnp.where(triggered, t_cmd_s, jnp.nan),
+        "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
+    }
+    return metrics, status
+
+
+def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):
+    """The roll metrics of DESIGN §10 from a saved history (numpy; an independent check).
+
+    Uses every sample of the history (save every step to compare with the online metrics).
+    """
+    t = np.asarray(t_s)
+    roll = np.asarray(roll_rad)
+    after = t >= t_cmd_s
+    delta = roll_final_rad - roll0_rad
+    sgn = 1.0 if delta >= 0 else -1.0
+    err = roll - roll_final_rad
+    ta, ea = t[after], err[after]
+    dev = np.max(sgn * ea) if ea.size else np.nan
+    overshoot = max(0.0, dev)
+    progress = sgn * (roll[after] - roll0_rad)
+    lo = np.nonzero(progress >= RISE_LOW * abs(delta))[0]
+    hi = np.nonzero(progress >= RISE_HIGH * abs(delta))[0]
+    rise = ta[hi[0]] - ta[lo[0]] if lo.size and hi.size else np.nan
+    out = np.abs(ea) > SETTLING_BAND * abs(delta)
+    if out.size and out[-1]:
+        settling = np.nan
+    elif out.any():
+        settling = ta[np.nonzero(out)[0][-1]] - t_cmd_s
+    else:
+        settling = 0.0
+    ss = after & (t >= (1.0 - STEADY_STATE_FRACTION) * t_end_s)
+    deg = 180.0 / np.pi
+    return {
+        "overshoot_deg": overshoot * deg,
+        "overshoot_pct": 100.0 * overshoot / abs(delta) if delta != 0 else np.nan,
+        "rise_time_s": rise,
+        "settling_time_s": settling,
+        "steady_state_error_deg": np.mean(np.abs(err[ss])) * deg if ss.any() else np.nan,
+        "final_error_deg": ea[-1] * deg if ea.size else np.nan,
+        "max_tracking_error_deg": np.max(np.abs(roll - np.asarray(roll_ref_rad))[after]) * deg,
+    }

@@ -1,0 +1,362 @@
+"""One closed-loop vehicle: parameters, initial state, the vector field, and a run.
+
+The step function reads as a list of calls (DESIGN §1–7): environment → air data → controller
+→ actuator → aerodynamics → two-body dynamics → kinematics. Everything here is written for one
+vehicle; the campaign runner is the one place that ``vmap``s it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from marv_jax import actuator as act
+from marv_jax import aero, atmosphere, dynamics, metrics, tlc
+from marv_jax.atmosphere import Atmosphere, Wind
+from marv_jax.command import (
+    Command,
+    final_value_rad,
+    initial_command_time_s,
+    prefilter_accel,
+    raw_command_rad,
+    trigger_fired,
+)
+from marv_jax.dynamics import State
+from marv_jax.integrate import integrate
+from marv_jax.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
+from marv_jax.tlc import Controller, NominalModel, Reference
+from marv_jax.tree import pytree_dataclass, static_field
+from marv_jax.vehicle import Actuator, Aero, Vehicle, trim_alpha_rad
+
+_SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitude singularity
+
+
+@pytree_dataclass
+class Initial:
+    """Initial condition (SI, rad). With ``trim`` (static) the attitude is solved so that
+    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll; otherwise pitch/yaw are used."""
+
+    alt_m: float = 50_000.0
+    speed_mps: float = 7_000.0
+    flight_path_rad: float = -0.17453292519943295  # −10°: descending (DESIGN §8)
+    heading_rad: float = 0.0
+    x_m: float = 0.0
+    z_m: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    roll_rad: float = 0.0
+    alpha_offset_rad: float = 0.0
+    wx_radps: float = 0.0
+    wy_radps: float = 0.0
+    wz_radps: float = 0.0
+    mass_y_m: float = 0.0
+    mass_z_m: float = 0.0
+    mass_vy_mps: float = 0.0
+    mass_vz_mps: float = 0.0
+    trim: bool = static_field(True)
+
+
+@pytree_dataclass
+class MassAxisCommand:
+    """Open-loop mass command on one axis: offset + step·H(t − t_step) + A sin(2πft + φ), m."""
+
+    offset_m: float = 0.0
+    step_m: float = 0.0
+    step_time_s: float = 0.0
+    amplitude_m: float = 0.0
+    frequency_hz: float = 0.0
+    phase_rad: float = 0.0
+
+
+@pytree_dataclass
+class MassCommand:
+    y: MassAxisCommand = MassAxisCommand()
+    z: MassAxisCommand = MassAxisCommand()
+
+
+@pytree_dataclass
+class Environment:
+    """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated."""
+
+    aerodynamics: bool = static_field(True)
+    gravity: bool = static_field(True)
+    wind: bool = static_field(True)
+    unsteady_aero: bool = static_field(False)
+
+
+@pytree_dataclass
+class Params:
+    """Everything one run depends on. Array leaves can be dispersed; static fields cannot."""
+
+    vehicle: Vehicle = Vehicle()
+    aero: Aero = Aero()
+    atmosphere: Atmosphere = Atmosphere()
+    wind: Wind = Wind()
+    actuator: Actuator = Actuator()
+    initial: Initial = Initial()
+    mass_command: MassCommand = MassCommand()
+    controller: Controller = Controller()
+    command: Command = Command()
+    model: NominalModel = NominalModel(Vehicle(), Aero())
+    env: Environment = Environment()
+    dt_s: float = static_field(1e-3)
+    n_steps: int = static_field(10_000)
+
+
+@pytree_dataclass
+class Discrete:
+    """Discrete carry of a run: latched command time, liveness, status, running metrics."""
+
+    t_cmd_s: jnp.ndarray
+    alive: jnp.ndarray
+    status: jnp.ndarray
+    status_t_s: jnp.ndarray
+    running: metrics.Running
+
+
+# --- initial state --------------------------------------------------------------------------------
+
+def initial_euler(p: Params):
+    """(pitch, yaw, roll) at t = 0, rad."""
+    ini = p.initial
+    if ini.trim:
+        alpha = trim_alpha_rad(p.aero) + ini.alpha_offset_rad
+        return attitude_for_trim(alpha, ini.roll_rad, ini.flight_path_rad, ini.heading_rad)
+    return jnp.stack([jnp.asarray(ini.pitch_rad), jnp.asarray(ini.yaw_rad),
+                      jnp.asarray(ini.roll_rad)])
+
+
+def initial_state(p: Params, dtype=jnp.float64) -> State:
+    """The continuous state at t = 0 (velocity along the flight path and heading)."""
+    ini = p.initial
+    f = lambda *xs: jnp.stack([jnp.asarray(x, dtype) for x in xs])  # noqa: E731
+    cth, sth = jnp.cos(ini.flight_path_rad), jnp.sin(ini.flight_path_rad)
+    vel = ini.speed_mps * jnp.stack([cth * jnp.cos(ini.heading_rad), sth,
+                                     -cth * jnp.sin(ini.heading_rad)])
+    roll0 = ini.roll_rad
+    return State(
+        pos_g_m=f(ini.x_m, ini.alt_m, ini.z_m),
+        vel_g_mps=vel.astype(dtype),
+        euler_rad=initial_euler(p).astype(dtype),
+        omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
+        mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
+        mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
+        ctrl=f(roll0, 0.0, roll0, 0.0),
+    )
+
+
+def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
+    return Discrete(
+        t_cmd_s=initial_command_time_s(p.command).astype(dtype),
+        alive=jnp.asarray(True),
+        status=jnp.asarray(metrics.STATUS["ok"], jnp.int32),
+        status_t_s=jnp.asarray(jnp.nan, dtype),
+        running=metrics.init_running(dtype),
+    )
+
+
+# --- the pieces of one evaluation ----------------------------------------------------------------
+
+def open_loop_mass_command_m(mc: MassCommand, t_s):
+    """(q_c, r_c) of the open-loop command, m, shape (2,)."""
+    def axis(a: MassAxisCommand):
+        return (a.offset_m + a.step_m * (t_s >= a.step_time_s)
+                + a.amplitude_m * jnp.sin(2.0 * jnp.pi * a.frequency_hz * t_s + a.phase_rad))
+    return jnp.stack([axis(mc.y), axis(mc.z)])
+
+
+def reference(p: Params, ctrl_state, u_rad):
+    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (DESIGN §7, paper eq. 21)."""
+    c, k = p.command, p.controller
+    pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
+    if c.shaped:
+        pf_ddot = prefilter_accel(c, u_rad, pf, pf_dot)
+        gamma_bar = pf
+    else:
+        pf_ddot = jnp.zeros_like(pf)
+        gamma_bar = u_rad
+    if k.reference == "prefilter":
+        ref = Reference(gamma_bar, pf_dot, pf_ddot)
+        d1_dot, d2_dot = jnp.zeros_like(d1), jnp.zeros_like(d2)
+    else:
+        gamma_bar_dot, d1_dot = tlc.pseudo_differentiator(k.omega_diff, gamma_bar, d1)
+        gamma_bar_ddot, d2_dot = tlc.pseudo_differentiator(k.omega_diff, gamma_bar_dot, d2)
+        ref = Reference(gamma_bar, gamma_bar_dot, gamma_bar_ddot)
+    return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
+
+
+def controller_command_m(p: Params, x: State, ref: Reference, roll_dot, t_s, rho_std, C_gb):
+    """Mass command (q_c, r_c), m: the roll autopilot drives r, q follows the open-loop command."""
+    open_loop = open_loop_mass_command_m(p.mass_command, t_s)
+    k = p.controller
+    if k.kind == "open_loop":
+        return open_loop
+    gamma = x.euler_rad[2]
+    if k.kind == "pd":
+        r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s)
+    else:
+        P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
+        P_dot = dynamics.lift_to_3(x.mass_vel_mps)
+        coupling, g_f = tlc.nominal_roll_model(p.model, x.euler_rad, x.omega_radps,
+                                               C_gb @ x.vel_g_mps, rho_std, P, P_dot)
+        r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s)
+    return jnp.stack([open_loop[0], r_c])
+
+
+def mass_motion(p: Params, x: State, r_cmd):
+    """(P, Ṗ, P̈) in body axes and the mass-state rates, from the servo (or the ideal actuator)."""
+    a = p.actuator
+    if a.ideal:
+        pos = r_cmd
+        vel = jnp.zeros_like(r_cmd)
+        acc = jnp.zeros_like(r_cmd)
+        d_pos, d_vel = jnp.zeros_like(r_cmd), jnp.zeros_like(r_cmd)
+    else:
+        pos, vel = x.mass_pos_m, x.mass_vel_mps
+        acc = act.servo_accel_mps2(a, r_cmd, pos, vel)
+        d_pos, d_vel = vel, acc
+    v = p.vehicle
+    return (dynamics.mass_position_body(v, pos), dynamics.lift_to_3(vel), dynamics.lift_to_3(acc),
+            d_pos, d_vel)
+
+
+def vector_field(p: Params, x: State, t_s, d: Discrete):
+    """dx/dt of the closed loop and the signals at (x, t). Signature f(p, x, t, c)."""
+    env = p.env
+    zero3 = jnp.zeros_like(x.vel_g_mps)
+    C_gb = dcm_ground_to_body(x.euler_rad)
+    C_bg = C_gb.T
+    alt = x.pos_g_m[1]
+    rho_std, _, _, sound = atmosphere.us76(alt)
+    # Environment (DESIGN §3)
+    w_g = atmosphere.wind_ground_mps(p.wind, alt) if env.wind else zero3
+    g = atmosphere.gravity_mps2(alt) if env.gravity else jnp.zeros_like(alt)
+    G_g = (p.vehicle.mass_kg + p.vehicle.moving_mass_kg) * g * jnp.array([0.0, -1.0, 0.0])
+    # Air data (DESIGN §1, §4)
+    v_air_b = C_gb @ (x.vel_g_mps - w_g)
+    speed, alpha, beta = aero.air_data(v_air_b)
+    rho = atmosphere.density_kgpm3(p.atmosphere, rho_std)
+    q_pa = aero.dynamic_pressure_pa(rho, speed)
+    # Controller (DESIGN §7): reference, then the mass command
+    euler_dot = euler_rates(x.euler_rad, x.omega_radps)
+    u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, p.initial.roll_rad)
+    ref, d_ctrl = reference(p, x.ctrl, u_rad)
+    r_cmd = controller_command_m(p, x, ref, euler_dot[2], t_s, rho_std, C_gb)
+    # Actuator (DESIGN §6)
+    P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
+    # Aerodynamics (paper eqs. 11, 14)
+    if env.aerodynamics:
+        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta)
+        M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
+    else:
+        F_b, M_b = zero3, zero3
+    # Two-body dynamics (paper eqs. 13 then 10, DESIGN §5)
+    omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot, M_b, F_b)
+    vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,
+                                                  P_dot, P_ddot, C_bg @ F_b, G_g)
+    if env.aerodynamics and env.unsteady_aero:
+        vel_dot, omega_dot = _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot,
+                                                  P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
+    dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
+               mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel, ctrl=d_ctrl)
+    signals = {
+        "roll_rad": x.euler_rad[2],
+        "roll_rate_radps": euler_dot[2],
+        "roll_cmd_rad": u_rad,
+        "roll_ref_rad": ref.gamma,
+        "mass_cmd_z_m": r_cmd[1],
+        "mass_z_m": P[2],
+        "mass_vz_mps": P_dot[2],
+        "at_position_limit": act.at_position_limit(p.actuator, r_cmd[1]).astype(alt.dtype)
+        * (not p.actuator.ideal),
+        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2]).astype(alt.dtype)
+        * (not p.actuator.ideal),
+        "alpha_rad": alpha,
+        "beta_rad": beta,
+        "q_pa": q_pa,
+        "alt_m": alt,
+        "speed_mps": speed,
+        "mach": speed / sound,
+    }
+    return dx, signals
+
+
+def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddot, M_b, F_b,
+                         G_g, omega_dot0, vel_dot0, w_g):
+    """Add the α̇, β̇ moment terms (DESIGN §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
+    with v̇_g of eq. (10) evaluated without them (no algebraic loop through ω̇ × P)."""
+    alt_rate = x.vel_g_mps[1]
+    dw_dh = jax.jacfwd(lambda h: atmosphere.wind_ground_mps(p.wind, h))(x.pos_g_m[1])
+    v_air_dot_b = C_gb @ (vel_dot0 - dw_dh * alt_rate) - jnp.cross(x.omega_radps, v_air_b)
+    alpha_dot, beta_dot = aero.air_data_rates(v_air_b, v_air_dot_b)
+    dM = aero.unsteady_moment_body(p.aero, p.vehicle, q_pa, speed, alpha_dot, beta_dot)
+    omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot,
+                                              M_b + dM, F_b)
+    vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,
+                                                  P_dot, P_ddot, C_bg @ F_b, G_g)
+    return vel_dot, omega_dot
+
+
+# --- discrete updates after each step ------------------------------------------------------------
+
+def _finite(x: State):
+    leaves = jax.tree_util.tree_leaves(x)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
+    """Fold the signals at t into the running metrics (only while the run is alive)."""
+    t_end = p.n_steps * p.dt_s
+    t_ss = (1.0 - metrics.STEADY_STATE_FRACTION) * t_end
+    running = metrics.update_running(d.running, sig, t_s, d.t_cmd_s, p.initial.roll_rad,
+                                     final_value_rad(p.command), t_ss, d.alive)
+    return Discrete(d.t_cmd_s, d.alive, d.status, d.status_t_s, running)
+
+
+def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
+    """Metrics at t, the command-trigger latch, failure checks on the new state (freeze if fatal)."""
+    d = update_running(p, d, sig, t_s)
+    t_next = t_s + p.dt_s
+    fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
+    t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive, t_next, d.t_cmd_s)
+    # Failure checks (DESIGN §10): fatal ones freeze the state at its last good value.
+    nonfinite = ~_finite(x_next)
+    singular = jnp.abs(jnp.cos(x_next.euler_rad[0])) < _SINGULAR_COS
+    ground = x_next.pos_g_m[1] < 0.0
+    stroke = jnp.abs(x_next.mass_pos_m[1]) > p.actuator.r_stop_m
+    if p.actuator.ideal:
+        stroke = jnp.asarray(False)
+    code = jnp.where(nonfinite, metrics.STATUS["nonfinite"],
+                     jnp.where(singular, metrics.STATUS["singular_attitude"],
+                               jnp.where(ground, metrics.STATUS["below_ground"],
+                                         jnp.where(stroke, metrics.STATUS["mass_past_stroke"],
+                                                   metrics.STATUS["ok"]))))
+    fatal = nonfinite | singular | ground
+    first = (d.status == metrics.STATUS["ok"]) & (code != metrics.STATUS["ok"]) & d.alive
+    status = jnp.where(first, code, d.status).astype(jnp.int32)
+    status_t = jnp.where(first, t_next, d.status_t_s)
+    alive = d.alive & ~fatal
+    x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
+    return x_out, Discrete(t_cmd, alive, status, status_t, d.running)
+
+
+# --- one run --------------------------------------------------------------------------------------
+
+def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64):
+    """Simulate one vehicle. Returns (metrics dict, status code, history or None).
+
+    The history (``save_every`` > 0) is ``(State, signals)`` stacked over the saved samples.
+    """
+    x0 = initial_state(p, dtype)
+    d0 = initial_discrete(p, dtype)
+    x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
+                                         n_steps=p.n_steps, save_every=save_every)
+    t_end = p.n_steps * p.dt_s
+    d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
+    values, status = metrics.finalize(
+        d_f.running, dt_s=p.dt_s, t_cmd_s=d_f.t_cmd_s, roll0_rad=p.initial.roll_rad,
+        roll_final_rad=final_value_rad(p.command), status=d_f.status, status_t_s=d_f.status_t_s,
+        t_end_s=t_end, closed_loop=p.controller.kind != "open_loop")
+    return values, status, history
