@@ -9,79 +9,109 @@ the start of the step, for free.
 After each step a ``post(p, x, x_next, out, c, t) -> (x_next, c)`` function applies discrete
 updates (latches, failure status, running reductions). The scan returns reduced outputs only,
 unless a decimated history is asked for.
+
+Compile time: the four RK4 stages are one ``lax.scan`` over the Butcher coefficients, so the
+vector field is traced once per step body (``stage_unroll=4`` unrolls them for speed), and the
+history path traces the step once too (blocks padded to whole multiples of ``save_every``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
+
+_RK4_NODES = (0.0, 0.5, 0.5, 1.0)  # c_i = a_{i,i−1} of the classical tableau
+_RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
 def _axpy(x, k, h):
     return jax.tree_util.tree_map(lambda xi, ki: xi + h * ki, x, k)
 
 
-def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None):
+def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: int = 1):
     """One classical Runge–Kutta 4 step of ``f`` from (x, t) to t + dt.
 
+    Stage i evaluates k_i = f(x + c_i dt k_{i−1}, t + c_i dt); x_next = x + dt Σ b_i k_i.
     Returns (x_next, out) with ``out`` the signals of the first stage (at t, x).
     """
-    k1, out = f(p, x, t, c)
-    k2, _ = f(p, _axpy(x, k1, 0.5 * dt), t + 0.5 * dt, c)
-    k3, _ = f(p, _axpy(x, k2, 0.5 * dt), t + 0.5 * dt, c)
-    k4, _ = f(p, _axpy(x, k3, dt), t + dt, c)
-    x_next = jax.tree_util.tree_map(
-        lambda xi, a, b, d, e: xi + (dt / 6.0) * (a + 2.0 * b + 2.0 * d + e), x, k1, k2, k3, k4)
-    return x_next, out
+    dtype = jnp.result_type(dt)
+    nodes = jnp.asarray(_RK4_NODES, dtype)
+    weights = jnp.asarray(_RK4_WEIGHTS, dtype)
+
+    def stage(carry, coef):
+        k_prev, acc = carry
+        node, weight = coef
+        k, out = f(p, _axpy(x, k_prev, node * dt), t + node * dt, c)
+        return (k, _axpy(acc, k, weight * dt)), out
+
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, x)
+    (_, x_next), outs = lax.scan(stage, (zeros, x), (nodes, weights), unroll=stage_unroll)
+    return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
+
+
+def history_times(n_steps: int, dt: float, save_every: int) -> np.ndarray:
+    """Times of the samples that :func:`integrate` saves with ``save_every`` > 0, s."""
+    n_blocks = math.ceil(n_steps / save_every)
+    return np.concatenate([np.arange(n_blocks) * save_every * dt, [n_steps * dt]])
 
 
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
-              n_steps: int, save_every: int = 0, unroll: int = 1):
+              n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
-    ``n_steps``, ``dt``, ``save_every`` and ``unroll`` are static. Time is ``i·dt`` from the step
-    index (no accumulated rounding). With ``save_every = k > 0`` the history holds ``(x, out)``
-    at t = 0, k dt, 2k dt, … plus the final state; otherwise it is None.
+    ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
+    ``i·dt`` from the step index (no accumulated rounding). With ``save_every = k > 0`` the
+    history holds ``(x, out)`` at the times of :func:`history_times`; otherwise it is None.
 
     Returns (x_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(x0))
     dt_arr = jnp.asarray(dt, dtype)
 
-    def step(carry, i):
-        x, c = carry
+    def step(x, c, i):
         t = i.astype(dtype) * dt_arr
-        x_next, out = rk4_step(f, p, x, t, dt_arr, c)
+        x_next, out = rk4_step(f, p, x, t, dt_arr, c, stage_unroll)
         if post is not None:
             x_next, c = post(p, x, x_next, out, c, t)
-        return (x_next, c), (x, out)
+        return x_next, c, out
 
-    def quiet(carry, i):
-        return step(carry, i)[0], None
-
-    carry = (x0, c0)
     history = None
     if save_every > 0:
-        n_blocks = n_steps // save_every
+        k = save_every
+        template = jax.eval_shape(lambda: (x0, f(p, x0, dt_arr * 0, c0)[1]))
+        saved0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
+
+        def inner(carry, i):
+            x, c, saved, j = carry
+            idx = j * k + i
+            x_next, c_next, out = step(x, c, idx)
+            live = idx < n_steps  # the last block is padded to a whole multiple of k
+            x_next, c_next = jax.tree_util.tree_map(
+                lambda new, old: jnp.where(live, new, old), (x_next, c_next), (x, c))
+            saved = jax.tree_util.tree_map(lambda new, old: jnp.where(i == 0, new, old),
+                                           (x, out), saved)
+            return (x_next, c_next, saved, j), None
 
         def block(carry, j):
-            carry, saved = step(carry, j * save_every)
-            if save_every > 1:
-                idx = j * save_every + jnp.arange(1, save_every)
-                carry, _ = lax.scan(quiet, carry, idx, unroll=unroll)
-            return carry, saved
+            x, c = carry
+            (x, c, saved, _), _ = lax.scan(inner, (x, c, saved0, j), jnp.arange(k),
+                                           unroll=unroll)
+            return (x, c), saved
 
-        carry, history = lax.scan(block, carry, jnp.arange(n_blocks))
-        tail = jnp.arange(n_blocks * save_every, n_steps)
+        (x_final, c_final), history = lax.scan(block, (x0, c0),
+                                               jnp.arange(math.ceil(n_steps / k)))
     else:
-        tail = jnp.arange(n_steps)
-    if tail.shape[0] > 0:
-        carry, _ = lax.scan(quiet, carry, tail, unroll=unroll)
-    x_final, c_final = carry
+        def quiet(carry, i):
+            x, c, _ = step(*carry, i)
+            return (x, c), None
+
+        (x_final, c_final), _ = lax.scan(quiet, (x0, c0), jnp.arange(n_steps), unroll=unroll)
     t_final = jnp.asarray(n_steps, dtype) * dt_arr
     _, out_final = f(p, x_final, t_final, c_final)
     if history is not None:

@@ -316,7 +316,7 @@ def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
 
 
 def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
-    """Metrics at t, the command-trigger latch, failure checks on the new state (freeze if fatal)."""
+    """Metrics at t, the command-trigger latch, failure checks on the new state (fatal: freeze)."""
     d = update_running(p, d, sig, t_s)
     t_next = t_s + p.dt_s
     fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
