@@ -1,12 +1,31 @@
-"""Plots (matplotlib, headless) of single runs; campaign statistics plots live beside them."""
+"""Plots (matplotlib, headless) of single runs, and the campaign report (``marv report``).
+
+The campaign report reads a results directory (:mod:`marv_jax.results`) and writes
+``DIR/report/summary.md`` with its PNGs and CSVs. Every number comes from
+:mod:`marv_jax.stats`; the functions below also serve the notebooks, which compute nothing of
+their own. Failed runs (status other than ``'ok'``, or a non-finite metric) never enter a mean,
+percentile or tolerance bound and are always shown beside them; exceedance probabilities count
+them as exceedances; empirical CDFs put them at ``+inf`` (the curve ends below 1).
+"""
 
 from __future__ import annotations
 
+import math
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
 import matplotlib
 
-matplotlib.use("Agg")
+if "ipykernel" not in sys.modules:  # files from the command line; a notebook keeps its backend
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+
+from marv_jax import stats  # noqa: E402
 
 
 def plot_trajectory(df: pd.DataFrame, path, title: str = "") -> None:
@@ -41,3 +60,512 @@ def plot_trajectory(df: pd.DataFrame, path, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# =================================================================================================
+# Campaign report
+# =================================================================================================
+
+PAPER_OVERSHOOT_LIMITS_PCT = (1.75, 2.25)  # the paper's nominal/wind and dispersed peaks (§5)
+DEFAULT_TOLERANCE = ((0.95, 0.95), (0.99, 0.90))  # (coverage, confidence) of the Wilks bounds
+QUANTILES = (0.5, 0.9, 0.99, 0.9973)
+KEY_METRICS = ("overshoot_pct", "settling_time_s", "rise_time_s", "steady_state_error_deg",
+               "peak_mass_offset_m", "saturation_time_s", "max_alpha_deg")
+CONFIDENCE = 0.95  # of the Clopper–Pearson intervals and the DKW band
+TOP_INPUTS = 5  # rows per key metric in the sensitivity tables of summary.md
+OVERSHOOT = "overshoot_pct"
+
+
+def _label(cov: float, conf: float) -> str:
+    return f"{cov * 100:g}/{conf * 100:g}"
+
+
+def format_number(v: Any) -> str:
+    """How summary.md writes a number: 4 significant digits, 'n/a' for NaN, '+inf'."""
+    if v is None:
+        return "n/a"
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    v = float(v)
+    if math.isnan(v):
+        return "n/a"
+    if math.isinf(v):
+        return "+inf" if v > 0 else "-inf"
+    return f"{v:.4g}"
+
+
+def _failed(runs: pd.DataFrame, metric: str | None = None) -> np.ndarray:
+    bad = runs["status"].astype(str).to_numpy() != "ok"
+    if metric is not None:
+        bad = bad | ~np.isfinite(runs[metric].to_numpy(dtype=float))
+    return bad
+
+
+def _failed_text(by_status: dict[str, int]) -> str:
+    return ", ".join(f"{k}: {v}" for k, v in sorted(by_status.items(), key=lambda kv: -kv[1])) \
+        or "none"
+
+
+# --- tables ---------------------------------------------------------------------------------------
+
+def metric_summaries(runs: pd.DataFrame, metrics: Sequence[str],
+                     tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE
+                     ) -> dict[str, dict]:
+    """:func:`stats.summarize` of every metric (failed runs kept apart, counted by status)."""
+    return {m: stats.summarize(runs[m].to_numpy(dtype=float), runs["status"].to_numpy(),
+                               quantiles=QUANTILES, bounds=tuple(tolerance))
+            for m in metrics}
+
+
+def percentile_table(runs: pd.DataFrame, metrics: Sequence[str],
+                     tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
+                     summaries: dict[str, dict] | None = None) -> pd.DataFrame:
+    """One row per metric: count, failed (and by status), healthy-run mean, std, percentiles,
+    max, and each Wilks bound with its order (NaN value and order 0 when not enough runs)."""
+    summaries = summaries or metric_summaries(runs, metrics, tolerance)
+    rows = []
+    for m, s in summaries.items():
+        row = {"metric": m, "count": s["count"], "failed": s["failed"],
+               "failed_by_status": _failed_text(s["failed_by_status"]), "n_ok": s["n_ok"]}
+        for key in ("mean", "std", *[f"p{q * 100:g}" for q in QUANTILES], "max"):
+            row[key] = s[key]
+        for cov, conf in tolerance:
+            tb = s[f"ub_{_label(cov, conf)}"]
+            row[f"ub_{_label(cov, conf)}"] = tb.value
+            row[f"order_{_label(cov, conf)}"] = tb.order
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("metric")
+
+
+def status_table(runs: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.DataFrame:
+    """Runs per status with the two-sided Clopper–Pearson interval of each status's probability
+    and the one-sided upper bound; the last row, ``any failure``, pools every status but 'ok'."""
+    n = len(runs)
+    counts = runs["status"].astype(str).value_counts()
+    order = (["ok"] if "ok" in counts else []) + [s for s in counts.index if s != "ok"]
+    rows = [(s, int(counts[s])) for s in order]
+    rows.append(("any failure", int(_failed(runs).sum())))
+    out = []
+    for name, k in rows:
+        lo, hi = stats.clopper_pearson(k, n, confidence, two_sided=True)
+        _, up = stats.clopper_pearson(k, n, confidence)
+        out.append({"status": name, "runs": k, "fraction": k / n, "cp_low": lo, "cp_high": hi,
+                    "upper": up})
+    return pd.DataFrame(out).set_index("status")
+
+
+def exceedance_table(runs: pd.DataFrame, metric: str, limits: Sequence[float],
+                     confidence: float = CONFIDENCE, labels: Sequence[str] | None = None
+                     ) -> pd.DataFrame:
+    """P(metric > limit) for each limit, failed runs counted as exceedances
+    (:func:`stats.exceedance`), with the two-sided Clopper–Pearson interval and the one-sided
+    upper bound at ``confidence``."""
+    bad = _failed(runs, metric)
+    ok = runs[metric].to_numpy(dtype=float)[~bad]
+    out = []
+    for i, limit in enumerate(limits):
+        if not np.isfinite(limit):
+            continue
+        ex = stats.exceedance(ok, float(limit), confidence, n_failed=int(bad.sum()))
+        lo, hi = stats.clopper_pearson(ex["k"], ex["n"], confidence, two_sided=True)
+        out.append({"limit": labels[i] if labels else format_number(limit),
+                    "value": float(limit), "k": ex["k"], "n": ex["n"],
+                    "n_failed": ex["n_failed"], "p_hat": ex["p_hat"], "cp_low": lo,
+                    "cp_high": hi, "upper": ex["upper"]})
+    return pd.DataFrame(out)
+
+
+def tolerance_table(runs: pd.DataFrame, metrics: Sequence[str],
+                    tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
+                    confidence: float = CONFIDENCE,
+                    summaries: dict[str, dict] | None = None) -> pd.DataFrame:
+    """One row per (metric, bound): the Wilks bound on the healthy runs (as in
+    :func:`stats.summarize`), its order, the same bound with failed runs counted as +inf (what
+    ``marv check`` gates on), and the exact interval of P(metric > bound or failed)."""
+    summaries = summaries or metric_summaries(runs, metrics, tolerance)
+    rows = []
+    for m in metrics:
+        s = summaries[m]
+        bad = _failed(runs, m)
+        x_all = runs[m].to_numpy(dtype=float).copy()
+        x_all[bad] = np.inf
+        ok = x_all[~bad]
+        for cov, conf in tolerance:
+            tb = s[f"ub_{_label(cov, conf)}"]
+            tb_all = stats.upper_tolerance_bound(x_all, cov, conf)
+            row = {"metric": m, "bound": _label(cov, conf), "value": tb.value,
+                   "order": tb.order, "n": tb.n, "needed": tb.needed,
+                   "achieved_confidence": tb.achieved_confidence, "enough": tb.enough,
+                   "text": (f"{format_number(tb.value)} (order {tb.order} of {tb.n})"
+                            if tb.enough else f"not enough runs: needs {tb.needed} (have "
+                            f"{tb.n})"),
+                   "value_with_failures": tb_all.value,
+                   "k": np.nan, "n_exc": np.nan, "p_hat": np.nan, "cp_low": np.nan,
+                   "cp_high": np.nan, "upper": np.nan}
+            if tb.enough and np.isfinite(tb.value):
+                ex = stats.exceedance(ok, tb.value, confidence, n_failed=int(bad.sum()))
+                lo, hi = stats.clopper_pearson(ex["k"], ex["n"], confidence, two_sided=True)
+                row.update(k=ex["k"], n_exc=ex["n"], p_hat=ex["p_hat"], cp_low=lo, cp_high=hi,
+                           upper=ex["upper"])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _healthy_outputs(runs: pd.DataFrame, metrics: Sequence[str]) -> pd.DataFrame:
+    """Metric columns with failed runs (any status but 'ok') and non-finite values as NaN."""
+    out = runs[list(metrics)].astype(float).copy()
+    out[~np.isfinite(out.to_numpy())] = np.nan
+    out.loc[_failed(runs)] = np.nan
+    return out
+
+
+def sensitivity_matrices(runs: pd.DataFrame, inputs: Sequence[str], metrics: Sequence[str]
+                         ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Spearman ρ and PRCC of every input (rows) against every metric (columns), on the
+    healthy runs of each metric."""
+    X = runs[list(inputs)].astype(float)
+    Y = _healthy_outputs(runs, metrics)
+    return stats.spearman(X, Y), stats.prcc(X, Y)
+
+
+def sensitivity_ranking(runs: pd.DataFrame, inputs: Sequence[str], metric: str = OVERSHOOT
+                        ) -> pd.DataFrame:
+    """Inputs ranked by |PRCC| on ``metric`` over the healthy runs
+    (:func:`stats.sensitivity_ranking`); an empty table when there are no inputs."""
+    if not inputs:
+        return pd.DataFrame(columns=["input", "spearman", "prcc", "abs_prcc"])
+    X = runs[list(inputs)].astype(float)
+    return stats.sensitivity_ranking(X, _healthy_outputs(runs, [metric]), metric)
+
+
+def worst_runs(runs: pd.DataFrame, metric: str = OVERSHOOT, n: int = 10,
+               inputs: Sequence[str] = ()) -> pd.DataFrame:
+    """The ``n`` worst runs by ``metric``, failed runs ranked first (as +inf, the convention of
+    ``marv check``): sample_id, status, the metric and the given inputs."""
+    key = runs[metric].to_numpy(dtype=float).copy()
+    key[_failed(runs, metric)] = np.inf
+    idx = np.argsort(-key, kind="mergesort")[:n]
+    cols = ["sample_id", "status", metric] + [c for c in inputs if c != metric]
+    return runs.iloc[idx][cols].reset_index(drop=True)
+
+
+# --- plots ----------------------------------------------------------------------------------------
+
+def _finish(fig, path) -> Any:
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
+                             limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
+                             tolerance: tuple[float, float] = (0.99, 0.90)):
+    """Histogram of the healthy runs with the paper's limits and the Wilks bound; the failed
+    runs are counted in the title. Returns the figure (saved and closed when ``path``)."""
+    s = stats.summarize(runs[metric].to_numpy(dtype=float), runs["status"].to_numpy(),
+                        bounds=(tuple(tolerance),))
+    ok = runs[metric].to_numpy(dtype=float)[~_failed(runs, metric)]
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    if ok.size:
+        ax.hist(ok, bins=min(60, max(10, int(np.sqrt(ok.size)) * 2)), color="C0", alpha=0.8,
+                edgecolor="white", label=f"healthy runs (n = {ok.size})")
+    for limit, style in zip(limits, ("--", "-"), strict=False):
+        ax.axvline(limit, color="k", ls=style, lw=1.2,
+                   label=f"paper: {limit:g}{' %' if metric.endswith('_pct') else ''}")
+    tb = s[f"ub_{_label(*tolerance)}"]
+    if tb.enough:
+        ax.axvline(tb.value, color="C3", lw=1.6,
+                   label=f"{tb.label} upper tolerance bound = {tb.value:.4g} "
+                         f"(order {tb.order} of {tb.n})")
+    else:
+        ax.plot([], [], color="C3", label=f"{tb.label} bound: not enough runs: needs "
+                                          f"{tb.needed} (have {tb.n})")
+    ax.set_xlabel(metric)
+    ax.set_ylabel("runs")
+    failed = (f"{s['failed']} failed run(s) not in the histogram "
+              f"({_failed_text(s['failed_by_status'])})" if s["failed"] else "no failed runs")
+    ax.set_title(f"{metric}: {s['count']} runs; {failed}", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
+              confidence: float = CONFIDENCE,
+              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
+    """Empirical CDF over *all* runs, failed runs at +inf (so the curve ends at 1 − failed/n),
+    with the simultaneous DKW band at ``confidence``."""
+    x = runs[metric].to_numpy(dtype=float).copy()
+    bad = _failed(runs, metric)
+    x[bad] = np.inf
+    xs, F = stats.ecdf(x)
+    eps = stats.ecdf_band(len(x), confidence)
+    fin = np.isfinite(xs)
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    if fin.any():
+        xf, Ff = xs[fin], F[fin]
+        ax.step(xf, Ff, where="post", color="C0", label=f"ECDF (n = {len(x)})")
+        ax.fill_between(xf, np.clip(Ff - eps, 0, 1), np.clip(Ff + eps, 0, 1), step="post",
+                        color="C0", alpha=0.2,
+                        label=f"{confidence * 100:g} % DKW band (±{eps:.3f})")
+    if metric == OVERSHOOT:
+        for limit, style in zip(limits, ("--", "-"), strict=False):
+            ax.axvline(limit, color="k", ls=style, lw=1.2, label=f"paper: {limit:g} %")
+    if bad.any():
+        ax.axhline(1 - bad.sum() / len(x), color="C3", ls=":", lw=1.2,
+                   label=f"1 − failed/n ({int(bad.sum())} failed runs at +inf)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(metric)
+    ax.set_ylabel("fraction of runs ≤ x")
+    ax.set_title(f"{metric}: empirical CDF", fontsize=10)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def _history_matrix(h: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Long histories → time × sample matrix of ``column`` (NaN where a run ended early)."""
+    h = h.drop_duplicates(["sample_id", "t_s"])
+    return h.pivot(index="t_s", columns="sample_id", values=column).sort_index()
+
+
+def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None = None,
+                       path=None, *, worst: int = 5, band: tuple[float, float] = (5.0, 95.0),
+                       metric: str = OVERSHOOT):
+    """Roll angle and tracking error γ − γ̄ (against the reference the autopilot tracks) over
+    the saved histories, as in the paper's Figs. 7–8:
+    the 5–95 percentile band and the min–max envelope of the 'first' (unselected) histories,
+    with up to ``worst`` of the 'worst' histories drawn on top. None when there are none."""
+    if histories is None or len(histories) == 0:
+        return None
+    h = histories.copy()
+    h["track_err_deg"] = h["roll_deg"] - h["roll_ref_deg"]
+    sel = h["selection"].astype(str) if "selection" in h.columns else pd.Series("first", h.index)
+    base = h[sel == "first"] if (sel == "first").any() else h
+    worst_ids = list(dict.fromkeys(h.loc[sel == "worst", "sample_id"]))
+    if runs is not None and worst_ids and metric in runs.columns:
+        key = runs.set_index("sample_id")[metric].astype(float)
+        bad = pd.Series(_failed(runs, metric), index=runs["sample_id"])
+        key[bad] = np.inf
+        worst_ids = sorted(worst_ids, key=lambda i: -key.get(i, -np.inf))
+    worst_ids = worst_ids[:worst]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    n_base = base["sample_id"].nunique()
+    for ax, column, ylabel in ((axes[0], "roll_deg", "roll γ [deg]"),
+                               (axes[1], "track_err_deg", "tracking error γ − γ̄ [deg]")):
+        M = _history_matrix(base, column)
+        t = M.index.to_numpy()
+        A = M.to_numpy(dtype=float)
+        with warnings.catch_warnings():  # all-NaN time rows (every run ended) stay NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = np.nanmin(A, axis=1), np.nanmax(A, axis=1)
+            p_lo, p_hi = np.nanpercentile(A, band, axis=1)
+            med = np.nanmedian(A, axis=1)
+        ax.fill_between(t, lo, hi, color="C0", alpha=0.15, label=f"min–max ({n_base} runs)")
+        ax.fill_between(t, p_lo, p_hi, color="C0", alpha=0.35,
+                        label=f"{band[0]:g}–{band[1]:g} percentile")
+        ax.plot(t, med, color="C0", lw=1.0, label="median")
+        for j, sid in enumerate(worst_ids):
+            w = h[(h["sample_id"] == sid)].drop_duplicates("t_s").sort_values("t_s")
+            text = f"worst #{sid}"
+            if runs is not None and metric in runs.columns:
+                r = runs.loc[runs["sample_id"] == sid]
+                if len(r):
+                    text += f" ({metric} {format_number(r[metric].iloc[0])}, " \
+                            f"{r['status'].iloc[0]})"
+            ax.plot(w["t_s"], w[column], color=f"C{(j + 1) % 10}", lw=1.1, label=text)
+        if column == "roll_deg":
+            cmd = _history_matrix(base, "roll_cmd_deg")
+            ax.plot(cmd.index, cmd.iloc[:, 0], "k--", lw=1.0, label="command γ_c (first run)")
+            ref = _history_matrix(base, "roll_ref_deg")
+            ax.plot(ref.index, ref.iloc[:, 0], "k:", lw=1.0, label="reference γ̄ (first run)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title("roll time-history envelope over the saved histories", fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=None, *,
+                             metric: str = OVERSHOOT, k: int = 3,
+                             ranking: pd.DataFrame | None = None):
+    """``metric`` against the ``k`` most influential inputs (by |PRCC|); failed runs with a
+    finite value are marked ×. None when there are no inputs."""
+    if not inputs:
+        return None
+    ranking = sensitivity_ranking(runs, inputs, metric) if ranking is None else ranking
+    top = ranking.dropna(subset=["prcc"]).head(k)
+    if top.empty:
+        top = ranking.head(k)
+    bad = _failed(runs, metric)
+    y = runs[metric].to_numpy(dtype=float)
+    fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 4), squeeze=False)
+    for ax, (_, row) in zip(axes[0], top.iterrows(), strict=True):
+        x = runs[row["input"]].to_numpy(dtype=float)
+        ax.scatter(x[~bad], y[~bad], s=8, alpha=0.6, color="C0", label="healthy")
+        fin = bad & np.isfinite(y)
+        if fin.any():
+            ax.scatter(x[fin], y[fin], s=20, marker="x", color="C3", label="failed")
+        ax.set_xlabel(row["input"])
+        ax.set_title(f"ρ = {format_number(row['spearman'])}, PRCC = "
+                     f"{format_number(row['prcc'])}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(metric)
+    if bad.any():
+        axes[0][0].legend(fontsize=8)
+    return _finish(fig, path)
+
+
+# --- summary.md -----------------------------------------------------------------------------------
+
+def _md(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    def cell(v):
+        return format_number(v) if isinstance(v, (float, np.floating, int, np.integer)) \
+            and not isinstance(v, bool) else str(v)
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    out += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _interval(lo: float, hi: float) -> str:
+    return f"[{lo:.4g}, {hi:.4g}]"
+
+
+def write_report(results_dir: str | Path, out: str | Path | None = None, *,
+                 tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
+                 confidence: float = CONFIDENCE) -> Path:
+    """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
+    (default ``RESULTS_DIR/report``); returns the path of summary.md."""
+    from marv_jax import __version__
+    from marv_jax import results as results_mod
+    from marv_jax.io import write_text
+
+    res = results_mod.load(results_dir)
+    out = Path(out) if out is not None else res.path / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    runs, metrics, inputs = res.runs, res.metrics, res.inputs
+    n = len(runs)
+    if n == 0:
+        raise results_mod.ResultsError(f"{res.path / results_mod.RUNS}: the part files hold no "
+                                       "runs")
+    tolerance = tuple(tuple(map(float, t)) for t in tolerance)
+    summaries = metric_summaries(runs, metrics, tolerance)
+    ptab = percentile_table(runs, metrics, tolerance, summaries)
+    ttab = tolerance_table(runs, metrics, tolerance, confidence, summaries)
+    stab = status_table(runs, confidence)
+    ptab.to_csv(out / "metrics.csv")
+    ttab.to_csv(out / "tolerance_bounds.csv", index=False)
+    stab.to_csv(out / "status.csv")
+    n_failed = int(_failed(runs).sum())
+    pct = f"{confidence * 100:g} %"
+
+    md = [f"# Campaign report: {res.name}", ""]
+    md += [f"- results: `{res.path}`", f"- config hash: `{res.config_hash}`",
+           f"- runs: {n} (manifest samples: {res.manifest.get('samples', '?')}); "
+           f"healthy: {n - n_failed}; failed: {n_failed}",
+           f"- dispersed inputs: {len(inputs)}", f"- marv_jax {__version__}", ""]
+    if res.problems:
+        md += ["> **WARNING: this results directory fails verification; the numbers below may "
+               "not describe the whole campaign.**", ">"]
+        md += [f"> - {p}" for p in res.problems] + [""]
+
+    md += ["## Run status", "",
+           f"Probability of each status: exact two-sided {pct} Clopper–Pearson interval and the "
+           f"one-sided {pct} upper bound.", ""]
+    md += [_md(["status", "runs", "fraction", f"{pct} CP interval", f"one-sided {pct} upper"],
+               [(s, int(r.runs), r.fraction, _interval(r.cp_low, r.cp_high), r.upper)
+                for s, r in stab.iterrows()]), ""]
+
+    md += ["## Metrics", "",
+           "Mean, std (ddof = 1), percentiles (linear interpolation) and max are over the "
+           "**healthy runs** of each metric (status 'ok' and a finite value); the failed runs "
+           "are counted beside them, by status, and never enter a percentile. The percentiles "
+           "describe the metric given success; the failure rate is in the table above.", ""]
+    qcols = [f"p{q * 100:g}" for q in QUANTILES]
+    md += [_md(["metric", "count", "failed", "failed by status", "mean", "std", *qcols, "max"],
+               [(m, int(r["count"]), int(r["failed"]), r["failed_by_status"], r["mean"],
+                 r["std"], *[r[c] for c in qcols], r["max"]) for m, r in ptab.iterrows()]), ""]
+
+    md += ["## Upper tolerance bounds (Wilks, one-sided, distribution-free)", "",
+           "A cov/conf bound is the r-th largest healthy value (order r, 1 = the maximum): with "
+           "probability ≥ conf it lies above the cov quantile of the metric. 'with failures' is "
+           "the same bound with failed runs at +inf (what `marv check` gates on). "
+           f"P(exceed) is the exact {pct} Clopper–Pearson interval of P(metric > bound or run "
+           "failed) over all runs, failed runs counted as exceedances, with its one-sided upper "
+           "bound.", ""]
+    rows = []
+    for _, r in ttab.iterrows():
+        exc = (f"{int(r.k)}/{int(r.n_exc)} {_interval(r.cp_low, r.cp_high)}"
+               if np.isfinite(r.k) else "n/a")
+        rows.append((r.metric, r.bound, r.text, format_number(r.value_with_failures)
+                     if r.enough else "n/a", f"{r.achieved_confidence:.4f}" if r.enough else
+                     f"{r.achieved_confidence:.4f} (of the max)", exc, r.upper))
+    md += [_md(["metric", "bound", "value (order of n)", "with failures", "achieved confidence",
+                f"P(exceed): k/n, {pct} CP", f"one-sided {pct} upper"], rows), ""]
+
+    if OVERSHOOT in metrics:
+        etab = exceedance_table(runs, OVERSHOOT, PAPER_OVERSHOOT_LIMITS_PCT, confidence)
+        etab.to_csv(out / "exceedance.csv", index=False)
+        md += ["## Overshoot against the paper's limits", "",
+               "The paper reports 1.75 % peak overshoot (nominal and with wind) and 2.25 % with "
+               "±30 % aerodynamic and ±10 % density variations. P(overshoot_pct > limit), "
+               "failed runs counted as exceedances.", ""]
+        md += [_md(["limit [%]", "exceed or failed", "of runs", "failed", "p̂", f"{pct} CP "
+                    "interval", f"one-sided {pct} upper"],
+                   [(r.limit, int(r.k), int(r.n), int(r.n_failed), r.p_hat,
+                     _interval(r.cp_low, r.cp_high), r.upper) for r in etab.itertuples()]), ""]
+
+    ranking = None
+    if inputs and metrics:
+        rho, pr = sensitivity_matrices(runs, inputs, metrics)
+        rho.to_csv(out / "spearman.csv")
+        pr.to_csv(out / "prcc.csv")
+        noise = 2.0 / math.sqrt(max(n - n_failed, 1))
+        md += ["## Sensitivity", "",
+               f"Spearman rank correlation ρ and partial rank correlation (PRCC) of each of the "
+               f"{len(inputs)} dispersed inputs against each metric, over the healthy runs; the "
+               "full matrices are in `spearman.csv` and `prcc.csv`. Inputs ranked by |PRCC|. "
+               f"Coefficients below about 2/√n ≈ {noise:.2g} in magnitude are within sampling "
+               "noise.", ""]
+        for m in [k for k in KEY_METRICS if k in metrics]:
+            rk = sensitivity_ranking(runs, inputs, m)
+            if m == OVERSHOOT:
+                ranking = rk
+            if rk[["spearman", "prcc"]].isna().all().all():
+                md += [f"### {m}", "", "no coefficient defined (constant metric or too few "
+                       "healthy runs)", ""]
+                continue
+            md += [f"### {m}", "",
+                   _md(["rank", "input", "Spearman ρ", "PRCC"],
+                       [(i + 1, r.input, r.spearman, r.prcc)
+                        for i, r in enumerate(rk.head(TOP_INPUTS).itertuples())]), ""]
+    else:
+        md += ["## Sensitivity", "", "no dispersed inputs: sensitivity not computed", ""]
+
+    if OVERSHOOT in metrics:
+        top = list(ranking["input"].head(3)) if ranking is not None else []
+        wr = worst_runs(runs, OVERSHOOT, 10, top)
+        md += ["## Worst runs by overshoot", "", "Failed runs rank first (as +inf).", "",
+               _md(list(wr.columns), wr.itertuples(index=False)), ""]
+
+    md += ["## Plots", ""]
+    if OVERSHOOT in metrics:
+        plot_overshoot_histogram(runs, out / "overshoot_hist.png")
+        plot_ecdf(runs, out / "overshoot_ecdf.png", confidence=confidence)
+        md += ["![overshoot histogram](overshoot_hist.png)", "",
+               "![overshoot ECDF](overshoot_ecdf.png)", ""]
+        if inputs and plot_sensitivity_scatter(runs, inputs, out / "overshoot_vs_inputs.png",
+                                               ranking=ranking) is not None:
+            md += ["![overshoot against the most influential inputs](overshoot_vs_inputs.png)",
+                   ""]
+    if res.histories is not None and len(res.histories):
+        plot_roll_envelope(res.histories, runs, out / "roll_envelope.png")
+        md += ["![roll envelope](roll_envelope.png)", ""]
+    else:
+        md += [f"no `{results_mod.HISTORIES}`: the time-history envelope is skipped", ""]
+    path = out / "summary.md"
+    write_text(path, "\n".join(md))
+    return path
