@@ -247,10 +247,54 @@ def validate(model: type[BaseModel], data: dict, source: str, text: str | None =
 
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None):
-    """Read, override and validate a scenario file → ``Scenario``."""
+    """Read, override and validate a scenario file → ``Scenario``.
+
+    A top-level ``cases:`` list (see :func:`load_cases`) is ignored here: this is the base.
+    """
     data, text = read_yaml(path)
+    data.pop("cases", None)
     data = apply_overrides(data, overrides or [])
     return validate(Scenario, data, str(path), text)
+
+
+class CaseConfig(BaseModel):
+    """One named variant of a scenario: ``set`` maps YAML paths to values (like ``--set``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    set: dict[str, Any] = Field(default_factory=dict)
+
+
+def load_cases(path: str | Path, overrides: list[str] | None = None):
+    """A scenario file's ``cases:`` → [(name, Scenario, nominal Scenario)].
+
+    Each case is the base with its ``set`` applied, then the command-line overrides. A case
+    varies the *plant*: the controller's nominal model is the base's (pass the third element as
+    ``nominal`` to :func:`to_params`). A file without ``cases`` is one case named after it.
+    """
+    data, text = read_yaml(path)
+    raw_cases = data.pop("cases", None)
+    base = validate(Scenario, apply_overrides(data, overrides or []), str(path), text)
+    if raw_cases is None:
+        return [(base.name, base, base)]
+    if not isinstance(raw_cases, list) or not raw_cases:
+        raise ConfigError(f"{path}: key 'cases': must be a non-empty list of {{name, set}}")
+    out = []
+    for i, raw in enumerate(raw_cases):
+        case = validate(CaseConfig, raw if isinstance(raw, dict) else {"name": raw}, str(path))
+        sets = [f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...')}"
+                .strip() for k, v in case.set.items()]
+        merged = apply_overrides(data, sets + list(overrides or []),
+                                 source=f"{path}: cases[{i}]")
+        sc = validate(Scenario, merged, f"{path} (case '{case.name}')", text)
+        sc = sc.model_copy(update={"name": case.name,
+                                   "description": case.description or sc.description})
+        out.append((case.name, sc, base))
+    names = [n for n, _, _ in out]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: key 'cases': case names must be unique")
+    return out
 
 
 # --- validated host object → parameters ---------------------------------------------------------
@@ -276,15 +320,19 @@ def unsteady_aero_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
             or any(p in ("aero.mz_alphadot", "aero.my_betadot") for p in dispersed))
 
 
-def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = ()) -> Params:
+def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = (), nominal=None) -> Params:
     """Scenario → ``Params`` (SI units, arrays of ``dtype``). The controller's nominal model is
-    the scenario's own (undispersed) vehicle, aerodynamics and density factor."""
+    the (undispersed) vehicle, aerodynamics and density factor of ``nominal`` (default: ``sc``)."""
     sections = {key: _section_params(cls, getattr(sc, key), dtype) for key, cls in SECTIONS.items()}
+    nom = sc if nominal is None else nominal
+    nominal_vehicle = _section_params(Vehicle, nom.vehicle, dtype)
+    nominal_aero = _section_params(Aero, nom.aero, dtype)
+    nominal_density = jnp.asarray(nom.atmosphere.density_factor, dtype=dtype)
     env = Environment(aerodynamics=sc.environment.aerodynamics, gravity=sc.environment.gravity,
                       wind=sc.environment.wind,
                       unsteady_aero=unsteady_aero_needed(sc, dispersed))
-    model = NominalModel(vehicle=sections["vehicle"], aero=sections["aero"],
-                         density_factor=sections["atmosphere"].density_factor)
+    model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
+                         density_factor=nominal_density)
     return Params(**sections, model=model, env=env, dt_s=float(sc.sim.dt_s),
                   n_steps=sc.sim.n_steps)
 
