@@ -8,7 +8,8 @@
 name: paper_aero
 initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
 controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
-             reference: differentiator}
+             reference: differentiator,
+             pd_design_q_pa: 200000.0}  # the PD baseline is designed at the command's q
 command:
   profile: ramp
   final_deg: 40.0

@@ -15,10 +15,12 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pandas as pd
 
-from marv_jax import config, simulate
-from marv_jax.integrate import history_times
+from marv_jax import config, metrics, simulate
+from marv_jax.integrate import history_times, integrate
 from marv_jax.metrics import STATUS_NAMES
 
 _run = jax.jit(simulate.run, static_argnames=("save_every", "dtype"))
@@ -39,6 +41,60 @@ def run_scenario(sc, nominal=None, save_every: int | None = None):
     row["status"] = STATUS_NAMES[int(status)]
     df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
     return row, df
+
+
+def _design_model_field(p: simulate.Params, x, t, g_f):
+    """Paper eq. (19) with f_f ≡ 0 and an ideal actuator: γ̈ = g_f r_c, g_f frozen."""
+    from marv_jax import tlc
+    from marv_jax.command import raw_command_rad
+
+    gamma, gamma_dot, ctrl = x[0], x[1], x[2:]
+    u = raw_command_rad(p.command, t, p.command.time_s, p.initial.roll_rad)
+    ref, d_ctrl = simulate.reference(p, ctrl, u)
+    if p.controller.kind == "pd":
+        r_c = tlc.pd_command_m(p.controller, p.model, ref, gamma, gamma_dot, t)
+    else:
+        zero = jnp.zeros_like(gamma)
+        coupling = tlc.Coupling(zero, zero, zero, zero, zero, zero)
+        r_c = tlc.tlc_command_m(p.controller, coupling, g_f, ref, gamma, gamma_dot, t)
+    return jnp.concatenate([jnp.stack([gamma_dot, g_f * r_c]), d_ctrl]), (gamma, ref.gamma)
+
+
+@jax.jit
+def _design_model(p: simulate.Params):
+    from marv_jax import atmosphere, tlc
+    from marv_jax.dynamics import lift_to_3, mass_position_body
+    from marv_jax.kinematics import dcm_ground_to_body
+
+    x0 = simulate.initial_state(p)
+    rho_std = atmosphere.us76(x0.pos_g_m[1])[0]
+    _, g_f = tlc.nominal_roll_model(
+        p.model, x0.euler_rad, x0.omega_radps, dcm_ground_to_body(x0.euler_rad) @ x0.vel_g_mps,
+        rho_std, mass_position_body(p.model.vehicle, x0.mass_pos_m), lift_to_3(x0.mass_vel_mps))
+    y0 = jnp.concatenate([jnp.stack([x0.euler_rad[2], x0.omega_radps[0]]), x0.ctrl])
+    _, _, _, hist = integrate(_design_model_field, None, p, y0, g_f, dt=p.dt_s,
+                              n_steps=p.n_steps, save_every=1)
+    return hist[1], g_f
+
+
+def design_model_run(sc) -> dict:
+    """The scenario's controller and command on the paper's design model (eq. 19: the roll
+    channel alone, f_f ≡ 0, d_s ignored, ideal actuator, g_f frozen at the initial condition):
+    what the paper's controller does when authority is unlimited. Time-triggered commands only.
+    """
+    from marv_jax.command import final_value_rad
+
+    if sc.command.trigger != "time":
+        raise ValueError("the design model needs a time-triggered command")
+    p = config.to_params(sc)
+    (roll, ref), g_f = _design_model(p)
+    t = history_times(p.n_steps, p.dt_s, 1)
+    row = metrics.from_history(t, np.asarray(roll), np.asarray(ref), t_cmd_s=sc.command.time_s,
+                               roll0_rad=float(p.initial.roll_rad),
+                               roll_final_rad=float(final_value_rad(p.command)),
+                               t_end_s=p.n_steps * p.dt_s)
+    row["g_f"] = float(g_f)
+    return row
 
 
 def run_cases(path, overrides=None, controllers=None):
@@ -87,8 +143,8 @@ def main(argv=None) -> int:
 
             out = Path(args.out) / Path(f).stem
             io.write_text(out / "cases.csv", df.to_csv(index=False))
-            report.plot_case_overlay(trajs, out / "overlay.png", title=Path(f).stem,
-                                     roll_final_deg=None)
+            out.mkdir(parents=True, exist_ok=True)
+            report.plot_case_overlay(trajs, out / "overlay.png", title=Path(f).stem)
     print(markdown_table(pd.concat(frames, ignore_index=True)))
     return 0
 

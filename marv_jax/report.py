@@ -67,6 +67,35 @@ def plot_trajectory(df: pd.DataFrame, path, title: str = "") -> None:
 # =================================================================================================
 
 PAPER_OVERSHOOT_LIMITS_PCT = (1.75, 2.25)  # the paper's nominal/wind and dispersed peaks (§5)
+def plot_case_overlay(trajectories: dict[str, pd.DataFrame], path, title: str = "",
+                      window_s: float = 8.0) -> None:
+    """Roll response and tracking error γ − γ̄ of several cases overlaid (paper Figs. 3–8).
+
+    Time is measured from each case's command time (its first sample where the command moves),
+    so cases triggered at different times line up; ``window_s`` seconds are shown.
+    """
+    fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for label, df in trajectories.items():
+        cmd = df["roll_cmd_deg"].to_numpy()
+        moved = np.nonzero(np.abs(cmd - cmd[0]) > 1e-12)[0]
+        t0 = df["t_s"].to_numpy()[moved[0] - 1] if moved.size and moved[0] > 0 else 0.0
+        t = df["t_s"].to_numpy() - t0
+        keep = (t >= -0.2) & (t <= window_s)
+        ax[0].plot(t[keep], df["roll_deg"].to_numpy()[keep], lw=1, label=label)
+        ax[1].plot(t[keep], (df["roll_deg"] - df["roll_ref_deg"]).to_numpy()[keep], lw=1)
+    ax[0].set_ylabel("roll γ [deg]")
+    ax[1].set_ylabel("tracking error γ − γ̄ [deg]")
+    ax[1].set_xlabel("time from command [s]")
+    if len(trajectories) <= 12:
+        ax[0].legend(fontsize=7, ncol=2)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 DEFAULT_TOLERANCE = ((0.95, 0.95), (0.99, 0.90))  # (coverage, confidence) of the Wilks bounds
 QUANTILES = (0.5, 0.9, 0.99, 0.9973)
 KEY_METRICS = ("overshoot_pct", "settling_time_s", "rise_time_s", "steady_state_error_deg",
