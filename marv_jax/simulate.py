@@ -143,8 +143,15 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
         mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
         mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
-        ctrl=f(roll0, 0.0, roll0, 0.0),
+        ctrl=f(*controller_state0(p.controller, roll0)),
     )
+
+
+def controller_state0(k: Controller, roll0_rad) -> tuple:
+    """Filter states at t = 0: prefilter (γ, γ̇), the two pseudo-differentiators, and for
+    ``tlc_dob`` the observer's (ẑ = γ̇ estimate, d̂)."""
+    base = (roll0_rad, 0.0, roll0_rad, 0.0)
+    return base + (0.0, 0.0) if k.kind == "tlc_dob" else base
 
 
 def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
@@ -187,22 +194,46 @@ def reference(p: Params, ctrl_state, u_rad):
     return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
 
 
+def scheduled_spectrum(p: Params, x: State, t_s, rho_std, alt_m):
+    """(λ1, λ2) for a dynamic-pressure bandwidth schedule, from the controller's own estimate
+    q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
+    None for the other schedules (they depend on t only)."""
+    k = p.controller
+    if k.bandwidth != "dynamic_pressure":
+        return None
+    speed2 = jnp.sum(x.vel_g_mps**2)
+    q_hat = 0.5 * p.model.density_factor * rho_std * speed2
+    dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(alt_m)
+    return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * x.vel_g_mps[1])
+
+
 def controller_command_m(p: Params, x: State, ref: Reference, roll_dot, t_s, rho_std, C_gb):
-    """Mass command (q_c, r_c), m: the roll autopilot drives r, q follows the open-loop command."""
+    """Mass command (q_c, r_c), m, and the observer-state rates (empty unless ``tlc_dob``).
+
+    The roll autopilot drives r; q follows the open-loop command.
+    """
     open_loop = open_loop_mass_command_m(p.mass_command, t_s)
     k = p.controller
+    no_obs = jnp.zeros((0,), x.ctrl.dtype)
     if k.kind == "open_loop":
-        return open_loop
+        return open_loop, no_obs
     gamma = x.euler_rad[2]
+    spectrum = scheduled_spectrum(p, x, t_s, rho_std, x.pos_g_m[1])
     if k.kind == "pd":
-        r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s)
-    else:
-        P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
-        P_dot = dynamics.lift_to_3(x.mass_vel_mps)
-        coupling, g_f = tlc.nominal_roll_model(p.model, x.euler_rad, x.omega_radps,
-                                               C_gb @ x.vel_g_mps, rho_std, P, P_dot)
-        r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s)
-    return jnp.stack([open_loop[0], r_c])
+        r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
+        return jnp.stack([open_loop[0], r_c]), no_obs
+    P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
+    P_dot = dynamics.lift_to_3(x.mass_vel_mps)
+    coupling, g_f = tlc.nominal_roll_model(p.model, x.euler_rad, x.omega_radps,
+                                           C_gb @ x.vel_g_mps, rho_std, P, P_dot)
+    r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
+    if k.kind != "tlc_dob":
+        return jnp.stack([open_loop[0], r_c]), no_obs
+    z, d_hat = x.ctrl[4], x.ctrl[5]
+    f_f = tlc.roll_coupling(coupling, gamma, roll_dot)
+    z_dot, d_hat_dot = tlc.disturbance_observer_rates(k, f_f, g_f, P[2], roll_dot, z, d_hat)
+    r_c = r_c - d_hat / tlc.safe_gain(g_f)
+    return jnp.stack([open_loop[0], r_c]), jnp.stack([z_dot, d_hat_dot])
 
 
 def mass_motion(p: Params, x: State, r_cmd):
@@ -243,7 +274,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     euler_dot = euler_rates(x.euler_rad, x.omega_radps)
     u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, p.initial.roll_rad)
     ref, d_ctrl = reference(p, x.ctrl, u_rad)
-    r_cmd = controller_command_m(p, x, ref, euler_dot[2], t_s, rho_std, C_gb)
+    r_cmd, d_obs = controller_command_m(p, x, ref, euler_dot[2], t_s, rho_std, C_gb)
     # Actuator (DESIGN §6)
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
@@ -260,7 +291,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         vel_dot, omega_dot = _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot,
                                                   P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
-               mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel, ctrl=d_ctrl)
+               mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
+               ctrl=jnp.concatenate([d_ctrl, d_obs]))
     signals = {
         "roll_rad": x.euler_rad[2],
         "roll_rate_radps": euler_dot[2],

@@ -22,9 +22,9 @@ from marv_jax.kinematics import euler_rates
 from marv_jax.tree import pytree_dataclass, static_field
 from marv_jax.vehicle import Aero, Vehicle, mass_ratio, trim_alpha_rad
 
-KINDS = ("tlc", "pd", "open_loop")
+KINDS = ("tlc", "tlc_dob", "pd", "open_loop")
 REFERENCES = ("differentiator", "prefilter")
-BANDWIDTHS = ("constant", "exponential")
+BANDWIDTHS = ("constant", "exponential", "dynamic_pressure")
 _MIN_GF = 1e-6  # rad/s² per m: |g_f| floor (no lift, no roll authority) — avoids 1/0
 
 
@@ -32,13 +32,19 @@ _MIN_GF = 1e-6  # rad/s² per m: |g_f| floor (no lift, no roll authority) — av
 class Controller:
     """Roll-autopilot parameters (paper §5: ζ = 0.8, ω_n = 50 rad/s, ω_diff = 10 rad/s).
 
-    kind (static): "tlc", "pd" (fixed gains designed at dynamic pressure ``pd_design_q_pa`` and
-    the nominal trim) or "open_loop" (the mass follows the scenario's open-loop command).
+    kind (static): "tlc", "tlc_dob" (TLC plus a disturbance observer that estimates and cancels
+    d_s: the paper's future work (i)), "pd" (fixed gains designed at dynamic pressure
+    ``pd_design_q_pa`` and the nominal trim) or "open_loop" (the mass follows the scenario's
+    open-loop command).
     feedforward (static): include the nominal control r̄ of eq. (20).
     reference (static): γ̄̇, γ̄̈ from the cascaded pseudo-differentiators of eq. (21) or from the
     prefilter's own states (a consistent reference; needs a shaped command).
-    bandwidth (static): ω_n constant, or "exponential": ω_n(t) = ω_f + (ω_n − ω_f) e^{−t/τ}
-    (paper's future work (ii)) with ω_f = ``omega_n_final``, τ = ``omega_n_tau_s``.
+    bandwidth (static): ω_n constant; "exponential": ω_n(t) = ω_f + (ω_n − ω_f) e^{−t/τ} with
+    ω_f = ``omega_n_final``, τ = ``omega_n_tau_s``; or "dynamic_pressure" (the paper's future
+    work (ii), TVB): ω_n(q) = clip(ω_n √(q/q_ref), ω_min, ω_n) with q_ref = ``tvb_q_ref_pa``,
+    ω_min = ``omega_n_min``, q the controller's own estimate — authority grows with q, so the
+    bandwidth is lowered where the rate-limited mass cannot follow a 50 rad/s loop.
+    ``dob_omega``: the disturbance observer's bandwidth (rad/s).
     """
 
     zeta: float = 0.8
@@ -47,6 +53,9 @@ class Controller:
     omega_n_final: float = 50.0
     omega_n_tau_s: float = 1.0
     pd_design_q_pa: float = 25_000.0
+    dob_omega: float = 20.0
+    tvb_q_ref_pa: float = 2_000_000.0
+    omega_n_min: float = 10.0
     kind: str = static_field("tlc")
     feedforward: bool = static_field(True)
     reference: str = static_field("differentiator")
@@ -134,22 +143,27 @@ def pseudo_differentiator(omega_diff, u, state):
     return y, y
 
 
-def pd_spectrum(ctrl: Controller, t_s):
-    """λ1 = ω_n², λ2 = 2ζω_n − ω̇_n/ω_n (paper eqs. 8, 9)."""
+def bandwidth_schedule(ctrl: Controller, t_s, q_pa=None, q_dot_pa_s=None):
+    """(ω_n, ω̇_n), rad/s and rad/s², of the configured schedule (see :class:`Controller`)."""
+    if ctrl.bandwidth == "dynamic_pressure":
+        q = jnp.maximum(q_pa, 1.0)
+        raw = ctrl.omega_n * jnp.sqrt(q / ctrl.tvb_q_ref_pa)
+        wn = jnp.clip(raw, ctrl.omega_n_min, ctrl.omega_n)
+        inside = (raw > ctrl.omega_n_min) & (raw < ctrl.omega_n)
+        wn_dot = jnp.where(inside, 0.5 * wn * q_dot_pa_s / q, 0.0)
+        return wn, wn_dot
     if ctrl.bandwidth == "exponential":
         decay = jnp.exp(-t_s / ctrl.omega_n_tau_s)
         wn = ctrl.omega_n_final + (ctrl.omega_n - ctrl.omega_n_final) * decay
-        wn_dot = -(ctrl.omega_n - ctrl.omega_n_final) / ctrl.omega_n_tau_s * decay
-    else:
-        wn = jnp.asarray(ctrl.omega_n)
-        wn_dot = jnp.zeros_like(wn)
+        return wn, -(ctrl.omega_n - ctrl.omega_n_final) / ctrl.omega_n_tau_s * decay
+    wn = jnp.asarray(ctrl.omega_n)
+    return wn, jnp.zeros_like(wn)
+
+
+def pd_spectrum(ctrl: Controller, t_s, q_pa=None, q_dot_pa_s=None):
+    """λ1 = ω_n², λ2 = 2ζω_n − ω̇_n/ω_n (paper eqs. 8, 9)."""
+    wn, wn_dot = bandwidth_schedule(ctrl, t_s, q_pa, q_dot_pa_s)
     return wn**2, 2.0 * ctrl.zeta * wn - wn_dot / wn
-
-
-def bandwidth_radps(ctrl: Controller, t_s):
-    """ω_n(t), rad/s."""
-    lam1, _ = pd_spectrum(ctrl, t_s)
-    return jnp.sqrt(lam1)
 
 
 # --- control laws ---------------------------------------------------------------------------------
@@ -164,10 +178,14 @@ def nominal_control_m(c: Coupling, g_f, ref: Reference):
     return (ref.gamma_ddot - roll_coupling(c, ref.gamma, ref.gamma_dot)) / g_f
 
 
-def tlc_command_m(ctrl: Controller, c: Coupling, g_f, ref: Reference, gamma, gamma_dot, t_s):
-    """r_c = r̄ + k1 e1 + k2 e2 (paper eq. 24), m, with a1, a2 at (γ̄, γ̄̇)."""
+def tlc_command_m(ctrl: Controller, c: Coupling, g_f, ref: Reference, gamma, gamma_dot, t_s,
+                  spectrum=None):
+    """r_c = r̄ + k1 e1 + k2 e2 (paper eq. 24), m, with a1, a2 at (γ̄, γ̄̇).
+
+    ``spectrum`` = (λ1, λ2) when the caller schedules them (dynamic pressure); else from t.
+    """
     g = safe_gain(g_f)
-    lam1, lam2 = pd_spectrum(ctrl, t_s)
+    lam1, lam2 = pd_spectrum(ctrl, t_s) if spectrum is None else spectrum
     a1, a2 = roll_coupling_jacobian(c, ref.gamma, ref.gamma_dot)
     k1, k2 = tlc_gains(lam1, lam2, a1, a2, g)
     r_bar = nominal_control_m(c, g, ref) if ctrl.feedforward else 0.0
@@ -182,11 +200,23 @@ def pd_design_gain(ctrl: Controller, model: NominalModel):
     return roll_effectiveness(model.vehicle, F_b, P)
 
 
-def pd_command_m(ctrl: Controller, model: NominalModel, ref: Reference, gamma, gamma_dot, t_s):
+def pd_command_m(ctrl: Controller, model: NominalModel, ref: Reference, gamma, gamma_dot, t_s,
+                 spectrum=None):
     """Fixed-gain PD: r_c = −(λ1 e1 + λ2 e2)/g_f0 with g_f0 frozen at the design point."""
     g0 = safe_gain(pd_design_gain(ctrl, model))
-    lam1, lam2 = pd_spectrum(ctrl, t_s)
+    lam1, lam2 = pd_spectrum(ctrl, t_s) if spectrum is None else spectrum
     return -(lam1 * (gamma - ref.gamma) + lam2 * (gamma_dot - ref.gamma_dot)) / g0
+
+
+def disturbance_observer_rates(ctrl: Controller, f_f_value, g_f, r_m, gamma_dot, z, d_hat):
+    """Second-order extended-state observer of the roll channel (paper's future work (i)).
+
+    Model γ̈ = f_f + g_f r + d_s with d_s constant: ż = f_f + g_f r + d̂ + 2ω_o(γ̇ − z),
+    d̂̇ = ω_o²(γ̇ − z); the estimate d̂ converges with both poles at −ω_o. Returns (ż, d̂̇).
+    """
+    innovation = gamma_dot - z
+    z_dot = f_f_value + g_f * r_m + d_hat + 2.0 * ctrl.dob_omega * innovation
+    return z_dot, ctrl.dob_omega**2 * innovation
 
 
 # --- what the controller computes from its measurements -----------------------------------------

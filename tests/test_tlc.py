@@ -169,3 +169,48 @@ def test_loop_stability_against_servo_bandwidth(small_step_run, factor, stable):
         assert final_err < 0.05 * 0.2 and int(status) == 0  # settled within 5 % of the step
     else:
         assert final_err > 0.2 or int(status) != 0  # grew past the step itself, or failed
+
+
+# --- controller variants: disturbance observer and dynamic-pressure bandwidth --------------------
+
+def test_disturbance_observer_converges_to_a_constant_disturbance():
+    """γ̈ = g_f r + d with r = 0: d̂ → d with both observer poles at −ω_o."""
+    ctrl = tlc.Controller(kind="tlc_dob", dob_omega=20.0)
+    d, g_f = 3.0, 50.0
+    zero = jnp.zeros(())
+    coupling = tlc.Coupling(zero, zero, zero, zero, zero, zero)
+
+    def field(p, x, t, c):
+        gamma, gamma_dot, z, d_hat = x
+        f_f = tlc.roll_coupling(coupling, gamma, gamma_dot)
+        z_dot, d_hat_dot = tlc.disturbance_observer_rates(p, f_f, g_f, 0.0, gamma_dot, z, d_hat)
+        return jnp.stack([gamma_dot, d + 0.0 * gamma, z_dot, d_hat_dot]), d_hat
+
+    _, _, d_hat_final, _ = integrate(field, None, ctrl, jnp.zeros(4), None, dt=1e-3, n_steps=1000)
+    assert float(d_hat_final) == pytest.approx(d, rel=1e-6)  # e^{−20·1 s}·(1+20) ≈ 4e-8
+
+
+def test_dynamic_pressure_bandwidth_schedule():
+    ctrl = tlc.Controller(bandwidth="dynamic_pressure", omega_n=50.0, omega_n_min=10.0,
+                          tvb_q_ref_pa=4e5)
+    wn, wn_dot = tlc.bandwidth_schedule(ctrl, 0.0, 1e5, 2e4)
+    assert float(wn) == pytest.approx(25.0)  # 50 √(1/4)
+    assert float(wn_dot) == pytest.approx(0.5 * 25.0 * 2e4 / 1e5)  # ω̇ = ω q̇ / (2q)
+    assert float(tlc.bandwidth_schedule(ctrl, 0.0, 1e3, 1e3)[0]) == 10.0  # clipped below
+    wn_hi, wn_dot_hi = tlc.bandwidth_schedule(ctrl, 0.0, 1e6, 1e5)
+    assert (float(wn_hi), float(wn_dot_hi)) == (50.0, 0.0)  # clipped above: constant
+
+
+def test_scheduled_bandwidth_flies_the_shaped_step_that_the_paper_gains_do_not():
+    """A 40° step through a 3 rad/s prefilter at 200 kPa: with the paper's ω_n = 50 rad/s the
+    mass hits its rate limit and the loop diverges; ω_n scheduled on q (16 rad/s there) flies."""
+    path = "campaigns/paper_nominal.yaml"
+    hard = ["command.profile=step", "command.shaping_omega=3"]
+    paper = config.load_scenario(path, hard)
+    tvb = config.load_scenario(path, hard + ["controller.bandwidth=dynamic_pressure"])
+    from marv_jax import cases
+
+    row_paper, _ = cases.run_scenario(paper, save_every=1000)
+    row_tvb, _ = cases.run_scenario(tvb, save_every=1000)
+    assert row_paper["status"] == "not_settled" and row_paper["overshoot_pct"] > 100.0
+    assert row_tvb["status"] == "ok" and row_tvb["overshoot_pct"] < 1.0
