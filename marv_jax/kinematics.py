@@ -65,7 +65,10 @@ def attitude_for_trim(alpha_rad, roll_rad, flight_path_rad, heading_rad):
     u_y = -jnp.sin(alpha_rad) * jnp.cos(roll_rad)
     u_x = jnp.cos(alpha_rad)
     cth, sth = jnp.cos(flight_path_rad), jnp.sin(flight_path_rad)
-    yaw_rel = jnp.arcsin(jnp.clip(u_z / cth, -1.0, 1.0))
+    ratio = u_z / cth
+    # No attitude exists when |sin α sin γ| > cos θ (near-vertical flight): NaN, so that the run
+    # ends at once with status "nonfinite" rather than starting at a wrong α.
+    yaw_rel = jnp.where(jnp.abs(ratio) <= 1.0, jnp.arcsin(jnp.clip(ratio, -1.0, 1.0)), jnp.nan)
     a = jnp.cos(yaw_rel) * cth
     pitch = jnp.arctan2(sth, a) - jnp.arctan2(u_y, u_x)
     return jnp.stack([pitch, heading_rad + yaw_rel, roll_rad])
