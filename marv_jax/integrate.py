@@ -62,12 +62,16 @@ def history_times(n_steps: int, dt: float, save_every: int) -> np.ndarray:
 
 
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
-              n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1):
+              n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
+              remat: bool = False):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
     ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
     ``i·dt`` from the step index (no accumulated rounding). With ``save_every = k > 0`` the
     history holds ``(x, out)`` at the times of :func:`history_times`; otherwise it is None.
+
+    ``remat`` (static) recomputes each step in the backward pass (``jax.checkpoint``) so that
+    reverse-mode gradients through a long scan store one carry per step, not every intermediate.
 
     Returns (x_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
@@ -81,6 +85,8 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
             x_next, c = post(p, x, x_next, out, c, t)
         return x_next, c, out
 
+    if remat:
+        step = jax.checkpoint(step)
     history = None
     if save_every > 0:
         k = save_every

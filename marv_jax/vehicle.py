@@ -83,6 +83,8 @@ class Actuator:
 
     ``ideal`` (static) replaces the servo by r ≡ r_c with no limits and no mass-motion reaction
     terms (Ṗ = P̈ = 0): what the paper's controller does when authority is unlimited.
+    ``smooth`` (static) replaces both clips by a C^∞ soft clip (corner width 1 % of the limit):
+    the differentiable surrogate that the worst-case search climbs (``marv worst-case``).
     """
 
     omega_a: float = 300.0  # rad/s
@@ -91,6 +93,7 @@ class Actuator:
     r_max_m: float = 0.5  # command limit
     r_stop_m: float = 0.55  # physical stroke: past it a run gets a status
     ideal: bool = static_field(False)
+    smooth: bool = static_field(False)
 
 
 def reduced_mass_kg(v: Vehicle):
