@@ -17,6 +17,13 @@ def _simulate(args) -> int:
     from marv_jax.integrate import history_times
     from marv_jax.metrics import STATUS_NAMES
 
+    if getattr(args, "sample", None) is not None:
+        return _simulate_sample(args)
+    if config.is_campaign_file(args.scenario):
+        raise config.ConfigError(f"{args.scenario}: a campaign file: run it with `marv run`, or "
+                                 "re-run one of its samples with `marv simulate FILE --sample ID`")
+    if config.has_cases(args.scenario):
+        return _simulate_cases(args)
     sc = config.load_scenario(args.scenario, args.set)
     p = config.to_params(sc)
     k = sc.sim.save_every
@@ -33,6 +40,115 @@ def _simulate(args) -> int:
     _print_metrics(row)
     print(f"wrote {out}/trajectory.parquet, resolved.yaml, metrics.json, trajectory.png")
     return 0
+
+
+def _simulate_cases(args) -> int:
+    """A scenario file with ``cases:``: every case into ``OUT/<case>/`` (the files of a single
+    run, its resolved.yaml reproducing it), plus ``OUT/cases.csv`` and ``OUT/overlay.png``."""
+    import pandas as pd
+
+    from marv_jax import cases, config, io, report
+
+    loaded = config.load_cases(args.scenario, args.set)
+    out = Path(args.out)
+    rows, trajectories = [], {}
+    for name, sc, nominal in loaded:
+        row, df = cases.run_scenario(sc, nominal)
+        case_dir = out / name
+        io.write_parquet(case_dir / "trajectory.parquet", df)
+        resolved = config.resolved_dict(nominal)
+        resolved["cases"] = [{"name": name, "set": config.case_difference(nominal, sc)}]
+        io.write_yaml(case_dir / "resolved.yaml", resolved)
+        io.write_json(case_dir / "metrics.json", row)
+        report.plot_trajectory(df, case_dir / "trajectory.png", title=f"{name}: {row['status']}")
+        rows.append({"case": name, **row})
+        trajectories[name] = df
+        print(f"{name}: {row['status']}, overshoot {row['overshoot_pct']:.4g} %, "
+              f"settling {row['settling_time_s']:.4g} s")
+    io.write_text(out / "cases.csv", pd.DataFrame(rows).to_csv(index=False))
+    report.plot_case_overlay(trajectories, out / "overlay.png", title=Path(args.scenario).stem)
+    print(f"wrote {len(rows)} cases, cases.csv and overlay.png in {out}")
+    return 0
+
+
+def _simulate_sample(args) -> int:
+    """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
+    (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
+    from marv_jax import campaign, config, io, report
+
+    c = config.load_campaign(args.scenario, args.set)
+    row, df = campaign.rerun_sample(c, args.sample)
+    out = Path(args.out)
+    if problem := io.writable_dir_problem(out):
+        raise config.ConfigError(f"{out}: output directory not writable: {problem}")
+    io.write_parquet(out / "trajectory.parquet", df,
+                     metadata={campaign.HASH_KEY: campaign.config_hash(c),
+                               "sample_id": str(args.sample)})
+    io.write_yaml(out / "resolved.yaml", campaign.resolved_campaign(c))
+    row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
+    row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
+    io.write_json(out / "metrics.json", {**row, campaign.HASH_KEY: campaign.config_hash(c)})
+    report.plot_trajectory(df, out / "trajectory.png",
+                           title=f"{c.name} sample {args.sample}: {row['status']}")
+    _print_metrics(row)
+    print(f"wrote {out}/trajectory.parquet, resolved.yaml, metrics.json, trajectory.png")
+    return 0
+
+
+def _run(args) -> int:
+    from marv_jax import campaign, config
+
+    overrides = list(args.set)
+    if args.samples is not None:
+        overrides.append(f"samples={args.samples}")
+    if args.chunk_size is not None:
+        overrides.append(f"chunk_size={args.chunk_size}")
+    c = config.load_campaign(args.campaign, overrides)
+    shard = campaign.parse_shard(args.shard) if args.shard else None
+    out = Path(args.out) if args.out else Path("results") / c.name
+    result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
+                                   devices=args.devices)
+    t = result.timings
+    rate = f", {t['samples_per_s']:.1f} samples/s" if t.get("samples_per_s") else ""
+    print(f"{c.name}: {result.status}: {len(result.chunks_done)}/{result.chunks_total} chunks "
+          f"in {out} (ran {result.chunks_run} chunk(s), {result.samples_run} samples{rate}; "
+          f"compile {t['compile_s']:.1f} s)")
+    if result.interrupted:
+        print("marv: interrupted: finished chunks are kept; run the same command again to "
+              "resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _merge(args) -> int:
+    from marv_jax import campaign
+
+    info = campaign.merge(args.dirs, args.out, force=args.force)
+    state = "complete" if info["complete"] else "INCOMPLETE (see `marv verify`)"
+    print(f"merged {len(args.dirs)} folder(s) into {args.out}: copied {info['copied']} part "
+          f"file(s), {info['chunks_done']}/{info['n_chunks']} chunks: {state}")
+    return 0
+
+
+def _verify(args) -> int:
+    from marv_jax import campaign
+
+    ok, lines = campaign.verify(args.results_dir)
+    for line in lines:
+        print(line if ok else f"marv verify: {line}", file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
+
+
+def _configure_devices(n: int | None) -> None:
+    """``--devices N`` on CPU: expose N host devices (only effective before JAX starts)."""
+    import os
+    import re
+
+    if n is None or n < 1:
+        return
+    flags = re.sub(r"--xla_force_host_platform_device_count=\S+", "",
+                   os.environ.get("XLA_FLAGS", ""))
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
 def _print_metrics(row: dict) -> None:
@@ -72,6 +188,33 @@ def _check(args) -> int:
     return check.main(args.results_dir, args.bounds)
 
 
+def _compare(args) -> int:
+    from marv_jax import compare
+
+    names = compare.parse_controllers(args.controllers)  # exit 2 before anything runs
+    res = compare.run_compare(args.campaign, names, out=args.out, overrides=args.set,
+                              samples=args.samples, force=args.force, quiet=args.quiet,
+                              devices=args.devices, histories=args.histories)
+    print(f"wrote {res.out_dir}/compare.md, compare.csv, overshoot_hist.png "
+          f"({', '.join(res.rows)}: {len(next(iter(res.rows.values())))} samples each)")
+    return 0
+
+
+def _sobol(args) -> int:
+    from marv_jax import config, sensitivity
+
+    overrides = list(args.set)
+    if args.chunk_size is not None:
+        overrides.append(f"chunk_size={args.chunk_size}")
+    c = config.load_campaign(args.campaign, overrides)
+    res = sensitivity.run_sobol(c, args.base_samples, args.metric or ["overshoot_pct"],
+                                devices=args.devices)
+    out = Path(args.out) if args.out else Path("results") / f"{c.name}-sobol"
+    path = sensitivity.write_sobol(res, out, args.campaign)
+    print(f"wrote {path} and {out / 'sobol.csv'} ({res.n_runs} runs)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="marv", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -95,19 +238,92 @@ def build_parser() -> argparse.ArgumentParser:
     chk.add_argument("--bounds", default=None, metavar="BOUNDS.yaml",
                      help="bounds file (default: the campaign's `bounds:` from manifest.json)")
     chk.set_defaults(func=_check)
+    sim.add_argument("--sample", type=int, default=None, metavar="ID",
+                     help="SCENARIO is a campaign file: re-run its sample ID with the full history")
+    run = sub.add_parser("run", help="run (or resume) a dispersion campaign",
+                         description="Run a campaign YAML into OUT/runs/part-NNNNN.parquet, "
+                         "histories.parquet and manifest.json. Re-running into the same folder "
+                         "resumes. On CPU, --devices N exposes N cores as JAX devices "
+                         "(XLA_FLAGS=--xla_force_host_platform_device_count=N); "
+                         "JAX_COMPILATION_CACHE_DIR=DIR caches the compiled kernel on disk.")
+    run.add_argument("campaign", help="campaign YAML file")
+    run.add_argument("--out", default=None, help="output directory (default results/<name>)")
+    run.add_argument("--samples", type=int, default=None, help="override `samples`")
+    run.add_argument("--chunk-size", type=int, default=None, help="override `chunk_size`")
+    run.add_argument("--force", action="store_true",
+                     help="replace the results of another campaign in OUT")
+    run.add_argument("--shard", default=None, metavar="K/N",
+                     help="run only the chunks whose index is K modulo N (merge with `marv merge`)")
+    run.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the campaign (repeatable)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--devices", type=int, default=None, metavar="N",
+                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+    run.set_defaults(func=_run)
+    mrg = sub.add_parser("merge", help="combine the output folders of campaign shards")
+    mrg.add_argument("dirs", nargs="+", help="shard output folders")
+    mrg.add_argument("--out", required=True, help="merged output folder")
+    mrg.add_argument("--force", action="store_true",
+                     help="replace the results of another campaign in OUT")
+    mrg.set_defaults(func=_merge)
+    ver = sub.add_parser("verify", help="every sample id present exactly once under one config "
+                         "hash: exit 0 ok, 1 problems")
+    ver.add_argument("results_dir", help="campaign output folder")
+    ver.set_defaults(func=_verify)
+    cmp = sub.add_parser("compare", help="run one campaign under several roll autopilots (same "
+                         "samples) and compare them (OUT/compare.md, compare.csv, plots)")
+    cmp.add_argument("campaign", help="campaign YAML file")
+    cmp.add_argument("--controllers", default="tlc,tlc_dob,tlc_tvb,pd",
+                     help="comma-separated variants among tlc, tlc_dob, tlc_tvb (TLC with "
+                          "bandwidth dynamic_pressure), pd (default: all four)")
+    cmp.add_argument("--samples", type=int, default=None, help="override `samples`")
+    cmp.add_argument("--out", default=None,
+                     help="output directory (default results/<name>-compare); each controller "
+                          "is a results directory OUT/<controller>/")
+    cmp.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the campaign (repeatable; the variant's own "
+                          "controller settings win)")
+    cmp.add_argument("--force", action="store_true",
+                     help="replace the results of another campaign in OUT/<controller>/")
+    cmp.add_argument("--histories", action="store_true",
+                     help="also write each controller's histories.parquet (one more compile each)")
+    cmp.add_argument("--quiet", action="store_true", help="no progress bar")
+    cmp.add_argument("--devices", type=int, default=None, metavar="N",
+                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+    cmp.set_defaults(func=_compare)
+    sob = sub.add_parser("sobol", help="Sobol' first- and total-order indices of a campaign's "
+                         "dispersions (Saltelli design, OUT/sobol.md and sobol.csv)")
+    sob.add_argument("campaign", help="campaign YAML file")
+    sob.add_argument("--base-samples", type=int, required=True, metavar="N",
+                     help="base samples N, a power of two: N × (dispersions + 2) runs")
+    sob.add_argument("--metric", action="append", default=[],
+                     help="metric to analyse (repeatable; default overshoot_pct)")
+    sob.add_argument("--out", default=None, help="output directory (default "
+                     "results/<name>-sobol)")
+    sob.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the campaign (repeatable)")
+    sob.add_argument("--chunk-size", type=int, default=None,
+                     help="runs per kernel call (default the campaign's chunk_size)")
+    sob.add_argument("--devices", type=int, default=None, metavar="N",
+                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+    sob.set_defaults(func=_sobol)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from marv_jax.config import ConfigError
-
     parser = build_parser()
     args = parser.parse_args(argv)
+    _configure_devices(getattr(args, "devices", None))  # before JAX initialises its backends
+    from marv_jax.config import ConfigError
+
     try:
         return args.func(args)
     except ConfigError as exc:
         print(f"marv: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("marv: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

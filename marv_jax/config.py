@@ -126,6 +126,16 @@ class SimConfig(BaseModel):
     dt_s: float = Field(1e-3, gt=0.0, allow_inf_nan=False)
     save_every: int = Field(10, ge=1, description="history decimation for `marv simulate`")
 
+    @pydantic.model_validator(mode="after")
+    def _whole_steps(self):
+        steps = self.duration_s / self.dt_s
+        if steps < 1.0 - 1e-9:
+            raise ValueError("sim.duration_s must be at least one step (sim.dt_s)")
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+            raise ValueError(f"sim.duration_s = {self.duration_s} is not a whole number of "
+                             f"steps of sim.dt_s = {self.dt_s}")
+        return self
+
     @property
     def n_steps(self) -> int:
         return int(round(self.duration_s / self.dt_s))
@@ -255,6 +265,33 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None):
     data.pop("cases", None)
     data = apply_overrides(data, overrides or [])
     return validate(Scenario, data, str(path), text)
+
+
+def has_cases(path: str | Path) -> bool:
+    """Whether a scenario file holds a ``cases:`` list (unreadable files: False, the loader
+    reports them)."""
+    try:
+        data, _ = read_yaml(path)
+    except ConfigError:
+        return False
+    return "cases" in data
+
+
+def case_difference(base, sc) -> dict[str, Any]:
+    """The YAML paths whose values differ between two scenarios → the values in ``sc``."""
+    out: dict[str, Any] = {}
+
+    def walk(a, b, prefix):
+        for key in b:
+            va, vb = a.get(key), b[key]
+            path = f"{prefix}{key}"
+            if isinstance(vb, dict) and isinstance(va, dict):
+                walk(va, vb, path + ".")
+            elif va != vb and key not in ("name", "description"):
+                out[path] = vb
+
+    walk(resolved_dict(base), resolved_dict(sc), "")
+    return out
 
 
 class CaseConfig(BaseModel):
@@ -390,3 +427,339 @@ def with_leaf(obj: Any, attrs: tuple[str, ...], value: Any) -> Any:
 __all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_dict",
            "scalar_paths", "param_attr_path", "with_leaf", "apply_overrides", "validate",
            "read_yaml", "SimConfig", "EnvironmentConfig", "MassAxisCommand", "MassCommand"]
+
+
+# --- campaigns (issue 4): a scenario + seed, samples, sampler, dispersions, outputs -------------
+#
+# A dispersion names a parameter by its YAML path (``aero.cy_alpha``) and a distribution; values
+# are in YAML units (degrees). ``paths`` with an optional ``group`` name makes several parameters
+# share ONE draw (``relative`` then scales every one by the same factor 1 + s·pct/100):
+#
+#   dispersions:
+#     - {path: aero.cy_alpha, dist: relative, pct: 30}             # uniform ±30 % of nominal
+#     - {path: wind.azimuth_deg, dist: uniform, low: 0, high: 360}
+#     - {path: vehicle.mass_kg, dist: normal, mean: 900, std: 10, truncate: 3}
+#     - {path: vehicle.inertia_x_kgm2, dist: choice, values: [140, 150, 160]}
+#     - {path: wind.scale, dist: fixed, value: 1.0}
+#     - {group: aero_all, paths: [aero.cx0, aero.cy_alpha], dist: relative, pct: 30}
+#
+# ``relative`` with ``shape: normal`` has 1σ = pct/3 and is truncated at ±3σ, so its range is
+# exactly ±pct, like the uniform shape. Cross-field checks that need the scenario (nominal values,
+# positivity) run in ``check_campaign`` with the error located at the offending key.
+
+from typing import Annotated  # noqa: E402
+
+from marv_jax import metrics as _metrics  # noqa: E402
+
+SAMPLERS = ("mc", "lhs", "sobol")
+PRECISIONS = ("float64", "float32")
+DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed")
+_FINITE = {"allow_inf_nan": False}
+
+
+class _DispersionBase(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    path: str | None = Field(None, description="YAML path of one parameter (aero.cy_alpha)")
+    paths: list[str] | None = Field(None, min_length=1,
+                                    description="several parameters sharing one draw")
+    group: str | None = Field(None, pattern=r"^[A-Za-z0-9_]+$",
+                              description="name of a group of paths (a column group.<name>)")
+
+    @pydantic.field_validator("path")
+    @classmethod
+    def _known_path(cls, v):
+        if v is not None and v not in scalar_paths():
+            raise ValueError(f"unknown parameter path '{v}' (a YAML path such as "
+                             "'aero.cy_alpha'; every one is listed by config.scalar_paths())")
+        return v
+
+    @pydantic.field_validator("paths")
+    @classmethod
+    def _known_paths(cls, v):
+        if v is None:
+            return v
+        known = scalar_paths()
+        for p in v:
+            if p not in known:
+                raise ValueError(f"unknown parameter path '{p}' (a YAML path such as "
+                                 "'aero.cy_alpha'; every one is listed by config.scalar_paths())")
+        if len(set(v)) != len(v):
+            raise ValueError("a path appears twice in the group")
+        return v
+
+    @pydantic.model_validator(mode="after")
+    def _one_target(self):
+        if (self.path is None) == (self.paths is None):
+            raise ValueError("give exactly one of 'path' (one parameter) or 'paths' (a group)")
+        if self.group is not None and self.paths is None:
+            raise ValueError("'group' names a list of 'paths'")
+        return self
+
+    @property
+    def targets(self) -> list[str]:
+        return [self.path] if self.path is not None else list(self.paths or [])
+
+
+class UniformDispersion(_DispersionBase):
+    """Uniform on [low, high) (YAML units)."""
+
+    dist: Literal["uniform"]
+    low: float = Field(..., **_FINITE)
+    high: float = Field(..., **_FINITE)
+
+    @pydantic.field_validator("high")
+    @classmethod
+    def _ordered(cls, v, info):
+        low = info.data.get("low")
+        if low is not None and low > v:
+            raise ValueError(f"low ({low:g}) > high ({v:g})")
+        return v
+
+
+class NormalDispersion(_DispersionBase):
+    """Normal N(mean, std²); ``truncate``: k (±k σ) or [low, high] (YAML units)."""
+
+    dist: Literal["normal"]
+    mean: float = Field(..., **_FINITE)
+    std: float = Field(..., ge=0.0, **_FINITE)
+    truncate: float | tuple[float, float] | None = None
+
+    @pydantic.field_validator("truncate")
+    @classmethod
+    def _truncation(cls, v):
+        if v is None:
+            return v
+        if isinstance(v, tuple):
+            if not all(math.isfinite(x) for x in v) or v[0] >= v[1]:
+                raise ValueError(f"truncate [low, high] needs finite low < high, got {list(v)}")
+        elif not (math.isfinite(v) and v > 0):
+            raise ValueError(f"truncate k (in σ) must be > 0, got {v:g}")
+        return v
+
+
+class RelativeDispersion(_DispersionBase):
+    """nominal · (1 + s · pct/100), s uniform on [−1, 1) or normal (σ = 1/3) truncated to ±1."""
+
+    dist: Literal["relative"]
+    pct: float = Field(..., ge=0.0, **_FINITE)
+    shape: Literal["uniform", "normal"] = "uniform"
+
+
+class ChoiceDispersion(_DispersionBase):
+    """One of ``values``, equally likely."""
+
+    dist: Literal["choice"]
+    values: list[float] = Field(..., min_length=1)
+
+    @pydantic.field_validator("values")
+    @classmethod
+    def _finite(cls, v):
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("values must be finite numbers")
+        return v
+
+
+class FixedDispersion(_DispersionBase):
+    """Always ``value`` (a column in the output, e.g. to pin a parameter in a sweep)."""
+
+    dist: Literal["fixed"]
+    value: float = Field(..., **_FINITE)
+
+
+Dispersion = Annotated[
+    UniformDispersion | NormalDispersion | RelativeDispersion | ChoiceDispersion
+    | FixedDispersion, Field(discriminator="dist")]
+
+
+class HistoriesConfig(BaseModel):
+    """Full histories re-run after the sweep: the first ``first`` samples and the ``worst``
+    samples by ``metric`` (largest first; a NaN metric, i.e. a failed run, ranks worst)."""
+
+    model_config = ConfigDict(extra="forbid")
+    first: int = Field(4, ge=0)
+    worst: int = Field(4, ge=0)
+    metric: Literal[_metrics.METRIC_COLUMNS] = "overshoot_pct"  # type: ignore[valid-type]
+    save_every: int = Field(10, ge=1)
+
+
+class OutputsConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    histories: HistoriesConfig = Field(default_factory=HistoriesConfig)
+
+
+Campaign = create_model(
+    "Campaign", __base__=Scenario,
+    name=(str, Field(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+                     description="campaign name; the default output is results/<name>/")),
+    seed=(int, Field(..., ge=0, lt=2**63)),
+    samples=(int, Field(..., gt=0, lt=2**32)),
+    sampler=(Literal[SAMPLERS], "mc"),  # type: ignore[valid-type]
+    dispersions=(list[Dispersion], Field(..., min_length=1)),
+    outputs=(OutputsConfig, Field(default_factory=OutputsConfig)),
+    chunk_size=(int, Field(256, gt=0, description="samples per part file (and per kernel call)")),
+    precision=(Literal[PRECISIONS], "float64"),  # type: ignore[valid-type]
+    bounds=(list[dict[str, Any]] | None,
+            Field(None, description="requirements for `marv check` (opaque here)")),
+)
+
+
+def _yaml_node_line(text: str | None, loc: tuple) -> int | None:
+    """1-based line of the deepest key/item of ``loc`` (mapping keys and list indices)."""
+    if text is None:
+        return None
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError:
+        return None
+    line = None
+    for key in loc:
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(key):
+                    line, node = k.start_mark.line + 1, v
+                    break
+            else:
+                break
+        elif isinstance(node, yaml.SequenceNode) and str(key).isdigit():
+            idx = int(key)
+            if idx >= len(node.value):
+                break
+            node = node.value[idx]
+            line = node.start_mark.line + 1
+        else:
+            break
+    return line
+
+
+def _clean_loc(loc: tuple) -> tuple:
+    """Drop the discriminator tags pydantic inserts after a dispersion's index."""
+    out: list = []
+    for i, part in enumerate(loc):
+        if (part in DISTRIBUTIONS and i >= 2 and out[:1] == ["dispersions"]
+                and isinstance(loc[i - 1], int)):
+            continue
+        out.append(part)
+    return tuple(out)
+
+
+def config_error(problems: list[tuple[tuple, str]], source: str, text: str | None) -> ConfigError:
+    """ConfigError naming the file, the key path and (when the YAML has it) the line."""
+    lines = []
+    for loc, msg in problems:
+        key = ".".join(str(x) for x in loc) if loc else "(top level)"
+        line = _yaml_node_line(text, loc) if loc else None
+        where = f" (line {line})" if line is not None else ""
+        lines.append(f"{source}: key '{key}'{where}: {msg}")
+    return ConfigError("\n".join(lines))
+
+
+def nominal_value(sc, yaml_path: str) -> float:
+    """The scenario's value of a scalar path, in YAML units."""
+    node = sc
+    for part in yaml_path.split("."):
+        node = getattr(node, part)
+    return float(node)
+
+
+def dispersion_range(d, nominal: float) -> tuple[float, float]:
+    """Smallest and largest value a dispersion can produce (YAML units)."""
+    if d.dist == "uniform":
+        return d.low, d.high
+    if d.dist == "normal":
+        if d.std == 0:
+            return d.mean, d.mean
+        if d.truncate is None:
+            return -math.inf, math.inf
+        if isinstance(d.truncate, tuple):
+            return d.truncate
+        return d.mean - d.truncate * d.std, d.mean + d.truncate * d.std
+    if d.dist == "relative":
+        a, b = nominal * (1 - d.pct / 100), nominal * (1 + d.pct / 100)
+        return min(a, b), max(a, b)
+    if d.dist == "choice":
+        return min(d.values), max(d.values)
+    return d.value, d.value
+
+
+def check_campaign(c) -> list[tuple[tuple, str]]:
+    """Checks that need the scenario: unique paths and groups, relative dispersions of a nonzero
+    nominal, every attainable value inside the parameter's domain (positive, non-negative)."""
+    problems: list[tuple[tuple, str]] = []
+    seen: dict[str, int] = {}
+    groups: set[str] = set()
+    for i, d in enumerate(c.dispersions):
+        key = "path" if d.path is not None else "paths"
+        if d.group is not None:
+            if d.group in groups:
+                problems.append((("dispersions", i, "group"), f"group '{d.group}' is used twice"))
+            groups.add(d.group)
+        for path in d.targets:
+            if path in seen:
+                problems.append(((("dispersions", i, key)),
+                                 f"'{path}' is already dispersed by dispersions.{seen[path]}"))
+                continue
+            seen[path] = i
+            nominal = nominal_value(c, path)
+            if d.dist == "relative" and nominal == 0.0:
+                problems.append((("dispersions", i, key),
+                                 f"'{path}' has nominal value 0: a relative dispersion of it "
+                                 "does nothing (use uniform or normal)"))
+                continue
+            lo, hi = dispersion_range(d, nominal)
+            if d.dist == "normal":
+                field = "truncate" if d.std > 0 else "mean"
+            else:
+                field = {"relative": "pct", "uniform": "low", "choice": "values",
+                         "fixed": "value"}[d.dist]
+            what = (f"relative ±{d.pct:g} % of {nominal:g}" if d.dist == "relative"
+                    else f"range [{lo:g}, {hi:g}]")
+            if path in POSITIVE and not lo > 0:
+                hint = (" (it needs a truncation: truncate: k or [low, high] with low > 0)"
+                        if d.dist == "normal" and d.truncate is None else "")
+                problems.append((("dispersions", i, field),
+                                 f"{what} crosses zero for '{path}', which must stay > 0{hint}"))
+            elif path in NON_NEGATIVE and not lo >= 0:
+                problems.append((("dispersions", i, field),
+                                 f"{what} goes below zero for '{path}', which must stay ≥ 0"))
+    return problems
+
+
+def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None = None):
+    """Validate a raw campaign mapping → ``Campaign`` (ConfigError names file/key/line)."""
+    try:
+        c = Campaign.model_validate(data)
+    except pydantic.ValidationError as err:
+        problems = []
+        for e in err.errors():
+            loc = _clean_loc(tuple(e["loc"]))
+            if e["type"] in ("union_tag_invalid", "union_tag_not_found"):
+                loc = loc + ("dist",) if e["type"] == "union_tag_invalid" else loc
+                msg = (f"unknown distribution {e['input'].get('dist')!r} (one of "
+                       f"{', '.join(DISTRIBUTIONS)})" if e["type"] == "union_tag_invalid"
+                       else f"missing 'dist' (one of {', '.join(DISTRIBUTIONS)})")
+            else:
+                msg = e["msg"]
+            problems.append((loc, msg))
+        raise config_error(problems, source, text) from None
+    problems = check_campaign(c)
+    if problems:
+        raise config_error(problems, source, text)
+    return c
+
+
+def load_campaign(path: str | Path, overrides: list[str] | None = None):
+    """Read, override (``--set`` semantics of ``load_scenario``) and validate a campaign file."""
+    data, text = read_yaml(path)
+    data = apply_overrides(data, overrides or [])
+    return campaign_from_dict(data, str(path), text)
+
+
+def is_campaign_file(path: str | Path) -> bool:
+    """Whether a YAML file looks like a campaign (has ``dispersions`` or ``samples``)."""
+    data, _ = read_yaml(path)
+    return "dispersions" in data or "samples" in data
+
+
+__all__ += ["Campaign", "Dispersion", "HistoriesConfig", "OutputsConfig", "load_campaign",
+            "campaign_from_dict", "check_campaign", "nominal_value", "dispersion_range",
+            "is_campaign_file", "SAMPLERS", "PRECISIONS", "DISTRIBUTIONS"]

@@ -103,3 +103,69 @@ def trajectory_frame(history: tuple, t_s: np.ndarray) -> pd.DataFrame:
         "roll_ref_deg": np.asarray(sig["roll_ref_rad"]) * _DEG,
         "mass_cmd_z_m": np.asarray(sig["mass_cmd_z_m"]),
     })
+
+
+# --- campaign output folders (issue 4) -----------------------------------------------------------
+
+def writable_dir_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot serve as an output folder (None if it can). Nothing is created: the
+    folder or its nearest existing ancestor must be a directory this process may write to."""
+    probe = Path(path).absolute()
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"'{probe}' is not a directory"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"'{probe}' is not writable"
+    return None
+
+
+def part_path(runs_dir: str | Path, index: int) -> Path:
+    """``runs/part-NNNNN.parquet`` of chunk ``index``."""
+    return Path(runs_dir) / f"part-{index:05d}.parquet"
+
+
+def list_parts(runs_dir: str | Path) -> dict[int, Path]:
+    """Chunk index → part file, for the ``part-NNNNN.parquet`` files in ``runs_dir``."""
+    out: dict[int, Path] = {}
+    folder = Path(runs_dir)
+    if not folder.is_dir():
+        return out
+    for p in folder.iterdir():
+        name = p.name
+        if name.startswith("part-") and name.endswith(".parquet") and name[5:-8].isdigit():
+            out[int(name[5:-8])] = p
+    return dict(sorted(out.items()))
+
+
+def remove_temp_files(folder: str | Path) -> int:
+    """Delete the ``.NAME.*.tmp`` leftovers of interrupted atomic writes; returns how many."""
+    folder = Path(folder)
+    n = 0
+    if folder.is_dir():
+        for p in folder.iterdir():
+            if p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file():
+                p.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
+def remove_paths(*paths: str | Path) -> None:
+    """Delete files and folders (recursively) that exist."""
+    import shutil
+
+    for p in map(Path, paths):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
+def copy_file(src: str | Path, dst: str | Path) -> None:
+    """Copy ``src`` to ``dst`` atomically."""
+    atomic_write_bytes(dst, Path(src).read_bytes())
+
+
+def read_parquet_columns(path: str | Path, columns: list[str] | None = None) -> pd.DataFrame:
+    """Some columns of a Parquet file (or folder of files) as a DataFrame."""
+    return pq.read_table(path, columns=columns).to_pandas()

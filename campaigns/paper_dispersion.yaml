@@ -1,0 +1,55 @@
+# Monte-Carlo version of the paper's robustness study (paper §5, Figs. 7–8) on the nominal case.
+# The scenario sections below mirror campaigns/paper_nominal.yaml (keep them in sync): the
+# paper's initial condition and gains (V0 = 7000 m/s, h0 = 50 km, flight path −10°, ζ = 0.8,
+# ω_n = 50 rad/s, ω_diff = 10 rad/s, |r| ≤ 0.5 m, a 40° roll command), our command choice
+# (a 40°/s ramp through a critically damped prefilter at 5 rad/s, triggered at q = 200 kPa;
+# see paper_nominal.yaml for why), the default vehicle (DESIGN §9).
+#
+# Dispersions (the plant only — the controller keeps its nominal model, DESIGN §7):
+#  * each non-zero aerodynamic coefficient independently ±30 % (uniform), which moves the trim
+#    (m_z0 and m_z^α disperse independently, DESIGN §4); paper_dispersion_grouped.yaml scales
+#    them all by one factor instead;
+#  * density factor ±10 % (uniform);
+#  * wind: scale uniform on [0, 1] of the Table 1 envelope, azimuth uniform on [0°, 360°).
+#
+# Run:  marv run campaigns/paper_dispersion.yaml --devices 2      (→ results/paper_dispersion/)
+name: paper_dispersion
+description: "±30 % aerodynamic coefficients (independent), ±10 % density, random wind"
+seed: 20240601
+samples: 10000
+sampler: mc
+chunk_size: 256
+precision: float64
+initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
+controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
+             reference: differentiator,
+             pd_design_q_pa: 200000.0}
+command:
+  profile: ramp
+  final_deg: 40.0
+  rate_dps: 40.0
+  shaped: true
+  shaping_omega: 5.0
+  shaping_zeta: 1.0
+  trigger: dynamic_pressure
+  trigger_q_pa: 200000.0
+actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
+sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+dispersions:
+  - {path: aero.cx0, dist: relative, pct: 30}
+  - {path: aero.cx_alpha2, dist: relative, pct: 30}
+  - {path: aero.cx_beta2, dist: relative, pct: 30}
+  - {path: aero.cy_alpha, dist: relative, pct: 30}
+  - {path: aero.cz_beta, dist: relative, pct: 30}
+  - {path: aero.mx_beta, dist: relative, pct: 30}
+  - {path: aero.mx_wx, dist: relative, pct: 30}
+  - {path: aero.my_beta, dist: relative, pct: 30}
+  - {path: aero.my_wy, dist: relative, pct: 30}
+  - {path: aero.mz0, dist: relative, pct: 30}
+  - {path: aero.mz_alpha, dist: relative, pct: 30}
+  - {path: aero.mz_wz, dist: relative, pct: 30}
+  - {path: atmosphere.density_factor, dist: relative, pct: 10}
+  - {path: wind.scale, dist: uniform, low: 0.0, high: 1.0}
+  - {path: wind.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+outputs:
+  histories: {first: 4, worst: 4, metric: overshoot_pct, save_every: 10}
