@@ -301,7 +301,9 @@ def compute_rows_from_values(c, values: dict, *, devices=None,
     """Rows of arbitrary input points (not the campaign's sampler: e.g. a Saltelli design)
     computed in memory through the same kernel. ``values`` maps every input column of the
     campaign (``Sampler.columns``: each dispersed path, then the group columns; YAML units) to
-    an array with one entry per point; a row's ``sample_id`` is its point's index."""
+    an array with one entry per point; a row's ``sample_id`` is its point's index. Chunks of
+    ``chunk_size`` points (default the campaign's ``chunk_size``, not capped at ``samples``)."""
+    cs = chunk_size or c.chunk_size
     c = resolve(c)
     plant = Plant(c)
     cols = plant.sampler.columns
@@ -314,7 +316,6 @@ def compute_rows_from_values(c, values: dict, *, devices=None,
         raise ValueError("compute_rows_from_values: every column needs the same number (≥ 1) "
                          "of points")
     devs = select_devices(devices)
-    cs = min(chunk_size or c.chunk_size, n)
     kern = get_kernel(plant, kernel_batch(cs, len(devs)), devs)
     frames = []
     for start in range(0, n, cs):

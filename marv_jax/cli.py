@@ -208,11 +208,42 @@ def _sobol(args) -> int:
         overrides.append(f"chunk_size={args.chunk_size}")
     c = config.load_campaign(args.campaign, overrides)
     res = sensitivity.run_sobol(c, args.base_samples, args.metric or ["overshoot_pct"],
-                                devices=args.devices)
+                                devices=args.devices, mc_samples=args.mc_samples)
     out = Path(args.out) if args.out else Path("results") / f"{c.name}-sobol"
     path = sensitivity.write_sobol(res, out, args.campaign)
     print(f"wrote {path} and {out / 'sobol.csv'} ({res.n_runs} runs)")
     return 0
+
+
+def _worst_case(args) -> int:
+    """``marv worst-case CAMPAIGN.yaml``: gradient ascent over the dispersion box."""
+    import numpy as np
+
+    from marv_jax import config, io, results, worst_case
+
+    c = config.load_campaign(args.campaign, args.set)
+    out = Path(args.out) if args.out else Path("results") / c.name / "worst_case"
+    if problem := io.writable_dir_problem(out):
+        raise config.ConfigError(f"{out}: output directory not writable: {problem}")
+    mc_rows = results.load_runs(args.results) if args.results else None
+    res = worst_case.search_worst_case(c, args.metric, mc_samples=args.mc_samples,
+                                       starts=args.starts, iterations=args.iterations,
+                                       mc_rows=mc_rows)
+    io.write_yaml(out / "worst_case.yaml", worst_case.scenario_with_case(c, res))
+    io.write_json(out / "worst_case.json", res)
+    print(f"worst {args.metric}: {res['exact_metric']:.6g} (exact, status "
+          f"{res['exact']['status']}); surrogate {res['surrogate_metric']:.6g} "
+          f"(error {res['surrogate_error']:+.3g}); Monte-Carlo worst of {res['mc_samples']}: "
+          f"{res['mc_worst']:.6g}; inside the box: {res['inside_box']}")
+    top = sorted(res["parameters"].items(), key=lambda kv: kv[0])
+    width = max(len(k) for k, _ in top)
+    for key, value in top:
+        lo_hi = res["box"][key]
+        where = "held" if lo_hi == "held" else f"[{lo_hi[0]:.6g}, {lo_hi[1]:.6g}]"
+        print(f"  {key:<{width}}  {value:.6g}  {where}")
+    print(f"wrote {out}/worst_case.yaml (run it: marv simulate {out}/worst_case.yaml --out DIR) "
+          f"and worst_case.json")
+    return 0 if np.isfinite(res["exact_metric"]) or res["found_failure"] else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -260,6 +291,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--devices", type=int, default=None, metavar="N",
                      help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
     run.set_defaults(func=_run)
+    wc = sub.add_parser("worst-case", help="gradient worst-case search over the dispersion box")
+    wc.add_argument("campaign", help="campaign YAML file")
+    wc.add_argument("--metric", default="overshoot_pct",
+                    help="overshoot_pct | overshoot_deg | max_tracking_error_deg | "
+                         "peak_mass_offset_m")
+    wc.add_argument("--out", default=None, help="default results/<name>/worst_case")
+    wc.add_argument("--results", default=None,
+                    help="results directory of a `marv run` of this campaign: start from its "
+                         "worst samples (default: run --mc-samples samples first)")
+    wc.add_argument("--mc-samples", type=int, default=64)
+    wc.add_argument("--starts", type=int, default=4, help="Monte-Carlo starts (+2 corners)")
+    wc.add_argument("--iterations", type=int, default=25)
+    wc.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
+    wc.set_defaults(func=_worst_case)
     mrg = sub.add_parser("merge", help="combine the output folders of campaign shards")
     mrg.add_argument("dirs", nargs="+", help="shard output folders")
     mrg.add_argument("--out", required=True, help="merged output folder")
@@ -302,6 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "results/<name>-sobol)")
     sob.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                      help="override a value of the campaign (repeatable)")
+    sob.add_argument("--mc-samples", type=int, default=0, metavar="M",
+                     help="also run M samples of the campaign itself (its sampler) and compare "
+                          "the Sobol' ranking with their Spearman ρ (default: ρ on the design's "
+                          "2N base points only)")
     sob.add_argument("--chunk-size", type=int, default=None,
                      help="runs per kernel call (default the campaign's chunk_size)")
     sob.add_argument("--devices", type=int, default=None, metavar="N",

@@ -86,4 +86,5 @@ def raw_command_rad(c: Command, t_s, t_cmd_s, roll0_rad):
 
 def prefilter_accel(c: Command, u_rad, y_rad, y_dot_radps):
     """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (DESIGN §8), rad/s²."""
-    return c.shaping_omega**2 * (u_rad - y_rad) - 2.0 * c.shaping_zeta * c.shaping_omega * y_dot_radps
+    w, z = c.shaping_omega, c.shaping_zeta
+    return w**2 * (u_rad - y_rad) - 2.0 * z * w * y_dot_radps
