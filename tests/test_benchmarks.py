@@ -1,0 +1,81 @@
+"""The correctness guard of the issue-6 benchmark (not a timing test): the NumPy and Numba
+baselines integrate the same equations as the engine, so on a tiny batch over a short run their
+final states agree with the engine's to 1e-9 (scale-relative, float64), and so do their running
+metrics; the diffrax RK4 tableau is the classical one. Cost: one engine compile (≈ 5–10 s) and
+the serial Numba kernel's compile (≈ 12 s)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
+
+import jax
+
+import marv_jax  # noqa: F401  (float64)
+from benchmarks import _equations as eq
+from benchmarks import baselines_numpy, engine_variants, scenario
+
+N = 4  # the campaign pads to its 8 lanes; the engine check uses the first 4 of them
+STEPS = 200  # 0.2 s: the servo, TLC, wind and the density model are all active
+TOL = 1e-9  # measured: ≈ 1e-15 after 200 steps, ≈ 4e-12 after the full 3000
+
+
+def _rel(x, ref):
+    scale = np.max(np.abs(ref), axis=0)
+    return float(np.max(np.abs(x - ref) / np.where(scale > 0, scale, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def engine():
+    # trigger at 190 kPa so that the latch fires inside the 200 steps for most samples
+    pl = scenario.plant(steps=STEPS, extra=("command.trigger_q_pa=190000",))
+    kernel, _ = engine_variants.variant_kernel(pl, 8)  # simulate.run's body, returning x_final
+    m, s, x = jax.device_get(kernel(scenario.host_params(pl, 8)))
+    x = np.concatenate([np.asarray(a).reshape(8, -1) for a in jax.tree_util.tree_leaves(x)], 1)
+    return pl, x[:N], {k: np.asarray(v)[:N] for k, v in m.items()}, np.asarray(s)[:N]
+
+
+def _check(run, engine):
+    pl, x_ref, m_ref, s_ref = engine
+    x, _d, m, s = run(scenario.host_params(pl, N), N)
+    assert _rel(x.T, x_ref) < TOL
+    assert np.array_equal(s, s_ref)
+    assert np.isfinite(m_ref["command_time_s"]).any()  # the latch fired for some samples
+    for k, ref in m_ref.items():
+        got = np.asarray(m[k])
+        assert np.array_equal(np.isnan(got), np.isnan(ref)), k
+        ok = ~np.isnan(ref)
+        np.testing.assert_allclose(got[ok], ref[ok], rtol=TOL, atol=1e-12, err_msg=k)
+
+
+def test_numpy_baseline_matches_engine(engine):
+    _check(baselines_numpy.run, engine)
+
+
+def test_numba_baseline_matches_engine(engine):
+    baselines_numba = pytest.importorskip("benchmarks.baselines_numba")
+    # The serial build of the same njit model functions: half the compile time of the prange
+    # kernel (≈ 12 s against ≈ 21 s here); the benchmark's own check covers the prange kernel.
+    baselines_numba.compile_kernel(parallel=False)
+    _check(baselines_numba.run, engine)
+
+
+def test_parameter_table_covers_the_model():
+    pl = scenario.plant(steps=STEPS)
+    rows = baselines_numpy.param_table(scenario.host_params(pl, 3), 3)
+    assert rows.shape == (eq.NP, 3) and np.all(np.isfinite(rows))
+    varying = {i for i in range(eq.NP) if not np.all(rows[i] == rows[i, 0])}
+    assert varying == {eq.P_CYA, eq.P_DENSITY, eq.P_WSCALE, eq.P_WAZ}  # plant only, not model
+
+
+def test_diffrax_tableau_is_classical_rk4():
+    bd = pytest.importorskip("benchmarks.baselines_diffrax")
+    tab = bd.RK4.tableau
+    np.testing.assert_array_equal(tab.c, [0.5, 0.5, 1.0])
+    np.testing.assert_allclose(tab.b_sol, [1 / 6, 1 / 3, 1 / 3, 1 / 6])
+    assert [list(a) for a in tab.a_lower] == [[0.5], [0.0, 0.5], [0.0, 0.0, 1.0]]
