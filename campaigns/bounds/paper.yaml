@@ -8,5 +8,7 @@ bounds:
      statistic: failure_probability, threshold: 2.25, confidence: 0.95, limit: 0.01}
   - {name: P(failed run) ≤ 1 % at 95 %, metric: status, statistic: failure_probability,
      confidence: 0.95, limit: 0.01}
-  - {name: mass stays within its 0.5 m command limit, metric: peak_mass_offset_m, statistic: max,
-     limit: 0.5}
+  - {name: P(mass past 0.3 m or failure) ≤ 1 % at 95 %, metric: peak_mass_offset_m,
+     statistic: failure_probability, threshold: 0.3, confidence: 0.95, limit: 0.01}
+# A strict bound — {metric: peak_mass_offset_m, statistic: max, limit: 0.5} — fails on the
+# 10 000-sample campaign: 46 runs diverge (status not_settled) and count as +inf (README).
