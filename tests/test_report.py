@@ -166,9 +166,11 @@ def test_failed_runs_appear_in_summary(big):
 def test_report_numbers_equal_stats_summarize(big):
     runs = results.load_runs(big)
     table = pd.read_csv(big / "report" / "metrics.csv", index_col="metric")
-    assert list(table.index) == [c for c in METRIC_COLUMNS]
+    # every metric, except the failure time (NaN for healthy runs by design)
+    reported = [c for c in METRIC_COLUMNS if c != "status_time_s"]
+    assert list(table.index) == reported
     text = _summary(big)
-    for metric in METRIC_COLUMNS:
+    for metric in reported:
         s = stats.summarize(runs[metric], runs["status"])
         row = table.loc[metric]
         assert row["count"] == s["count"] and row["failed"] == s["failed"]
