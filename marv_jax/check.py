@@ -47,12 +47,11 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pandas as pd
 import pydantic
-import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax import results as results_mod
 from marv_jax import stats
-from marv_jax.config import read_yaml
+from marv_jax.config import read_yaml, yaml_line
 from marv_jax.metrics import METRIC_COLUMNS
 from marv_jax.results import ResultsError
 
@@ -143,28 +142,6 @@ class BoundsFile(BaseModel):
 
 # --- reading bounds ----------------------------------------------------------------------------
 
-def _line_of(text: str, loc: tuple) -> int | None:
-    """1-based line of the deepest node of ``loc`` (mapping keys and list indices) in YAML."""
-    try:
-        node = yaml.compose(text)
-    except yaml.YAMLError:
-        return None
-    line = None
-    for key in loc:
-        if isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                if k.value == str(key):
-                    line, node = k.start_mark.line + 1, v
-                    break
-            else:
-                break
-        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int) \
-                and 0 <= key < len(node.value):
-            node = node.value[key]
-            line = node.start_mark.line + 1
-        else:
-            break
-    return line
 
 
 def _clean_loc(err: dict) -> tuple:
@@ -185,7 +162,7 @@ def _messages(err: pydantic.ValidationError, source: str, text: str | None,
         key = ".".join(str(x) for x in prefix + loc) or "(top level)"
         where = ""
         if text is not None:
-            line = _line_of(text, loc)
+            line = yaml_line(text, loc)
             if line is not None:
                 where = f" (line {line})"
         msg = e["msg"]

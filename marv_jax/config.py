@@ -175,21 +175,29 @@ Scenario = create_model("Scenario", __base__=_ScenarioBase, **_section_fields)
 
 # --- YAML → validated host object ----------------------------------------------------------------
 
-def _yaml_line(text: str, loc: tuple) -> int | None:
-    """1-based line of the key at ``loc`` in the YAML ``text`` (deepest key that exists)."""
+def yaml_line(text: str | None, loc: tuple) -> int | None:
+    """1-based line of the deepest key/item of ``loc`` (mapping keys and list indices)."""
+    if text is None:
+        return None
     try:
         node = yaml.compose(text)
     except yaml.YAMLError:
         return None
     line = None
     for key in loc:
-        if not isinstance(node, yaml.MappingNode):
-            break
-        for k, v in node.value:
-            if k.value == str(key):
-                line = k.start_mark.line + 1
-                node = v
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(key):
+                    line, node = k.start_mark.line + 1, v
+                    break
+            else:
                 break
+        elif isinstance(node, yaml.SequenceNode) and str(key).isdigit():
+            idx = int(key)
+            if idx >= len(node.value):
+                break
+            node = node.value[idx]
+            line = node.start_mark.line + 1
         else:
             break
     return line
@@ -202,7 +210,7 @@ def format_validation_error(err: pydantic.ValidationError, source: str, text: st
         key = ".".join(loc) if loc else "(top level)"
         where = ""
         if text is not None and loc:
-            line = _yaml_line(text, loc)
+            line = yaml_line(text, loc)
             if line is not None:
                 where = f" (line {line})"
         lines.append(f"{source}: key '{key}'{where}: {e['msg']}")
@@ -603,32 +611,6 @@ Campaign = create_model(
 )
 
 
-def _yaml_node_line(text: str | None, loc: tuple) -> int | None:
-    """1-based line of the deepest key/item of ``loc`` (mapping keys and list indices)."""
-    if text is None:
-        return None
-    try:
-        node = yaml.compose(text)
-    except yaml.YAMLError:
-        return None
-    line = None
-    for key in loc:
-        if isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                if k.value == str(key):
-                    line, node = k.start_mark.line + 1, v
-                    break
-            else:
-                break
-        elif isinstance(node, yaml.SequenceNode) and str(key).isdigit():
-            idx = int(key)
-            if idx >= len(node.value):
-                break
-            node = node.value[idx]
-            line = node.start_mark.line + 1
-        else:
-            break
-    return line
 
 
 def _clean_loc(loc: tuple) -> tuple:
@@ -647,7 +629,7 @@ def config_error(problems: list[tuple[tuple, str]], source: str, text: str | Non
     lines = []
     for loc, msg in problems:
         key = ".".join(str(x) for x in loc) if loc else "(top level)"
-        line = _yaml_node_line(text, loc) if loc else None
+        line = yaml_line(text, loc) if loc else None
         where = f" (line {line})" if line is not None else ""
         lines.append(f"{source}: key '{key}'{where}: {msg}")
     return ConfigError("\n".join(lines))
