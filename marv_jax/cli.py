@@ -177,8 +177,10 @@ def _report(args) -> int:
 
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
                  else report.DEFAULT_TOLERANCE)
-    path = report.write_report(args.results_dir, args.out, tolerance=tolerance)
-    print(f"wrote {path} and its plots in {path.parent}")
+    path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
+                               dgsm=args.dgsm, dgsm_metric=args.dgsm_metric)
+    print(f"wrote {path} and its plots in {path.parent}"
+          + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
     return 0
 
 
@@ -262,6 +264,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--tolerance", action="append", default=[], metavar="COV/CONF",
                      help="Wilks upper tolerance bound in percent, e.g. 99/90 (repeatable; "
                           "default 95/95 and 99/90)")
+    rep.add_argument("--dgsm", type=int, default=0, metavar="N",
+                     help="also compute derivative-based sensitivity indices (jax.grad of the "
+                          "smooth surrogate) at N points of the campaign's dispersion box: "
+                          "dgsm.csv and a summary.md section (default: off)")
+    rep.add_argument("--dgsm-metric", default="overshoot_pct",
+                     help="metric of --dgsm: overshoot_pct | overshoot_deg | "
+                          "max_tracking_error_deg | peak_mass_offset_m")
     rep.set_defaults(func=_report)
     chk = sub.add_parser("check", help="envelope gate: exit 0 when every bound holds, 1 when "
                          "one fails, 2 on bad input")

@@ -448,6 +448,92 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
     return _finish(fig, path)
 
 
+# --- derivative-based sensitivity (marv report --dgsm) --------------------------------------------
+
+DGSM_FILE = "dgsm.csv"
+
+
+def dgsm_table(indices: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
+    """DGSM indices (``sensitivity.dgsm_indices``) beside the Monte-Carlo ranking of the same
+    metric (:func:`sensitivity_ranking` of the results' rows): adds ``spearman``,
+    ``rank_spearman`` (by |ρ|, 1 = largest), ``prcc`` and ``rank_prcc`` (the report's order, by
+    |PRCC|); NaN where the rows lack the input or the coefficient. Sorted by the DGSM rank."""
+    out = indices.copy()
+    if ranking is None or ranking.empty:
+        nan = np.full(len(out), np.nan)
+        out = out.assign(spearman=nan, rank_spearman=pd.array([pd.NA] * len(out), "Int64"),
+                         prcc=nan, rank_prcc=pd.array([pd.NA] * len(out), "Int64"))
+    else:
+        rk = ranking.reset_index(drop=True)
+        rk = rk.assign(rank_prcc=pd.array(np.where(rk["prcc"].notna(), rk.index + 1, -1),
+                                          "Int64"),
+                       rank_spearman=rk["spearman"].abs().rank(method="min", ascending=False)
+                       .astype("Int64"))
+        rk.loc[rk["rank_prcc"] < 0, "rank_prcc"] = pd.NA
+        out = out.merge(rk[["input", "spearman", "rank_spearman", "prcc", "rank_prcc"]],
+                        on="input", how="left")
+    return out.sort_values("rank", kind="mergesort", na_position="last").reset_index(drop=True)
+
+
+def _rank_agreement(table: pd.DataFrame) -> float:
+    """Spearman correlation, over the inputs, of the DGSM bound and |ρ| (NaN below 3 inputs)."""
+    ok = table.dropna(subset=["bound_st", "spearman"])
+    if len(ok) < 3:
+        return float("nan")
+    return float(stats.spearman(pd.DataFrame({"bound": ok["bound_st"].to_numpy()}),
+                                pd.DataFrame({"rho": ok["spearman"].abs().to_numpy()}))
+                 ["rho"].iloc[0])
+
+
+def _dgsm_markdown(dg, table: pd.DataFrame, n_rows: int) -> list[str]:
+    """The "Derivative-based sensitivity" section of summary.md."""
+    m = dg.metric
+    kept = dg.n_points - dg.n_dropped
+    f = dg.values[np.isfinite(dg.values) & np.all(np.isfinite(dg.grad_z), axis=1)]
+    md = ["## Derivative-based sensitivity", "",
+          f"Derivative-based global sensitivity measures (DGSM; Sobol' & Kucherenko 2009, "
+          f"Kucherenko et al. 2009) of the smooth surrogate f of `{m}` (`marv worst-case`'s: a "
+          f"softmax-weighted maximum at τ = {dg.temperature:.3g}, C^∞ soft servo clips), from "
+          "`jax.grad` through the RK4 scan at scrambled Sobol' points of the dispersion box, "
+          "every bounded input **uniform** on its [lo, hi] (a normal entry over mean ± kσ, a "
+          "relative group by its shared factor). ν = E[(∂f/∂x)²] in (metric / input unit)²; "
+          "'S_T bound' = (hi − lo)² ν / (π² Var f) is an upper bound on the input's total "
+          "Sobol' index (1.22 S_T for a linear effect, far above S_T for a strongly non-linear "
+          "one; a bound ≥ 1 says nothing); μ* = E|∂f/∂x| (hi − lo) in metric units. DGSM "
+          f"rank 1 = largest bound. Spearman ρ and the PRCC rank are those of `{m}` over the "
+          f"healthy runs among the {n_rows} Monte-Carlo rows (the campaign's own distribution, "
+          "as in the Sensitivity section): the two rankings side by side. The surrogate is not "
+          "re-run with the exact model, so a point where the exact run would fail is not "
+          f"flagged. The full table is `{DGSM_FILE}`.", "",
+          f"- points: {dg.n_points} (seed {dg.campaign.seed}); dropped (non-finite surrogate or "
+          f"gradient): {dg.n_dropped}; used: {kept}"]
+    if dg.held:
+        md += [f"- held at the campaign's own draws (no gradient): {', '.join(dg.held)}"]
+    if len(f):
+        md += [f"- surrogate over the used points: mean {format_number(float(np.mean(f)))}, "
+               f"std {format_number(float(np.std(f, ddof=1)) if len(f) > 1 else math.nan)}"]
+    md += [f"- gradients: {dg.n_points} points in {dg.timings['grad_s']:.1f} s (batches of "
+           f"{dg.timings['chunk']}, including the compile)"]
+    agree = _rank_agreement(table)
+    if np.isfinite(agree):
+        md += [f"- rank correlation of the S_T bound and |ρ| over the inputs: {agree:.2f}"]
+    md += [f"- note: {n}" for n in dg.notes]
+    if dg.n_dropped > 0.05 * dg.n_points:
+        md += [f"- **{dg.n_dropped} of {dg.n_points} points dropped (more than 5 %): the "
+               "indices describe the rest of the box only**"]
+    md += [""]
+    if kept == 0:
+        return md + ["no index: every point was dropped", ""]
+    md += [_md(["DGSM rank", "input", "lo", "hi", "ν", "S_T bound", "μ*", "Spearman ρ",
+                "rank by \\|ρ\\|", "PRCC rank"],
+               [("n/a" if pd.isna(r.rank) else int(r.rank), r.input, r.lo, r.hi, r.nu,
+                 r.bound_st, r.mu_star, r.spearman,
+                 "n/a" if pd.isna(r.rank_spearman) else int(r.rank_spearman),
+                 "n/a" if pd.isna(r.rank_prcc) else int(r.rank_prcc))
+                for r in table.itertuples()]), ""]
+    return md
+
+
 # --- summary.md -----------------------------------------------------------------------------------
 
 def _md(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -465,14 +551,28 @@ def _interval(lo: float, hi: float) -> str:
 
 def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                  tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
-                 confidence: float = CONFIDENCE) -> Path:
+                 confidence: float = CONFIDENCE, dgsm: int = 0,
+                 dgsm_metric: str = OVERSHOOT) -> Path:
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
-    (default ``RESULTS_DIR/report``); returns the path of summary.md."""
+    (default ``RESULTS_DIR/report``); returns the path of summary.md. ``dgsm`` = N > 0 also
+    computes derivative-based indices of ``dgsm_metric`` at N points of the campaign's
+    dispersion box (``sensitivity.run_dgsm``, the campaign from ``manifest.json``) into
+    ``dgsm.csv`` and a section of summary.md."""
     from marv_jax import __version__
     from marv_jax import results as results_mod
     from marv_jax.io import write_text
 
     res = results_mod.load(results_dir)
+    dgsm_campaign = None
+    if dgsm:  # bad input fails here, before anything is written
+        from marv_jax import sensitivity, worst_case
+
+        sensitivity.check_dgsm_points(dgsm)
+        if dgsm_metric not in worst_case.SURROGATES:
+            raise results_mod.ResultsError(f"--dgsm-metric: '{dgsm_metric}' has no smooth "
+                                           f"surrogate (one of {', '.join(worst_case.SURROGATES)})")
+        dgsm_campaign = sensitivity.campaign_from_manifest(res.manifest,
+                                                           res.path / results_mod.MANIFEST)
     out = Path(out) if out is not None else res.path / "report"
     out.mkdir(parents=True, exist_ok=True)
     runs, metrics, inputs = res.runs, res.metrics, res.inputs
@@ -573,6 +673,15 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                         for i, r in enumerate(rk.head(TOP_INPUTS).itertuples())]), ""]
     else:
         md += ["## Sensitivity", "", "no dispersed inputs: sensitivity not computed", ""]
+
+    if dgsm_campaign is not None:
+        dg = sensitivity.run_dgsm(dgsm_campaign, dgsm, dgsm_metric)
+        mc_rank = (sensitivity_ranking(runs, inputs, dgsm_metric)
+                   if inputs and dgsm_metric in metrics else None)
+        dtab = dgsm_table(dg.indices, mc_rank)
+        dtab.assign(metric=dgsm_metric, n_points=dg.n_points, n_dropped=dg.n_dropped) \
+            .to_csv(out / DGSM_FILE, index=False)
+        md += _dgsm_markdown(dg, dtab, n)
 
     if OVERSHOOT in metrics:
         top = list(ranking["input"].head(3)) if ranking is not None else []
