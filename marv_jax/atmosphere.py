@@ -66,6 +66,25 @@ class Wind:
     azimuth_rad: float = 0.0
 
 
+def _interval(breaks: np.ndarray, x):
+    """Index i ∈ [0, len(breaks) − 2] of the interval [breaks[i], breaks[i+1]) holding x, the
+    first and last intervals extended to ±∞ (int32). Counted with one compare per breakpoint:
+    the compares fuse into the caller's element-wise loop, where ``jnp.searchsorted`` would be
+    a while loop of its own (and a gather per table) inside every RK4 stage."""
+    count = jnp.zeros(jnp.shape(x), jnp.int32)
+    for b in breaks[1:-1]:
+        count = count + (x >= b).astype(jnp.int32)
+    return count
+
+
+def _select(idx, table: np.ndarray, dtype):
+    """table[idx] for a small constant table as a chain of selects (no gather)."""
+    out = jnp.full(jnp.shape(idx), table[0], dtype=dtype)
+    for k in range(1, len(table)):
+        out = jnp.where(idx == k, table[k], out)
+    return out
+
+
 def gravity_mps2(alt_m):
     """g(h) = g0 (R_E/(R_E+h))² (DESIGN §3), m/s², positive magnitude along −y_g."""
     return G0_MPS2 * (EARTH_RADIUS_M / (EARTH_RADIUS_M + alt_m)) ** 2
@@ -82,13 +101,13 @@ def us76(alt_m):
     layer is extrapolated. Both extensions are ours, not part of the standard.
     """
     h = jnp.asarray(alt_m)
+    dtype = jnp.result_type(h, float)
     hgp = _R0_GEOPOTENTIAL_M * h / (_R0_GEOPOTENTIAL_M + h)  # geopotential altitude
-    idx = jnp.clip(jnp.searchsorted(jnp.asarray(_LAYER_BASE_M), hgp, side="right") - 1, 0,
-                   len(_LAYER_BASE_M) - 1)
-    base = jnp.asarray(_LAYER_BASE_M)[idx]
-    lapse = jnp.asarray(_LAYER_LAPSE_KPM)[idx]
-    t_base = jnp.asarray(_LAYER_T_K)[idx]
-    p_base = jnp.asarray(_LAYER_P_PA)[idx]
+    idx = _interval(np.append(_LAYER_BASE_M, np.inf), hgp)  # layer k: base_k ≤ h_gp < base_k+1
+    base = _select(idx, _LAYER_BASE_M, dtype)
+    lapse = _select(idx, _LAYER_LAPSE_KPM, dtype)
+    t_base = _select(idx, _LAYER_T_K, dtype)
+    p_base = _select(idx, _LAYER_P_PA, dtype)
     dh = hgp - base
     temp = t_base + lapse * dh
     isothermal = lapse == 0.0
@@ -111,8 +130,18 @@ def density_kgpm3(p: Atmosphere, rho_std):
 
 
 def wind_speed_envelope_mps(alt_m):
-    """W(h): paper Table 1 interpolated linearly in altitude, end values held (DESIGN §3)."""
-    return jnp.interp(alt_m, jnp.asarray(WIND_TABLE_ALT_M), jnp.asarray(WIND_TABLE_SPEED_MPS))
+    """W(h): paper Table 1 interpolated linearly in altitude, end values held (DESIGN §3), m/s.
+
+    The formula of ``jnp.interp``, with the interval found by :func:`_interval`.
+    """
+    h = jnp.asarray(alt_m)
+    dtype = jnp.result_type(h, float)
+    xp, fp = WIND_TABLE_ALT_M, WIND_TABLE_SPEED_MPS
+    i = _interval(xp, h)
+    x0, x1 = _select(i, xp, dtype), _select(i + 1, xp, dtype)
+    f0, f1 = _select(i, fp, dtype), _select(i + 1, fp, dtype)
+    w = f0 + ((h - x0) / (x1 - x0)) * (f1 - f0)
+    return jnp.where(h <= xp[0], fp[0], jnp.where(h >= xp[-1], fp[-1], w))
 
 
 def wind_ground_mps(p: Wind, alt_m):

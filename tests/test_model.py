@@ -672,3 +672,45 @@ def test_duration_shorter_than_step_is_rejected():
     with pytest.raises(config.ConfigError, match="whole number of steps"):
         config.load_scenario(FREE_FLIGHT, ["sim.duration_s=1.0005"])
 
+
+
+# === Speed rewrites (issue 6): the same model, to round-off ======================================
+_TRIG_ATOL = 4 * np.finfo(np.float64).eps  # sin/cos from ratios vs from the angles: rounding only
+_UNROLL_RTOL = 1e-12  # unrolled vs scanned RK4 stages: same formulas, 2e-14 measured
+_PAPER_NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
+
+
+def test_air_angle_trig_equals_sin_cos_of_the_angles():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(2000, 3)) * np.array([7000.0, 600.0, 300.0])
+    v[:500, 0] *= -1.0  # air from behind and from the side too
+    got = np.asarray(jax.jit(jax.vmap(aero.air_angle_trig))(v)).T
+    _, alpha, beta = (np.asarray(a) for a in jax.jit(jax.vmap(aero.air_data))(v))
+    ref = np.stack([np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)], axis=1)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=_TRIG_ATOL)
+
+
+def test_compare_all_lookups_equal_interp_and_the_layer_formula():
+    h = np.concatenate([np.linspace(-500.0, 120e3, 20001), _TABLE1_ALT_KM * np.array(1e3)])
+    w = np.asarray(_wind_envelope(h))
+    np.testing.assert_allclose(w, np.interp(h, np.array(_TABLE1_ALT_KM) * 1e3, _TABLE1_W_MPS),
+                               rtol=0, atol=_EXACT * 120.0)
+    # Temperature at the layer bases (and just below them) picks the right layer.
+    bases = np.asarray(atmosphere._LAYER_BASE_M)
+    hgp = np.concatenate([bases, bases[1:] - 1e-3])
+    h_geo = _R0_GEOPOTENTIAL * hgp / (_R0_GEOPOTENTIAL - hgp)
+    idx = np.clip(np.searchsorted(bases, hgp, side="right") - 1, 0, len(bases) - 1)
+    t_ref = (np.asarray(atmosphere._LAYER_T_K)[idx]
+             + np.asarray(atmosphere._LAYER_LAPSE_KPM)[idx] * (hgp - bases[idx]))
+    np.testing.assert_allclose(np.asarray(_us76(h_geo)[1]), t_ref, rtol=1e-9)
+
+
+def test_unrolled_rk4_stages_match_the_stage_scan():
+    p = _params(_PAPER_NOMINAL, "initial.alt_m=36000", "sim.duration_s=3.0")
+    run = jax.jit(simulate.run, static_argnames=("stage_unroll",))
+    (m1, s1, _), (m4, s4, _) = (jax.device_get(run(p, stage_unroll=k)) for k in (1, 4))
+    assert int(s1) == int(s4) == 0
+    assert np.isfinite(float(m1["overshoot_pct"]))  # the command fired and was flown
+    for k in m1:
+        np.testing.assert_allclose(float(m4[k]), float(m1[k]), rtol=_UNROLL_RTOL, atol=1e-12,
+                                   err_msg=k)
