@@ -18,7 +18,7 @@ description: "±30 % aerodynamic coefficients (independent), ±10 % density, ran
 seed: 20240601
 samples: 10000
 sampler: mc
-chunk_size: 256
+chunk_size: 1024
 precision: float64
 initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
 controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,

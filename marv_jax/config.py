@@ -604,7 +604,7 @@ Campaign = create_model(
     sampler=(Literal[SAMPLERS], "mc"),  # type: ignore[valid-type]
     dispersions=(list[Dispersion], Field(..., min_length=1)),
     outputs=(OutputsConfig, Field(default_factory=OutputsConfig)),
-    chunk_size=(int, Field(256, gt=0, description="samples per part file (and per kernel call)")),
+    chunk_size=(int, Field(1024, gt=0, description="samples per part file (and per kernel call)")),
     precision=(Literal[PRECISIONS], "float64"),  # type: ignore[valid-type]
     bounds=(list[dict[str, Any]] | None,
             Field(None, description="requirements for `marv check` (opaque here)")),

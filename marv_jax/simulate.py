@@ -279,7 +279,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
     if env.aerodynamics:
-        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta)
+        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta,
+                                   aero.air_angle_trig(v_air_b))
         M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
     else:
         F_b, M_b = zero3, zero3
@@ -376,15 +377,22 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
 
 # --- one run --------------------------------------------------------------------------------------
 
-def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64):
+STAGE_UNROLL = 4  # RK4 stages unrolled in the step body: 1.3–1.4× faster, compile ≈ +35 %
+
+
+def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
+        stage_unroll: int = STAGE_UNROLL):
     """Simulate one vehicle. Returns (metrics dict, status code, history or None).
 
     The history (``save_every`` > 0) is ``(State, signals)`` stacked over the saved samples.
+    ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
+    (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
     """
     x0 = initial_state(p, dtype)
     d0 = initial_discrete(p, dtype)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
-                                         n_steps=p.n_steps, save_every=save_every)
+                                         n_steps=p.n_steps, save_every=save_every,
+                                         stage_unroll=stage_unroll)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
     values, status = metrics.finalize(
