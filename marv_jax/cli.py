@@ -139,15 +139,29 @@ def _verify(args) -> int:
     return 0 if ok else 1
 
 
+_DEVICES_HELP = "use N JAX devices (default: all; on CPU one host device per core)"
+
+
 def _configure_devices(n: int | None) -> None:
-    """``--devices N`` on CPU: expose N host devices (only effective before JAX starts)."""
+    """Expose CPU cores as JAX host devices before JAX starts (only effective then).
+
+    ``--devices N`` asks for N; without it, one host device per available core, unless
+    XLA_FLAGS already sets ``--xla_force_host_platform_device_count``. One XLA:CPU device runs
+    a chunk's element-wise loops on about one core, so a campaign shards its chunks over them
+    (benchmarks/RESULTS.md). Accelerators are unaffected: the flag only shapes the CPU platform.
+    """
     import os
     import re
 
-    if n is None or n < 1:
+    flags = os.environ.get("XLA_FLAGS", "")
+    pattern = r"--xla_force_host_platform_device_count=\S+"
+    if n is None:
+        if re.search(pattern, flags):
+            return
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if not n or n < 1:
         return
-    flags = re.sub(r"--xla_force_host_platform_device_count=\S+", "",
-                   os.environ.get("XLA_FLAGS", ""))
+    flags = re.sub(pattern, "", flags)
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
@@ -283,8 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run (or resume) a dispersion campaign",
                          description="Run a campaign YAML into OUT/runs/part-NNNNN.parquet, "
                          "histories.parquet and manifest.json. Re-running into the same folder "
-                         "resumes. On CPU, --devices N exposes N cores as JAX devices "
-                         "(XLA_FLAGS=--xla_force_host_platform_device_count=N); "
+                         "resumes. On CPU, every core is a JAX device by default (--devices N "
+                         "for N; XLA_FLAGS=--xla_force_host_platform_device_count=N); "
                          "JAX_COMPILATION_CACHE_DIR=DIR caches the compiled kernel on disk.")
     run.add_argument("campaign", help="campaign YAML file")
     run.add_argument("--out", default=None, help="output directory (default results/<name>)")
@@ -298,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override a value of the campaign (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--devices", type=int, default=None, metavar="N",
-                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+                     help=_DEVICES_HELP)
     run.set_defaults(func=_run)
     wc = sub.add_parser("worst-case", help="gradient worst-case search over the dispersion box")
     wc.add_argument("campaign", help="campaign YAML file")
@@ -343,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also write each controller's histories.parquet (one more compile each)")
     cmp.add_argument("--quiet", action="store_true", help="no progress bar")
     cmp.add_argument("--devices", type=int, default=None, metavar="N",
-                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+                     help=_DEVICES_HELP)
     cmp.set_defaults(func=_compare)
     sob = sub.add_parser("sobol", help="Sobol' first- and total-order indices of a campaign's "
                          "dispersions (Saltelli design, OUT/sobol.md and sobol.csv)")
@@ -363,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     sob.add_argument("--chunk-size", type=int, default=None,
                      help="runs per kernel call (default the campaign's chunk_size)")
     sob.add_argument("--devices", type=int, default=None, metavar="N",
-                     help="use N JAX devices (on CPU: N host devices, set before JAX starts)")
+                     help=_DEVICES_HELP)
     sob.set_defaults(func=_sobol)
     return parser
 
