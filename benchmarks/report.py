@@ -54,9 +54,10 @@ def render(res: dict, explore: dict | None = None) -> str:
         f"{m.get('memory_gb')} GB, no GPU; Python {m.get('python')}, jax {m.get('jax')}, "
         f"NumPy {m.get('numpy')}, Numba {m.get('numba')}, diffrax {m.get('diffrax')}, "
         f"SciPy {m.get('scipy')}. Load average (1/5/15 min) at start "
-        f"{res['load_average_start']}, at end {res['load_average_end']}: the machine is shared "
-        "with other jobs, so wall times carry noise of tens of percent (each row is the best of "
-        "up to 3 runs; `cpu_s` in results.json is that run's process CPU time).")
+        f"{res['load_average_start']}, at end {res['load_average_end']} (a load well above 0 "
+        "means other jobs shared the 2 cores: wall times then carry tens of percent of noise; "
+        "each row is the best of up to 3 runs; `cpu_s` in results.json is that run's process "
+        "CPU time).")
     lines += ["", "## Scenario", "",
               "`campaigns/paper_nominal.yaml`, closed loop (TLC with feed-forward, servo with "
               "position and rate limits, 40°/s ramp to 40° through the ω_c = 5 rad/s prefilter, "
@@ -126,9 +127,10 @@ def render(res: dict, explore: dict | None = None) -> str:
     lines += ["", "Per row (results.json): steps timed, wall and CPU seconds, compile time, peak "
               "RSS of the implementation's own process (VmHWM; each process has JAX imported, "
               "≈ 200–300 MB before any work). The engine is timed as `marv run` runs it: the "
-              "campaign kernel compiled ahead of time for a batch of `chunk_size` = 256 samples "
-              "(rounded up to the 8 lanes of `campaign.LANES`; N = 1 and 100 use chunks of 1 → "
-              "batch 8 and 100 → batch 104, counting only the real samples), chunk k+1 "
+              f"campaign kernel compiled ahead of time for a batch of `chunk_size` = "
+              f"{res.get('chunk', 1024)} samples sharded over one XLA host device per core "
+              "(rounded up to 8 lanes per device, `campaign.LANES`; N = 1 and 100 use chunks of "
+              "1 and 100, counting only the real samples), chunk k+1 "
               "dispatched before chunk k is fetched, sampling and host transfers included. "
               "Numba's compile time is the first call of the kernel; NumPy has none; diffrax "
               "compiles once per N.", ""]
@@ -210,56 +212,38 @@ def summary_section(res: dict, ex: dict) -> list[str]:
            / rate.get(("engine", "float64", big), np.nan))
     best_chunk = max(chunks.values(), key=lambda r: r["sample_steps_per_s"]) if chunks else None
     two = [r for r in devs if r.get("devices") == 2]
-    lines = ["## Speed-ups found (measured factors) and the change each needs in marv_jax", "",
-             "The engine is bound by float64 transcendentals, not flops: XLA:CPU evaluates "
-             "sin/cos/atan2/asin/tan in float64 slowly (≈ 10–60 ns per element each here, "
-             "measured in isolation, against ≈ 1–20 ns for NumPy's SIMD loops), and one "
-             "vector-field evaluation has 13 sin + 13 cos + "
-             "4 atan2 (2 atan2 + 2 asin) + tan + log + exp (36 transcendentals per "
-             "evaluation, 161 per step with post_step), while its ≈ 5800 flops per step "
-             "reach ≈ 2 % of the matmul peak. The other large cost is the RK4 stage "
-             "`lax.scan`: a while loop of 4 trips inside every step (per-stage signals "
-             "written to stacked buffers, no fusion or overlap across stages); unrolled, "
-             "XLA:CPU also runs independent fusions of a step concurrently (CPU time > wall "
-             "time in the unrolled runs).",
-             ""]
+    lines = ["## Speed-ups found (measured factors) and where they are in marv_jax", "",
+             "Factors from the speed-up study of `benchmarks/explore.py` (its date and load "
+             "below; copies of the engine in `benchmarks/engine_variants.py`, so the package "
+             "was unchanged while they were measured). The applied ones are in `marv_jax` "
+             "since 2026-12-14 and are part of every engine row above.", ""]
     items = [
         ("`stage_unroll=4`", su(integ, "stage_unroll=4"), su(top, "stage_unroll=4"),
-         "`marv_jax/simulate.py`, `run()`: `integrate(vector_field, post_step, p, x0, d0, "
-         "dt=p.dt_s, n_steps=p.n_steps, save_every=save_every, stage_unroll=4)` (or default "
-         "`stage_unroll=4` in `integrate.integrate`/`rk4_step`). Same arithmetic (states agree "
-         "to 2e-14), compile ≈ +30 %."),
+         "applied: `simulate.run(stage_unroll=STAGE_UNROLL)`, `STAGE_UNROLL = 4` (states "
+         "agree with the stage scan to round-off, 2e-14; compile ≈ +35 %)."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
-         "`marv_jax/aero.py`: `air_data` also returns (sin α, cos α, sin β, cos β) = "
-         "(−v_y/v_xy, v_x/v_xy, v_z/V, v_xy/V) with v_xy = √(v_x²+v_y²), and "
-         "`velocity_to_body` / `aero_force_body` take them instead of calling sin/cos of the "
-         "angles; callers `simulate.vector_field` and `tlc.nominal_roll_model` (α, β are still "
-         "needed for the coefficients). Replaces 8 sin/cos per evaluation by 2 sqrt and divides "
-         "(XLA's transcendental count 36 → 30). "
-         "See `benchmarks/engine_variants.py` (`air_data_trig`, `force_body`)."),
+         "applied: `aero.air_angle_trig` gives (sin α, cos α, sin β, cos β) = (−v_y/v_xy, "
+         "v_x/v_xy, v_z/V, v_xy/V); `aero_force_body(…, sc=…)` in `simulate.vector_field` and "
+         "`tlc.nominal_roll_model` (8 fewer sin/cos per evaluation)."),
         ("both", su(integ, "stage_unroll=4 + trig"), su(top, "stage_unroll=4 + trig"), ""),
         ("compare-all lookups", su(integ, "lookup (compare-all + select)"),
          su(top, "stage_unroll=4 + trig + lookup") + " (with both above)",
-         "`marv_jax/atmosphere.py`: `us76` finds the layer with `jnp.searchsorted(..., "
-         "method=\"compare_all\")` and reads the four tables with a `jnp.where` chain "
-         "(`engine_variants.us76_lookup`); `wind_speed_envelope_mps` the same instead of "
-         "`jnp.interp` (`wind_envelope_lookup`): removes the binary-search while loops and 10 "
-         "gathers per evaluation."),
+         "applied: `atmosphere._interval` (one compare per breakpoint) and `_select` (a "
+         "`where` chain) in `us76` and `wind_speed_envelope_mps`: no binary-search while loop "
+         "or gather inside the stages (US76 bitwise unchanged, W(h) within 1.4e-14 m/s of "
+         "`jnp.interp`)."),
     ]
     if best_chunk:
         items.append((f"chunk_size {best_chunk['chunk_size']} (not 256)",
                       f"{best_chunk['speed_up_vs_256']:.2f}×", "",
-                      "`marv_jax/config.py`: `Campaign.chunk_size` default 256 → "
-                      f"{best_chunk['chunk_size']} (and `chunk_size:` in campaigns/*.yaml); a "
-                      "chunk of 256 samples leaves the per-chunk dispatch, sampling and the "
-                      "while-loop overhead of every step unamortised."))
+                      "applied: the `chunk_size` default is 1024 (and in "
+                      "campaigns/paper_dispersion*.yaml)."))
     if two:
         items.append(("two XLA CPU devices", ", ".join(
             f"{r['speed_up_vs_1_device']:.2f}× (chunk {r['chunk_size']})" for r in two), "",
-            "no code change: `marv run --devices 2` (sets "
-            "`XLA_FLAGS=--xla_force_host_platform_device_count=2`); one XLA:CPU device runs a "
-            "chunk's elementwise loops on one core."))
+            "applied: `marv run` (and compare, sobol) exposes one XLA host device per core "
+            "by default (`--devices N` to choose)."))
     items.append(("float32", f"{f32:.2f}× (N = {big}, table above)", "",
                   "`precision: float32` in the campaign; the metric differences are in the "
                   "float32 section (settling/command times move by one step)."))
@@ -268,15 +252,15 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   f"{su(integ, 'matvec (elementwise 3×3 products)')} alone, "
                   f"{su(integ, 'stage_unroll=4 + trig + lookup + matvec')} with the three "
                   "others (worse than without)", "", "keep `A @ x` and `unroll=1`."))
-    flags = ex.get("parts", {}).get("flags", {}).get("rows", [])
-    if flags:
-        items.append(("XLA CPU flags", "; ".join(
-            f"`{r['XLA_FLAGS']}` {r['speed_up']:.2f}×" for r in flags[1:]
-            if r.get("speed_up") == r.get("speed_up")), "",
-            "none is a reliable gain at this noise level (±30 %); "
-            "`--xla_cpu_use_thunk_runtime=false` is slower."))
+    items.append(("not worth it (2026-12-14, A/B in one process, 1 device, batch 1024, "
+                  "stage_unroll=4)", "0.85–0.87×",
+                  "", "sin/cos/atan2 as range reduction + polynomials (fdlibm/Cephes kernels, "
+                  "≤ 1 ulp, with `custom_jvp`): 6–8× faster than XLA's in isolation (2.4 against "
+                  "16 ns per element), but the step got slower and compiled 35 % longer (also "
+                  "with `optimization_barrier` around each call): XLA fuses the native "
+                  "transcendentals well enough inside the step; not kept."))
     lines.append(_table(["speed-up", "factor (integrate study)", "factor (head to head)",
-                         "change in marv_jax"], [list(i) for i in items]))
+                         "in marv_jax"], [list(i) for i in items]))
     lines.append("")
     numba_threads = {r["devices"]: r["sample_steps_per_s"] for r in devs
                      if str(r.get("devices")).startswith("Numba")}

@@ -89,8 +89,9 @@ def engine_final(pl: campaign.Plant, n: int):
 
 
 def sweep_kernel(pl: campaign.Plant, batch: int, devices=None):
-    """The compiled campaign kernel (``marv run``'s) for this plant and batch."""
-    devs = list(devices) if devices is not None else campaign.select_devices(1)
+    """The compiled campaign kernel (``marv run``'s) for this plant and batch, on every local
+    device by default (as ``marv run``)."""
+    devs = list(devices) if devices is not None else campaign.select_devices()
     return campaign.get_kernel(pl, campaign.kernel_batch(batch, len(devs)), devs)
 
 

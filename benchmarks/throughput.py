@@ -6,7 +6,8 @@ Runs the scenario of ``benchmarks/scenario.py`` (paper_nominal closed loop, trim
 36 km, 200 kPa trigger, 3 s = 3000 RK4 steps of 1 ms, four dispersed parameters) through
 
 1. the engine as ``marv run`` uses it: ``marv_jax.campaign``'s compiled kernel (``Plant``,
-   ``get_kernel``), swept over the samples in chunks of ``CHUNK`` (the campaign default, 256;
+   ``get_kernel``) on one XLA host device per core, swept over the samples in chunks of
+   ``CHUNK`` (the campaign default, 1024;
    chunk k+1 dispatched before k is fetched), float64 and float32;
 2. NumPy, batch-vectorised (``baselines_numpy``); 3. Numba ``prange`` over samples, 2 threads
    (``baselines_numba``); 4. diffrax, constant 1 ms step, classical RK4 tableau, vmapped, on
@@ -40,12 +41,12 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 N_CHECK = 8  # samples of the correctness checks (a multiple of the campaign's LANES)
-CHUNK = 256  # marv run's default chunk_size
+CHUNK = 1024  # marv run's default chunk_size
 TOL_STATE = 1e-9  # engine vs NumPy / Numba / diffrax, float64, scale-relative
 TOL_SCIPY = 1e-5  # engine (RK4, 1 ms) vs DOP853 at 1e-10: the engine's truncation error
 SIZES = (1, 100, 10_000, 100_000)
 LARGE = 10_000  # from this N on, timings use the first LARGE_STEPS steps of the run
-LARGE_STEPS = 30
+LARGE_STEPS = 100
 IMPL_MAX_N = {"engine": 10**9, "numba": 10**9, "numpy": 10_000, "diffrax": 10_000}
 SMALL_STEPS = {"engine": 3000, "numba": 3000, "numpy": 300, "diffrax": 3000}
 SCIPY_SAMPLES = 2
@@ -424,6 +425,7 @@ def main(argv=None) -> int:
     info = machine()
     print(f"  machine: {info.get('Model name')}, {info['cores']} cores, load {load0}", flush=True)
     results: dict = {"started": started, "quick": args.quick, "sizes": sizes, "machine": info,
+                     "chunk": CHUNK,
                      "load_average_start": load0, "large_steps": LARGE_STEPS}
     with tempfile.TemporaryDirectory() as tmp:
         ref_path = str(Path(tmp) / "ref.npz")
@@ -435,7 +437,10 @@ def main(argv=None) -> int:
         workers = {}
         for impl, precision in plan:
             sz = [n for n in sizes if n <= IMPL_MAX_N.get(impl, 0)] if impl != "scipy" else [1]
-            workers[(impl, precision)] = run_worker(impl, precision, sz, ref_path)
+            # The engine as `marv run` runs it: one XLA host device per core.
+            env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={info['cores']}"}
+            workers[(impl, precision)] = run_worker(impl, precision, sz, ref_path,
+                                                    env=env if impl == "engine" else None)
     rows = [r for w in workers.values() for r in w["rows"]]
     results["rows"] = rows
     results["checks"] = {f"{i}/{p}": w["check"] for (i, p), w in workers.items()}
@@ -461,7 +466,13 @@ def main(argv=None) -> int:
         (HERE / "results.json").write_text(json.dumps(rows, indent=1, default=float))
         (HERE / "summary.json").write_text(json.dumps(
             {k: v for k, v in results.items() if k != "rows"}, indent=1, default=float))
+        from benchmarks import scale
+
+        old = (HERE / "RESULTS.md").read_text() if (HERE / "RESULTS.md").exists() else ""
         (HERE / "RESULTS.md").write_text(text)
+        if scale.BEGIN in old and scale.END in old:  # keep benchmarks.scale's section
+            scale.write_results_section(old[old.index(scale.BEGIN):old.index(scale.END)
+                                            + len(scale.END)])
         print(f"wrote {HERE / 'results.json'} and {HERE / 'RESULTS.md'} "
               f"({results['total_s']:.0f} s)")
     if failed:
