@@ -12,7 +12,7 @@
 #  * density factor ±10 % (uniform);
 #  * wind: scale uniform on [0, 1] of the Table 1 envelope, azimuth uniform on [0°, 360°).
 #
-# Run:  marv run campaigns/paper_dispersion.yaml --devices 2      (→ results/paper_dispersion/)
+# Run:  marv run campaigns/paper_dispersion.yaml      (→ results/paper_dispersion/)
 name: paper_dispersion
 description: "±30 % aerodynamic coefficients (independent), ±10 % density, random wind"
 seed: 20240601

@@ -13,7 +13,7 @@
 #  * density factor ±10 % (uniform);
 #  * wind: scale uniform on [0, 1] of the Table 1 envelope, azimuth uniform on [0°, 360°).
 #
-# Run:  marv run campaigns/paper_dispersion_grouped.yaml --devices 2
+# Run:  marv run campaigns/paper_dispersion_grouped.yaml
 #       (→ results/paper_dispersion_grouped/)
 name: paper_dispersion_grouped
 description: "all aerodynamic coefficients scaled by one shared ±30 % factor, ±10 % density, random wind"

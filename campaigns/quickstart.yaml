@@ -2,11 +2,11 @@
 # initial condition and gains, a 40° roll command triggered at q = 200 kPa, the default vehicle)
 # with the same dispersions, but 64 samples — a first try of about a minute on 2 CPU cores:
 #
-#   marv run campaigns/quickstart.yaml --devices 2          # → results/quickstart/
+#   marv run campaigns/quickstart.yaml                      # → results/quickstart/
 #   marv verify results/quickstart
 #   marv simulate campaigns/quickstart.yaml --sample 3 --out results/quickstart/sample3
 #
-# (--devices 2 exposes 2 CPU cores as 2 JAX devices; the rows are bitwise the same without it.)
+# (every CPU core is a JAX device by default; --devices 1 gives bitwise the same rows.)
 name: quickstart
 description: "64 samples of paper_dispersion: ±30 % aerodynamic coefficients, ±10 % density, wind"
 seed: 20240601

@@ -79,3 +79,24 @@ def test_diffrax_tableau_is_classical_rk4():
     np.testing.assert_array_equal(tab.c, [0.5, 0.5, 1.0])
     np.testing.assert_allclose(tab.b_sol, [1 / 6, 1 / 3, 1 / 3, 1 / 6])
     assert [list(a) for a in tab.a_lower] == [[0.5], [0.0, 0.5], [0.0, 0.0, 1.0]]
+
+
+def test_scale_section_is_replaced_in_place_and_extrapolates_linearly(tmp_path):
+    """benchmarks.scale writes its RESULTS.md section between markers (the throughput
+    benchmark keeps it) and extrapolates the 10⁶ × 10 s campaign from the per-step rate."""
+    from benchmarks import scale
+
+    row = dict(samples=10_000, steps=1000, rows=10_000, histories=100, compile_s=7.0,
+               run_s=20.0, histories_s=1.0, wall_s=30.0, peak_rss_mb=900.0,
+               us_per_sample_step=2.0)
+    big = dict(row, samples=1_000_000, steps=20, rows=1_000_000, peak_rss_mb=1500.0)
+    text = scale.markdown([row, big], "test machine")
+    # 10⁶ samples × 10 000 steps × 2 µs = 2·10⁴ s ≈ 5.6 h
+    assert "≈ 5.6 h" in text and "1500 MB" in text
+    path = tmp_path / "RESULTS.md"
+    path.write_text("# head\n\nkept above\n")
+    scale.write_results_section(text, path)
+    scale.write_results_section(text.replace("test machine", "other machine"), path)
+    out = path.read_text()
+    assert out.startswith("# head\n\nkept above\n")
+    assert out.count(scale.BEGIN) == 1 and "other machine" in out and "test machine" not in out
