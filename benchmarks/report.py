@@ -95,6 +95,7 @@ def render(res: dict, explore: dict | None = None) -> str:
               "with the engine run on the same time trigger; they skip `post_step` (latch, "
               "failure checks, running metrics). The float32 engine row of the check compares "
               "its metrics with float64 (not a pass/fail check).", ""]
+    lines += targets_section(res)
     # throughput table
     sizes = sorted({r["n"] for r in rows if r["impl"] != "scipy"})
     numba = {r["n"]: r["sample_steps_per_s"] for r in rows if r["impl"] == "numba"}
@@ -154,8 +155,8 @@ def render(res: dict, explore: dict | None = None) -> str:
     lines.append(_table(["precision", "per sample", "flops", "transcendentals", "bytes accessed"],
                         crows))
     ops = cost.get("float64", {}).get("vector_field", {}).get("hlo_ops", {})
-    lines += ["", "`step` = one RK4 step (the 4 stages unrolled so that each is counted; the "
-              "engine's default stage scan computes the same) + `post_step`, vmapped over 1024 "
+    lines += ["", "`step` = one RK4 step (the 4 stages unrolled, as the engine runs them by "
+              "default, `simulate.STAGE_UNROLL`) + `post_step`, vmapped over 1024 "
               "samples, divided by 1024 (`jax.jit(f).lower(...).compile().cost_analysis()`). "
               "Operations in the optimised HLO of one vector-field evaluation (float64): "
               + ", ".join(f"{k} {v}" for k, v in ops.items()) + ".", ""]
@@ -188,6 +189,46 @@ def render(res: dict, explore: dict | None = None) -> str:
         lines += summary_section(res, explore)
         lines += explore_section(explore)
     return "\n".join(lines) + "\n"
+
+
+def targets_section(res: dict) -> list[str]:
+    """Issue 6's targets against this run (and benchmarks/scale.json when it exists)."""
+    rate = {(r["impl"], r["precision"], r["n"]): r["sample_steps_per_s"] for r in res["rows"]}
+    numba = rate.get(("numba", "float64", 10_000))
+    f64 = rate.get(("engine", "float64", 10_000))
+    f32 = max((v / rate[("numba", "float64", n)] for (i, p, n), v in rate.items()
+               if i == "engine" and p == "float32" and n >= 10_000
+               and ("numba", "float64", n) in rate), default=None)
+    comp = max((r["compile_s"] for r in res["rows"] if r["impl"] == "engine"), default=None)
+    rows = []
+    if numba and f64:
+        rows.append(["float64, N = 10⁴: engine / Numba", "≥ 1.5×", f"{f64 / numba:.2f}×",
+                     "missed" if f64 / numba < 1.5 else "met"])
+    if f32:
+        rows.append(["float32 / Numba float64 (best N ≥ 10⁴, same N)", "≥ 3×", f"{f32:.2f}×",
+                     "missed" if f32 < 3 else "met"])
+    if comp is not None:
+        rows.append(["compile, per campaign kernel", "≤ 10 s", f"{comp:.1f} s",
+                     "met" if comp <= 10 else "missed"])
+    scale_path = Path(__file__).resolve().parent / "scale.json"
+    if scale_path.exists():
+        sc = json.loads(scale_path.read_text())["rows"]
+        big = max(sc, key=lambda r: r["samples"])
+        rows.append([f"peak RSS, {big['samples']:,} samples (metrics + 100 histories)",
+                     "≤ 2 GB", f"{big['peak_rss_mb'] / 1024:.2f} GB",
+                     "met" if big["peak_rss_mb"] <= 2048 else "missed"])
+        per = min((r for r in sc if r["samples"] == 10_000), key=lambda r: -r["steps"])
+        rows.append(["10⁶ samples × 10 s (10⁴ steps)", "finishes, time stated",
+                     f"≈ {per['us_per_sample_step'] * 1e-6 * 1e10 / 3600:.1f} h extrapolated "
+                     "(not run)", "time stated, not run"])
+    rows.append(["GPU, float32", "≥ 10⁹ sample-steps/s", "no GPU lent", "not measured"])
+    return ["## Targets (issue 6)", "",
+            _table(["target", "aim", "this run", ""], rows), "",
+            "Where the engine's time goes: the step compiles to ≈ 250 XLA loop fusions (each a "
+            "pass over the chunk) and reaches ≈ 4 % of the f64 matmul peak (cost section "
+            "below); cutting transcendentals (polynomial sin/cos/atan2) made it slower, so the "
+            "arithmetic is not the bound. No XLA:CPU profiler was available to split the step "
+            "time per fusion.", ""]
 
 
 def _part_rows(ex, name, key):
@@ -259,6 +300,18 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   "16 ns per element), but the step got slower and compiled 35 % longer (also "
                   "with `optimization_barrier` around each call): XLA fuses the native "
                   "transcendentals well enough inside the step; not kept."))
+    flags = ex.get("parts", {}).get("flags", {}).get("rows", [])
+    if flags:
+        items.append(("XLA CPU flags", "; ".join(
+            f"`{r['XLA_FLAGS']}` {r['speed_up']:.2f}×" for r in flags[1:]
+            if r.get("speed_up") == r.get("speed_up")), "",
+            "none was a reliable gain at that noise level (±30 %). Re-measured 2026-12-14 on "
+            "the current engine, idle (2 devices, chunk 2048, 100 steps, three alternating "
+            "rounds, sample-steps/s): no flags 6.1/6.6/6.5e5; "
+            "`--xla_cpu_multi_thread_eigen=false` 6.2/7.0/7.5e5; with "
+            "`--xla_cpu_prefer_vector_width=512` as well 6.9/6.6/7.3e5 — +7–8 % on average, "
+            "inside the round-to-round spread, not applied; "
+            "`--xla_cpu_use_thunk_runtime=false` 5.76e5 against 5.83e5, and deprecated."))
     lines.append(_table(["speed-up", "factor (integrate study)", "factor (head to head)",
                          "in marv_jax"], [list(i) for i in items]))
     lines.append("")

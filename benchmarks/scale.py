@@ -4,7 +4,7 @@
 
 Runs ``marv run`` (the command line, in a fresh process per point, every core a JAX device as
 by default) on the benchmark scenario of ``benchmarks/scenario.py`` with the campaign's
-histories on (the first 50 and the worst 50 samples re-run with their history: 100 histories)
+histories on (the first 100 samples re-run with their history)
 and records, per point, the child's wall time, its peak RSS (``os.wait4``'s ru_maxrss of that
 process alone), the manifest's compile and sweep times, and the number of rows written (read
 from the Parquet footers). Two sweeps:
@@ -38,7 +38,8 @@ BEGIN, END = "<!-- scale:begin -->", "<!-- scale:end -->"
 SAMPLE_SWEEP = ((10_000, 20), (100_000, 20), (1_000_000, 20))
 STEP_SWEEP = ((10_000, 250), (10_000, 500), (10_000, 1000))
 CHUNK = 1024
-HISTORIES = {"first": 50, "worst": 50}
+HISTORIES = {"first": 100, "worst": 0}  # 100 distinct samples (in these short windows
+# every run is unfinished, so "worst" would tie with "first")
 FULL_STEPS = 10_000  # the issue's 10⁶-sample × 10 s campaign, extrapolated from the sweeps
 
 
@@ -102,8 +103,8 @@ def markdown(rows: list[dict], machine: str) -> str:
     lines = [BEGIN, "## Scaling and memory (`python -m benchmarks.scale`)", "",
              f"{machine}. Each row is one `marv run` of the benchmark scenario in a fresh "
              "process (every core a JAX device, chunks of "
-             f"{CHUNK}, the first {HISTORIES['first']} and worst {HISTORIES['worst']} samples "
-             "re-run with their histories after the sweep). `sweep s` is the manifest's run "
+             f"{CHUNK}, the first {HISTORIES['first']} samples re-run with their histories "
+             "after the sweep). `sweep s` is the manifest's run "
              "time (sampling, kernels, Parquet writing; not the compile or the histories); "
              "peak RSS is the child process's own.", "",
              "| samples | steps | rows written | histories | compile s | sweep s | "
@@ -123,7 +124,9 @@ def markdown(rows: list[dict], machine: str) -> str:
                   f"sample-step) would take ≈ {hours:.1f} h on this machine; its memory is "
                   f"that of the {big['samples']:,}-sample row ({big['peak_rss_mb']:.0f} MB "
                   "peak): the metrics-only kernel carries one chunk of states whatever the "
-                  "duration, rows stream to Parquet chunk by chunk."]
+                  "duration, rows stream to Parquet chunk by chunk; what grows with the "
+                  "samples is the run table that the history selection reads back "
+                  "(compare the rows above)."]
     lines.append(END)
     return "\n".join(lines)
 
