@@ -192,7 +192,8 @@ def _report(args) -> int:
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
                  else report.DEFAULT_TOLERANCE)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
-                               dgsm=args.dgsm, dgsm_metric=args.dgsm_metric)
+                               dgsm=args.dgsm, dgsm_metric=args.dgsm_metric,
+                               sobol=args.sobol)
     print(f"wrote {path} and its plots in {path.parent}"
           + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
     return 0
@@ -285,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--dgsm-metric", default="overshoot_pct",
                      help="metric of --dgsm: overshoot_pct | overshoot_deg | "
                           "max_tracking_error_deg | peak_mass_offset_m")
+    rep.add_argument("--sobol", default=None, metavar="SOBOL_DIR",
+                     help="add the Sobol' indices of `marv sobol` (SOBOL_DIR/sobol.csv, the same "
+                          "campaign) beside the Monte-Carlo ranking")
     rep.set_defaults(func=_report)
     chk = sub.add_parser("check", help="envelope gate: exit 0 when every bound holds, 1 when "
                          "one fails, 2 on bad input")

@@ -549,15 +549,72 @@ def _interval(lo: float, hi: float) -> str:
     return f"[{lo:.4g}, {hi:.4g}]"
 
 
+# --- Sobol' indices from `marv sobol` (marv report --sobol) ---------------------------------------
+
+SOBOL_FILE = "sobol.csv"
+_SOBOL_COLUMNS = ("metric", "input", "S1", "S1_conf", "ST", "ST_conf")
+
+
+def read_sobol(sobol_dir: str | Path, inputs: Sequence[str]) -> pd.DataFrame:
+    """``SOBOL_DIR/sobol.csv`` of ``marv sobol``, checked against the campaign's inputs (the
+    same dispersion paths, no more, no fewer); raises ResultsError otherwise."""
+    from marv_jax.results import ResultsError
+
+    path = Path(sobol_dir) / SOBOL_FILE
+    if not path.is_file():
+        raise ResultsError(f"--sobol: {path} not found (write it with `marv sobol`)")
+    table = pd.read_csv(path)
+    missing = [c for c in _SOBOL_COLUMNS if c not in table.columns]
+    if missing:
+        raise ResultsError(f"--sobol: {path} lacks the columns {missing}")
+    if set(table["input"]) != set(inputs):
+        raise ResultsError(f"--sobol: {path} analyses the inputs {sorted(set(table['input']))}, "
+                           f"this campaign disperses {sorted(inputs)}")
+    return table
+
+
+def sobol_table(sobol: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
+    """One metric's Sobol' indices ranked by S_T, beside the Monte-Carlo Spearman/PRCC ranks."""
+    t = sobol.sort_values("ST", ascending=False).reset_index(drop=True)
+    t.insert(0, "sobol_rank", np.arange(1, len(t) + 1))
+    if ranking is not None:
+        r = ranking.set_index("input")
+        t["spearman_mc"] = t["input"].map(r["spearman"])
+        t["rank_abs_rho"] = t["input"].map(r["spearman"].abs().rank(ascending=False))
+        t["prcc_rank"] = t["input"].map(pd.Series(np.arange(1, len(r) + 1), index=r.index))
+    return t
+
+
+def _sobol_markdown(tables: dict[str, pd.DataFrame], source: Path) -> list[str]:
+    md = ["## Sobol' indices", "",
+          f"First- and total-order indices from `marv sobol` (`{source / SOBOL_FILE}`: SALib's "
+          "Saltelli design over the same dispersions, its own runs), ranked by S_T, beside the "
+          "Spearman ρ and PRCC ranks of this campaign's healthy Monte-Carlo rows. ± are the "
+          "95 % bootstrap half-widths of `marv sobol`; S_T − S1 is the part of an input's "
+          "effect that acts through interactions.", ""]
+    for metric, t in tables.items():
+        rows = [(r.sobol_rank, r.input, r.S1, r.S1_conf, r.ST, r.ST_conf,
+                 getattr(r, "spearman_mc", np.nan), getattr(r, "rank_abs_rho", np.nan),
+                 getattr(r, "prcc_rank", np.nan)) for r in t.itertuples()]
+        md += [f"### {metric}", ""]
+        if "spearman_mc" in t and t["spearman_mc"].notna().sum() > 2:
+            corr = stats.spearman(t[["ST"]], t["spearman_mc"].abs().to_frame("r")).iloc[0, 0]
+            md += [f"- rank correlation of S_T and |ρ| over the inputs: {corr:.2f}", ""]
+        md += [_md(["Sobol' rank", "input", "S1", "± S1", "S_T", "± S_T", "Spearman ρ",
+                    "rank by \\|ρ\\|", "PRCC rank"], rows), ""]
+    return md
+
+
 def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                  tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
                  confidence: float = CONFIDENCE, dgsm: int = 0,
-                 dgsm_metric: str = OVERSHOOT) -> Path:
+                 dgsm_metric: str = OVERSHOOT, sobol: str | Path | None = None) -> Path:
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
     (default ``RESULTS_DIR/report``); returns the path of summary.md. ``dgsm`` = N > 0 also
     computes derivative-based indices of ``dgsm_metric`` at N points of the campaign's
     dispersion box (``sensitivity.run_dgsm``, the campaign from ``manifest.json``) into
-    ``dgsm.csv`` and a section of summary.md."""
+    ``dgsm.csv`` and a section of summary.md. ``sobol`` = the output folder of ``marv sobol``
+    for this campaign adds its indices beside the Monte-Carlo ranking (a section)."""
     from marv_jax import __version__
     from marv_jax import results as results_mod
     from marv_jax.io import write_text
@@ -573,6 +630,7 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                                            f"surrogate (one of {', '.join(worst_case.SURROGATES)})")
         dgsm_campaign = sensitivity.campaign_from_manifest(res.manifest,
                                                            res.path / results_mod.MANIFEST)
+    sobol_in = read_sobol(sobol, res.inputs) if sobol is not None else None
     out = Path(out) if out is not None else res.path / "report"
     out.mkdir(parents=True, exist_ok=True)
     runs, metrics, inputs = res.runs, res.metrics, res.inputs
@@ -682,6 +740,12 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
         dtab.assign(metric=dgsm_metric, n_points=dg.n_points, n_dropped=dg.n_dropped) \
             .to_csv(out / DGSM_FILE, index=False)
         md += _dgsm_markdown(dg, dtab, n)
+
+    if sobol_in is not None:
+        tables = {m: sobol_table(g.drop(columns="metric"),
+                                 sensitivity_ranking(runs, inputs, m) if m in metrics else None)
+                  for m, g in sobol_in.groupby("metric", sort=False)}
+        md += _sobol_markdown(tables, Path(sobol))
 
     if OVERSHOOT in metrics:
         top = list(ranking["input"].head(3)) if ranking is not None else []

@@ -271,3 +271,35 @@ def test_plots_return_figures_and_handle_edge_cases(tmp_path):
     assert report.sensitivity_ranking(runs, []).empty
     worst = report.worst_runs(runs, "overshoot_pct", 3)
     assert list(worst["status"]) == ["nonfinite"] * 3
+
+
+def _sobol_csv(folder: Path, inputs, st) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame({"metric": "overshoot_pct", "input": list(inputs), "S1": np.asarray(st) * 0.8,
+                  "S1_conf": 0.01, "ST": st, "ST_conf": 0.02, "spearman": 0.0,
+                  "n_failed": 0}).to_csv(folder / "sobol.csv", index=False)
+    return folder
+
+
+def test_report_puts_sobol_indices_beside_the_monte_carlo_ranking(big, tmp_path):
+    # S_T deliberately in another order than the Monte-Carlo ranking (cy_alpha drives overshoot)
+    sob = _sobol_csv(tmp_path / "sobol", INPUTS, [0.05, 0.1, 0.2, 0.6])
+    out = tmp_path / "rep"
+    assert cli.main(["report", str(big), "--out", str(out), "--sobol", str(sob)]) == 0
+    section = (out / "summary.md").read_text().split("## Sobol' indices", 1)[1]
+    table = section.split("### overshoot_pct", 1)[1].split("\n## ", 1)[0]
+    rows = [r.split(" | ") for r in table.splitlines() if r.startswith("| ") and r[2].isdigit()]
+    assert [r[1] for r in rows] == ["aero.mz_alpha", "wind.azimuth_deg",
+                                    "atmosphere.density_factor", "aero.cy_alpha"]
+    rho = pd.read_csv(big / "report" / "spearman.csv", index_col=0)["overshoot_pct"]
+    cy = next(r for r in rows if r[1] == "aero.cy_alpha")
+    assert math.isclose(float(cy[6]), rho["aero.cy_alpha"], rel_tol=1e-3)  # 4 digits printed
+    assert cy[-1].strip(" |") == "1"  # the PRCC rank of the driver
+
+
+def test_report_rejects_a_sobol_folder_of_other_inputs(big, tmp_path, capsys):
+    sob = _sobol_csv(tmp_path / "sobol", INPUTS[:3], [0.1, 0.2, 0.3])
+    out = tmp_path / "rep"
+    assert cli.main(["report", str(big), "--out", str(out), "--sobol", str(sob)]) == 2
+    assert "this campaign disperses" in capsys.readouterr().err
+    assert not out.exists()
