@@ -377,7 +377,11 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
 
 # --- one run --------------------------------------------------------------------------------------
 
-STAGE_UNROLL = 4  # RK4 stages unrolled in the step body: 1.3–1.4× faster, compile ≈ +35 %
+# RK4 stages as an inner scan (1), not unrolled (4): unrolled is 1.3× faster, but XLA:CPU then
+# compiles the step differently for different batch sizes (a sample's metrics changed in the
+# last bits between chunks of 8 and 64, and between the sweep and its history re-run), which
+# would break the bitwise reproducibility across chunking that the campaign promises.
+STAGE_UNROLL = 1
 
 
 def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,

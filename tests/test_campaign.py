@@ -527,3 +527,21 @@ def test_float32_precision_runs_close_to_float64(ref):
     for m in ("overshoot_pct", "settling_time_s", "max_q_pa", "peak_mass_offset_m"):
         np.testing.assert_allclose(rows[m], ref["rows"][m], rtol=1e-3, atol=1e-3)
     assert not np.array_equal(rows["max_q_pa"], ref["rows"]["max_q_pa"])  # really float32
+
+
+def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre():
+    """The tiny campaign above ends before the command; this one flies the whole 40° manoeuvre
+    (the benchmark scenario: paper_nominal trimmed at 36 km, 3 s), where every metric is
+    exercised. Chunks of 16 and 8 and the history re-run must give bitwise the same rows
+    (an unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from benchmarks import scenario
+
+    c = scenario.campaign_config(samples=16, chunk_size=16)
+    a = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    b = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
+    assert (a["status"] == "ok").sum() >= 8  # most flown and settled: metrics defined
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    for sid, row, _ in campaign.rerun_samples(c, [0, 3], 100):
+        for m in METRIC_COLUMNS:
+            assert campaign._same(row[m], a.iloc[sid][m]), (sid, m)
