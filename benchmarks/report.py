@@ -155,8 +155,8 @@ def render(res: dict, explore: dict | None = None) -> str:
     lines.append(_table(["precision", "per sample", "flops", "transcendentals", "bytes accessed"],
                         crows))
     ops = cost.get("float64", {}).get("vector_field", {}).get("hlo_ops", {})
-    lines += ["", "`step` = one RK4 step (the 4 stages unrolled, as the engine runs them by "
-              "default, `simulate.STAGE_UNROLL`) + `post_step`, vmapped over 1024 "
+    lines += ["", "`step` = one RK4 step (the 4 stages unrolled so that each is counted; the "
+              "engine's default stage scan computes the same) + `post_step`, vmapped over 1024 "
               "samples, divided by 1024 (`jax.jit(f).lower(...).compile().cost_analysis()`). "
               "Operations in the optimised HLO of one vector-field evaluation (float64): "
               + ", ".join(f"{k} {v}" for k, v in ops.items()) + ".", ""]
@@ -225,7 +225,7 @@ def targets_section(res: dict) -> list[str]:
     return ["## Targets (issue 6)", "",
             _table(["target", "aim", "this run", ""], rows), "",
             "Where the engine's time goes: the step compiles to ≈ 250 XLA loop fusions (each a "
-            "pass over the chunk) and reaches ≈ 4 % of the f64 matmul peak (cost section "
+            "pass over the chunk) and reaches a few percent of the f64 matmul peak (cost section "
             "below); cutting transcendentals (polynomial sin/cos/atan2) made it slower, so the "
             "arithmetic is not the bound. No XLA:CPU profiler was available to split the step "
             "time per fusion.", ""]
@@ -260,8 +260,12 @@ def summary_section(res: dict, ex: dict) -> list[str]:
              "since 2026-12-14 and are part of every engine row above.", ""]
     items = [
         ("`stage_unroll=4`", su(integ, "stage_unroll=4"), su(top, "stage_unroll=4"),
-         "applied: `simulate.run(stage_unroll=STAGE_UNROLL)`, `STAGE_UNROLL = 4` (states "
-         "agree with the stage scan to round-off, 2e-14; compile ≈ +35 %)."),
+         "available (`simulate.run(stage_unroll=4)`, tested against the stage scan to "
+         "1e-12) but **not the default** (`simulate.STAGE_UNROLL = 1`): with the stages "
+         "unrolled XLA:CPU compiled the step differently for batches of 8 and 64, so a "
+         "sample's metrics changed in the last bits with the chunk size and against its "
+         "history re-run (tests/test_campaign.py now checks this on a flown manoeuvre). "
+         "Measured on the current engine, 2 devices: 1.28–1.31×."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
          "applied: `aero.air_angle_trig` gives (sin α, cos α, sin β, cos β) = (−v_y/v_xy, "
