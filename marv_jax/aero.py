@@ -18,25 +18,6 @@ def air_data(v_air_b):
     return speed, alpha, beta
 
 
-def air_angle_trig(v_air_b):
-    """(sin α, cos α, sin β, cos β) from the air-velocity components, no trig calls (DESIGN §1).
-
-    With v_xy = √(v_x² + v_y²): sin α = −v_y/v_xy, cos α = v_x/v_xy, sin β = v_z/|v_a|,
-    cos β = v_xy/|v_a| (β ∈ [−90°, 90°], so cos β ≥ 0). Equal to the sines and cosines of the
-    angles of :func:`air_data` to round-off; shape 4 × ().
-    """
-    vx, vy, vz = v_air_b[0], v_air_b[1], v_air_b[2]
-    vxy = jnp.sqrt(vx * vx + vy * vy)
-    safe_xy = jnp.maximum(vxy, _MIN_SPEED_MPS)
-    safe = jnp.maximum(jnp.sqrt(vxy * vxy + vz * vz), _MIN_SPEED_MPS)
-    return -vy / safe_xy, vx / safe_xy, vz / safe, vxy / safe
-
-
-def angle_trig(alpha, beta):
-    """(sin α, cos α, sin β, cos β) of given angles (where no air velocity is at hand)."""
-    return jnp.sin(alpha), jnp.cos(alpha), jnp.sin(beta), jnp.cos(beta)
-
-
 def dynamic_pressure_pa(rho_kgpm3, speed_mps):
     """q = ½ ρ |v_a|² (DESIGN §4), Pa."""
     return 0.5 * rho_kgpm3 * speed_mps**2
@@ -52,13 +33,14 @@ def force_coefficients_velocity(a: Aero, alpha, beta):
     ])
 
 
-def velocity_to_body(sc, vec_v):
-    """Rotate a velocity-axes vector to body axes (DESIGN §1); ``sc`` = (sα, cα, sβ, cβ).
+def velocity_to_body(alpha, beta, vec_v):
+    """Rotate a velocity-axes vector to body axes (DESIGN §1).
 
     Velocity axes in body components: x_v = (cα cβ, −sα cβ, sβ) (along v_a), y_v = (sα, cα, 0)
     (lift, in the plane of symmetry), z_v = x_v × y_v = (−cα sβ, sα sβ, cβ).
     """
-    sa, ca, sb, cb = sc
+    sa, ca = jnp.sin(alpha), jnp.cos(alpha)
+    sb, cb = jnp.sin(beta), jnp.cos(beta)
     return jnp.stack([
         ca * cb * vec_v[0] + sa * vec_v[1] - ca * sb * vec_v[2],
         -sa * cb * vec_v[0] + ca * vec_v[1] + sa * sb * vec_v[2],
@@ -66,14 +48,10 @@ def velocity_to_body(sc, vec_v):
     ])
 
 
-def aero_force_body(a: Aero, v: Vehicle, q_pa, alpha, beta, sc=None):
-    """F_b = q S C_F(α, β) rotated to body axes (paper eq. 11), N, shape (3,).
-
-    ``sc`` = (sα, cα, sβ, cβ), from :func:`air_angle_trig` in the vector field (four fewer
-    sin/cos per evaluation); None evaluates them from the angles.
-    """
-    sc = angle_trig(alpha, beta) if sc is None else sc
-    return q_pa * v.ref_area_m2 * velocity_to_body(sc, force_coefficients_velocity(a, alpha, beta))
+def aero_force_body(a: Aero, v: Vehicle, q_pa, alpha, beta):
+    """F_b = q S C_F(α, β) rotated to body axes (paper eq. 11), N, shape (3,)."""
+    return q_pa * v.ref_area_m2 * velocity_to_body(alpha, beta,
+                                                  force_coefficients_velocity(a, alpha, beta))
 
 
 def aero_moment_body(a: Aero, v: Vehicle, q_pa, speed_mps, alpha, beta, omega_b,

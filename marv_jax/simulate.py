@@ -279,8 +279,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
     if env.aerodynamics:
-        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta,
-                                   aero.air_angle_trig(v_air_b))
+        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta)
         M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
     else:
         F_b, M_b = zero3, zero3

@@ -230,8 +230,7 @@ def nominal_roll_model(model: NominalModel, euler, omega, vel_b_inertial, rho_st
     v = model.vehicle
     speed, alpha, beta = aero.air_data(vel_b_inertial)
     q = aero.dynamic_pressure_pa(model.density_factor * rho_std, speed)
-    F_b = aero.aero_force_body(model.aero, v, q, alpha, beta,
-                               aero.air_angle_trig(vel_b_inertial))
+    F_b = aero.aero_force_body(model.aero, v, q, alpha, beta)
     M_b = aero.aero_moment_body(model.aero, v, q, speed, alpha, beta, omega)
     omega_dot = dynamics.angular_acceleration(v, omega, P, P_dot, jnp.zeros_like(P), M_b, F_b)
     th_dot = euler_rates(euler, omega)[0]

@@ -675,19 +675,8 @@ def test_duration_shorter_than_step_is_rejected():
 
 
 # === Speed rewrites (issue 6): the same model, to round-off ======================================
-_TRIG_ATOL = 4 * np.finfo(np.float64).eps  # sin/cos from ratios vs from the angles: rounding only
 _UNROLL_RTOL = 1e-12  # unrolled vs scanned RK4 stages: same formulas, 2e-14 measured
 _PAPER_NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
-
-
-def test_air_angle_trig_equals_sin_cos_of_the_angles():
-    rng = np.random.default_rng(3)
-    v = rng.normal(size=(2000, 3)) * np.array([7000.0, 600.0, 300.0])
-    v[:500, 0] *= -1.0  # air from behind and from the side too
-    got = np.asarray(jax.jit(jax.vmap(aero.air_angle_trig))(v)).T
-    _, alpha, beta = (np.asarray(a) for a in jax.jit(jax.vmap(aero.air_data))(v))
-    ref = np.stack([np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)], axis=1)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=_TRIG_ATOL)
 
 
 def test_compare_all_lookups_equal_interp_and_the_layer_formula():
