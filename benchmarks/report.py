@@ -268,9 +268,10 @@ def summary_section(res: dict, ex: dict) -> list[str]:
          "Measured on the current engine, 2 devices: 1.28–1.31×."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
-         "applied: `aero.air_angle_trig` gives (sin α, cos α, sin β, cos β) = (−v_y/v_xy, "
-         "v_x/v_xy, v_z/V, v_xy/V); `aero_force_body(…, sc=…)` in `simulate.vector_field` and "
-         "`tlc.nominal_roll_model` (8 fewer sin/cos per evaluation)."),
+         "applied on 2026-12-14, then **reverted** the same day: with it one sample of "
+         "campaigns/quickstart.yaml (id 37) differed in the last bits between 1 and 2 XLA "
+         "devices, which breaks the bitwise promise (the engine without it agrees). The "
+         "throughput rows above were measured with it (≈ 10 % faster than the final engine)."),
         ("both", su(integ, "stage_unroll=4 + trig"), su(top, "stage_unroll=4 + trig"), ""),
         ("compare-all lookups", su(integ, "lookup (compare-all + select)"),
          su(top, "stage_unroll=4 + trig + lookup") + " (with both above)",
