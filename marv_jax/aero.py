@@ -4,17 +4,23 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from marv_jax import trig
 from marv_jax.vehicle import Aero, Vehicle
 
-_MIN_SPEED_MPS = 1e-6  # guards ω̄ = ωL/V and asin(v_z/V) at rest (no aerodynamics then anyway)
+_MIN_SPEED_MPS = 1e-6  # guards ω̄ = ωL/V and α̇, β̇ at rest (no aerodynamics then anyway)
 
 
 def air_data(v_air_b):
-    """Speed |v_a| (m/s), α = −atan2(v_a,y, v_a,x) and β = asin(v_a,z/|v_a|) (rad), DESIGN §1."""
-    speed = jnp.sqrt(jnp.sum(v_air_b**2))
-    safe = jnp.maximum(speed, _MIN_SPEED_MPS)
-    alpha = -jnp.arctan2(v_air_b[1], v_air_b[0])
-    beta = jnp.arcsin(jnp.clip(v_air_b[2] / safe, -1.0, 1.0))
+    """Speed |v_a| (m/s), α = −atan2(v_a,y, v_a,x) and β = asin(v_a,z/|v_a|) (rad), DESIGN §1.
+
+    β is computed as atan2(v_a,z, √(v_a,x² + v_a,y²)), the same angle (0 at rest), with the
+    vectorised ``trig.atan2``.
+    """
+    vx, vy, vz = v_air_b[0], v_air_b[1], v_air_b[2]
+    vxy2 = vx**2 + vy**2
+    speed = jnp.sqrt(vxy2 + vz**2)
+    alpha = -trig.atan2(vy, vx)
+    beta = trig.atan2(vz, jnp.sqrt(vxy2))
     return speed, alpha, beta
 
 
@@ -39,8 +45,8 @@ def velocity_to_body(alpha, beta, vec_v):
     Velocity axes in body components: x_v = (cα cβ, −sα cβ, sβ) (along v_a), y_v = (sα, cα, 0)
     (lift, in the plane of symmetry), z_v = x_v × y_v = (−cα sβ, sα sβ, cβ).
     """
-    sa, ca = jnp.sin(alpha), jnp.cos(alpha)
-    sb, cb = jnp.sin(beta), jnp.cos(beta)
+    sa, ca = trig.sincos(alpha)
+    sb, cb = trig.sincos(beta)
     return jnp.stack([
         ca * cb * vec_v[0] + sa * vec_v[1] - ca * sb * vec_v[2],
         -sa * cb * vec_v[0] + ca * vec_v[1] + sa * sb * vec_v[2],

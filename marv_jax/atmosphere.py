@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from marv_jax import trig
 from marv_jax.tree import pytree_dataclass
 
 G0_MPS2 = 9.80665
@@ -147,4 +148,5 @@ def wind_speed_envelope_mps(alt_m):
 def wind_ground_mps(p: Wind, alt_m):
     """w_g = k_w W(h) (cos χ, 0, sin χ) in ground axes (DESIGN §3), shape (3,), m/s."""
     w = p.scale * wind_speed_envelope_mps(alt_m)
-    return jnp.stack([w * jnp.cos(p.azimuth_rad), jnp.zeros_like(w), w * jnp.sin(p.azimuth_rad)])
+    s, c = trig.sincos(p.azimuth_rad)
+    return jnp.stack([w * c, jnp.zeros_like(w), w * s])

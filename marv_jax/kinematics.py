@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from marv_jax import trig
+
 
 def dcm_ground_to_body(euler):
     """C_g^b = R_x(γ) R_z(ϑ) R_y(ψ) (DESIGN §1); ``euler`` (3,) rad → (3, 3).
 
     A ground-axes vector v_g maps to body axes as v_b = C_g^b v_g; C_b^g is its transpose.
     """
-    sth, cth = jnp.sin(euler[0]), jnp.cos(euler[0])
-    sps, cps = jnp.sin(euler[1]), jnp.cos(euler[1])
-    sga, cga = jnp.sin(euler[2]), jnp.cos(euler[2])
+    sth, cth = trig.sincos(euler[0])
+    sps, cps = trig.sincos(euler[1])
+    sga, cga = trig.sincos(euler[2])
     return jnp.array([
         [cth * cps, sth, -cth * sps],
         [-cga * sth * cps + sga * sps, cga * cth, cga * sth * sps + sga * cps],
@@ -26,8 +28,8 @@ def dcm_ground_to_body(euler):
 
 def body_rates_from_euler_rates(euler, euler_dot):
     """Paper eq. (12): ω_b from (ϑ̇, ψ̇, γ̇); both (3,) in the order (pitch, yaw, roll), rad/s."""
-    sth, cth = jnp.sin(euler[0]), jnp.cos(euler[0])
-    sga, cga = jnp.sin(euler[2]), jnp.cos(euler[2])
+    sth, cth = trig.sincos(euler[0])
+    sga, cga = trig.sincos(euler[2])
     th_d, ps_d, ga_d = euler_dot[0], euler_dot[1], euler_dot[2]
     return jnp.stack([
         ga_d + ps_d * sth,
@@ -42,9 +44,9 @@ def euler_rates(euler, omega_b):
     γ̇ = ω_x − tan ϑ (ω_y cos γ − ω_z sin γ), ϑ̇ = ω_y sin γ + ω_z cos γ,
     ψ̇ = (ω_y cos γ − ω_z sin γ)/cos ϑ. Singular at ϑ = ±90° (the caller flags it).
     """
-    cth = jnp.cos(euler[0])
-    sga, cga = jnp.sin(euler[2]), jnp.cos(euler[2])
-    tan_th = jnp.sin(euler[0]) / cth
+    sth, cth = trig.sincos(euler[0])
+    sga, cga = trig.sincos(euler[2])
+    tan_th = sth / cth
     lateral = omega_b[1] * cga - omega_b[2] * sga
     return jnp.stack([
         omega_b[1] * sga + omega_b[2] * cga,

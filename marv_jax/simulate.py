@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax import actuator as act
-from marv_jax import aero, atmosphere, dynamics, metrics, tlc
+from marv_jax import aero, atmosphere, dynamics, metrics, tlc, trig
 from marv_jax.atmosphere import Atmosphere, Wind
 from marv_jax.command import (
     Command,
@@ -170,7 +170,7 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
     """(q_c, r_c) of the open-loop command, m, shape (2,)."""
     def axis(a: MassAxisCommand):
         return (a.offset_m + a.step_m * (t_s >= a.step_time_s)
-                + a.amplitude_m * jnp.sin(2.0 * jnp.pi * a.frequency_hz * t_s + a.phase_rad))
+                + a.amplitude_m * trig.sin(2.0 * jnp.pi * a.frequency_hz * t_s + a.phase_rad))
     return jnp.stack([axis(mc.y), axis(mc.z)])
 
 
@@ -355,7 +355,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive, t_next, d.t_cmd_s)
     # Failure checks (DESIGN §10): fatal ones freeze the state at its last good value.
     nonfinite = ~_finite(x_next)
-    singular = jnp.abs(jnp.cos(x_next.euler_rad[0])) < _SINGULAR_COS
+    singular = jnp.abs(trig.cos(x_next.euler_rad[0])) < _SINGULAR_COS
     ground = x_next.pos_g_m[1] < 0.0
     stroke = jnp.abs(x_next.mass_pos_m[1]) > p.actuator.r_stop_m
     if p.actuator.ideal:

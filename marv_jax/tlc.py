@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from marv_jax import aero, dynamics
+from marv_jax import aero, dynamics, trig
 from marv_jax.kinematics import euler_rates
 from marv_jax.tree import pytree_dataclass, static_field
 from marv_jax.vehicle import Aero, Vehicle, mass_ratio, trim_alpha_rad
@@ -94,9 +94,9 @@ class Reference(NamedTuple):
 
 def roll_coupling(c: Coupling, gamma, gamma_dot):
     """f_f(γ, γ̇) of paper eq. (18), corrected (sec²ϑ, not csc²ϑ: DESIGN §7), rad/s²."""
-    tan_th = jnp.tan(c.theta)
+    tan_th = trig.tan(c.theta)
     sec2 = 1.0 + tan_th**2
-    sg, cg = jnp.sin(gamma), jnp.cos(gamma)
+    sg, cg = trig.sincos(gamma)
     return (-c.theta_dot * sec2 * (c.wy * cg - c.wz * sg)
             - tan_th * (c.wy_dot * cg - c.wy * gamma_dot * sg - c.wz_dot * sg
                         - c.wz * gamma_dot * cg))
@@ -114,9 +114,9 @@ def roll_coupling_jacobian_hand(c: Coupling, gamma, gamma_dot):
          + tan ϑ (ω̇_y sin γ + ω_y γ̇ cos γ + ω̇_z cos γ − ω_z γ̇ sin γ),
     a2 = tan ϑ (ω_y sin γ + ω_z cos γ).
     """
-    tan_th = jnp.tan(c.theta)
+    tan_th = trig.tan(c.theta)
     sec2 = 1.0 + tan_th**2
-    sg, cg = jnp.sin(gamma), jnp.cos(gamma)
+    sg, cg = trig.sincos(gamma)
     a1 = (c.theta_dot * sec2 * (c.wy * sg + c.wz * cg)
           + tan_th * (c.wy_dot * sg + c.wy * gamma_dot * cg + c.wz_dot * cg
                       - c.wz * gamma_dot * sg))

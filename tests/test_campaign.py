@@ -529,16 +529,47 @@ def test_float32_precision_runs_close_to_float64(ref):
     assert not np.array_equal(rows["max_q_pa"], ref["rows"]["max_q_pa"])  # really float32
 
 
-def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre():
-    """The tiny campaign above ends before the command; this one flies the whole 40° manoeuvre
-    (the benchmark scenario: paper_nominal trimmed at 36 km, 3 s), where every metric is
-    exercised. Chunks of 16 and 8 and the history re-run must give bitwise the same rows
-    (an unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL)."""
+_FLOWN = """
+import sys
+sys.path.insert(0, {root!r})
+import numpy as np
+from benchmarks import scenario
+from marv_jax import campaign
+c = scenario.campaign_config(samples=16, chunk_size=16)
+campaign.compute_rows(c, np.arange(16), devices=2, chunk_size=32).to_parquet({out!r})
+"""
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """The benchmark scenario (paper_nominal trimmed at 36 km, 3 s: the whole 40° manoeuvre, every
+    metric exercised), 16 samples in one chunk of 16 on one device."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from benchmarks import scenario
 
     c = scenario.campaign_config(samples=16, chunk_size=16)
-    a = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    return c, campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+
+
+def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
+    """Two XLA host devices, 16 lanes each (a different per-device batch, so a different
+    compiled loop): bitwise the rows of one device. The sin/cos of α, β from the velocity
+    components once broke this in the last bits (quickstart sample 37) while the 0.5 s tiny
+    campaign above still agreed."""
+    c, a = flown
+    out = tmp_path / "rows.parquet"
+    code = _FLOWN.format(root=str(Path(__file__).resolve().parents[1]), out=str(out))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(out), a, check_exact=True)
+
+
+def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
+    """The tiny campaign above ends before the command; the flown manoeuvre exercises every
+    metric. Chunks of 16 and 8 and the history re-run must give bitwise the same rows
+    (an unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL)."""
+    c, a = flown
     b = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
     assert (a["status"] == "ok").sum() >= 8  # most flown and settled: metrics defined
     pd.testing.assert_frame_equal(a, b, check_exact=True)
