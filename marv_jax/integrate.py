@@ -50,8 +50,10 @@ def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: in
         k, out = f(p, _axpy(x, k_prev, node * dt), t + node * dt, c)
         return (k, _axpy(acc, k, weight * dt)), out
 
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, x)
-    (_, x_next), outs = lax.scan(stage, (zeros, x), (nodes, weights), unroll=stage_unroll)
+    # k_prev of stage 1 is multiplied by c_1 = 0: x serves (not zeros) because it is batched like
+    # the state under vmap, so JAX batches the stage body once instead of twice (its carry
+    # fixpoint), which cut the campaign kernel's tracing time.
+    (_, x_next), outs = lax.scan(stage, (x, x), (nodes, weights), unroll=stage_unroll)
     return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
 
 
