@@ -96,6 +96,7 @@ def render(res: dict, explore: dict | None = None) -> str:
               "failure checks, running metrics). The float32 engine row of the check compares "
               "its metrics with float64 (not a pass/fail check).", ""]
     lines += targets_section(res)
+    lines += profile_section()
     # throughput table
     sizes = sorted({r["n"] for r in rows if r["impl"] != "scipy"})
     numba = {r["n"]: r["sample_steps_per_s"] for r in rows if r["impl"] == "numba"}
@@ -224,11 +225,36 @@ def targets_section(res: dict) -> list[str]:
     rows.append(["GPU, float32", "≥ 10⁹ sample-steps/s", "no GPU lent", "not measured"])
     return ["## Targets (issue 6)", "",
             _table(["target", "aim", "this run", ""], rows), "",
-            "Where the engine's time goes: the step compiles to ≈ 250 XLA loop fusions (each a "
-            "pass over the chunk) and reaches a few percent of the f64 matmul peak (cost section "
-            "below); cutting transcendentals (polynomial sin/cos/atan2) made it slower, so the "
-            "arithmetic is not the bound. No XLA:CPU profiler was available to split the step "
-            "time per fusion.", ""]
+            "Where the engine's time goes (`perf record`, profile section below): before "
+            "2026-12-14 (second round) 44 % of the sweep was in scalar libm calls (sin/cos, "
+            "atan2, tan: XLA:CPU does not vectorise them) and 45 % in the JIT-compiled fusions. "
+            "`marv_jax.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
+            "kernel); what remains is the fusions themselves (≈ 100 per RK4 stage, each a pass "
+            "over the chunk, with XLA copying cheap producers into several consumers) and the "
+            "XLA runtime's per-fusion dispatch.", ""]
+
+
+def profile_section() -> list[str]:
+    """``benchmarks/profile.json`` (``python -m benchmarks.profile``), if it was run."""
+    path = Path(__file__).resolve().parent / "profile.json"
+    if not path.exists():
+        return []
+    pr = json.loads(path.read_text())
+    run = pr["run"]
+    lines = ["## Profile of the sweep (`python -m benchmarks.profile`)", "",
+             f"{pr['date']}: `perf record` on the campaign kernel's sweep only (compiled and "
+             f"warmed up first), {run['samples']:,} samples × {run['steps']} steps on "
+             f"{run['devices']} XLA devices, {_fmt(run['sample_steps_per_s'])} sample-steps/s "
+             "while profiled. Share of the CPU samples:", "",
+             _table(["where", "share"], [[k, f"{v:.1f} %"] for k, v in pr["groups"].items()]),
+             "", "Largest symbols outside the JIT code: " + "; ".join(
+                 f"`{s['symbol'][:60]}` ({s['dso']}) {s['percent']:.1f} %"
+                 for s in pr["top_symbols"][:6]) + ".", ""]
+    before = pr.get("before")
+    if before:
+        lines += [f"Before `marv_jax.trig` ({before['note']}): " + ", ".join(
+            f"{k} {v:.1f} %" for k, v in before["groups"].items()) + ".", ""]
+    return lines
 
 
 def _part_rows(ex, name, key):
@@ -298,13 +324,21 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   f"{su(integ, 'matvec (elementwise 3×3 products)')} alone, "
                   f"{su(integ, 'stage_unroll=4 + trig + lookup + matvec')} with the three "
                   "others (worse than without)", "", "keep `A @ x` and `unroll=1`."))
-    items.append(("not worth it (2026-12-14, A/B in one process, 1 device, batch 1024, "
-                  "stage_unroll=4)", "0.85–0.87×",
-                  "", "sin/cos/atan2 as range reduction + polynomials (fdlibm/Cephes kernels, "
-                  "≤ 1 ulp, with `custom_jvp`): 6–8× faster than XLA's in isolation (2.4 against "
-                  "16 ns per element), but the step got slower and compiled 35 % longer (also "
-                  "with `optimization_barrier` around each call): XLA fuses the native "
-                  "transcendentals well enough inside the step; not kept."))
+    items.append(("sin/cos/tan/atan2 as polynomials (`marv_jax.trig`)",
+                  "first try 0.85–0.87×; then 0.5× without and 1.5–1.75× with materialised "
+                  "results", "",
+                  "**applied** (2026-12-14, second round): fdlibm (float64) and Cephes "
+                  "(float32) kernels after a Cody–Waite reduction, ≤ 2 ulp. The first try (with "
+                  "`custom_jvp`, `optimization_barrier`) was slower because XLA:CPU copies a "
+                  "cheap element-wise producer into every consumer fusion: sin ϑ feeds nine DCM "
+                  "entries, so the polynomial ran once per consumer (the optimised HLO had 21 "
+                  "range reductions per stage for 11 angles, and `optimization_barrier` is gone "
+                  "before fusion). Each result now passes through an exact divide "
+                  "`v / ((v − v) + 1)`, which XLA treats as expensive and materialises, as it "
+                  "did the libm calls. `custom_jvp` was dropped (under `vmap` it traced every "
+                  "JVP rule: 9 s of compile time); autodiff of the polynomials is within 1e-14 "
+                  "of the derivatives. Bitwise across chunk sizes, history re-runs and 1 vs 2 "
+                  "devices on the flown manoeuvre (tests/test_campaign.py)."))
     flags = ex.get("parts", {}).get("flags", {}).get("rows", [])
     if flags:
         items.append(("XLA CPU flags", "; ".join(
