@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 _ORDER = [("engine", "float64"), ("engine", "float32"), ("numba", "float64"),
-          ("numpy", "float64"), ("diffrax", "float64"), ("scipy", "float64")]
+          ("numpy", "float64"), ("diffrax", "float64"), ("scipy", "float64"),
+          ("jax_soa", "float64")]
 _LABEL = {
     ("engine", "float64"): "engine (campaign kernel) f64",
     ("engine", "float32"): "engine (campaign kernel) f32",
@@ -16,6 +17,7 @@ _LABEL = {
     ("numpy", "float64"): "NumPy batch-vectorised",
     ("diffrax", "float64"): "diffrax RK4 const. step, vmap",
     ("scipy", "float64"): "SciPy DOP853 per sample",
+    ("jax_soa", "float64"): "prototype: JAX, component form (not the engine)",
 }
 
 

@@ -12,7 +12,9 @@ Runs the scenario of ``benchmarks/scenario.py`` (paper_nominal closed loop, trim
 2. NumPy, batch-vectorised (``baselines_numpy``); 3. Numba ``prange`` over samples, 2 threads
    (``baselines_numba``); 4. diffrax, constant 1 ms step, classical RK4 tableau, vmapped, on
    ``simulate.vector_field`` (``baselines_diffrax``); 5. SciPy ``solve_ivp`` DOP853 per sample
-   (``baselines_scipy``).
+   (``baselines_scipy``); 6. a prototype, not a baseline: the same equations in component
+   form (``_equations.py``) in JAX with ``marv_jax.trig``, on every core
+   (``baselines_jax_soa``), which measures what the engine's (B, 3)-array layout costs.
 
 Each implementation runs in its own subprocess (its peak RSS is that process's VmHWM after the
 row, sizes in increasing order), and before its first timing checks its final states against
@@ -47,8 +49,9 @@ TOL_SCIPY = 1e-5  # engine (RK4, 1 ms) vs DOP853 at 1e-10: the engine's truncati
 SIZES = (1, 100, 10_000, 100_000)
 LARGE = 10_000  # from this N on, timings use the first LARGE_STEPS steps of the run
 LARGE_STEPS = 100
-IMPL_MAX_N = {"engine": 10**9, "numba": 10**9, "numpy": 10_000, "diffrax": 10_000}
-SMALL_STEPS = {"engine": 3000, "numba": 3000, "numpy": 300, "diffrax": 3000}
+IMPL_MAX_N = {"engine": 10**9, "numba": 10**9, "numpy": 10_000, "diffrax": 10_000,
+              "jax_soa": 10**9}
+SMALL_STEPS = {"engine": 3000, "numba": 3000, "numpy": 300, "diffrax": 3000, "jax_soa": 3000}
 SCIPY_SAMPLES = 2
 METRICS = ("overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s",
            "steady_state_error_deg", "final_error_deg", "max_tracking_error_deg",
@@ -295,6 +298,36 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
             wall, cpu, _ = timed(go)
             row(n, steps, wall, cpu, compile_s,
                 threads=baselines_numba.numba.get_num_threads() if impl == "numba" else 1)
+    elif impl == "jax_soa":
+        from benchmarks import baselines_jax_soa as bj
+        from benchmarks import baselines_numpy
+
+        pl = scenario.plant()
+        x, d, m, s, _ = bj.run(scenario.host_params(pl, N_CHECK), N_CHECK)
+        err = _state_error(x.T, ref["x"])
+        check = {"what": "final state vs engine, float64", "max_rel_state_diff": err,
+                 "max_rel_metric_diff": _metric_error(m, {k: ref["m_" + k] for k in METRICS}),
+                 "status_equal": bool(np.array_equal(s, ref["status"])),
+                 "passed": err <= TOL_STATE}
+        kernels = {}
+        for n in sizes:
+            steps = steps_for(impl, n)
+            chunk = min(n, bj.CHUNK)
+            pl = scenario.plant(steps=steps)
+            key = (steps, chunk)
+            compile_s = 0.0
+            if key not in kernels:
+                warm = scenario.host_params(pl, chunk)
+                ndev = len(jax.devices())
+                batch = -(-chunk // (8 * ndev)) * 8 * ndev
+                kernels[key] = bj.kernel(baselines_numpy.param_table(warm, chunk), steps,
+                                         scenario.DT, batch)
+                compile_s = kernels[key][3]
+                bj.run(warm, chunk, n_steps=steps, chunk=chunk, compiled=kernels[key])
+            pb = scenario.host_params(pl, n)
+            wall, cpu, _ = timed(lambda pb=pb, n=n, steps=steps, chunk=chunk, key=key: bj.run(
+                pb, n, n_steps=steps, chunk=chunk, compiled=kernels[key]))
+            row(n, steps, wall, cpu, compile_s or kernels[key][3], chunk=chunk)
     elif impl == "diffrax":
         from benchmarks import baselines_diffrax as bd
 
@@ -416,10 +449,12 @@ def main(argv=None) -> int:
     load0 = load_average()
     if args.quick:
         sizes = [10_000]
-        plan = [("engine", "float64"), ("engine", "float32"), ("numba", "float64")]
+        plan = [("engine", "float64"), ("engine", "float32"), ("numba", "float64"),
+                ("jax_soa", "float64")]
     else:
         plan = [("engine", "float64"), ("engine", "float32"), ("numba", "float64"),
-                ("numpy", "float64"), ("diffrax", "float64"), ("scipy", "float64")]
+                ("numpy", "float64"), ("diffrax", "float64"), ("scipy", "float64"),
+                ("jax_soa", "float64")]
     print(f"marv_jax benchmark (issue 6): sizes {sizes}, {'quick' if args.quick else 'full'}",
           flush=True)
     info = machine()
@@ -440,7 +475,8 @@ def main(argv=None) -> int:
             # The engine as `marv run` runs it: one XLA host device per core.
             env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={info['cores']}"}
             workers[(impl, precision)] = run_worker(impl, precision, sz, ref_path,
-                                                    env=env if impl == "engine" else None)
+                                                    env=env if impl in ("engine", "jax_soa")
+                                                    else None)
     rows = [r for w in workers.values() for r in w["rows"]]
     results["rows"] = rows
     results["checks"] = {f"{i}/{p}": w["check"] for (i, p), w in workers.items()}

@@ -94,7 +94,7 @@ def _kernels(r):
     return s, c
 
 
-def _materialize(v):
+def materialize(v):
     """v, bit for bit (v / 1 for every finite v, NaN stays NaN), computed once per element.
 
     XLA:CPU copies cheap element-wise producers into every consumer fusion; a polynomial with
@@ -111,7 +111,7 @@ def _materialize(v):
 def _sincos(x):
     r, quadrant = _reduce(x)
     s, c = _kernels(r)
-    s, c, quadrant = _materialize(s), _materialize(c), _materialize(quadrant)
+    s, c, quadrant = materialize(s), materialize(c), materialize(quadrant)
     odd = (quadrant == 1.0) | (quadrant == 3.0)
     sin_base, cos_base = jnp.where(odd, c, s), jnp.where(odd, s, c)
     sin_x = jnp.where(quadrant >= 2.0, -sin_base, sin_base)
@@ -174,5 +174,5 @@ def atan2(y, x):
     else:
         z = jnp.where(x < 0.0, _PI_HI - (z - _PI_LO), z)
     z = jnp.where((y == 0.0) & (x == 0.0), 0.0, z)
-    return _materialize(jnp.where(y < 0.0, -z, z))
+    return materialize(jnp.where(y < 0.0, -z, z))
 

@@ -2,7 +2,7 @@
 baselines integrate the same equations as the engine, so on a tiny batch over a short run their
 final states agree with the engine's to 1e-9 (scale-relative, float64), and so do their running
 metrics; the diffrax RK4 tableau is the classical one. Cost: one engine compile (≈ 5–10 s) and
-the serial Numba kernel's compile (≈ 12 s)."""
+the serial Numba kernel's compile (≈ 12 s), the JAX component-form prototype's (≈ 10 s)."""
 
 from __future__ import annotations
 
@@ -100,3 +100,11 @@ def test_scale_section_is_replaced_in_place_and_extrapolates_linearly(tmp_path):
     out = path.read_text()
     assert out.startswith("# head\n\nkept above\n")
     assert out.count(scale.BEGIN) == 1 and "other machine" in out and "test machine" not in out
+
+
+def test_component_form_prototype_matches_engine(engine):
+    """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.trig (one compile,
+    ≈ 10 s)."""
+    from benchmarks import baselines_jax_soa
+
+    _check(lambda pb, n: baselines_jax_soa.run(pb, n)[:4], engine)
