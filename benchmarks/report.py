@@ -233,7 +233,13 @@ def targets_section(res: dict) -> list[str]:
             "`marv_jax.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
             "kernel); what remains is the fusions themselves (≈ 100 per RK4 stage, each a pass "
             "over the chunk, with XLA copying cheap producers into several consumers) and the "
-            "XLA runtime's per-fusion dispatch.", ""]
+            "XLA runtime's per-fusion dispatch. The prototype row of the throughput table runs "
+            "the same equations in component form (every quantity its own (B,) row under `vmap` "
+            "instead of (B, 3) vectors and (B, 3, 3) matrices with batched 3×3 `dot`s) through "
+            "the same JAX machinery and `marv_jax.trig`: it reaches the float64 target that the "
+            "engine misses, so the remaining gap is the engine's array layout, and rewriting "
+            "the vector field in that form is the next step (not done: it touches every model "
+            "module and every switch the prototype does not cover).", ""]
 
 
 def profile_section() -> list[str]:
