@@ -331,8 +331,8 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   f"{su(integ, 'unroll=4')}; elementwise 3×3 products: "
                   f"{su(integ, 'matvec (elementwise 3×3 products)')} alone, "
                   f"{su(integ, 'stage_unroll=4 + trig + lookup + matvec')} with the three "
-                  "others (worse than without); re-tried after `marv_jax.trig` (2026-12-14, 2 devices, "
-                  "chunk 1024): 6.7–7.0e5 against 8.1e5 sample-steps/s with `@`", "",
+                  "others (worse than without); re-tried after `marv_jax.trig` (2026-12-14, "
+                  "2 devices, chunk 1024): 6.7–7.0e5 against 8.1e5 sample-steps/s with `@`", "",
                   "keep `A @ x` and `unroll=1`."))
     items.append(("sin/cos/tan/atan2 as polynomials (`marv_jax.trig`)",
                   "first try 0.85–0.87×; then 0.5× without and 1.5–1.75× with materialised "
