@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from benchmarks import _equations as eq
 from benchmarks import baselines_numpy
-from marv_jax import trig
+from marv_jax import atmosphere, campaign, trig
 
 CHUNK = 1024
 _MATERIALISED = ("air_data", "aero_force", "aero_moment", "angular_acceleration",
@@ -41,23 +41,11 @@ def _materialised(f):
     return g
 
 
-def _select(idx, table):
-    return functools.reduce(lambda acc, k: jnp.where(idx == k, table[k], acc),
-                            range(1, len(table)), table[0])
-
-
 def _layer(hgp):
-    idx = sum((hgp >= eq.LAYER_BASE[k]).astype(jnp.int32) for k in range(1, len(eq.LAYER_BASE)))
-    return tuple(_select(idx, t) for t in (eq.LAYER_BASE, eq.LAYER_LAPSE, eq.LAYER_T, eq.LAYER_P))
-
-
-def _wind_envelope(h):
-    alt, speed = eq.WIND_ALT, eq.WIND_SPEED
-    i = 1 + sum((h >= alt[k]).astype(jnp.int32) for k in range(1, len(alt) - 1))
-    a0, a1 = _select(i - 1, alt), _select(i, alt)
-    s0, s1 = _select(i - 1, speed), _select(i, speed)
-    f = s0 + ((h - a0) / (a1 - a0)) * (s1 - s0)
-    return jnp.where(h > alt[-1], speed[-1], jnp.where(h < alt[0], speed[0], f))
+    """The US76 layer of ``hgp`` by the package's compare-and-select (atmosphere.us76)."""
+    idx = atmosphere._interval(np.append(eq.LAYER_BASE, np.inf), hgp)
+    return tuple(atmosphere._select(idx, t, hgp.dtype)
+                 for t in (eq.LAYER_BASE, eq.LAYER_LAPSE, eq.LAYER_T, eq.LAYER_P))
 
 
 def _all_finite(x):
@@ -72,7 +60,8 @@ def _namespace() -> dict:
               minimum=jnp.minimum, sqrt=jnp.sqrt, exp=jnp.exp, log=jnp.log, isinf=jnp.isinf,
               logical_not=jnp.logical_not, sin=trig.sin, cos=trig.cos, tan=trig.tan,
               arctan2=trig.atan2, arcsin=lambda u: trig.atan2(u, jnp.sqrt((1.0 - u) * (1.0 + u))),
-              layer=_layer, wind_envelope=_wind_envelope, all_finite=_all_finite)
+              layer=_layer, wind_envelope=atmosphere.wind_speed_envelope_mps,
+              all_finite=_all_finite)
     for name in _MATERIALISED:
         ns[name] = _materialised(ns[name])
     rhs = ns["rhs"]
@@ -148,8 +137,7 @@ def run(pb, n: int, n_steps: int | None = None, chunk: int = CHUNK, compiled=Non
     dt = float(pb.dt_s)
     x0 = eq.initial_state(rows, baselines_numpy.initial_conditions(pb))
     d0 = eq.initial_discrete(n)
-    ndev = len(jax.devices())
-    batch = -(-min(n, chunk) // (8 * ndev)) * 8 * ndev
+    batch = campaign.kernel_batch(min(n, chunk), len(jax.devices()))
     fn, varying, sh, compile_s = compiled or kernel(rows, n_steps, dt, batch)
 
     def padded(a, s):

@@ -301,6 +301,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
     elif impl == "jax_soa":
         from benchmarks import baselines_jax_soa as bj
         from benchmarks import baselines_numpy
+        from marv_jax import campaign
 
         pl = scenario.plant()
         x, d, m, s, _ = bj.run(scenario.host_params(pl, N_CHECK), N_CHECK)
@@ -318,10 +319,9 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
             compile_s = 0.0
             if key not in kernels:
                 warm = scenario.host_params(pl, chunk)
-                ndev = len(jax.devices())
-                batch = -(-chunk // (8 * ndev)) * 8 * ndev
                 kernels[key] = bj.kernel(baselines_numpy.param_table(warm, chunk), steps,
-                                         scenario.DT, batch)
+                                         scenario.DT,
+                                         campaign.kernel_batch(chunk, len(jax.devices())))
                 compile_s = kernels[key][3]
                 bj.run(warm, chunk, n_steps=steps, chunk=chunk, compiled=kernels[key])
             pb = scenario.host_params(pl, n)

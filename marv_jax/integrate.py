@@ -17,6 +17,7 @@ history path traces the step once too (blocks padded to whole multiples of ``sav
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -57,6 +58,20 @@ def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: in
     return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
 
 
+def _batched_like(p: Any, tree: Any) -> Any:
+    """``tree`` with the same values, made to depend on every leaf of ``p``.
+
+    XLA folds ``where(c, a, a)`` to ``a``, so nothing is computed; but under ``vmap`` a scan
+    whose initial carry is partly unbatched (constants such as zeros, ``alive = True``) is
+    batched twice by JAX (its carry fixpoint). Tied to ``p``, the carry is batched from the
+    start whichever parameter leaves are dispersed: this cut the campaign kernel's tracing.
+    """
+    same = functools.reduce(jnp.logical_and,
+                            [jnp.all(leaf == leaf) for leaf in jax.tree_util.tree_leaves(p)],
+                            jnp.asarray(True))
+    return jax.tree_util.tree_map(lambda a: jnp.where(same, a, a), tree)
+
+
 def history_times(n_steps: int, dt: float, save_every: int) -> np.ndarray:
     """Times of the samples that :func:`integrate` saves with ``save_every`` > 0, s."""
     n_blocks = math.ceil(n_steps / save_every)
@@ -79,6 +94,7 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(x0))
     dt_arr = jnp.asarray(dt, dtype)
+    x0, c0 = _batched_like(p, (x0, c0))
 
     def step(x, c, i):
         t = i.astype(dtype) * dt_arr
@@ -93,7 +109,8 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     if save_every > 0:
         k = save_every
         template = jax.eval_shape(lambda: (x0, f(p, x0, dt_arr * 0, c0)[1]))
-        saved0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
+        saved0 = _batched_like(p, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                                         template))
 
         def inner(carry, i):
             x, c, saved, j = carry

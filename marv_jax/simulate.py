@@ -7,7 +7,6 @@ vehicle; the campaign runner is the one place that ``vmap``s it.
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import jax
@@ -394,13 +393,6 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     """
     x0 = initial_state(p, dtype)
     d0 = initial_discrete(p, dtype)
-    # The same values, made to depend on every parameter leaf (XLA folds where(c, a, a) to a):
-    # under vmap the carry is then batched from the start, whichever leaves are dispersed, and
-    # JAX batches the step body once instead of twice (the scan's carry fixpoint), which cuts
-    # the campaign kernel's tracing time.
-    same = functools.reduce(jnp.logical_and, [jnp.all(leaf == leaf)
-                                              for leaf in jax.tree_util.tree_leaves(p)])
-    x0, d0 = jax.tree_util.tree_map(lambda a: jnp.where(same, a, a), (x0, d0))
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
                                          stage_unroll=stage_unroll)

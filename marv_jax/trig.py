@@ -1,7 +1,7 @@
 """sin, cos, tan and atan2 as element-wise polynomials that XLA:CPU vectorises.
 
 XLA:CPU lowers ``jnp.sin``/``jnp.cos``/``jnp.arctan2`` to scalar calls into libm, one element at
-a time: in the campaign kernel they took about 44 % of the run time (``perf record`` on the
+a time: in the campaign kernel they took 44–46 % of the CPU time (``perf record`` on the
 benchmark scenario, issue 6). The same functions written as a range reduction plus a polynomial
 are plain multiply–add chains, which the loop vectoriser turns into AVX-512/AVX2 code like the
 rest of a fusion. β = asin(v_z/|v|) is computed as atan2(v_z, |v_xy|), the same angle.
@@ -108,7 +108,8 @@ def materialize(v):
     return v / ((v - v) + 1.0)
 
 
-def _sincos(x):
+def sincos(x):
+    """(sin x, cos x) from one reduction, element-wise; x any shape, rad."""
     r, quadrant = _reduce(x)
     s, c = _kernels(r)
     s, c, quadrant = materialize(s), materialize(c), materialize(quadrant)
@@ -119,24 +120,19 @@ def _sincos(x):
     return sin_x, cos_x
 
 
-def sincos(x):
-    """(sin x, cos x) from one reduction, element-wise; x any shape, rad."""
-    return _sincos(x)
-
-
 def sin(x):
     """sin x, element-wise; x any shape, rad (float64 or float32)."""
-    return _sincos(x)[0]
+    return sincos(x)[0]
 
 
 def cos(x):
     """cos x, element-wise; x any shape, rad (float64 or float32)."""
-    return _sincos(x)[1]
+    return sincos(x)[1]
 
 
 def tan(x):
     """tan x = sin x / cos x (one shared reduction), element-wise, rad."""
-    s, c = _sincos(x)
+    s, c = sincos(x)
     return s / c
 
 
