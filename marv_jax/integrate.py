@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from marv_jax import trig
+
 _RK4_NODES = (0.0, 0.5, 0.5, 1.0)  # c_i = a_{i,i−1} of the classical tableau
 _RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
@@ -78,6 +80,42 @@ def history_times(n_steps: int, dt: float, save_every: int) -> np.ndarray:
     return np.concatenate([np.arange(n_blocks) * save_every * dt, [n_steps * dt]])
 
 
+def components(x: Any) -> tuple:
+    """The state ``x`` (any pytree) as a flat tuple of scalars, one per array element.
+
+    The scans carry the state in this form: under ``vmap`` each component is then its own
+    contiguous (B,) row, where a (3,) leaf would be a (B, 3) array whose every read and write in
+    the vector field is strided (1.2–1.4× on the campaign kernel, benchmarks/RESULTS.md).
+    Zero-size leaves are kept whole.
+    """
+    out = []
+    for leaf in jax.tree_util.tree_leaves(x):
+        flat = jnp.reshape(leaf, (-1,))
+        out.extend([leaf] if flat.shape[0] == 0 else [flat[i] for i in range(flat.shape[0])])
+    return tuple(out)
+
+
+def assembler(x: Any) -> Callable[[tuple], Any]:
+    """The inverse of :func:`components` for states shaped like ``x``; components may carry
+    common leading axes (a history's time axis), which the leaves then carry too."""
+    leaves, treedef = jax.tree_util.tree_flatten(x)
+    shapes = [jnp.shape(leaf) for leaf in leaves]
+
+    def assemble(comps: tuple) -> Any:
+        out, i = [], 0
+        for shape in shapes:
+            n = math.prod(shape)
+            if n == 0:
+                out.append(comps[i])
+                i += 1
+                continue
+            lead = jnp.shape(comps[i])
+            out.append(jnp.reshape(jnp.stack(comps[i:i + n], axis=-1), lead + shape))
+            i += n
+        return jax.tree_util.tree_unflatten(treedef, out)
+    return assemble
+
+
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
               n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
               remat: bool = False):
@@ -94,21 +132,30 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(x0))
     dt_arr = jnp.asarray(dt, dtype)
-    x0, c0 = _batched_like(p, (x0, c0))
+    assemble = assembler(x0)
 
-    def step(x, c, i):
+    def f_comp(p, xs, t, c):
+        # Each derivative passes through trig.materialize (an exact divide), so that XLA
+        # computes it once rather than copying its producers into every consumer fusion.
+        dx, out = f(p, assemble(xs), t, c)
+        return tuple(trig.materialize(v) for v in components(dx)), out
+
+    def step(xs, c, i):
         t = i.astype(dtype) * dt_arr
-        x_next, out = rk4_step(f, p, x, t, dt_arr, c, stage_unroll)
+        xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
         if post is not None:
-            x_next, c = post(p, x, x_next, out, c, t)
-        return x_next, c, out
+            x_next, c = post(p, assemble(xs), assemble(xs_next), out, c, t)
+            xs_next = components(x_next)
+        return xs_next, c, out
+
+    x0, c0 = _batched_like(p, (components(x0), c0))
 
     if remat:
         step = jax.checkpoint(step)
     history = None
     if save_every > 0:
         k = save_every
-        template = jax.eval_shape(lambda: (x0, f(p, x0, dt_arr * 0, c0)[1]))
+        template = jax.eval_shape(lambda: (x0, f_comp(p, x0, dt_arr * 0, c0)[1]))
         saved0 = _batched_like(p, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                          template))
 
@@ -138,8 +185,9 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
 
         (x_final, c_final), _ = lax.scan(quiet, (x0, c0), jnp.arange(n_steps), unroll=unroll)
     t_final = jnp.asarray(n_steps, dtype) * dt_arr
-    _, out_final = f(p, x_final, t_final, c_final)
+    _, out_final = f_comp(p, x_final, t_final, c_final)
     if history is not None:
-        history = jax.tree_util.tree_map(
+        states, outs = jax.tree_util.tree_map(
             lambda h, last: jnp.concatenate([h, last[None]], axis=0), history, (x_final, out_final))
-    return x_final, c_final, out_final, history
+        history = (assemble(states), outs)
+    return assemble(x_final), c_final, out_final, history
