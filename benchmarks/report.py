@@ -233,13 +233,17 @@ def targets_section(res: dict) -> list[str]:
             "`marv_jax.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
             "kernel); what remains is the fusions themselves (≈ 100 per RK4 stage, each a pass "
             "over the chunk, with XLA copying cheap producers into several consumers) and the "
-            "XLA runtime's per-fusion dispatch. The prototype row of the throughput table runs "
-            "the same equations in component form (every quantity its own (B,) row under `vmap` "
-            "instead of (B, 3) vectors and (B, 3, 3) matrices with batched 3×3 `dot`s) through "
-            "the same JAX machinery and `marv_jax.trig`: it reaches the float64 target that the "
-            "engine misses, so the remaining gap is the engine's array layout, and rewriting "
-            "the vector field in that form is the next step (not done: it touches every model "
-            "module and every switch the prototype does not cover).", ""]
+            "XLA runtime's per-fusion dispatch. On 2026-12-16 the scans began to carry the "
+            "state as scalar components (`integrate.components`: each its own contiguous (B,) "
+            "row under `vmap` instead of (B, 3) leaves, each derivative materialised once): "
+            "1.2–1.4× on the kernel over 1000 steps in alternating A/B runs, and float32 "
+            "gained most (0.9× → 1.45× Numba). Writing the 3×3 products out in components as "
+            "well, or materialising every model function's outputs as the prototype does, "
+            "measured no gain on top (A/B, within the noise), so they were not kept. The "
+            "prototype row (the equations of `benchmarks/_equations.py`, every intermediate a "
+            "scalar, its RK4 stages unrolled) stays ahead; unrolled stages are the largest "
+            "measured piece of that gap (1.3×), and they are not the engine's default because "
+            "of the bitwise promise (speed-up study below).", ""]
 
 
 def profile_section() -> list[str]:
@@ -299,7 +303,10 @@ def summary_section(res: dict, ex: dict) -> list[str]:
          "unrolled XLA:CPU compiled the step differently for batches of 8 and 64, so a "
          "sample's metrics changed in the last bits with the chunk size and against its "
          "history re-run (tests/test_campaign.py now checks this on a flown manoeuvre). "
-         "Measured on the current engine, 2 devices: 1.28–1.31×."),
+         "Measured on the current engine, 2 devices: 1.28–1.31×. Re-checked on 2026-12-16 "
+         "with the component carry: chunk sizes 8–1024 and the history re-run are now "
+         "bitwise equal with unrolled stages, but 1 and 2 XLA devices still differ (one "
+         "metric, `peak_mass_rate_mps`, by 1 ulp; also inside `shard_map`), so it stays off."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
          "applied on 2026-12-14, then **reverted** the same day: with it one sample of "

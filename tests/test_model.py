@@ -58,6 +58,7 @@ _CM_ALT = "initial.alt_m=1000"
 _CM_VEL_ATOL_MPS = 1e-9  # v_C(t) − v_C(0) from the state formula: 3.6e-11 m/s measured
 _ENERGY_RTOL = 1e-12  # ½ωᵀJ_sω with the mass locked: 1.8e-14 measured (rounding level)
 _LOCKED_H_RTOL = 1e-12  # H_C with the mass locked: 1.5e-14 measured
+_HAND_RK4_RTOL = 1e-14  # integrate vs RK4 by hand: the same formulas; XLA may contract to FMA
 # RK4 order: log-log slope of the final-state error over dt = 8, 4, 2, 1 ms: 4.02 measured.
 _ORDER = 4.0
 _ORDER_TOL = 0.3
@@ -703,3 +704,44 @@ def test_unrolled_rk4_stages_match_the_stage_scan():
     for k in m1:
         np.testing.assert_allclose(float(m4[k]), float(m1[k]), rtol=_UNROLL_RTOL, atol=1e-12,
                                    err_msg=k)
+
+
+def test_state_components_round_trip_every_leaf_shape():
+    """integrate carries the state as scalar components: components → assembler is the
+    identity on leaves of any shape, including zero-size ones and with a leading time axis."""
+    x = {"v": jnp.arange(3.0), "m": jnp.arange(4.0).reshape(2, 2), "s": jnp.asarray(7.0),
+         "e": jnp.zeros((0,))}
+    comps = integrate.components(x)
+    assert len(comps) == 3 + 4 + 1 + 1 and all(jnp.ndim(c) == 0 for c in comps if c.size)
+    back = integrate.assembler(x)(comps)
+    assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(x)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(x), strict=True):
+        np.testing.assert_array_equal(a, b)  # exact: only indexing and stacking
+    stacked = tuple(jnp.stack([c, 2 * c]) for c in comps)  # a history's leading time axis
+    hist = integrate.assembler(x)(stacked)
+    np.testing.assert_array_equal(hist["m"][1], 2 * x["m"])
+    assert hist["e"].shape == (2, 0)
+
+
+def test_integrate_on_a_pytree_state_equals_a_hand_written_rk4():
+    """The component carry changes nothing: harmonic oscillator in a (2,) leaf plus a scalar
+    leaf, 50 steps, against RK4 written out by hand (same formulas, same order)."""
+    def f(p, x, t, c):
+        return {"q": jnp.stack([x["q"][1], -p * x["q"][0]]), "z": -x["z"]}, {}
+
+    x0 = {"q": jnp.asarray([1.0, 0.0]), "z": jnp.asarray(2.0)}
+    x_f, _, _, _ = integrate.integrate(f, None, 4.0, x0, None, dt=0.01, n_steps=50)
+    x = x0
+    for _ in range(50):
+        k1 = f(4.0, x, 0, None)[0]
+        k = [k1]
+        for node in (0.5, 0.5, 1.0):
+            xs = jax.tree_util.tree_map(lambda a, b, h=node: a + h * 0.01 * b, x, k[-1])
+            k.append(f(4.0, xs, 0, None)[0])
+        w = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
+        acc = x
+        for wi, ki in zip(w, k, strict=True):
+            acc = jax.tree_util.tree_map(lambda a, b, wi=wi: a + wi * 0.01 * b, acc, ki)
+        x = acc
+    np.testing.assert_allclose(x_f["q"], x["q"], rtol=_HAND_RK4_RTOL)
+    np.testing.assert_allclose(x_f["z"], x["z"], rtol=_HAND_RK4_RTOL)
