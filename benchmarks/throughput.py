@@ -104,9 +104,11 @@ def load_average() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def timed(fn, min_total: float = 1.0, max_reps: int = 3):
+def timed(fn, min_total: float = 4.0, max_reps: int = 5):
     """Run ``fn`` once (or up to ``max_reps`` times while the total is under ``min_total`` s);
-    → (best wall s, CPU s of that run, last result)."""
+    → (best wall s, CPU s of that run, last result). Best of several: this machine's speed
+    wanders by tens of percent within a minute, and one slow repetition of a 1 s row once made
+    the engine/Numba ratio look twice what the neighbouring rows said (2026-12-16)."""
     best, best_cpu, out, total, reps = np.inf, np.nan, None, 0.0, 0
     while reps < max_reps and (reps == 0 or total < min_total):
         c0, t0 = os.times(), time.perf_counter()
