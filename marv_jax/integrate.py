@@ -13,6 +13,10 @@ unless a decimated history is asked for.
 Compile time: the four RK4 stages are one ``lax.scan`` over the Butcher coefficients, so the
 vector field is traced once per step body (``stage_unroll=4`` unrolls them for speed), and the
 history path traces the step once too (blocks padded to whole multiples of ``save_every``).
+
+Layout: inside the scans the state is a flat tuple of scalars (:func:`components`), reassembled
+into the caller's pytree for each call of ``f`` and ``post``; the reassembly is only indexing
+and stacking, which XLA folds away, so ``f`` is written on the natural (3,)-vector state.
 """
 
 from __future__ import annotations
@@ -85,7 +89,7 @@ def components(x: Any) -> tuple:
 
     The scans carry the state in this form: under ``vmap`` each component is then its own
     contiguous (B,) row, where a (3,) leaf would be a (B, 3) array whose every read and write in
-    the vector field is strided (1.2–1.4× on the campaign kernel, benchmarks/RESULTS.md).
+    the vector field is strided (1.22–1.24× on the campaign kernel, benchmarks/RESULTS.md).
     Zero-size leaves are kept whole.
     """
     out = []
