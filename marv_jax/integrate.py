@@ -132,7 +132,7 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     ``remat`` (static) recomputes each step in the backward pass (``jax.checkpoint``) so that
     reverse-mode gradients through a long scan store one carry per step, not every intermediate.
 
-    Returns (x_final, c_final, out_final, history), ``out_final`` the signals at the end.
+    Returns (xs_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(x0))
     dt_arr = jnp.asarray(dt, dtype)
@@ -152,14 +152,14 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
             xs_next = components(x_next)
         return xs_next, c, out
 
-    x0, c0 = _batched_like(p, (components(x0), c0))
+    xs0, c0 = _batched_like(p, (components(x0), c0))
 
     if remat:
         step = jax.checkpoint(step)
     history = None
     if save_every > 0:
         k = save_every
-        template = jax.eval_shape(lambda: (x0, f_comp(p, x0, dt_arr * 0, c0)[1]))
+        template = jax.eval_shape(lambda: (xs0, f_comp(p, xs0, dt_arr * 0, c0)[1]))
         saved0 = _batched_like(p, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                          template))
 
@@ -180,18 +180,19 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
                                            unroll=unroll)
             return (x, c), saved
 
-        (x_final, c_final), history = lax.scan(block, (x0, c0),
-                                               jnp.arange(math.ceil(n_steps / k)))
+        (xs_final, c_final), history = lax.scan(block, (xs0, c0),
+                                                jnp.arange(math.ceil(n_steps / k)))
     else:
         def quiet(carry, i):
             x, c, _ = step(*carry, i)
             return (x, c), None
 
-        (x_final, c_final), _ = lax.scan(quiet, (x0, c0), jnp.arange(n_steps), unroll=unroll)
+        (xs_final, c_final), _ = lax.scan(quiet, (xs0, c0), jnp.arange(n_steps), unroll=unroll)
     t_final = jnp.asarray(n_steps, dtype) * dt_arr
-    _, out_final = f_comp(p, x_final, t_final, c_final)
+    _, out_final = f_comp(p, xs_final, t_final, c_final)
     if history is not None:
         states, outs = jax.tree_util.tree_map(
-            lambda h, last: jnp.concatenate([h, last[None]], axis=0), history, (x_final, out_final))
+            lambda h, last: jnp.concatenate([h, last[None]], axis=0), history,
+            (xs_final, out_final))
         history = (assemble(states), outs)
-    return assemble(x_final), c_final, out_final, history
+    return assemble(xs_final), c_final, out_final, history
