@@ -10,7 +10,7 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
   hashed, so a resume cuts the samples into the same part files;
 * builds ``Params`` whose dispersed leaves (the plant only: ``Params.model``, the controller's
   nominal model, keeps the nominal values) are arrays of shape (batch,), with an ``in_axes``
-  pytree (0 dispersed, None elsewhere) for ``jax.vmap(simulate.run)`` — the package's only vmap;
+  pytree (0 dispersed, None elsewhere) for ``jax.vmap(simulate.run)`` — the only vmap of the model;
 * compiles that kernel once per campaign (ahead of time: ``jit(...).lower(...).compile()``) for
   a fixed batch, sharded over a 1-D mesh of the local devices (``NamedSharding``, axis "batch");
 * sweeps the chunks: chunk k+1 is dispatched (asynchronously) before chunk k is fetched, and the
@@ -165,7 +165,7 @@ class Plant:
 
 
 def batched_run(p: simulate.Params, in_axes, save_every: int, dtype):
-    """``simulate.run`` over a batch of plants (the one vmap of the package)."""
+    """``simulate.run`` over a batch of plants (the one vmap of the model)."""
     run = functools.partial(simulate.run, save_every=save_every, dtype=dtype)
     return jax.vmap(run, in_axes=(in_axes,))(p)
 

@@ -74,7 +74,11 @@ def _mc_uniforms_jit(seed: int, ids, n_dims: int):
         return jnp.stack([jax.random.uniform(jax.random.fold_in(k, d), dtype=jnp.float64)
                           for d in range(n_dims)])
 
-    return jax.lax.map(one, ids)  # integer threefry: exact, however it is batched
+    # Integer threefry is exact however it is batched: vmap gives lax.map's bits (tested) at
+    # ≈ 20× the speed (0.6 ms against 13 ms for 1024 ids, 2 cores; lax.map ran one small loop
+    # iteration per sample, 14 % of the benchmark's sweep). fold_in takes one key and one
+    # scalar, and JAX's own advice for a batch is vmap.
+    return jax.vmap(one)(ids)
 
 
 def mc_uniforms(seed: int, ids: np.ndarray, n_dims: int) -> np.ndarray:

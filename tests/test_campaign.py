@@ -18,6 +18,8 @@ import threading
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
@@ -143,6 +145,17 @@ def test_mc_sample_depends_only_on_seed_and_id():
         np.testing.assert_array_equal(shuffled[col], [alone[i][col][0] for i in ids])
     other = sampling.Sampler(config.campaign_from_dict(tiny(seed=12)))
     assert not np.array_equal(other.values(np.arange(10))["aero.cy_alpha"], a["aero.cy_alpha"])
+
+
+def test_mc_uniforms_are_jax_random_per_sample_key():
+    # The batched draw is u[i, d] = uniform(fold_in(fold_in(key(seed), i), d)), evaluated here one
+    # (i, d) at a time, eagerly, with no batching at all: equal to the last bit.
+    ids = np.array([0, 1, 17, 4095, 123456])
+    got = sampling.mc_uniforms(6, ids, 3)
+    key = jax.random.key(6)
+    want = [[float(jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, int(i)), d),
+                                      dtype=jnp.float64)) for d in range(3)] for i in ids]
+    np.testing.assert_array_equal(got, np.array(want))
 
 
 def test_adding_a_dispersion_keeps_the_other_draws():
