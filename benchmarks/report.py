@@ -242,7 +242,13 @@ def targets_section(res: dict) -> list[str]:
             "2026-12-16 every implementation ran about 1.8× faster than on 2026-12-14 (Numba "
             "8.4e5 → 1.6e6), so only ratios compare across days, and the engine/Numba ratio "
             "went 0.84× → 0.86× (float64), 0.91× → 1.16× (float32; 1.45× in another full run "
-            "that day). The profile now puts 19 % of the time in the XLA runtime's thunk "
+            "that day). Later on 2026-12-16 the `mc` sampler's uniforms were batched with "
+            "`vmap` instead of `lax.map` (the same bits): 11.5 ms less host time per "
+            "1024-sample chunk, ≈ 15 % of the engine's wall time in this 100-step window (ten "
+            "1-step chunks: 0.142 → 0.027 s) and nothing measurable over a 10 s campaign. The "
+            "full run after it gave 0.93× (float64) and 1.20× (float32), inside that day's "
+            "run-to-run spread (0.67–0.86× and 1.09–1.45× before it). "
+            "The profile now puts 19 % of the time in the XLA runtime's thunk "
             "executor: the optimised HLO runs 161 thunks per RK4 stage (133 fusions, 8 small "
             "`dot`s, 20 copies) and 125 more per step (73 fusions, 52 copies), each a dispatch "
             "and a pass over the chunk. Writing the 3×3 products out in components as "
@@ -314,7 +320,15 @@ def summary_section(res: dict, ex: dict) -> list[str]:
          "Measured on the current engine, 2 devices: 1.28–1.31×. Re-checked on 2026-12-16 "
          "with the component carry: chunk sizes 8–1024 and the history re-run are now "
          "bitwise equal with unrolled stages, but 1 and 2 XLA devices still differ (one "
-         "metric, `peak_mass_rate_mps`, by 1 ulp; also inside `shard_map`), so it stays off."),
+         "metric, `peak_mass_rate_mps`, by 1 ulp; also inside `shard_map`), so it stays off. "
+         "Why the last bits move at all: XLA:CPU contracts a·b + c into one fused "
+         "multiply–add inside a fusion (jitted, `a * b - c` gives 2⁻⁶⁰ for a = b = 1 + 2⁻³⁰, "
+         "c = 1 + 2⁻²⁹, where two roundings give 0), so a value depends on where XLA puts "
+         "the fusion boundaries. In the failing test the per-device batch (16 lanes) and the "
+         "sample positions are the same on 1 and 2 devices, so the two compiled programs "
+         "must be fused differently; the stage-scan programs happen to be fused alike. "
+         "Running one single-device program per device (one compile each) instead of one "
+         "SPMD program would take the device count out of it; not done."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
          "applied on 2026-12-14, then **reverted** the same day: with it one sample of "
