@@ -327,8 +327,14 @@ def summary_section(res: dict, ex: dict) -> list[str]:
          "the fusion boundaries. In the failing test the per-device batch (16 lanes) and the "
          "sample positions are the same on 1 and 2 devices, so the two compiled programs "
          "must be fused differently; the stage-scan programs happen to be fused alike. "
-         "Running one single-device program per device (one compile each) instead of one "
-         "SPMD program would take the device count out of it; not done."),
+         "Running one single-device program per device would take the device count out "
+         "of it: a 1-device program on a 2-device host reproduces the 1-device process "
+         "bitwise with unrolled stages, the 2-device SPMD program does not (16 samples of "
+         "the flown manoeuvre; 4 metrics differ in the last bits). Measured later on "
+         "2026-12-16 (10 240 samples × 100 steps, two alternating rounds, best of six): "
+         "SPMD 1.56/1.44e6 sample-steps/s with the stage scan and 1.37/1.67e6 unrolled, "
+         "no longer a clear gain; one program per device 1.62/1.49e6 and 1.30/1.36e6, "
+         "with two compiles taking 11–19 s against the 10 s allowed. Not pursued."),
         ("sin/cos of α, β from v_air", su(integ, "trig (sin/cos α, β from v_air)"),
          su(top, "trig"),
          "applied on 2026-12-14, then **reverted** the same day: with it one sample of "
