@@ -144,6 +144,7 @@ def render(res: dict, explore: dict | None = None) -> str:
                           _fmt(r["sample_steps_per_s"]), _fmt(r["wall_s"]), _fmt(r["cpu_s"]),
                           _fmt(r["compile_s"]), _fmt(r["peak_rss_mb"], 4),
                           r["load_average"][0]] for r in rows]))
+    lines += rounds_section(res)
     # cost analysis
     lines += ["", "## Cost per step (XLA cost analysis) and the machine's matmul peak", ""]
     cost = res.get("cost", {})
@@ -194,8 +195,65 @@ def render(res: dict, explore: dict | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def round_ratios(res: dict) -> dict:
+    """Per interleaved round (``res["rounds"]``): engine float64 and float32 over Numba at the
+    same N → {"float64": [ratio per round], "float32": [...]} (empty lists without rounds)."""
+    by_round: dict = {}
+    for r in res.get("rounds", []):
+        by_round.setdefault(r["round"], {})[(r["impl"], r["precision"])] = r["sample_steps_per_s"]
+    out: dict = {"float64": [], "float32": []}
+    for k in sorted(by_round):
+        rates = by_round[k]
+        numba = rates.get(("numba", "float64"))
+        for prec in out:
+            if numba and ("engine", prec) in rates:
+                out[prec].append(rates[("engine", prec)] / numba)
+    return out
+
+
+def _ratio_cell(median_of: list[float], table: float | None) -> str:
+    """'m× (median of k interleaved rounds, lo–hi; throughput table x×)' or the table's alone."""
+    if not median_of:
+        return f"{table:.2f}×"
+    text = (f"{float(np.median(median_of)):.2f}× (median of {len(median_of)} interleaved "
+            f"rounds, {min(median_of):.2f}–{max(median_of):.2f}")
+    return text + (f"; throughput table {table:.2f}×)" if table else ")")
+
+
+def rounds_section(res: dict) -> list[str]:
+    """The interleaved rounds (engine float64, Numba, engine float32 back to back), if run."""
+    if not res.get("rounds"):
+        return []
+    ratios = round_ratios(res)
+    by_round: dict = {}
+    for r in res["rounds"]:
+        by_round.setdefault(r["round"], {})[(r["impl"], r["precision"])] = r
+    trows = []
+    for i, k in enumerate(sorted(by_round)):
+        rr = by_round[k]
+        cells = [k + 1]
+        for key in ROUND_KEYS:
+            cells.append(_fmt(rr[key]["sample_steps_per_s"]) if key in rr else "–")
+        cells += [_fmt(ratios["float64"][i], 3) if i < len(ratios["float64"]) else "–",
+                  _fmt(ratios["float32"][i], 3) if i < len(ratios["float32"]) else "–",
+                  rr[ROUND_KEYS[0]]["load_average"][0] if ROUND_KEYS[0] in rr else "–"]
+        trows.append(cells)
+    return ["", "### Interleaved rounds (N = 10⁴, the targets' ratios)", "",
+            "The machine's speed drifts by tens of percent within minutes, so the table above "
+            "(each implementation timed once, a minute or more apart) can move a ratio by as "
+            "much. After it, the engine (float64), Numba and the engine (float32) run back to "
+            "back, in fresh processes, timing only, in each of these rounds; the targets take "
+            "the median of the per-round ratios.", "",
+            _table(["round", "engine f64", "Numba f64", "engine f32", "f64 / Numba",
+                    "f32 / Numba", "load (1 min)"], trows)]
+
+
+ROUND_KEYS = (("engine", "float64"), ("numba", "float64"), ("engine", "float32"))
+
+
 def targets_section(res: dict) -> list[str]:
-    """Issue 6's targets against this run (and benchmarks/scale.json when it exists)."""
+    """Issue 6's targets against this run (and benchmarks/scale.json when it exists). The
+    throughput ratios are the median over the interleaved rounds when the run has them."""
     rate = {(r["impl"], r["precision"], r["n"]): r["sample_steps_per_s"] for r in res["rows"]}
     numba = rate.get(("numba", "float64", 10_000))
     f64 = rate.get(("engine", "float64", 10_000))
@@ -203,13 +261,18 @@ def targets_section(res: dict) -> list[str]:
                if i == "engine" and p == "float32" and n >= 10_000
                and ("numba", "float64", n) in rate), default=None)
     comp = max((r["compile_s"] for r in res["rows"] if r["impl"] == "engine"), default=None)
+    rounds = round_ratios(res)
     rows = []
     if numba and f64:
-        rows.append(["float64, N = 10⁴: engine / Numba", "≥ 1.5×", f"{f64 / numba:.2f}×",
-                     "missed" if f64 / numba < 1.5 else "met"])
+        r64 = float(np.median(rounds["float64"])) if rounds["float64"] else f64 / numba
+        rows.append(["float64, N = 10⁴: engine / Numba", "≥ 1.5×",
+                     _ratio_cell(rounds["float64"], f64 / numba),
+                     "missed" if r64 < 1.5 else "met"])
     if f32:
-        rows.append(["float32 / Numba float64 (best N ≥ 10⁴, same N)", "≥ 3×", f"{f32:.2f}×",
-                     "missed" if f32 < 3 else "met"])
+        r32 = float(np.median(rounds["float32"])) if rounds["float32"] else f32
+        rows.append(["float32 / Numba float64 (N = 10⁴ in the rounds; best N ≥ 10⁴, same N, in "
+                     "the table)", "≥ 3×", _ratio_cell(rounds["float32"], f32),
+                     "missed" if r32 < 3 else "met"])
     if comp is not None:
         rows.append(["compile, per campaign kernel", "≤ 10 s", f"{comp:.1f} s",
                      "met" if comp <= 10 else "missed"])
@@ -247,7 +310,9 @@ def targets_section(res: dict) -> list[str]:
             "1024-sample chunk, ≈ 15 % of the engine's wall time in this 100-step window (ten "
             "1-step chunks: 0.142 → 0.027 s) and nothing measurable over a 10 s campaign. The "
             "full run after it gave 0.93× (float64) and 1.20× (float32), inside that day's "
-            "run-to-run spread (0.67–0.86× and 1.09–1.45× before it). "
+            "run-to-run spread (0.67–0.86× and 1.09–1.45× before it); from then on the "
+            "targets' ratios are the median of interleaved rounds (throughput section), "
+            "because one run's ratios spread that widely. "
             "The profile now puts 19 % of the time in the XLA runtime's thunk "
             "executor: the optimised HLO runs 161 thunks per RK4 stage (133 fusions, 8 small "
             "`dot`s, 20 copies) and 125 more per step (73 fusions, 52 copies), each a dispatch "

@@ -21,8 +21,11 @@ row, sizes in increasing order), and before its first timing checks its final st
 the engine's on ``N_CHECK`` samples over the full 3000 steps. Writes
 ``benchmarks/results.json`` (the list of rows), ``benchmarks/summary.json`` (checks, cost
 analysis, float32 differences, machine) and ``benchmarks/RESULTS.md`` (with the speed-up
-study of ``benchmarks/explore.py`` when its ``explore.json`` exists). ``--quick``: only
-N = 10⁴ for the engine (float64, float32) and Numba.
+study of ``benchmarks/explore.py`` when its ``explore.json`` exists). After the table,
+``ROUNDS`` interleaved rounds (``--rounds``) time the engine (float64), Numba and the engine
+(float32) back to back at N = 10⁴; the targets' ratios are the median over the rounds, since
+the machine's speed drifts between the table's rows. ``--quick``: only N = 10⁴ for the engine
+(float64, float32), Numba and the prototype, no rounds.
 """
 
 from __future__ import annotations
@@ -53,6 +56,12 @@ IMPL_MAX_N = {"engine": 10**9, "numba": 10**9, "numpy": 10_000, "diffrax": 10_00
               "jax_soa": 10**9}
 SMALL_STEPS = {"engine": 3000, "numba": 3000, "numpy": 300, "diffrax": 3000, "jax_soa": 3000}
 SCIPY_SAMPLES = 2
+# The headline ratios come from interleaved rounds: the machine's speed drifts by tens of
+# percent over minutes, so one engine run and one Numba run a minute apart can disagree by
+# that much. Each round runs the engine (float64), Numba and the engine (float32) back to back
+# at N = 10⁴ in fresh processes (timing only); the targets use the median of the per-round ratios.
+ROUNDS = 3
+ROUND_PLAN = (("engine", "float64"), ("numba", "float64"), ("engine", "float32"))
 METRICS = ("overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s",
            "steady_state_error_deg", "final_error_deg", "max_tracking_error_deg",
            "peak_mass_offset_m", "peak_mass_rate_mps", "saturation_time_s", "rate_limit_time_s",
@@ -221,8 +230,11 @@ def _metric_error(a: dict, b: dict) -> float:
     return worst
 
 
-def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path: str) -> None:
-    """Check, then time, one implementation; writes its rows (and metrics) as JSON/npz."""
+def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path: str,
+           check_first: bool = True) -> None:
+    """Check, then time, one implementation; writes its rows (and metrics) as JSON/npz.
+    ``check_first=False`` (the interleaved rounds): the engine skips its check, which
+    compiles a kernel of its own; the other checks cost little and stay."""
     import jax
 
     from benchmarks import scenario
@@ -240,7 +252,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
         rows.append(r)
         print(json.dumps(r), flush=True)
 
-    if impl == "engine":
+    if impl == "engine" and check_first:
         pl_check = scenario.plant(precision=precision)
         kern = scenario.sweep_kernel(pl_check, N_CHECK)
         m, s = scenario.sweep(pl_check, kern, N_CHECK, N_CHECK)
@@ -252,6 +264,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
             check["passed"] = check["max_rel_metric_diff"] == 0.0 and check["status_equal"]
         extra["check_metrics"] = m
         extra["check_status"] = s
+    if impl == "engine":
         kernels = {}
         for n in sizes:
             steps = steps_for(impl, n)
@@ -376,11 +389,14 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
                                                     else [("", v)])})
 
 
-def run_worker(impl, precision, sizes, ref_path, env=None, timeout=600) -> dict:
+def run_worker(impl, precision, sizes, ref_path, env=None, timeout=600,
+               check_first: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / "out.json")
         cmd = [sys.executable, "-m", "benchmarks.throughput", "--worker", impl, "--precision",
                precision, "--sizes", ",".join(map(str, sizes)), "--ref", ref_path, "--out", out]
+        if not check_first:
+            cmd.append("--no-check")
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, **(env or {})},
                               capture_output=True, text=True, timeout=timeout)
@@ -441,10 +457,15 @@ def main(argv=None) -> int:
     ap.add_argument("--ref", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help=f"interleaved engine/Numba rounds at N = 10⁴ for the headline ratios "
+                         f"(default {ROUNDS}; 0 with --quick)")
+    ap.add_argument("--no-check", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     sizes = sorted(int(s) for s in args.sizes.split(","))
     if args.worker:
-        worker(args.worker, args.precision, sizes, args.ref, args.out)
+        worker(args.worker, args.precision, sizes, args.ref, args.out,
+               check_first=not args.no_check)
         return 0
     t_start = time.perf_counter()
     started = _dt.datetime.now().isoformat(timespec="seconds")
@@ -479,6 +500,13 @@ def main(argv=None) -> int:
             workers[(impl, precision)] = run_worker(impl, precision, sz, ref_path,
                                                     env=env if impl in ("engine", "jax_soa")
                                                     else None)
+        n_rounds = args.rounds if args.rounds is not None else (0 if args.quick else ROUNDS)
+        results["rounds"] = []
+        for k in range(n_rounds):
+            for impl, precision in ROUND_PLAN:
+                w = run_worker(impl, precision, [LARGE], ref_path, check_first=False,
+                               env=env if impl == "engine" else None)
+                results["rounds"] += [{**r, "round": k} for r in w["rows"]]
     rows = [r for w in workers.values() for r in w["rows"]]
     results["rows"] = rows
     results["checks"] = {f"{i}/{p}": w["check"] for (i, p), w in workers.items()}

@@ -108,3 +108,30 @@ def test_component_form_prototype_matches_engine(engine):
     from benchmarks import baselines_jax_soa
 
     _check(lambda pb, n: baselines_jax_soa.run(pb, n)[:4], engine)
+
+
+def test_targets_take_the_median_of_the_interleaved_rounds():
+    from benchmarks import report
+
+    def r(impl, prec, sps, k=None):
+        row = {"impl": impl, "precision": prec, "n": 10_000, "sample_steps_per_s": sps,
+               "compile_s": 5.0, "load_average": [1.0, 1.0, 1.0]}
+        return row if k is None else {**row, "round": k}
+
+    table = [r("engine", "float64", 1.0e6), r("numba", "float64", 2.0e6),
+             r("engine", "float32", 3.0e6)]  # one-off ratios 0.5× and 1.5×
+    rounds = [r("engine", "float64", e, k) for k, e in enumerate((1.0e6, 1.6e6, 1.2e6))]
+    rounds += [r("numba", "float64", 1.0e6, k) for k in range(3)]
+    rounds += [r("engine", "float32", 3.1e6, k) for k in range(3)]
+    ratios = report.round_ratios({"rounds": rounds})
+    np.testing.assert_allclose(ratios["float64"], [1.0, 1.6, 1.2])
+    np.testing.assert_allclose(ratios["float32"], [3.1, 3.1, 3.1])
+    rows = "\n".join(report.targets_section({"rows": table, "rounds": rounds})).splitlines()
+    f64 = next(x for x in rows if "float64, N = 10⁴" in x)
+    assert ("1.20× (median of 3 interleaved rounds, 1.00–1.60; throughput table 0.50×) "
+            "| missed") in f64
+    f32 = next(x for x in rows if "float32 / Numba" in x)
+    assert "3.10× (median of 3" in f32 and f32.endswith("| met |")
+    # without rounds the table's own ratios decide
+    rows = "\n".join(report.targets_section({"rows": table})).splitlines()
+    assert any("| 0.50× | missed" in x for x in rows)
