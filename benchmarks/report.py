@@ -460,7 +460,21 @@ def summary_section(res: dict, ex: dict) -> list[str]:
             "`--xla_cpu_multi_thread_eigen=false` 6.2/7.0/7.5e5; with "
             "`--xla_cpu_prefer_vector_width=512` as well 6.9/6.6/7.3e5 — +7–8 % on average, "
             "inside the round-to-round spread, not applied; "
-            "`--xla_cpu_use_thunk_runtime=false` 5.76e5 against 5.83e5, and deprecated."))
+            "`--xla_cpu_use_thunk_runtime=false` 5.76e5 against 5.83e5, and deprecated. "
+            "Re-measured 2026-12-16 with the flags jaxlib 0.10.2 accepts that had not been "
+            "tried (10 240 samples × 100 steps, chunk 1024, one subprocess each, best of six; "
+            "no flags 1.45–1.54e6): `--xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_RUNTIME` "
+            "1.41e6, `--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED` 1.59e6, "
+            "`--xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY` "
+            "1.61e6, `--xla_cpu_copy_insertion_use_region_analysis=true` 1.53e6 (154 → 130 "
+            "copies in the kernel), `--xla_cpu_experimental_xnn_fusion_type="
+            "LIBRARY_FUSION_TYPE_ELTWISE` 1.34e6, `--xla_cpu_experimental_ynn_fusion_type="
+            "LIBRARY_FUSION_TYPE_ELTWISE` 1.14e6, `--xla_cpu_enable_platform_dependent_math="
+            "true` 1.20e6, `--xla_cpu_experimental_enable_tiling_propagation=true` 1.32e6: "
+            "none outside the noise in the right direction. `xla_cpu_use_multi_output_fusion`"
+            ", `xla_cpu_flatten_after_fusion`, `xla_cpu_disable_new_fusion_emitters` and "
+            "`xla_cpu_disable_loop_unrolling` appear in the library's strings but are rejected "
+            "as unknown flags."))
     lines.append(_table(["speed-up", "factor (integrate study)", "factor (head to head)",
                          "in marv_jax"], [list(i) for i in items]))
     lines.append("")
