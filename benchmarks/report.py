@@ -195,49 +195,57 @@ def render(res: dict, explore: dict | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def round_ratios(res: dict) -> dict:
-    """Per interleaved round (``res["rounds"]``): engine float64 and float32 over Numba at the
-    same N → {"float64": [ratio per round], "float32": [...]} (empty lists without rounds)."""
+# The interleaved rounds of benchmarks/throughput.py: these run back to back in each round.
+ROUND_KEYS = (("engine", "float64"), ("numba", "float64"), ("engine", "float32"))
+
+
+def _rounds(res: dict) -> list[dict]:
+    """``res["rounds"]`` grouped: one {(impl, precision): row} per round, in round order."""
     by_round: dict = {}
     for r in res.get("rounds", []):
-        by_round.setdefault(r["round"], {})[(r["impl"], r["precision"])] = r["sample_steps_per_s"]
-    out: dict = {"float64": [], "float32": []}
-    for k in sorted(by_round):
-        rates = by_round[k]
-        numba = rates.get(("numba", "float64"))
-        for prec in out:
-            if numba and ("engine", prec) in rates:
-                out[prec].append(rates[("engine", prec)] / numba)
-    return out
+        by_round.setdefault(r["round"], {})[(r["impl"], r["precision"])] = r
+    return [by_round[k] for k in sorted(by_round)]
 
 
-def _ratio_cell(median_of: list[float], table: float | None) -> str:
-    """'m× (median of k interleaved rounds, lo–hi; throughput table x×)' or the table's alone."""
-    if not median_of:
-        return f"{table:.2f}×"
-    text = (f"{float(np.median(median_of)):.2f}× (median of {len(median_of)} interleaved "
-            f"rounds, {min(median_of):.2f}–{max(median_of):.2f}")
-    return text + (f"; throughput table {table:.2f}×)" if table else ")")
+def _round_ratio(rnd: dict, precision: str) -> float | None:
+    """Engine (``precision``) over Numba float64 within one round, None if either is missing."""
+    numba, engine = rnd.get(("numba", "float64")), rnd.get(("engine", precision))
+    if not (numba and engine):
+        return None
+    return engine["sample_steps_per_s"] / numba["sample_steps_per_s"]
+
+
+def round_ratios(res: dict) -> dict:
+    """Per interleaved round: engine float64 and float32 over Numba at the same N →
+    {"float64": [ratio per round], "float32": [...]} (empty lists without rounds)."""
+    return {prec: [q for q in (_round_ratio(rnd, prec) for rnd in _rounds(res)) if q is not None]
+            for prec in ("float64", "float32")}
+
+
+def _headline(per_round: list[float], table: float) -> tuple[float, str]:
+    """The ratio a target is judged on and its cell: the median of the rounds (with their
+    range and the table's ratio) when there are rounds, the table's ratio otherwise."""
+    if not per_round:
+        return table, f"{table:.2f}×"
+    median = float(np.median(per_round))
+    return median, (f"{median:.2f}× (median of {len(per_round)} interleaved rounds, "
+                    f"{min(per_round):.2f}–{max(per_round):.2f}; throughput table {table:.2f}×)")
 
 
 def rounds_section(res: dict) -> list[str]:
     """The interleaved rounds (engine float64, Numba, engine float32 back to back), if run."""
-    if not res.get("rounds"):
+    rounds = _rounds(res)
+    if not rounds:
         return []
-    ratios = round_ratios(res)
-    by_round: dict = {}
-    for r in res["rounds"]:
-        by_round.setdefault(r["round"], {})[(r["impl"], r["precision"])] = r
     trows = []
-    for i, k in enumerate(sorted(by_round)):
-        rr = by_round[k]
-        cells = [k + 1]
-        for key in ROUND_KEYS:
-            cells.append(_fmt(rr[key]["sample_steps_per_s"]) if key in rr else "–")
-        cells += [_fmt(ratios["float64"][i], 3) if i < len(ratios["float64"]) else "–",
-                  _fmt(ratios["float32"][i], 3) if i < len(ratios["float32"]) else "–",
-                  rr[ROUND_KEYS[0]]["load_average"][0] if ROUND_KEYS[0] in rr else "–"]
-        trows.append(cells)
+    for k, rnd in enumerate(rounds, start=1):
+        cells = [k] + [_fmt(rnd[key]["sample_steps_per_s"]) if key in rnd else "–"
+                       for key in ROUND_KEYS]
+        for prec in ("float64", "float32"):
+            q = _round_ratio(rnd, prec)
+            cells.append("–" if q is None else _fmt(q, 3))
+        first = next(iter(rnd.values()))
+        trows.append(cells + [first["load_average"][0]])
     return ["", "### Interleaved rounds (N = 10⁴, the targets' ratios)", "",
             "The machine's speed drifts by tens of percent within minutes, so the table above "
             "(each implementation timed once, a minute or more apart) can move a ratio by as "
@@ -246,9 +254,6 @@ def rounds_section(res: dict) -> list[str]:
             "the median of the per-round ratios.", "",
             _table(["round", "engine f64", "Numba f64", "engine f32", "f64 / Numba",
                     "f32 / Numba", "load (1 min)"], trows)]
-
-
-ROUND_KEYS = (("engine", "float64"), ("numba", "float64"), ("engine", "float32"))
 
 
 def targets_section(res: dict) -> list[str]:
@@ -264,15 +269,13 @@ def targets_section(res: dict) -> list[str]:
     rounds = round_ratios(res)
     rows = []
     if numba and f64:
-        r64 = float(np.median(rounds["float64"])) if rounds["float64"] else f64 / numba
-        rows.append(["float64, N = 10⁴: engine / Numba", "≥ 1.5×",
-                     _ratio_cell(rounds["float64"], f64 / numba),
+        r64, cell = _headline(rounds["float64"], f64 / numba)
+        rows.append(["float64, N = 10⁴: engine / Numba", "≥ 1.5×", cell,
                      "missed" if r64 < 1.5 else "met"])
     if f32:
-        r32 = float(np.median(rounds["float32"])) if rounds["float32"] else f32
+        r32, cell = _headline(rounds["float32"], f32)
         rows.append(["float32 / Numba float64 (N = 10⁴ in the rounds; best N ≥ 10⁴, same N, in "
-                     "the table)", "≥ 3×", _ratio_cell(rounds["float32"], f32),
-                     "missed" if r32 < 3 else "met"])
+                     "the table)", "≥ 3×", cell, "missed" if r32 < 3 else "met"])
     if comp is not None:
         rows.append(["compile, per campaign kernel", "≤ 10 s", f"{comp:.1f} s",
                      "met" if comp <= 10 else "missed"])

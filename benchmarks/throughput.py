@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import report
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 N_CHECK = 8  # samples of the correctness checks (a multiple of the campaign's LANES)
@@ -60,8 +62,7 @@ SCIPY_SAMPLES = 2
 # percent over minutes, so one engine run and one Numba run a minute apart can disagree by
 # that much. Each round runs the engine (float64), Numba and the engine (float32) back to back
 # at N = 10⁴ in fresh processes (timing only); the targets use the median of the per-round ratios.
-ROUNDS = 3
-ROUND_PLAN = (("engine", "float64"), ("numba", "float64"), ("engine", "float32"))
+ROUNDS = 3  # what a round runs: benchmarks.report.ROUND_KEYS
 METRICS = ("overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s",
            "steady_state_error_deg", "final_error_deg", "max_tracking_error_deg",
            "peak_mass_offset_m", "peak_mass_rate_mps", "saturation_time_s", "rate_limit_time_s",
@@ -493,17 +494,17 @@ def main(argv=None) -> int:
             print(f"  matmul peak {results['matmul']['peak_gflops']:.1f} GFLOP/s", flush=True)
             results["cost"] = {p: cost_per_step(p) for p in ("float64", "float32")}
         workers = {}
+        # The engine as `marv run` runs it: one XLA host device per core.
+        env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={info['cores']}"}
         for impl, precision in plan:
             sz = [n for n in sizes if n <= IMPL_MAX_N.get(impl, 0)] if impl != "scipy" else [1]
-            # The engine as `marv run` runs it: one XLA host device per core.
-            env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={info['cores']}"}
             workers[(impl, precision)] = run_worker(impl, precision, sz, ref_path,
                                                     env=env if impl in ("engine", "jax_soa")
                                                     else None)
         n_rounds = args.rounds if args.rounds is not None else (0 if args.quick else ROUNDS)
         results["rounds"] = []
         for k in range(n_rounds):
-            for impl, precision in ROUND_PLAN:
+            for impl, precision in report.ROUND_KEYS:
                 w = run_worker(impl, precision, [LARGE], ref_path, check_first=False,
                                env=env if impl == "engine" else None)
                 results["rounds"] += [{**r, "round": k} for r in w["rows"]]
@@ -524,8 +525,6 @@ def main(argv=None) -> int:
     results["total_s"] = time.perf_counter() - t_start
     failed = [k for k, c in results["checks"].items() if c.get("passed") is False]
     results["all_checks_passed"] = not failed
-    from benchmarks import report
-
     text = report.render(results, report.load_explore(HERE / "explore.json"))
     print(text)
     if not args.no_write:
