@@ -184,7 +184,7 @@ def vector_field_variant(p, x, t_s, d, *, lookup=False, matvec=False, trig=False
     vel_dot = (mv(C_bg, F_b) + G_g - p.vehicle.moving_mass_kg * mv(C_bg, rel)) / total
     dx = dynamics.State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot,
                         omega_radps=omega_dot, mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
-                        ctrl=d_ctrl)
+                        ctrl=d_ctrl, turb=x.turb, gust_dist_m=x.gust_dist_m)  # both empty here
     signals = {
         "roll_rad": x.euler_rad[2], "roll_rate_radps": euler_dot[2], "roll_cmd_rad": u_rad,
         "roll_ref_rad": ref.gamma, "mass_cmd_z_m": r_cmd[1], "mass_z_m": P[2],

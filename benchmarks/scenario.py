@@ -31,7 +31,9 @@ from marv_jax import campaign, config
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_YAML = ROOT / "campaigns" / "paper_nominal.yaml"
-OVERRIDES = ("initial.alt_m=36000", "sim.duration_s=3.0")
+# trim_to ground: the baselines implement the start trimmed to the inertial velocity (they
+# predate docs/model.md §3a); the throughput they measure does not depend on it.
+OVERRIDES = ("initial.alt_m=36000", "sim.duration_s=3.0", "initial.trim_to=ground")
 FULL_STEPS = 3000
 DT = 1e-3
 SEED = 6

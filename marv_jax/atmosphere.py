@@ -1,18 +1,21 @@
-"""Environment: gravity, the U.S. Standard Atmosphere 1976 with a density factor, the wind envelope.
+"""Environment: gravity, the U.S. Standard Atmosphere 1976 with a density factor, the Table 1
+wind envelope (docs/model.md §3). The wind profiles, gusts and turbulence built on the envelope
+live in :mod:`marv_jax.wind`.
 
-All functions are pure and jittable; altitude is geometric, in metres (DESIGN §3).
+All functions are pure and jittable; altitude is geometric, in metres.
 """
 
 from __future__ import annotations
 
+import enum
+
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax import trig
-from marv_jax.tree import pytree_dataclass
+from marv_jax.tree import pytree_dataclass, static_field
 
 G0_MPS2 = 9.80665
-EARTH_RADIUS_M = 6_371_000.0  # gravity model radius R_E (DESIGN §3)
+EARTH_RADIUS_M = 6_371_000.0  # gravity model radius R_E (docs/model.md §3)
 
 # U.S. Standard Atmosphere 1976, geopotential layers to 84.852 km (= 86 km geometric).
 _R0_GEOPOTENTIAL_M = 6_356_766.0  # the standard's effective Earth radius for geopotential height
@@ -48,23 +51,24 @@ WIND_TABLE_SPEED_MPS = np.array([28, 38, 56, 68, 88, 88, 92, 88, 88, 70, 41, 60,
                                 dtype=float)
 
 
+class DensityModel(enum.StrEnum):
+    """``constant``: ρ = k_ρ ρ_US76(h); ``layered``: ρ = k_ρ exp(σ_ρ z(h)) ρ_US76(h), z a
+    Gauss–Markov profile in altitude drawn per sample (docs/model.md §3b)."""
+
+    CONSTANT = "constant"
+    LAYERED = "layered"
+
+
 @pytree_dataclass
 class Atmosphere:
-    """Density dispersion: ρ = density_factor · ρ_US76(h) (the paper disperses ±10 %)."""
+    """Density dispersion: ρ = density_factor · ρ_US76(h) (the paper disperses ±10 %), times
+    exp(σ_ρ z(h)) with σ_ρ = ``layered_std`` and vertical correlation length
+    ``correlation_length_m`` when ``model`` (static) is layered."""
 
     density_factor: float = 1.0
-
-
-@pytree_dataclass
-class Wind:
-    """Horizontal wind w_g = scale · W(h) · (cos χ, 0, sin χ) (DESIGN §3).
-
-    ``scale`` = 1 is the Table 1 envelope, 0 is calm; ``azimuth_rad`` is χ, the direction the
-    wind blows *towards*, measured from the down-range axis x_g towards the cross-range z_g.
-    """
-
-    scale: float = 0.0
-    azimuth_rad: float = 0.0
+    layered_std: float = 0.0
+    correlation_length_m: float = 5_000.0
+    model: DensityModel = static_field(DensityModel.CONSTANT)
 
 
 def _interval(breaks: np.ndarray, x):
@@ -87,7 +91,7 @@ def _select(idx, table: np.ndarray, dtype):
 
 
 def gravity_mps2(alt_m):
-    """g(h) = g0 (R_E/(R_E+h))² (DESIGN §3), m/s², positive magnitude along −y_g."""
+    """g(h) = g0 (R_E/(R_E+h))² (docs/model.md §3), m/s², positive magnitude along −y_g."""
     return G0_MPS2 * (EARTH_RADIUS_M / (EARTH_RADIUS_M + alt_m)) ** 2
 
 
@@ -126,12 +130,12 @@ def us76(alt_m):
 
 
 def density_kgpm3(p: Atmosphere, rho_std):
-    """Dispersed density ρ = k_ρ ρ_std (DESIGN §3)."""
+    """Dispersed density ρ = k_ρ ρ_std (docs/model.md §3)."""
     return p.density_factor * rho_std
 
 
 def wind_speed_envelope_mps(alt_m):
-    """W(h): paper Table 1 interpolated linearly in altitude, end values held (DESIGN §3), m/s.
+    """W(h): paper Table 1 interpolated linearly in altitude, end values held (docs/model.md §3), m/s.
 
     The formula of ``jnp.interp``, with the interval found by :func:`_interval`.
     """
@@ -144,9 +148,3 @@ def wind_speed_envelope_mps(alt_m):
     w = f0 + ((h - x0) / (x1 - x0)) * (f1 - f0)
     return jnp.where(h <= xp[0], fp[0], jnp.where(h >= xp[-1], fp[-1], w))
 
-
-def wind_ground_mps(p: Wind, alt_m):
-    """w_g = k_w W(h) (cos χ, 0, sin χ) in ground axes (DESIGN §3), shape (3,), m/s."""
-    w = p.scale * wind_speed_envelope_mps(alt_m)
-    s, c = trig.sincos(p.azimuth_rad)
-    return jnp.stack([w * c, jnp.zeros_like(w), w * s])

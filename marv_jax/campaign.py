@@ -58,7 +58,8 @@ from jax.sharding import PartitionSpec as P
 from marv_jax import config, io, simulate
 from marv_jax.config import ConfigError
 from marv_jax.integrate import history_times
-from marv_jax.metrics import METRIC_COLUMNS, STATUS_NAMES
+from marv_jax import metrics as metrics_mod
+from marv_jax.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.sampling import Sampler
 
 LANES = 8  # per-device batch granularity (see the module docstring)
@@ -130,7 +131,12 @@ def _dtype(c):
 
 
 class Plant:
-    """Nominal ``Params`` of a campaign and how sampled values (YAML units) become leaves."""
+    """Nominal ``Params`` of a campaign and how sampled values (YAML units) become leaves.
+
+    A campaign whose air is random (layered profiles, turbulence: ``simulate.random_environment``)
+    also batches ``Params.key``, each sample's key ``fold_in(key(seed), sample_id)``
+    (``config.sample_key_data``): its last leaf.
+    """
 
     def __init__(self, c):
         c = resolve(c)
@@ -141,27 +147,51 @@ class Plant:
         self.paths = self.sampler.paths
         self.nominal = config.to_params(c, self.dtype, dispersed=self.paths)
         self.attrs = [config.param_attr_path(p) for p in self.paths]
+        self.random = simulate.random_environment(self.nominal)
         axes = jax.tree_util.tree_map(lambda _: None, self.nominal)
         for attrs, _ in self.attrs:
             axes = config.with_leaf(axes, attrs, 0)
+        if self.random:
+            axes = config.with_leaf(axes, ("key",), 0)
         self.in_axes = axes
 
-    def leaves(self, values: dict[str, np.ndarray]) -> list[np.ndarray]:
-        """SI arrays of the dispersed leaves (the unit conversion of ``config.to_params``)."""
-        return [(np.asarray(values[p], dtype=np.float64) / factor).astype(self.np_dtype)
-                for p, (_, factor) in zip(self.paths, self.attrs, strict=True)]
+    def leaves(self, values: dict[str, np.ndarray], ids=None) -> list[np.ndarray]:
+        """SI arrays of the dispersed leaves (the unit conversion of ``config.to_params``), and
+        the samples' keys (uint32 (n, 2)) when the air is random: ``ids`` are then the sample
+        ids (for points that are not the campaign's samples, their index)."""
+        out = [(np.asarray(values[p], dtype=np.float64) / factor).astype(self.np_dtype)
+               for p, (_, factor) in zip(self.paths, self.attrs, strict=True)]
+        if self.random:
+            if ids is None:
+                raise ValueError("a campaign with a random environment needs the sample ids")
+            out.append(sample_keys(self.campaign.seed, ids))
+        return out
 
     def params(self, leaves, nominal=None) -> simulate.Params:
         """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``."""
         p = self.nominal if nominal is None else nominal
-        for (attrs, _), leaf in zip(self.attrs, leaves, strict=True):
-            p = config.with_leaf(p, attrs, leaf)
+        attrs = [a for a, _ in self.attrs] + ([("key",)] if self.random else [])
+        for path, leaf in zip(attrs, leaves, strict=True):
+            p = config.with_leaf(p, path, leaf)
         return p
 
     def structure_key(self):
         leaves, treedef = jax.tree_util.tree_flatten(self.nominal)
         return (treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves),
                 tuple(a for a, _ in self.attrs), str(self.np_dtype))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _sample_keys_jit(seed: int, ids):
+    root = jax.random.key(seed)
+    return jax.vmap(lambda i: jax.random.key_data(jax.random.fold_in(root, i)))(ids)
+
+
+def sample_keys(seed: int, ids) -> np.ndarray:
+    """Raw key data fold_in(key(seed), i) of the sample ids ``ids`` → (n, 2) uint32 (the same
+    bits as :func:`config.sample_key_data` for each id: integer threefry batches exactly)."""
+    ids = np.asarray(ids, dtype=np.uint32)
+    return np.asarray(_sample_keys_jit(int(seed), jnp.asarray(ids)), dtype=np.uint32)
 
 
 def batched_run(p: simulate.Params, in_axes, save_every: int, dtype):
@@ -214,7 +244,7 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     shardings = jax.tree_util.tree_map(lambda ax, _: batch_sh if ax == 0 else repl,
                                        in_axes, plant.nominal, is_leaf=is_none)
     abstract = jax.tree_util.tree_map(
-        lambda ax, leaf: jax.ShapeDtypeStruct((batch,) if ax == 0 else np.shape(leaf),
+        lambda ax, leaf: jax.ShapeDtypeStruct(((batch,) if ax == 0 else ()) + np.shape(leaf),
                                               np.asarray(leaf).dtype,
                                               sharding=batch_sh if ax == 0 else repl),
         in_axes, plant.nominal, is_leaf=is_none)
@@ -272,8 +302,12 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
                                                dtype="string")}
     for col in sampler.columns:
         cols[col] = np.asarray(values[col][:n], dtype=np.float64)
-    for m in METRIC_COLUMNS:
+    for m in METRIC_COLUMNS + AIR_COLUMNS:
         cols[m] = np.asarray(metrics[m], dtype=np.float64)[:n]
+    for name, labels in metrics_mod.labels(
+            {k: np.asarray(metrics[k])[:n] for k in ("onset_s", "command_time_s",
+                                                   "onset_cause_code")}).items():
+        cols[name] = pd.array(labels, dtype="string")
     return pd.DataFrame(cols)
 
 
@@ -291,7 +325,8 @@ def compute_rows(c, ids, *, devices=None, chunk_size: int | None = None) -> pd.D
         part = ids[start:start + cs]
         padded = _pad(part, kern.batch)
         values = plant.sampler.values(padded)
-        metrics, status = jax.device_get(kern.compiled(kern.put(plant, plant.leaves(values))))
+        metrics, status = jax.device_get(
+            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
         frames.append(rows_frame(plant.sampler, part, values, metrics, status))
     return pd.concat(frames, ignore_index=True)
 
@@ -322,7 +357,8 @@ def compute_rows_from_values(c, values: dict, *, devices=None,
         part = np.arange(start, min(start + cs, n), dtype=np.int64)
         padded = _pad(part, kern.batch)
         vals = {k: a[padded] for k, a in arrays.items()}
-        metrics, status = jax.device_get(kern.compiled(kern.put(plant, plant.leaves(vals))))
+        metrics, status = jax.device_get(
+            kern.compiled(kern.put(plant, plant.leaves(vals, padded))))
         frames.append(rows_frame(plant.sampler, part, vals, metrics, status))
     return pd.concat(frames, ignore_index=True)
 
@@ -447,7 +483,7 @@ def build_manifest(c, *, chunks_done, devices=None, shard=None, timings=None, st
         "status": status,
         "shard": None if shard is None else f"{shard[0]}/{shard[1]}",
         "input_columns": Sampler(c).columns,
-        "dispersed": _independent_inputs(c),
+        "dispersed": _independent_inputs(c) + air_inputs(c),
         "metric_columns": list(METRIC_COLUMNS),
         "campaign": resolved_campaign(c),
         "hashed_fields": sorted(hashed_fields(c)),
@@ -468,6 +504,15 @@ def _independent_inputs(c) -> list[str]:
     """One input column per draw: the path of a single dispersion, the group column of a group
     (whose path columns are all functions of that one draw)."""
     return [d.group_column or d.paths[0] for d in Sampler(c).dims]
+
+
+def air_inputs(c) -> list[str]:
+    """The summaries of the air a run met (``metrics.AIR_COLUMNS``) when the campaign has any
+    wind, gust or turbulence: inputs of the sensitivity ranking beside the dispersed ones."""
+    p = config.to_params(c)
+    windy = p.env.wind and (c.wind.scale != 0.0 or "wind.scale" in Sampler(c).paths
+                            or simulate.gust_on(p) or simulate.turbulence_on(p))
+    return list(AIR_COLUMNS) if windy else []
 
 
 def _scan_done(c, out: Path) -> list[int]:
@@ -594,8 +639,9 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
 
     def dispatch(k):
         ids = chunk_ids(c, k)
-        values = plant.sampler.values(_pad(ids, kern.batch))
-        return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values)))
+        padded = _pad(ids, kern.batch)
+        values = plant.sampler.values(padded)
+        return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values, padded)))
 
     def write(k, frame):
         io.write_parquet(io.part_path(runs, k), frame,
@@ -636,9 +682,10 @@ def rerun_samples(c, ids, save_every: int):
     ids = np.asarray(ids, dtype=np.int64)
     for start in range(0, len(ids), LANES):
         part = ids[start:start + LANES]
-        values = plant.sampler.values(_pad(part, LANES))
+        padded = _pad(part, LANES)
+        values = plant.sampler.values(padded)
         metrics, status, history = jax.device_get(
-            kern.compiled(kern.put(plant, plant.leaves(values))))
+            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
         frame = rows_frame(plant.sampler, part, values, metrics, status)
         for lane, sid in enumerate(part):
             lane_hist = jax.tree_util.tree_map(lambda a, j=lane: np.asarray(a)[j], history)

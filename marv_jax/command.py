@@ -52,6 +52,16 @@ def final_value_rad(c: Command):
     return c.final_rad
 
 
+def span_rad(c: Command, roll0_rad):
+    """The command's largest jump, rad: |γ_f − γ₀| for a step or ramp, the largest change
+    between consecutive values (γ₀ first) of a ``steps`` profile."""
+    if c.profile == "steps":
+        values = jnp.concatenate([jnp.reshape(jnp.asarray(roll0_rad, c.step_values_rad.dtype),
+                                              (1,)), jnp.asarray(c.step_values_rad)])
+        return jnp.max(jnp.abs(jnp.diff(values)))
+    return jnp.abs(c.final_rad - roll0_rad)
+
+
 def initial_command_time_s(c: Command):
     """t_c before the run: ``time_s`` for a time trigger, +∞ for a latched one."""
     if c.trigger == "time":

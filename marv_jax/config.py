@@ -24,19 +24,21 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from marv_jax import command as command_mod
 from marv_jax import tlc
-from marv_jax.atmosphere import Atmosphere, Wind
+from marv_jax import wind as wind_mod
+from marv_jax.atmosphere import Atmosphere
 from marv_jax.command import Command
 from marv_jax.simulate import Environment, Initial, MassAxisCommand, MassCommand, Params
 from marv_jax.tlc import Controller, NominalModel
 from marv_jax.vehicle import Actuator, Aero, Vehicle
+from marv_jax.wind import Gust, GustShape, Turbulence, Wind
 
 _DEG = 180.0 / math.pi
 
 # Sections of the scenario: YAML key → parameter dataclass (the attribute of Params).
 SECTIONS: dict[str, type] = {
-    "vehicle": Vehicle, "aero": Aero, "atmosphere": Atmosphere, "wind": Wind,
-    "actuator": Actuator, "initial": Initial, "mass_command": MassCommand,
-    "controller": Controller, "command": Command,
+    "vehicle": Vehicle, "aero": Aero, "atmosphere": Atmosphere, "wind": Wind, "gust": Gust,
+    "turbulence": Turbulence, "actuator": Actuator, "initial": Initial,
+    "mass_command": MassCommand, "controller": Controller, "command": Command,
 }
 _CHOICES = {
     ("command", "profile"): command_mod.PROFILES,
@@ -53,9 +55,12 @@ POSITIVE = {
     "actuator.rate_max_mps", "actuator.r_max_m", "actuator.r_stop_m", "controller.zeta",
     "controller.omega_n", "controller.omega_diff", "controller.omega_n_final",
     "controller.omega_n_tau_s", "controller.pd_design_q_pa", "command.shaping_omega",
-    "command.shaping_zeta", "initial.speed_mps",
+    "command.shaping_zeta", "initial.speed_mps", "wind.correlation_length_m",
+    "atmosphere.correlation_length_m", "gust.length_m", "turbulence.length_m",
 }
-NON_NEGATIVE = {"wind.scale", "vehicle.moving_mass_inertia_kgm2", "command.rate_dps"}
+NON_NEGATIVE = {"wind.scale", "vehicle.moving_mass_inertia_kgm2", "command.rate_dps",
+                "wind.direction_std_deg", "atmosphere.layered_std", "gust.amplitude_mps",
+                "turbulence.scale", "turbulence.sigma_mps"}
 
 
 class ConfigError(Exception):
@@ -170,7 +175,36 @@ class _ScenarioBase(BaseModel):
         return self
 
 
-Scenario = create_model("Scenario", __base__=_ScenarioBase, **_section_fields)
+Scenario = create_model(
+    "Scenario", __base__=_ScenarioBase, **_section_fields,
+    seed=(int, Field(0, ge=0, lt=2**63, description="key of the run's random environment: "
+                     "a scenario flies the air of sample 0 of a campaign with this seed")))
+
+
+def scenario_problems(sc) -> list[tuple[tuple, str]]:
+    """Checks of the environment that need several keys, each located at the offending key:
+    a gust longer than the flight, a noise tick or a knot spacing that does not fit."""
+    problems: list[tuple[tuple, str]] = []
+    g = sc.gust
+    if g.shape != GustShape.OFF:
+        extent = (2.0 if g.shape == GustShape.PULSE else 1.0) * g.length_m
+        flown = sc.initial.speed_mps * sc.sim.duration_s
+        if extent > flown:
+            problems.append((("gust", "length_m"),
+                             f"a {g.shape} gust of length {g.length_m:g} m spans {extent:g} m, "
+                             f"longer than the flight (≈ {flown:g} m: initial.speed_mps × "
+                             "sim.duration_s)"))
+    steps = sc.turbulence.tick_s / sc.sim.dt_s
+    if sc.turbulence.intensity != wind_mod.TurbulenceIntensity.OFF and (
+            sc.turbulence.tick_s <= 0 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps)
+            or round(steps) < 1):
+        problems.append((("turbulence", "tick_s"),
+                         f"{sc.turbulence.tick_s:g} s is not a whole number (≥ 1) of steps of "
+                         f"sim.dt_s = {sc.sim.dt_s:g} s"))
+    problem = wind_mod.spacing_problem(sc.wind.knot_spacing_m)
+    if problem:
+        problems.append((("wind", "knot_spacing_m"), f"{sc.wind.knot_spacing_m:g} m {problem}"))
+    return problems
 
 
 # --- YAML → validated host object ----------------------------------------------------------------
@@ -259,9 +293,12 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> 
 
 def validate(model: type[BaseModel], data: dict, source: str, text: str | None = None):
     try:
-        return model.model_validate(data)
+        out = model.model_validate(data)
     except pydantic.ValidationError as err:
         raise ConfigError(format_validation_error(err, source, text)) from None
+    if isinstance(out, Scenario) and (problems := scenario_problems(out)):
+        raise config_error(problems, source, text)
+    return out
 
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None):
@@ -378,8 +415,17 @@ def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = (), nomin
                       unsteady_aero=unsteady_aero_needed(sc, dispersed))
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
-    return Params(**sections, model=model, env=env, dt_s=float(sc.sim.dt_s),
-                  n_steps=sc.sim.n_steps)
+    return Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
+                  dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps)
+
+
+def sample_key_data(seed: int, sample_id: int) -> np.ndarray:
+    """Raw key data (uint32 (2,)) of sample ``sample_id``: fold_in(key(seed), sample_id), the
+    key the ``mc`` sampler also folds its dispersion indices into."""
+    import jax
+
+    key = jax.random.fold_in(jax.random.key(int(seed)), np.uint32(sample_id))
+    return np.asarray(jax.random.key_data(key), dtype=np.uint32)
 
 
 def resolved_dict(sc) -> dict:
@@ -723,7 +769,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
                 msg = e["msg"]
             problems.append((loc, msg))
         raise config_error(problems, source, text) from None
-    problems = check_campaign(c)
+    problems = scenario_problems(c) + check_campaign(c)
     if problems:
         raise config_error(problems, source, text)
     return c

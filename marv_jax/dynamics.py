@@ -23,6 +23,10 @@ class State:
     mass_pos_m (2,): moving-mass position (q along body y, r along body z).
     mass_vel_mps (2,): their rates relative to the body.
     ctrl (4,): controller filter states (prefilter γ, γ̇; the two pseudo-differentiators).
+    turb (5,) or (0,): the unit-σ Dryden filter states (docs/model.md §3d; empty when the
+        turbulence is off).
+    gust_dist_m () or (0,): distance flown through the air since the gust's onset (§3c; empty
+        when there is no gust).
     """
 
     pos_g_m: jnp.ndarray
@@ -32,6 +36,8 @@ class State:
     mass_pos_m: jnp.ndarray
     mass_vel_mps: jnp.ndarray
     ctrl: jnp.ndarray
+    turb: jnp.ndarray
+    gust_dist_m: jnp.ndarray
 
 
 def mass_position_body(v: Vehicle, mass_pos_m):

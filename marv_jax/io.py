@@ -102,6 +102,8 @@ def trajectory_frame(history: tuple, t_s: np.ndarray) -> pd.DataFrame:
         "roll_cmd_deg": np.asarray(sig["roll_cmd_rad"]) * _DEG,
         "roll_ref_deg": np.asarray(sig["roll_ref_rad"]) * _DEG,
         "mass_cmd_z_m": np.asarray(sig["mass_cmd_z_m"]),
+        **{name: np.asarray(sig[name]) for name in ("wind_x_mps", "wind_y_mps", "wind_z_mps",
+                                                     "turb_u_mps", "turb_v_mps", "turb_w_mps")},
     })
 
 

@@ -4,7 +4,11 @@ Roll error is measured against the command's final value γ_f from the command t
 overshoot max(0, sign(Δγ)(γ − γ_f)); rise time 10 %→90 % of Δγ = γ_f − γ_0; settling time: the
 last time |γ − γ_f| > 2 % |Δγ|, from t_c (NaN, status ``not_settled``, when still outside the
 band at the end); steady-state error: mean |γ − γ_f| over the last 10 % of the run.
-Actuator use, flight envelope and a status (the first failure seen, with its time) complete a row.
+Actuator use, flight envelope and a status (the first failure seen, with its time; a terminal
+failure overrides a non-terminal one) complete a row. Each run also records when its trouble
+began (``onset_s``, docs/model.md §10a) and three summaries of the air it met (the wind speed
+at its peak and at the command, and its direction there), so that a sensitivity ranking can see
+a drawn wind profile.
 """
 
 from __future__ import annotations
@@ -15,19 +19,37 @@ import numpy as np
 from marv_jax.tree import pytree_dataclass
 
 STATUS_NAMES = ("ok", "nonfinite", "singular_attitude", "below_ground", "mass_past_stroke",
-                "trigger_not_reached", "not_settled")
+                "trigger_not_reached", "not_settled", "diverged")
 STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}
-FATAL = ("nonfinite", "singular_attitude", "below_ground")  # these freeze the run
+# Terminal failures freeze the run at its last good state and override a non-terminal status
+# recorded before them (a mass past its stroke that goes on to lose roll control is diverged).
+FATAL = ("nonfinite", "singular_attitude", "below_ground", "diverged")
 SETTLING_BAND = 0.02  # of |Δγ|
 RISE_LOW, RISE_HIGH = 0.1, 0.9
 STEADY_STATE_FRACTION = 0.1  # last 10 % of the run
+
+# Lost roll control (docs/model.md §10a): the tracking error |γ − γ̄| beyond 90° + |Δγ| for
+# 0.25 s without a break. The |Δγ| term keeps a raw step (γ̄ jumps by Δγ at once: the literal
+# case starts 40° off and settles) from counting; 90° beyond it is a roll the loop has lost.
+DIVERGED_MARGIN_RAD = 0.5 * np.pi
+DIVERGED_TIME_S = 0.25
+# Onset of trouble: the first |γ − γ̄| > 5°, or the start of the first rate-limit episode longer
+# than 0.1 s (healthy crosswind runs touch the limit for up to ≈ 30 ms), whichever is first.
+ONSET_ERROR_RAD = float(np.deg2rad(5.0))
+ONSET_RATE_LIMIT_S = 0.1
+ONSET_CAUSES = ("none", "tracking", "rate_limit")
+ONSET_PHASES = ("none", "before_command", "after_command")
 
 METRIC_COLUMNS = (
     "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
     "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
     "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
-    "min_alt_m", "command_time_s", "status_time_s",
+    "min_alt_m", "command_time_s", "status_time_s", "onset_s",
 )
+# Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
+AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
+# Per-run labels derived on the host from ``onset_cause_code`` and the times (string columns).
+LABEL_COLUMNS = ("onset_phase", "onset_cause")
 
 
 @pytree_dataclass
@@ -51,27 +73,68 @@ class Running:
     max_beta_rad: jnp.ndarray
     max_q_pa: jnp.ndarray
     min_alt_m: jnp.ndarray
+    t_beyond_s: jnp.ndarray  # start of the current |γ − γ̄| > diverged-bound stretch (+∞: none)
+    t_rate_s: jnp.ndarray  # start of the current rate-limit episode (+∞: none)
+    onset_s: jnp.ndarray  # +∞ until trouble begins
+    onset_cause: jnp.ndarray  # index into ONSET_CAUSES
+    max_wind_mps: jnp.ndarray
+    wind_cmd_mps: jnp.ndarray  # NaN until the command
+    wind_cmd_dir_rad: jnp.ndarray
 
 
 def init_running(dtype) -> Running:
     """Initial reductions (−∞ maxima, +∞ first-crossing times)."""
     z = jnp.zeros((), dtype)
     inf = jnp.asarray(jnp.inf, dtype)
+    nan = jnp.asarray(jnp.nan, dtype)
     return Running(max_dev_rad=-inf, t_rise_low_s=inf, t_rise_high_s=inf, t_last_out_s=-inf,
                    last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
                    max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
-                   rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf)
+                   rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
+                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind_mps=z,
+                   wind_cmd_mps=nan, wind_cmd_dir_rad=nan)
+
+
+def diverged_bound_rad(span_rad):
+    """|γ − γ̄| beyond which a run counts as out of control: 90° + the command's largest jump
+    ``span_rad`` (|Δγ| of a step or ramp; the largest change of a ``steps`` profile)."""
+    return DIVERGED_MARGIN_RAD + span_rad
+
+
+def is_diverged(m: Running, t_s):
+    """Whether the tracking error has stayed beyond the bound for DIVERGED_TIME_S by ``t_s``."""
+    return (t_s - m.t_beyond_s) >= DIVERGED_TIME_S
 
 
 def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_rad, t_ss_s,
-                   active) -> Running:
+                   active, closed_loop: bool = True, span_rad=None) -> Running:
     """Fold one sample (signals ``sig`` at time ``t_s``) into the reductions.
 
     ``active`` is False once a fatal failure has frozen the run; ``t_ss_s`` starts the
-    steady-state window.
+    steady-state window. ``closed_loop`` (static): the tracking-error episodes (divergence,
+    onset) only mean something when an autopilot flies the command. ``span_rad``: the command's
+    largest jump (default |γ_f − γ₀|), which sets the divergence bound.
     """
     def upd(new, old):
         return jnp.where(active, new, old)
+
+    inf = jnp.asarray(jnp.inf, m.onset_s.dtype)
+    track = jnp.abs(sig["roll_rad"] - sig["roll_ref_rad"])
+    span = jnp.abs(roll_final_rad - roll0_rad) if span_rad is None else span_rad
+    beyond = track > diverged_bound_rad(span)
+    at_rate = sig["at_rate_limit"] > 0
+    t_beyond = jnp.where(beyond, jnp.minimum(m.t_beyond_s, t_s), inf)
+    t_rate = jnp.where(at_rate, jnp.minimum(m.t_rate_s, t_s), inf)
+    rate_onset = at_rate & ((t_s - t_rate) >= ONSET_RATE_LIMIT_S)
+    track_onset = track > ONSET_ERROR_RAD
+    if not closed_loop:
+        beyond_ok = jnp.asarray(False)
+        t_beyond, track_onset, rate_onset = inf, beyond_ok, beyond_ok
+    candidate = jnp.where(rate_onset, t_rate, jnp.where(track_onset, t_s, inf))
+    first = jnp.isinf(m.onset_s) & jnp.isfinite(candidate)
+    cause = jnp.where(rate_onset, float(ONSET_CAUSES.index("rate_limit")),
+                      float(ONSET_CAUSES.index("tracking")))
+    latch = jnp.isnan(m.wind_cmd_mps) & (t_s >= t_cmd_s)
 
     delta = roll_final_rad - roll0_rad
     sgn = jnp.where(delta >= 0, 1.0, -1.0)
@@ -104,6 +167,15 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         max_beta_rad=upd(jnp.maximum(m.max_beta_rad, jnp.abs(sig["beta_rad"])), m.max_beta_rad),
         max_q_pa=upd(jnp.maximum(m.max_q_pa, sig["q_pa"]), m.max_q_pa),
         min_alt_m=upd(jnp.minimum(m.min_alt_m, sig["alt_m"]), m.min_alt_m),
+        t_beyond_s=upd(t_beyond, m.t_beyond_s),
+        t_rate_s=upd(t_rate, m.t_rate_s),
+        onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
+        onset_cause=upd(jnp.where(first, cause, m.onset_cause), m.onset_cause),
+        max_wind_mps=upd(jnp.maximum(m.max_wind_mps, sig["mean_wind_mps"]), m.max_wind_mps),
+        wind_cmd_mps=upd(jnp.where(latch, sig["mean_wind_mps"], m.wind_cmd_mps),
+                         m.wind_cmd_mps),
+        wind_cmd_dir_rad=upd(jnp.where(latch, sig["mean_wind_azimuth_rad"],
+                                       m.wind_cmd_dir_rad), m.wind_cmd_dir_rad),
     )
 
 
@@ -150,8 +222,27 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "min_alt_m": m.min_alt_m,
         "command_time_s": jnp.where(triggered, t_cmd_s, jnp.nan),
         "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
+        "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
+        "onset_cause_code": m.onset_cause,
+        "max_wind_mps": m.max_wind_mps,
+        "wind_at_command_mps": m.wind_cmd_mps,
+        "wind_dir_at_command_deg": jnp.mod(m.wind_cmd_dir_rad * deg, 360.0),
     }
     return metrics, status
+
+
+def labels(values: dict) -> dict[str, np.ndarray]:
+    """The string columns of :data:`LABEL_COLUMNS` from a batch of finalized metrics (numpy):
+    ``onset_cause`` (none | tracking | rate_limit) and ``onset_phase`` (none | before_command |
+    after_command: the onset against the command time, before it when never commanded)."""
+    onset = np.asarray(values["onset_s"], dtype=np.float64)
+    cmd = np.asarray(values["command_time_s"], dtype=np.float64)
+    code = np.asarray(values["onset_cause_code"], dtype=np.float64)
+    none = ~np.isfinite(onset)
+    cause = np.array(ONSET_CAUSES, dtype=object)[np.where(none, 0, code.astype(np.int64))]
+    before = np.isnan(cmd) | (onset < np.where(np.isnan(cmd), np.inf, cmd))
+    phase = np.where(none, "none", np.where(before, "before_command", "after_command"))
+    return {"onset_cause": cause.astype(str), "onset_phase": phase.astype(str)}
 
 
 def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):

@@ -113,7 +113,7 @@ def load_histories(path: str | Path) -> pd.DataFrame | None:
 
 # Columns that describe a run's status rather than measure it: NaN for healthy runs by design,
 # so summarising them as metrics would report every healthy run as "non-finite".
-_NOT_STATISTICS = ("status_time_s",)
+_NOT_STATISTICS = ("status_time_s", "onset_s")
 
 
 def metric_columns(runs: pd.DataFrame) -> list[str]:

@@ -7,20 +7,25 @@ vehicle; the campaign runner is the one place that ``vmap``s it.
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import functools
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from marv_jax import actuator as act
-from marv_jax import aero, atmosphere, dynamics, metrics, tlc, trig
-from marv_jax.atmosphere import Atmosphere, Wind
+from marv_jax import aero, atmosphere, dynamics, metrics, tlc, trig, wind
+from marv_jax.atmosphere import Atmosphere, DensityModel
 from marv_jax.command import (
     Command,
     final_value_rad,
     initial_command_time_s,
     prefilter_accel,
     raw_command_rad,
+    span_rad,
     trigger_fired,
 )
 from marv_jax.dynamics import State
@@ -29,14 +34,27 @@ from marv_jax.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rat
 from marv_jax.tlc import Controller, NominalModel, Reference
 from marv_jax.tree import pytree_dataclass, static_field
 from marv_jax.vehicle import Actuator, Aero, Vehicle, trim_alpha_rad
+from marv_jax.wind import Draws, Gust, GustOnset, GustShape, Turbulence, Wind
 
 _SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitude singularity
+
+
+class TrimTo(enum.StrEnum):
+    """What the initial attitude is trimmed to (docs/model.md §3a): ``air`` — α = α_trim,
+    β = 0 against the air-relative velocity v_g − w(h₀, 0), as a vehicle that has weather-vaned
+    into the local air; ``ground`` — against the inertial velocity, which in wind is a step gust
+    of |w(h₀)| at t = 0."""
+
+    AIR = "air"
+    GROUND = "ground"
 
 
 @pytree_dataclass
 class Initial:
     """Initial condition (SI, rad). With ``trim`` (static) the attitude is solved so that
-    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll; otherwise pitch/yaw are used."""
+    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll against the velocity that
+    ``trim_to`` (static) names; otherwise pitch/yaw are used. The inertial velocity is set by
+    ``speed_mps``, ``flight_path_rad`` and ``heading_rad`` either way."""
 
     alt_m: float = 50_000.0
     speed_mps: float = 7_000.0
@@ -56,6 +74,7 @@ class Initial:
     mass_vy_mps: float = 0.0
     mass_vz_mps: float = 0.0
     trim: bool = static_field(True)
+    trim_to: TrimTo = static_field(TrimTo.AIR)
 
 
 @pytree_dataclass
@@ -94,6 +113,8 @@ class Params:
     aero: Aero = Aero()
     atmosphere: Atmosphere = Atmosphere()
     wind: Wind = Wind()
+    gust: Gust = Gust()
+    turbulence: Turbulence = Turbulence()
     actuator: Actuator = Actuator()
     initial: Initial = Initial()
     mass_command: MassCommand = MassCommand()
@@ -101,15 +122,35 @@ class Params:
     command: Command = Command()
     model: NominalModel = NominalModel(Vehicle(), Aero())
     env: Environment = Environment()
+    key: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
+    draws: Draws = Draws()
     dt_s: float = static_field(1e-3)
     n_steps: int = static_field(10_000)
 
 
+def random_environment(p: Params) -> bool:
+    """Whether a run draws from its key (layered profiles or turbulence): static."""
+    return (p.atmosphere.model == DensityModel.LAYERED
+            or (p.env.wind and (p.wind.model == wind.WindModel.LAYERED
+                                or wind.turbulence_on(p.turbulence))))
+
+
+def gust_on(p: Params) -> bool:
+    return p.env.wind and p.gust.shape != GustShape.OFF
+
+
+def turbulence_on(p: Params) -> bool:
+    return p.env.wind and wind.turbulence_on(p.turbulence)
+
+
 @pytree_dataclass
 class Discrete:
-    """Discrete carry of a run: latched command time, liveness, status, running metrics."""
+    """Discrete carry of a run: latched command and gust-onset times, the held turbulence noise
+    of the current tick ((3,), or (0,) without turbulence), liveness, status, running metrics."""
 
     t_cmd_s: jnp.ndarray
+    t_gust_s: jnp.ndarray
+    turb_noise: jnp.ndarray
     alive: jnp.ndarray
     status: jnp.ndarray
     status_t_s: jnp.ndarray
@@ -118,32 +159,65 @@ class Discrete:
 
 # --- initial state --------------------------------------------------------------------------------
 
-def initial_euler(p: Params):
-    """(pitch, yaw, roll) at t = 0, rad."""
+def initial_velocity_g(ini: Initial):
+    """v_g(0) along the flight path and heading: (cos θ cos χ, sin θ, −cos θ sin χ) V, m/s."""
+    cth, sth = jnp.cos(ini.flight_path_rad), jnp.sin(ini.flight_path_rad)
+    return ini.speed_mps * jnp.stack([cth * jnp.cos(ini.heading_rad), sth,
+                                      -cth * jnp.sin(ini.heading_rad)])
+
+
+def initial_turbulence(p: Params, dtype):
+    """The Dryden filter states at t = 0, drawn stationary ((0,) without turbulence)."""
+    if not turbulence_on(p):
+        return jnp.zeros((0,), dtype)
+    return wind.turbulence_initial_states(p.key, dtype)
+
+
+def initial_euler(p: Params, turb0=None):
+    """(pitch, yaw, roll) at t = 0, rad (docs/model.md §3a).
+
+    With ``trim_to: air`` the trim is solved against v_a0 = v_g0 − w(h₀, 0), every wind
+    component at t = 0 included (a gust is 0 at its own onset); where that wind is exactly 0 the
+    given flight-path angle and heading are used unchanged (the ground trim, bit for bit).
+    """
     ini = p.initial
-    if ini.trim:
-        alpha = trim_alpha_rad(p.aero) + ini.alpha_offset_rad
-        return attitude_for_trim(alpha, ini.roll_rad, ini.flight_path_rad, ini.heading_rad)
-    return jnp.stack([jnp.asarray(ini.pitch_rad), jnp.asarray(ini.yaw_rad),
-                      jnp.asarray(ini.roll_rad)])
+    if not ini.trim:
+        return jnp.stack([jnp.asarray(ini.pitch_rad), jnp.asarray(ini.yaw_rad),
+                          jnp.asarray(ini.roll_rad)])
+    alpha = trim_alpha_rad(p.aero) + ini.alpha_offset_rad
+    theta, chi = jnp.asarray(ini.flight_path_rad), jnp.asarray(ini.heading_rad)
+    if ini.trim_to == TrimTo.AIR and p.env.wind:
+        # Each product is materialised before it is summed: XLA:CPU contracts a·b + c into one
+        # fused multiply–add only inside a fusion, and the sweep and history programs fuse this
+        # code differently, which moved the trim in its last bits between the two (measured).
+        m = trig.materialize
+        v_g = m(initial_velocity_g(ini))
+        w0 = m(air_motion(p, jnp.asarray(ini.alt_m), v_g, turb0)[0])
+        v_a = v_g - w0
+        calm = jnp.all(w0 == 0.0)
+        theta_a = jnp.arctan2(v_a[1], jnp.sqrt(m(v_a[0] ** 2) + m(v_a[2] ** 2)))
+        chi_a = jnp.arctan2(-v_a[2], v_a[0])
+        theta = jnp.where(calm, theta, theta_a)
+        chi = jnp.where(calm, chi, chi_a)
+    return attitude_for_trim(alpha, ini.roll_rad, theta, chi)
 
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
     """The continuous state at t = 0 (velocity along the flight path and heading)."""
     ini = p.initial
     f = lambda *xs: jnp.stack([jnp.asarray(x, dtype) for x in xs])  # noqa: E731
-    cth, sth = jnp.cos(ini.flight_path_rad), jnp.sin(ini.flight_path_rad)
-    vel = ini.speed_mps * jnp.stack([cth * jnp.cos(ini.heading_rad), sth,
-                                     -cth * jnp.sin(ini.heading_rad)])
     roll0 = ini.roll_rad
+    turb0 = initial_turbulence(p, dtype)
     return State(
         pos_g_m=f(ini.x_m, ini.alt_m, ini.z_m),
-        vel_g_mps=vel.astype(dtype),
-        euler_rad=initial_euler(p).astype(dtype),
+        vel_g_mps=initial_velocity_g(ini).astype(dtype),
+        euler_rad=initial_euler(p, turb0).astype(dtype),
         omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
         mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
         mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
         ctrl=f(*controller_state0(p.controller, roll0)),
+        turb=turb0,
+        gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
     )
 
 
@@ -154,9 +228,22 @@ def controller_state0(k: Controller, roll0_rad) -> tuple:
     return base + (0.0, 0.0) if k.kind == "tlc_dob" else base
 
 
+def _initial_gust_time_s(p: Params):
+    """The gust's onset time if known at t = 0 (a time onset, or h₀ already below the onset
+    altitude), else +∞ (latched later by :func:`post_step`)."""
+    g = p.gust
+    if g.onset == GustOnset.TIME:
+        return jnp.asarray(g.onset_time_s)
+    return jnp.where(p.initial.alt_m <= g.onset_alt_m, 0.0, jnp.inf)
+
+
 def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
     return Discrete(
         t_cmd_s=initial_command_time_s(p.command).astype(dtype),
+        t_gust_s=_initial_gust_time_s(p).astype(dtype) if gust_on(p)
+        else jnp.asarray(jnp.inf, dtype),
+        turb_noise=(wind.turbulence_noise(p.key, 0, dtype) if turbulence_on(p)
+                    else jnp.zeros((0,), dtype)),
         alive=jnp.asarray(True),
         status=jnp.asarray(metrics.STATUS["ok"], jnp.int32),
         status_t_s=jnp.asarray(jnp.nan, dtype),
@@ -253,6 +340,38 @@ def mass_motion(p: Params, x: State, r_cmd):
             d_pos, d_vel)
 
 
+def air_motion(p: Params, alt_m, v_g, turb, gust_dist_m=None):
+    """The air's velocity at the vehicle (docs/model.md §3–3d), ground axes, m/s:
+    (w total, w_mean = profile + gust, turbulence (u, v, w) in flight-path axes or None).
+
+    ``gust_dist_m`` None leaves the gust out (it is 0 at its onset anyway: t = 0).
+    """
+    zero3 = jnp.zeros_like(v_g)
+    if not p.env.wind:
+        return zero3, zero3, None
+    w_mean = wind.profile_wind_g(p.wind, p.draws, alt_m)
+    if gust_on(p) and gust_dist_m is not None:
+        w_mean = w_mean + wind.gust_speed_mps(p.gust, gust_dist_m) * wind.gust_direction_g(p.gust)
+    if not turbulence_on(p):
+        return w_mean, w_mean, None
+    axes = wind.flight_path_axes_g(v_g - w_mean)
+    uvw = wind.turbulence_sigma_mps(p.turbulence, alt_m) * wind.turbulence_uvw(turb)
+    return w_mean + axes @ uvw, w_mean, uvw
+
+
+def air_state_rates(p: Params, x: State, t_s, d: Discrete, w_mean_g):
+    """d/dt of the turbulence filters and of the gust's distance flown through the air (the
+    mean air: profile + gust), each empty when its effect is off."""
+    empty = jnp.zeros((0,), x.vel_g_mps.dtype)
+    if not (turbulence_on(p) or gust_on(p)):
+        return empty, empty
+    speed = jnp.sqrt(jnp.sum((x.vel_g_mps - w_mean_g) ** 2))
+    d_turb = (wind.turbulence_rates(p.turbulence, x.turb, d.turb_noise, speed)
+              if turbulence_on(p) else empty)
+    d_gust = jnp.where(t_s >= d.t_gust_s, speed, 0.0) if gust_on(p) else empty
+    return d_turb, d_gust
+
+
 def vector_field(p: Params, x: State, t_s, d: Discrete):
     """dx/dt of the closed loop and the signals at (x, t). Signature f(p, x, t, c)."""
     env = p.env
@@ -261,14 +380,17 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     C_bg = C_gb.T
     alt = x.pos_g_m[1]
     rho_std, _, _, sound = atmosphere.us76(alt)
-    # Environment (DESIGN §3)
-    w_g = atmosphere.wind_ground_mps(p.wind, alt) if env.wind else zero3
+    # Environment (docs/model.md §3–3d)
+    w_g, w_mean_g, turb_uvw = air_motion(p, alt, x.vel_g_mps, x.turb, x.gust_dist_m)
+    d_turb, d_gust = air_state_rates(p, x, t_s, d, w_mean_g)
     g = atmosphere.gravity_mps2(alt) if env.gravity else jnp.zeros_like(alt)
     G_g = (p.vehicle.mass_kg + p.vehicle.moving_mass_kg) * g * jnp.array([0.0, -1.0, 0.0])
-    # Air data (DESIGN §1, §4)
+    # Air data (docs/model.md §1, §4)
     v_air_b = C_gb @ (x.vel_g_mps - w_g)
     speed, alpha, beta = aero.air_data(v_air_b)
     rho = atmosphere.density_kgpm3(p.atmosphere, rho_std)
+    if p.atmosphere.model == DensityModel.LAYERED:
+        rho = rho * wind.layered_density_scale(p.wind.knot_spacing_m, p.draws, alt)
     q_pa = aero.dynamic_pressure_pa(rho, speed)
     # Controller (DESIGN §7): reference, then the mass command
     euler_dot = euler_rates(x.euler_rad, x.omega_radps)
@@ -292,7 +414,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
                                                   P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
-               ctrl=jnp.concatenate([d_ctrl, d_obs]))
+               ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust)
+    turb = zero3 if turb_uvw is None else turb_uvw
     signals = {
         "roll_rad": x.euler_rad[2],
         "roll_rate_radps": euler_dot[2],
@@ -311,6 +434,14 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         "alt_m": alt,
         "speed_mps": speed,
         "mach": speed / sound,
+        "wind_x_mps": w_g[0],
+        "wind_y_mps": w_g[1],
+        "wind_z_mps": w_g[2],
+        "turb_u_mps": turb[0],
+        "turb_v_mps": turb[1],
+        "turb_w_mps": turb[2],
+        "mean_wind_mps": jnp.sqrt(jnp.sum(w_mean_g**2)),
+        "mean_wind_azimuth_rad": trig.atan2(w_mean_g[2], w_mean_g[0]),
     }
     return dx, signals
 
@@ -320,7 +451,8 @@ def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddo
     """Add the α̇, β̇ moment terms (DESIGN §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
     with v̇_g of eq. (10) evaluated without them (no algebraic loop through ω̇ × P)."""
     alt_rate = x.vel_g_mps[1]
-    dw_dh = jax.jacfwd(lambda h: atmosphere.wind_ground_mps(p.wind, h))(x.pos_g_m[1])
+    # The profile's shear only: gusts and turbulence vary in time, and their α̇, β̇ are left out.
+    dw_dh = jax.jacfwd(lambda h: wind.profile_wind_g(p.wind, p.draws, h))(x.pos_g_m[1])
     v_air_dot_b = C_gb @ (vel_dot0 - dw_dh * alt_rate) - jnp.cross(x.omega_radps, v_air_b)
     alpha_dot, beta_dot = aero.air_data_rates(v_air_b, v_air_dot_b)
     dM = aero.unsteady_moment_body(p.aero, p.vehicle, q_pa, speed, alpha_dot, beta_dot)
@@ -338,40 +470,67 @@ def _finite(x: State):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
 
 
+def _closed_loop(p: Params) -> bool:
+    return p.controller.kind != "open_loop"
+
+
 def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
     """Fold the signals at t into the running metrics (only while the run is alive)."""
     t_end = p.n_steps * p.dt_s
     t_ss = (1.0 - metrics.STEADY_STATE_FRACTION) * t_end
     running = metrics.update_running(d.running, sig, t_s, d.t_cmd_s, p.initial.roll_rad,
-                                     final_value_rad(p.command), t_ss, d.alive)
-    return Discrete(d.t_cmd_s, d.alive, d.status, d.status_t_s, running)
+                                     final_value_rad(p.command), t_ss, d.alive, _closed_loop(p),
+                                     span_rad(p.command, p.initial.roll_rad))
+    return dataclasses.replace(d, running=running)
+
+
+def _noise_tick(p: Params, t_s):
+    """Index of the turbulence-noise tick holding time ``t_s`` (a step boundary), uint32: the
+    step index round(t/dt) divided by the steps per tick (tick_s is a whole number of steps)."""
+    steps_per_tick = max(1, int(round(p.turbulence.tick_s / p.dt_s)))
+    step = jnp.round(t_s / p.dt_s)
+    return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
 
 def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
-    """Metrics at t, the command-trigger latch, failure checks on the new state (fatal: freeze)."""
+    """Metrics at t, the command-trigger and gust-onset latches, the next step's turbulence
+    noise, failure checks on the new state (terminal ones freeze it)."""
     d = update_running(p, d, sig, t_s)
     t_next = t_s + p.dt_s
     fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
     t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive, t_next, d.t_cmd_s)
-    # Failure checks (DESIGN §10): fatal ones freeze the state at its last good value.
+    t_gust = d.t_gust_s
+    if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
+        reached = sig["alt_m"] <= p.gust.onset_alt_m
+        t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_next, t_gust)
+    noise = d.turb_noise
+    if turbulence_on(p):
+        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next), noise.dtype)
+    # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
+    # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)
     singular = jnp.abs(trig.cos(x_next.euler_rad[0])) < _SINGULAR_COS
     ground = x_next.pos_g_m[1] < 0.0
+    diverged = (metrics.is_diverged(d.running, t_s) if _closed_loop(p)
+                else jnp.asarray(False))
     stroke = jnp.abs(x_next.mass_pos_m[1]) > p.actuator.r_stop_m
     if p.actuator.ideal:
         stroke = jnp.asarray(False)
-    code = jnp.where(nonfinite, metrics.STATUS["nonfinite"],
-                     jnp.where(singular, metrics.STATUS["singular_attitude"],
-                               jnp.where(ground, metrics.STATUS["below_ground"],
-                                         jnp.where(stroke, metrics.STATUS["mass_past_stroke"],
-                                                   metrics.STATUS["ok"]))))
-    fatal = nonfinite | singular | ground
-    first = (d.status == metrics.STATUS["ok"]) & (code != metrics.STATUS["ok"]) & d.alive
+    S = metrics.STATUS
+    code = jnp.where(nonfinite, S["nonfinite"],
+                     jnp.where(singular, S["singular_attitude"],
+                               jnp.where(ground, S["below_ground"],
+                                         jnp.where(diverged, S["diverged"],
+                                                   jnp.where(stroke, S["mass_past_stroke"],
+                                                             S["ok"])))))
+    fatal = nonfinite | singular | ground | diverged
+    was_fatal = functools.reduce(jnp.logical_or, [d.status == S[n] for n in metrics.FATAL])
+    first = (((d.status == S["ok"]) | (fatal & ~was_fatal)) & (code != S["ok"]) & d.alive)
     status = jnp.where(first, code, d.status).astype(jnp.int32)
     status_t = jnp.where(first, t_next, d.status_t_s)
     alive = d.alive & ~fatal
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
-    return x_out, Discrete(t_cmd, alive, status, status_t, d.running)
+    return x_out, Discrete(t_cmd, t_gust, noise, alive, status, status_t, d.running)
 
 
 # --- one run --------------------------------------------------------------------------------------
@@ -391,6 +550,8 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
     (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
     """
+    if random_environment(p):
+        p = dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype))
     x0 = initial_state(p, dtype)
     d0 = initial_discrete(p, dtype)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,

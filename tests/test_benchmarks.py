@@ -17,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks p
 import jax
 
 import marv_jax  # noqa: F401  (float64)
+from marv_jax.metrics import AIR_COLUMNS, METRIC_COLUMNS
 from benchmarks import _equations as eq
 from benchmarks import baselines_numpy, engine_variants, scenario
 
@@ -46,7 +47,13 @@ def _check(run, engine):
     assert _rel(x.T, x_ref) < TOL
     assert np.array_equal(s, s_ref)
     assert np.isfinite(m_ref["command_time_s"]).any()  # the latch fired for some samples
+    # The baselines predate the onset and air-summary columns (docs/model.md §10a); every
+    # metric they do compute must agree, and they must compute every one of METRIC_COLUMNS
+    # but onset_s.
+    assert set(METRIC_COLUMNS) - {"onset_s"} <= set(m)
     for k, ref in m_ref.items():
+        if k not in m and k in (*AIR_COLUMNS, "onset_s", "onset_cause_code"):
+            continue
         got = np.asarray(m[k])
         assert np.array_equal(np.isnan(got), np.isnan(ref)), k
         ok = ~np.isnan(ref)

@@ -39,6 +39,7 @@ from marv_jax import (
     kinematics,
     metrics,
     simulate,
+    wind,
 )
 from marv_jax.vehicle import mass_ratio, reduced_mass_kg, trim_alpha_rad
 
@@ -120,7 +121,7 @@ def _rk4_block(p, x, d, dt):
 _us76 = jax.jit(atmosphere.us76)
 _gravity = jax.jit(atmosphere.gravity_mps2)
 _wind_envelope = jax.jit(atmosphere.wind_speed_envelope_mps)
-_wind_ground = jax.jit(atmosphere.wind_ground_mps)
+_wind_ground = jax.jit(lambda w, h: wind.profile_wind_g(w, wind.Draws(), h))
 _dcm = jax.jit(jax.vmap(kinematics.dcm_ground_to_body))
 _dcm_dot = jax.jit(jax.vmap(lambda e, ed: jax.jacfwd(kinematics.dcm_ground_to_body)(e) @ ed))
 _body_rates = jax.jit(jax.vmap(kinematics.body_rates_from_euler_rates))
@@ -378,8 +379,8 @@ def test_wind_envelope_table1():
     # azimuth rotates the vector in the x–z plane, magnitude scale·W(h); W(12 km) = 92 m/s
     for chi_deg, scale in [(0.0, 1.0), (30.0, 1.0), (90.0, 0.5), (-135.0, 2.0)]:
         chi = math.radians(chi_deg)
-        wind = atmosphere.Wind(np.float64(scale), np.float64(chi))
-        wg = np.asarray(_wind_ground(wind, np.float64(12_000.0)))
+        w = wind.Wind(np.float64(scale), np.float64(chi))
+        wg = np.asarray(_wind_ground(w, np.float64(12_000.0)))
         np.testing.assert_allclose(wg, scale * 92.0 * np.array([math.cos(chi), 0.0,
                                                                  math.sin(chi)]), atol=_EXACT)
 
