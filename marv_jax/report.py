@@ -27,39 +27,122 @@ import pandas as pd  # noqa: E402
 
 from marv_jax import stats  # noqa: E402
 
+WIND_COLUMNS = ("wind_x_mps", "wind_y_mps", "wind_z_mps")
+TURBULENCE_COLUMNS = ("turb_u_mps", "turb_v_mps", "turb_w_mps")
+STROKE_M = 0.55  # actuator.r_stop_m by default: the physical stroke of the moving mass
+STROKE_COLUMNS = ("stroke_m", "r_stop_m")  # a trajectory frame may carry its own stroke
 
-def plot_trajectory(df: pd.DataFrame, path, title: str = "") -> None:
-    """Main signals of one run: roll and its reference, tracking error, mass, α/β, q, altitude."""
-    fig, ax = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
-    t = df["t_s"]
+
+def _spans(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    """(start, width) of each run of True in ``mask``, widened by half a sample on each side
+    (so that a single clipped sample still shows)."""
+    if not mask.any():
+        return []
+    half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.5
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
+    return [(t[a] - half, t[b] - t[a] + 2 * half) for a, b in zip(starts, stops, strict=True)]
+
+
+def _command_time(df: pd.DataFrame) -> float:
+    """The first sample where the roll command moves (NaN when it never does)."""
+    cmd = df["roll_cmd_deg"].to_numpy(dtype=float)
+    moved = np.nonzero(np.abs(cmd - cmd[0]) > 1e-12)[0]
+    return float(df["t_s"].to_numpy()[moved[0]]) if moved.size else math.nan
+
+
+def plot_trajectory(df: pd.DataFrame, path=None, title: str = "", *,
+                    stroke_m: float = STROKE_M):
+    """Main signals of one run: roll, its reference and command; tracking error γ − γ̄; mass
+    position; α/β; q; altitude; and, when the frame has them (``io.trajectory_frame``), the
+    total wind (ground axes) and the turbulence u, v, w. Returns the figure (saved and closed
+    when ``path``).
+
+    The mass panel shows r and r_c clipped to the stroke ±``stroke_m`` (a ``stroke_m`` or
+    ``r_stop_m`` column of ``df`` takes precedence), with the stretches where r_c was clipped
+    shaded: a run that loses control commands r_c of hundreds of metres, which would flatten
+    the rest of the plot.
+    """
+    for col in STROKE_COLUMNS:
+        if col in df.columns and np.isfinite(df[col].to_numpy(dtype=float)).any():
+            stroke_m = float(np.nanmax(np.abs(df[col].to_numpy(dtype=float))))
+            break
+    windy = all(c in df.columns for c in WIND_COLUMNS + TURBULENCE_COLUMNS)
+    rows = 4 if windy else 3
+    fig, ax = plt.subplots(rows, 2, figsize=(11, 2.9 * rows + 0.4), sharex=True)
+    t = df["t_s"].to_numpy(dtype=float)
+    t_cmd = _command_time(df)
     ax[0, 0].plot(t, df["roll_deg"], label="roll γ")
     ax[0, 0].plot(t, df["roll_ref_deg"], "--", label="reference γ̄")
-    ax[0, 0].plot(t, df["roll_cmd_deg"], ":", label="command")
+    ax[0, 0].plot(t, df["roll_cmd_deg"], ":", label="command γ_c")
     ax[0, 0].set_ylabel("roll [deg]")
-    ax[0, 0].legend(loc="best", fontsize=8)
-    ax[0, 1].plot(t, df["roll_deg"] - df["roll_cmd_deg"])
-    ax[0, 1].set_ylabel("γ − γ_c [deg]")
-    ax[1, 0].plot(t, df["mass_z_m"], label="r (z)")
-    ax[1, 0].plot(t, df["mass_cmd_z_m"], ":", label="r_c")
-    ax[1, 0].plot(t, df["mass_y_m"], label="q (y)")
-    ax[1, 0].set_ylabel("mass position [m]")
-    ax[1, 0].legend(loc="best", fontsize=8)
+    track = (df["roll_deg"] - df["roll_ref_deg"]).to_numpy(dtype=float)
+    after = t >= t_cmd if np.isfinite(t_cmd) else np.zeros(t.shape, bool)
+    peak = float(np.nanmax(np.abs(track[after]))) if after.any() else math.nan
+    ax[0, 1].plot(t, track, color="C0",
+                  label=f"max |γ − γ̄| after t_c: {format_number(peak)}°")
+    ax[0, 1].axhline(0.0, color="k", lw=0.6)
+    ax[0, 1].set_ylabel("tracking error γ − γ̄ [deg]\n(max_tracking_error_deg)")
+    for a in ax[0]:
+        if np.isfinite(t_cmd):
+            a.axvline(t_cmd, color="0.4", ls="-.", lw=0.8, label=f"t_c = {t_cmd:.3g} s")
+        a.legend(loc="best", fontsize=7)
+
+    m = ax[1, 0]
+    r = df["mass_z_m"].to_numpy(dtype=float)
+    rc = df["mass_cmd_z_m"].to_numpy(dtype=float)
+    q = df["mass_y_m"].to_numpy(dtype=float)
+    clipped = ~(np.abs(rc) <= stroke_m)  # NaN counts as clipped
+    r_out = ~(np.abs(r) <= stroke_m)
+    m.plot(t, np.clip(r, -stroke_m, stroke_m), label="r (z)")
+    m.plot(t, np.clip(rc, -stroke_m, stroke_m), ":", label="r_c")
+    m.plot(t, np.clip(q, -stroke_m, stroke_m), label="q (y)")
+    if clipped.any() or r_out.any() or (np.abs(q) > stroke_m).any():
+        for s in (-stroke_m, stroke_m):
+            m.axhline(s, color="k", ls="--", lw=0.7,
+                      label=f"stroke ±{stroke_m:g} m" if s > 0 else None)
+        m.set_ylim(-1.15 * stroke_m, 2.0 * stroke_m)  # headroom above for the legend
+    spans = _spans(t, clipped)
+    if spans:
+        finite = np.abs(rc[np.isfinite(rc)])
+        worst = f" (max |r_c| {format_number(float(finite.max()))} m)" if finite.size else ""
+        m.broken_barh(spans, (0, 1), transform=m.get_xaxis_transform(), color="C3",
+                      alpha=0.15, label=f"r_c clipped to the stroke{worst}")
+    if r_out.any():
+        m.plot(t[r_out], np.clip(r[r_out], -stroke_m, stroke_m), "x", color="C3", ms=3,
+               label="r past the stroke (clipped)")
+    m.set_ylabel("mass position [m]")
+    m.legend(loc="upper center" if spans or r_out.any() else "best", fontsize=7, ncol=2,
+             framealpha=0.9)
+
     ax[1, 1].plot(t, df["alpha_deg"], label="α")
     ax[1, 1].plot(t, df["beta_deg"], label="β")
     ax[1, 1].set_ylabel("[deg]")
-    ax[1, 1].legend(loc="best", fontsize=8)
+    ax[1, 1].legend(loc="best", fontsize=7)
     ax[2, 0].plot(t, df["q_pa"] / 1e3)
     ax[2, 0].set_ylabel("q [kPa]")
     ax[2, 1].plot(t, df["alt_m"] / 1e3)
     ax[2, 1].set_ylabel("altitude [km]")
+    if windy:
+        for a, cols, names, ylabel in (
+                (ax[3, 0], WIND_COLUMNS, ("w_x", "w_y", "w_z"), "total wind, ground axes [m/s]"),
+                (ax[3, 1], TURBULENCE_COLUMNS, ("u", "v", "w"), "turbulence [m/s]")):
+            calm = True
+            for c, name in zip(cols, names, strict=True):
+                v = df[c].to_numpy(dtype=float)
+                calm &= not np.any(np.abs(v) > 0)
+                a.plot(t, v, lw=1.0, label=name)
+            a.set_ylabel(ylabel)
+            a.legend(loc="best", fontsize=7, ncol=3)
+            if calm:
+                a.text(0.5, 0.75, "none (zero throughout)", transform=a.transAxes, ha="center",
+                       va="center", fontsize=9, color="0.4")
     for a in ax[-1]:
         a.set_xlabel("t [s]")
     for a in ax.flat:
         a.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return _finish(fig, path)
 
 
 # =================================================================================================
@@ -136,6 +219,18 @@ def _failed_text(by_status: dict[str, int]) -> str:
 
 
 # --- tables ---------------------------------------------------------------------------------------
+
+# Per-run columns that are not statistics: the time of the failure and of the onset of trouble
+# (NaN for healthy runs by design) and the onset labels (strings). results.metric_columns leaves
+# the times out; the report checks again, so that none of them is ever summarised.
+NOT_METRICS = ("status_time_s", "onset_s", "onset_phase", "onset_cause", "onset_cause_code")
+
+
+def numeric_metrics(runs: pd.DataFrame, metrics: Sequence[str]) -> list[str]:
+    """``metrics`` without :data:`NOT_METRICS` and without non-numeric (or boolean) columns."""
+    return [m for m in metrics if m not in NOT_METRICS and m in runs.columns
+            and pd.api.types.is_numeric_dtype(runs[m])
+            and not pd.api.types.is_bool_dtype(runs[m])]
 
 def metric_summaries(runs: pd.DataFrame, metrics: Sequence[str],
                      tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE
@@ -268,14 +363,122 @@ def sensitivity_ranking(runs: pd.DataFrame, inputs: Sequence[str], metric: str =
 
 
 def worst_runs(runs: pd.DataFrame, metric: str = OVERSHOOT, n: int = 10,
-               inputs: Sequence[str] = ()) -> pd.DataFrame:
+               inputs: Sequence[str] = (), *, extra: Sequence[str] = ()) -> pd.DataFrame:
     """The ``n`` worst runs by ``metric``, failed runs ranked first (as +inf, the convention of
-    ``marv check``): sample_id, status, the metric and the given inputs."""
+    ``marv check``): sample_id, status, the ``extra`` columns (e.g. the onset labels), the
+    metric and the given inputs."""
     key = runs[metric].to_numpy(dtype=float).copy()
     key[_failed(runs, metric)] = np.inf
     idx = np.argsort(-key, kind="mergesort")[:n]
-    cols = ["sample_id", "status", metric] + [c for c in inputs if c != metric]
+    cols = ["sample_id", "status", *[c for c in extra if c != metric], metric]
+    cols += [c for c in inputs if c not in cols]
     return runs.iloc[idx][cols].reset_index(drop=True)
+
+
+# --- failure modes: status × onset (docs/model.md §10a) -------------------------------------------
+
+ONSET_PHASE, ONSET_CAUSE = "onset_phase", "onset_cause"
+BEFORE_COMMAND = "before_command"
+_PHASE_ORDER = ("before_command", "after_command", "none")  # metrics.ONSET_PHASES, this order
+_CAUSE_ORDER = ("tracking", "rate_limit", "none")
+FAILURE_MODES_FILE = "failure_modes.csv"
+
+
+def _labels(runs: pd.DataFrame, column: str) -> pd.Series:
+    """A string label column (missing values and absent columns read 'none')."""
+    if column not in runs.columns:
+        return pd.Series("none", index=runs.index)
+    return runs[column].astype(object).where(runs[column].notna(), "none").astype(str)
+
+
+def _ordered(values, order: Sequence[str]) -> list[str]:
+    present = list(dict.fromkeys(values))
+    return [v for v in order if v in present] + sorted(v for v in present if v not in order)
+
+
+def failure_modes_table(runs: pd.DataFrame) -> pd.DataFrame | None:
+    """Runs per status (rows) and onset phase × cause (columns ``phase: cause``; ``none`` when
+    no trouble began), with a ``runs`` total, the failed statuses first (most runs first), then
+    ``ok``, then the rows ``any failure`` and ``all runs``. Only the combinations that occur
+    are columns. None when ``runs`` has no ``onset_phase`` column (results written before the
+    onset was recorded). Without ``onset_cause`` the columns are the phases alone."""
+    if ONSET_PHASE not in runs.columns:
+        return None
+    status = runs["status"].astype(str)
+    phase = _labels(runs, ONSET_PHASE)
+    if ONSET_CAUSE in runs.columns:
+        cause = _labels(runs, ONSET_CAUSE)
+        key = np.where(phase == "none", "none", phase + ": " + cause)
+        combos = [(p, c) for p in _ordered(phase, _PHASE_ORDER)
+                  for c in _ordered(cause, _CAUSE_ORDER)]
+        columns = [p if p == "none" else f"{p}: {c}" for p, c in combos]
+        columns = list(dict.fromkeys(c for c in columns if (key == c).any()))
+    else:
+        key = phase.to_numpy()
+        columns = _ordered(phase, _PHASE_ORDER)
+    table = pd.crosstab(status, pd.Series(key, index=runs.index, name="onset"))
+    table = table.reindex(columns=columns, fill_value=0)
+    counts = status.value_counts()
+    order = [s for s in counts.index if s != "ok"] + (["ok"] if "ok" in counts else [])
+    table = table.reindex(order, fill_value=0)
+    failed = table.loc[[s for s in order if s != "ok"]].sum()
+    table.loc["any failure"] = failed
+    table.loc["all runs"] = table.loc[order].sum()
+    table["runs"] = table.sum(axis=1)
+    table.index.name = "status"
+    table.columns.name = None
+    return table.astype(int)
+
+
+def failure_mode_counts(runs: pd.DataFrame) -> dict[str, Any] | None:
+    """The headline numbers of the failure-modes section: ``failed``, ``failed_before_command``
+    (failed runs whose trouble began before the command), ``failed_after_command``,
+    ``failed_no_onset``, ``with_onset`` (all runs), ``healthy_with_onset`` and the sample ids
+    of ``failed_before_ids``. None without an ``onset_phase`` column."""
+    if ONSET_PHASE not in runs.columns:
+        return None
+    bad = _failed(runs)
+    phase = _labels(runs, ONSET_PHASE).to_numpy()
+    onset = phase != "none"
+    before = bad & (phase == BEFORE_COMMAND)
+    return {"failed": int(bad.sum()), "failed_before_command": int(before.sum()),
+            "failed_after_command": int((bad & (phase == "after_command")).sum()),
+            "failed_no_onset": int((bad & ~onset).sum()), "with_onset": int(onset.sum()),
+            "healthy_with_onset": int((~bad & onset).sum()),
+            "failed_before_ids": runs["sample_id"].to_numpy()[before].tolist()
+            if "sample_id" in runs.columns else []}
+
+
+def _failure_modes_markdown(runs: pd.DataFrame, table: pd.DataFrame | None) -> list[str]:
+    """The "Failures by phase and mode" section of summary.md."""
+    md = ["## Failures by phase and mode", ""]
+    if table is None:
+        return md + ["no `onset_phase` column in these results (written before the onset of "
+                     "trouble was recorded): failure modes not available", ""]
+    c = failure_mode_counts(runs)
+    n = len(runs)
+    ids = c["failed_before_ids"]
+    shown = ", ".join(str(int(i)) for i in ids[:20]) + (f", … ({len(ids) - 20} more)"
+                                                       if len(ids) > 20 else "")
+    md += ["Runs per status against the phase and cause of the onset of trouble "
+           "(docs/model.md §10a: `onset_s` is the first |γ − γ̄| > 5° or the start of the first "
+           "rate-limit episode longer than 0.1 s; `onset_phase` places it against the command "
+           "time t_c; `onset_cause` says which came first). 'any failure' covers the failed "
+           "runs, 'all runs' every run with or without an onset; the columns other than "
+           f"'none' count the runs with an onset. The table is `{FAILURE_MODES_FILE}`.", "",
+           "An onset **before the command** means the vehicle lost roll control before the roll "
+           "command came (or the command never came): the overshoot of such a run measures no "
+           "response to the command.", "",
+           f"- failed runs: {c['failed']}; trouble began before the command: "
+           f"**{c['failed_before_command']}**"
+           + (f" (sample {shown})" if ids else "")
+           + f"; after the command: {c['failed_after_command']}; no onset: "
+           f"{c['failed_no_onset']}",
+           f"- runs with an onset: {c['with_onset']} of {n} (healthy: "
+           f"{c['healthy_with_onset']})", ""]
+    md += [_md(["status", *table.columns],
+               [(s, *[int(v) for v in r]) for s, r in table.iterrows()]), ""]
+    return md
 
 
 # --- plots ----------------------------------------------------------------------------------------
@@ -633,7 +836,8 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     sobol_in = read_sobol(sobol, res.inputs) if sobol is not None else None
     out = Path(out) if out is not None else res.path / "report"
     out.mkdir(parents=True, exist_ok=True)
-    runs, metrics, inputs = res.runs, res.metrics, res.inputs
+    runs, inputs = res.runs, res.inputs
+    metrics = numeric_metrics(runs, res.metrics)
     n = len(runs)
     if n == 0:
         raise results_mod.ResultsError(f"{res.path / results_mod.RUNS}: the part files hold no "
@@ -665,6 +869,11 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     md += [_md(["status", "runs", "fraction", f"{pct} CP interval", f"one-sided {pct} upper"],
                [(s, int(r.runs), r.fraction, _interval(r.cp_low, r.cp_high), r.upper)
                 for s, r in stab.iterrows()]), ""]
+
+    ftab = failure_modes_table(runs)
+    if ftab is not None:
+        ftab.to_csv(out / FAILURE_MODES_FILE)
+    md += _failure_modes_markdown(runs, ftab)
 
     md += ["## Metrics", "",
            "Mean, std (ddof = 1), percentiles (linear interpolation) and max are over the "
@@ -749,8 +958,11 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
 
     if OVERSHOOT in metrics:
         top = list(ranking["input"].head(3)) if ranking is not None else []
-        wr = worst_runs(runs, OVERSHOOT, 10, top)
-        md += ["## Worst runs by overshoot", "", "Failed runs rank first (as +inf).", "",
+        onset = [c for c in (ONSET_PHASE, ONSET_CAUSE, "onset_s") if c in runs.columns]
+        wr = worst_runs(runs, OVERSHOOT, 10, top, extra=onset)
+        md += ["## Worst runs by overshoot", "", "Failed runs rank first (as +inf)."
+               + (" Read the overshoot with `onset_phase`: a run whose trouble began before "
+                  "the command measures no response to it." if onset else ""), "",
                _md(list(wr.columns), wr.itertuples(index=False)), ""]
 
     md += ["## Plots", ""]

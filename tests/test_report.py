@@ -166,8 +166,8 @@ def test_failed_runs_appear_in_summary(big):
 def test_report_numbers_equal_stats_summarize(big):
     runs = results.load_runs(big)
     table = pd.read_csv(big / "report" / "metrics.csv", index_col="metric")
-    # every metric, except the failure time (NaN for healthy runs by design)
-    reported = [c for c in METRIC_COLUMNS if c != "status_time_s"]
+    # every metric, except the failure and onset times (NaN for healthy runs by design)
+    reported = [c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
     assert list(table.index) == reported
     text = _summary(big)
     for metric in reported:
@@ -303,3 +303,199 @@ def test_report_rejects_a_sobol_folder_of_other_inputs(big, tmp_path, capsys):
     assert cli.main(["report", str(big), "--out", str(out), "--sobol", str(sob)]) == 2
     assert "this campaign disperses" in capsys.readouterr().err
     assert not out.exists()
+
+
+# --- single-run plot ------------------------------------------------------------------------------
+
+def _trajectory(n: int = 201, *, wind: bool = True) -> pd.DataFrame:
+    """A trajectory frame (io.trajectory_frame's columns) of a run that loses control: r_c runs
+    away to hundreds of metres from t = 1 s while r sits at the actuator limit."""
+    t = np.linspace(0.0, 2.0, n)
+    df = pd.DataFrame({c: np.zeros(n) for c in (
+        "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "pitch_deg", "yaw_deg",
+        "wx_radps", "wy_radps", "wz_radps", "mass_y_m", "mass_vy_mps", "mass_vz_mps",
+        "speed_mps", "mach", "beta_deg")})
+    df.insert(0, "t_s", t)
+    df["roll_cmd_deg"] = np.where(t >= 0.5, 40.0, 0.0)
+    df["roll_ref_deg"] = 40.0 * np.clip((t - 0.5) / 0.5, 0.0, 1.0)
+    df["roll_deg"] = df["roll_ref_deg"] + np.where(t > 1.0, 150.0 * (t - 1.0) ** 2, 0.0)
+    df["mass_cmd_z_m"] = np.where(t > 1.0, 400.0 * (t - 1.0), 0.2 * np.sin(6 * t))
+    df["mass_z_m"] = np.clip(df["mass_cmd_z_m"], -0.5, 0.5)
+    df["alpha_deg"], df["q_pa"], df["alt_m"] = 5.0, 25e3, 50e3
+    if wind:
+        for k, c in enumerate(("wind_x_mps", "wind_y_mps", "wind_z_mps")):
+            df[c] = (k + 1) * 10.0 + np.sin(t)
+        for c in ("turb_u_mps", "turb_v_mps", "turb_w_mps"):
+            df[c] = 0.5 * np.cos(3 * t)
+    return df
+
+
+def _axis(fig, ylabel: str):
+    return next(a for a in fig.axes if a.get_ylabel().startswith(ylabel))
+
+
+def test_plot_trajectory_clips_the_mass_to_the_stroke(tmp_path):
+    import matplotlib.pyplot as plt
+
+    df = _trajectory()
+    png = tmp_path / "trajectory.png"
+    report.plot_trajectory(df, png, title="diverged")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    fig = report.plot_trajectory(df)
+    try:
+        mass = _axis(fig, "mass position")
+        lo, hi = mass.get_ylim()
+        assert -3 * 0.55 <= lo < -0.55 and 0.55 < hi <= 3 * 0.55  # r_c reaches 400 m
+        for line in mass.get_lines():
+            assert np.nanmax(np.abs(line.get_ydata())) <= 0.55 + 1e-12, line.get_label()
+        labels = [t.get_text() for t in mass.get_legend().get_texts()]
+        clipped = next(x for x in labels if x.startswith("r_c clipped to the stroke"))
+        assert "400 m" in clipped  # the largest |r_c| is named
+        # the shaded stretch starts half a sample before r_c first leaves the stroke
+        spans = [c for c in mass.collections if c.get_label().startswith("r_c clipped")]
+        x0 = spans[0].get_paths()[0].vertices[:, 0].min()
+        t = df["t_s"].to_numpy()
+        first = t[np.nonzero(np.abs(df["mass_cmd_z_m"].to_numpy()) > 0.55)[0][0]]
+        assert x0 == pytest.approx(first - 0.5 * (t[1] - t[0]))
+        err = _axis(fig, "tracking error γ − γ̄ [deg]")
+        assert "(max_tracking_error_deg)" in err.get_ylabel()
+        np.testing.assert_allclose(err.get_lines()[0].get_ydata(),
+                                   df["roll_deg"] - df["roll_ref_deg"])
+        wind, turb = _axis(fig, "total wind"), _axis(fig, "turbulence")
+        assert [ln.get_label() for ln in wind.get_lines()] == ["w_x", "w_y", "w_z"]
+        assert [ln.get_label() for ln in turb.get_lines()] == ["u", "v", "w"]
+    finally:
+        plt.close(fig)
+
+
+def test_plot_trajectory_stroke_keyword_and_old_frames(tmp_path):
+    import matplotlib.pyplot as plt
+
+    # a frame without the wind columns (older trajectories): three rows, no wind panel
+    df = _trajectory(wind=False)
+    fig = report.plot_trajectory(df, stroke_m=1.0)
+    try:
+        assert len(fig.axes) == 6
+        assert not any(a.get_ylabel().startswith("total wind") for a in fig.axes)
+        assert _axis(fig, "mass position").get_ylim()[1] <= 3.0
+    finally:
+        plt.close(fig)
+    # a column carries the stroke; a run within the stroke is not clipped or shaded
+    calm = df.assign(mass_cmd_z_m=0.2 * np.sin(df["t_s"]), mass_z_m=0.2 * np.sin(df["t_s"]),
+                     r_stop_m=0.3)
+    fig = report.plot_trajectory(calm)
+    try:
+        mass = _axis(fig, "mass position")
+        assert not [c for c in mass.collections if c.get_label().startswith("r_c clipped")]
+        assert mass.get_ylim()[1] < 0.3  # autoscaled on the signals
+    finally:
+        plt.close(fig)
+    report.plot_trajectory(calm, tmp_path / "calm.png")
+    assert (tmp_path / "calm.png").stat().st_size > 0
+
+
+# --- failures by phase and mode -------------------------------------------------------------------
+
+# (status, onset_phase, onset_cause, runs)
+MODES = [("ok", "none", "none", 50), ("ok", "after_command", "tracking", 3),
+         ("diverged", "before_command", "rate_limit", 2),
+         ("diverged", "after_command", "tracking", 1),
+         ("not_settled", "after_command", "rate_limit", 4), ("not_settled", "none", "none", 1),
+         ("below_ground", "before_command", "tracking", 1)]
+
+
+def _mode_runs() -> pd.DataFrame:
+    rows = [(s, p, c) for s, p, c, k in MODES for _ in range(k)]
+    runs = pd.DataFrame(rows, columns=["status", "onset_phase", "onset_cause"])
+    runs.insert(0, "sample_id", np.arange(len(runs), dtype=np.int64))
+    runs["onset_s"] = np.where(runs["onset_phase"] == "none", np.nan, 1.0)
+    return runs
+
+
+def test_failure_modes_table_counts():
+    runs = _mode_runs()
+    table = report.failure_modes_table(runs)
+    # failed statuses first (most runs first), then ok, then the totals
+    assert list(table.index) == ["not_settled", "diverged", "below_ground", "ok",
+                                 "any failure", "all runs"]
+    assert list(table.columns) == ["before_command: tracking", "before_command: rate_limit",
+                                   "after_command: tracking", "after_command: rate_limit",
+                                   "none", "runs"]
+    for status, phase, cause, k in MODES:
+        col = "none" if phase == "none" else f"{phase}: {cause}"
+        assert table.loc[status, col] == k, (status, col)
+    assert table.loc["any failure"].to_dict() == {
+        "before_command: tracking": 1, "before_command: rate_limit": 2,
+        "after_command: tracking": 1, "after_command: rate_limit": 4, "none": 1, "runs": 9}
+    assert table.loc["all runs", "after_command: tracking"] == 4
+    assert table.loc["all runs", "runs"] == len(runs) == 62
+    assert table.loc["ok", "runs"] == 53 and table.loc["diverged", "none"] == 0
+    c = report.failure_mode_counts(runs)
+    assert c["failed"] == 9 and c["failed_before_command"] == 3
+    assert c["failed_after_command"] == 5 and c["failed_no_onset"] == 1
+    assert c["with_onset"] == 11 and c["healthy_with_onset"] == 3
+    assert c["failed_before_ids"] == [53, 54, 61]
+    md = "\n".join(report._failure_modes_markdown(runs, table))
+    assert "## Failures by phase and mode" in md
+    assert "trouble began before the command: **3** (sample 53, 54, 61)" in md
+    assert "lost roll control before the roll command" in md
+    assert "measures no response to the command" in md
+    assert "| any failure | 1 | 2 | 1 | 4 | 1 | 9 |" in md
+    assert "- runs with an onset: 11 of 62 (healthy: 3)" in md
+
+
+def test_failure_modes_table_without_cause_or_onset_columns():
+    runs = _mode_runs().drop(columns="onset_cause")
+    table = report.failure_modes_table(runs)
+    assert list(table.columns) == ["before_command", "after_command", "none", "runs"]
+    assert table.loc["any failure", "before_command"] == 3
+    assert table.loc["all runs", "after_command"] == 8
+    old = _mode_runs().drop(columns=["onset_phase", "onset_cause", "onset_s"])
+    assert report.failure_modes_table(old) is None
+    assert report.failure_mode_counts(old) is None
+    md = "\n".join(report._failure_modes_markdown(old, None))
+    assert "failure modes not available" in md
+
+
+def test_old_results_keep_their_report_without_onset_columns(big):
+    text = _summary(big)
+    section = text.split("## Failures by phase and mode", 1)[1].split("\n## ", 1)[0]
+    assert "failure modes not available" in section
+    assert not (big / "report" / "failure_modes.csv").exists()
+    assert "## Metrics" in text and "## Worst runs by overshoot" in text
+
+
+def test_report_with_onset_columns(tmp_path):
+    path = make_results(tmp_path / "r", 60, histories=False,
+                        failures={"diverged": 3, "not_settled": 2})
+    runs = results.load_runs(path)
+    phase = np.array(["none"] * 60, dtype=object)
+    cause = np.array(["none"] * 60, dtype=object)
+    phase[[55, 56, 57]], cause[[55, 56, 57]] = "before_command", "rate_limit"
+    phase[[58, 10]], cause[[58, 10]] = "after_command", "tracking"
+    runs["onset_phase"] = pd.array(phase.astype(str), dtype="string")
+    runs["onset_cause"] = pd.array(cause.astype(str), dtype="string")
+    runs["onset_s"] = np.where(phase == "none", np.nan, 1.5)
+    for f in results.part_files(path):
+        f.unlink()
+    write_part(path, 0, runs)
+    assert cli.main(["report", str(path)]) == 0
+    text = _summary(path)
+    assert "trouble began before the command: **3** (sample 55, 56, 57)" in text
+    assert "| diverged | 1 | 1 | 1 | 3 |" in text and "| not_settled | 2 | 0 | 0 | 2 |" in text
+    assert "| any failure | 3 | 1 | 1 | 5 |" in text
+    assert "| all runs | 3 | 2 | 55 | 60 |" in text
+    csv = pd.read_csv(path / "report" / "failure_modes.csv", index_col="status")
+    assert csv.loc["diverged", "after_command: tracking"] == 1
+    assert csv.loc["ok", "after_command: tracking"] == 1
+    # neither the onset time nor the labels are statistics or sensitivity inputs
+    metrics = pd.read_csv(path / "report" / "metrics.csv", index_col="metric")
+    for col in ("onset_s", "onset_phase", "onset_cause", "status_time_s"):
+        assert col not in metrics.index
+    rho = pd.read_csv(path / "report" / "spearman.csv", index_col=0)
+    assert not {"onset_s", "onset_phase", "onset_cause"} & (set(rho.index) | set(rho.columns))
+    assert not {"onset_phase", "onset_cause"} & set(results.input_columns(runs))
+    assert report.numeric_metrics(runs, [*METRIC_COLUMNS, "onset_phase"]) == [
+        c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
+    worst = text.split("## Worst runs by overshoot", 1)[1]
+    assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
