@@ -135,7 +135,7 @@ def density_kgpm3(p: Atmosphere, rho_std):
 
 
 def wind_speed_envelope_mps(alt_m):
-    """W(h): paper Table 1 interpolated linearly in altitude, end values held (docs/model.md §3), m/s.
+    """W(h): paper Table 1 interpolated linearly in altitude, end values held, m/s (§3).
 
     The formula of ``jnp.interp``, with the interval found by :func:`_interval`.
     """

@@ -56,9 +56,9 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from marv_jax import config, io, simulate
+from marv_jax import metrics as metrics_mod
 from marv_jax.config import ConfigError
 from marv_jax.integrate import history_times
-from marv_jax import metrics as metrics_mod
 from marv_jax.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.sampling import Sampler
 
@@ -168,9 +168,14 @@ class Plant:
         return out
 
     def params(self, leaves, nominal=None) -> simulate.Params:
-        """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``."""
+        """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``.
+
+        Without the key leaf (the gradient studies: ``worst_case``, DGSM) a random air is held
+        at the nominal's, which is sample 0's realisation (``config.to_params``)."""
         p = self.nominal if nominal is None else nominal
-        attrs = [a for a, _ in self.attrs] + ([("key",)] if self.random else [])
+        attrs = [a for a, _ in self.attrs]
+        if self.random and len(leaves) == len(attrs) + 1:
+            attrs.append(("key",))
         for path, leaf in zip(attrs, leaves, strict=True):
             p = config.with_leaf(p, path, leaf)
         return p

@@ -30,7 +30,7 @@ from marv_jax.command import Command
 from marv_jax.simulate import Environment, Initial, MassAxisCommand, MassCommand, Params
 from marv_jax.tlc import Controller, NominalModel
 from marv_jax.vehicle import Actuator, Aero, Vehicle
-from marv_jax.wind import Gust, GustShape, Turbulence, Wind
+from marv_jax.wind import Draws, Gust, GustShape, Turbulence, Wind
 
 _DEG = 180.0 / math.pi
 
@@ -251,15 +251,33 @@ def format_validation_error(err: pydantic.ValidationError, source: str, text: st
     return "\n".join(lines)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the
+    last one silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key '{key}' appears twice (lines {seen[key]} and "
+                    f"{key_node.start_mark.line + 1}): the second would silently win",
+                    key_node.start_mark)
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_yaml(path: str | Path) -> tuple[dict, str]:
-    """Read a YAML mapping with ``yaml.safe_load``; ConfigError names the file on failure."""
+    """Read a YAML mapping (safe loading, duplicate keys refused); ConfigError names the file on
+    failure."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read file ({exc.strerror or exc})") from exc
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     if data is None:
@@ -415,8 +433,9 @@ def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = (), nomin
                       unsteady_aero=unsteady_aero_needed(sc, dispersed))
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
+    draws = Draws(np.zeros((0, 2), np.dtype(dtype)), np.zeros((0,), np.dtype(dtype)))
     return Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
-                  dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps)
+                  draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps)
 
 
 def sample_key_data(seed: int, sample_id: int) -> np.ndarray:

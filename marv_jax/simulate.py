@@ -145,11 +145,14 @@ def turbulence_on(p: Params) -> bool:
 
 @pytree_dataclass
 class Discrete:
-    """Discrete carry of a run: latched command and gust-onset times, the held turbulence noise
-    of the current tick ((3,), or (0,) without turbulence), liveness, status, running metrics."""
+    """Discrete carry of a run: latched command and gust-onset times, whether the gust has begun
+    by the start of the current step (held over the step, so that no RK4 stage inside it sees a
+    different onset), the held turbulence noise of the current tick ((3,), or (0,) without
+    turbulence), liveness, status, running metrics."""
 
     t_cmd_s: jnp.ndarray
     t_gust_s: jnp.ndarray
+    gust_active: jnp.ndarray
     turb_noise: jnp.ndarray
     alive: jnp.ndarray
     status: jnp.ndarray
@@ -238,10 +241,12 @@ def _initial_gust_time_s(p: Params):
 
 
 def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
+    t_gust = (_initial_gust_time_s(p).astype(dtype) if gust_on(p)
+              else jnp.asarray(jnp.inf, dtype))
     return Discrete(
         t_cmd_s=initial_command_time_s(p.command).astype(dtype),
-        t_gust_s=_initial_gust_time_s(p).astype(dtype) if gust_on(p)
-        else jnp.asarray(jnp.inf, dtype),
+        t_gust_s=t_gust,
+        gust_active=t_gust <= 0.0,
         turb_noise=(wind.turbulence_noise(p.key, 0, dtype) if turbulence_on(p)
                     else jnp.zeros((0,), dtype)),
         alive=jnp.asarray(True),
@@ -368,7 +373,7 @@ def air_state_rates(p: Params, x: State, t_s, d: Discrete, w_mean_g):
     speed = jnp.sqrt(jnp.sum((x.vel_g_mps - w_mean_g) ** 2))
     d_turb = (wind.turbulence_rates(p.turbulence, x.turb, d.turb_noise, speed)
               if turbulence_on(p) else empty)
-    d_gust = jnp.where(t_s >= d.t_gust_s, speed, 0.0) if gust_on(p) else empty
+    d_gust = jnp.where(d.gust_active, speed, 0.0) if gust_on(p) else empty
     return d_turb, d_gust
 
 
@@ -503,6 +508,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
         reached = sig["alt_m"] <= p.gust.onset_alt_m
         t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_next, t_gust)
+    gust_active = t_next >= t_gust
     noise = d.turb_noise
     if turbulence_on(p):
         noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next), noise.dtype)
@@ -530,7 +536,8 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     status_t = jnp.where(first, t_next, d.status_t_s)
     alive = d.alive & ~fatal
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
-    return x_out, Discrete(t_cmd, t_gust, noise, alive, status, status_t, d.running)
+    return x_out, Discrete(t_cmd, t_gust, gust_active, noise, alive, status, status_t,
+                           d.running)
 
 
 # --- one run --------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ import yaml
 
 from marv_jax import campaign, cli, config, io, sampling
 from marv_jax.integrate import history_times
-from marv_jax.metrics import METRIC_COLUMNS
+from marv_jax.metrics import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -242,7 +242,8 @@ def test_reference_run_files_and_compile_once(ref):
         "part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
     inputs = ["aero.cy_alpha", "aero.mz0", "aero.mz_alpha", "atmosphere.density_factor",
               "wind.scale", "wind.azimuth_deg", "vehicle.inertia_x_kgm2", "group.moments"]
-    assert list(rows.columns) == ["sample_id", "status", *inputs, *METRIC_COLUMNS]
+    assert list(rows.columns) == ["sample_id", "status", *inputs, *METRIC_COLUMNS, *AIR_COLUMNS,
+                                  *LABEL_COLUMNS]
     assert rows["sample_id"].tolist() == list(range(24))
     assert rows["sample_id"].dtype == np.int64
     assert rows["wind.azimuth_deg"].max() > 90  # YAML units (degrees)
@@ -483,6 +484,17 @@ def test_bad_input_exit_2_names_file_key_line(case, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_duplicate_yaml_key_exit_2_names_key_and_both_lines(tmp_path, capsys):
+    """PyYAML keeps the last of two equal keys silently; a campaign file must not."""
+    snippet = "sim:\n  duration_s: 0.5\n  dt_s: 0.001\n  dt_s: 0.002\n"
+    path, first = _bad_yaml(tmp_path, snippet)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "key 'dt_s' appears twice" in err, err
+    assert f"(lines {first + 2} and {first + 3})" in err, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_bad_flags_and_unwritable_output(ref, tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["run", str(ref["yaml"]), "--samples", "-5", "--out", str(out)]) == 2
@@ -548,20 +560,30 @@ sys.path.insert(0, {root!r})
 import numpy as np
 from benchmarks import scenario
 from marv_jax import campaign
-c = scenario.campaign_config(samples=16, chunk_size=16)
+c = scenario.campaign_config(samples=16, chunk_size=16, extra={extra!r})
 campaign.compute_rows(c, np.arange(16), devices=2, chunk_size=32).to_parquet({out!r})
 """
 
+# Every random effect of the air on (docs/model.md §3a–3d): the start trimmed to it, layered wind
+# and density drawn from the sample's key, a gust met in the window, and turbulence (10× the
+# standard's severe level, so that it moves the metrics) from the counter-based noise stream.
+REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_deg=30",
+             "atmosphere.model=layered", "atmosphere.layered_std=0.02", "gust.shape=pulse",
+             "gust.onset=time", "gust.onset_time_s=0.5", "gust.amplitude_mps=30",
+             "gust.length_m=700", "turbulence.intensity=severe", "turbulence.scale=10")
 
-@pytest.fixture(scope="module")
-def flown():
+
+@pytest.fixture(scope="module", params=[(), REALISTIC], ids=["envelope", "realistic"])
+def flown(request):
     """The benchmark scenario (paper_nominal trimmed at 36 km, 3 s: the whole 40° manoeuvre, every
-    metric exercised), 16 samples in one chunk of 16 on one device."""
+    metric exercised), 16 samples in one chunk of 16 on one device; once as the benchmark flies
+    it, once with every random effect of the air on."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from benchmarks import scenario
 
-    c = scenario.campaign_config(samples=16, chunk_size=16)
-    return c, campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    extra = request.param
+    c = scenario.campaign_config(samples=16, chunk_size=16, extra=extra)
+    return c, campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16), extra
 
 
 def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
@@ -569,9 +591,10 @@ def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
     compiled loop): bitwise the rows of one device. The sin/cos of α, β from the velocity
     components once broke this in the last bits (quickstart sample 37) while the 0.5 s tiny
     campaign above still agreed."""
-    c, a = flown
+    c, a, extra = flown
     out = tmp_path / "rows.parquet"
-    code = _FLOWN.format(root=str(Path(__file__).resolve().parents[1]), out=str(out))
+    code = _FLOWN.format(root=str(Path(__file__).resolve().parents[1]), out=str(out),
+                         extra=tuple(extra))
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -580,12 +603,20 @@ def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
 
 def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
     """The tiny campaign above ends before the command; the flown manoeuvre exercises every
-    metric. Chunks of 16 and 8 and the history re-run must give bitwise the same rows
-    (an unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL)."""
-    c, a = flown
+    metric. Chunks of 16 and 8, a chunk that starts elsewhere (samples 5…12 alone, as a resumed
+    or sharded run computes them) and the history re-run must give bitwise the same rows (an
+    unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL; an unmaterialised
+    air-relative trim broke the history re-run)."""
+    c, a, extra = flown
     b = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
     assert (a["status"] == "ok").sum() >= 8  # most flown and settled: metrics defined
     pd.testing.assert_frame_equal(a, b, check_exact=True)
-    for sid, row, _ in campaign.rerun_samples(c, [0, 3], 100):
+    part = campaign.compute_rows(c, np.arange(5, 13), devices=1, chunk_size=8)
+    pd.testing.assert_frame_equal(part, a.iloc[5:13].reset_index(drop=True), check_exact=True)
+    for sid, row, traj in campaign.rerun_samples(c, [0, 3], 100):
         for m in METRIC_COLUMNS:
             assert campaign._same(row[m], a.iloc[sid][m]), (sid, m)
+        if extra:  # the air really is random: turbulence and a gust in the history
+            assert np.ptp(traj["turb_u_mps"]) > 1.0 and np.ptp(traj["wind_y_mps"]) > 0.0
+    if extra:  # and it moves the results: not the envelope world's rows
+        assert a["max_wind_mps"].nunique() == len(a)

@@ -452,7 +452,8 @@ def test_mass_offset_roll_acceleration():
 def _assert_failed_run(values, status, history, name):
     assert metrics.STATUS_NAMES[status] == name
     assert status != metrics.STATUS["ok"]
-    assert set(values) == set(metrics.METRIC_COLUMNS)
+    # every metric, the air summaries and the onset cause code (the kernel's whole row)
+    assert set(values) == {*metrics.METRIC_COLUMNS, *metrics.AIR_COLUMNS, "onset_cause_code"}
     assert math.isfinite(values["status_time_s"])
     for leaf in jax.tree_util.tree_leaves(history):
         assert np.all(np.isfinite(np.asarray(leaf)))

@@ -56,15 +56,18 @@ def test_metrics_agree_with_python_control_step_info(nominal):
     assert m["settling_time_s"] == pytest.approx(info["SettlingTime"], abs=1.01 * _DT)
 
 
+FINDINGS = ROOT / "docs" / "findings.md"  # the paper's cases table lives there
+
+
 def _readme_row(file: str, case: str, controller: str) -> dict:
-    text = (ROOT / "README.md").read_text()
+    text = FINDINGS.read_text()
     header = next(line for line in text.splitlines() if line.startswith("| file | case |"))
     cols = [c.strip() for c in header.strip("|").split("|")]
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
         if cells[:3] == [file, case, controller]:
             return dict(zip(cols, cells, strict=True))
-    raise AssertionError(f"README has no row for {file}/{case}/{controller}")
+    raise AssertionError(f"docs/findings.md has no row for {file}/{case}/{controller}")
 
 
 def _close(value: float, text: str) -> bool:
@@ -103,7 +106,7 @@ def test_design_model_raw_step_overshoot():
     sc = config.load_scenario(ROOT / "campaigns/paper_ideal.yaml")
     row = cases.design_model_run(sc)
     readme = re.search(r"design model, raw step: overshoot ([0-9.]+) %",
-                       (ROOT / "README.md").read_text())
+                       FINDINGS.read_text())
     assert readme is not None
     assert row["overshoot_pct"] == pytest.approx(float(readme.group(1)), rel=5e-3)
     consistent = cases.design_model_run(config.load_scenario(

@@ -203,7 +203,9 @@ def test_dynamic_pressure_bandwidth_schedule():
 
 def test_scheduled_bandwidth_flies_the_shaped_step_that_the_paper_gains_do_not():
     """A 40° step through a 3 rad/s prefilter at 200 kPa: with the paper's ω_n = 50 rad/s the
-    mass hits its rate limit and the loop diverges; ω_n scheduled on q (16 rad/s there) flies."""
+    mass hits its rate limit and the loop diverges (status ``diverged``: lost roll control, its
+    trouble began after the command with the rate limit); ω_n scheduled on q (16 rad/s there)
+    flies."""
     path = "campaigns/paper_nominal.yaml"
     hard = ["command.profile=step", "command.shaping_omega=3"]
     paper = config.load_scenario(path, hard)
@@ -212,5 +214,6 @@ def test_scheduled_bandwidth_flies_the_shaped_step_that_the_paper_gains_do_not()
 
     row_paper, _ = cases.run_scenario(paper, save_every=1000)
     row_tvb, _ = cases.run_scenario(tvb, save_every=1000)
-    assert row_paper["status"] == "not_settled" and row_paper["overshoot_pct"] > 100.0
+    assert row_paper["status"] == "diverged" and row_paper["overshoot_pct"] > 100.0
+    assert row_paper["onset_s"] >= row_paper["command_time_s"]
     assert row_tvb["status"] == "ok" and row_tvb["overshoot_pct"] < 1.0
