@@ -131,10 +131,13 @@ def markdown(rows: list[dict], machine: str) -> str:
     return "\n".join(lines)
 
 
-def write_results_section(text: str, path: Path = HERE / "RESULTS.md") -> None:
+def write_results_section(text: str, path: Path = HERE / "RESULTS.md", begin: str = BEGIN,
+                          end: str = END) -> None:
+    """Put ``text`` (which starts with ``begin`` and ends with ``end``) in RESULTS.md, in place
+    of the section between those markers, or at the end."""
     old = path.read_text() if path.exists() else ""
-    if BEGIN in old and END in old:
-        new = old[:old.index(BEGIN)] + text + old[old.index(END) + len(END):]
+    if begin in old and end in old:
+        new = old[:old.index(begin)] + text + old[old.index(end) + len(end):]
     else:
         new = old.rstrip() + "\n\n" + text + "\n"
     path.write_text(new)

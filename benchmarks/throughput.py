@@ -531,13 +531,16 @@ def main(argv=None) -> int:
         (HERE / "results.json").write_text(json.dumps(rows, indent=1, default=float))
         (HERE / "summary.json").write_text(json.dumps(
             {k: v for k, v in results.items() if k != "rows"}, indent=1, default=float))
-        from benchmarks import scale
+        from benchmarks import environment_cost, scale
 
         old = (HERE / "RESULTS.md").read_text() if (HERE / "RESULTS.md").exists() else ""
         (HERE / "RESULTS.md").write_text(text)
-        if scale.BEGIN in old and scale.END in old:  # keep benchmarks.scale's section
-            scale.write_results_section(old[old.index(scale.BEGIN):old.index(scale.END)
-                                            + len(scale.END)])
+        # keep the sections that benchmarks.scale and benchmarks.environment_cost write
+        for begin, end in ((scale.BEGIN, scale.END),
+                           (environment_cost.BEGIN, environment_cost.END)):
+            if begin in old and end in old:
+                scale.write_results_section(old[old.index(begin):old.index(end) + len(end)],
+                                            begin=begin, end=end)
         print(f"wrote {HERE / 'results.json'} and {HERE / 'RESULTS.md'} "
               f"({results['total_s']:.0f} s)")
     if failed:

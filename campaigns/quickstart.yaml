@@ -1,6 +1,6 @@
-# Quickstart: the physics of paper_dispersion.yaml (which mirrors paper_nominal.yaml: the paper's
-# initial condition and gains, a 40° roll command triggered at q = 200 kPa, the default vehicle)
-# with the same dispersions, but 64 samples — a first try of about a minute on 2 CPU cores:
+# Quickstart: the physics of paper_dispersion.yaml (the paper campaign in the realistic world:
+# layered wind and density, a gust, severe Dryden turbulence, a dispersed entry state, the
+# vehicle trimmed to the air) with 64 samples — a first try of about a minute on 2 CPU cores:
 #
 #   marv run campaigns/quickstart.yaml                      # → results/quickstart/
 #   marv verify results/quickstart
@@ -8,13 +8,13 @@
 #
 # (every CPU core is a JAX device by default; --devices 1 gives bitwise the same rows.)
 name: quickstart
-description: "64 samples of paper_dispersion: ±30 % aerodynamic coefficients, ±10 % density, wind"
+description: "64 samples of paper_dispersion (the realistic world)"
 seed: 20240601
 samples: 64
 sampler: mc
 chunk_size: 32
 precision: float64
-initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
+initial: {trim: true, trim_to: air, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
 controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
              reference: differentiator,
              pd_design_q_pa: 200000.0}
@@ -29,6 +29,12 @@ command:
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
 sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+wind: {model: layered, scale: 1.0, correlation_length_m: 5000.0, direction_std_deg: 30.0,
+       knot_spacing_m: 1000.0}
+atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}
+gust: {shape: pulse, amplitude_mps: 15.0, length_m: 500.0, onset: altitude,
+       onset_alt_m: 40000.0, azimuth_deg: 90.0, elevation_deg: 0.0}
+turbulence: {intensity: severe, scale: 1.0, length_m: 533.4, tick_s: 0.004}
 dispersions:
   - {path: aero.cx0, dist: relative, pct: 30}
   - {path: aero.cx_alpha2, dist: relative, pct: 30}
@@ -43,7 +49,22 @@ dispersions:
   - {path: aero.mz_alpha, dist: relative, pct: 30}
   - {path: aero.mz_wz, dist: relative, pct: 30}
   - {path: atmosphere.density_factor, dist: relative, pct: 10}
-  - {path: wind.scale, dist: uniform, low: 0.0, high: 1.0}
   - {path: wind.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  # the drawn air: the layered profile's vertical correlation length (its knots come from the
+  # sample's key), a discrete 1 − cosine gust met somewhere between 30 and 48 km
+  - {path: wind.correlation_length_m, dist: uniform, low: 2000.0, high: 10000.0}
+  - {path: gust.amplitude_mps, dist: uniform, low: 0.0, high: 30.0}
+  - {path: gust.length_m, dist: uniform, low: 150.0, high: 1500.0}
+  - {path: gust.onset_alt_m, dist: uniform, low: 30000.0, high: 48000.0}
+  - {path: gust.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  - {path: gust.elevation_deg, dist: uniform, low: -30.0, high: 30.0}
+  # the entry state (ours, stated: a navigated entry, 1σ 300 m, 20 m/s, 0.1°, 0.5°; residual
+  # body rates 1σ 0.5 °/s after the despin), all truncated at 3σ
+  - {path: initial.alt_m, dist: normal, mean: 50000.0, std: 300.0, truncate: 3}
+  - {path: initial.speed_mps, dist: normal, mean: 7000.0, std: 20.0, truncate: 3}
+  - {path: initial.flight_path_deg, dist: normal, mean: -10.0, std: 0.1, truncate: 3}
+  - {path: initial.heading_deg, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+  - {path: initial.wy_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+  - {path: initial.wz_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
 outputs:
   histories: {first: 4, worst: 4, metric: overshoot_pct, save_every: 10}

@@ -77,9 +77,10 @@ class Running:
     t_rate_s: jnp.ndarray  # start of the current rate-limit episode (+∞: none)
     onset_s: jnp.ndarray  # +∞ until trouble begins
     onset_cause: jnp.ndarray  # index into ONSET_CAUSES
-    max_wind_mps: jnp.ndarray
-    wind_cmd_mps: jnp.ndarray  # NaN until the command
-    wind_cmd_dir_rad: jnp.ndarray
+    max_wind2_m2ps2: jnp.ndarray  # the largest |w_mean|² so far (its root at the end)
+    wind_cmd_x_mps: jnp.ndarray  # the mean wind's x, z at the command (NaN until then)
+    wind_cmd_z_mps: jnp.ndarray
+    wind_cmd_mps: jnp.ndarray
 
 
 def init_running(dtype) -> Running:
@@ -91,8 +92,8 @@ def init_running(dtype) -> Running:
                    last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
                    max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
                    rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
-                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind_mps=z,
-                   wind_cmd_mps=nan, wind_cmd_dir_rad=nan)
+                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
+                   wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan)
 
 
 def diverged_bound_rad(span_rad):
@@ -135,6 +136,8 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     cause = jnp.where(rate_onset, float(ONSET_CAUSES.index("rate_limit")),
                       float(ONSET_CAUSES.index("tracking")))
     latch = jnp.isnan(m.wind_cmd_mps) & (t_s >= t_cmd_s)
+    wx, wz = sig["mean_wind_x_mps"], sig["mean_wind_z_mps"]
+    wind2 = wx**2 + sig["mean_wind_y_mps"] ** 2 + wz**2
 
     delta = roll_final_rad - roll0_rad
     sgn = jnp.where(delta >= 0, 1.0, -1.0)
@@ -171,11 +174,10 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         t_rate_s=upd(t_rate, m.t_rate_s),
         onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
         onset_cause=upd(jnp.where(first, cause, m.onset_cause), m.onset_cause),
-        max_wind_mps=upd(jnp.maximum(m.max_wind_mps, sig["mean_wind_mps"]), m.max_wind_mps),
-        wind_cmd_mps=upd(jnp.where(latch, sig["mean_wind_mps"], m.wind_cmd_mps),
-                         m.wind_cmd_mps),
-        wind_cmd_dir_rad=upd(jnp.where(latch, sig["mean_wind_azimuth_rad"],
-                                       m.wind_cmd_dir_rad), m.wind_cmd_dir_rad),
+        max_wind2_m2ps2=upd(jnp.maximum(m.max_wind2_m2ps2, wind2), m.max_wind2_m2ps2),
+        wind_cmd_x_mps=upd(jnp.where(latch, wx, m.wind_cmd_x_mps), m.wind_cmd_x_mps),
+        wind_cmd_z_mps=upd(jnp.where(latch, wz, m.wind_cmd_z_mps), m.wind_cmd_z_mps),
+        wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(wind2), m.wind_cmd_mps), m.wind_cmd_mps),
     )
 
 
@@ -224,9 +226,10 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
         "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
         "onset_cause_code": m.onset_cause,
-        "max_wind_mps": m.max_wind_mps,
+        "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
         "wind_at_command_mps": m.wind_cmd_mps,
-        "wind_dir_at_command_deg": jnp.mod(m.wind_cmd_dir_rad * deg, 360.0),
+        "wind_dir_at_command_deg": jnp.mod(
+            jnp.arctan2(m.wind_cmd_z_mps, m.wind_cmd_x_mps) * deg, 360.0),
     }
     return metrics, status
 
@@ -242,7 +245,7 @@ def labels(values: dict) -> dict[str, np.ndarray]:
     cause = np.array(ONSET_CAUSES, dtype=object)[np.where(none, 0, code.astype(np.int64))]
     before = np.isnan(cmd) | (onset < np.where(np.isnan(cmd), np.inf, cmd))
     phase = np.where(none, "none", np.where(before, "before_command", "after_command"))
-    return {"onset_cause": cause.astype(str), "onset_phase": phase.astype(str)}
+    return {"onset_phase": phase.astype(str), "onset_cause": cause.astype(str)}
 
 
 def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):

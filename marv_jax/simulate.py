@@ -135,6 +135,14 @@ def random_environment(p: Params) -> bool:
                                 or wind.turbulence_on(p.turbulence))))
 
 
+def with_draws(p: Params, dtype=jnp.float64) -> Params:
+    """``p`` with its sample's layered profiles drawn from its key (unchanged when the air is
+    not random): what every run does first."""
+    if not random_environment(p):
+        return p
+    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype))
+
+
 def gust_on(p: Params) -> bool:
     return p.env.wind and p.gust.shape != GustShape.OFF
 
@@ -445,8 +453,11 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         "turb_u_mps": turb[0],
         "turb_v_mps": turb[1],
         "turb_w_mps": turb[2],
-        "mean_wind_mps": jnp.sqrt(jnp.sum(w_mean_g**2)),
-        "mean_wind_azimuth_rad": trig.atan2(w_mean_g[2], w_mean_g[0]),
+        # the mean air's components; its speed and direction are taken once per step or at the
+        # command (metrics.update_running), not in every RK4 stage
+        "mean_wind_x_mps": w_mean_g[0],
+        "mean_wind_y_mps": w_mean_g[1],
+        "mean_wind_z_mps": w_mean_g[2],
     }
     return dx, signals
 
@@ -557,8 +568,7 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
     (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
     """
-    if random_environment(p):
-        p = dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype))
+    p = with_draws(p, dtype)
     x0 = initial_state(p, dtype)
     d0 = initial_discrete(p, dtype)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,

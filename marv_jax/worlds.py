@@ -72,6 +72,24 @@ def worlds_table(root: str | Path, worlds: list[str] | None = None) -> pd.DataFr
     return pd.DataFrame(rows)
 
 
+def failure_by_bins(runs: pd.DataFrame, column: str, edges, *, absolute: bool = True
+                    ) -> pd.DataFrame:
+    """P(failure) of the runs binned by an input (|input| with ``absolute``), with the two-sided
+    95 % Clopper–Pearson interval of each bin: columns lo, hi, failed, runs, p, p_low, p_high."""
+    x = runs[column].to_numpy(dtype=float)
+    x = np.abs(x) if absolute else x
+    failed = results.failed_mask(runs)
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        inside = (x > lo) & (x <= hi) if lo > edges[0] else (x >= lo) & (x <= hi)
+        n, k = int(inside.sum()), int((failed & inside).sum())
+        p_lo, p_hi = stats.clopper_pearson(k, n, CONFIDENCE, two_sided=True) if n else (
+            float("nan"), float("nan"))
+        rows.append({"lo": lo, "hi": hi, "failed": k, "runs": n, "p": k / n if n else np.nan,
+                     "p_low": p_lo, "p_high": p_hi})
+    return pd.DataFrame(rows)
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         if not np.isfinite(v):
@@ -99,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("root", help="folder of marv compare outputs, one per world")
     ap.add_argument("--out", default=None, help="write worlds.csv and worlds.md here")
     ap.add_argument("--worlds", default=None, help="comma-separated order of the worlds")
+    ap.add_argument("--bins", default=None, metavar="WORLD:COLUMN:E0,E1,…",
+                    help="also print P(failure) per controller against |COLUMN| of WORLD, "
+                         "binned at the edges E0 < E1 < …")
     args = ap.parse_args(argv)
     table = worlds_table(args.root, args.worlds.split(",") if args.worlds else None)
     md = markdown(table)
@@ -106,6 +127,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         io.write_text(Path(args.out) / "worlds.csv", table.to_csv(index=False))
         io.write_text(Path(args.out) / "worlds.md", md)
+    if args.bins:
+        world, column, edges = args.bins.split(":")
+        edges = [float(e) for e in edges.split(",")]
+        lines = [f"| abs({column}) | " + " | ".join(
+            d.name for d in sorted((Path(args.root) / world).iterdir())
+            if (d / "manifest.json").exists()) + " |"]
+        tables = {d.name: failure_by_bins(results.load_runs(d), column, edges)
+                  for d in sorted((Path(args.root) / world).iterdir())
+                  if (d / "manifest.json").exists()}
+        lines.append("|" + "---|" * (len(tables) + 1))
+        for i in range(len(edges) - 1):
+            cells = [f"{t.p[i] * 100:.0f} % ({t.failed[i]}/{t.runs[i]}; "
+                     f"{t.p_low[i] * 100:.0f}–{t.p_high[i] * 100:.0f} %)" for t in tables.values()]
+            lines.append(f"| {edges[i]:g}–{edges[i + 1]:g} | " + " | ".join(cells) + " |")
+        bins_md = "\n".join(lines) + "\n"
+        print(bins_md)
+        if args.out:
+            io.write_text(Path(args.out) / f"{world}_by_{column}.md", bins_md)
     return 0
 
 

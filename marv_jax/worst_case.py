@@ -103,6 +103,7 @@ def build_box(plant: Plant) -> Box:
 
 def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = True):
     """Smooth surrogate of ``metric`` for one vehicle (differentiable in every leaf of ``p``)."""
+    p = simulate.with_draws(p)
     x0 = simulate.initial_state(p)
     d0 = simulate.initial_discrete(p)
     roll_final = final_value_rad(p.command)

@@ -538,7 +538,9 @@ def test_shipped_campaigns_validate():
         nonzero)
     quick = names["quickstart"]
     assert quick.samples == 64
-    physics = ("initial", "controller", "command", "actuator", "sim", "aero", "vehicle")
+    physics = ("initial", "controller", "command", "actuator", "sim", "aero", "vehicle",
+               "atmosphere", "wind", "gust", "turbulence")
+    assert quick.dispersions == paper.dispersions
     for section in physics:
         assert getattr(quick, section) == getattr(paper, section), section
 

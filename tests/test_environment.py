@@ -601,7 +601,7 @@ def test_turbulence_variance(turbulence):
     tau, step = length / speed, _TURB_SAVE_EVERY * p.dt_s
     # the flight really is level at constant airspeed through otherwise still air
     assert np.all(np.asarray(sig["alt_m"]) == float(p.initial.alt_m))
-    assert np.all(np.asarray(sig["mean_wind_mps"]) == 0.0)
+    assert all(np.all(np.asarray(sig[f"mean_wind_{c}_mps"]) == 0.0) for c in "xyz")
     n, m = series["u"].shape
     total_s = n * (m - 1) * step
     steps_per_tick = int(round(tick / p.dt_s))

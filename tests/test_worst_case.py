@@ -22,7 +22,11 @@ _SHORT = ["command.trigger=time", "command.time_s=0.2", "initial.alt_m=35500",
 
 @pytest.fixture(scope="module")
 def short_campaign():
-    return config.load_campaign(ROOT / "campaigns/paper_dispersion.yaml",
+    # world (ii) of docs/findings.md: the paper's dispersion box in the envelope wind. The search
+    # holds a random air (layered profiles, turbulence) at one draw, which the Monte-Carlo
+    # samples it is compared with do not share, so the comparison is made where the air is a
+    # function of the box alone.
+    return config.load_campaign(ROOT / "campaigns/paper_dispersion_air_start.yaml",
                                 _SHORT + ["samples=2000"])
 
 
