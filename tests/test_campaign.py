@@ -255,7 +255,8 @@ def test_reference_run_files_and_compile_once(ref):
     assert m["config_hash"] == h and m["status"] == "complete" and m["chunks_done"] == [0, 1, 2]
     assert m["campaign"]["dispersions"][1]["paths"] == ["aero.mz0", "aero.mz_alpha"]
     assert m["dispersed"] == ["aero.cy_alpha", "group.moments", "atmosphere.density_factor",
-                              "wind.scale", "wind.azimuth_deg", "vehicle.inertia_x_kgm2"]
+                              "wind.scale", "wind.azimuth_deg", "vehicle.inertia_x_kgm2",
+                              *AIR_COLUMNS]  # a windy campaign: the air summaries are inputs
     assert {"jax", "jaxlib", "marv_jax"} <= set(m["package"]) and m["devices"]["count"] == 1
     assert m["timings"]["samples_run"] == 24 and m["timings"]["samples_per_s"] > 0
     # histories: first 2 and worst 2, long format, every saved time of a run

@@ -153,7 +153,7 @@ DISPERSIONS = ("dispersions=[{path: aero.cy_alpha, dist: relative, pct: 30}, "
                "{path: wind.azimuth_deg, dist: uniform, low: 0, high: 360}, "
                "{path: aero.mz_alpha, dist: relative, pct: 30}]")
 SHORT = ["command.trigger=time", "command.time_s=0.1", "initial.alt_m=35500",
-         "sim.duration_s=1.2", "samples=40"]
+         "sim.duration_s=1.2", "samples=40", "wind.scale=0"]  # the wind profile off
 INPUTS = ["aero.cy_alpha", "atmosphere.density_factor", "wind.azimuth_deg", "aero.mz_alpha"]
 
 
