@@ -60,6 +60,9 @@ STATISTICS = ("max", "quantile", "failure_probability")
 
 
 def _known_metric(name: str, allow_status: bool) -> str:
+    if name in results_mod.NOT_STATISTICS:
+        raise ValueError(f"{name!r} is the time of a run's failure or onset, NaN for every "
+                         "healthy run: not a metric to bound (bound 'status' for failures)")
     if name in METRIC_COLUMNS or (allow_status and name == STATUS_METRIC):
         return name
     known = ", ".join(METRIC_COLUMNS + ((STATUS_METRIC,) if allow_status else ()))

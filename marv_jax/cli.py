@@ -132,7 +132,11 @@ def _merge(args) -> int:
 
 def _verify(args) -> int:
     from marv_jax import campaign
+    from marv_jax.config import ConfigError
 
+    folder = Path(args.results_dir)
+    if not (folder / "manifest.json").is_file():  # not a campaign folder: bad input, like the rest
+        raise ConfigError(f"{folder}: not a campaign output folder (no manifest.json)")
     ok, lines = campaign.verify(args.results_dir)
     for line in lines:
         print(line if ok else f"marv verify: {line}", file=sys.stdout if ok else sys.stderr)
@@ -163,6 +167,25 @@ def _configure_devices(n: int | None) -> None:
         return
     flags = re.sub(pattern, "", flags)
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
+def _cores() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _check_device_count(n: int | None, oversubscribe: bool) -> None:
+    """``--devices N`` with more CPU devices than cores runs every device at a fraction of a
+    core (99 devices on 2 cores: 0.5 samples/s): refused unless ``--oversubscribe``."""
+    from marv_jax.config import ConfigError
+
+    if n is None or oversubscribe:
+        return
+    cores = _cores()
+    if cores and n > cores:
+        raise ConfigError(f"--devices {n}: this machine has {cores} core(s); more CPU devices "
+                          "than cores only slow a campaign down (--oversubscribe to insist)")
 
 
 def _print_metrics(row: dict) -> None:
@@ -315,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                      help="override a value of the campaign (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--oversubscribe", action="store_true",
+                     help="allow --devices N above the number of cores (slow: for tests)")
     run.add_argument("--devices", type=int, default=None, metavar="N",
                      help=_DEVICES_HELP)
     run.set_defaults(func=_run)
@@ -360,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--histories", action="store_true",
                      help="also write each controller's histories.parquet (one more compile each)")
     cmp.add_argument("--quiet", action="store_true", help="no progress bar")
+    cmp.add_argument("--oversubscribe", action="store_true",
+                     help="allow --devices N above the number of cores (slow: for tests)")
     cmp.add_argument("--devices", type=int, default=None, metavar="N",
                      help=_DEVICES_HELP)
     cmp.set_defaults(func=_compare)
@@ -380,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "2N base points only)")
     sob.add_argument("--chunk-size", type=int, default=None,
                      help="runs per kernel call (default the campaign's chunk_size)")
+    sob.add_argument("--oversubscribe", action="store_true",
+                     help="allow --devices N above the number of cores (slow: for tests)")
     sob.add_argument("--devices", type=int, default=None, metavar="N",
                      help=_DEVICES_HELP)
     sob.set_defaults(func=_sobol)
@@ -389,10 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _configure_devices(getattr(args, "devices", None))  # before JAX initialises its backends
     from marv_jax.config import ConfigError
 
     try:
+        _check_device_count(getattr(args, "devices", None), getattr(args, "oversubscribe", False))
+        _configure_devices(getattr(args, "devices", None))  # before JAX initialises its backends
         return args.func(args)
     except ConfigError as exc:
         print(f"marv: error: {exc}", file=sys.stderr)

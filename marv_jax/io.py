@@ -18,6 +18,11 @@ import pyarrow.parquet as pq
 import yaml
 
 _DEG = 180.0 / np.pi
+# The process umask, read once at import (os.umask can only be read by setting it, which is not
+# safe once the writer thread runs): atomic writes give their files 0o666 & ~umask, as open()
+# would, instead of mkstemp's 0o600.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -26,6 +31,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

@@ -113,13 +113,13 @@ def load_histories(path: str | Path) -> pd.DataFrame | None:
 
 # Columns that describe a run's status rather than measure it: NaN for healthy runs by design,
 # so summarising them as metrics would report every healthy run as "non-finite".
-_NOT_STATISTICS = ("status_time_s", "onset_s")
+NOT_STATISTICS = ("status_time_s", "onset_s")
 
 
 def metric_columns(runs: pd.DataFrame) -> list[str]:
     """The metrics of ``metrics.METRIC_COLUMNS`` present in ``runs``, in that order (without
     ``status_time_s``, the time of a run's failure)."""
-    return [c for c in METRIC_COLUMNS if c in runs.columns and c not in _NOT_STATISTICS]
+    return [c for c in METRIC_COLUMNS if c in runs.columns and c not in NOT_STATISTICS]
 
 
 def input_columns(runs: pd.DataFrame, manifest: dict | None = None) -> list[str]:

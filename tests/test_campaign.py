@@ -292,6 +292,7 @@ def test_bitwise_equal_on_two_devices(ref, work):
     out = work["root"] / "two_devices"
     env = dict(work["env"], XLA_FLAGS="--xla_force_host_platform_device_count=2")
     r = marv("run", str(ref["yaml"]), "--out", str(out), "--chunk-size", "7", "--devices", "2",
+             "--oversubscribe",  # bitwise across device counts, whatever this machine's cores
              "--quiet", "--set", "outputs.histories.first=0", "--set",
              "outputs.histories.worst=0", env=env)
     assert r.returncode == 0, r.stderr
@@ -494,6 +495,38 @@ def test_duplicate_yaml_key_exit_2_names_key_and_both_lines(tmp_path, capsys):
     assert str(path) in err and "key 'dt_s' appears twice" in err, err
     assert f"(lines {first + 2} and {first + 3})" in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_more_devices_than_cores_is_refused_unless_asked(ref, tmp_path, capsys):
+    cores = cli._cores()
+    out = tmp_path / "out"
+    assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--devices",
+                     str(cores + 97), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"--devices {cores + 97}" in err and "--oversubscribe" in err
+    assert not out.exists()
+
+
+def test_verify_of_a_folder_that_is_no_campaign_exits_2(tmp_path, capsys):
+    (tmp_path / "stuff").mkdir()
+    assert cli.main(["verify", str(tmp_path / "stuff")]) == 2
+    assert "not a campaign output folder" in capsys.readouterr().err
+    assert cli.main(["verify", str(tmp_path / "missing")]) == 2
+
+
+def test_output_files_honour_the_umask(ref):
+    """Parts, manifest and histories get 0o666 & ~umask, as open() would (mkstemp's 0o600
+    made them unreadable to the rest of a group)."""
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    want = 0o666 & ~umask
+    out = ref["out"]
+    files = [out / "manifest.json", out / "histories.parquet",
+             *sorted((out / "runs").glob("part-*.parquet"))]
+    for f in files:
+        assert stat.S_IMODE(f.stat().st_mode) == want, (f, oct(f.stat().st_mode), oct(want))
 
 
 def test_bad_flags_and_unwritable_output(ref, tmp_path, capsys):

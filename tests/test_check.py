@@ -135,6 +135,8 @@ def test_bounds_from_the_campaign_and_the_file_wins(tmp_path, capsys):
     (dict(STATUS, threshold=1.0), "bounds.0", "takes no 'threshold'"),
     (dict(PF, limit=1.5), "bounds.0.limit", "less than or equal to 1"),
     (dict(MAX, metric="status"), "bounds.0.metric", "unknown metric 'status'"),
+    (dict(MAX, metric="status_time_s"), "bounds.0.metric", "not a metric to bound"),
+    (dict(PF, metric="onset_s"), "bounds.0.metric", "not a metric to bound"),
 ])
 def test_bad_bounds_exit_2_naming_file_and_key(clean, tmp_path, capsys, bound, key, text):
     path = _bounds(tmp_path, bound)

@@ -1,10 +1,11 @@
 # The project's own envelope gate (.ci/run) on `marv run campaigns/quickstart.yaml` (64 samples
 # of the main campaign's physics: the paper's dispersions in the realistic world, roll captured
 # at entry; docs/findings.md). The limits are unchanged since the ground-trimmed start of
-# 2026-12-14, which lost sample 27 before the command; in the air-trimmed world the 64 fly
-# (P(failure) ≈ 0.7 % on 4 000 samples of the same physics), a one-sided 95 % Clopper–Pearson
-# bound on 0/64 is 4.6 % and on 1/64 7.2 %. Three failures (11.8 %) fail the gate, as does any
-# degradation that pushes runs past these thresholds.
+# 2026-12-14, which lost sample 27 before the command. In the realistic world 2 of the 64 runs
+# diverge before the command (entry pitch/yaw rates at 50 km: P(failure) ≈ 0.8 % on 10 000
+# samples of the same physics, so 2 of 64 is an unlucky draw, not a different world); a
+# one-sided 95 % Clopper–Pearson bound on 2/64 is 9.5 %, under the 10 % limit. A third failure
+# (11.8 %) fails the gate, as does any degradation that pushes runs past these thresholds.
 bounds:
   - {name: failed runs, metric: status, statistic: failure_probability, confidence: 0.95,
      limit: 0.10}
