@@ -1,6 +1,6 @@
 """The closed-loop model of marv_jax written once more, without JAX, for the baselines.
 
-Same equations as the engine (DESIGN §1–7, §10) for the benchmark scenario's static switches
+Same equations as the engine (docs/model.md §1–7, §10) for the benchmark scenario's static switches
 (TLC with feed-forward, pseudo-differentiator reference, shaped ramp command, dynamic-pressure
 trigger, servo with limits, aerodynamics + gravity + wind on, constant bandwidth, α̇/β̇ terms
 off): US76 layers, Table 1 wind, aero eqs. (11)/(14), two-body eqs. (10)/(13) with the adjugate
@@ -144,7 +144,7 @@ def cross(a0, a1, a2, b0, b1, b2):
 
 
 def air_data(vx, vy, vz):
-    """|v_a|, α = −atan2(v_y, v_x), β = asin(v_z/|v_a|) (DESIGN §1)."""
+    """|v_a|, α = −atan2(v_y, v_x), β = asin(v_z/|v_a|) (docs/model.md §1)."""
     speed = sqrt(vx * vx + vy * vy + vz * vz)
     safe = maximum(speed, MIN_SPEED)
     return speed, -arctan2(vy, vx), arcsin(clip(vz / safe, -1.0, 1.0))
@@ -174,7 +174,7 @@ def aero_moment(prm, a, length, area, q, speed, alpha, beta, w0, w1, w2):
 
 def angular_acceleration(prm, v, w0, w1, w2, p0, p1, p2, pd0, pd1, pd2, pdd0, pdd1, pdd2,
                          m0, m1, m2, f0, f1, f2):
-    """ω̇ from paper eq. (13) (DESIGN §5), J_s ω̇ = rhs solved by the adjugate (vehicle block v)."""
+    """ω̇ from paper eq. (13) (model.md §5), J_s ω̇ = rhs solved by the adjugate (vehicle block v)."""
     big, small = prm[v + 0], prm[v + 1]
     mu = big * small / (big + small)
     eps = small / (big + small)
@@ -211,7 +211,7 @@ def angular_acceleration(prm, v, w0, w1, w2, p0, p1, p2, pd0, pd1, pd2, pdd0, pd
 
 
 def roll_coupling(th, th_dot, wy, wz, wy_dot, wz_dot, gamma, gamma_dot):
-    """f_f(γ, γ̇) of paper eq. (18), corrected (DESIGN §7)."""
+    """f_f(γ, γ̇) of paper eq. (18), corrected (docs/model.md §7)."""
     tan_th = tan(th)
     sec2 = 1.0 + tan_th * tan_th
     sg, cg = sin(gamma), cos(gamma)
@@ -220,7 +220,7 @@ def roll_coupling(th, th_dot, wy, wz, wy_dot, wz_dot, gamma, gamma_dot):
 
 
 def roll_coupling_jacobian_hand(th, th_dot, wy, wz, wy_dot, wz_dot, gamma, gamma_dot):
-    """The corrected hand-derived a1, a2 of DESIGN §7."""
+    """The corrected hand-derived a1, a2 of docs/model.md §7."""
     tan_th = tan(th)
     sec2 = 1.0 + tan_th * tan_th
     sg, cg = sin(gamma), cos(gamma)
@@ -236,12 +236,12 @@ def rhs(x, t, prm, d, dx, sig):
     w0, w1, w2 = x[9], x[10], x[11]
     q_m, r_m, qd_m, rd_m = x[12], x[13], x[14], x[15]
     sth, cth, sps, cps, sga, cga = sin(th), cos(th), sin(ps), cos(ps), sin(ga), cos(ga)
-    # C_g^b (DESIGN §1)
+    # C_g^b (docs/model.md §1)
     c00, c01, c02 = cth * cps, sth, -cth * sps
     c10, c11, c12 = -cga * sth * cps + sga * sps, cga * cth, cga * sth * sps + sga * cps
     c20, c21, c22 = sga * sth * cps + cga * sps, -sga * cth, -sga * sth * sps + cga * cps
     alt = x[1]
-    # US76 (DESIGN §3)
+    # US76 (docs/model.md §3)
     hgp = R0_GEOPOTENTIAL * alt / (R0_GEOPOTENTIAL + alt)
     base, lapse, t_base, p_base = layer(hgp)
     dh = hgp - base
@@ -256,7 +256,7 @@ def rhs(x, t, prm, d, dx, sig):
     wgx, wgz = w * cos(prm[P_WAZ]), w * sin(prm[P_WAZ])
     g = G0 * (EARTH_RADIUS / (EARTH_RADIUS + alt)) ** 2
     total = prm[P_M] + prm[P_m]
-    # air data (DESIGN §1, §4)
+    # air data (docs/model.md §1, §4)
     ux, uy, uz = x[3] - wgx, x[4], x[5] - wgz
     vax = c00 * ux + c01 * uy + c02 * uz
     vay = c10 * ux + c11 * uy + c12 * uz
@@ -269,7 +269,7 @@ def rhs(x, t, prm, d, dx, sig):
     th_dot = w1 * sga + w2 * cga
     ps_dot = lateral / cth
     ga_dot = w0 - tan_th * lateral
-    # command: ramp from roll0 at the latched time (DESIGN §8)
+    # command: ramp from roll0 at the latched time (docs/model.md §8)
     roll0 = prm[P_ROLL0]
     tau = t - d[D_TCMD]
     delta = prm[P_FINAL] - roll0
@@ -285,7 +285,7 @@ def rhs(x, t, prm, d, dx, sig):
     # open-loop command of the q axis
     q_c = (prm[P_QOFF] + prm[P_QSTEP] * (t >= prm[P_QSTEPT])
            + prm[P_QAMP] * sin(2.0 * np.pi * prm[P_QFREQ] * t + prm[P_QPHASE]))
-    # TLC (DESIGN §7): the controller's nominal model at the measured condition
+    # TLC (docs/model.md §7): the controller's nominal model at the measured condition
     nv, na = P_NVEHICLE, P_NAERO
     px = prm[P_NTRACK]
     vbx = c00 * x[3] + c01 * x[4] + c02 * x[5]
@@ -311,7 +311,7 @@ def rhs(x, t, prm, d, dx, sig):
     k2 = (-lam2 - a2) / g_s
     r_bar = (gbar_ddot - roll_coupling(th, th_dot, w1, w2, wyd_n, wzd_n, gbar, gbar_dot)) / g_s
     r_c = r_bar + k1 * (ga - gbar) + k2 * (ga_dot - gbar_dot)
-    # servo with position and rate limits (DESIGN §6), both axes
+    # servo with position and rate limits (docs/model.md §6), both axes
     wa, za, rdmax, rmax = prm[P_WA], prm[P_ZA], prm[P_RDMAX], prm[P_RMAX]
     gain = wa / (2.0 * za)
     demand_q = gain * (clip(q_c, -rmax, rmax) - q_m)

@@ -16,7 +16,7 @@ Dispersed per sample with the campaign's own ``mc`` sampler (seed 6; sample i de
 (seed, i) only, so the first n samples are the same for every n and every implementation):
 ``aero.cy_alpha`` ±30 % (the paper's aero dispersion), ``atmosphere.density_factor`` ±10 %,
 ``wind.scale`` U(0, 1) (calm to the Table 1 envelope), ``wind.azimuth_deg`` U(0, 360). The
-controller keeps the nominal model (DESIGN §7).
+controller keeps the nominal model (docs/model.md §7).
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 # The paper's ±30 % aerodynamic and ±10 % density cases (paper §5, Figs. 7–8) on the nominal case
 # of paper_nominal.yaml. The paper does not say how it varied the coefficients; here:
 #  * the four corners with every (non-zero) coefficient scaled by one factor 0.7 or 1.3 and the
-#    density by 0.9 or 1.1 (one factor keeps the trim angle: DESIGN §4);
+#    density by 0.9 or 1.1 (one factor keeps the trim angle: docs/model.md §4);
 #  * each of a few coefficients alone at ×0.7 and ×1.3;
 #  * two independent pairs that move the trim (m_z0 and m_z^α at opposite corners).
-# Each case changes the plant only: the controller keeps the nominal model (DESIGN §7).
+# Each case changes the plant only: the controller keeps the nominal model (docs/model.md §7).
 name: paper_aero
 initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
 controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,

@@ -3,11 +3,11 @@
 # paper's initial condition and gains (V0 = 7000 m/s, h0 = 50 km, flight path −10°, ζ = 0.8,
 # ω_n = 50 rad/s, ω_diff = 10 rad/s, |r| ≤ 0.5 m, a 40° roll command), our command choice
 # (a 40°/s ramp through a critically damped prefilter at 5 rad/s, triggered at q = 200 kPa;
-# see paper_nominal.yaml for why), the default vehicle (DESIGN §9).
+# see paper_nominal.yaml for why), the default vehicle (docs/model.md §9).
 #
-# Dispersions (the plant only — the controller keeps its nominal model, DESIGN §7):
+# Dispersions (the plant only — the controller keeps its nominal model, docs/model.md §7):
 #  * every non-zero aerodynamic coefficient scaled by ONE shared factor 1 + u, u uniform on
-#    ±30 % (a group: one draw, column group.aero_all), which keeps the trim angle (DESIGN §4) —
+#    ±30 % (a group: one draw, column group.aero_all), which keeps the trim angle (docs/model.md §4) —
 #    the reading of "±30 % aerodynamic coefficients" that paper_aero.yaml's corners use;
 #    paper_dispersion.yaml disperses them independently;
 #  * density factor ±10 % (uniform);

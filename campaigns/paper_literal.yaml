@@ -1,8 +1,8 @@
 # The paper's parameters exactly as printed (paper §5): a raw 40° step at t = 0 from the paper's
 # initial condition (V0 = 7000 m/s, h0 = 50 km, −10°), ζ = 0.8, ω_n = 50, ω_diff = 10, |r| ≤ 0.5 m,
-# with our servo (DESIGN §6: ω_a = 300 rad/s, ṙ ≤ 2 m/s). At 50 km the mass can give at most
+# with our servo (docs/model.md §6: ω_a = 300 rad/s, ṙ ≤ 2 m/s). At 50 km the mass can give at most
 # ≈ 1.45 rad/s² of roll acceleration against the ≈ 1.7·10³ rad/s² the error loop asks for
-# (DESIGN §8): the actuator saturates at once and stays saturated. Cases: the same with the
+# (docs/model.md §8): the actuator saturates at once and stays saturated. Cases: the same with the
 # actuator's rate limit lifted, and the same with a 40° step at the paper's bandwidth through
 # the prefilter the paper does not mention.
 name: paper_literal

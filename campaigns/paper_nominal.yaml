@@ -1,10 +1,10 @@
-# The paper's nominal case (paper §5, DESIGN §8) on the default vehicle (DESIGN §9, ours).
+# The paper's nominal case (paper §5, docs/model.md §8) on the default vehicle (docs/model.md §9, ours).
 #
 # Initial condition and gains are the paper's: V0 = 7000 m/s, h0 = 50 km, flight path −10°
 # (descending), ζ = 0.8, ω_n = 50 rad/s, ω_diff = 10 rad/s, |r| ≤ 0.5 m, a 40° roll command.
 # The command is ours, chosen so that the default vehicle can fly it without saturating:
 #  * When: triggered at q = 200 kPa (t ≈ 12.4 s, h ≈ 35.5 km). At 50 km the mass can give at most
-#    ≈ 1.45 rad/s² of roll acceleration (DESIGN §8); at 200 kPa about 12 rad/s².
+#    ≈ 1.45 rad/s² of roll acceleration (docs/model.md §8); at 200 kPa about 12 rad/s².
 #  * Shape: a 40°/s ramp through a critically damped prefilter (ω_c = 5 rad/s). The reference
 #    then has a continuous acceleration. A step through the same prefilter has an acceleration
 #    jump; the pseudo-differentiators (ω_diff = 10) lag it, the 50 rad/s error loop fights the lag,

@@ -1,6 +1,6 @@
 # The paper's wind case (paper §5, Table 1, Figs. 5–6) on the nominal case of paper_nominal.yaml:
 # the 99 % wind envelope W(h) of Table 1 (scale 1), blowing towards eight azimuths (0° = down-range,
-# 90° = cross-range right), plus the calm reference. The controller knows no wind (DESIGN §7).
+# 90° = cross-range right), plus the calm reference. The controller knows no wind (docs/model.md §7).
 name: paper_wind
 initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
 controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,

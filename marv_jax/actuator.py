@@ -1,4 +1,4 @@
-"""Moving-mass position servo with position and rate limits (DESIGN §6)."""
+"""Moving-mass position servo with position and rate limits (docs/model.md §6)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def _clip(a: Actuator, x, limit):
 
 
 def limited_command_m(a: Actuator, r_cmd_m):
-    """clip(r_c, ±r_max), m (DESIGN §6)."""
+    """clip(r_c, ±r_max), m (docs/model.md §6)."""
     return _clip(a, r_cmd_m, a.r_max_m)
 
 
@@ -32,7 +32,7 @@ def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m):
 
 
 def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps):
-    """r̈ = 2ζ_aω_a [clip(ω_a/(2ζ_a)(clip(r_c, ±r_max) − r), ±ṙ_max) − ṙ] (DESIGN §6), m/s².
+    """r̈ = 2ζ_aω_a [clip(ω_a/(2ζ_a)(clip(r_c, ±r_max) − r), ±ṙ_max) − ṙ] (docs/model.md §6), m/s².
 
     Element-wise, so one call serves both moving axes (y, z). Equals the linear servo
     r̈ = ω_a²(r_c − r) − 2ζ_aω_aṙ whenever neither limit is active.

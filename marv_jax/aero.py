@@ -1,4 +1,4 @@
-"""Air data and aerodynamic forces and moments (paper eqs. 11 and 14, DESIGN §1 and §4)."""
+"""Air data and aerodynamic forces and moments (paper eqs. 11 and 14, docs/model.md §1 and §4)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ _MIN_SPEED_MPS = 1e-6  # guards ω̄ = ωL/V and α̇, β̇ at rest (no aerodyna
 
 
 def air_data(v_air_b):
-    """Speed |v_a| (m/s), α = −atan2(v_a,y, v_a,x) and β = asin(v_a,z/|v_a|) (rad), DESIGN §1.
+    """Speed |v_a| (m/s), α = −atan2(v_a,y, v_a,x) and β = asin(v_a,z/|v_a|) (rad), model.md §1.
 
     β is computed as atan2(v_a,z, √(v_a,x² + v_a,y²)), the same angle (0 at rest), with the
     vectorised ``trig.atan2``.
@@ -25,7 +25,7 @@ def air_data(v_air_b):
 
 
 def dynamic_pressure_pa(rho_kgpm3, speed_mps):
-    """q = ½ ρ |v_a|² (DESIGN §4), Pa."""
+    """q = ½ ρ |v_a|² (docs/model.md §4), Pa."""
     return 0.5 * rho_kgpm3 * speed_mps**2
 
 
@@ -40,7 +40,7 @@ def force_coefficients_velocity(a: Aero, alpha, beta):
 
 
 def velocity_to_body(alpha, beta, vec_v):
-    """Rotate a velocity-axes vector to body axes (DESIGN §1).
+    """Rotate a velocity-axes vector to body axes (docs/model.md §1).
 
     Velocity axes in body components: x_v = (cα cβ, −sα cβ, sβ) (along v_a), y_v = (sα, cα, 0)
     (lift, in the plane of symmetry), z_v = x_v × y_v = (−cα sβ, sα sβ, cβ).
@@ -64,7 +64,7 @@ def aero_moment_body(a: Aero, v: Vehicle, q_pa, speed_mps, alpha, beta, omega_b,
                      alpha_dot=0.0, beta_dot=0.0):
     """M_b about the shell's centre of mass O (paper eq. 14), N·m, shape (3,).
 
-    ω̄ = ωL/|v_a|, ᾱ̇ = α̇L/|v_a|, β̄̇ = β̇L/|v_a| (DESIGN §4).
+    ω̄ = ωL/|v_a|, ᾱ̇ = α̇L/|v_a|, β̄̇ = β̇L/|v_a| (docs/model.md §4).
     """
     ell = v.length_m
     k = ell / jnp.maximum(speed_mps, _MIN_SPEED_MPS)
@@ -78,7 +78,7 @@ def aero_moment_body(a: Aero, v: Vehicle, q_pa, speed_mps, alpha, beta, omega_b,
 
 
 def unsteady_moment_body(a: Aero, v: Vehicle, q_pa, speed_mps, alpha_dot, beta_dot):
-    """The α̇, β̇ part of paper eq. (14) alone, N·m, shape (3,) (DESIGN §4)."""
+    """The α̇, β̇ part of paper eq. (14) alone, N·m, shape (3,) (docs/model.md §4)."""
     ell = v.length_m
     k = ell / jnp.maximum(speed_mps, _MIN_SPEED_MPS)
     zero = jnp.zeros_like(q_pa)

@@ -1,4 +1,4 @@
-"""Roll command profiles, the command trigger and the second-order prefilter (DESIGN §8).
+"""Roll command profiles, the command trigger and the second-order prefilter (docs/model.md §8).
 
 The command is ``roll0`` until the command time t_c, then follows its profile in τ = t − t_c.
 t_c is fixed (``trigger = "time"``) or latched by the simulation when the dynamic pressure rises
@@ -46,7 +46,7 @@ class Command:
 
 
 def final_value_rad(c: Command):
-    """γ_f, the command's final value, rad (metrics are measured against it, DESIGN §10)."""
+    """γ_f, the command's final value, rad (metrics are measured against it, docs/model.md §10)."""
     if c.profile == "steps":
         return c.step_values_rad[-1]
     return c.final_rad
@@ -95,6 +95,6 @@ def raw_command_rad(c: Command, t_s, t_cmd_s, roll0_rad):
 
 
 def prefilter_accel(c: Command, u_rad, y_rad, y_dot_radps):
-    """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (DESIGN §8), rad/s²."""
+    """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (docs/model.md §8), rad/s²."""
     w, z = c.shaping_omega, c.shaping_zeta
     return w**2 * (u_rad - y_rad) - 2.0 * z * w * y_dot_radps

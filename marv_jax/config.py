@@ -1,4 +1,4 @@
-"""Scenario configuration: the YAML boundary (DESIGN §8 of the guidelines: parse once, validate,
+"""Scenario configuration: the YAML boundary (model.md §8 of the guidelines: parse once, validate,
 convert to parameters).
 
 The schema is generated from the parameter dataclasses, so every scalar the model has is a YAML

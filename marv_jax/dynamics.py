@@ -1,4 +1,4 @@
-"""Two-body dynamics of the shell and the moving mass (paper eqs. 10 and 13, corrected: DESIGN §5).
+"""Two-body dynamics of the shell and the moving mass (paper eqs. 10, 13 corrected; model.md §5).
 
 All vectors are in body axes unless the name ends in ``_g``. ``P`` is the mass's position
 relative to O, Ṗ and P̈ its derivatives relative to the body.
@@ -14,7 +14,7 @@ from marv_jax.vehicle import Vehicle, mass_ratio, reduced_mass_kg
 
 @pytree_dataclass
 class State:
-    """Continuous state of one vehicle (DESIGN §2); SI units, body axes for body quantities.
+    """Continuous state of one vehicle (docs/model.md §2); SI units, body axes for body quantities.
 
     pos_g_m (3,): position of O in ground axes (x down-range, y up, z cross-range).
     vel_g_mps (3,): velocity of O in ground axes.
@@ -41,7 +41,7 @@ class State:
 
 
 def mass_position_body(v: Vehicle, mass_pos_m):
-    """P_b = (l, q, r), m, shape (3,) (DESIGN §2)."""
+    """P_b = (l, q, r), m, shape (3,) (docs/model.md §2)."""
     return jnp.concatenate([jnp.reshape(v.track_x_m, (1,)) * jnp.ones_like(mass_pos_m[:1]),
                             mass_pos_m])
 
@@ -52,7 +52,7 @@ def lift_to_3(yz):
 
 
 def hat_inertia(P):
-    """Ĵ(P) = |P|² I − P Pᵀ, m², shape (3, 3) (DESIGN §5)."""
+    """Ĵ(P) = |P|² I − P Pᵀ, m², shape (3, 3) (docs/model.md §5)."""
     return jnp.dot(P, P) * jnp.eye(3, dtype=P.dtype) - jnp.outer(P, P)
 
 
@@ -63,7 +63,7 @@ def shell_inertia(v: Vehicle):
 
 
 def system_inertia(v: Vehicle, P):
-    """J_s = J + µ Ĵ(P), kg·m², shape (3, 3) (DESIGN §5)."""
+    """J_s = J + µ Ĵ(P), kg·m², shape (3, 3) (docs/model.md §5)."""
     return shell_inertia(v) + reduced_mass_kg(v) * hat_inertia(P)
 
 
@@ -84,7 +84,7 @@ def solve_sym3(A, b):
 
 
 def rotational_rhs(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
-    """Right-hand side of paper eq. (13), corrected (DESIGN §5), N·m, shape (3,):
+    """Right-hand side of paper eq. (13), corrected (docs/model.md §5), N·m, shape (3,):
 
     M_b − (m/(M+m)) P × F_b − µ P × P̈ − 2µ P × (ω × Ṗ) − ω × (J_s ω).
     """
@@ -95,7 +95,7 @@ def rotational_rhs(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
 
 
 def angular_acceleration(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
-    """ω̇ solving J_s ω̇ = rotational_rhs (paper eq. 13, DESIGN §5), rad/s², shape (3,)."""
+    """ω̇ solving J_s ω̇ = rotational_rhs (paper eq. 13, docs/model.md §5), rad/s², shape (3,)."""
     return solve_sym3(system_inertia(v, P),
                       rotational_rhs(v, omega, P, P_dot, P_ddot, M_b, F_b))
 
@@ -116,7 +116,7 @@ def translational_acceleration(v: Vehicle, C_bg, omega, omega_dot, P, P_dot, P_d
     return (F_g + G_g - v.moving_mass_kg * (C_bg @ rel)) / total
 
 
-# --- Invariants (DESIGN §5): used by the tests, cheap enough to log ------------------------------
+# --- Invariants (model.md §5): used by the tests, cheap enough to log -----------------------------
 
 def angular_momentum_cm_body(v: Vehicle, omega, P, P_dot):
     """H_C = J ω + µ Ĵ(P) ω + µ P × Ṗ about the system centre of mass, body axes, kg·m²/s."""

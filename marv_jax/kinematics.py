@@ -1,4 +1,4 @@
-"""Attitude kinematics: direction cosines and Euler-angle rates (DESIGN §1, paper eqs. 12, 16).
+"""Attitude kinematics: direction cosines and Euler-angle rates (model.md §1, paper eqs. 12, 16).
 
 Euler angles ground→body in the order yaw ψ (about y), pitch ϑ (about the new z), roll γ (about
 body x). The angle vector is always ordered ``euler = (pitch ϑ, yaw ψ, roll γ)``, rad.
@@ -12,7 +12,7 @@ from marv_jax import trig
 
 
 def dcm_ground_to_body(euler):
-    """C_g^b = R_x(γ) R_z(ϑ) R_y(ψ) (DESIGN §1); ``euler`` (3,) rad → (3, 3).
+    """C_g^b = R_x(γ) R_z(ϑ) R_y(ψ) (docs/model.md §1); ``euler`` (3,) rad → (3, 3).
 
     A ground-axes vector v_g maps to body axes as v_b = C_g^b v_g; C_b^g is its transpose.
     """

@@ -1,4 +1,4 @@
-"""Per-run metrics (DESIGN §10), computed online inside the scan, and the same from a history.
+"""Per-run metrics (model.md §10), computed online inside the scan, and the same from a history.
 
 Roll error is measured against the command's final value γ_f from the command time t_c:
 overshoot max(0, sign(Δγ)(γ − γ_f)); rise time 10 %→90 % of Δγ = γ_f − γ_0; settling time: the
@@ -183,7 +183,7 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
 
 def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, status_t_s,
              t_end_s, closed_loop: bool = True):
-    """Metrics dict of scalars and the final status code (DESIGN §10).
+    """Metrics dict of scalars and the final status code (docs/model.md §10).
 
     ``closed_loop`` (static): the roll-tracking statuses (trigger never reached, never settled)
     only apply when an autopilot flies the command.
@@ -249,7 +249,7 @@ def labels(values: dict) -> dict[str, np.ndarray]:
 
 
 def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):
-    """The roll metrics of DESIGN §10 from a saved history (numpy; an independent check).
+    """The roll metrics of docs/model.md §10 from a saved history (numpy; an independent check).
 
     Uses every sample of the history (save every step to compare with the online metrics).
     """

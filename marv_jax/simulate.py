@@ -1,6 +1,6 @@
 """One closed-loop vehicle: parameters, initial state, the vector field, and a run.
 
-The step function reads as a list of calls (DESIGN §1–7): environment → air data → controller
+The step function reads as a list of calls (docs/model.md §1–7): environment → air data → controller
 → actuator → aerodynamics → two-body dynamics → kinematics. Everything here is written for one
 vehicle; the campaign runner is the one place that ``vmap``s it.
 """
@@ -58,7 +58,7 @@ class Initial:
 
     alt_m: float = 50_000.0
     speed_mps: float = 7_000.0
-    flight_path_rad: float = -0.17453292519943295  # −10°: descending (DESIGN §8)
+    flight_path_rad: float = -0.17453292519943295  # −10°: descending (docs/model.md §8)
     heading_rad: float = 0.0
     x_m: float = 0.0
     z_m: float = 0.0
@@ -275,7 +275,7 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
 
 
 def reference(p: Params, ctrl_state, u_rad):
-    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (DESIGN §7, paper eq. 21)."""
+    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21)."""
     c, k = p.command, p.controller
     pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
     if c.shaped:
@@ -405,12 +405,12 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     if p.atmosphere.model == DensityModel.LAYERED:
         rho = rho * wind.layered_density_scale(p.wind.knot_spacing_m, p.draws, alt)
     q_pa = aero.dynamic_pressure_pa(rho, speed)
-    # Controller (DESIGN §7): reference, then the mass command
+    # Controller (docs/model.md §7): reference, then the mass command
     euler_dot = euler_rates(x.euler_rad, x.omega_radps)
     u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, p.initial.roll_rad)
     ref, d_ctrl = reference(p, x.ctrl, u_rad)
     r_cmd, d_obs = controller_command_m(p, x, ref, euler_dot[2], t_s, rho_std, C_gb)
-    # Actuator (DESIGN §6)
+    # Actuator (docs/model.md §6)
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
     if env.aerodynamics:
@@ -418,7 +418,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
     else:
         F_b, M_b = zero3, zero3
-    # Two-body dynamics (paper eqs. 13 then 10, DESIGN §5)
+    # Two-body dynamics (paper eqs. 13 then 10, docs/model.md §5)
     omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot, M_b, F_b)
     vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,
                                                   P_dot, P_ddot, C_bg @ F_b, G_g)
@@ -464,7 +464,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
 
 def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddot, M_b, F_b,
                          G_g, omega_dot0, vel_dot0, w_g):
-    """Add the α̇, β̇ moment terms (DESIGN §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
+    """Add the α̇, β̇ moment terms (docs/model.md §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
     with v̇_g of eq. (10) evaluated without them (no algebraic loop through ω̇ × P)."""
     alt_rate = x.vel_g_mps[1]
     # The profile's shear only: gusts and turbulence vary in time, and their α̇, β̇ are left out.

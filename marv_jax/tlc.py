@@ -1,4 +1,4 @@
-"""Trajectory-linearization roll autopilot and the fixed-gain PD baseline (paper §4, DESIGN §7).
+"""Trajectory-linearization roll autopilot and the fixed-gain PD baseline (paper §4, model.md §7).
 
 Roll channel (paper eq. 18, corrected): γ̈ = f_f(γ, γ̇) + g_f r + d_s, with
 
@@ -72,7 +72,7 @@ class NominalModel:
 
 
 class Coupling(NamedTuple):
-    """Measured quantities that f_f holds fixed (DESIGN §7): ϑ, ϑ̇, ω_y, ω_z, ω̇_y, ω̇_z."""
+    """Measured quantities that f_f holds fixed (docs/model.md §7): ϑ, ϑ̇, ω_y, ω_z, ω̇_y, ω̇_z."""
 
     theta: jnp.ndarray
     theta_dot: jnp.ndarray
@@ -93,7 +93,7 @@ class Reference(NamedTuple):
 # --- roll-channel model ---------------------------------------------------------------------------
 
 def roll_coupling(c: Coupling, gamma, gamma_dot):
-    """f_f(γ, γ̇) of paper eq. (18), corrected (sec²ϑ, not csc²ϑ: DESIGN §7), rad/s²."""
+    """f_f(γ, γ̇) of paper eq. (18), corrected (sec²ϑ, not csc²ϑ: docs/model.md §7), rad/s²."""
     tan_th = trig.tan(c.theta)
     sec2 = 1.0 + tan_th**2
     sg, cg = trig.sincos(gamma)
@@ -103,12 +103,12 @@ def roll_coupling(c: Coupling, gamma, gamma_dot):
 
 
 def roll_coupling_jacobian(c: Coupling, gamma, gamma_dot):
-    """(a1, a2) = (∂f_f/∂γ, ∂f_f/∂γ̇) by JAX autodiff (DESIGN §7, eq. 23)."""
+    """(a1, a2) = (∂f_f/∂γ, ∂f_f/∂γ̇) by JAX autodiff (docs/model.md §7, eq. 23)."""
     return jax.grad(roll_coupling, argnums=(1, 2))(c, gamma, gamma_dot)
 
 
 def roll_coupling_jacobian_hand(c: Coupling, gamma, gamma_dot):
-    """The corrected hand-derived a1, a2 of DESIGN §7 (the paper prints γ̇ for ϑ̇, csc² for sec²).
+    """The corrected hand-derived a1, a2 of model.md §7 (the paper prints γ̇ for ϑ̇, csc² for sec²).
 
     a1 = ϑ̇ sec²ϑ (ω_y sin γ + ω_z cos γ)
          + tan ϑ (ω̇_y sin γ + ω_y γ̇ cos γ + ω̇_z cos γ − ω_z γ̇ sin γ),
@@ -125,7 +125,7 @@ def roll_coupling_jacobian_hand(c: Coupling, gamma, gamma_dot):
 
 
 def roll_effectiveness(v: Vehicle, F_b, P):
-    """g_f = (m/(M+m)) F_y,b / J_s,xx (paper eq. 18, DESIGN §5), rad/s² per m."""
+    """g_f = (m/(M+m)) F_y,b / J_s,xx (paper eq. 18, docs/model.md §5), rad/s² per m."""
     J_xx = dynamics.system_inertia(v, P)[0, 0]
     return mass_ratio(v) * F_b[1] / J_xx
 
@@ -222,7 +222,7 @@ def disturbance_observer_rates(ctrl: Controller, f_f_value, g_f, r_m, gamma_dot,
 # --- what the controller computes from its measurements -----------------------------------------
 
 def nominal_roll_model(model: NominalModel, euler, omega, vel_b_inertial, rho_std, P, P_dot):
-    """The controller's (Coupling, g_f) at the measured condition (DESIGN §7).
+    """The controller's (Coupling, g_f) at the measured condition (docs/model.md §7).
 
     α, β, V from the inertial body velocity ``vel_b_inertial``, density = nominal factor ×
     ρ_std(h); ω̇_y, ω̇_z from eq. (13) with the nominal aerodynamics and P̈ = 0.

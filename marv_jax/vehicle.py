@@ -1,6 +1,6 @@
 """The vehicle's parameters: shell and moving mass, aerodynamic coefficients, actuator.
 
-The paper gives no vehicle data; the default vehicle is ours (DESIGN §9): a sharp 10° half-angle
+The paper gives no vehicle data; the default vehicle is ours (model.md §9): a sharp 10° half-angle
 cone sized to house ±0.5 m of lateral mass travel, with Newtonian-theory aerodynamics (closed
 forms as in Grant & Braun, "Analytic Hypersonic Aerodynamics for Conceptual Design of Entry
 Vehicles", AIAA 2010). Every number is a default that a scenario YAML can override or disperse.
@@ -22,7 +22,7 @@ Vehicles", AIAA 2010). Every number is a default that a scenario YAML can overri
 | m_x0, m_x^β, m_x^ω̄y | 0, −0.01, 0 | asymmetry terms, dispersed in campaigns |
 | m_z^ᾱ̇, m_y^β̄̇ | 0, 0 | Newtonian gives 0 |
 | mass track P_b = (l, q, r) | l = 0, q = 0 | paper §3 |
-| actuator ω_a, ζ_a, ṙ_max, r_max, r_stop | 300 rad/s, 0.7, 2 m/s, 0.5 m, 0.55 m | DESIGN §6 |
+| actuator ω_a, ζ_a, ṙ_max, r_max, r_stop | 300 rad/s, 0.7, 2 m/s, 0.5 m, 0.55 m | model.md §6 |
 
 With these values the short-period frequency is about 3.5 rad/s at 50 km, 15 rad/s at 30 km and
 32 rad/s at 20 km with almost no aerodynamic damping; RK4 at dt = 1 ms is well inside its
@@ -40,7 +40,7 @@ _CONE_BASE_RADIUS_M = 0.60
 
 @pytree_dataclass
 class Vehicle:
-    """Mass properties and reference geometry (DESIGN §5, §9). All scalars."""
+    """Mass properties and reference geometry (docs/model.md §5, §9). All scalars."""
 
     mass_kg: float = 900.0  # shell mass M
     moving_mass_kg: float = 100.0  # moving mass m
@@ -79,7 +79,7 @@ class Aero:
 
 @pytree_dataclass
 class Actuator:
-    """Moving-mass position servo of DESIGN §6 (one servo per moving axis, same parameters).
+    """Moving-mass position servo of docs/model.md §6 (one servo per moving axis, same parameters).
 
     ``ideal`` (static) replaces the servo by r ≡ r_c with no limits and no mass-motion reaction
     terms (Ṗ = P̈ = 0): what the paper's controller does when authority is unlimited.
@@ -97,15 +97,15 @@ class Actuator:
 
 
 def reduced_mass_kg(v: Vehicle):
-    """µ = mM/(M+m) (DESIGN §5), kg."""
+    """µ = mM/(M+m) (docs/model.md §5), kg."""
     return v.mass_kg * v.moving_mass_kg / (v.mass_kg + v.moving_mass_kg)
 
 
 def mass_ratio(v: Vehicle):
-    """ε = m/(M+m) (DESIGN §5), dimensionless."""
+    """ε = m/(M+m) (docs/model.md §5), dimensionless."""
     return v.moving_mass_kg / (v.mass_kg + v.moving_mass_kg)
 
 
 def trim_alpha_rad(a: Aero):
-    """α_trim solving m_z0 + m_z^α α = 0 (DESIGN §4), rad."""
+    """α_trim solving m_z0 + m_z^α α = 0 (docs/model.md §4), rad."""
     return -a.mz0 / a.mz_alpha

@@ -1,6 +1,6 @@
 """Model tests (issue 2, float64): invariants of the two-body dynamics, RK4 order, an independent
 ODE reference, the atmosphere and the wind, trim and the short period, failure statuses,
-attitude kinematics and the ``marv simulate`` command line (DESIGN §1–6, §9).
+attitude kinematics and the ``marv simulate`` command line (docs/model.md §1–6, §9).
 
 Cost: every distinct static configuration of ``simulate.run`` costs one XLA compilation (several
 seconds on CPU), so the runs below share a handful of module-level jitted functions and
@@ -78,8 +78,8 @@ _SP_RTOL_Q0 = 0.10  # first quarter period vs ω from q(0): 0.65 % measured
 _SP_RTOL_LOCAL = 0.02  # each half period vs ω from q at its middle: 3e-4 measured
 _ROLL_ACCEL_RTOL = 1e-6  # ω̇_x vs ε r F_y,b / J_s,xx: 0 measured (same formula, exact)
 # Paper / DESIGN constants, written out independently of the package:
-_G0 = 9.80665  # m/s² (DESIGN §3)
-_R_E = 6_371_000.0  # m (DESIGN §3)
+_G0 = 9.80665  # m/s² (docs/model.md §3)
+_R_E = 6_371_000.0  # m (docs/model.md §3)
 _R_AIR = 8.31432 / 0.0289644  # J/(kg K): the standard's R*/M0
 _R0_GEOPOTENTIAL = 6_356_766.0  # m: the standard's Earth radius for geopotential height
 _T86_K = 186.946  # US76 molecular-scale temperature at 84.852 km geopotential (86 km geometric)
@@ -141,7 +141,7 @@ def _trim_air_data(alpha, roll, flight_path, heading):
 
 
 def _invariants_one(v, xs):
-    """(C_b^g H_C, r_C, v_C, rotational energy) of one state (DESIGN §5)."""
+    """(C_b^g H_C, r_C, v_C, rotational energy) of one state (docs/model.md §5)."""
     C_bg = kinematics.dcm_ground_to_body(xs.euler_rad).T
     P = dynamics.mass_position_body(v, xs.mass_pos_m)
     P_dot = dynamics.lift_to_3(xs.mass_vel_mps)
@@ -189,7 +189,7 @@ def _invariant_series(p, history, save_every=1):
     return t, H, r_C, v_C, E
 
 
-# === 1. Invariants (DESIGN §5) ====================================================================
+# === 1. Invariants (model.md §5) ==================================================================
 def test_free_flight_angular_momentum_and_cm_line(free_flight):
     p, _, status, history = free_flight
     assert metrics.STATUS_NAMES[status] == "ok"
@@ -209,7 +209,7 @@ def test_free_flight_angular_momentum_and_cm_line(free_flight):
 
 
 def test_free_flight_with_gravity_cm_falls_freely():
-    """The code applies g at O's altitude to the total mass (DESIGN §5, simulate.vector_field), so
+    """The code applies g at O's altitude to the total mass (model.md §5, simulate.vector_field), so
     the exact CM motion is ÿ_C = −g(h_O(t)) with h_O = y_C − ε (C_b^g P)_y, straight in x and z.
     We integrate that twice with Simpson's rule along h_O(t) of the run (10 ms samples; g(h_O) is
     smooth, the quadrature error is ~1e-13 m). Using g at the CM's own altitude instead would
@@ -330,7 +330,7 @@ def test_rk4_matches_dop853_with_aero_gravity_wind():
     assert np.all(err <= _DOP_RTOL * scale + _ZERO_ATOL), err / np.where(scale > 0, scale, 1)
 
 
-# === 4. Atmosphere, gravity, wind (DESIGN §3) =====================================================
+# === 4. Atmosphere, gravity, wind (model.md §3) ===================================================
 def test_us76_density_matches_ambiance():
     ambiance = pytest.importorskip("ambiance")
     h = np.arange(0.0, 80_000.0 + 1.0, 500.0)
@@ -396,7 +396,7 @@ def test_trimmed_alpha_holds(trim_run):
 
 def test_short_period_frequency():
     """Released 2° off trim, α oscillates about 5° at ω_sp = sqrt(−m_z^α q S L / J_z),
-    ≈ 3.5 rad/s at 50 km (DESIGN §9). The vehicle descends at 1.2 km/s, so q grows by ~60 % over
+    ≈ 3.5 rad/s at 50 km (model.md §9). The vehicle descends at 1.2 km/s, so q grows by ~60 % over
     3 s and the frequency with it: the mean frequency over the first 3 s is 13 % above the
     t = 0 value (that is physics, not an error). So we check the first quarter period against
     ω(q(0)) and each half period against ω(q) at its middle."""
@@ -417,7 +417,7 @@ def test_short_period_frequency():
     k = -float(p.aero.mz_alpha) * float(v.ref_area_m2) * float(v.length_m) / float(
         v.inertia_z_kgm2)
     omega0 = math.sqrt(k * q[0])
-    assert 3.3 < omega0 < 3.7  # ≈ 3.5 rad/s at 50 km (DESIGN §9)
+    assert 3.3 < omega0 < 3.7  # ≈ 3.5 rad/s at 50 km (docs/model.md §9)
     omega_first = (math.pi / 2) / crossings[0]  # released at the peak: a quarter period
     assert abs(omega_first / omega0 - 1.0) < _SP_RTOL_Q0
     omega_half = math.pi / np.diff(crossings)
@@ -428,7 +428,7 @@ def test_short_period_frequency():
 
 
 def test_mass_offset_roll_acceleration():
-    """DESIGN §5: with P = (0, 0, r), ω = 0, Ṗ = P̈ = 0 and β = 0 the roll acceleration is
+    """docs/model.md §5: with P = (0, 0, r), ω = 0, Ṗ = P̈ = 0 and β = 0 the roll acceleration is
     ε r F_y,b / J_s,xx, J_s,xx = J_x + µ r²; F_y,b from aero.aero_force_body directly."""
     r = 0.3
     p = _params(TRIM, f"initial.mass_z_m={r}", f"mass_command.z.offset_m={r}")
@@ -481,7 +481,7 @@ def test_singular_attitude_is_a_status():
     assert values["status_time_s"] == pytest.approx(p.dt_s)
 
 
-# === 7. Kinematics (DESIGN §1) ====================================================================
+# === 7. Kinematics (model.md §1) ==================================================================
 def _random_attitudes(n=20, seed=0):
     rng = np.random.default_rng(seed)
     lo, hi = np.deg2rad([-80.0, -180.0, -180.0]), np.deg2rad([80.0, 180.0, 180.0])

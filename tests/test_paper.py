@@ -1,4 +1,4 @@
-"""Per-run metrics (DESIGN §10) and the paper's cases (DESIGN §8)."""
+"""Per-run metrics (docs/model.md §10) and the paper's cases (docs/model.md §8)."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def test_metrics_agree_with_python_control_step_info(nominal):
     y = np.rad2deg(sig["roll_rad"][after])
     info = control.step_info(y, T=t[after] - m["command_time_s"], yfinal=40.0,
                              SettlingTimeThreshold=0.02, RiseTimeLimits=(0.1, 0.9))
-    # python-control measures overshoot against yfinal exactly as DESIGN §10 does (γ0 = 0)
+    # python-control measures overshoot against yfinal exactly as docs/model.md §10 does (γ0 = 0)
     assert m["overshoot_pct"] == pytest.approx(info["Overshoot"], abs=1e-9)
     # rise and settling: python-control takes the sample after the crossing or the last
     # out-of-band sample; ours takes the sample itself: one step apart at most
@@ -88,7 +88,7 @@ def test_nominal_case_matches_readme(nominal):
 
 
 def test_literal_case_saturates():
-    """The paper's raw 40° step at 50 km: the mass is at its limit most of the run (DESIGN §8)."""
+    """The paper's raw 40° step at 50 km: the mass is at its limit most of the run (model.md §8)."""
     (name, sc, nominal), *_ = config.load_cases(ROOT / "campaigns/paper_literal.yaml")
     row, df = cases.run_scenario(sc, nominal)
     assert name == "literal"

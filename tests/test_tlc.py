@@ -1,4 +1,4 @@
-"""The TLC roll autopilot (DESIGN §7): linearisation, the analytic error dynamics, stability."""
+"""The TLC roll autopilot (model.md §7): linearisation, the analytic error dynamics, stability."""
 
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def test_error_dynamics_with_coupling_is_second_order_in_error():
     np.testing.assert_allclose(ratios, 4.0, rtol=0.15)  # O(e²): 4 per halving, ±15 %
 
 
-# --- servo-bandwidth stability margin (DESIGN §6) ------------------------------------------------
+# --- servo-bandwidth stability margin (model.md §6) -----------------------------------------------
 
 def _critical_servo_bandwidth(zeta=0.8, wn=50.0, zeta_a=0.7):
     lam1, lam2 = wn**2, 2 * zeta * wn
@@ -154,7 +154,7 @@ def small_step_run():
 
 
 def test_critical_servo_bandwidth_value():
-    assert _critical_servo_bandwidth() == pytest.approx(100.9, abs=0.1)  # DESIGN §6: ≈ 101
+    assert _critical_servo_bandwidth() == pytest.approx(100.9, abs=0.1)  # docs/model.md §6: ≈ 101
 
 
 @pytest.mark.parametrize("factor, stable", [(3.0, True), (1.15, True), (0.85, False)])

@@ -1,4 +1,4 @@
-# Invariant check (DESIGN §5): no aerodynamics, no gravity, the mass moving sinusoidally on both
+# Invariant check (docs/model.md §5): no aerodynamics, no gravity, the mass moving sinusoidally on both
 # body axes, non-zero initial body rates on all three axes. The system angular momentum about the
 # system centre of mass is constant in ground axes and the system centre of mass moves in a
 # straight line. The servo is slowed (ω_a = 60 rad/s) so that RK4 at 1 ms resolves it finely.

@@ -1,4 +1,4 @@
-# The default vehicle (DESIGN §9) at the paper's initial condition (V0 = 7000 m/s, h0 = 50 km,
+# The default vehicle (docs/model.md §9) at the paper's initial condition (V0 = 7000 m/s, h0 = 50 km,
 # flight path −10°: descending), trimmed at α = 5°, mass centred, no roll command.
 name: trim_50km
 initial: {trim: true, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
