@@ -237,18 +237,10 @@ def yaml_line(text: str | None, loc: tuple) -> int | None:
     return line
 
 
-def format_validation_error(err: pydantic.ValidationError, source: str, text: str | None) -> str:
-    lines = []
-    for e in err.errors():
-        loc = tuple(str(x) for x in e["loc"])
-        key = ".".join(loc) if loc else "(top level)"
-        where = ""
-        if text is not None and loc:
-            line = yaml_line(text, loc)
-            if line is not None:
-                where = f" (line {line})"
-        lines.append(f"{source}: key '{key}'{where}: {e['msg']}")
-    return "\n".join(lines)
+def format_validation_error(err: pydantic.ValidationError, source: str, text: str | None,
+                            overrides: typing.Sequence[str] = ()) -> str:
+    problems = [(tuple(str(x) for x in e["loc"]), e["msg"]) for e in err.errors()]
+    return str(config_error(problems, source, text, overrides))
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -309,13 +301,16 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> 
     return data
 
 
-def validate(model: type[BaseModel], data: dict, source: str, text: str | None = None):
+def validate(model: type[BaseModel], data: dict, source: str, text: str | None = None,
+             overrides: typing.Sequence[str] = ()):
+    """``model`` from ``data``; ConfigError names the file, key and line — or the ``--set``
+    item of ``overrides`` that set the key."""
     try:
         out = model.model_validate(data)
     except pydantic.ValidationError as err:
-        raise ConfigError(format_validation_error(err, source, text)) from None
+        raise ConfigError(format_validation_error(err, source, text, overrides)) from None
     if isinstance(out, Scenario) and (problems := scenario_problems(out)):
-        raise config_error(problems, source, text)
+        raise config_error(problems, source, text, overrides)
     return out
 
 
@@ -327,7 +322,7 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None):
     data, text = read_yaml(path)
     data.pop("cases", None)
     data = apply_overrides(data, overrides or [])
-    return validate(Scenario, data, str(path), text)
+    return validate(Scenario, data, str(path), text, overrides or ())
 
 
 def has_cases(path: str | Path) -> bool:
@@ -375,7 +370,8 @@ def load_cases(path: str | Path, overrides: list[str] | None = None):
     """
     data, text = read_yaml(path)
     raw_cases = data.pop("cases", None)
-    base = validate(Scenario, apply_overrides(data, overrides or []), str(path), text)
+    base = validate(Scenario, apply_overrides(data, overrides or []), str(path), text,
+                    overrides or ())
     if raw_cases is None:
         return [(base.name, base, base)]
     if not isinstance(raw_cases, list) or not raw_cases:
@@ -616,6 +612,8 @@ class RelativeDispersion(_DispersionBase):
     dist: Literal["relative"]
     pct: float = Field(..., ge=0.0, **_FINITE)
     shape: Literal["uniform", "normal"] = "uniform"
+    allow_sign_change: bool = Field(False, description="pct ≥ 100 reverses the parameter's sign "
+                                    "in some draws: refused unless this says it is meant")
 
 
 class ChoiceDispersion(_DispersionBase):
@@ -689,11 +687,27 @@ def _clean_loc(loc: tuple) -> tuple:
     return tuple(out)
 
 
-def config_error(problems: list[tuple[tuple, str]], source: str, text: str | None) -> ConfigError:
-    """ConfigError naming the file, the key path and (when the YAML has it) the line."""
+def _override_for(key: str, overrides: typing.Sequence[str]) -> str | None:
+    """The last ``--set PATH=VALUE`` item whose PATH is ``key`` or contains it."""
+    for item in reversed(list(overrides)):
+        path = item.split("=", 1)[0].strip()
+        if key == path or key.startswith(path + "."):
+            return item
+    return None
+
+
+def config_error(problems: list[tuple[tuple, str]], source: str, text: str | None,
+                 overrides: typing.Sequence[str] = ()) -> ConfigError:
+    """ConfigError naming, for each problem, the file, the key path and (when the YAML has it)
+    the line — or the command-line ``--set`` item of ``overrides`` that set that key (the file's
+    line holds a value the run never saw)."""
     lines = []
     for loc, msg in problems:
         key = ".".join(str(x) for x in loc) if loc else "(top level)"
+        item = _override_for(key, overrides) if loc else None
+        if item is not None:
+            lines.append(f"--set {item}: key '{key}' (command line): {msg}")
+            continue
         line = yaml_line(text, loc) if loc else None
         where = f" (line {line})" if line is not None else ""
         lines.append(f"{source}: key '{key}'{where}: {msg}")
@@ -728,6 +742,17 @@ def dispersion_range(d, nominal: float) -> tuple[float, float]:
     return d.value, d.value
 
 
+def _sign_flip_fraction(d) -> float:
+    """P(1 + s·pct/100 < 0) for a relative dispersion: s uniform on [−1, 1), or z/3 with z a
+    standard normal truncated to ±3."""
+    s0 = -100.0 / d.pct
+    if d.shape == "uniform":
+        return max(0.0, (s0 + 1.0) / 2.0)
+    from scipy.stats import truncnorm
+
+    return float(truncnorm.cdf(3.0 * s0, -3.0, 3.0))
+
+
 def check_campaign(c) -> list[tuple[tuple, str]]:
     """Checks that need the scenario: unique paths and groups, relative dispersions of a nonzero
     nominal, every attainable value inside the parameter's domain (positive, non-negative)."""
@@ -753,6 +778,13 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
                                  "does nothing (use uniform or normal)"))
                 continue
             lo, hi = dispersion_range(d, nominal)
+            if (d.dist == "relative" and d.pct >= 100.0 and not d.allow_sign_change
+                    and path not in POSITIVE and path not in NON_NEGATIVE):
+                problems.append((("dispersions", i, "pct"),
+                                 f"relative ±{d.pct:g} % reverses the sign of '{path}' (nominal "
+                                 f"{nominal:g}) in {100 * _sign_flip_fraction(d):.3g} % of the "
+                                 "draws; write allow_sign_change: true if that is meant"))
+                continue
             if d.dist == "normal":
                 field = "truncate" if d.std > 0 else "mean"
             else:
@@ -771,8 +803,10 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
     return problems
 
 
-def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None = None):
-    """Validate a raw campaign mapping → ``Campaign`` (ConfigError names file/key/line)."""
+def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None = None,
+                       overrides: typing.Sequence[str] = ()):
+    """Validate a raw campaign mapping → ``Campaign`` (ConfigError names file/key/line, or the
+    ``--set`` item of ``overrides`` that set the key)."""
     try:
         c = Campaign.model_validate(data)
     except pydantic.ValidationError as err:
@@ -787,10 +821,10 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
             else:
                 msg = e["msg"]
             problems.append((loc, msg))
-        raise config_error(problems, source, text) from None
+        raise config_error(problems, source, text, overrides) from None
     problems = scenario_problems(c) + check_campaign(c)
     if problems:
-        raise config_error(problems, source, text)
+        raise config_error(problems, source, text, overrides)
     return c
 
 
@@ -798,7 +832,7 @@ def load_campaign(path: str | Path, overrides: list[str] | None = None):
     """Read, override (``--set`` semantics of ``load_scenario``) and validate a campaign file."""
     data, text = read_yaml(path)
     data = apply_overrides(data, overrides or [])
-    return campaign_from_dict(data, str(path), text)
+    return campaign_from_dict(data, str(path), text, overrides or ())
 
 
 def is_campaign_file(path: str | Path) -> bool:

@@ -458,6 +458,9 @@ BAD = {
         "dispersions:\n  - {path: aero.cx0, dist: normal, mean: 0.08, std: -0.01}\n",
         "dispersions.0.std", "greater than or equal to 0"),
     "samples <= 0": ("samples: 0\n", "samples", "greater than 0"),
+    "relative pct >= 100 flips a coefficient's sign": (
+        "dispersions:\n  - {path: aero.mz0, dist: relative, pct: 150}\n",
+        "dispersions.0.pct", "reverses the sign of 'aero.mz0' (nominal 0.006807) in 16.7 %"),
     "relative crossing zero of a positive parameter": (
         "dispersions:\n  - {path: vehicle.mass_kg, dist: relative, pct: 120}\n",
         "dispersions.0.pct", "crosses zero for 'vehicle.mass_kg'"),
@@ -484,6 +487,15 @@ def test_bad_input_exit_2_names_file_key_line(case, tmp_path, capsys):
     lines = [int(x) for x in __import__("re").findall(r"\(line (\d+)\)", err)]
     assert lines and first_line <= lines[0] <= first_line + snippet.count("\n"), err
     assert not out.exists()
+
+
+def test_relative_sign_change_runs_when_the_yaml_says_so():
+    """pct ≥ 100 on a coefficient is refused unless ``allow_sign_change: true``; then the draws
+    really cross zero, in the stated fraction (uniform: (1 − 100/pct)/2 = 1/6 at 150 %)."""
+    c = config.campaign_from_dict(tiny(samples=600, dispersions=[
+        {"path": "aero.mz0", "dist": "relative", "pct": 150, "allow_sign_change": True}]))
+    values = sampling.Sampler(c).values(np.arange(600))["aero.mz0"]
+    assert abs(np.mean(values < 0) - 1 / 6) < 4 * np.sqrt((1 / 6) * (5 / 6) / 600)
 
 
 def test_duplicate_yaml_key_exit_2_names_key_and_both_lines(tmp_path, capsys):

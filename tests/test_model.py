@@ -644,9 +644,10 @@ def test_cli_bad_input_process_exit_code(cli_runs):
     ("sim: {dt_s: fast}\n", [], ["sim.dt_s"]),  # wrong type
     ("sim: {dt_s: -0.001}\n", [], ["sim.dt_s"]),  # negative step
     (None, [], []),  # missing file
-    ("name: ok\n", ["actuator.omega_a=fast"], ["actuator.omega_a"]),  # bad --set value
+    # a bad --set is blamed on the command line, not on the file (whose line the run never saw)
+    ("name: ok\n", ["actuator.omega_a=fast"], ["--set actuator.omega_a=fast", "(command line)"]),
     ("name: ok\n", ["actuator.omega_a"], ["actuator.omega_a", "--set"]),  # --set without '='
-    ("name: ok\n", ["actuator.bogus=1"], ["actuator.bogus"]),  # --set of an unknown key
+    ("name: ok\n", ["actuator.bogus=1"], ["--set actuator.bogus=1", "key 'actuator.bogus'"]),
 ], ids=["unknown-key", "wrong-type", "negative-dt", "missing-file", "set-type", "set-syntax",
         "set-unknown"])
 def test_cli_bad_input(tmp_path, capsys, text, sets, words):
@@ -662,7 +663,7 @@ def test_cli_bad_input(tmp_path, capsys, text, sets, words):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("marv: error:")
-    if "--set" not in words:
+    if not any("--set" in w for w in words):
         assert str(path) in err
     for w in words:
         assert w in err

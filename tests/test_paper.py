@@ -127,4 +127,4 @@ def test_bad_controller_settings_exit_2(override, key, capsys):
                      "/nonexistent/never", "--set", override])
     err = capsys.readouterr().err
     assert code == 2
-    assert key in err and "paper_nominal.yaml" in err
+    assert f"--set {override}: key '{key}' (command line)" in err  # not the file's line
