@@ -553,12 +553,51 @@ class _StopFlag:
         return False
 
 
+PROGRESS_EVERY_S = 10.0  # a progress line this often when stderr is not a terminal
+
+
+class _LineProgress:
+    """Progress for a stderr that is no terminal (CI, nohup, a pipe): one line at most every
+    PROGRESS_EVERY_S seconds with the samples done, samples/s and the ETA, and a last line."""
+
+    def __init__(self, total: int, desc: str):
+        self.total, self.desc, self.done = total, desc, 0
+        self.t0 = self.last = time.perf_counter()
+
+    def _line(self, final: bool = False) -> None:
+        dt = time.perf_counter() - self.t0
+        rate = self.done / dt if dt > 0 else 0.0
+        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+        tail = f"done in {dt:.0f} s" if final else f"ETA {eta:.0f} s"
+        print(f"{self.desc}: {self.done}/{self.total} samples, {rate:.1f} samples/s, {tail}",
+              file=sys.stderr, flush=True)
+
+    def update(self, n: int) -> None:
+        self.done += n
+        now = time.perf_counter()
+        if now - self.last >= PROGRESS_EVERY_S:
+            self.last = now
+            self._line()
+
+    def close(self) -> None:
+        if self.done:
+            self._line(final=True)
+
+
 def _progress(total: int, quiet: bool, desc: str):
+    """A tqdm bar on a terminal, timed lines elsewhere, nothing with ``quiet``."""
     from tqdm.auto import tqdm
 
-    disable = quiet or not sys.stderr.isatty()
-    return tqdm(total=total, unit="sample", desc=desc, disable=disable, dynamic_ncols=True,
+    if not quiet and not sys.stderr.isatty():
+        return _LineProgress(total, desc)
+    return tqdm(total=total, unit="sample", desc=desc, disable=quiet, dynamic_ncols=True,
                 smoothing=0.1, file=sys.stderr)
+
+
+def _say(quiet: bool, text: str) -> None:
+    """One line on stderr about a phase that has no bar (compile, histories)."""
+    if not quiet:
+        print(text, file=sys.stderr, flush=True)
 
 
 # --- the sweep ------------------------------------------------------------------------------------
@@ -602,6 +641,8 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     with _StopFlag(quiet) as stop:
         try:
             if todo:
+                _say(quiet, f"{c.name}: compiling the kernel (batch {batch} on {len(devs)} "
+                     "device(s))…")
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
                 samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
@@ -629,6 +670,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     result = RunResult(out, h, total, done_now, len(written),
                        timings["samples_run"], complete, interrupted, timings)
     if complete and not interrupted and histories:
+        _say(quiet, f"{c.name}: re-running the saved histories…")
         t0 = time.perf_counter()
         result.histories_written = write_histories(c, out)
         timings["histories_s"] = round(time.perf_counter() - t0, 3)

@@ -498,6 +498,22 @@ def test_relative_sign_change_runs_when_the_yaml_says_so():
     assert abs(np.mean(values < 0) - 1 / 6) < 4 * np.sqrt((1 / 6) * (5 / 6) / 600)
 
 
+def test_progress_lines_when_stderr_is_not_a_terminal(monkeypatch, capsys):
+    """CI, nohup and pipes get timed progress lines (samples/s and ETA), quiet gets none."""
+    monkeypatch.setattr(campaign, "PROGRESS_EVERY_S", 0.0)
+    bar = campaign._progress(10, False, "camp")  # capsys's stderr is no terminal
+    bar.update(4)
+    bar.update(6)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "camp: 4/10 samples" in err and "samples/s, ETA" in err
+    assert "camp: 10/10 samples" in err and "done in" in err
+    quiet = campaign._progress(10, True, "camp")
+    quiet.update(10)
+    quiet.close()
+    assert capsys.readouterr().err == ""
+
+
 def test_duplicate_yaml_key_exit_2_names_key_and_both_lines(tmp_path, capsys):
     """PyYAML keeps the last of two equal keys silently; a campaign file must not."""
     snippet = "sim:\n  duration_s: 0.5\n  dt_s: 0.001\n  dt_s: 0.002\n"
