@@ -87,11 +87,19 @@ def resolved_campaign(c) -> dict:
 
 
 def hashed_fields(c) -> dict:
-    """The part of the resolved campaign that the config hash covers."""
+    """The part of the resolved campaign that the config hash covers.
+
+    For the ``mc`` sampler the sample count is left out: sample i depends on (seed, i) only, so a
+    campaign grown from 64 to 200 samples into the same folder is the same campaign and runs
+    only the new chunks (a chunk whose ids changed — the old last, partial one — is re-run).
+    ``lhs`` and ``sobol`` designs depend on the count, which stays in their hash.
+    """
     d = resolved_campaign(c)
     for key in _NOT_HASHED:
         d.pop(key, None)
     d["sim"].pop("save_every", None)
+    if d.get("sampler") == "mc":
+        d.pop("samples", None)
     return d
 
 
@@ -412,10 +420,16 @@ def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
             manifest = {}
         theirs = manifest.get(HASH_KEY)
         if theirs != h and not force:
+            why = ""
+            if (manifest.get("samples") != c.samples and c.sampler != "mc"
+                    and manifest.get("sampler") == c.sampler):
+                why = (f" — a {c.sampler} design depends on the number of samples "
+                       f"({manifest.get('samples')} there, {c.samples} here), so every sample "
+                       "would change; only an mc campaign grows in place")
             raise ConfigError(
                 f"{out}: holds another campaign ('{manifest.get('name', '?')}', config "
-                f"{str(theirs)[:12]}; this one is {h[:12]}): use --force to replace its results, "
-                "or choose another --out")
+                f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to replace its "
+                "results, or choose another --out")
     parts = io.list_parts(out / "runs")
     if not force:
         for path in parts.values():
@@ -777,7 +791,7 @@ def write_histories(c, out_dir: str | Path) -> bool:
     c = resolve(c)
     out = Path(out_dir)
     hcfg = c.outputs.histories
-    spec = json.dumps(hcfg.model_dump(mode="json"), sort_keys=True)
+    spec = json.dumps({**hcfg.model_dump(mode="json"), "samples": c.samples}, sort_keys=True)
     path = out / "histories.parquet"
     h = config_hash(c)
     if hcfg.first + hcfg.worst == 0:

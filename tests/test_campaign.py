@@ -220,10 +220,13 @@ def test_config_hash_covers_results_not_operations():
     h = campaign.config_hash(config.campaign_from_dict(tiny()))
     same = [tiny(name="renamed"), tiny(description="x"), tiny(bounds=[{"metric": "a"}]),
             tiny(outputs={"histories": {"first": 0, "worst": 9}}),
-            tiny(chunk_size=8), tiny(sim=dict(TINY["sim"], save_every=10))]
+            tiny(chunk_size=8), tiny(sim=dict(TINY["sim"], save_every=10)),
+            tiny(samples=25)]  # mc: sample i depends on (seed, i), so a campaign can grow
     for d in same:
         assert campaign.config_hash(config.campaign_from_dict(d)) == h
-    changed = [tiny(seed=12), tiny(samples=25), tiny(chunk_size=7), tiny(sampler="lhs"),
+    lhs = campaign.config_hash(config.campaign_from_dict(tiny(sampler="lhs")))
+    assert campaign.config_hash(config.campaign_from_dict(tiny(sampler="lhs", samples=25))) != lhs
+    changed = [tiny(seed=12), tiny(chunk_size=7), tiny(sampler="lhs"),
                tiny(precision="float32"), tiny(initial={"alt_m": 25001.0})]
     for d in changed:
         assert campaign.config_hash(config.campaign_from_dict(d)) != h
@@ -496,6 +499,23 @@ def test_relative_sign_change_runs_when_the_yaml_says_so():
         {"path": "aero.mz0", "dist": "relative", "pct": 150, "allow_sign_change": True}]))
     values = sampling.Sampler(c).values(np.arange(600))["aero.mz0"]
     assert abs(np.mean(values < 0) - 1 / 6) < 4 * np.sqrt((1 / 6) * (5 / 6) / 600)
+
+
+def test_an_mc_campaign_grows_in_place_and_an_lhs_one_says_why_not(ref, work, capsys):
+    """16 → 24 samples into one folder: only the new chunk runs and the rows are the 24-sample
+    run's, bitwise; an lhs design of another size is refused with the reason."""
+    c16 = config.campaign_from_dict(tiny(samples=16))
+    out = work["root"] / "grow"
+    first = campaign.run_campaign(c16, out, quiet=True, histories=False)
+    assert first.chunks_run == 2
+    grown = campaign.run_campaign(ref["campaign"], out, quiet=True, histories=False)
+    assert grown.chunks_run == 1 and grown.complete
+    assert_rows_equal(read_rows(out), ref["rows"])
+    lhs = work["root"] / "lhs"
+    campaign.run_campaign(config.campaign_from_dict(tiny(sampler="lhs", samples=16)), lhs,
+                          quiet=True, histories=False)
+    with pytest.raises(config.ConfigError, match="a lhs design depends on the number of samples"):
+        campaign.run_campaign(config.campaign_from_dict(tiny(sampler="lhs")), lhs, quiet=True)
 
 
 def test_progress_lines_when_stderr_is_not_a_terminal(monkeypatch, capsys):
