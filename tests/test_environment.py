@@ -768,7 +768,9 @@ def test_unknown_turbulence_intensity_is_refused(tmp_path):
     config.load_scenario(ok)
     with pytest.raises(config.ConfigError, match=r"key 'turbulence\.intensity'"):
         config.load_scenario(ok, ["turbulence.intensity=extreme"])
-    with pytest.raises(config.ConfigError, match=r"key 'gust\.length_m':"):
+    # a --set value is blamed on the command line, not on the file
+    with pytest.raises(config.ConfigError,
+                       match=r"--set gust\.length_m=4000: key 'gust\.length_m' \(command line\)"):
         config.load_scenario(ok, ["gust.shape=pulse", "gust.length_m=4000"])
     config.load_scenario(ok, ["gust.shape=pulse", "gust.length_m=3000"])  # 6 km < 7 km flown
 
