@@ -27,6 +27,7 @@ from marv_jax import tlc
 from marv_jax import wind as wind_mod
 from marv_jax.atmosphere import Atmosphere
 from marv_jax.command import Command
+from marv_jax.sensors import Sensors
 from marv_jax.simulate import Environment, Initial, MassAxisCommand, MassCommand, Params
 from marv_jax.tlc import Controller, NominalModel
 from marv_jax.vehicle import Actuator, Aero, Vehicle
@@ -39,6 +40,7 @@ SECTIONS: dict[str, type] = {
     "vehicle": Vehicle, "aero": Aero, "atmosphere": Atmosphere, "wind": Wind, "gust": Gust,
     "turbulence": Turbulence, "actuator": Actuator, "initial": Initial,
     "mass_command": MassCommand, "controller": Controller, "command": Command,
+    "sensors": Sensors,
 }
 _CHOICES = {
     ("command", "profile"): command_mod.PROFILES,
@@ -60,7 +62,19 @@ POSITIVE = {
 }
 NON_NEGATIVE = {"wind.scale", "vehicle.moving_mass_inertia_kgm2", "command.rate_dps",
                 "wind.direction_std_deg", "atmosphere.layered_std", "gust.amplitude_mps",
-                "turbulence.scale", "turbulence.sigma_mps"}
+                "turbulence.scale", "turbulence.sigma_mps", "controller.rate_hz",
+                "controller.delay_s", "actuator.friction_mps2", "actuator.deadband_m",
+                "actuator.quantum_m"}
+POSITIVE |= {"controller.gain_factor", "actuator.friction_speed_mps"}
+# every sensor channel's noise σ and lag τ (docs/model.md §7a)
+NON_NEGATIVE |= {f"sensors.{ch}.{k}" for ch in ("roll", "pitch", "yaw") for k in
+                 ("noise_deg", "lag_s")}
+NON_NEGATIVE |= {f"sensors.{ch}.{k}" for ch in ("rate_x", "rate_y", "rate_z") for k in
+                 ("noise_dps", "lag_s")}
+NON_NEGATIVE |= {"sensors.velocity.noise_mps", "sensors.velocity.lag_s",
+                 "sensors.altitude.noise_m", "sensors.altitude.lag_s"}
+# Flight-computer paths whose values must fit the step grid (docs/model.md §7a).
+GRID_TIMED = ("controller.rate_hz", "controller.delay_s")
 
 
 class ConfigError(Exception):
@@ -204,7 +218,91 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
     problem = wind_mod.spacing_problem(sc.wind.knot_spacing_m)
     if problem:
         problems.append((("wind", "knot_spacing_m"), f"{sc.wind.knot_spacing_m:g} m {problem}"))
+    return problems + flight_computer_problems(sc)
+
+
+def _whole_steps(x: float, dt: float) -> bool:
+    steps = x / dt
+    return abs(steps - round(steps)) <= 1e-6 * max(1.0, steps)
+
+
+def timing_problem(path: str, value: float, dt: float) -> str | None:
+    """Why a value of ``controller.rate_hz`` or ``controller.delay_s`` does not fit the step
+    grid of ``dt`` (docs/model.md §7a), or None."""
+    if path == "controller.rate_hz":
+        if value > 0 and not (_whole_steps(1.0 / value, dt) and round(1.0 / (value * dt)) >= 1):
+            return (f"{value:g} Hz: its period {1e3 / value:g} ms is not a whole number (≥ 1) "
+                    f"of steps of sim.dt_s = {dt:g} s")
+        return None
+    if value > 0 and not _whole_steps(value, dt):
+        return f"{value:g} s is not a whole number of steps of sim.dt_s = {dt:g} s"
+    return None
+
+
+def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
+    """The flight computer and sensors against the step grid (docs/model.md §7a): periods,
+    delays and the continuous law's noise grid in whole steps, a delay only on a sampled
+    computer, sensor lags either 0 or ≥ 2 steps (a shorter lag is a stiff state for RK4)."""
+    problems: list[tuple[tuple, str]] = []
+    k, dt = sc.controller, sc.sim.dt_s
+    for path in GRID_TIMED:
+        msg = timing_problem(path, nominal_value(sc, path), dt)
+        if msg:
+            problems.append((tuple(path.split(".")), msg))
+    dispersed = {p for d in getattr(sc, "dispersions", []) for p in d.targets}
+    sampled = k.rate_hz > 0 or "controller.rate_hz" in dispersed
+    if sampled and k.kind in ("tlc_dob", "open_loop"):
+        why = "a continuous observer" if k.kind == "tlc_dob" else "no roll law"
+        problems.append((("controller", "rate_hz"),
+                         f"a sampled flight computer runs the roll law; controller.kind "
+                         f"'{k.kind}' has {why} (use rate_hz: 0)"))
+    if not sampled and (k.delay_s > 0 or "controller.delay_s" in dispersed):
+        problems.append((("controller", "delay_s"),
+                         "a transport delay needs a sampled flight computer (controller.rate_hz "
+                         "> 0; for a per-step law use rate_hz = 1/sim.dt_s)"))
+    s = sc.sensors
+    if not sampled and _noisy(sc, dispersed) and not (
+            s.tick_s > 0 and _whole_steps(s.tick_s, dt) and round(s.tick_s / dt) >= 1):
+        problems.append((("sensors", "tick_s"),
+                         f"{s.tick_s:g} s is not a whole number (≥ 1) of steps of sim.dt_s = "
+                         f"{dt:g} s"))
+    for ch in _SENSOR_CHANNELS:
+        lag = getattr(s, ch).lag_s
+        if 0 < lag < 2 * dt:
+            problems.append((("sensors", ch, "lag_s"),
+                             f"{lag:g} s is shorter than 2 steps ({2 * dt:g} s): a stiff state "
+                             "for RK4 (use 0 for no lag, or a smaller sim.dt_s)"))
     return problems
+
+
+_SENSOR_CHANNELS = ("roll", "pitch", "yaw", "rate_x", "rate_y", "rate_z", "velocity", "altitude")
+
+
+def _sensor_paths(kind: str) -> list[str]:
+    """YAML paths of every sensor channel's ``bias``, ``noise`` or ``lag`` parameter."""
+    return [p for p in scalar_paths() if p.startswith("sensors.")
+            and p.split(".")[2].startswith(kind)]
+
+
+def _noisy(sc, dispersed) -> bool:
+    return any(nominal_value(sc, p) != 0 or p in dispersed for p in _sensor_paths("noise"))
+
+
+def sensors_on(sc, dispersed: typing.Iterable[str] = ()) -> bool:
+    """Whether the sensor model runs (static): some sensor parameter is set or dispersed."""
+    dispersed = set(dispersed)
+    return any(nominal_value(sc, p) != 0 or p in dispersed for p in scalar_paths()
+               if p.startswith("sensors."))
+
+
+def max_delay_steps(sc) -> int:
+    """The longest transport delay any sample of ``sc`` (a scenario or campaign) can have, in
+    steps: the length of the flight computer's output buffer (static)."""
+    worst = sc.controller.delay_s
+    for d in getattr(sc, "dispersions", []):
+        if "controller.delay_s" in d.targets:
+            worst = max(worst, dispersion_range(d, sc.controller.delay_s)[1])
+    return int(round(worst / sc.sim.dt_s)) if math.isfinite(worst) else 0
 
 
 # --- YAML → validated host object ----------------------------------------------------------------
@@ -424,9 +522,12 @@ def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = (), nomin
     nominal_vehicle = _section_params(Vehicle, nom.vehicle, dtype)
     nominal_aero = _section_params(Aero, nom.aero, dtype)
     nominal_density = jnp.asarray(nom.atmosphere.density_factor, dtype=dtype)
+    dispersed = tuple(dispersed)
     env = Environment(aerodynamics=sc.environment.aerodynamics, gravity=sc.environment.gravity,
                       wind=sc.environment.wind,
-                      unsteady_aero=unsteady_aero_needed(sc, dispersed))
+                      unsteady_aero=unsteady_aero_needed(sc, dispersed),
+                      sampled=sc.controller.rate_hz > 0 or "controller.rate_hz" in dispersed,
+                      sensors=sensors_on(sc, dispersed), delay_steps=max_delay_steps(sc))
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
     draws = Draws(np.zeros((0, 2), np.dtype(dtype)), np.zeros((0,), np.dtype(dtype)))
@@ -800,7 +901,31 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
             elif path in NON_NEGATIVE and not lo >= 0:
                 problems.append((("dispersions", i, field),
                                  f"{what} goes below zero for '{path}', which must stay ≥ 0"))
+            if path in GRID_TIMED:
+                problems += _timed_dispersion_problems(c, d, i, path, field)
     return problems
+
+
+def _timed_dispersion_problems(c, d, i: int, path: str, field: str) -> list:
+    """A dispersed flight-computer rate or delay takes values from a list, each fitting the
+    step grid; rate 0 (the continuous law) is not mixed with sampled rates."""
+    values = getattr(d, "values", None)
+    if values is None and d.dist == "fixed":
+        values = [d.value]
+    if values is None:
+        return [(("dispersions", i, "dist"),
+                 f"'{path}' must fit the step grid: give its values as a list (dist: choice or "
+                 f"grid), not a {d.dist} distribution")]
+    out = []
+    for v in values:
+        msg = timing_problem(path, v, c.sim.dt_s)
+        if msg:
+            out.append((("dispersions", i, field), f"'{path}': {msg}"))
+    if path == "controller.rate_hz" and 0 in values:
+        out.append((("dispersions", i, field),
+                    "rate 0 (the continuous law) cannot share a campaign with sampled rates: "
+                    "run it as its own campaign"))
+    return out
 
 
 def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None = None,

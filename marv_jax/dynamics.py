@@ -27,6 +27,8 @@ class State:
         turbulence is off).
     gust_dist_m () or (0,): distance flown through the air since the gust's onset (§3c; empty
         when there is no gust).
+    sensor_lag (10,) or (0,): the sensors' first-order lag states in channel order (§7a,
+        ``sensors.py``; empty when the sensor model is off).
     """
 
     pos_g_m: jnp.ndarray
@@ -38,6 +40,7 @@ class State:
     ctrl: jnp.ndarray
     turb: jnp.ndarray
     gust_dist_m: jnp.ndarray
+    sensor_lag: jnp.ndarray
 
 
 def mass_position_body(v: Vehicle, mass_pos_m):

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax import actuator as act
-from marv_jax import aero, atmosphere, dynamics, metrics, tlc, trig, wind
+from marv_jax import aero, atmosphere, dynamics, metrics, sensors, tlc, trig, wind
+from marv_jax import flight_computer as fcomp
 from marv_jax.atmosphere import Atmosphere, DensityModel
 from marv_jax.command import (
     Command,
@@ -31,6 +32,7 @@ from marv_jax.command import (
 from marv_jax.dynamics import State
 from marv_jax.integrate import integrate
 from marv_jax.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
+from marv_jax.sensors import Measurement, Sensors
 from marv_jax.tlc import Controller, NominalModel, Reference
 from marv_jax.tree import pytree_dataclass, static_field
 from marv_jax.vehicle import Actuator, Aero, Vehicle, trim_alpha_rad
@@ -97,12 +99,19 @@ class MassCommand:
 
 @pytree_dataclass
 class Environment:
-    """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated."""
+    """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated;
+    the flight software (docs/model.md §7a): ``sampled`` (the law runs on a flight computer of
+    ``controller.rate_hz``), ``sensors`` (the controller reads through the sensor model),
+    ``delay_steps`` (the longest output delay of any sample, steps: the output buffer's length).
+    """
 
     aerodynamics: bool = static_field(True)
     gravity: bool = static_field(True)
     wind: bool = static_field(True)
     unsteady_aero: bool = static_field(False)
+    sampled: bool = static_field(False)
+    sensors: bool = static_field(False)
+    delay_steps: int = static_field(0)
 
 
 @pytree_dataclass
@@ -120,6 +129,7 @@ class Params:
     mass_command: MassCommand = MassCommand()
     controller: Controller = Controller()
     command: Command = Command()
+    sensors: Sensors = Sensors()
     model: NominalModel = NominalModel(Vehicle(), Aero())
     env: Environment = Environment()
     key: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
@@ -156,7 +166,10 @@ class Discrete:
     """Discrete carry of a run: latched command and gust-onset times, whether the gust has begun
     by the start of the current step (held over the step, so that no RK4 stage inside it sees a
     different onset), the held turbulence noise of the current tick ((3,), or (0,) without
-    turbulence), liveness, status, running metrics."""
+    turbulence), liveness, status, running metrics; the continuous law's held sensor noise
+    ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
+    before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``) and the
+    flight computer's carry (None for the continuous law; docs/model.md §7a)."""
 
     t_cmd_s: jnp.ndarray
     t_gust_s: jnp.ndarray
@@ -166,6 +179,9 @@ class Discrete:
     status: jnp.ndarray
     status_t_s: jnp.ndarray
     running: metrics.Running
+    sensor_noise: jnp.ndarray
+    hold_rad: jnp.ndarray
+    fc: fcomp.Carry | None = None
 
 
 # --- initial state --------------------------------------------------------------------------------
@@ -214,7 +230,20 @@ def initial_euler(p: Params, turb0=None):
 
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
-    """The continuous state at t = 0 (velocity along the flight path and heading)."""
+    """The continuous state at t = 0 (velocity along the flight path and heading; sensor lags
+    settled on the true values)."""
+    x = _initial_state(p, dtype)
+    if p.env.sensors:
+        # the flight software starts its reference filters on its first reading of the roll
+        # (a bumpless start: a sensor bias is no step in the tracking error at t = 0)
+        x = dataclasses.replace(x, sensor_lag=true_channels(x))
+        roll_read = measurement(p, x, sensors.noise(p.key, 0, dtype)).euler_rad[2]
+        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p.controller, roll_read))
+                                .astype(dtype))
+    return x
+
+
+def _initial_state(p: Params, dtype) -> State:
     ini = p.initial
     f = lambda *xs: jnp.stack([jnp.asarray(x, dtype) for x in xs])  # noqa: E731
     roll0 = ini.roll_rad
@@ -229,6 +258,7 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         ctrl=f(*controller_state0(p.controller, roll0)),
         turb=turb0,
         gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
+        sensor_lag=jnp.zeros((0,), dtype),
     )
 
 
@@ -261,7 +291,64 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         status=jnp.asarray(metrics.STATUS["ok"], jnp.int32),
         status_t_s=jnp.asarray(jnp.nan, dtype),
         running=metrics.init_running(dtype),
+        sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
+                      else jnp.zeros((0,), dtype)),
+        hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
     )
+
+
+def held_roll_rad(p: Params, d: Discrete):
+    """The roll the command holds before t_c (command.raw_command_rad's roll0)."""
+    return d.hold_rad if p.env.sensors else p.initial.roll_rad
+
+
+def continuous_sensor_noise(p: Params) -> bool:
+    """Whether the continuous law reads held sensor noise (static)."""
+    return p.env.sensors and not p.env.sampled
+
+
+def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Discrete]:
+    """t = 0 of the flight software (docs/model.md §7a): with sensors the command holds the
+    first reading of the roll; a sampled computer's first frame — the first law output, held
+    in every slot of the delay line (bumpless) — and its reference filter stepped once.
+    Unchanged for the continuous law without sensors."""
+    if p.env.sensors:
+        d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
+    if not p.env.sampled:
+        return x0, d0
+    dtype = x0.vel_g_mps.dtype
+    ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
+    u0 = raw_command_rad(p.command, jnp.zeros((), dtype), d0.t_cmd_s, held_roll_rad(p, d0))
+    A, B, C, D = fcomp.linear_reference(ref_fn, dtype)
+    ref0 = Reference(*(C @ x0.ctrl[:4] + D * u0))
+    r0 = _law_at_frame(p, x0, ref0, jnp.zeros((), dtype), 0)
+    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, r0, ref0, p.env.delay_steps, dtype)
+    x0 = dataclasses.replace(x0, ctrl=fc.phi @ x0.ctrl[:4] + fc.gamma * u0)
+    return x0, dataclasses.replace(d0, fc=fc)
+
+
+def _law_at_frame(p: Params, x: State, ref: Reference, t_s, frame):
+    """The roll law's output r_c (m) on the sensors' reading at a frame (noise of frame
+    ``frame``), gain factor included."""
+    noise = (sensors.noise(p.key, jnp.asarray(frame).astype(jnp.uint32), x.vel_g_mps.dtype)
+             if p.env.sensors else None)
+    r_cmd, _ = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)
+    return r_cmd[1]
+
+
+def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
+    """The flight computer at the step boundary t_s = i·dt (i > 0): a frame when n_T divides i
+    (read, evaluate, hold, step the reference filter), then the delay line (fcomp.advance)."""
+    k, fc = p.controller, d.fc
+    i = fcomp.step_index(t_s, p.dt_s)
+    n_T = fcomp.steps_per_period(k.rate_hz, p.dt_s)
+    is_frame = (i % n_T) == 0
+    u = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
+    ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
+    law = _law_at_frame(p, x, ref, t_s, i // n_T)
+    n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
+    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d)
+    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
 # --- the pieces of one evaluation ----------------------------------------------------------------
@@ -294,46 +381,67 @@ def reference(p: Params, ctrl_state, u_rad):
     return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
 
 
-def scheduled_spectrum(p: Params, x: State, t_s, rho_std, alt_m):
+def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std, alt_m):
     """(λ1, λ2) for a dynamic-pressure bandwidth schedule, from the controller's own estimate
     q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
     None for the other schedules (they depend on t only)."""
     k = p.controller
     if k.bandwidth != "dynamic_pressure":
         return None
-    speed2 = jnp.sum(x.vel_g_mps**2)
+    speed2 = jnp.sum(m.vel_g_mps**2)
     q_hat = 0.5 * p.model.density_factor * rho_std * speed2
     dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(alt_m)
-    return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * x.vel_g_mps[1])
+    return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * m.vel_g_mps[1])
 
 
-def controller_command_m(p: Params, x: State, ref: Reference, roll_dot, t_s, rho_std, C_gb):
+def true_channels(x: State):
+    """The (10,) true values of the channels the controller reads (sensors.py)."""
+    return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+
+
+def measurement(p: Params, x: State, noise=None) -> Measurement:
+    """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
+    off, else lag + bias + σ·``noise``."""
+    if not p.env.sensors:
+        return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+    return sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
+
+
+def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_s,
+                         derived=None):
     """Mass command (q_c, r_c), m, and the observer-state rates (empty unless ``tlc_dob``).
 
-    The roll autopilot drives r; q follows the open-loop command.
+    The roll autopilot drives r from the reading ``m`` (its mass position and filter states
+    from x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b) of the
+    reading, when the caller has them (the truth, without sensors); else computed from ``m``.
+    r_c is multiplied by ``controller.gain_factor`` (docs/model.md §7a).
     """
     open_loop = open_loop_mass_command_m(p.mass_command, t_s)
     k = p.controller
     no_obs = jnp.zeros((0,), x.ctrl.dtype)
     if k.kind == "open_loop":
         return open_loop, no_obs
-    gamma = x.euler_rad[2]
-    spectrum = scheduled_spectrum(p, x, t_s, rho_std, x.pos_g_m[1])
+    if derived is None:
+        derived = (euler_rates(m.euler_rad, m.omega_radps)[2], atmosphere.us76(m.alt_m)[0],
+                   dcm_ground_to_body(m.euler_rad))
+    roll_dot, rho_std, C_gb = derived
+    gamma = m.euler_rad[2]
+    spectrum = scheduled_spectrum(p, m, t_s, rho_std, m.alt_m)
     if k.kind == "pd":
         r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
-        return jnp.stack([open_loop[0], r_c]), no_obs
+        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
     P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
     P_dot = dynamics.lift_to_3(x.mass_vel_mps)
-    coupling, g_f = tlc.nominal_roll_model(p.model, x.euler_rad, x.omega_radps,
-                                           C_gb @ x.vel_g_mps, rho_std, P, P_dot)
+    coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps,
+                                           C_gb @ m.vel_g_mps, rho_std, P, P_dot)
     r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
     if k.kind != "tlc_dob":
-        return jnp.stack([open_loop[0], r_c]), no_obs
+        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
     z, d_hat = x.ctrl[4], x.ctrl[5]
     f_f = tlc.roll_coupling(coupling, gamma, roll_dot)
     z_dot, d_hat_dot = tlc.disturbance_observer_rates(k, f_f, g_f, P[2], roll_dot, z, d_hat)
     r_c = r_c - d_hat / tlc.safe_gain(g_f)
-    return jnp.stack([open_loop[0], r_c]), jnp.stack([z_dot, d_hat_dot])
+    return jnp.stack([open_loop[0], k.gain_factor * r_c]), jnp.stack([z_dot, d_hat_dot])
 
 
 def mass_motion(p: Params, x: State, r_cmd):
@@ -407,9 +515,19 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     q_pa = aero.dynamic_pressure_pa(rho, speed)
     # Controller (docs/model.md §7): reference, then the mass command
     euler_dot = euler_rates(x.euler_rad, x.omega_radps)
-    u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, p.initial.roll_rad)
-    ref, d_ctrl = reference(p, x.ctrl, u_rad)
-    r_cmd, d_obs = controller_command_m(p, x, ref, euler_dot[2], t_s, rho_std, C_gb)
+    u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
+    if env.sampled:
+        # the flight computer's held, delayed output (docs/model.md §7a): no law in the stages
+        ref = Reference(*d.fc.ref)
+        d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
+        r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
+    else:
+        ref, d_ctrl = reference(p, x.ctrl, u_rad)
+        m = measurement(p, x, d.sensor_noise)
+        derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
+        r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
+    d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
+             else jnp.zeros((0,), x.vel_g_mps.dtype))
     # Actuator (docs/model.md §6)
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
@@ -427,8 +545,13 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
                                                   P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
-               ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust)
+               ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,
+               sensor_lag=d_lag)
     turb = zero3 if turb_uvw is None else turb_uvw
+    if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
+        fc_signals = {"law_output_m": d.fc.outputs_m[0]}
+    else:
+        fc_signals = {}
     signals = {
         "roll_rad": x.euler_rad[2],
         "roll_rate_radps": euler_dot[2],
@@ -458,6 +581,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         "mean_wind_x_mps": w_mean_g[0],
         "mean_wind_y_mps": w_mean_g[1],
         "mean_wind_z_mps": w_mean_g[2],
+        **fc_signals,
     }
     return dx, signals
 
@@ -500,10 +624,11 @@ def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
     return dataclasses.replace(d, running=running)
 
 
-def _noise_tick(p: Params, t_s):
-    """Index of the turbulence-noise tick holding time ``t_s`` (a step boundary), uint32: the
-    step index round(t/dt) divided by the steps per tick (tick_s is a whole number of steps)."""
-    steps_per_tick = max(1, int(round(p.turbulence.tick_s / p.dt_s)))
+def _noise_tick(p: Params, t_s, tick_s: float):
+    """Index of the noise tick (period ``tick_s``, static) holding time ``t_s`` (a step
+    boundary), uint32: the step index round(t/dt) divided by the steps per tick (tick_s is a
+    whole number of steps)."""
+    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
     step = jnp.round(t_s / p.dt_s)
     return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
@@ -522,7 +647,12 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     gust_active = t_next >= t_gust
     noise = d.turb_noise
     if turbulence_on(p):
-        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next), noise.dtype)
+        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),
+                                      noise.dtype)
+    sensor_noise = d.sensor_noise
+    if continuous_sensor_noise(p):
+        sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
+                                     sensor_noise.dtype)
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)
@@ -547,8 +677,12 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     status_t = jnp.where(first, t_next, d.status_t_s)
     alive = d.alive & ~fatal
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
-    return x_out, Discrete(t_cmd, t_gust, gust_active, noise, alive, status, status_t,
-                           d.running)
+    d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
+                                turb_noise=noise, alive=alive, status=status,
+                                status_t_s=status_t, sensor_noise=sensor_noise)
+    if p.env.sampled:
+        x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
+    return x_out, d_out
 
 
 # --- one run --------------------------------------------------------------------------------------
@@ -571,6 +705,7 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     p = with_draws(p, dtype)
     x0 = initial_state(p, dtype)
     d0 = initial_discrete(p, dtype)
+    x0, d0 = start_flight_software(p, x0, d0)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
                                          stage_unroll=stage_unroll)

@@ -45,6 +45,11 @@ class Controller:
     ω_min = ``omega_n_min``, q the controller's own estimate — authority grows with q, so the
     bandwidth is lowered where the rate-limited mass cannot follow a 50 rad/s loop.
     ``dob_omega``: the disturbance observer's bandwidth (rad/s).
+
+    The flight computer (docs/model.md §7a): ``rate_hz`` f_c (0 = the continuous law; else the
+    law runs once per period T_c = 1/f_c, a whole number of steps, on sampled measurements, its
+    output held), ``delay_s`` τ_d (the output's transport delay: whole steps, 0 ≤ τ_d ≤ T_c),
+    ``gain_factor`` k_g (multiplies r_c: gain-margin sweeps).
     """
 
     zeta: float = 0.8
@@ -56,6 +61,9 @@ class Controller:
     dob_omega: float = 20.0
     tvb_q_ref_pa: float = 2_000_000.0
     omega_n_min: float = 10.0
+    rate_hz: float = 0.0
+    delay_s: float = 0.0
+    gain_factor: float = 1.0
     kind: str = static_field("tlc")
     feedforward: bool = static_field(True)
     reference: str = static_field("differentiator")

@@ -78,7 +78,8 @@ class TurbulenceIntensity(enum.StrEnum):
 # Stream ids folded into a sample's key, one per random effect. The ``mc`` sampler folds the
 # dispersion index d (< 2³¹) into the same key; these ids are ≥ 2³¹ so the streams never meet.
 STREAM = {"wind_speed": 2**31, "wind_direction": 2**31 + 1, "density": 2**31 + 2,
-          "turbulence_initial": 2**31 + 3, "turbulence_noise": 2**31 + 4}
+          "turbulence_initial": 2**31 + 3, "turbulence_noise": 2**31 + 4,
+          "sensor_noise": 2**31 + 5}
 
 # Knot grid of the layered profiles: 1 km … 80 km (the ends of Table 1) at ``knot_spacing_m``.
 KNOT_LOW_M, KNOT_HIGH_M = 1_000.0, 80_000.0
