@@ -549,7 +549,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
                sensor_lag=d_lag)
     turb = zero3 if turb_uvw is None else turb_uvw
     if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
-        fc_signals = {"law_output_m": d.fc.outputs_m[0]}
+        fc_signals = {"law_output_m": d.fc.outputs_m[0], "ref_rate_radps": d.fc.ref[1],
+                      "ref_acc_radps2": d.fc.ref[2]}
     else:
         fc_signals = {}
     signals = {

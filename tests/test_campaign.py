@@ -657,7 +657,17 @@ REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_de
              "gust.length_m=700", "turbulence.intensity=severe", "turbulence.scale=10")
 
 
-@pytest.fixture(scope="module", params=[(), REALISTIC], ids=["envelope", "realistic"])
+# the flight software of docs/model.md §7a on top: sensor bias, noise and lag (noise on the
+# continuous law's grid), or all that read by a 500 Hz flight computer with a 4 ms delay
+# (noise per frame; the delay line spans two frames)
+SENSED = REALISTIC + ("sensors.roll.bias_deg=0.01", "sensors.roll.noise_deg=0.0005",
+                      "sensors.rate_x.noise_dps=0.005", "sensors.rate_x.lag_s=0.004",
+                      "sensors.velocity.noise_mps=0.5", "sensors.altitude.bias_m=50")
+SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.004")
+
+
+@pytest.fixture(scope="module", params=[(), SENSED, SAMPLED],
+                ids=["envelope", "realistic+sensors", "flight_computer"])
 def flown(request):
     """The benchmark scenario (paper_nominal trimmed at 36 km, 3 s: the whole 40° manoeuvre, every
     metric exercised), 16 samples in one chunk of 16 on one device; once as the benchmark flies
