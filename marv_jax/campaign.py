@@ -4,10 +4,10 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
 
 * resolves the campaign and hashes it (``config_hash``): sha256 of the canonical JSON of every
   field that determines the rows of ``runs/`` and how they are cut into part files (the physics,
-  seed, samples, sampler, dispersions, precision, chunk_size). Not hashed: ``name``,
-  ``description``, ``outputs`` (histories are re-made from the rows), ``bounds`` (read by
-  ``marv check``) and ``sim.save_every`` (only `marv simulate` histories). ``chunk_size`` *is*
-  hashed, so a resume cuts the samples into the same part files;
+  seed, samples — lhs/sobol only, see ``hashed_fields`` —, sampler, dispersions, precision,
+  chunk_size). Not hashed: ``name``, ``description``, ``outputs`` (histories are re-made from
+  the rows), ``bounds`` (read by ``marv check``) and ``sim.save_every`` (only `marv simulate`
+  histories). ``chunk_size`` *is* hashed, so a resume cuts the samples into the same part files;
 * builds ``Params`` whose dispersed leaves (the plant only: ``Params.model``, the controller's
   nominal model, keeps the nominal values) are arrays of shape (batch,), with an ``in_axes``
   pytree (0 dispersed, None elsewhere) for ``jax.vmap(simulate.run)`` — the only vmap of the model;
@@ -66,6 +66,7 @@ LANES = 8  # per-device batch granularity (see the module docstring)
 MANIFEST_FORMAT = "marv_jax.campaign/1"
 HASH_KEY = "config_hash"  # Parquet schema metadata key (and manifest key)
 _NOT_HASHED = ("name", "description", "outputs", "bounds")
+GROWING_SAMPLERS = ("mc", "grid")  # sample i depends on (seed, i) only: samples is not hashed
 
 # Number of times each kernel kind was traced (the tests check that a campaign traces once).
 TRACE_COUNT = {"sweep": 0, "history": 0}
@@ -89,16 +90,17 @@ def resolved_campaign(c) -> dict:
 def hashed_fields(c) -> dict:
     """The part of the resolved campaign that the config hash covers.
 
-    For the ``mc`` sampler the sample count is left out: sample i depends on (seed, i) only, so a
-    campaign grown from 64 to 200 samples into the same folder is the same campaign and runs
-    only the new chunks (a chunk whose ids changed — the old last, partial one — is re-run).
-    ``lhs`` and ``sobol`` designs depend on the count, which stays in their hash.
+    For the ``mc`` and ``grid`` samplers the sample count is left out: sample i depends on
+    (seed, i) only (grid: its cell is i mod n_cells, the other draws are mc's), so a campaign
+    grown from 64 to 200 samples into the same folder is the same campaign and runs only the
+    new chunks (a chunk whose ids changed — the old last, partial one — is re-run). ``lhs`` and
+    ``sobol`` designs depend on the count, which stays in their hash.
     """
     d = resolved_campaign(c)
     for key in _NOT_HASHED:
         d.pop(key, None)
     d["sim"].pop("save_every", None)
-    if d.get("sampler") == "mc":
+    if d.get("sampler") in GROWING_SAMPLERS:
         d.pop("samples", None)
     return d
 
@@ -421,11 +423,11 @@ def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
         theirs = manifest.get(HASH_KEY)
         if theirs != h and not force:
             why = ""
-            if (manifest.get("samples") != c.samples and c.sampler != "mc"
+            if (manifest.get("samples") != c.samples and c.sampler not in GROWING_SAMPLERS
                     and manifest.get("sampler") == c.sampler):
                 why = (f" — a {c.sampler} design depends on the number of samples "
                        f"({manifest.get('samples')} there, {c.samples} here), so every sample "
-                       "would change; only an mc campaign grows in place")
+                       "would change; only an mc or grid campaign grows in place")
             raise ConfigError(
                 f"{out}: holds another campaign ('{manifest.get('name', '?')}', config "
                 f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to replace its "

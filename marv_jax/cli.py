@@ -216,7 +216,8 @@ def _report(args) -> int:
                  else report.DEFAULT_TOLERANCE)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
                                dgsm=args.dgsm, dgsm_metric=args.dgsm_metric,
-                               sobol=args.sobol)
+                               sobol=args.sobol, map_axes=args.map,
+                               map_metric=args.map_metric, map_stat=args.map_stat)
     print(f"wrote {path} and its plots in {path.parent}"
           + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
     return 0
@@ -312,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--sobol", default=None, metavar="SOBOL_DIR",
                      help="add the Sobol' indices of `marv sobol` (SOBOL_DIR/sobol.csv, the same "
                           "campaign) beside the Monte-Carlo ranking")
+    rep.add_argument("--map", default=None, metavar="X,Y",
+                     help="grid campaigns: the two grid axes (YAML paths) of the P(failure) map "
+                          "(default the first two; one axis gives a line plot)")
+    rep.add_argument("--map-metric", default=None, metavar="METRIC",
+                     help="grid campaigns: also map this metric over each cell's healthy runs")
+    rep.add_argument("--map-stat", default="mean", choices=("mean", "p50", "p90", "p99", "max"),
+                     help="statistic of --map-metric per cell (default mean)")
     rep.set_defaults(func=_report)
     chk = sub.add_parser("check", help="envelope gate: exit 0 when every bound holds, 1 when "
                          "one fails, 2 on bad input")

@@ -613,6 +613,19 @@ __all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_di
 #     - {path: wind.scale, dist: fixed, value: 1.0}
 #     - {group: aero_all, paths: [aero.cx0, aero.cy_alpha], dist: relative, pct: 30}
 #
+# ``sampler: grid`` (a full factorial with Monte-Carlo repeats): the ``dist: grid`` entries
+# (``values: [v1, v2, ...]``, distinct) are the axes of the grid; every other entry is drawn as
+# the ``mc`` sampler draws it, so each cell carries repeats of the other dispersions.
+# ``samples`` is a whole multiple of the number of cells (sampling.py tells which sample goes
+# to which cell); ``dist: grid`` needs ``sampler: grid`` and ``sampler: grid`` needs an axis:
+#
+#   sampler: grid
+#   samples: 36                                                    # 9 cells × 4 repeats
+#   dispersions:
+#     - {path: controller.omega_n, dist: grid, values: [30, 50, 80]}
+#     - {path: actuator.rate_max_mps, dist: grid, values: [1.0, 2.0, 4.0]}
+#     - {path: aero.cy_alpha, dist: relative, pct: 30}             # drawn per sample (mc)
+#
 # ``relative`` with ``shape: normal`` has 1σ = pct/3 and is truncated at ±3σ, so its range is
 # exactly ±pct, like the uniform shape. Cross-field checks that need the scenario (nominal values,
 # positivity) run in ``check_campaign`` with the error located at the offending key.
@@ -621,9 +634,9 @@ from typing import Annotated  # noqa: E402
 
 from marv_jax import metrics as _metrics  # noqa: E402
 
-SAMPLERS = ("mc", "lhs", "sobol")
+SAMPLERS = ("mc", "lhs", "sobol", "grid")
 PRECISIONS = ("float64", "float32")
-DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed")
+DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed", "grid")
 _FINITE = {"allow_inf_nan": False}
 
 
@@ -731,6 +744,23 @@ class ChoiceDispersion(_DispersionBase):
         return v
 
 
+class GridDispersion(_DispersionBase):
+    """An axis of a ``grid`` campaign: every one of ``values`` (distinct), in every cell of the
+    full factorial of the axes (``sampler: grid`` only)."""
+
+    dist: Literal["grid"]
+    values: list[float] = Field(..., min_length=1)
+
+    @pydantic.field_validator("values")
+    @classmethod
+    def _finite_distinct(cls, v):
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("values must be finite numbers")
+        if len(set(v)) != len(v):
+            raise ValueError(f"the values of a grid axis must be distinct, got {list(v)}")
+        return v
+
+
 class FixedDispersion(_DispersionBase):
     """Always ``value`` (a column in the output, e.g. to pin a parameter in a sweep)."""
 
@@ -740,7 +770,7 @@ class FixedDispersion(_DispersionBase):
 
 Dispersion = Annotated[
     UniformDispersion | NormalDispersion | RelativeDispersion | ChoiceDispersion
-    | FixedDispersion, Field(discriminator="dist")]
+    | GridDispersion | FixedDispersion, Field(discriminator="dist")]
 
 
 class HistoriesConfig(BaseModel):
@@ -838,7 +868,7 @@ def dispersion_range(d, nominal: float) -> tuple[float, float]:
     if d.dist == "relative":
         a, b = nominal * (1 - d.pct / 100), nominal * (1 + d.pct / 100)
         return min(a, b), max(a, b)
-    if d.dist == "choice":
+    if d.dist in ("choice", "grid"):
         return min(d.values), max(d.values)
     return d.value, d.value
 
@@ -890,7 +920,7 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
                 field = "truncate" if d.std > 0 else "mean"
             else:
                 field = {"relative": "pct", "uniform": "low", "choice": "values",
-                         "fixed": "value"}[d.dist]
+                         "grid": "values", "fixed": "value"}[d.dist]
             what = (f"relative ±{d.pct:g} % of {nominal:g}" if d.dist == "relative"
                     else f"range [{lo:g}, {hi:g}]")
             if path in POSITIVE and not lo > 0:
@@ -904,6 +934,40 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
             if path in GRID_TIMED:
                 problems += _timed_dispersion_problems(c, d, i, path, field)
     return problems
+
+
+def grid_cells(c) -> tuple[int, ...]:
+    """The shape of a campaign's grid: the number of values of each ``dist: grid`` entry, in
+    list order (empty for a campaign without grid axes)."""
+    return tuple(len(d.values) for d in c.dispersions if d.dist == "grid")
+
+
+def _nearest_multiples(samples: int, n_cells: int) -> list[int]:
+    below = (samples // n_cells) * n_cells
+    return [m for m in (below, below + n_cells) if 0 < m < 2**32]
+
+
+def grid_problems(c) -> list[tuple[tuple, str]]:
+    """The sampler and the ``dist: grid`` entries agree: grid axes only with ``sampler: grid``,
+    which needs at least one, and ``samples`` a whole multiple of the number of cells."""
+    axes = [i for i, d in enumerate(c.dispersions) if d.dist == "grid"]
+    if c.sampler != "grid":
+        return [(("dispersions", i, "dist"),
+                 f"dist: grid is an axis of a grid campaign: it needs sampler: grid (this "
+                 f"campaign's sampler is {c.sampler}; for a random pick of values use dist: "
+                 "choice)") for i in axes]
+    if not axes:
+        return [(("sampler",), "sampler: grid needs at least one grid axis: a dispersion with "
+                 "dist: grid and values: [v1, v2, ...]")]
+    shape = grid_cells(c)
+    n_cells = math.prod(shape)
+    if c.samples % n_cells:
+        valid = _nearest_multiples(c.samples, n_cells)
+        nearest = (f"the nearest valid counts are {valid[0]} and {valid[1]}" if len(valid) == 2
+                   else f"the nearest valid count is {valid[0]}")
+        return [(("samples",), f"{c.samples} is not a whole multiple of the grid's {n_cells} "
+                 f"cells ({' × '.join(map(str, shape))}): {nearest}")]
+    return []
 
 
 def _timed_dispersion_problems(c, d, i: int, path: str, field: str) -> list:
@@ -947,7 +1011,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
                 msg = e["msg"]
             problems.append((loc, msg))
         raise config_error(problems, source, text, overrides) from None
-    problems = scenario_problems(c) + check_campaign(c)
+    problems = scenario_problems(c) + check_campaign(c) + grid_problems(c)
     if problems:
         raise config_error(problems, source, text, overrides)
     return c
@@ -968,4 +1032,5 @@ def is_campaign_file(path: str | Path) -> bool:
 
 __all__ += ["Campaign", "Dispersion", "HistoriesConfig", "OutputsConfig", "load_campaign",
             "campaign_from_dict", "check_campaign", "nominal_value", "dispersion_range",
-            "is_campaign_file", "SAMPLERS", "PRECISIONS", "DISTRIBUTIONS"]
+            "is_campaign_file", "SAMPLERS", "PRECISIONS", "DISTRIBUTIONS", "grid_cells",
+            "grid_problems"]

@@ -6,14 +6,20 @@ The campaign report reads a results directory (:mod:`marv_jax.results`) and writ
 their own. Failed runs (status other than ``'ok'``, or a non-finite metric) never enter a mean,
 percentile or tolerance bound and are always shown beside them; exceedance probabilities count
 them as exceedances; empirical CDFs put them at ``+inf`` (the curve ends below 1).
+
+A grid campaign (``sampler: grid``) also gets a "Map" section: P(failure) per cell of two grid
+axes with its one-sided Clopper–Pearson upper bound (``map.csv``, ``map_failure.png``; a line
+plot for one axis), and optionally a metric's statistic per cell (``map_metric.png``).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -737,6 +743,287 @@ def _dgsm_markdown(dg, table: pd.DataFrame, n_rows: int) -> list[str]:
     return md
 
 
+# --- grid campaigns: P(failure) per cell (the "Map" section) --------------------------------------
+
+MAP_FILE = "map.csv"
+MAP_FAILURE_PNG = "map_failure.png"
+MAP_METRIC_PNG = "map_metric.png"
+MAP_STATS = ("mean", "p50", "p90", "p99", "max")
+_MAP_QUANTILES = (0.5, 0.9, 0.99)  # stats.summarize keys p50, p90, p99
+_MAP_TABLE_CELLS = 400  # summary.md shows the cells as a table up to this many
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One axis of a grid campaign (a ``dist: grid`` dispersion, from the manifest)."""
+
+    column: str  # the results column of its value: the path, or group.<name> for a group
+    paths: tuple[str, ...]
+    values: tuple[float, ...]
+
+    @property
+    def label(self) -> str:
+        if self.column in self.paths:
+            return self.column
+        return f"{self.column} ({', '.join(self.paths)})"
+
+    def names(self) -> set[str]:
+        """What ``--map`` may call it: its column, any of its paths, a group's name."""
+        out = {self.column, *self.paths}
+        if self.column.startswith("group."):
+            out.add(self.column.removeprefix("group."))
+        return out
+
+
+def manifest_sampler(manifest: dict) -> str | None:
+    campaign = manifest.get("campaign") if isinstance(manifest.get("campaign"), dict) else {}
+    return manifest.get("sampler", campaign.get("sampler"))
+
+
+def grid_axes(manifest: dict) -> list[GridAxis]:
+    """The axes of a grid campaign, in list order, read from its manifest (the resolved
+    campaign's ``dispersions``); empty when the manifest's sampler is not ``grid``."""
+    if manifest_sampler(manifest) != "grid":
+        return []
+    dispersions = (manifest.get("campaign") or {}).get("dispersions")
+    out = []
+    for i, d in enumerate(dispersions if isinstance(dispersions, list) else []):
+        if not isinstance(d, dict) or d.get("dist") != "grid":
+            continue
+        if d.get("path") is not None:
+            column, paths = str(d["path"]), (str(d["path"]),)
+        else:  # a group: one column group.<name> (sampling.dimensions names an unnamed one g<i>)
+            paths = tuple(str(p) for p in d.get("paths") or ())
+            column = f"group.{d.get('group') or f'g{i}'}"
+        out.append(GridAxis(column, paths, tuple(float(v) for v in d.get("values") or ())))
+    return out
+
+
+def select_map_axes(axes: Sequence[GridAxis], spec: str | Sequence[str] | None,
+                    sampler: str | None = "grid") -> list[GridAxis]:
+    """The axes of the map: ``spec`` = 'X,Y' (or one name; YAML paths, or a group's name),
+    default the first two axes. Raises ResultsError naming an unknown axis."""
+    from marv_jax.results import ResultsError
+
+    if spec is None:
+        return list(axes[:2])
+    names = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    if not axes:
+        raise ResultsError(f"--map: these results are not a grid campaign (sampler "
+                           f"{sampler or '?'}): there is no grid axis to map")
+    if not 1 <= len(names) <= 2 or not all(names):
+        raise ResultsError(f"--map: {','.join(names)!r}: give one or two grid axes, X,Y")
+    known = ", ".join(a.label for a in axes)
+    chosen = []
+    for name in names:
+        hit = [a for a in axes if name in a.names()]
+        if not hit:
+            raise ResultsError(f"--map: '{name}' is not a grid axis of this campaign (its "
+                               f"axes: {known})")
+        if hit[0] in chosen:
+            raise ResultsError(f"--map: '{name}' is given twice")
+        chosen.append(hit[0])
+    return chosen
+
+
+def map_table(runs: pd.DataFrame, axes: Sequence[GridAxis], metric: str | None = None,
+              stat: str = "mean", confidence: float = CONFIDENCE) -> pd.DataFrame:
+    """One row per cell of ``axes`` (row-major over their values in list order, the last axis
+    fastest), aggregated over the other grid axes and every repeat: the axis values, ``n``
+    runs, ``failures`` (``results.failed_mask``: status other than 'ok'), ``p_hat`` and
+    ``cp_upper``, the one-sided Clopper–Pearson upper bound at ``confidence`` (NaN for a cell
+    without runs). With ``metric``: ``<metric>_<stat>`` over the cell's healthy runs
+    (``stats.summarize``: status 'ok' and a finite value) and ``n_excluded``, the others."""
+    from marv_jax.results import failed_mask
+
+    bad = failed_mask(runs)
+    keys = [runs[a.column].to_numpy(dtype=float) for a in axes]
+    values = runs[metric].to_numpy(dtype=float) if metric else None
+    status = runs["status"].astype(str).to_numpy()
+    rows = []
+    for combo in itertools.product(*[a.values for a in axes]):
+        sel = np.ones(len(runs), dtype=bool)
+        for key, v in zip(keys, combo, strict=True):
+            sel &= key == v
+        n, k = int(sel.sum()), int(bad[sel].sum())
+        row: dict[str, Any] = {a.column: v for a, v in zip(axes, combo, strict=True)}
+        row.update(n=n, failures=k, p_hat=k / n if n else math.nan,
+                   cp_upper=stats.clopper_pearson(k, n, confidence)[1] if n else math.nan)
+        if metric:
+            s = stats.summarize(values[sel], status[sel], quantiles=_MAP_QUANTILES, bounds=())
+            row[f"{metric}_{stat}"] = s[stat]
+            row["n_excluded"] = s["failed"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _pct_text(p: float) -> str:
+    """A probability in percent, 2 significant digits ('15 %', '0.84 %', '100 %')."""
+    if not np.isfinite(p):
+        return "n/a"
+    v = 100.0 * p
+    return f"{v:.0f} %" if v >= 9.95 else f"{v:.2g} %"
+
+
+def _cell_text(k: int, n: int, upper: float) -> str:
+    return f"{k}/{n}\n≤ {_pct_text(upper)}" if n else "no runs"
+
+
+def _grid_image(table: pd.DataFrame, x: GridAxis, y: GridAxis, column: str) -> np.ndarray:
+    """``table[column]`` as an (len(y.values), len(x.values)) array."""
+    z = np.full((len(y.values), len(x.values)), np.nan)
+    ix = {v: i for i, v in enumerate(x.values)}
+    iy = {v: i for i, v in enumerate(y.values)}
+    for xv, yv, v in zip(table[x.column], table[y.column], table[column], strict=True):
+        z[iy[yv], ix[xv]] = v
+    return z
+
+
+def _heat_map(table, x: GridAxis, y: GridAxis, column: str, texts: np.ndarray, *, cmap: str,
+              vmin: float | None, vmax: float | None, cbar: str, title: str, path,
+              dark_high: bool = True):
+    z = _grid_image(table, x, y, column)
+    fig, ax = plt.subplots(figsize=(max(5.5, 1.05 * len(x.values) + 2.5),
+                                    max(4.0, 0.8 * len(y.values) + 2.0)))
+    masked = np.ma.masked_invalid(z)
+    colors = matplotlib.colormaps[cmap].with_extremes(bad="0.85")
+    im = ax.imshow(masked, origin="lower", cmap=colors, vmin=vmin, vmax=vmax, aspect="auto")
+    lo, hi = im.get_clim()
+    for iy in range(z.shape[0]):
+        for ix in range(z.shape[1]):
+            frac = (z[iy, ix] - lo) / (hi - lo) if hi > lo else 0.0
+            dark = np.isfinite(z[iy, ix]) and (frac > 0.6 if dark_high else frac < 0.45)
+            ax.text(ix, iy, texts[iy, ix], ha="center", va="center", fontsize=8,
+                    color="white" if dark else "black")
+    ax.set_xticks(range(len(x.values)), [format_number(v) for v in x.values])
+    ax.set_yticks(range(len(y.values)), [format_number(v) for v in y.values])
+    ax.set_xlabel(x.label)
+    ax.set_ylabel(y.label)
+    fig.colorbar(im, ax=ax, label=cbar)
+    ax.set_title(title, fontsize=9)
+    return _finish(fig, path)
+
+
+def _texts(table, x: GridAxis, y: GridAxis, fmt) -> np.ndarray:
+    out = np.full((len(y.values), len(x.values)), "", dtype=object)
+    ix = {v: i for i, v in enumerate(x.values)}
+    iy = {v: i for i, v in enumerate(y.values)}
+    for r in table.to_dict("records"):
+        out[iy[r[y.column]], ix[r[x.column]]] = fmt(r)
+    return out
+
+
+def plot_failure_map(table: pd.DataFrame, axes: Sequence[GridAxis], path=None, *,
+                     confidence: float = CONFIDENCE):
+    """P(failure) per cell of :func:`map_table`: a heat map over two axes (x = ``axes[0]``,
+    y = ``axes[1]``), each cell annotated 'failures/runs' and '≤ upper' (the one-sided
+    Clopper–Pearson bound); over one axis, p̂ against the axis values with bars up to the
+    bound. Returns the figure (saved and closed when ``path``)."""
+    conf = f"{confidence * 100:g} %"
+    if len(axes) == 2:
+        x, y = axes
+        texts = _texts(table, x, y, lambda r: _cell_text(r["failures"], r["n"], r["cp_upper"]))
+        peak = float(np.nanmax(table["p_hat"])) if table["n"].gt(0).any() else 0.0
+        return _heat_map(table, x, y, "p_hat", texts, cmap="Reds", vmin=0.0,
+                         vmax=peak if peak > 0 else 1.0, cbar="P(failure) estimate p̂",
+                         title=f"P(failure) per cell: failures/runs and ≤ the one-sided\n"
+                               f"{conf} Clopper–Pearson upper bound", path=path)
+    (x,) = axes
+    t = table.sort_values(x.column, kind="mergesort")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    p, up = t["p_hat"].to_numpy(float), t["cp_upper"].to_numpy(float)
+    xv = t[x.column].to_numpy(float)
+    ax.errorbar(xv, p, yerr=[np.zeros_like(p), np.where(np.isfinite(up), up - p, 0.0)],
+                fmt="o-", capsize=4, label=f"p̂, bar up to the one-sided {conf} CP bound")
+    for xi, pi, r in zip(xv, p, t.to_dict("records"), strict=True):
+        if np.isfinite(pi):
+            ax.annotate(f"{r['failures']}/{r['n']}", (xi, pi), textcoords="offset points",
+                        xytext=(5, -12), fontsize=7)
+    ax.set_ylim(0.0, min(1.0, max(float(np.nanmax(up)) if np.isfinite(up).any() else 1.0,
+                                  1e-3) * 1.15))
+    ax.set_xlabel(x.label)
+    ax.set_ylabel("P(failure)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _finish(fig, path)
+
+
+def plot_metric_map(table: pd.DataFrame, axes: Sequence[GridAxis], column: str, path=None):
+    """``table[column]`` (a metric's statistic over each cell's healthy runs) as a heat map over
+    two axes, each cell annotated with the value and the failed runs it excludes; over one
+    axis, the value against the axis values."""
+    if len(axes) == 2:
+        x, y = axes
+
+        def fmt(r):
+            excl = f"\n({r['n_excluded']} failed excl.)" if r["n_excluded"] else ""
+            return (format_number(r[column]) + excl) if r["n"] else "no runs"
+
+        return _heat_map(table, x, y, column, _texts(table, x, y, fmt), cmap="viridis",
+                         vmin=None, vmax=None, cbar=column, dark_high=False,
+                         title=f"{column} per cell over its healthy runs\n(failed runs "
+                               "excluded and counted)", path=path)
+    (x,) = axes
+    t = table.sort_values(x.column, kind="mergesort")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    xv, v = t[x.column].to_numpy(float), t[column].to_numpy(float)
+    ax.plot(xv, v, "o-")
+    for xi, vi, e in zip(xv, v, t["n_excluded"], strict=True):
+        if e and np.isfinite(vi):
+            ax.annotate(f"{e} excl.", (xi, vi), textcoords="offset points", xytext=(5, 5),
+                        fontsize=7)
+    ax.set_xlabel(x.label)
+    ax.set_ylabel(f"{column} (healthy runs)")
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def _map_markdown(runs: pd.DataFrame, all_axes: Sequence[GridAxis], axes: Sequence[GridAxis],
+                  table: pd.DataFrame, confidence: float, metric_column: str | None,
+                  figures: Sequence[tuple[str, str]]) -> list[str]:
+    """The "Map" section of summary.md (a grid campaign)."""
+    pct = f"{confidence * 100:g} %"
+    n_cells = math.prod(len(a.values) for a in all_axes)
+    shape = " × ".join(f"`{a.label}` ({len(a.values)})" for a in all_axes)
+    others = [a for a in all_axes if a not in axes]
+    md = ["## Map", "",
+          f"A grid campaign: {shape} = {n_cells} cells, {len(runs)} runs "
+          f"({format_number(len(runs) / n_cells)} per cell). P(failure) per cell of "
+          + " × ".join(f"`{a.label}`" for a in axes)
+          + (", pooled over " + ", ".join(f"`{a.label}`" for a in others) if others else "")
+          + f" and every repeat: failures/runs (a failure: status other than 'ok') and the "
+          f"one-sided {pct} Clopper–Pearson upper bound. The cells are `{MAP_FILE}`.", ""]
+    outside = len(runs) - int(table["n"].sum())
+    if outside:
+        md += [f"- **{outside} runs hold axis values outside the manifest's grid** and are in "
+               "no cell", ""]
+    if metric_column:
+        md += [f"- `{metric_column}`: over each cell's healthy runs (status 'ok', a finite "
+               f"value); {int(table['n_excluded'].sum())} failed runs excluded in all", ""]
+    if len(table) <= _MAP_TABLE_CELLS:
+        def cell(r):
+            return (f"{r['failures']}/{r['n']} ≤ {_pct_text(r['cp_upper'])}" if r["n"]
+                    else "no runs")
+        if len(axes) == 2:
+            x, y = axes
+            by = {(r[x.column], r[y.column]): r for r in table.to_dict("records")}
+            md += [_md([f"{y.label} \\ {x.label}", *[format_number(v) for v in x.values]],
+                       [(format_number(yv), *[cell(by[(xv, yv)]) for xv in x.values])
+                        for yv in y.values]), ""]
+        else:
+            (x,) = axes
+            cols = [x.label, "failures/runs", "p̂", f"one-sided {pct} upper"]
+            rows = [(format_number(r[x.column]), f"{r['failures']}/{r['n']}", r["p_hat"],
+                     r["cp_upper"]) for r in table.to_dict("records")]
+            if metric_column:
+                cols += [metric_column, "excluded"]
+                rows = [(*row, r[metric_column], int(r["n_excluded"]))
+                        for row, r in zip(rows, table.to_dict("records"), strict=True)]
+            md += [_md(cols, rows), ""]
+    md += [f"![{alt}]({name})" + "\n" for alt, name in figures]
+    return md
+
+
 # --- summary.md -----------------------------------------------------------------------------------
 
 def _md(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -811,13 +1098,21 @@ def _sobol_markdown(tables: dict[str, pd.DataFrame], source: Path) -> list[str]:
 def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                  tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
                  confidence: float = CONFIDENCE, dgsm: int = 0,
-                 dgsm_metric: str = OVERSHOOT, sobol: str | Path | None = None) -> Path:
+                 dgsm_metric: str = OVERSHOOT, sobol: str | Path | None = None,
+                 map_axes: str | Sequence[str] | None = None, map_metric: str | None = None,
+                 map_stat: str = "mean") -> Path:
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
     (default ``RESULTS_DIR/report``); returns the path of summary.md. ``dgsm`` = N > 0 also
     computes derivative-based indices of ``dgsm_metric`` at N points of the campaign's
     dispersion box (``sensitivity.run_dgsm``, the campaign from ``manifest.json``) into
     ``dgsm.csv`` and a section of summary.md. ``sobol`` = the output folder of ``marv sobol``
-    for this campaign adds its indices beside the Monte-Carlo ranking (a section)."""
+    for this campaign adds its indices beside the Monte-Carlo ranking (a section).
+
+    A grid campaign (manifest sampler ``grid``) gets a "Map" section: P(failure) per cell of
+    two grid axes (``map_axes`` 'X,Y' by YAML path, default the first two; one name, or a
+    one-axis grid, gives a line plot) in ``map.csv`` and ``map_failure.png``; ``map_metric``
+    adds that metric's ``map_stat`` (one of :data:`MAP_STATS`) over each cell's healthy runs
+    (``map_metric.png``)."""
     from marv_jax import __version__
     from marv_jax import results as results_mod
     from marv_jax.io import write_text
@@ -834,6 +1129,22 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
         dgsm_campaign = sensitivity.campaign_from_manifest(res.manifest,
                                                            res.path / results_mod.MANIFEST)
     sobol_in = read_sobol(sobol, res.inputs) if sobol is not None else None
+    all_axes = grid_axes(res.manifest)
+    if map_metric is not None and not all_axes:
+        raise results_mod.ResultsError(f"--map-metric: these results are not a grid campaign "
+                                       f"(sampler {manifest_sampler(res.manifest) or '?'})")
+    map_on = select_map_axes(all_axes, map_axes, manifest_sampler(res.manifest))
+    if map_stat not in MAP_STATS:
+        raise results_mod.ResultsError(f"--map-stat: '{map_stat}' is not one of "
+                                       f"{', '.join(MAP_STATS)}")
+    if map_metric is not None and map_metric not in numeric_metrics(res.runs, res.metrics):
+        raise results_mod.ResultsError(
+            f"--map-metric: '{map_metric}' is not a metric of these results (one of "
+            f"{', '.join(numeric_metrics(res.runs, res.metrics))})")
+    missing = [a.column for a in map_on if a.column not in res.runs.columns]
+    if missing:
+        raise results_mod.ResultsError(f"{res.path / results_mod.RUNS}: no column for the grid "
+                                       f"axis {', '.join(missing)}")
     out = Path(out) if out is not None else res.path / "report"
     out.mkdir(parents=True, exist_ok=True)
     runs, inputs = res.runs, res.inputs
@@ -874,6 +1185,17 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     if ftab is not None:
         ftab.to_csv(out / FAILURE_MODES_FILE)
     md += _failure_modes_markdown(runs, ftab)
+
+    if map_on:
+        mtab = map_table(runs, map_on, map_metric, map_stat, confidence)
+        mtab.to_csv(out / MAP_FILE, index=False)
+        plot_failure_map(mtab, map_on, out / MAP_FAILURE_PNG, confidence=confidence)
+        figures = [("P(failure) per cell", MAP_FAILURE_PNG)]
+        metric_column = f"{map_metric}_{map_stat}" if map_metric else None
+        if metric_column:
+            plot_metric_map(mtab, map_on, metric_column, out / MAP_METRIC_PNG)
+            figures.append((f"{metric_column} per cell", MAP_METRIC_PNG))
+        md += _map_markdown(runs, all_axes, map_on, mtab, confidence, metric_column, figures)
 
     md += ["## Metrics", "",
            "Mean, std (ddof = 1), percentiles (linear interpolation) and max are over the "

@@ -13,18 +13,30 @@ u[i, d] ∈ [0, 1) per dimension and each distribution maps it through its inver
   (``scipy.stats.qmc``, seeded with ``numpy.random.default_rng(seed)``, dimension = number of
   entries), row i. The design depends on (seed, samples, dimension), never on chunking. Sobol'
   prefers a power-of-two number of samples (scipy warns otherwise; the warning is silenced).
+* ``grid``: a full factorial with Monte-Carlo repeats. The ``dist: grid`` entries are the axes,
+  with n_a values each (a = 0, 1, … in list order); n_cells = ∏ n_a and ``samples`` is a whole
+  multiple of n_cells. Sample i is in cell c = i mod n_cells, and c → one index per axis in
+  row-major order of the axes in list order, the last axis fastest (``numpy.unravel_index(c,
+  (n_0, n_1, …))``): with axes [a0, a1, a2], k_2 = c mod n_2, k_1 = (c // n_2) mod n_1,
+  k_0 = c // (n_1 n_2). Axis a takes values[k_a]; for it u[i, d] is the midpoint
+  (k_a + ½)/n_a of its bin, which the inverse CDF below maps back to values[k_a]. Every other
+  dimension is drawn exactly as ``mc`` draws it (the same u[i, d] for the same seed, i and d),
+  so the first n_cells samples visit every cell once, the next n_cells repeat the grid with new
+  draws of the other dispersions, and sample i depends on (seed, i) only: a grid campaign grows
+  in place by whole repeats, like an mc one.
 
 Inverse CDFs (values in YAML units): uniform low + u (high − low); normal mean + std Φ⁻¹(u),
 truncated ones by Φ⁻¹(Φ(a) + u (Φ(b) − Φ(a))) with u kept inside [2⁻⁵³, 1 − 2⁻⁵³]; relative
 nominal · (1 + s · pct/100) with s = 2u − 1 (shape uniform) or s = z/3, z a standard normal
 truncated to ±3 (shape normal: 1σ = pct/3, so the range is ±pct for both shapes); choice
-values[⌊u · n⌋]; fixed its value. All mapping is elementwise float64 numpy, so a sample's values
-do not depend on which other samples are computed with it.
+and grid values[⌊u · n⌋]; fixed its value. All mapping is elementwise float64 numpy, so a
+sample's values do not depend on which other samples are computed with it.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -142,7 +154,7 @@ def inverse_cdf(entry, u: np.ndarray, nominal: float) -> np.ndarray:
     if dist == "relative":
         s = 2.0 * u - 1.0 if entry.shape == "uniform" else _normal(u, -3.0, 3.0) / 3.0
         return nominal * (1.0 + s * (entry.pct / 100.0))
-    if dist == "choice":
+    if dist in ("choice", "grid"):
         values = np.asarray(entry.values, dtype=np.float64)
         idx = np.minimum((u * len(values)).astype(np.int64), len(values) - 1)
         return values[idx]
@@ -159,6 +171,20 @@ def group_factor(entry, u: np.ndarray) -> np.ndarray:
     return inverse_cdf(entry, u, 0.0)
 
 
+def grid_axes(dims: list[Dimension]) -> list[Dimension]:
+    """The axes of a grid design: the ``dist: grid`` dimensions, in list order."""
+    return [d for d in dims if d.entry.dist == "grid"]
+
+
+def grid_indices(ids, shape: tuple[int, ...]) -> np.ndarray:
+    """(len(ids), len(shape)) value index of each axis for the sample ids ``ids`` of a grid of
+    ``shape``: cell i mod ∏ shape, unravelled row-major (the last axis fastest)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    n_cells = math.prod(shape)
+    return np.stack(np.unravel_index(ids % n_cells, shape), axis=-1).reshape(len(ids),
+                                                                            len(shape))
+
+
 class Sampler:
     """The inputs of a campaign's samples: ``uniforms(ids)`` and ``values(ids)``."""
 
@@ -168,6 +194,13 @@ class Sampler:
         self.samples = int(campaign.samples)
         self.dims = dimensions(campaign)
         self.n_dims = len(self.dims)
+        self.axes = grid_axes(self.dims) if self.kind == "grid" else []
+        self.grid_shape = tuple(len(d.entry.values) for d in self.axes)
+
+    @property
+    def n_cells(self) -> int:
+        """Cells of a grid design (1 for the other samplers)."""
+        return math.prod(self.grid_shape)
 
     @property
     def paths(self) -> list[str]:
@@ -185,6 +218,12 @@ class Sampler:
             raise IndexError(f"sample ids must be in [0, {self.samples})")
         if self.kind == "mc":
             return mc_uniforms(self.seed, ids, self.n_dims)
+        if self.kind == "grid":
+            u = mc_uniforms(self.seed, ids, self.n_dims).copy()
+            k = grid_indices(ids, self.grid_shape)
+            for a, d in enumerate(self.axes):
+                u[:, d.index] = (k[:, a] + 0.5) / self.grid_shape[a]
+            return u
         return qmc_design(self.kind, self.seed, self.samples, self.n_dims)[ids]
 
     def values(self, ids) -> dict[str, np.ndarray]:
@@ -202,4 +241,4 @@ class Sampler:
 
 
 __all__ = ["Sampler", "Dimension", "dimensions", "mc_uniforms", "qmc_design", "inverse_cdf",
-           "group_factor"]
+           "group_factor", "grid_axes", "grid_indices"]
