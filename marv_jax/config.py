@@ -218,7 +218,41 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
     problem = wind_mod.spacing_problem(sc.wind.knot_spacing_m)
     if problem:
         problems.append((("wind", "knot_spacing_m"), f"{sc.wind.knot_spacing_m:g} m {problem}"))
-    return problems + flight_computer_problems(sc)
+    return problems + flight_computer_problems(sc) + hardware_problems(sc)
+
+
+def _extreme(sc, path: str, high: bool) -> float:
+    """The largest (``high``) or smallest value a path takes in a scenario or campaign."""
+    value = nominal_value(sc, path)
+    for d in getattr(sc, "dispersions", []):
+        if path in d.targets:
+            lo, hi = dispersion_range(d, value)
+            return hi if high else lo
+    return value
+
+
+def hardware_problems(sc) -> list[tuple[tuple, str]]:
+    """The hardware of docs/model.md §6a: the servo with friction stable for RK4 at the worst
+    corner of the dispersions, and the shell's inertia tensor positive definite."""
+    from marv_jax.actuator import friction_stiffness_problem
+
+    problems: list[tuple[tuple, str]] = []
+    msg = friction_stiffness_problem(
+        _extreme(sc, "actuator.omega_a", True), _extreme(sc, "actuator.zeta_a", True),
+        _extreme(sc, "actuator.friction_mps2", True),
+        _extreme(sc, "actuator.friction_speed_mps", False), sc.sim.dt_s)
+    if msg and (sc.actuator.friction_mps2 > 0 or any(
+            "actuator.friction_mps2" in d.targets for d in getattr(sc, "dispersions", []))):
+        problems.append((("actuator", "friction_mps2"), msg))
+    v = sc.vehicle
+    J = np.array([[v.inertia_x_kgm2, -v.inertia_xy_kgm2, -v.inertia_xz_kgm2],
+                  [-v.inertia_xy_kgm2, v.inertia_y_kgm2, -v.inertia_yz_kgm2],
+                  [-v.inertia_xz_kgm2, -v.inertia_yz_kgm2, v.inertia_z_kgm2]])
+    if np.linalg.eigvalsh(J).min() <= 0:
+        problems.append((("vehicle", "inertia_xy_kgm2"),
+                         "the shell's inertia tensor with these products of inertia is not "
+                         "positive definite (docs/model.md §6a)"))
+    return problems
 
 
 def _whole_steps(x: float, dt: float) -> bool:

@@ -60,9 +60,22 @@ def hat_inertia(P):
 
 
 def shell_inertia(v: Vehicle):
-    """J + J_m0 I: the shell's inertia about O plus the mass's own (non-rotating) inertia."""
+    """J + J_m0 I: the shell's full inertia tensor about O plus the mass's own (non-rotating,
+    isotropic) inertia, kg·m², shape (3, 3) (docs/model.md §5, §6a):
+
+        J = [[J_x, −J_xy, −J_xz], [−J_xy, J_y, −J_yz], [−J_xz, −J_yz, J_z]],  J_xy = ∫ x y dm, …
+
+    Built as diag(J_x, J_y, J_z) + J_m0 I minus the symmetric matrix of the products, so that
+    with the products 0 every entry is bitwise the diagonal tensor's (d − 0 = d, 0 − 0 = +0).
+    Nothing downstream assumes a diagonal: eq. (13) is solved with the full J_s
+    (``solve_sym3``), and H_C and the energy use J_s as a matrix.
+    """
+    jxy, jxz, jyz = v.inertia_xy_kgm2, v.inertia_xz_kgm2, v.inertia_yz_kgm2
+    zero = jnp.zeros_like(jxy)
+    products = jnp.stack([jnp.stack([zero, jxy, jxz]), jnp.stack([jxy, zero, jyz]),
+                          jnp.stack([jxz, jyz, zero])])
     return jnp.diag(jnp.stack([v.inertia_x_kgm2, v.inertia_y_kgm2, v.inertia_z_kgm2])
-                    + v.moving_mass_inertia_kgm2)
+                    + v.moving_mass_inertia_kgm2) - products
 
 
 def system_inertia(v: Vehicle, P):
@@ -86,15 +99,59 @@ def solve_sym3(A, b):
     return adj @ b / det
 
 
-def rotational_rhs(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
-    """Right-hand side of paper eq. (13), corrected (docs/model.md §5), N·m, shape (3,):
+def cm_offset_body(v: Vehicle):
+    """c = (0, c_y, c_z): O, the shell's centre of mass, relative to the geometric axis, m."""
+    return jnp.stack([jnp.zeros_like(v.cm_y_m), v.cm_y_m, v.cm_z_m])
 
-    M_b − (m/(M+m)) P × F_b − µ P × P̈ − 2µ P × (ω × Ṗ) − ω × (J_s ω).
+
+def cm_moment_body(v: Vehicle, F_b):
+    """c × F_b, N·m, shape (3,): what the offset c of the shell's centre of mass from the
+    geometric axis takes away from the aerodynamic moment about O (docs/model.md §6a):
+
+        M_O = M_b − c × F_b,   roll: M_O,x = M_b,x + c_z F_y,b − c_y F_z,b
+
+    *Derivation.* M_b of eq. (14) is the moment about the point A of the geometric axis at O's
+    axial station (the coefficients' reference point), and A = O − c. Moving a force system's
+    moment from A to O adds (A − O) × F_b = (−c) × F_b. Written out, with
+    c × F_b = (c_y F_z − c_z F_y, c_z F_x, −c_y F_x):
+
+        M_O = M_b + (c_z F_y,b − c_y F_z,b,  −c_z F_x,b,  c_y F_x,b)
+
+    With lift (F_y,b > 0) an offset c_z > 0 gives a positive roll trim torque c_z F_y,b, the
+    same sign as the mass at +r (ε r F_y,b, §5): both move the system's centre of mass off the
+    axis along +z. The axial force F_x,b (drag, < 0) adds the small moments c_y F_x,b in pitch
+    (about z) and −c_z F_x,b in yaw (about y). The rest of eq. (13) is unchanged: the internal
+    force between the shell and the mass still acts at P, and gravity at the centres of mass
+    (O and P).
+
+    Bitwise: with c = 0, c × F_b is a vector of signed zeros, and ``rotational_rhs`` subtracts
+    it after all the other terms, so its output is exactly the one without the offset (up to
+    the sign of a component that is exactly 0, which the solve of eq. 13 cannot tell apart).
+    """
+    return jnp.cross(cm_offset_body(v), F_b)
+
+
+def rotational_rhs(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):
+    """Right-hand side of paper eq. (13), corrected (docs/model.md §5, §6a), N·m, shape (3,):
+
+    M_O − (m/(M+m)) P × F_b − µ P × P̈ − 2µ P × (ω × Ṗ) − ω × (J_s ω),  M_O = M_b − c × F_b.
+
+    M_b is the aerodynamic moment of eq. (14) about the geometric axis; M_O moves it to O, the
+    shell's centre of mass, offset by c = (0, c_y, c_z) from the axis (``cm_moment_body``).
+    The derivation of §5 takes moments about O of the forces on the shell; only the aerodynamic
+    moment's reference point changes with c. Both the plant and the controller's
+    nominal model (``tlc.nominal_roll_model``) call this with their own vehicle, so each sees
+    its own c.
     """
     mu = reduced_mass_kg(v)
     J_s = system_inertia(v, P)
+    # −c × F_b is subtracted last, not folded into M_b: with c = 0 the sum of the §5 terms is
+    # then computed by exactly the same operations as without the offset (XLA may contract a
+    # product and the following subtraction into one FMA; an exact "M_b − 0" in front would
+    # change which ones), and subtracting ±0 from it is exact.
     return (M_b - mass_ratio(v) * jnp.cross(P, F_b) - mu * jnp.cross(P, P_ddot)
-            - 2.0 * mu * jnp.cross(P, jnp.cross(omega, P_dot)) - jnp.cross(omega, J_s @ omega))
+            - 2.0 * mu * jnp.cross(P, jnp.cross(omega, P_dot)) - jnp.cross(omega, J_s @ omega)
+            - cm_moment_body(v, F_b))
 
 
 def angular_acceleration(v: Vehicle, omega, P, P_dot, P_ddot, M_b, F_b):

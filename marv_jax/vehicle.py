@@ -23,6 +23,8 @@ Vehicles", AIAA 2010). Every number is a default that a scenario YAML can overri
 | m_z^ᾱ̇, m_y^β̄̇ | 0, 0 | Newtonian gives 0 |
 | mass track P_b = (l, q, r) | l = 0, q = 0 | paper §3 |
 | actuator ω_a, ζ_a, ṙ_max, r_max, r_stop | 300 rad/s, 0.7, 2 m/s, 0.5 m, 0.55 m | model.md §6 |
+| products of inertia J_xy, J_xz, J_yz; CM offset (c_y, c_z) | 0; 0 | model.md §6a: ideal shell |
+| servo friction, v_s; deadband; quantum | 0, 5 mm/s; 0; 0 | model.md §6a: ideal servo |
 
 With these values the short-period frequency is about 3.5 rad/s at 50 km, 15 rad/s at 30 km and
 32 rad/s at 20 km with almost no aerodynamic damping; RK4 at dt = 1 ms is well inside its
@@ -40,7 +42,21 @@ _CONE_BASE_RADIUS_M = 0.60
 
 @pytree_dataclass
 class Vehicle:
-    """Mass properties and reference geometry (docs/model.md §5, §9). All scalars."""
+    """Mass properties and reference geometry (docs/model.md §5, §6a, §9). All scalars.
+
+    The shell's inertia tensor about O is (docs/model.md §6a, ``dynamics.shell_inertia``)
+
+        J = [[J_x, −J_xy, −J_xz], [−J_xy, J_y, −J_yz], [−J_xz, −J_yz, J_z]]
+
+    with the products of inertia J_xy = ∫ x y dm, J_xz = ∫ x z dm, J_yz = ∫ y z dm (J_xy > 0
+    when more of the shell's mass lies where x y > 0, and so on). J must be positive definite;
+    nothing here checks it.
+
+    O is the shell's centre of mass; the aerodynamic moment coefficients (eq. 14) are referenced
+    to the geometric (symmetry) axis at the axial station of O. ``cm_y_m``, ``cm_z_m`` place O
+    off that axis: the axis point is at −c from O, c = (0, c_y, c_z) in body axes, and the
+    moment about O gains −c × F_b (``dynamics.rotational_rhs``).
+    """
 
     mass_kg: float = 900.0  # shell mass M
     moving_mass_kg: float = 100.0  # moving mass m
@@ -51,6 +67,12 @@ class Vehicle:
     length_m: float = 3.4  # reference length L
     ref_area_m2: float = math.pi * _CONE_BASE_RADIUS_M**2  # reference area S
     track_x_m: float = 0.0  # fixed axial offset l of the mass track
+    # Hardware non-idealities (docs/model.md §6a); 0 = the ideal shell, bitwise the old model.
+    inertia_xy_kgm2: float = 0.0  # J_xy = ∫ x y dm of the shell about O (enters J as −J_xy)
+    inertia_xz_kgm2: float = 0.0  # J_xz = ∫ x z dm
+    inertia_yz_kgm2: float = 0.0  # J_yz = ∫ y z dm
+    cm_y_m: float = 0.0  # c_y: the shell's centre of mass O off the geometric axis, body y
+    cm_z_m: float = 0.0  # c_z: ... body z
 
 
 @pytree_dataclass
@@ -85,6 +107,10 @@ class Actuator:
     terms (Ṗ = P̈ = 0): what the paper's controller does when authority is unlimited.
     ``smooth`` (static) replaces both clips by a C^∞ soft clip (corner width 1 % of the limit):
     the differentiable surrogate that the worst-case search climbs (``marv worst-case``).
+    Under ``smooth`` the dead zone uses the same soft clip and the quantiser passes the gradient
+    straight through (docs/model.md §6a); friction is smooth (tanh) in both modes.
+    Stability of the friction term under RK4: dt·(2ζ_aω_a + friction/friction_speed) < 2.78
+    (``actuator.friction_stiffness_problem``).
     """
 
     omega_a: float = 300.0  # rad/s
@@ -92,6 +118,12 @@ class Actuator:
     rate_max_mps: float = 2.0
     r_max_m: float = 0.5  # command limit
     r_stop_m: float = 0.55  # physical stroke: past it a run gets a status
+    # Hardware non-idealities (docs/model.md §6a, ``actuator.servo_accel_mps2``); 0 = ideal, and
+    # at 0 each leaves the servo's output bitwise unchanged.
+    friction_mps2: float = 0.0  # Coulomb friction deceleration of the mass f_c, m/s²
+    friction_speed_mps: float = 0.005  # v_s of the smooth sign tanh(ṙ/v_s), m/s
+    deadband_m: float = 0.0  # total width of the position-error dead zone (play), m
+    quantum_m: float = 0.0  # resolution of the servo's position feedback, m
     ideal: bool = static_field(False)
     smooth: bool = static_field(False)
 

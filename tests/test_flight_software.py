@@ -73,8 +73,8 @@ def test_discrete_reference_equals_the_continuous_filter_at_the_frames():
     u = np.deg2rad([0.0, 40.0, 40.0, 10.0, -30.0, -30.0, 5.0] * 3)
     x = np.zeros(4)
     for k, uk in enumerate(u):
-        sol = scipy.integrate.solve_ivp(lambda t, y: A @ y + B * uk, (0, T), x, method="DOP853",
-                                        rtol=1e-12, atol=1e-12)
+        sol = scipy.integrate.solve_ivp(lambda t, y, uk=uk: A @ y + B * uk, (0, T), x,
+                                        method="DOP853", rtol=1e-12, atol=1e-12)
         x_next = phi @ x + gamma * uk
         np.testing.assert_allclose(x_next, sol.y[:, -1], rtol=0, atol=_DOP853_TOL, err_msg=k)
         x = x_next
