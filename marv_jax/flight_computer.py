@@ -23,7 +23,6 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg
 
 from marv_jax.tree import pytree_dataclass
 
@@ -73,11 +72,49 @@ def linear_reference(reference: Callable, dtype):
     return J[:4, :4], J[:4, 4], J[4:, :4], J[4:, 4]
 
 
+# expm by scaling and squaring with a Taylor series, in elementwise operations only: XLA:CPU
+# computes a batched dot_general (and jax.scipy.linalg.expm's) with a summation order that
+# depends on the batch size, which moved a sample's result in its last bits between one and two
+# devices (measured, tests/test_campaign.py). ‖M‖/2^12 ≤ 0.1 for ‖A T_c‖ ≤ 400 (e.g. a 1 Hz
+# computer with a 400 rad/s prefilter), where 12 Taylor terms are exact to round-off.
+_SQUARINGS = 12
+_TAYLOR_TERMS = 12
+
+
+def matvec(M, x):
+    """M x for a small matrix, as explicit sums in a fixed order (no dot_general)."""
+    out = M[:, 0] * x[0]
+    for j in range(1, M.shape[1]):
+        out = out + M[:, j] * x[j]
+    return out
+
+
+def _matmul(a, b):
+    out = a[:, :1] * b[:1, :]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k:k + 1] * b[k:k + 1, :]
+    return out
+
+
+def expm(M):
+    """e^M of a small matrix by scaling and squaring (2^12) with 12 Taylor terms."""
+    n = M.shape[0]
+    X = M / 2.0**_SQUARINGS
+    eye = jnp.eye(n, dtype=M.dtype)
+    term, total = eye, eye
+    for k in range(1, _TAYLOR_TERMS + 1):
+        term = _matmul(term, X) / k
+        total = total + term
+    for _ in range(_SQUARINGS):
+        total = _matmul(total, total)
+    return total
+
+
 def zoh(A, B, T):
     """Exact zero-order-hold discretisation of ẋ = A x + B u over T: (Φ, Γ)."""
     n = A.shape[0]
     M = jnp.zeros((n + 1, n + 1), A.dtype).at[:n, :n].set(A * T).at[:n, n].set(B * T)
-    E = jax.scipy.linalg.expm(M)
+    E = expm(M)
     return E[:n, :n], E[:n, n]
 
 
@@ -92,7 +129,7 @@ def initial_carry(reference: Callable, rate_hz, r0_m, ref0, longest: int, dtype)
 
 def frame_reference(fc: Carry, x_ref, u_rad):
     """(γ̄, γ̄̇, γ̄̈) = C x_k + D u_k at a frame, (3,)."""
-    return fc.c_out @ x_ref + fc.d_out * u_rad
+    return matvec(fc.c_out, x_ref) + fc.d_out * u_rad
 
 
 def advance(fc: Carry, is_frame, law_m, ref, x_ref, u_rad, n_d):
@@ -101,7 +138,7 @@ def advance(fc: Carry, is_frame, law_m, ref, x_ref, u_rad, n_d):
     Returns (carry, reference-filter states)."""
     held = jnp.where(is_frame, law_m, fc.outputs_m[0])
     outputs = jnp.concatenate([held[None], fc.outputs_m[:-1]])
-    x_next = jnp.where(is_frame, fc.phi @ x_ref + fc.gamma * u_rad, x_ref)
+    x_next = jnp.where(is_frame, matvec(fc.phi, x_ref) + fc.gamma * u_rad, x_ref)
     ref = jnp.where(is_frame, ref, fc.ref)
     return (Carry(outputs, outputs[n_d], ref, fc.phi, fc.gamma, fc.c_out, fc.d_out), x_next)
 

@@ -320,10 +320,10 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
     u0 = raw_command_rad(p.command, jnp.zeros((), dtype), d0.t_cmd_s, held_roll_rad(p, d0))
     A, B, C, D = fcomp.linear_reference(ref_fn, dtype)
-    ref0 = Reference(*(C @ x0.ctrl[:4] + D * u0))
+    ref0 = Reference(*(fcomp.matvec(C, x0.ctrl[:4]) + D * u0))
     r0 = _law_at_frame(p, x0, ref0, jnp.zeros((), dtype), 0)
     fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, r0, ref0, p.env.delay_steps, dtype)
-    x0 = dataclasses.replace(x0, ctrl=fc.phi @ x0.ctrl[:4] + fc.gamma * u0)
+    x0 = dataclasses.replace(x0, ctrl=fcomp.matvec(fc.phi, x0.ctrl[:4]) + fc.gamma * u0)
     return x0, dataclasses.replace(d0, fc=fc)
 
 

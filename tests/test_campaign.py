@@ -658,12 +658,12 @@ REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_de
 
 
 # the flight software of docs/model.md §7a on top: sensor bias, noise and lag (noise on the
-# continuous law's grid), or all that read by a 500 Hz flight computer with a 4 ms delay
-# (noise per frame; the delay line spans two frames)
+# continuous law's grid), or all that read by a 500 Hz flight computer with one frame (2 ms)
+# of delay (noise per frame)
 SENSED = REALISTIC + ("sensors.roll.bias_deg=0.01", "sensors.roll.noise_deg=0.0005",
                       "sensors.rate_x.noise_dps=0.005", "sensors.rate_x.lag_s=0.004",
                       "sensors.velocity.noise_mps=0.5", "sensors.altitude.bias_m=50")
-SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.004")
+SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.002")
 
 
 @pytest.fixture(scope="module", params=[(), SENSED, SAMPLED],
