@@ -287,6 +287,12 @@ def _worst_case(args) -> int:
     return 0 if np.isfinite(res["exact_metric"]) or res["found_failure"] else 1
 
 
+def _margins(args) -> int:
+    from marv_jax import margins
+
+    return margins.run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="marv", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -296,6 +302,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                      help="override a scalar of the scenario (repeatable)")
     sim.set_defaults(func=_simulate)
+    mar = sub.add_parser("margins", help="gain, phase and delay margins of the roll loop at a "
+                         "flight condition, from the linearised 6-DOF model (docs/model.md §7b)")
+    mar.add_argument("scenario", help="scenario YAML file")
+    when = mar.add_mutually_exclusive_group(required=True)
+    when.add_argument("--at-time", type=float, default=None, metavar="T",
+                      help="the flight condition at time T (s) of the scenario's trajectory")
+    when.add_argument("--at-q", type=float, default=None, metavar="Q",
+                      help="the flight condition where the dynamic pressure first reaches Q (Pa)")
+    mar.add_argument("--delay", type=float, default=0.0, metavar="S",
+                     help="an extra pure delay in the loop, s (a flight computer at f_c with one "
+                     "frame of delay: 1.5/f_c)")
+    mar.add_argument("--out", default=None, metavar="FILE", help="also write the report as JSON")
+    mar.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the scenario (repeatable)")
+    mar.set_defaults(func=_margins)
     rep = sub.add_parser("report", help="statistics report of a results directory "
                          "(summary.md and plots in RESULTS_DIR/report)")
     rep.add_argument("results_dir", help="results directory written by `marv run`")

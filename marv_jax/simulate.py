@@ -404,6 +404,8 @@ def measurement(p: Params, x: State, noise=None) -> Measurement:
     off, else lag + bias + σ·``noise``."""
     if not p.env.sensors:
         return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+    if noise is None:  # the reading without its noise (linearisation: margins.py)
+        noise = jnp.zeros((sensors.N_CHANNELS,), x.vel_g_mps.dtype)
     return sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
 
 
