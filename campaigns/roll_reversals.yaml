@@ -1,0 +1,75 @@
+# Roll reversals across the pull-out (docs/findings.md, flight software): the paper's claim is
+# one set of gains without scheduling; a single 40° command at q = 200 kPa tests one point of
+# the trajectory. Here the command goes to +40° when q reaches 200 kPa (t ≈ 12.4 s, 35 km) and
+# then reverses between −40° and +40° every 5 s through the pull-out (q ≈ 780 kPa at 25 km,
+# t ≈ 26 s) into the climb (q ≈ 330 kPa at t ≈ 37 s), each 80° reversal shaped by a 1 rad/s
+# critically damped prefilter (peak roll rate 29 °/s; the 5 rad/s prefilter of the main job,
+# or 2 rad/s, makes a step whose roll acceleration jumps, and the rate-limited mass cannot
+# follow it even nominally: measured, docs/findings.md), in the
+# main job's realistic world and dispersions (campaigns/paper_dispersion.yaml). Read
+# max_tracking_error_deg (the overshoot is measured against the last command only).
+#
+# Run:  marv run campaigns/roll_reversals.yaml
+#       marv run campaigns/roll_reversals.yaml --set controller.rate_hz=250 \
+#           --set controller.delay_s=0.004 --out results/roll_reversals_250hz
+name: roll_reversals
+description: "+-40 deg roll reversals every 5 s across the pull-out, realistic dispersions"
+seed: 20240601
+samples: 1000
+sampler: mc
+chunk_size: 500
+precision: float64
+initial: {trim: true, trim_to: air, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
+controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
+             reference: differentiator,
+             pd_design_q_pa: 200000.0}
+command:
+  profile: steps
+  step_times_s: [0.0, 5.0, 10.0, 15.0, 20.0, 25.0]
+  step_values_deg: [40.0, -40.0, 40.0, -40.0, 40.0, -40.0]
+  shaped: true
+  shaping_omega: 1.0
+  shaping_zeta: 1.0
+  trigger: dynamic_pressure
+  trigger_q_pa: 200000.0
+actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
+sim: {duration_s: 48.0, dt_s: 0.001, save_every: 10}
+wind: {model: layered, scale: 1.0, correlation_length_m: 5000.0, direction_std_deg: 30.0,
+       knot_spacing_m: 1000.0}
+atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}
+gust: {shape: pulse, amplitude_mps: 15.0, length_m: 500.0, onset: altitude,
+       onset_alt_m: 40000.0, azimuth_deg: 90.0, elevation_deg: 0.0}
+turbulence: {intensity: severe, scale: 1.0, length_m: 533.4, tick_s: 0.004}
+dispersions:
+  - {path: aero.cx0, dist: relative, pct: 30}
+  - {path: aero.cx_alpha2, dist: relative, pct: 30}
+  - {path: aero.cx_beta2, dist: relative, pct: 30}
+  - {path: aero.cy_alpha, dist: relative, pct: 30}
+  - {path: aero.cz_beta, dist: relative, pct: 30}
+  - {path: aero.mx_beta, dist: relative, pct: 30}
+  - {path: aero.mx_wx, dist: relative, pct: 30}
+  - {path: aero.my_beta, dist: relative, pct: 30}
+  - {path: aero.my_wy, dist: relative, pct: 30}
+  - {path: aero.mz0, dist: relative, pct: 30}
+  - {path: aero.mz_alpha, dist: relative, pct: 30}
+  - {path: aero.mz_wz, dist: relative, pct: 30}
+  - {path: atmosphere.density_factor, dist: relative, pct: 10}
+  - {path: wind.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  # the drawn air: the layered profile's vertical correlation length (its knots come from the
+  # sample's key), a discrete 1 − cosine gust met somewhere between 30 and 48 km
+  - {path: wind.correlation_length_m, dist: uniform, low: 2000.0, high: 10000.0}
+  - {path: gust.amplitude_mps, dist: uniform, low: 0.0, high: 30.0}
+  - {path: gust.length_m, dist: uniform, low: 150.0, high: 1500.0}
+  - {path: gust.onset_alt_m, dist: uniform, low: 30000.0, high: 48000.0}
+  - {path: gust.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  - {path: gust.elevation_deg, dist: uniform, low: -30.0, high: 30.0}
+  # the entry state (ours, stated: a navigated entry, 1σ 300 m, 20 m/s, 0.1°, 0.5°; residual
+  # body rates 1σ 0.5 °/s after the despin), all truncated at 3σ
+  - {path: initial.alt_m, dist: normal, mean: 50000.0, std: 300.0, truncate: 3}
+  - {path: initial.speed_mps, dist: normal, mean: 7000.0, std: 20.0, truncate: 3}
+  - {path: initial.flight_path_deg, dist: normal, mean: -10.0, std: 0.1, truncate: 3}
+  - {path: initial.heading_deg, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+  - {path: initial.wy_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+  - {path: initial.wz_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+outputs:
+  histories: {first: 2, worst: 4, metric: max_tracking_error_deg, save_every: 10}
