@@ -122,7 +122,7 @@ def assembler(x: Any) -> Callable[[tuple], Any]:
 
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
               n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
-              remat: bool = False):
+              remat: bool = False, pre: Callable | None = None):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
     ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
@@ -131,6 +131,10 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
 
     ``remat`` (static) recomputes each step in the backward pass (``jax.checkpoint``) so that
     reverse-mode gradients through a long scan store one carry per step, not every intermediate.
+
+    ``pre(p, x, c, t) -> (x, c)``, when given, runs at the start of every step, inside the scan
+    (e.g. a discrete update at t = 0 that must be compiled as part of the loop body: code before
+    the scan is fused with its surroundings, differently in the sweep and history programs).
 
     Returns (xs_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
@@ -146,6 +150,9 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
 
     def step(xs, c, i):
         t = i.astype(dtype) * dt_arr
+        if pre is not None:
+            x_pre, c = pre(p, assemble(xs), c, t)
+            xs = components(x_pre)
         xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
         if post is not None:
             x_next, c = post(p, assemble(xs), assemble(xs_next), out, c, t)

@@ -146,7 +146,7 @@ def _fly(p: Params):
     x0, d0 = simulate.start_flight_software(p, x0, d0)
     _, d_f, _, history = integrate(_field_with_carry, _post_with_carry, p, x0, d0, dt=p.dt_s,
                                    n_steps=p.n_steps, save_every=1,
-                                   stage_unroll=simulate.STAGE_UNROLL)
+                                   stage_unroll=simulate.STAGE_UNROLL, pre=simulate.pre_step)
     states, (signals, carry) = history
     return states, signals, carry, d_f.status
 

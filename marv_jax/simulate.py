@@ -309,8 +309,8 @@ def continuous_sensor_noise(p: Params) -> bool:
 
 def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Discrete]:
     """t = 0 of the flight software (docs/model.md §7a): with sensors the command holds the
-    first reading of the roll; a sampled computer's first frame — the first law output, held
-    in every slot of the delay line (bumpless) — and its reference filter stepped once.
+    first reading of the roll; a sampled computer gets its carry (the exact-ZOH reference
+    filter, an empty delay line). Its first frame runs in :func:`pre_step`, inside the scan.
     Unchanged for the continuous law without sensors."""
     if p.env.sensors:
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
@@ -318,13 +318,32 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
         return x0, d0
     dtype = x0.vel_g_mps.dtype
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
-    u0 = raw_command_rad(p.command, jnp.zeros((), dtype), d0.t_cmd_s, held_roll_rad(p, d0))
-    A, B, C, D = fcomp.linear_reference(ref_fn, dtype)
-    ref0 = Reference(*(fcomp.matvec(C, x0.ctrl[:4]) + D * u0))
-    r0 = _law_at_frame(p, x0, ref0, jnp.zeros((), dtype), 0)
-    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, r0, ref0, p.env.delay_steps, dtype)
-    x0 = dataclasses.replace(x0, ctrl=fcomp.matvec(fc.phi, x0.ctrl[:4]) + fc.gamma * u0)
+    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, jnp.zeros((), dtype),
+                             Reference(*jnp.zeros((3,), dtype)), p.env.delay_steps, dtype)
     return x0, dataclasses.replace(d0, fc=fc)
+
+
+def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
+    """Before the first step (t = 0) of a sampled computer: its first frame — the first law
+    output, held in every slot of the delay line (bumpless) — and its reference filter stepped
+    once. It runs inside the scan (``lax.cond`` on t = 0, an unbatched predicate): evaluated
+    before the scan, the law was fused with the surrounding code differently in the sweep and
+    history programs and moved the runs in their last bits (measured)."""
+    if not p.env.sampled:
+        return x, d
+
+    def first(x, d):
+        dtype = x.vel_g_mps.dtype
+        u0 = raw_command_rad(p.command, jnp.zeros((), dtype), d.t_cmd_s, held_roll_rad(p, d))
+        fc = d.fc
+        ref0 = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u0))
+        r0 = _law_at_frame(p, x, ref0, jnp.zeros((), dtype), 0)
+        fc = dataclasses.replace(fc, outputs_m=jnp.full_like(fc.outputs_m, r0), applied_m=r0,
+                                 ref=jnp.stack(ref0).astype(dtype))
+        x = dataclasses.replace(x, ctrl=fcomp.matvec(fc.phi, x.ctrl[:4]) + fc.gamma * u0)
+        return x, dataclasses.replace(d, fc=fc)
+
+    return jax.lax.cond(t_s == 0.0, first, lambda x, d: (x, d), x, d)
 
 
 def _law_at_frame(p: Params, x: State, ref: Reference, t_s, frame):
@@ -711,7 +730,7 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     x0, d0 = start_flight_software(p, x0, d0)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
-                                         stage_unroll=stage_unroll)
+                                         stage_unroll=stage_unroll, pre=pre_step)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
     values, status = metrics.finalize(

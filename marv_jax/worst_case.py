@@ -166,6 +166,11 @@ class Search:
         self.campaign = resolve(c)
         self.metric = metric
         self.plant = Plant(self.campaign)
+        if self.plant.nominal.env.sampled:
+            raise config.ConfigError(
+                f"{self.campaign.name}: key 'controller.rate_hz': the gradient search runs the "
+                "continuous law only (a sampled flight computer's hold and frames are not in "
+                "its smooth surrogate); use rate_hz: 0, or the grid sampler to map the rate")
         self.box = build_box(self.plant)
         if self.box.n_coords == 0:
             raise config.ConfigError(f"{self.campaign.name}: no bounded dispersion to search")

@@ -658,12 +658,13 @@ REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_de
 
 
 # the flight software of docs/model.md §7a on top: sensor bias, noise and lag (noise on the
-# continuous law's grid), or all that read by a 500 Hz flight computer with one frame (2 ms)
-# of delay (noise per frame)
+# continuous law's grid), or all that read by a 500 Hz flight computer with a 4 ms delay (noise
+# per frame; the delay line spans two frames). Before the first frame moved into the scan
+# (simulate.pre_step) this case differed between 1 and 2 devices in the last bits.
 SENSED = REALISTIC + ("sensors.roll.bias_deg=0.01", "sensors.roll.noise_deg=0.0005",
                       "sensors.rate_x.noise_dps=0.005", "sensors.rate_x.lag_s=0.004",
                       "sensors.velocity.noise_mps=0.5", "sensors.altitude.bias_m=50")
-SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.002")
+SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.004")
 
 
 @pytest.fixture(scope="module", params=[(), SENSED, SAMPLED],
@@ -703,7 +704,8 @@ def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
     air-relative trim broke the history re-run)."""
     c, a, extra = flown
     b = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
-    assert (a["status"] == "ok").sum() >= 8  # most flown and settled: metrics defined
+    # flown and settled runs, so the metrics are defined (4 of 16 with the 4 ms delay)
+    assert (a["status"] == "ok").sum() >= (4 if extra == SAMPLED else 8)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     part = campaign.compute_rows(c, np.arange(5, 13), devices=1, chunk_size=8)
     pd.testing.assert_frame_equal(part, a.iloc[5:13].reset_index(drop=True), check_exact=True)
