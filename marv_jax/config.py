@@ -23,6 +23,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from marv_jax import command as command_mod
+from marv_jax import sensors as sensors_mod
 from marv_jax import tlc
 from marv_jax import wind as wind_mod
 from marv_jax.atmosphere import Atmosphere
@@ -300,16 +301,13 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
         problems.append((("sensors", "tick_s"),
                          f"{s.tick_s:g} s is not a whole number (≥ 1) of steps of sim.dt_s = "
                          f"{dt:g} s"))
-    for ch in _SENSOR_CHANNELS:
+    for ch in sensors_mod.CHANNELS:
         lag = getattr(s, ch).lag_s
         if 0 < lag < 2 * dt:
             problems.append((("sensors", ch, "lag_s"),
                              f"{lag:g} s is shorter than 2 steps ({2 * dt:g} s): a stiff state "
                              "for RK4 (use 0 for no lag, or a smaller sim.dt_s)"))
     return problems
-
-
-_SENSOR_CHANNELS = ("roll", "pitch", "yaw", "rate_x", "rate_y", "rate_z", "velocity", "altitude")
 
 
 def _sensor_paths(kind: str) -> list[str]:
@@ -778,18 +776,15 @@ class ChoiceDispersion(_DispersionBase):
         return v
 
 
-class GridDispersion(_DispersionBase):
-    """An axis of a ``grid`` campaign: every one of ``values`` (distinct), in every cell of the
-    full factorial of the axes (``sampler: grid`` only)."""
+class GridDispersion(ChoiceDispersion):
+    """An axis of a ``grid`` campaign: every one of ``values`` (finite, distinct), in every cell
+    of the full factorial of the axes (``sampler: grid`` only)."""
 
-    dist: Literal["grid"]
-    values: list[float] = Field(..., min_length=1)
+    dist: Literal["grid"]  # type: ignore[assignment]
 
     @pydantic.field_validator("values")
     @classmethod
-    def _finite_distinct(cls, v):
-        if not all(math.isfinite(x) for x in v):
-            raise ValueError("values must be finite numbers")
+    def _distinct(cls, v):
         if len(set(v)) != len(v):
             raise ValueError(f"the values of a grid axis must be distinct, got {list(v)}")
         return v

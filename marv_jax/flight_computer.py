@@ -72,11 +72,12 @@ def linear_reference(reference: Callable, dtype):
     return J[:4, :4], J[:4, 4], J[4:, :4], J[4:, 4]
 
 
-# expm by scaling and squaring with a Taylor series, in elementwise operations only: XLA:CPU
-# computes a batched dot_general (and jax.scipy.linalg.expm's) with a summation order that
-# depends on the batch size, which moved a sample's result in its last bits between one and two
-# devices (measured, tests/test_campaign.py). ‖M‖/2^12 ≤ 0.1 for ‖A T_c‖ ≤ 400 (e.g. a 1 Hz
-# computer with a 400 rad/s prefilter), where 12 Taylor terms are exact to round-off.
+# expm by scaling and squaring with a Taylor series, and the small products below, in
+# elementwise operations with a fixed summation order (no dot_general, whose order XLA chooses).
+# They were written so while a device-count difference was hunted; its cause was elsewhere (the
+# first frame before the scan: simulate.pre_step), and they stay because they are deterministic
+# by construction. ‖M‖/2^12 ≤ 0.1 for ‖A T_c‖ ≤ 400 (e.g. a 1 Hz computer with a 400 rad/s
+# prefilter), where 12 Taylor terms are exact to round-off.
 _SQUARINGS = 12
 _TAYLOR_TERMS = 12
 
@@ -118,13 +119,14 @@ def zoh(A, B, T):
     return E[:n, :n], E[:n, n]
 
 
-def initial_carry(reference: Callable, rate_hz, r0_m, ref0, longest: int, dtype) -> Carry:
-    """The carry after the frame at t = 0 (bumpless: every buffered output is r0)."""
+def initial_carry(reference: Callable, rate_hz, longest: int, dtype) -> Carry:
+    """The carry before the first frame: the exact-ZOH reference filter for T_c = 1/f_c and an
+    empty delay line of ``longest`` + 1 slots (the first frame fills it: :func:`advance`)."""
     A, B, C, D = linear_reference(reference, dtype)
     phi, gamma = zoh(A, B, 1.0 / rate_hz)
-    r0 = jnp.asarray(r0_m, dtype)
-    return Carry(outputs_m=jnp.full((longest + 1,), r0, dtype), applied_m=r0,
-                 ref=jnp.stack(ref0).astype(dtype), phi=phi, gamma=gamma, c_out=C, d_out=D)
+    zero = jnp.zeros((), dtype)
+    return Carry(outputs_m=jnp.zeros((longest + 1,), dtype), applied_m=zero,
+                 ref=jnp.zeros((3,), dtype), phi=phi, gamma=gamma, c_out=C, d_out=D)
 
 
 def frame_reference(fc: Carry, x_ref, u_rad):
@@ -132,12 +134,16 @@ def frame_reference(fc: Carry, x_ref, u_rad):
     return matvec(fc.c_out, x_ref) + fc.d_out * u_rad
 
 
-def advance(fc: Carry, is_frame, law_m, ref, x_ref, u_rad, n_d):
+def advance(fc: Carry, is_frame, law_m, ref, x_ref, u_rad, n_d, first=False):
     """One step boundary: a frame holds the new law output and steps the reference filter
     (x_{k+1} = Φ x_k + Γ u_k); the delay line shifts by one step and the servo reads index n_d.
-    Returns (carry, reference-filter states)."""
+    ``first`` (static): the frame at t = 0, which fills every slot of the delay line with its
+    output (bumpless). Returns (carry, reference-filter states)."""
     held = jnp.where(is_frame, law_m, fc.outputs_m[0])
-    outputs = jnp.concatenate([held[None], fc.outputs_m[:-1]])
+    if first:
+        outputs = jnp.full_like(fc.outputs_m, held)
+    else:
+        outputs = jnp.concatenate([held[None], fc.outputs_m[:-1]])
     x_next = jnp.where(is_frame, matvec(fc.phi, x_ref) + fc.gamma * u_rad, x_ref)
     ref = jnp.where(is_frame, ref, fc.ref)
     return (Carry(outputs, outputs[n_d], ref, fc.phi, fc.gamma, fc.c_out, fc.d_out), x_next)

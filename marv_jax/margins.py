@@ -75,7 +75,6 @@ Command line (the lead wires it as ``marv margins``)::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import math
@@ -329,7 +328,7 @@ def _condition(p: Params, x, ref, t_s):
     coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps, C_gb @ m.vel_g_mps,
                                            rho_std, P, P_dot)
     a1, a2 = tlc.roll_coupling_jacobian(coupling, ref.gamma, ref.gamma_dot)
-    spectrum = simulate.scheduled_spectrum(p, m, t_s, rho_std, m.alt_m)
+    spectrum = simulate.scheduled_spectrum(p, m, t_s, rho_std)
     lam1, lam2 = tlc.pd_spectrum(p.controller, t_s) if spectrum is None else spectrum
     return {"g_f": g_f, "a1": a1, "a2": a2, "lambda1": lam1, "lambda2": lam2}
 
@@ -625,21 +624,6 @@ def format_report(rep: dict) -> str:
     return "\n".join(lines)
 
 
-def build_parser(prog: str = "marv margins") -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    ap.add_argument("scenario", help="scenario YAML")
-    when = ap.add_mutually_exclusive_group(required=True)
-    when.add_argument("--at-time", type=float, default=None, metavar="T",
-                      help="the flight condition at time T (s) of the scenario's trajectory")
-    when.add_argument("--at-q", type=float, default=None, metavar="Q",
-                      help="the flight condition where q first reaches Q (Pa)")
-    ap.add_argument("--delay", type=float, default=0.0, metavar="S",
-                    help="extra pure delay in the loop, s (a flight computer: ~1.5/f_c)")
-    ap.add_argument("--out", default=None, metavar="FILE", help="write the report as JSON")
-    ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
-    return ap
-
-
 def run_cli(args) -> int:
     """The body of ``marv margins`` (raises config.ConfigError on bad input)."""
     from marv_jax import io
@@ -654,16 +638,13 @@ def run_cli(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser("python -m marv_jax.margins")
+    """``python -m marv_jax.margins ...`` is ``marv margins ...`` (one parser: marv_jax.cli)."""
+    from marv_jax import cli
+
     try:
-        args = ap.parse_args(argv)
+        return cli.main(["margins", *(sys.argv[1:] if argv is None else argv)])
     except SystemExit as exc:  # argparse: bad usage is exit 2 already
         return int(exc.code or 0)
-    try:
-        return run_cli(args)
-    except config.ConfigError as exc:
-        print(f"marv: error: {exc}", file=sys.stderr)
-        return 2
 
 
 if __name__ == "__main__":

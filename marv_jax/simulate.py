@@ -316,10 +316,9 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
     if not p.env.sampled:
         return x0, d0
-    dtype = x0.vel_g_mps.dtype
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
-    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, jnp.zeros((), dtype),
-                             Reference(*jnp.zeros((3,), dtype)), p.env.delay_steps, dtype)
+    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, p.env.delay_steps,
+                             x0.vel_g_mps.dtype)
     return x0, dataclasses.replace(d0, fc=fc)
 
 
@@ -331,42 +330,27 @@ def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
     history programs and moved the runs in their last bits (measured)."""
     if not p.env.sampled:
         return x, d
-
-    def first(x, d):
-        dtype = x.vel_g_mps.dtype
-        u0 = raw_command_rad(p.command, jnp.zeros((), dtype), d.t_cmd_s, held_roll_rad(p, d))
-        fc = d.fc
-        ref0 = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u0))
-        r0 = _law_at_frame(p, x, ref0, jnp.zeros((), dtype), 0)
-        fc = dataclasses.replace(fc, outputs_m=jnp.full_like(fc.outputs_m, r0), applied_m=r0,
-                                 ref=jnp.stack(ref0).astype(dtype))
-        x = dataclasses.replace(x, ctrl=fcomp.matvec(fc.phi, x.ctrl[:4]) + fc.gamma * u0)
-        return x, dataclasses.replace(d, fc=fc)
-
+    first = functools.partial(flight_computer_boundary, p, t_s=t_s, first=True)
     return jax.lax.cond(t_s == 0.0, first, lambda x, d: (x, d), x, d)
 
 
-def _law_at_frame(p: Params, x: State, ref: Reference, t_s, frame):
-    """The roll law's output r_c (m) on the sensors' reading at a frame (noise of frame
-    ``frame``), gain factor included."""
-    noise = (sensors.noise(p.key, jnp.asarray(frame).astype(jnp.uint32), x.vel_g_mps.dtype)
-             if p.env.sensors else None)
-    r_cmd, _ = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)
-    return r_cmd[1]
-
-
-def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
-    """The flight computer at the step boundary t_s = i·dt (i > 0): a frame when n_T divides i
-    (read, evaluate, hold, step the reference filter), then the delay line (fcomp.advance)."""
+def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
+                             first: bool = False) -> tuple[State, Discrete]:
+    """The flight computer at the step boundary t_s = i·dt: a frame when n_T divides i — read
+    the sensors (the noise of frame i/n_T), evaluate the law (gain factor included), hold, step
+    the reference filter — then the delay line (fcomp.advance; ``first``, static: the frame at
+    t = 0, see :func:`pre_step`)."""
     k, fc = p.controller, d.fc
     i = fcomp.step_index(t_s, p.dt_s)
     n_T = fcomp.steps_per_period(k.rate_hz, p.dt_s)
     is_frame = (i % n_T) == 0
     u = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
     ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
-    law = _law_at_frame(p, x, ref, t_s, i // n_T)
+    noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
+             if p.env.sensors else None)
+    law = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
-    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d)
+    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
@@ -400,7 +384,7 @@ def reference(p: Params, ctrl_state, u_rad):
     return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
 
 
-def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std, alt_m):
+def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
     """(λ1, λ2) for a dynamic-pressure bandwidth schedule, from the controller's own estimate
     q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
     None for the other schedules (they depend on t only)."""
@@ -409,7 +393,7 @@ def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std, alt_m):
         return None
     speed2 = jnp.sum(m.vel_g_mps**2)
     q_hat = 0.5 * p.model.density_factor * rho_std * speed2
-    dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(alt_m)
+    dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(m.alt_m)
     return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * m.vel_g_mps[1])
 
 
@@ -447,7 +431,7 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
                    dcm_ground_to_body(m.euler_rad))
     roll_dot, rho_std, C_gb = derived
     gamma = m.euler_rad[2]
-    spectrum = scheduled_spectrum(p, m, t_s, rho_std, m.alt_m)
+    spectrum = scheduled_spectrum(p, m, t_s, rho_std)
     if k.kind == "pd":
         r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
         return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
