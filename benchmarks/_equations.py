@@ -102,8 +102,8 @@ P_AERO, P_NAERO, P_VEHICLE, P_NVEHICLE = P_CX0, P_NCX0, P_M, P_NM  # first index
 NX = 20  # pos 0–2, vel 3–5, (ϑ, ψ, γ) 6–8, ω 9–11, (q, r) 12–13, (q̇, ṙ) 14–15, ctrl 16–19
 (D_TCMD, D_ALIVE, D_STATUS, D_STATUS_T, D_MAX_DEV, D_T_RISE_LOW, D_T_RISE_HIGH, D_T_LAST_OUT,
  D_LAST_OUT, D_SS_SUM, D_SS_COUNT, D_LAST_ERR, D_MAX_TRACK, D_PEAK_MASS, D_PEAK_RATE, D_SAT,
- D_RATE, D_MAX_ALPHA, D_MAX_BETA, D_MAX_Q, D_MIN_ALT) = range(21)
-ND = 21
+ D_RATE, D_MAX_ALPHA, D_MAX_BETA, D_MAX_Q, D_MIN_ALT, D_PREV_T, D_PREV_ROLL, D_PREV_Q) = range(24)
+ND = 24  # D_PREV_*: the previous sample, for the interpolated crossing times
 (S_ROLL, S_ROLL_REF, S_MASS_Z, S_MASS_VZ, S_AT_POS, S_AT_RATE, S_ALPHA, S_BETA, S_Q,
  S_ALT) = range(10)
 NS = 10
@@ -376,6 +376,15 @@ def rk4_step(x, t, dt, prm, d, xs, k, acc, sig, sig_stage):
         acc[i] = acc[i] + w1 * k[i]
 
 
+def crossing(t0, y0, t1, y1, level):
+    """marv_jax.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at ``level``."""
+    dy = y1 - y0
+    ok = logical_not(isinf(t0)) & (dy != 0.0)
+    frac = (level - y0) / where(ok, dy, 1.0)
+    frac = minimum(maximum(where(ok, frac, 1.0), 0.0), 1.0)
+    return where(ok, t0 + frac * (t1 - where(ok, t0, t1)), t1)
+
+
 def update_running(d, sig, t, prm, t_ss):
     """Fold the signals at t into the running metrics (marv_jax.metrics.update_running)."""
     active = d[D_ALIVE] != 0.0
@@ -383,17 +392,28 @@ def update_running(d, sig, t, prm, t_ss):
     delta = final - roll0
     sgn = where(delta >= 0, 1.0, -1.0)
     roll = sig[S_ROLL]
-    after = active & (t >= d[D_TCMD])
+    t_cmd = d[D_TCMD]
+    after = active & (t >= t_cmd)
     err = roll - final
     progress = sgn * (roll - roll0)
-    out_band = fabs(err) > SETTLING_BAND * fabs(delta)
+    band = SETTLING_BAND * fabs(delta)
+    out_band = fabs(err) > band
     in_ss = after & (t >= t_ss)
+    t0, roll_prev = d[D_PREV_T], d[D_PREV_ROLL]
+    p0 = sgn * (roll_prev - roll0)
+    e0 = roll_prev - final
+    prev_out = logical_not(isinf(t0)) & (fabs(e0) > band)
+    low, high = RISE_LOW * fabs(delta), RISE_HIGH * fabs(delta)
+    t_low = maximum(crossing(t0, p0, t, progress, low), t_cmd)
+    t_high = maximum(crossing(t0, p0, t, progress, high), t_cmd)
+    t_exit = maximum(crossing(t0, e0, t, err, where(e0 >= 0, 1.0, -1.0) * band), t_cmd)
     d[D_MAX_DEV] = where(after, maximum(d[D_MAX_DEV], sgn * err), d[D_MAX_DEV])
-    d[D_T_RISE_LOW] = where(after & (progress >= RISE_LOW * fabs(delta)),
-                            minimum(d[D_T_RISE_LOW], t), d[D_T_RISE_LOW])
-    d[D_T_RISE_HIGH] = where(after & (progress >= RISE_HIGH * fabs(delta)),
-                             minimum(d[D_T_RISE_HIGH], t), d[D_T_RISE_HIGH])
-    d[D_T_LAST_OUT] = where(after & out_band, t, d[D_T_LAST_OUT])
+    d[D_T_RISE_LOW] = where(after & (progress >= low) & isinf(d[D_T_RISE_LOW]), t_low,
+                            d[D_T_RISE_LOW])
+    d[D_T_RISE_HIGH] = where(after & (progress >= high) & isinf(d[D_T_RISE_HIGH]), t_high,
+                             d[D_T_RISE_HIGH])
+    d[D_T_LAST_OUT] = where(after & out_band, t,
+                            where(after & prev_out, t_exit, d[D_T_LAST_OUT]))
     d[D_LAST_OUT] = where(after, where(out_band, 1.0, 0.0), d[D_LAST_OUT])
     d[D_SS_SUM] = where(in_ss, d[D_SS_SUM] + fabs(err), d[D_SS_SUM])
     d[D_SS_COUNT] = where(in_ss, d[D_SS_COUNT] + 1.0, d[D_SS_COUNT])
@@ -408,6 +428,9 @@ def update_running(d, sig, t, prm, t_ss):
     d[D_MAX_BETA] = where(active, maximum(d[D_MAX_BETA], fabs(sig[S_BETA])), d[D_MAX_BETA])
     d[D_MAX_Q] = where(active, maximum(d[D_MAX_Q], sig[S_Q]), d[D_MAX_Q])
     d[D_MIN_ALT] = where(active, minimum(d[D_MIN_ALT], sig[S_ALT]), d[D_MIN_ALT])
+    d[D_PREV_T] = where(active, t, d[D_PREV_T])
+    d[D_PREV_ROLL] = where(active, roll, d[D_PREV_ROLL])
+    d[D_PREV_Q] = where(active, sig[S_Q], d[D_PREV_Q])
 
 
 def post(x, xn, sig, d, t, dt, prm, t_ss):
@@ -415,11 +438,12 @@ def post(x, xn, sig, d, t, dt, prm, t_ss):
 
     ``xn`` is x(t + dt) from RK4; on return ``x`` holds the (possibly frozen) new state.
     """
+    t_fire = crossing(d[D_PREV_T], d[D_PREV_Q], t, sig[S_Q], prm[P_TRIGQ])  # before the update
     update_running(d, sig, t, prm, t_ss)
     alive = d[D_ALIVE] != 0.0
     t_next = t + dt
     fired = sig[S_Q] >= prm[P_TRIGQ]
-    d[D_TCMD] = where(isinf(d[D_TCMD]) & fired & alive, t_next, d[D_TCMD])
+    d[D_TCMD] = where(isinf(d[D_TCMD]) & fired & alive, t_fire, d[D_TCMD])
     nonfinite = logical_not(all_finite(xn))
     singular = fabs(cos(xn[6])) < SINGULAR_COS
     ground = xn[1] < 0.0
@@ -472,6 +496,7 @@ def initial_discrete(n):
     d[D_T_RISE_HIGH] = np.inf
     d[D_T_LAST_OUT] = -np.inf
     d[D_MIN_ALT] = np.inf
+    d[D_PREV_T] = -np.inf
     return d
 
 

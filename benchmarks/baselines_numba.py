@@ -24,7 +24,7 @@ from benchmarks import baselines_numpy
 _JIT = dict(fastmath=False, error_model="numpy")
 _MODEL_FUNCTIONS = ("clip", "cross", "air_data", "aero_force", "aero_moment",
                     "angular_acceleration", "roll_coupling", "roll_coupling_jacobian_hand", "rhs",
-                    "rk4_step", "update_running", "post")
+                    "rk4_step", "crossing", "update_running", "post")
 
 _LAYER_BASE, _LAYER_LAPSE = eq.LAYER_BASE, eq.LAYER_LAPSE
 _LAYER_T, _LAYER_P = eq.LAYER_T, eq.LAYER_P

@@ -537,7 +537,8 @@ def main(argv=None) -> int:
         (HERE / "RESULTS.md").write_text(text)
         # keep the sections that benchmarks.scale and benchmarks.environment_cost write
         for begin, end in ((scale.BEGIN, scale.END),
-                           (environment_cost.BEGIN, environment_cost.END)):
+                           (environment_cost.BEGIN, environment_cost.END),
+                           ("<!-- cluster:begin -->", "<!-- cluster:end -->")):  # by hand
             if begin in old and end in old:
                 scale.write_results_section(old[old.index(begin):old.index(end) + len(end)],
                                             begin=begin, end=end)

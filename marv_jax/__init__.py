@@ -1,18 +1,23 @@
 """marv_jax: a JAX-vectorised Monte-Carlo robustness engine for a moving-mass roll-controlled
 re-entry vehicle with a trajectory-linearization (TLC) roll autopilot.
 
-Float64 is the default precision (``jax_enable_x64`` is switched on at import); float32 is an
-option of the runner.
+Float64 is the default precision (64-bit JAX types are switched on when the package is
+imported: ``JAX_ENABLE_X64`` before JAX starts, ``jax_enable_x64`` if it has); float32 is an
+option of the runner. Importing the package does not import JAX: the command line validates a
+file and prints its help without it.
 """
 
-import jax
+import os as _os
+import sys as _sys
 
-jax.config.update("jax_enable_x64", True)
+if "jax" in _sys.modules:
+    _sys.modules["jax"].config.update("jax_enable_x64", True)
+else:
+    _os.environ["JAX_ENABLE_X64"] = "1"
 
-from marv_jax.simulate import Params, run  # noqa: E402
-
-# Campaigns (issue 4), imported on first use so that `import marv_jax` stays light.
+# Imported on first use so that `import marv_jax` stays light.
 _LAZY = {
+    "Params": "marv_jax.simulate", "run": "marv_jax.simulate",
     "Campaign": "marv_jax.config", "load_campaign": "marv_jax.config",
     "run_campaign": "marv_jax.campaign", "compute_rows": "marv_jax.campaign",
     "rerun_sample": "marv_jax.campaign", "merge": "marv_jax.campaign",
@@ -29,5 +34,5 @@ def __getattr__(name):
     raise AttributeError(f"module 'marv_jax' has no attribute {name!r}")
 
 
-__all__ = ["Params", "run", *_LAZY]
+__all__ = list(_LAZY)
 __version__ = "0.1.0"

@@ -10,11 +10,6 @@ from marv_jax.vehicle import Actuator
 
 _SOFT_CORNER = 0.01  # soft clip: corner width as a fraction of the limit
 
-# Classical RK4 on ẏ = λy, λ < 0 real, is stable (and its step factor positive, so the decay is
-# monotone) for λ·dt > −2.785293 (the real root of 1 + z/2 + z²/6 + z³/24 = 0).
-RK4_REAL_STABILITY_LIMIT = 2.785293
-
-
 def soft_clip(x, limit):
     """A C^∞ clip(x, ±limit): x − s(x − limit) + s(−x − limit), s a softplus whose corner is
     1 % of the limit wide. Used only by the smooth surrogate (``Actuator.smooth``)."""
@@ -87,18 +82,6 @@ def friction_accel_mps2(a: Actuator, r_dot_mps):
     v_s = 5 mm/s, f_c < 11.8 m/s² (``friction_stiffness_problem``).
     """
     return a.friction_mps2 * jnp.tanh(r_dot_mps / a.friction_speed_mps)
-
-
-def friction_stiffness_problem(omega_a: float, zeta_a: float, friction_mps2: float,
-                               friction_speed_mps: float, dt_s: float) -> str | None:
-    """None, or why RK4 at ``dt_s`` is unstable for the servo with this friction (plain floats;
-    for a configuration check): dt·(2ζ_aω_a + f_c/v_s) ≥ 2.785 (``friction_accel_mps2``)."""
-    stiffness = 2.0 * zeta_a * omega_a + friction_mps2 / friction_speed_mps
-    if stiffness * dt_s < RK4_REAL_STABILITY_LIMIT:
-        return None
-    return (f"the servo's damping 2ζ_aω_a + friction_mps2/friction_speed_mps = {stiffness:g} /s "
-            f"times sim.dt_s = {dt_s:g} s is {stiffness * dt_s:.3g}, past RK4's stability limit "
-            f"{RK4_REAL_STABILITY_LIMIT:.3f}: raise friction_speed_mps or lower friction_mps2")
 
 
 def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m):

@@ -7,12 +7,12 @@ All functions are pure and jittable; altitude is geometric, in metres.
 
 from __future__ import annotations
 
-import enum
-
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.tree import pytree_dataclass, static_field
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import Atmosphere as Atmosphere
+from marv_jax.types import DensityModel as DensityModel
 
 G0_MPS2 = 9.80665
 EARTH_RADIUS_M = 6_371_000.0  # gravity model radius R_E (docs/model.md §3)
@@ -49,26 +49,6 @@ _LAYER_T_K, _LAYER_P_PA = _layer_bases()
 WIND_TABLE_ALT_M = np.array([1, 3, 5, 7, 9, 11, 12, 13, 14, 15, 20, 30, 40, 50, 80]) * 1000.0
 WIND_TABLE_SPEED_MPS = np.array([28, 38, 56, 68, 88, 88, 92, 88, 88, 70, 41, 60, 90, 120, 120],
                                 dtype=float)
-
-
-class DensityModel(enum.StrEnum):
-    """``constant``: ρ = k_ρ ρ_US76(h); ``layered``: ρ = k_ρ exp(σ_ρ z(h)) ρ_US76(h), z a
-    Gauss–Markov profile in altitude drawn per sample (docs/model.md §3b)."""
-
-    CONSTANT = "constant"
-    LAYERED = "layered"
-
-
-@pytree_dataclass
-class Atmosphere:
-    """Density dispersion: ρ = density_factor · ρ_US76(h) (the paper disperses ±10 %), times
-    exp(σ_ρ z(h)) with σ_ρ = ``layered_std`` and vertical correlation length
-    ``correlation_length_m`` when ``model`` (static) is layered."""
-
-    density_factor: float = 1.0
-    layered_std: float = 0.0
-    correlation_length_m: float = 5_000.0
-    model: DensityModel = static_field(DensityModel.CONSTANT)
 
 
 def _interval(breaks: np.ndarray, x):

@@ -55,11 +55,12 @@ import pandas as pd
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from marv_jax import config, io, simulate
+from marv_jax import cache, config, io, simulate
 from marv_jax import metrics as metrics_mod
 from marv_jax.config import ConfigError
 from marv_jax.integrate import history_times
 from marv_jax.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
+from marv_jax.results import verify as verify  # the store's check, JAX-free
 from marv_jax.sampling import Sampler
 
 LANES = 8  # per-device batch granularity (see the module docstring)
@@ -100,6 +101,8 @@ def hashed_fields(c) -> dict:
     for key in _NOT_HASHED:
         d.pop(key, None)
     d["sim"].pop("save_every", None)
+    if not d["sim"].get("early_exit"):  # off, the default: the hash of the rows before it existed
+        d["sim"].pop("early_exit", None)
     if d.get("sampler") in GROWING_SAMPLERS:
         d.pop("samples", None)
     return d
@@ -158,6 +161,7 @@ class Plant:
         self.nominal = config.to_params(c, self.dtype, dispersed=self.paths)
         self.attrs = [config.param_attr_path(p) for p in self.paths]
         self.random = simulate.random_environment(self.nominal)
+        self.early_exit = bool(c.sim.early_exit)
         axes = jax.tree_util.tree_map(lambda _: None, self.nominal)
         for attrs, _ in self.attrs:
             axes = config.with_leaf(axes, attrs, 0)
@@ -193,7 +197,7 @@ class Plant:
     def structure_key(self):
         leaves, treedef = jax.tree_util.tree_flatten(self.nominal)
         return (treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves),
-                tuple(a for a, _ in self.attrs), str(self.np_dtype))
+                tuple(a for a, _ in self.attrs), str(self.np_dtype), self.early_exit)
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -209,9 +213,12 @@ def sample_keys(seed: int, ids) -> np.ndarray:
     return np.asarray(_sample_keys_jit(int(seed), jnp.asarray(ids)), dtype=np.uint32)
 
 
-def batched_run(p: simulate.Params, in_axes, save_every: int, dtype):
-    """``simulate.run`` over a batch of plants (the one vmap of the model)."""
-    run = functools.partial(simulate.run, save_every=save_every, dtype=dtype)
+def batched_run(p: simulate.Params, in_axes, save_every: int, dtype, early_exit: bool = False):
+    """``simulate.run`` over a batch of plants (the one vmap of the model). ``early_exit``
+    (static; ignored with a history): the batch stops stepping once every run in it has a
+    terminal status (``sim.early_exit``)."""
+    run = functools.partial(simulate.run, save_every=save_every, dtype=dtype,
+                            early_exit=early_exit and save_every == 0)
     return jax.vmap(run, in_axes=(in_axes,))(p)
 
 
@@ -227,6 +234,7 @@ class Kernel:
     nominal_on_device: Any
     compile_s: float
     save_every: int
+    cache: str = "off"  # the persistent cache: 'hit' (loaded), 'miss' (compiled), 'off', 'mixed'
 
     def put(self, plant: Plant, leaves) -> simulate.Params:
         arrays = [jax.device_put(leaf, self.batch_sharding) for leaf in leaves]
@@ -239,8 +247,9 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every)
     if key in _KERNELS:
         kern = _KERNELS[key]
-        return dataclasses.replace(kern, compile_s=0.0,
+        return dataclasses.replace(kern, compile_s=0.0, cache="process",
                                    nominal_on_device=_replicate(plant, kern.replicated))
+    cache.ensure_configured()
     if batch % (LANES * len(devices)):
         raise ValueError(f"batch {batch} is not a multiple of {LANES} × {len(devices)} devices")
     mesh = jax.make_mesh((len(devices),), ("batch",), axis_types=(jax.sharding.AxisType.Auto,),
@@ -252,7 +261,7 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
 
     def kernel(p):
         TRACE_COUNT[kind] += 1
-        metrics, status, history = batched_run(p, in_axes, save_every, dtype)
+        metrics, status, history = batched_run(p, in_axes, save_every, dtype, plant.early_exit)
         return (metrics, status, history) if save_every else (metrics, status)
 
     is_none = lambda x: x is None  # noqa: E731
@@ -267,10 +276,11 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     # model (e.g. a jnp.array literal, an atmosphere table) promotes the state back to float64.
     x64 = jax.enable_x64(False) if plant.np_dtype == np.float32 else contextlib.nullcontext()
     t0 = time.perf_counter()
-    with x64:
+    with x64, cache.counter() as counts:
         compiled = jax.jit(kernel, in_shardings=(shardings,)).lower(abstract).compile()
     compile_s = time.perf_counter() - t0
-    kern = Kernel(compiled, batch, devices, batch_sh, repl, None, compile_s, save_every)
+    kern = Kernel(compiled, batch, devices, batch_sh, repl, None, compile_s, save_every,
+                  cache.describe(counts))
     _KERNELS[key] = kern
     return dataclasses.replace(kern, nominal_on_device=_replicate(plant, repl))
 
@@ -651,9 +661,17 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                                  status="running"))
     batch = kernel_batch(c.chunk_size, len(devs))
     timings: dict[str, Any] = {"compile_s": 0.0, "run_s": 0.0, "samples_run": 0,
-                               "samples_per_s": None, "histories_s": 0.0}
+                               "samples_per_s": None, "histories_s": 0.0,
+                               "cache_dir": str(cache.ensure_configured() or "off")}
     interrupted = False
     written: list[int] = []
+    # The history kernel compiles on a second thread while the sweep's compiles and runs
+    # (XLA compiles on one core; a cache hit is mostly tracing): no second compile after it.
+    will_complete = len(done) + len(todo) == total
+    hist_pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="marv-history")
+    hist_kernel = (hist_pool.submit(_timed_history_kernel, c)
+                   if histories and todo and will_complete and histories_wanted(c, out)
+                   else None)
     with _StopFlag(quiet) as stop:
         try:
             if todo:
@@ -661,6 +679,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                      "device(s))…")
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
+                timings["cache"] = {"sweep": kern.cache}
                 samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
                 bar = _progress(samples_todo, quiet, c.name)
                 t0 = time.perf_counter()
@@ -685,15 +704,30 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     complete = len(done_now) == total
     result = RunResult(out, h, total, done_now, len(written),
                        timings["samples_run"], complete, interrupted, timings)
-    if complete and not interrupted and histories:
-        _say(quiet, f"{c.name}: re-running the saved histories…")
-        t0 = time.perf_counter()
-        result.histories_written = write_histories(c, out)
-        timings["histories_s"] = round(time.perf_counter() - t0, 3)
+    try:
+        if complete and not interrupted and histories:
+            t0 = time.perf_counter()
+            if hist_kernel is not None:
+                if not hist_kernel.done():
+                    _say(quiet, f"{c.name}: waiting for the history kernel's compile…")
+                kern_h, compile_h = hist_kernel.result()
+                timings["history_compile_s"] = round(compile_h, 3)
+                timings.setdefault("cache", {})["history"] = kern_h.cache
+            _say(quiet, f"{c.name}: re-running the saved histories…")
+            result.histories_written = write_histories(c, out)
+            timings["histories_s"] = round(time.perf_counter() - t0, 3)
+    finally:
+        hist_pool.shutdown(wait=True)
         io.write_json(out / "manifest.json",
                       build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
                                      timings=timings, status="complete"))
     return result
+
+
+def _timed_history_kernel(c) -> tuple[Kernel, float]:
+    """(history kernel, its compile time in s on its own thread)."""
+    kern = history_kernel(c)
+    return kern, kern.compile_s
 
 
 def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
@@ -707,9 +741,7 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
         return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values, padded)))
 
     def write(k, frame):
-        io.write_parquet(io.part_path(runs, k), frame,
-                         metadata={HASH_KEY: h, "chunk_index": str(k),
-                                   "chunk_size": str(c.chunk_size), "samples": str(c.samples)})
+        write_part(runs, k, frame, c, h)
         return k
 
     with cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="marv-writer") as writer:
@@ -730,6 +762,37 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
         finally:
             if pending_write is not None:
                 written.append(pending_write.result())
+
+
+def chunk_frame(c, plant: Plant, kern: Kernel, k: int) -> pd.DataFrame:
+    """The rows of chunk ``k`` through ``kern``: what ``_sweep`` does for one chunk (pad to the
+    kernel's batch, sample, run, fetch, ``rows_frame``), in one blocking call. Used by the
+    cluster tasks (``marv_jax.cluster``)."""
+    ids = chunk_ids(c, k)
+    padded = _pad(ids, kern.batch)
+    values = plant.sampler.values(padded)
+    metrics, status = jax.device_get(
+        kern.compiled(kern.put(plant, plant.leaves(values, padded))))
+    return rows_frame(plant.sampler, ids, values, metrics, status)
+
+
+def part_metadata(c, k: int, h: str | None = None) -> dict[str, str]:
+    """The Parquet schema metadata of chunk ``k``'s part file (as ``_sweep``'s ``write``)."""
+    c = resolve(c)
+    return {HASH_KEY: h or config_hash(c), "chunk_index": str(k),
+            "chunk_size": str(c.chunk_size), "samples": str(c.samples)}
+
+
+def write_part(runs: str | Path, k: int, frame: pd.DataFrame, c, h: str | None = None) -> Path:
+    """Write chunk ``k``'s rows atomically to ``runs/part-K.parquet``; returns the path."""
+    path = io.part_path(runs, k)
+    io.write_parquet(path, frame, metadata=part_metadata(c, k, h))
+    return path
+
+
+def valid_part(path: str | Path, c, k: int) -> bool:
+    """Whether ``path`` is chunk ``k`` of this campaign (its hash, exactly its sample ids)."""
+    return _valid_part(Path(path), config_hash(c), chunk_ids(c, k))
 
 
 # --- histories and single-sample re-runs ---------------------------------------------------------
@@ -786,6 +849,38 @@ def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str):
     return out
 
 
+def _histories_spec(c) -> str:
+    hcfg = c.outputs.histories
+    return json.dumps({**hcfg.model_dump(mode="json"), "samples": c.samples}, sort_keys=True)
+
+
+def histories_wanted(c, out_dir: str | Path) -> bool:
+    """Whether :func:`write_histories` has work to do: histories are asked for and
+    ``histories.parquet`` is missing or belongs to other rows or another selection."""
+    c = resolve(c)
+    hcfg = c.outputs.histories
+    if hcfg.first + hcfg.worst == 0:
+        return False
+    path = Path(out_dir) / "histories.parquet"
+    if path.exists():
+        try:
+            meta = io.parquet_metadata(path)
+            if meta.get(HASH_KEY) == config_hash(c) and meta.get("histories") == _histories_spec(c):
+                return False
+        except Exception:  # noqa: BLE001
+            pass
+    return True
+
+
+def history_kernel(c) -> Kernel:
+    """The compiled history kernel of :func:`rerun_samples` (batch ``LANES`` on the first
+    device, ``save_every`` of the campaign's histories): compiled once per process, and loaded
+    from the persistent cache when a run of the same shape compiled it before."""
+    c = resolve(c)
+    return get_kernel(Plant(c), LANES, select_devices(None)[:1],
+                      save_every=c.outputs.histories.save_every)
+
+
 def write_histories(c, out_dir: str | Path) -> bool:
     """``histories.parquet``: the first k and worst k samples re-run with their history (long
     format: sample_id, selection, then the columns of ``io.trajectory_frame``). Skipped when an
@@ -793,18 +888,10 @@ def write_histories(c, out_dir: str | Path) -> bool:
     c = resolve(c)
     out = Path(out_dir)
     hcfg = c.outputs.histories
-    spec = json.dumps({**hcfg.model_dump(mode="json"), "samples": c.samples}, sort_keys=True)
     path = out / "histories.parquet"
     h = config_hash(c)
-    if hcfg.first + hcfg.worst == 0:
+    if not histories_wanted(c, out):
         return False
-    if path.exists():
-        try:
-            meta = io.parquet_metadata(path)
-            if meta.get(HASH_KEY) == h and meta.get("histories") == spec:
-                return False
-        except Exception:  # noqa: BLE001
-            pass
     rows = pd.read_parquet(out / "runs", columns=["sample_id", "status", hcfg.metric])
     picks = select_histories(rows, hcfg.first, hcfg.worst, hcfg.metric)
     unique = sorted({sid for sid, _ in picks})
@@ -813,6 +900,8 @@ def write_histories(c, out_dir: str | Path) -> bool:
     for sid, row, traj in rerun_samples(c, unique, hcfg.save_every):
         by_id[sid] = traj
         bad = [m for m in METRIC_COLUMNS if not _same(row[m], full.loc[sid, m])]
+        if c.sim.early_exit and str(full.loc[sid, "status"]) != "ok":
+            bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:
             warnings.warn(f"history re-run of sample {sid} differs from its row in {bad}",
                           RuntimeWarning, stacklevel=2)
@@ -823,7 +912,7 @@ def write_histories(c, out_dir: str | Path) -> bool:
                                                "selection": selection}), traj], axis=1))
     df = pd.concat(frames, ignore_index=True)
     df["selection"] = df["selection"].astype("string")
-    io.write_parquet(path, df, metadata={HASH_KEY: h, "histories": spec})
+    io.write_parquet(path, df, metadata={HASH_KEY: h, "histories": _histories_spec(c)})
     return True
 
 
@@ -885,21 +974,6 @@ def merge(sources: list[str | Path], out_dir: str | Path, force: bool = False) -
     io.write_json(out / "manifest.json", manifest)
     return {"copied": copied, "skipped": skipped, "chunks_done": len(done),
             "n_chunks": n_chunks(c), "complete": status == "complete"}
-
-
-def verify(out_dir: str | Path) -> tuple[bool, list[str]]:
-    """Every sample id 0…samples−1 present exactly once, under one config hash equal to the
-    manifest's (``results.verify_results``). Returns (ok, lines of report)."""
-    from marv_jax import results
-
-    out = Path(out_dir)
-    problems = results.verify_results(out)
-    if problems:
-        return False, problems
-    manifest = io.read_json(out / "manifest.json")
-    n_parts = len(io.list_parts(out / "runs"))
-    return True, [f"ok: {manifest['samples']} samples in {n_parts} part file(s), config "
-                  f"{str(manifest[HASH_KEY])[:12]}"]
 
 
 __all__ = ["run_campaign", "compute_rows", "compute_rows_from_values", "rerun_sample",

@@ -51,8 +51,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax import results as results_mod
 from marv_jax import stats
+from marv_jax.columns import METRIC_COLUMNS
 from marv_jax.config import read_yaml, yaml_line
-from marv_jax.metrics import METRIC_COLUMNS
 from marv_jax.results import ResultsError
 
 STATUS_METRIC = "status"

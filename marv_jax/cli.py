@@ -96,16 +96,20 @@ def _simulate_sample(args) -> int:
 
 
 def _run(args) -> int:
-    from marv_jax import campaign, config
+    from marv_jax import config
 
     overrides = list(args.set)
     if args.samples is not None:
         overrides.append(f"samples={args.samples}")
     if args.chunk_size is not None:
         overrides.append(f"chunk_size={args.chunk_size}")
-    c = config.load_campaign(args.campaign, overrides)
+    c = config.load_campaign(args.campaign, overrides)  # validated before JAX starts
+    from marv_jax import campaign
+
     shard = campaign.parse_shard(args.shard) if args.shard else None
     out = Path(args.out) if args.out else Path("results") / c.name
+    if args.scheduler is not None or args.dask_workers is not None:
+        return _run_dask(args, c, out, shard)
     result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
                                    devices=args.devices)
     t = result.timings
@@ -113,6 +117,30 @@ def _run(args) -> int:
     print(f"{c.name}: {result.status}: {len(result.chunks_done)}/{result.chunks_total} chunks "
           f"in {out} (ran {result.chunks_run} chunk(s), {result.samples_run} samples{rate}; "
           f"compile {t['compile_s']:.1f} s)")
+    if result.interrupted:
+        print("marv: interrupted: finished chunks are kept; run the same command again to "
+              "resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _run_dask(args, c, out: Path, shard) -> int:
+    """``marv run --scheduler ADDRESS | --dask-workers N``: the chunks as Dask tasks
+    (marv_jax.cluster; dask is imported only here)."""
+    from marv_jax import cluster
+    from marv_jax.config import ConfigError
+
+    if args.scheduler is not None and args.dask_workers is not None:
+        raise ConfigError("--scheduler and --dask-workers: give one of them")
+    try:
+        result = cluster.run_campaign_dask(
+            c, out, scheduler=args.scheduler, workers=args.dask_workers, shard=shard,
+            force=args.force, quiet=args.quiet, devices=args.devices,
+            retries=args.retries, timeout_s=args.scheduler_timeout)
+    except cluster.ClusterError as exc:
+        print(f"marv: error: {exc}", file=sys.stderr)
+        return 1
+    cluster.print_summary(c, out, result)
     if result.interrupted:
         print("marv: interrupted: finished chunks are kept; run the same command again to "
               "resume", file=sys.stderr)
@@ -131,13 +159,13 @@ def _merge(args) -> int:
 
 
 def _verify(args) -> int:
-    from marv_jax import campaign
+    from marv_jax import results
     from marv_jax.config import ConfigError
 
     folder = Path(args.results_dir)
     if not (folder / "manifest.json").is_file():  # not a campaign folder: bad input, like the rest
         raise ConfigError(f"{folder}: not a campaign output folder (no manifest.json)")
-    ok, lines = campaign.verify(args.results_dir)
+    ok, lines = results.verify(args.results_dir)
     for line in lines:
         print(line if ok else f"marv verify: {line}", file=sys.stdout if ok else sys.stderr)
     return 0 if ok else 1
@@ -293,8 +321,44 @@ def _margins(args) -> int:
     return margins.run_cli(args)
 
 
+def _converge(args) -> int:
+    """``marv converge CAMPAIGN.yaml --samples N --dt A,B,C``: the same samples at each step."""
+    from marv_jax import converge
+
+    return converge.main(args)
+
+
+def _rare(args) -> int:
+    """``marv rare CAMPAIGN.yaml --metric M --threshold X | --failed-only``: P(event)."""
+    from marv_jax import config, rare
+
+    if not args.failed_only and (args.metric is None or args.threshold is None):
+        raise config.ConfigError("marv rare: give --metric and --threshold, or --failed-only")
+    c = config.load_campaign(args.campaign, args.set)
+    out = Path(args.out) if args.out else Path("results") / f"{c.name}-rare"
+    s = rare.run_rare(c, args.metric, args.threshold, out, method=args.method,
+                      p0=args.level_probability, n_per_level=args.per_level,
+                      failed_only=args.failed_only, surrogate=args.surrogate, seed=args.seed,
+                      max_levels=args.max_levels, max_runs=args.max_runs,
+                      is_samples=args.samples, mc_samples=args.samples,
+                      verify=not args.no_verify, devices=args.devices)
+    if s.get("declined"):
+        print(f"{s['method']}: declined: {s['reason']}")
+    else:
+        lo, hi = s["interval_95"]
+        print(f"{s['event']}: p = {s['p']:.4g} (CoV {s['cov']:.3g}, 95 % [{lo:.3g}, {hi:.3g}]) "
+              f"with {s['runs']} model runs ({s['method']})")
+    print(f"wrote {out}/rare.json, rare.md, samples.parquet"
+          + (", failures.yaml" if s.get("cases_file") else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="marv", description=__doc__.splitlines()[0])
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not use the persistent compilation cache (it lives in "
+                             "$MARV_CACHE_DIR, default ~/.cache/marv_jax/jax; MARV_CACHE_DIR=off "
+                             "disables it too); accepted after the command as well")
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="one run from a scenario YAML, with its full history")
     sim.add_argument("scenario", help="scenario YAML file")
@@ -370,7 +434,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--oversubscribe", action="store_true",
                      help="allow --devices N above the number of cores (slow: for tests)")
     run.add_argument("--devices", type=int, default=None, metavar="N",
-                     help=_DEVICES_HELP)
+                     help=_DEVICES_HELP + "; with --dask-workers or --scheduler: per worker "
+                     "(default 1 on a LocalCluster, all a worker sees on a scheduler)")
+    run.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="run the chunks as tasks on an existing dask.distributed cluster "
+                     "(tcp://HOST:PORT, or a scheduler JSON file); needs the [cluster] extra, "
+                     "see docs/cluster.md")
+    run.add_argument("--dask-workers", type=int, default=None, metavar="N",
+                     help="run the chunks on a new LocalCluster of N one-device worker "
+                     "processes on this machine (the [cluster] extra)")
+    run.add_argument("--retries", type=int, default=3, metavar="R",
+                     help="with a Dask cluster: re-runs of a chunk whose task raised (default 3; "
+                     "a chunk on a worker that died is re-run by the scheduler)")
+    run.add_argument("--scheduler-timeout", type=float, default=10.0, metavar="S",
+                     help="--scheduler: seconds to wait for the scheduler (default 10; "
+                     "unreachable: exit 2)")
     run.set_defaults(func=_run)
     wc = sub.add_parser("worst-case", help="gradient worst-case search over the dispersion box")
     wc.add_argument("campaign", help="campaign YAML file")
@@ -441,10 +519,69 @@ def build_parser() -> argparse.ArgumentParser:
     sob.add_argument("--devices", type=int, default=None, metavar="N",
                      help=_DEVICES_HELP)
     sob.set_defaults(func=_sobol)
+    cnv = sub.add_parser("converge", help="the same samples at several step sizes, compared "
+                         "with the finest (OUT/converge.md, converge.json): exit 1 when a "
+                         "tolerance is broken, 2 on bad input")
+    cnv.add_argument("campaign", help="campaign YAML file")
+    cnv.add_argument("--samples", type=int, required=True, metavar="N",
+                     help="sample ids 0 … N−1 (the campaign's seed and sampler)")
+    cnv.add_argument("--dt", default="0.0005,0.001,0.002", metavar="DT,DT,…",
+                     help="step sizes in s (default 0.0005,0.001,0.002); each must divide the "
+                          "duration, the turbulence/sensor tick and the flight-computer period")
+    cnv.add_argument("--tolerance", default=None, metavar="FILE",
+                     help="YAML mapping metric: largest |difference| (none: report only); "
+                          "default: marv_jax.converge.DEFAULT_TOLERANCE")
+    cnv.add_argument("--tol", action="append", default=[], metavar="METRIC=VALUE",
+                     help="override one tolerance (repeatable; after --tolerance)")
+    cnv.add_argument("--out", default=None, help="output directory (default "
+                     "results/<name>-converge)")
+    cnv.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the campaign (repeatable; not sim.dt_s)")
+    cnv.add_argument("--quiet", action="store_true", help="no progress lines")
+    cnv.add_argument("--oversubscribe", action="store_true",
+                     help="allow --devices N above the number of cores (slow: for tests)")
+    cnv.add_argument("--devices", type=int, default=None, metavar="N", help=_DEVICES_HELP)
+    cnv.set_defaults(func=_converge)
+    rar = sub.add_parser("rare", help="small probabilities P(METRIC > X) or P(failure) by "
+                         "subset simulation, FORM + importance sampling or Monte Carlo "
+                         "(OUT/rare.json, rare.md, samples.parquet, failures.yaml)")
+    rar.add_argument("campaign", help="campaign YAML file (its dispersions are the inputs)")
+    rar.add_argument("--metric", default=None, help="the event's metric (failed runs count +∞)")
+    rar.add_argument("--threshold", type=float, default=None, metavar="X",
+                     help="the event is METRIC > X")
+    rar.add_argument("--failed-only", action="store_true",
+                     help="the event is a failed run (any status but ok), levels on --surrogate")
+    rar.add_argument("--surrogate", default="rate_limit_time_s",
+                     help="continuous level metric of --failed-only (default rate_limit_time_s: "
+                          "the time at the mass rate limit, where every failure began)")
+    rar.add_argument("--method", default="subset", choices=("subset", "is", "mc"))
+    rar.add_argument("--level-probability", type=float, default=0.1, metavar="P0",
+                     help="subset: conditional probability of each level (default 0.1)")
+    rar.add_argument("--per-level", type=int, default=1000, metavar="N",
+                     help="subset: samples per level (default 1000)")
+    rar.add_argument("--max-levels", type=int, default=12)
+    rar.add_argument("--max-runs", type=int, default=None, metavar="N",
+                     help="subset: stop before a level that would exceed N model runs")
+    rar.add_argument("--samples", type=int, default=10000, metavar="N",
+                     help="mc and is: model runs (default 10000)")
+    rar.add_argument("--seed", type=int, default=0, help="seed of the estimator (default 0)")
+    rar.add_argument("--no-verify", action="store_true",
+                     help="do not re-run failures.yaml to check that it reproduces the failures")
+    rar.add_argument("--out", default=None, help="output directory (default results/<name>-rare;"
+                     " re-running a subset simulation there resumes it per level)")
+    rar.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a value of the campaign (repeatable)")
+    rar.add_argument("--oversubscribe", action="store_true",
+                     help="allow --devices N above the number of cores (slow: for tests)")
+    rar.add_argument("--devices", type=int, default=None, metavar="N", help=_DEVICES_HELP)
+    rar.set_defaults(func=_rare)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    no_cache = "--no-cache" in argv  # a global option, accepted anywhere on the line
+    argv = [a for a in argv if a != "--no-cache"]
     parser = build_parser()
     args = parser.parse_args(argv)
     from marv_jax.config import ConfigError
@@ -452,6 +589,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_device_count(getattr(args, "devices", None), getattr(args, "oversubscribe", False))
         _configure_devices(getattr(args, "devices", None))  # before JAX initialises its backends
+        if no_cache:
+            from marv_jax import cache
+
+            cache.disable()  # JAX is imported only by the commands that compute
         return args.func(args)
     except ConfigError as exc:
         print(f"marv: error: {exc}", file=sys.stderr)

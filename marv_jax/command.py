@@ -7,42 +7,14 @@ through, or the altitude falls through, a threshold; until then it is +∞.
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.tree import pytree_dataclass, static_field
+from marv_jax.types import PROFILES as PROFILES
+from marv_jax.types import TRIGGERS as TRIGGERS
 
-PROFILES = ("step", "ramp", "steps")
-TRIGGERS = ("time", "dynamic_pressure", "altitude")
-
-
-@pytree_dataclass
-class Command:
-    """Roll command (angles in rad, times in s).
-
-    profile (static): "step" (to ``final_rad``), "ramp" (at ``rate_radps`` to ``final_rad``),
-    "steps" (piecewise constant: ``step_values_rad[k]`` from τ ≥ ``step_times_s[k]``).
-    shaped (static): pass the profile through the prefilter ω_c = ``shaping_omega``,
-    ζ_c = ``shaping_zeta``; otherwise the raw profile is the reference γ̄.
-    trigger (static): "time" (t_c = ``time_s``), "dynamic_pressure" (q ≥ ``trigger_q_pa``),
-    "altitude" (h ≤ ``trigger_alt_m``).
-    """
-
-    final_rad: float = float(np.deg2rad(40.0))
-    rate_radps: float = float(np.deg2rad(20.0))
-    step_times_s: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(1))
-    step_values_rad: jnp.ndarray = dataclasses.field(
-        default_factory=lambda: np.full(1, np.deg2rad(40.0)))
-    shaping_omega: float = 10.0
-    shaping_zeta: float = 1.0
-    time_s: float = 0.0
-    trigger_q_pa: float = 1.0e5
-    trigger_alt_m: float = 30_000.0
-    profile: str = static_field("step")
-    shaped: bool = static_field(False)
-    trigger: str = static_field("time")
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import Command as Command
 
 
 def final_value_rad(c: Command):

@@ -16,23 +16,36 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-import jax.numpy as jnp
 import numpy as np
 import pydantic
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from marv_jax import command as command_mod
-from marv_jax import sensors as sensors_mod
-from marv_jax import tlc
-from marv_jax import wind as wind_mod
-from marv_jax.atmosphere import Atmosphere
-from marv_jax.command import Command
-from marv_jax.sensors import Sensors
-from marv_jax.simulate import Environment, Initial, MassAxisCommand, MassCommand, Params
-from marv_jax.tlc import Controller, NominalModel
-from marv_jax.vehicle import Actuator, Aero, Vehicle
-from marv_jax.wind import Draws, Gust, GustShape, Turbulence, Wind
+# The parameter types, without JAX: validating a file does not start it (``to_params`` does).
+from marv_jax.types import (
+    CHANNELS,
+    Actuator,
+    Aero,
+    Atmosphere,
+    Command,
+    Controller,
+    Draws,
+    Environment,
+    Gust,
+    GustShape,
+    Initial,
+    MassAxisCommand,
+    MassCommand,
+    NominalModel,
+    Params,
+    Sensors,
+    Turbulence,
+    TurbulenceIntensity,
+    Vehicle,
+    Wind,
+    friction_stiffness_problem,
+    spacing_problem,
+)
 
 _DEG = 180.0 / math.pi
 
@@ -42,13 +55,6 @@ SECTIONS: dict[str, type] = {
     "turbulence": Turbulence, "actuator": Actuator, "initial": Initial,
     "mass_command": MassCommand, "controller": Controller, "command": Command,
     "sensors": Sensors,
-}
-_CHOICES = {
-    ("command", "profile"): command_mod.PROFILES,
-    ("command", "trigger"): command_mod.TRIGGERS,
-    ("controller", "kind"): tlc.KINDS,
-    ("controller", "reference"): tlc.REFERENCES,
-    ("controller", "bandwidth"): tlc.BANDWIDTHS,
 }
 # Parameters that must stay positive (a relative dispersion may not cross zero for these).
 POSITIVE = {
@@ -112,9 +118,7 @@ def _section_model(cls: type, path: str) -> type[BaseModel]:
             fields[key] = (sub, Field(default_factory=sub))
             continue
         if f.metadata.get("static"):
-            choices = _CHOICES.get((path.split(".")[0], f.name))
-            typ = Literal[choices] if choices else type(default)  # type: ignore[valid-type]
-            fields[key] = (typ, default)
+            fields[key] = (type(default), default)  # an enum validates its values
             continue
         if _is_array_field(f):
             fields[key] = (list[float], [float(v) * factor for v in np.ravel(default)])
@@ -145,6 +149,10 @@ class SimConfig(BaseModel):
     duration_s: float = Field(10.0, gt=0.0, allow_inf_nan=False)
     dt_s: float = Field(1e-3, gt=0.0, allow_inf_nan=False)
     save_every: int = Field(10, ge=1, description="history decimation for `marv simulate`")
+    early_exit: bool = Field(False, description=(
+        "a chunk stops stepping once every run in it has a terminal status (pays where whole "
+        "chunks fail early; failed runs' metrics may then differ from a full-length run in "
+        "the last digits, see docs/model.md §10a)"))
 
     @pydantic.model_validator(mode="after")
     def _whole_steps(self):
@@ -210,13 +218,13 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                              f"longer than the flight (≈ {flown:g} m: initial.speed_mps × "
                              "sim.duration_s)"))
     steps = sc.turbulence.tick_s / sc.sim.dt_s
-    if sc.turbulence.intensity != wind_mod.TurbulenceIntensity.OFF and (
+    if sc.turbulence.intensity != TurbulenceIntensity.OFF and (
             sc.turbulence.tick_s <= 0 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps)
             or round(steps) < 1):
         problems.append((("turbulence", "tick_s"),
                          f"{sc.turbulence.tick_s:g} s is not a whole number (≥ 1) of steps of "
                          f"sim.dt_s = {sc.sim.dt_s:g} s"))
-    problem = wind_mod.spacing_problem(sc.wind.knot_spacing_m)
+    problem = spacing_problem(sc.wind.knot_spacing_m)
     if problem:
         problems.append((("wind", "knot_spacing_m"), f"{sc.wind.knot_spacing_m:g} m {problem}"))
     return problems + flight_computer_problems(sc) + hardware_problems(sc)
@@ -235,7 +243,6 @@ def _extreme(sc, path: str, high: bool) -> float:
 def hardware_problems(sc) -> list[tuple[tuple, str]]:
     """The hardware of docs/model.md §6a: the servo with friction stable for RK4 at the worst
     corner of the dispersions, and the shell's inertia tensor positive definite."""
-    from marv_jax.actuator import friction_stiffness_problem
 
     problems: list[tuple[tuple, str]] = []
     msg = friction_stiffness_problem(
@@ -301,7 +308,7 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
         problems.append((("sensors", "tick_s"),
                          f"{s.tick_s:g} s is not a whole number (≥ 1) of steps of sim.dt_s = "
                          f"{dt:g} s"))
-    for ch in sensors_mod.CHANNELS:
+    for ch in CHANNELS:
         lag = getattr(s, ch).lag_s
         if 0 < lag < 2 * dt:
             problems.append((("sensors", ch, "lag_s"),
@@ -526,6 +533,8 @@ def load_cases(path: str | Path, overrides: list[str] | None = None):
 # --- validated host object → parameters ---------------------------------------------------------
 
 def _section_params(cls: type, cfg: BaseModel, dtype):
+    import jax.numpy as jnp
+
     kwargs = {}
     for f in dataclasses.fields(cls):
         key, factor = yaml_name(f.name)
@@ -546,9 +555,11 @@ def unsteady_aero_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
             or any(p in ("aero.mz_alphadot", "aero.my_betadot") for p in dispersed))
 
 
-def to_params(sc, dtype=jnp.float64, dispersed: typing.Iterable[str] = (), nominal=None) -> Params:
+def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nominal=None) -> Params:
     """Scenario → ``Params`` (SI units, arrays of ``dtype``). The controller's nominal model is
     the (undispersed) vehicle, aerodynamics and density factor of ``nominal`` (default: ``sc``)."""
+    import jax.numpy as jnp
+
     sections = {key: _section_params(cls, getattr(sc, key), dtype) for key, cls in SECTIONS.items()}
     nom = sc if nominal is None else nominal
     nominal_vehicle = _section_params(Vehicle, nom.vehicle, dtype)
@@ -664,7 +675,7 @@ __all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_di
 
 from typing import Annotated  # noqa: E402
 
-from marv_jax import metrics as _metrics  # noqa: E402
+from marv_jax import columns as _metrics  # noqa: E402
 
 SAMPLERS = ("mc", "lhs", "sobol", "grid")
 PRECISIONS = ("float64", "float32")

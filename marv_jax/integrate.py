@@ -35,6 +35,7 @@ from marv_jax import trig
 
 _RK4_NODES = (0.0, 0.5, 0.5, 1.0)  # c_i = a_{i,i−1} of the classical tableau
 _RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+EXIT_BLOCK = 250  # steps between the early-exit tests of ``integrate(done=...)``
 
 
 def _axpy(x, k, h):
@@ -122,7 +123,7 @@ def assembler(x: Any) -> Callable[[tuple], Any]:
 
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
               n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
-              remat: bool = False, pre: Callable | None = None):
+              remat: bool = False, pre: Callable | None = None, done: Callable | None = None):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
     ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
@@ -135,6 +136,13 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     ``pre(p, x, c, t) -> (x, c)``, when given, runs at the start of every step, inside the scan
     (e.g. a discrete update at t = 0 that must be compiled as part of the loop body: code before
     the scan is fused with its surroundings, differently in the sweep and history programs).
+
+    ``done(c) -> bool``, when given (and no history is asked for), ends the run early: the steps
+    become a ``lax.while_loop`` that stops once ``done`` holds. Under ``vmap`` the loop runs
+    while any run of the batch is not done, and a run that is done keeps its carry (a batched
+    ``while_loop``'s semantics): a batch stops stepping when every run in it has finished. Only
+    valid when nothing observable changes after ``done`` (a terminal status freezes the state
+    and the metrics, docs/model.md §10a); ``out_final`` is then evaluated on the frozen state.
 
     Returns (xs_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
@@ -189,6 +197,31 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
 
         (xs_final, c_final), history = lax.scan(block, (xs0, c0),
                                                 jnp.arange(math.ceil(n_steps / k)))
+    elif done is not None:
+        # Blocks of EXIT_BLOCK steps in a while loop: the test (and, under vmap, the select of
+        # every carry element that a batched loop does) once per block, not once per step.
+        k = min(EXIT_BLOCK, n_steps)
+        n_blocks = math.ceil(n_steps / k)
+
+        def inner(carry, i):
+            x, c = carry
+            x_next, c_next, _ = step(x, c, i)
+            if n_blocks * k != n_steps:  # the last block is padded
+                live = i < n_steps
+                x_next, c_next = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(live, new, old), (x_next, c_next), (x, c))
+            return (x_next, c_next), None
+
+        def going(carry):
+            j, _, c = carry
+            return (j < n_blocks) & ~done(c)
+
+        def advance(carry):
+            j, x, c = carry
+            (x, c), _ = lax.scan(inner, (x, c), j * k + jnp.arange(k), unroll=unroll)
+            return j + 1, x, c
+
+        _, xs_final, c_final = lax.while_loop(going, advance, (jnp.asarray(0), xs0, c0))
     else:
         def quiet(carry, i):
             x, c, _ = step(*carry, i)

@@ -2,8 +2,12 @@
 
 Roll error is measured against the command's final value γ_f from the command time t_c:
 overshoot max(0, sign(Δγ)(γ − γ_f)); rise time 10 %→90 % of Δγ = γ_f − γ_0; settling time: the
-last time |γ − γ_f| > 2 % |Δγ|, from t_c (NaN, status ``not_settled``, when still outside the
-band at the end); steady-state error: mean |γ − γ_f| over the last 10 % of the run.
+last exit from the band |γ − γ_f| ≤ 2 % |Δγ|, from t_c (NaN, status ``not_settled``, when still
+outside the band at the end); steady-state error: mean |γ − γ_f| over the last 10 % of the run.
+The crossing times (rise, settling, the tracking onset; the command trigger in simulate.py) are
+interpolated linearly between the two step boundaries that bracket the crossing
+(:func:`crossing_time_s`, docs/model.md §10), so that they converge with the step like the
+integration does, not in whole steps.
 Actuator use, flight envelope and a status (the first failure seen, with its time; a terminal
 failure overrides a non-terminal one) complete a row. Each run also records when its trouble
 began (``onset_s``, docs/model.md §10a) and three summaries of the air it met (the wind speed
@@ -16,14 +20,19 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from marv_jax import trig
+from marv_jax.columns import AIR_COLUMNS as AIR_COLUMNS
+from marv_jax.columns import FATAL as FATAL
+from marv_jax.columns import LABEL_COLUMNS as LABEL_COLUMNS
+from marv_jax.columns import METRIC_COLUMNS as METRIC_COLUMNS
+from marv_jax.columns import ONSET_CAUSES as ONSET_CAUSES
+from marv_jax.columns import ONSET_PHASES as ONSET_PHASES
+from marv_jax.columns import STATUS as STATUS
+
+# The row schema (statuses, columns) lives in marv_jax.columns (re-exported here).
+from marv_jax.columns import STATUS_NAMES as STATUS_NAMES
 from marv_jax.tree import pytree_dataclass
 
-STATUS_NAMES = ("ok", "nonfinite", "singular_attitude", "below_ground", "mass_past_stroke",
-                "trigger_not_reached", "not_settled", "diverged")
-STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}
-# Terminal failures freeze the run at its last good state and override a non-terminal status
-# recorded before them (a mass past its stroke that goes on to lose roll control is diverged).
-FATAL = ("nonfinite", "singular_attitude", "below_ground", "diverged")
 SETTLING_BAND = 0.02  # of |Δγ|
 RISE_LOW, RISE_HIGH = 0.1, 0.9
 STEADY_STATE_FRACTION = 0.1  # last 10 % of the run
@@ -37,19 +46,7 @@ DIVERGED_TIME_S = 0.25
 # than 0.1 s (healthy crosswind runs touch the limit for up to ≈ 30 ms), whichever is first.
 ONSET_ERROR_RAD = float(np.deg2rad(5.0))
 ONSET_RATE_LIMIT_S = 0.1
-ONSET_CAUSES = ("none", "tracking", "rate_limit")
-ONSET_PHASES = ("none", "before_command", "after_command")
 
-METRIC_COLUMNS = (
-    "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
-    "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
-    "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
-    "min_alt_m", "command_time_s", "status_time_s", "onset_s",
-)
-# Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
-AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
-# Per-run labels derived on the host from ``onset_cause_code`` and the times (string columns).
-LABEL_COLUMNS = ("onset_phase", "onset_cause")
 
 
 @pytree_dataclass
@@ -81,6 +78,13 @@ class Running:
     wind_cmd_x_mps: jnp.ndarray  # the mean wind's x, z at the command (NaN until then)
     wind_cmd_z_mps: jnp.ndarray
     wind_cmd_mps: jnp.ndarray
+    # the previous sample (a step boundary earlier; −∞ before the first), for the interpolated
+    # crossing times: its time, roll, signed tracking error γ − γ̄, dynamic pressure, altitude
+    prev_t_s: jnp.ndarray
+    prev_roll_rad: jnp.ndarray
+    prev_track_rad: jnp.ndarray
+    prev_q_pa: jnp.ndarray
+    prev_alt_m: jnp.ndarray
 
 
 def init_running(dtype) -> Running:
@@ -93,7 +97,26 @@ def init_running(dtype) -> Running:
                    max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
                    rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
                    t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
-                   wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan)
+                   wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
+                   prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z)
+
+
+def crossing_time_s(t0_s, y0, t1_s, y1, level):
+    """When the straight line through (t0, y0) and (t1, y1) reaches ``level``, s (scalars;
+    docs/model.md §10): t0 + (level − y0)/(y1 − y0)·(t1 − t0), the fraction clipped to [0, 1];
+    t1 when there is no earlier sample (t0 = −∞) or y1 = y0. The products are materialised
+    (trig.materialize) so that XLA cannot contract them into a fused multiply–add in one
+    program and not in another: the command time feeds the dynamics, and rows must stay
+    bitwise the same in the sweep and history programs. So are the inputs, which are mostly
+    products (sgn·(γ − γ₀), 0.1·|Δγ|, i·dt) that XLA would otherwise contract into the
+    differences below (measured: a rise time 5e-16 s apart between the two programs)."""
+    m = trig.materialize
+    t0_s, y0, t1_s, y1, level = (m(jnp.asarray(v)) for v in (t0_s, y0, t1_s, y1, level))
+    dy = y1 - y0
+    ok = jnp.isfinite(t0_s) & (dy != 0.0)
+    frac = m((level - y0) / jnp.where(ok, dy, 1.0))
+    frac = jnp.clip(jnp.where(ok, frac, 1.0), 0.0, 1.0)
+    return jnp.where(ok, t0_s + m(frac * (t1_s - jnp.where(ok, t0_s, t1_s))), t1_s)
 
 
 def diverged_bound_rad(span_rad):
@@ -114,13 +137,18 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     ``active`` is False once a fatal failure has frozen the run; ``t_ss_s`` starts the
     steady-state window. ``closed_loop`` (static): the tracking-error episodes (divergence,
     onset) only mean something when an autopilot flies the command. ``span_rad``: the command's
-    largest jump (default |γ_f − γ₀|), which sets the divergence bound.
+    largest jump (default |γ_f − γ₀|), which sets the divergence bound. The previous sample
+    (``prev_*``, a step boundary earlier) and this one bracket the rise, settling and tracking
+    onset crossings, which are interpolated (:func:`crossing_time_s`; never before t_c once
+    commanded); t_c itself comes interpolated from simulate.post_step.
     """
     def upd(new, old):
         return jnp.where(active, new, old)
 
     inf = jnp.asarray(jnp.inf, m.onset_s.dtype)
-    track = jnp.abs(sig["roll_rad"] - sig["roll_ref_rad"])
+    roll = sig["roll_rad"]
+    track_signed = roll - sig["roll_ref_rad"]
+    track = jnp.abs(track_signed)
     span = jnp.abs(roll_final_rad - roll0_rad) if span_rad is None else span_rad
     beyond = track > diverged_bound_rad(span)
     at_rate = sig["at_rate_limit"] > 0
@@ -131,7 +159,19 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     if not closed_loop:
         beyond_ok = jnp.asarray(False)
         t_beyond, track_onset, rate_onset = inf, beyond_ok, beyond_ok
-    candidate = jnp.where(rate_onset, t_rate, jnp.where(track_onset, t_s, inf))
+    delta = roll_final_rad - roll0_rad
+    sgn = jnp.where(delta >= 0, 1.0, -1.0)
+    after = active & (t_s >= t_cmd_s)
+    prev_t = m.prev_t_s
+
+    def cross(y0, y1, level):  # the interpolated crossing, not before t_c once commanded
+        t = crossing_time_s(prev_t, y0, t_s, y1, level)
+        return jnp.where(after, jnp.maximum(t, t_cmd_s), t)
+
+    # the tracking onset: where |γ − γ̄| passes 5° (on the side the error is on now)
+    t_track = cross(m.prev_track_rad, track_signed,
+                    jnp.where(track_signed >= 0, 1.0, -1.0) * ONSET_ERROR_RAD)
+    candidate = jnp.where(rate_onset, t_rate, jnp.where(track_onset, t_track, inf))
     first = jnp.isinf(m.onset_s) & jnp.isfinite(candidate)
     cause = jnp.where(rate_onset, float(ONSET_CAUSES.index("rate_limit")),
                       float(ONSET_CAUSES.index("tracking")))
@@ -139,28 +179,32 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     wx, wz = sig["mean_wind_x_mps"], sig["mean_wind_z_mps"]
     wind2 = wx**2 + sig["mean_wind_y_mps"] ** 2 + wz**2
 
-    delta = roll_final_rad - roll0_rad
-    sgn = jnp.where(delta >= 0, 1.0, -1.0)
-    roll = sig["roll_rad"]
-    after = active & (t_s >= t_cmd_s)
     err = roll - roll_final_rad
     progress = sgn * (roll - roll0_rad)
-    out_band = jnp.abs(err) > SETTLING_BAND * jnp.abs(delta)
+    prev_progress = sgn * (m.prev_roll_rad - roll0_rad)
+    band = SETTLING_BAND * jnp.abs(delta)
+    out_band = jnp.abs(err) > band
+    prev_err = m.prev_roll_rad - roll_final_rad
+    prev_out = jnp.isfinite(prev_t) & (jnp.abs(prev_err) > band)
+    # the exit from the band: where γ − γ_f passes the band's edge on the side it came from
+    t_exit = cross(prev_err, err, jnp.where(prev_err >= 0, 1.0, -1.0) * band)
+    low, high = RISE_LOW * jnp.abs(delta), RISE_HIGH * jnp.abs(delta)
+    rise_low = after & (progress >= low) & jnp.isinf(m.t_rise_low_s)
+    rise_high = after & (progress >= high) & jnp.isinf(m.t_rise_high_s)
     in_ss = after & (t_s >= t_ss_s)
     return Running(
         max_dev_rad=jnp.where(after, jnp.maximum(m.max_dev_rad, sgn * err), m.max_dev_rad),
-        t_rise_low_s=jnp.where(after & (progress >= RISE_LOW * jnp.abs(delta)),
-                               jnp.minimum(m.t_rise_low_s, t_s), m.t_rise_low_s),
-        t_rise_high_s=jnp.where(after & (progress >= RISE_HIGH * jnp.abs(delta)),
-                                jnp.minimum(m.t_rise_high_s, t_s), m.t_rise_high_s),
-        t_last_out_s=jnp.where(after & out_band, t_s, m.t_last_out_s),
+        t_rise_low_s=jnp.where(rise_low, cross(prev_progress, progress, low), m.t_rise_low_s),
+        t_rise_high_s=jnp.where(rise_high, cross(prev_progress, progress, high),
+                                m.t_rise_high_s),
+        t_last_out_s=jnp.where(after & out_band, t_s,
+                               jnp.where(after & prev_out, t_exit, m.t_last_out_s)),
         last_out=jnp.where(after, out_band, m.last_out),
         ss_sum_rad=jnp.where(in_ss, m.ss_sum_rad + jnp.abs(err), m.ss_sum_rad),
         ss_count=jnp.where(in_ss, m.ss_count + 1.0, m.ss_count),
         last_err_rad=jnp.where(after, err, m.last_err_rad),
-        max_track_err_rad=jnp.where(
-            after, jnp.maximum(m.max_track_err_rad, jnp.abs(roll - sig["roll_ref_rad"])),
-            m.max_track_err_rad),
+        max_track_err_rad=jnp.where(after, jnp.maximum(m.max_track_err_rad, track),
+                                    m.max_track_err_rad),
         peak_mass_m=upd(jnp.maximum(m.peak_mass_m, jnp.abs(sig["mass_z_m"])), m.peak_mass_m),
         peak_mass_rate_mps=upd(jnp.maximum(m.peak_mass_rate_mps, jnp.abs(sig["mass_vz_mps"])),
                                m.peak_mass_rate_mps),
@@ -178,6 +222,11 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         wind_cmd_x_mps=upd(jnp.where(latch, wx, m.wind_cmd_x_mps), m.wind_cmd_x_mps),
         wind_cmd_z_mps=upd(jnp.where(latch, wz, m.wind_cmd_z_mps), m.wind_cmd_z_mps),
         wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(wind2), m.wind_cmd_mps), m.wind_cmd_mps),
+        prev_t_s=upd(t_s, m.prev_t_s),
+        prev_roll_rad=upd(roll, m.prev_roll_rad),
+        prev_track_rad=upd(track_signed, m.prev_track_rad),
+        prev_q_pa=upd(sig["q_pa"], m.prev_q_pa),
+        prev_alt_m=upd(sig["alt_m"], m.prev_alt_m),
     )
 
 
@@ -248,10 +297,18 @@ def labels(values: dict) -> dict[str, np.ndarray]:
     return {"onset_phase": phase.astype(str), "onset_cause": cause.astype(str)}
 
 
+def _crossing_np(t0, y0, t1, y1, level) -> float:
+    """numpy twin of :func:`crossing_time_s` (t0 None: no earlier sample)."""
+    if t0 is None or y1 == y0:
+        return float(t1)
+    return float(t0 + min(max((level - y0) / (y1 - y0), 0.0), 1.0) * (t1 - t0))
+
+
 def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):
     """The roll metrics of docs/model.md §10 from a saved history (numpy; an independent check).
 
-    Uses every sample of the history (save every step to compare with the online metrics).
+    Uses every sample of the history (save every step to compare with the online metrics); the
+    crossing times are interpolated between a sample and the one before it, as online.
     """
     t = np.asarray(t_s)
     roll = np.asarray(roll_rad)
@@ -259,20 +316,34 @@ def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_
     delta = roll_final_rad - roll0_rad
     sgn = 1.0 if delta >= 0 else -1.0
     err = roll - roll_final_rad
-    ta, ea = t[after], err[after]
+    ea = err[after]
     dev = np.max(sgn * ea) if ea.size else np.nan
     overshoot = max(0.0, dev)
-    progress = sgn * (roll[after] - roll0_rad)
-    lo = np.nonzero(progress >= RISE_LOW * abs(delta))[0]
-    hi = np.nonzero(progress >= RISE_HIGH * abs(delta))[0]
-    rise = ta[hi[0]] - ta[lo[0]] if lo.size and hi.size else np.nan
-    out = np.abs(ea) > SETTLING_BAND * abs(delta)
-    if out.size and out[-1]:
+    progress = sgn * (roll - roll0_rad)
+    idx = np.nonzero(after)[0]
+
+    def crossing(k, y, level):  # sample k (after t_c) and the one before it
+        t0, y0 = (t[k - 1], y[k - 1]) if k > 0 else (None, None)
+        return max(_crossing_np(t0, y0, t[k], y[k], level), t_cmd_s)
+
+    def first_at(level):
+        hit = idx[progress[idx] >= level]
+        return crossing(hit[0], progress, level) if hit.size else np.nan
+
+    rise = first_at(RISE_HIGH * abs(delta)) - first_at(RISE_LOW * abs(delta))
+    band = SETTLING_BAND * abs(delta)
+    out = np.abs(err) > band
+    if not idx.size or out[idx[-1]]:
         settling = np.nan
-    elif out.any():
-        settling = ta[np.nonzero(out)[0][-1]] - t_cmd_s
     else:
-        settling = 0.0
+        # the last out-of-band sample after t_c, or the last exit into the band (an in-band
+        # sample after t_c whose predecessor was out), whichever is later
+        exits = [k for k in idx if not out[k] and k > 0 and out[k - 1]]
+        if exits:
+            k = exits[-1]
+            settling = crossing(k, err, np.sign(err[k - 1]) * band) - t_cmd_s
+        else:
+            settling = 0.0
     ss = after & (t >= (1.0 - STEADY_STATE_FRACTION) * t_end_s)
     deg = 180.0 / np.pi
     return {

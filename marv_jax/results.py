@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
+from marv_jax.columns import METRIC_COLUMNS
 from marv_jax.config import ConfigError
-from marv_jax.metrics import METRIC_COLUMNS
 
 MANIFEST = "manifest.json"
 RUNS = "runs"
@@ -279,3 +279,19 @@ def load(path: str | Path, *, strict: bool = False) -> Results:
 __all__ = ["ResultsError", "Results", "load", "load_manifest", "load_runs", "load_histories",
            "verify_results", "part_files", "input_columns", "metric_columns", "failed_mask",
            "resolve_dir"]
+
+
+def verify(out_dir: str | Path) -> tuple[bool, list[str]]:
+    """Every sample id 0…samples−1 present exactly once, under one config hash equal to the
+    manifest's (:func:`verify_results`). Returns (ok, lines of report). Reads the store only
+    (``marv verify`` does not start JAX)."""
+    from marv_jax import io
+
+    out = Path(out_dir)
+    problems = verify_results(out)
+    if problems:
+        return False, problems
+    manifest = io.read_json(out / "manifest.json")
+    n_parts = len(io.list_parts(out / RUNS))
+    return True, [f"ok: {manifest['samples']} samples in {n_parts} part file(s), config "
+                  f"{str(manifest[HASH_KEY])[:12]}"]

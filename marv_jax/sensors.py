@@ -29,64 +29,15 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax import wind
-from marv_jax.tree import pytree_dataclass, static_field
+from marv_jax.types import CHANNELS as CHANNELS
+from marv_jax.types import N_CHANNELS as N_CHANNELS
 
-N_CHANNELS = 10
-CHANNELS = ("pitch", "yaw", "roll", "rate_x", "rate_y", "rate_z", "velocity", "altitude")
-
-
-@pytree_dataclass
-class AngleSensor:
-    """An attitude angle's error model: bias (rad), noise σ per reading (rad), lag τ (s)."""
-
-    bias_rad: float = 0.0
-    noise_rad: float = 0.0
-    lag_s: float = 0.0
-
-
-@pytree_dataclass
-class RateSensor:
-    """A gyro's error model: bias (rad/s), noise σ per reading (rad/s), lag τ (s)."""
-
-    bias_radps: float = 0.0
-    noise_radps: float = 0.0
-    lag_s: float = 0.0
-
-
-@pytree_dataclass
-class VelocitySensor:
-    """The navigation velocity's error model: a speed bias along v (m/s), noise σ per ground
-    axis per reading (m/s), lag τ (s)."""
-
-    bias_mps: float = 0.0
-    noise_mps: float = 0.0
-    lag_s: float = 0.0
-
-
-@pytree_dataclass
-class AltitudeSensor:
-    """The altitude's error model: bias (m), noise σ per reading (m), lag τ (s)."""
-
-    bias_m: float = 0.0
-    noise_m: float = 0.0
-    lag_s: float = 0.0
-
-
-@pytree_dataclass
-class Sensors:
-    """Error models of every channel the autopilot reads (docs/model.md §7a); all zero by
-    default (the controller reads the true state). ``tick_s`` (static): the noise grid of the
-    continuous law, a whole number of steps."""
-
-    roll: AngleSensor = AngleSensor()
-    pitch: AngleSensor = AngleSensor()
-    yaw: AngleSensor = AngleSensor()
-    rate_x: RateSensor = RateSensor()
-    rate_y: RateSensor = RateSensor()
-    rate_z: RateSensor = RateSensor()
-    velocity: VelocitySensor = VelocitySensor()
-    altitude: AltitudeSensor = AltitudeSensor()
-    tick_s: float = static_field(0.001)
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import AltitudeSensor as AltitudeSensor
+from marv_jax.types import AngleSensor as AngleSensor
+from marv_jax.types import RateSensor as RateSensor
+from marv_jax.types import Sensors as Sensors
+from marv_jax.types import VelocitySensor as VelocitySensor
 
 
 class Measurement(NamedTuple):

@@ -8,20 +8,17 @@ vehicle; the campaign runner is the one place that ``vmap``s it.
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from marv_jax import actuator as act
 from marv_jax import aero, atmosphere, dynamics, metrics, sensors, tlc, trig, wind
 from marv_jax import flight_computer as fcomp
-from marv_jax.atmosphere import Atmosphere, DensityModel
+from marv_jax.atmosphere import DensityModel
 from marv_jax.command import (
-    Command,
     final_value_rad,
     initial_command_time_s,
     prefilter_accel,
@@ -32,110 +29,21 @@ from marv_jax.command import (
 from marv_jax.dynamics import State
 from marv_jax.integrate import integrate
 from marv_jax.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
-from marv_jax.sensors import Measurement, Sensors
-from marv_jax.tlc import Controller, NominalModel, Reference
-from marv_jax.tree import pytree_dataclass, static_field
-from marv_jax.vehicle import Actuator, Aero, Vehicle, trim_alpha_rad
-from marv_jax.wind import Draws, Gust, GustOnset, GustShape, Turbulence, Wind
+from marv_jax.sensors import Measurement
+from marv_jax.tlc import Controller, Reference
+from marv_jax.tree import pytree_dataclass
+
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import Environment as Environment
+from marv_jax.types import Initial as Initial
+from marv_jax.types import MassAxisCommand as MassAxisCommand
+from marv_jax.types import MassCommand as MassCommand
+from marv_jax.types import Params as Params
+from marv_jax.types import TrimTo as TrimTo
+from marv_jax.vehicle import trim_alpha_rad
+from marv_jax.wind import GustOnset, GustShape
 
 _SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitude singularity
-
-
-class TrimTo(enum.StrEnum):
-    """What the initial attitude is trimmed to (docs/model.md §3a): ``air`` — α = α_trim,
-    β = 0 against the air-relative velocity v_g − w(h₀, 0), as a vehicle that has weather-vaned
-    into the local air; ``ground`` — against the inertial velocity, which in wind is a step gust
-    of |w(h₀)| at t = 0."""
-
-    AIR = "air"
-    GROUND = "ground"
-
-
-@pytree_dataclass
-class Initial:
-    """Initial condition (SI, rad). With ``trim`` (static) the attitude is solved so that
-    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll against the velocity that
-    ``trim_to`` (static) names; otherwise pitch/yaw are used. The inertial velocity is set by
-    ``speed_mps``, ``flight_path_rad`` and ``heading_rad`` either way."""
-
-    alt_m: float = 50_000.0
-    speed_mps: float = 7_000.0
-    flight_path_rad: float = -0.17453292519943295  # −10°: descending (docs/model.md §8)
-    heading_rad: float = 0.0
-    x_m: float = 0.0
-    z_m: float = 0.0
-    pitch_rad: float = 0.0
-    yaw_rad: float = 0.0
-    roll_rad: float = 0.0
-    alpha_offset_rad: float = 0.0
-    wx_radps: float = 0.0
-    wy_radps: float = 0.0
-    wz_radps: float = 0.0
-    mass_y_m: float = 0.0
-    mass_z_m: float = 0.0
-    mass_vy_mps: float = 0.0
-    mass_vz_mps: float = 0.0
-    trim: bool = static_field(True)
-    trim_to: TrimTo = static_field(TrimTo.AIR)
-
-
-@pytree_dataclass
-class MassAxisCommand:
-    """Open-loop mass command on one axis: offset + step·H(t − t_step) + A sin(2πft + φ), m."""
-
-    offset_m: float = 0.0
-    step_m: float = 0.0
-    step_time_s: float = 0.0
-    amplitude_m: float = 0.0
-    frequency_hz: float = 0.0
-    phase_rad: float = 0.0
-
-
-@pytree_dataclass
-class MassCommand:
-    y: MassAxisCommand = MassAxisCommand()
-    z: MassAxisCommand = MassAxisCommand()
-
-
-@pytree_dataclass
-class Environment:
-    """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated;
-    the flight software (docs/model.md §7a): ``sampled`` (the law runs on a flight computer of
-    ``controller.rate_hz``), ``sensors`` (the controller reads through the sensor model),
-    ``delay_steps`` (the longest output delay of any sample, steps: the output buffer's length).
-    """
-
-    aerodynamics: bool = static_field(True)
-    gravity: bool = static_field(True)
-    wind: bool = static_field(True)
-    unsteady_aero: bool = static_field(False)
-    sampled: bool = static_field(False)
-    sensors: bool = static_field(False)
-    delay_steps: int = static_field(0)
-
-
-@pytree_dataclass
-class Params:
-    """Everything one run depends on. Array leaves can be dispersed; static fields cannot."""
-
-    vehicle: Vehicle = Vehicle()
-    aero: Aero = Aero()
-    atmosphere: Atmosphere = Atmosphere()
-    wind: Wind = Wind()
-    gust: Gust = Gust()
-    turbulence: Turbulence = Turbulence()
-    actuator: Actuator = Actuator()
-    initial: Initial = Initial()
-    mass_command: MassCommand = MassCommand()
-    controller: Controller = Controller()
-    command: Command = Command()
-    sensors: Sensors = Sensors()
-    model: NominalModel = NominalModel(Vehicle(), Aero())
-    env: Environment = Environment()
-    key: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
-    draws: Draws = Draws()
-    dt_s: float = static_field(1e-3)
-    n_steps: int = static_field(10_000)
 
 
 def random_environment(p: Params) -> bool:
@@ -639,13 +547,33 @@ def _noise_tick(p: Params, t_s, tick_s: float):
     return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
 
+def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
+    """The command time t_c of a dynamic-pressure or altitude trigger that holds at ``t_s``
+    (docs/model.md §10): where the straight line through the previous sample (``prev``, a step
+    boundary earlier) and this one crosses the threshold, in (t − dt, t]; ``t_s`` itself when
+    the condition already holds at the first sample. The command then acts from the next step
+    boundary as the profile of t − t_c (command.raw_command_rad), so a ramp starts on its line
+    (it misses the ≤ 2 dt before that boundary: an O(dt²) deficit; docs/model.md §10)."""
+    c = p.command
+    if c.trigger == "dynamic_pressure":
+        return metrics.crossing_time_s(prev.prev_t_s, prev.prev_q_pa, t_s, sig["q_pa"],
+                                       c.trigger_q_pa)
+    if c.trigger == "altitude":  # h falls through the threshold: −h rises through −h_c
+        return metrics.crossing_time_s(prev.prev_t_s, -prev.prev_alt_m, t_s, -sig["alt_m"],
+                                       -c.trigger_alt_m)
+    return jnp.asarray(t_s)
+
+
 def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
-    """Metrics at t, the command-trigger and gust-onset latches, the next step's turbulence
-    noise, failure checks on the new state (terminal ones freeze it)."""
+    """Metrics at t, the command-trigger (interpolated: :func:`trigger_time_s`) and gust-onset
+    latches, the next step's turbulence noise, failure checks on the new state (terminal ones
+    freeze it)."""
+    prev = d.running  # the sample before t (for the interpolated trigger time)
     d = update_running(p, d, sig, t_s)
     t_next = t_s + p.dt_s
     fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
-    t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive, t_next, d.t_cmd_s)
+    t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive,
+                      trigger_time_s(p, prev, sig, t_s), d.t_cmd_s)
     t_gust = d.t_gust_s
     if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
         reached = sig["alt_m"] <= p.gust.onset_alt_m
@@ -700,13 +628,21 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
 STAGE_UNROLL = 1
 
 
+def _finished(d: Discrete):
+    """A run with a terminal status (docs/model.md §10a): its state and metrics are frozen, so
+    stepping it further changes nothing that is reported."""
+    return ~d.alive
+
+
 def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
-        stage_unroll: int = STAGE_UNROLL):
+        stage_unroll: int = STAGE_UNROLL, early_exit: bool = False):
     """Simulate one vehicle. Returns (metrics dict, status code, history or None).
 
     The history (``save_every`` > 0) is ``(State, signals)`` stacked over the saved samples.
     ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
     (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
+    ``early_exit`` (static, no history): stop stepping once the run has a terminal status
+    (under ``vmap``: once every run of the batch has; ``integrate``'s ``done``).
     """
     p = with_draws(p, dtype)
     x0 = initial_state(p, dtype)
@@ -714,7 +650,8 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     x0, d0 = start_flight_software(p, x0, d0)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
-                                         stage_unroll=stage_unroll, pre=pre_step)
+                                         stage_unroll=stage_unroll, pre=pre_step,
+                                         done=_finished if early_exit else None)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
     values, status = metrics.finalize(

@@ -19,64 +19,16 @@ import jax.numpy as jnp
 
 from marv_jax import aero, dynamics, trig
 from marv_jax.kinematics import euler_rates
-from marv_jax.tree import pytree_dataclass, static_field
-from marv_jax.vehicle import Aero, Vehicle, mass_ratio, trim_alpha_rad
 
-KINDS = ("tlc", "tlc_dob", "pd", "open_loop")
-REFERENCES = ("differentiator", "prefilter")
-BANDWIDTHS = ("constant", "exponential", "dynamic_pressure")
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import BANDWIDTHS as BANDWIDTHS
+from marv_jax.types import KINDS as KINDS
+from marv_jax.types import REFERENCES as REFERENCES
+from marv_jax.types import Controller as Controller
+from marv_jax.types import NominalModel as NominalModel
+from marv_jax.vehicle import Vehicle, mass_ratio, trim_alpha_rad
+
 _MIN_GF = 1e-6  # rad/s² per m: |g_f| floor (no lift, no roll authority) — avoids 1/0
-
-
-@pytree_dataclass
-class Controller:
-    """Roll-autopilot parameters (paper §5: ζ = 0.8, ω_n = 50 rad/s, ω_diff = 10 rad/s).
-
-    kind (static): "tlc", "tlc_dob" (TLC plus a disturbance observer that estimates and cancels
-    d_s: the paper's future work (i)), "pd" (fixed gains designed at dynamic pressure
-    ``pd_design_q_pa`` and the nominal trim) or "open_loop" (the mass follows the scenario's
-    open-loop command).
-    feedforward (static): include the nominal control r̄ of eq. (20).
-    reference (static): γ̄̇, γ̄̈ from the cascaded pseudo-differentiators of eq. (21) or from the
-    prefilter's own states (a consistent reference; needs a shaped command).
-    bandwidth (static): ω_n constant; "exponential": ω_n(t) = ω_f + (ω_n − ω_f) e^{−t/τ} with
-    ω_f = ``omega_n_final``, τ = ``omega_n_tau_s``; or "dynamic_pressure" (the paper's future
-    work (ii), TVB): ω_n(q) = clip(ω_n √(q/q_ref), ω_min, ω_n) with q_ref = ``tvb_q_ref_pa``,
-    ω_min = ``omega_n_min``, q the controller's own estimate — authority grows with q, so the
-    bandwidth is lowered where the rate-limited mass cannot follow a 50 rad/s loop.
-    ``dob_omega``: the disturbance observer's bandwidth (rad/s).
-
-    The flight computer (docs/model.md §7a): ``rate_hz`` f_c (0 = the continuous law; else the
-    law runs once per period T_c = 1/f_c, a whole number of steps, on sampled measurements, its
-    output held), ``delay_s`` τ_d (the output's transport delay: whole steps, 0 ≤ τ_d ≤ T_c),
-    ``gain_factor`` k_g (multiplies r_c: gain-margin sweeps).
-    """
-
-    zeta: float = 0.8
-    omega_n: float = 50.0
-    omega_diff: float = 10.0
-    omega_n_final: float = 50.0
-    omega_n_tau_s: float = 1.0
-    pd_design_q_pa: float = 25_000.0
-    dob_omega: float = 20.0
-    tvb_q_ref_pa: float = 2_000_000.0
-    omega_n_min: float = 10.0
-    rate_hz: float = 0.0
-    delay_s: float = 0.0
-    gain_factor: float = 1.0
-    kind: str = static_field("tlc")
-    feedforward: bool = static_field(True)
-    reference: str = static_field("differentiator")
-    bandwidth: str = static_field("constant")
-
-
-@pytree_dataclass
-class NominalModel:
-    """What the controller believes: the nominal vehicle, aerodynamics and density factor."""
-
-    vehicle: Vehicle
-    aero: Aero
-    density_factor: float = 1.0
 
 
 class Coupling(NamedTuple):

@@ -18,7 +18,6 @@ w_gust`` (u along it, v horizontal to the right, w = u × v: down in the vertica
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 
 import jax
@@ -34,46 +33,18 @@ from marv_jax.atmosphere import (
     _select,
     wind_speed_envelope_mps,
 )
-from marv_jax.tree import pytree_dataclass, static_field
+from marv_jax.types import FT_M as FT_M
 
-FT_M = 0.3048
-
-
-class WindModel(enum.StrEnum):
-    """``envelope``: the Table 1 envelope scaled and turned (paper §5); ``layered``: a sampled
-    profile below the envelope (docs/model.md §3b)."""
-
-    ENVELOPE = "envelope"
-    LAYERED = "layered"
-
-
-class GustShape(enum.StrEnum):
-    """1 − cosine discrete gust (docs/model.md §3c): ``pulse`` (FAR/CS 25.341, up and back down
-    over 2d) or ``ramp`` (MIL-F-8785C discrete gust: up over d, then held)."""
-
-    OFF = "off"
-    PULSE = "pulse"
-    RAMP = "ramp"
-
-
-class GustOnset(enum.StrEnum):
-    """When the gust starts: the first time h ≤ ``onset_alt_m``, or at t = ``onset_time_s``."""
-
-    ALTITUDE = "altitude"
-    TIME = "time"
-
-
-class TurbulenceIntensity(enum.StrEnum):
-    """σ(h) of the Dryden turbulence: MIL-HDBK-1797's high-altitude table at a probability of
-    exceedance of 10⁻² (light), 10⁻³ (moderate) or 10⁻⁵ (severe), or a constant ``sigma_mps``
-    (custom)."""
-
-    OFF = "off"
-    LIGHT = "light"
-    MODERATE = "moderate"
-    SEVERE = "severe"
-    CUSTOM = "custom"
-
+# The parameter types live in marv_jax.types (re-exported here under their old names).
+from marv_jax.types import Draws as Draws
+from marv_jax.types import Gust as Gust
+from marv_jax.types import GustOnset as GustOnset
+from marv_jax.types import GustShape as GustShape
+from marv_jax.types import Turbulence as Turbulence
+from marv_jax.types import TurbulenceIntensity as TurbulenceIntensity
+from marv_jax.types import Wind as Wind
+from marv_jax.types import WindModel as WindModel
+from marv_jax.types import spacing_problem as spacing_problem
 
 # Stream ids folded into a sample's key, one per random effect. The ``mc`` sampler folds the
 # dispersion index d (< 2³¹) into the same key; these ids are ≥ 2³¹ so the streams never meet.
@@ -102,87 +73,10 @@ _SQRT3 = math.sqrt(3.0)
 _MIN_SPEED_MPS = 1.0  # τ = L/V guard (a vehicle at rest has no turbulence time scale)
 
 
-@pytree_dataclass
-class Wind:
-    """The wind profile (docs/model.md §3, §3b).
-
-    ``scale`` k_w (1 = the Table 1 envelope, 0 = calm) and ``azimuth_rad`` χ₀ (the direction
-    the wind blows *towards*, from down-range x_g towards cross-range z_g). ``model`` (static):
-    the envelope ``scale · W(h) (cos χ₀, 0, sin χ₀)``, or a layered profile with speed
-    ``scale · k(h) · W(h)``, k a uniform Gauss–Markov factor of vertical correlation length
-    ``correlation_length_m``, and direction χ₀ + ``direction_std_rad`` · z'(h).
-    ``knot_spacing_m`` (static) spaces the layered knots; it divides 1 km, so the grid holds
-    every Table 1 altitude.
-    """
-
-    scale: float = 0.0
-    azimuth_rad: float = 0.0
-    direction_std_rad: float = 0.0
-    correlation_length_m: float = 5_000.0
-    model: WindModel = static_field(WindModel.ENVELOPE)
-    knot_spacing_m: float = static_field(1_000.0)
-
-
-@pytree_dataclass
-class Gust:
-    """A 1 − cosine discrete gust (docs/model.md §3c): amplitude A, length d (half-length of a
-    pulse, rise length of a ramp), onset, direction ê = (cos e cos a, sin e, cos e sin a) in
-    ground axes (a = ``azimuth_rad`` from x_g towards z_g, e = ``elevation_rad`` up)."""
-
-    amplitude_mps: float = 0.0
-    length_m: float = 500.0
-    onset_alt_m: float = 40_000.0
-    onset_time_s: float = 0.0
-    azimuth_rad: float = 0.5 * math.pi
-    elevation_rad: float = 0.0
-    shape: GustShape = static_field(GustShape.OFF)
-    onset: GustOnset = static_field(GustOnset.ALTITUDE)
-
-
-@pytree_dataclass
-class Turbulence:
-    """Dryden turbulence (docs/model.md §3d, MIL-F-8785C notation: L_u = L_v = L_w = L).
-
-    σ = ``scale`` · σ(h) of ``intensity`` (static), or ``scale`` · ``sigma_mps`` for custom;
-    ``length_m`` L (1750 ft above 2000 ft); ``tick_s`` (static) the period of the noise grid.
-    """
-
-    scale: float = 1.0
-    sigma_mps: float = 0.0
-    length_m: float = 1_750.0 * FT_M
-    intensity: TurbulenceIntensity = static_field(TurbulenceIntensity.OFF)
-    tick_s: float = static_field(0.004)
-
-
-@pytree_dataclass
-class Draws:
-    """A sample's realisation of the layered profiles, drawn once per run from its key.
-
-    wind_knots_mps (n, 2): horizontal wind (x_g, z_g) at the knots of :func:`knot_altitudes_m`
-    ((0, 2) unless the wind is layered); log_density_knots (n,): σ_ρ z_ρ at the knots ((0,)
-    unless the density is layered).
-    """
-
-    wind_knots_mps: jnp.ndarray = dataclasses.field(
-        default_factory=lambda: np.zeros((0, 2)))
-    log_density_knots: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
-
-
 def knot_altitudes_m(spacing_m: float) -> np.ndarray:
     """Knots of the layered profiles, m: 1 km … 80 km every ``spacing_m`` (host constant)."""
     n = int(round((KNOT_HIGH_M - KNOT_LOW_M) / spacing_m)) + 1
     return KNOT_LOW_M + spacing_m * np.arange(n)
-
-
-def spacing_problem(spacing_m: float) -> str | None:
-    """Why ``spacing_m`` cannot space the knots (None if it can): it must divide 1 km."""
-    if not spacing_m > 0:
-        return "must be > 0"
-    ratio = 1_000.0 / spacing_m
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        return ("must divide 1000 m (e.g. 1000, 500, 250), so that the knots hold every "
-                "Table 1 altitude")
-    return None
 
 
 def sample_key(key_data):

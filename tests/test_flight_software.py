@@ -134,10 +134,13 @@ def test_gain_factor_multiplies_the_command_exactly():
 # === defaults: the continuous law, bitwise ========================================================
 # Metrics of campaigns/paper_nominal.yaml at commit 90ab077 (before the flight software): the
 # default settings must reproduce them bit for bit (rate 0, no sensors, gain 1). Update only
-# for a change meant to move the nominal trajectory.
-_PARENT_NOMINAL = {"overshoot_deg": 0.006747156463989891, "final_error_deg": -0.005811133453040572,
-                   "peak_mass_offset_m": 0.05578298686112787, "min_alt_m": 29364.276757553253,
-                   "max_q_pa": 462667.22675248}
+# for a change meant to move the nominal trajectory. Moved on 2026-12-16 (issue 16): the
+# command starts at the interpolated trigger time 12.383236 s instead of the step boundary
+# 12.385 s (docs/model.md §10): overshoot +2.9e-6°, final error +4.2e-5°, mass +1.6e-5 m,
+# min altitude −0.083 m, max q +5.8 Pa.
+_PARENT_NOMINAL = {"overshoot_deg": 0.006750086945632108, "final_error_deg": -0.005768946929550542,
+                   "peak_mass_offset_m": 0.05579889518892139, "min_alt_m": 29364.193638369834,
+                   "max_q_pa": 462673.00931807765}
 
 
 def test_default_flight_software_is_the_continuous_law_bitwise():

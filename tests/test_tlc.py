@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from marv_jax import command as cmd_mod
-from marv_jax import config, simulate, tlc
+from marv_jax import config, simulate, tlc, tree
 from marv_jax.integrate import integrate
 
 _AUTODIFF_RTOL = 1e-12  # a1, a2 by autodiff vs by hand: same expression, float64 round-off
@@ -49,7 +49,7 @@ def test_pd_spectrum_of_time_varying_bandwidth():
 
 # --- the analytic check: roll-channel model, ideal actuator, consistent reference -----------------
 
-@tlc.pytree_dataclass
+@tree.pytree_dataclass
 class _RollChannel:
     ctrl: tlc.Controller
     cmd: cmd_mod.Command
