@@ -429,7 +429,11 @@ def write_sobol(result: SobolResult, out: str | Path, source: str | Path = "") -
 # --- derivative-based global sensitivity measures (DGSM) -----------------------------------------
 
 DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank")
-DGSM_CHUNK = 32  # points per gradient call: one compile per batch shape, memory ∝ chunk × steps
+# Points per gradient call: one compile per batch shape, memory ∝ chunk × steps (the remat'ed
+# scan keeps one carry per step: `marv report --dgsm 64` of the quickstart peaked at 2.2 GB). On
+# CPU the reverse pass is bound by XLA's per-op dispatch, not by the batch: 64 points in one call
+# cost 1.5× one call of 8 (benchmarks/RESULTS.md, 2026-12-16), so `--dgsm 64` is one call.
+DGSM_CHUNK = 64
 
 
 def dgsm_indices(grad_z, values, lo, hi, names: Sequence[str]) -> tuple[pd.DataFrame, int]:

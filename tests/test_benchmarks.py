@@ -142,3 +142,63 @@ def test_targets_take_the_median_of_the_interleaved_rounds():
     # without rounds the table's own ratios decide
     rows = "\n".join(report.targets_section({"rows": table})).splitlines()
     assert any("| 0.50× | missed" in x for x in rows)
+
+
+_BLOCK_STACK = """
+import sys
+class Block:  # the GPU machine has no campaign stack: the script must not need it
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('pydantic', 'pydantic_core', 'yaml', 'tqdm', 'SALib'):
+            raise ImportError('blocked ' + name)
+sys.meta_path.insert(0, Block())
+sys.argv[1:] = {argv!r}
+import runpy
+runpy.run_path({script!r}, run_name='__main__')
+"""
+
+
+def test_gpu_bench_quick_mode_runs_without_pydantic(tmp_path):
+    """benchmarks/gpu.sh's helper in its CPU dry run (one float64 kernel of 8 samples × 10 steps,
+    one compile, ≈ 5–10 s): the plant prepared here, the run in a process that cannot import
+    pydantic or PyYAML; the numbers are finite and positive, the files written."""
+    import json
+    import os
+    import subprocess
+
+    from benchmarks import gpu_bench
+
+    plant = tmp_path / "plant.pkl"
+    gpu_bench.prepare(plant)
+    argv = ["--quick", "--precisions", "float64", "--plant", str(plant), "--out", str(tmp_path)]
+    code = _BLOCK_STACK.format(argv=argv, script=str(Path(gpu_bench.__file__)))
+    env = {k: v for k, v in os.environ.items() if k != "OUT"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "sample-steps/s" in proc.stdout and "quick mode" in proc.stdout
+    res = json.loads((tmp_path / "gpu_bench.json").read_text())
+    assert res["quick"] and (tmp_path / "gpu_bench.md").exists()
+    assert [r["what"] for r in res["rows"]] == ["throughput", "main job sweep"]
+    for r in res["rows"]:
+        assert r["precision"] == "float64" and r["samples_run"] == 8 and r["steps"] == 10
+        assert np.isfinite(r["sample_steps_per_s"]) and r["sample_steps_per_s"] > 0
+        assert r["wall_s"] > 0 and r["finite_overshoot_fraction"] >= 0
+    assert res["rows"][1]["compile_s"] == 0.0  # the sweep reuses the throughput kernel
+
+
+def test_gpu_plant_file_is_current():
+    """The committed plant (benchmarks/gpu_plant.pkl, what gpu.sh runs where pydantic is
+    missing) is the one `--prepare` writes from the current campaign and model."""
+    import pickle
+
+    from benchmarks import gpu_bench
+
+    got = pickle.loads(gpu_bench.PLANT_FILE.read_bytes())
+    assert got["format"] == gpu_bench.FORMAT
+    from marv_jax import campaign, config
+
+    c = config.load_campaign(gpu_bench.CAMPAIGN, [])
+    assert got["config_hash"] == campaign.config_hash(c), "re-run --prepare"
+    want = campaign.Plant(c)
+    assert (jax.tree_util.tree_structure(got["plants"]["float64"]["nominal"])
+            == jax.tree_util.tree_structure(want.nominal)), "re-run --prepare"

@@ -32,7 +32,8 @@ def short_campaign():
 
 @pytest.fixture(scope="module")
 def search(short_campaign):
-    return worst_case.Search(short_campaign, "overshoot_pct")
+    # forward mode, as `marv worst-case` runs it (reverse mode: tests/test_dgsm.py)
+    return worst_case.Search(short_campaign, "overshoot_pct", mode="forward")
 
 
 def test_box_covers_the_dispersions(search):
@@ -93,3 +94,47 @@ def test_worst_case_beats_monte_carlo(short_campaign, search, tmp_path):
         assert row["overshoot_pct"] == pytest.approx(res["exact_metric"], rel=1e-9)
     else:
         assert row["status"] == res["exact"]["status"]
+
+
+class _Quadratic:
+    """A stand-in for Search: f(z) = −Σ (z − 0.3)², per row, no JAX."""
+
+    temperature = 1e-4
+    calls = 0
+
+    def value_and_grad(self, z, held):
+        self.calls += 1
+        z = np.asarray(z)
+        return -np.sum((z - 0.3) ** 2, axis=1), -2.0 * (z - 0.3)
+
+
+def test_ascent_stops_when_no_start_makes_progress():
+    """Projected Adam from three rows climbs to the interior maximum and stops after PATIENCE
+    iterations without progress (here: Adam's momentum circling the top), well before the
+    iteration cap; patience 0 runs them all."""
+    z0 = np.array([[0.0, 1.0], [0.9, 0.1], [0.5, 0.5]])
+    fake = _Quadratic()
+    best_z, best_f, trace = worst_case._adam(fake, z0, np.zeros((3, 0)), 200, 0.08)
+    assert len(trace) == fake.calls < 200
+    # Adam's steps are ≈ lr = 0.08 per coordinate: the best point is within two steps of the top
+    np.testing.assert_allclose(best_z, 0.3, atol=2 * 0.08)
+    assert np.all(best_f > -0.02) and np.all(best_f > trace[0] + 0.05)
+    full = worst_case._adam(_Quadratic(), z0, np.zeros((3, 0)), 40, 0.08, patience=0)[2]
+    assert len(full) == 40
+
+
+def test_ascent_asks_stop_before_the_first_iteration_and_every_few():
+    asked = []
+
+    def stop(best_z):
+        asked.append(len(asked))
+        return len(asked) == 3  # settled at the third question
+
+    fake = _Quadratic()
+    best_z, best_f, trace = worst_case._adam(fake, np.full((2, 2), 0.9), np.zeros((2, 0)), 50,
+                                             0.08, patience=0, stop=stop, check_every=4)
+    assert len(trace) == fake.calls == 8  # asked before iterations 1, 5 and 9
+    none = worst_case._adam(_Quadratic(), np.full((2, 2), 0.9), np.zeros((2, 0)), 50, 0.08,
+                            stop=lambda bz: True)
+    assert len(none[2]) == 0 and np.isnan(none[1]).all()
+    np.testing.assert_array_equal(none[0], 0.9)  # the starts themselves
