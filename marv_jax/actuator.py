@@ -6,6 +6,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from marv_jax.types import RK4_REAL_STABILITY_LIMIT as RK4_REAL_STABILITY_LIMIT
+from marv_jax.types import friction_stiffness_problem as friction_stiffness_problem
 from marv_jax.vehicle import Actuator
 
 _SOFT_CORNER = 0.01  # soft clip: corner width as a fraction of the limit

@@ -716,11 +716,11 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
             _say(quiet, f"{c.name}: re-running the saved histories…")
             result.histories_written = write_histories(c, out)
             timings["histories_s"] = round(time.perf_counter() - t0, 3)
+            io.write_json(out / "manifest.json",
+                          build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
+                                         timings=timings, status="complete"))
     finally:
         hist_pool.shutdown(wait=True)
-        io.write_json(out / "manifest.json",
-                      build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
-                                     timings=timings, status="complete"))
     return result
 
 
