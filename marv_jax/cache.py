@@ -131,6 +131,33 @@ def counter():
                 outer[k] += v
 
 
+def _marker(shape) -> Path | None:
+    import hashlib
+
+    if _STATE["dir"] is None:
+        return None
+    digest = hashlib.sha256(repr(shape).encode()).hexdigest()[:32]
+    return _STATE["dir"] / "marv_shapes" / digest
+
+
+def seen(shape) -> bool:
+    """Whether a run of this process's cache folder compiled a kernel of ``shape`` (any
+    hashable description) before: a hint for scheduling compiles, never for correctness."""
+    path = _marker(shape)
+    return path is not None and path.exists()
+
+
+def remember(shape) -> None:
+    """Record that ``shape`` was compiled into the cache (see :func:`seen`)."""
+    path = _marker(shape)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()
+        except OSError:
+            pass
+
+
 def describe(counts: dict[str, int]) -> str:
     """'hit', 'miss', 'off' or 'mixed' for a kernel's compile."""
     if _STATE["dir"] is None:

@@ -665,12 +665,16 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                                "cache_dir": str(cache.ensure_configured() or "off")}
     interrupted = False
     written: list[int] = []
-    # The history kernel compiles on a second thread while the sweep's compiles and runs
-    # (XLA compiles on one core; a cache hit is mostly tracing): no second compile after it.
+    # The history kernel compiles on a second thread: no second compile after the sweep. A
+    # compile is C++ on one core, so a cold run compiles both kernels at once; a cache hit is
+    # mostly Python tracing (one thread at a time), so a run whose shape was compiled before
+    # (``cache.seen``, a hint) traces the history kernel while the sweep runs instead.
     will_complete = len(done) + len(todo) == total
+    want_hist = bool(histories and todo and will_complete and histories_wanted(c, out))
+    shape = (repr(plant.structure_key()), batch, tuple(d.id for d in devs))
+    warm = want_hist and cache.seen(shape)
     hist_pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="marv-history")
-    hist_kernel = (hist_pool.submit(_timed_history_kernel, c)
-                   if histories and todo and will_complete and histories_wanted(c, out)
+    hist_kernel = (hist_pool.submit(_timed_history_kernel, c) if want_hist and not warm
                    else None)
     with _StopFlag(quiet) as stop:
         try:
@@ -680,6 +684,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
                 timings["cache"] = {"sweep": kern.cache}
+                if warm:
+                    hist_kernel = hist_pool.submit(_timed_history_kernel, c)
+                cache.remember(shape)
                 samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
                 bar = _progress(samples_todo, quiet, c.name)
                 t0 = time.perf_counter()

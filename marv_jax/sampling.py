@@ -43,8 +43,6 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import special
-from scipy.stats import qmc
 
 from marv_jax import config
 
@@ -110,8 +108,12 @@ def qmc_design(sampler: str, seed: int, samples: int, n_dims: int) -> np.ndarray
     """The scrambled LHS or Sobol' design of a whole campaign → (samples, n_dims) in [0, 1)."""
     rng = np.random.default_rng(seed)
     if sampler == "lhs":
+        from scipy.stats import qmc  # imported here: scipy.stats costs 0.5 s at start-up
+
         engine = qmc.LatinHypercube(d=n_dims, scramble=True, rng=rng)
     elif sampler == "sobol":
+        from scipy.stats import qmc
+
         engine = qmc.Sobol(d=n_dims, scramble=True, rng=rng)
     else:
         raise ValueError(f"not a design sampler: {sampler!r}")
@@ -124,6 +126,8 @@ def qmc_design(sampler: str, seed: int, samples: int, n_dims: int) -> np.ndarray
 
 
 def _normal(u, lo_z=-np.inf, hi_z=np.inf):
+    from scipy import special
+
     u = np.clip(u, _U_EPS, 1.0 - _U_EPS)
     if np.isinf(lo_z) and np.isinf(hi_z):
         return special.ndtri(u)
