@@ -27,7 +27,8 @@ not depend on the chunk size, the chunk order, the device count or a resume; the
 
 On CPU, several cores become several JAX devices only with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX starts (``marv run
---devices N`` does it). ``JAX_COMPILATION_CACHE_DIR=…`` makes a resumed campaign skip the compile.
+--devices N`` does it). The persistent compilation cache (``marv_jax.cache``, on by default) makes a
+second run of the same campaign shape load its kernels instead of compiling them.
 """
 
 from __future__ import annotations
