@@ -647,16 +647,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     total = n_chunks(c)
     runs = out / "runs"
     # -- nothing was created before this point --
-    if force:
-        io.remove_paths(runs, out / "manifest.json", out / "histories.parquet")
-        state["parts"] = {}
-    runs.mkdir(parents=True, exist_ok=True)
-    io.remove_temp_files(runs)
-    io.remove_temp_files(out)
-    done = {k for k, p in state["parts"].items()
-            if k < total and _valid_part(p, h, chunk_ids(c, k))}
-    mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
-    todo = [k for k in mine if k not in done]
+    done, todo = prepare_folder(c, out, state, shard, force)
     io.write_json(out / "manifest.json",
                   build_manifest(c, chunks_done=done, devices=devs, shard=shard,
                                  status="running"))
@@ -675,7 +666,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     shape = (repr(plant.structure_key()), batch, tuple(d.id for d in devs))
     warm = want_hist and cache.seen(shape)
     hist_pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="marv-history")
-    hist_kernel = (hist_pool.submit(_timed_history_kernel, c) if want_hist and not warm
+    hist_kernel = (hist_pool.submit(_timed_history_kernel, c, plant) if want_hist and not warm
                    else None)
     with _StopFlag(quiet) as stop:
         try:
@@ -686,7 +677,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 timings["compile_s"] = round(kern.compile_s, 3)
                 timings["cache"] = {"sweep": kern.cache}
                 if warm:
-                    hist_kernel = hist_pool.submit(_timed_history_kernel, c)
+                    hist_kernel = hist_pool.submit(_timed_history_kernel, c, plant)
                 cache.remember(shape)
                 samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
                 bar = _progress(samples_todo, quiet, c.name)
@@ -732,9 +723,27 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     return result
 
 
-def _timed_history_kernel(c) -> tuple[Kernel, float]:
+def prepare_folder(c, out: Path, state: dict, shard: tuple[int, int] | None,
+                   force: bool) -> tuple[set[int], list[int]]:
+    """After :func:`preflight` (``state``): clear the folder under ``force``, make ``runs/``,
+    drop temporary files of an interrupted write. Returns (chunks done and valid, chunks of
+    this shard still to run). The first thing a run writes; local and Dask runs share it."""
+    h, total, runs = config_hash(c), n_chunks(c), out / "runs"
+    if force:
+        io.remove_paths(runs, out / "manifest.json", out / "histories.parquet")
+        state["parts"] = {}
+    runs.mkdir(parents=True, exist_ok=True)
+    io.remove_temp_files(runs)
+    io.remove_temp_files(out)
+    done = {k for k, p in state["parts"].items()
+            if k < total and _valid_part(p, h, chunk_ids(c, k))}
+    mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
+    return done, [k for k in mine if k not in done]
+
+
+def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
     """(history kernel, its compile time in s on its own thread)."""
-    kern = history_kernel(c)
+    kern = history_kernel(c, plant)
     return kern, kern.compile_s
 
 
@@ -880,12 +889,13 @@ def histories_wanted(c, out_dir: str | Path) -> bool:
     return True
 
 
-def history_kernel(c) -> Kernel:
+def history_kernel(c, plant: Plant | None = None) -> Kernel:
     """The compiled history kernel of :func:`rerun_samples` (batch ``LANES`` on the first
     device, ``save_every`` of the campaign's histories): compiled once per process, and loaded
-    from the persistent cache when a run of the same shape compiled it before."""
+    from the persistent cache when a run of the same shape compiled it before. ``plant``: the
+    campaign's, when the caller has built it."""
     c = resolve(c)
-    return get_kernel(Plant(c), LANES, select_devices(None)[:1],
+    return get_kernel(plant or Plant(c), LANES, select_devices(None)[:1],
                       save_every=c.outputs.histories.save_every)
 
 

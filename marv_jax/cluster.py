@@ -282,18 +282,8 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
 
     h = campaign.config_hash(c)
     total = campaign.n_chunks(c)
-    runs = out / "runs"
     # -- nothing was created before this point --
-    if force:
-        io.remove_paths(runs, out / "manifest.json", out / "histories.parquet")
-        state["parts"] = {}
-    runs.mkdir(parents=True, exist_ok=True)
-    io.remove_temp_files(runs)
-    io.remove_temp_files(out)
-    done = {k for k, p in state["parts"].items()
-            if k < total and campaign._valid_part(p, h, campaign.chunk_ids(c, k))}
-    mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
-    todo = [k for k in mine if k not in done]
+    done, todo = campaign.prepare_folder(c, out, state, shard, force)
     executor = {"kind": "dask", "where": where, "scheduler": client.scheduler.address,
                 "dashboard": client.dashboard_link, "retries": retries,
                 "workers_at_start": len(client.scheduler_info().get("workers", {}))}

@@ -620,18 +620,7 @@ class CampaignProblem:
 
     def values(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Input columns (``Sampler.columns``, YAML units) of the points u (N, d)."""
-        from marv_jax import sampling
-
-        un = self.uniforms(u)
-        out: dict[str, np.ndarray] = {}
-        groups: dict[str, np.ndarray] = {}
-        for d in self.dims:
-            for path, nominal in zip(d.paths, d.nominal, strict=True):
-                out[path] = sampling.inverse_cdf(d.entry, un[:, d.index], nominal)
-            if d.group_column:
-                groups[d.group_column] = sampling.group_factor(d.entry, un[:, d.index])
-        out.update(groups)
-        return out
+        return self.plant.sampler.values_at(self.uniforms(u))
 
     def rows(self, u: np.ndarray, noise: np.ndarray) -> pd.DataFrame:
         """The campaign rows of the points (``sample_id`` = index in the call) with

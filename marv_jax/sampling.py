@@ -232,7 +232,11 @@ class Sampler:
 
     def values(self, ids) -> dict[str, np.ndarray]:
         """Column → values (YAML units) for the sample ids ``ids`` (the table's input columns)."""
-        u = self.uniforms(ids)
+        return self.values_at(self.uniforms(ids))
+
+    def values_at(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """Column → values (YAML units) at the uniforms ``u`` (n, n_dims) of :attr:`dims`: the
+        inverse CDFs and group factors (a design's or a rare-event chain's own points)."""
         out: dict[str, np.ndarray] = {}
         groups: dict[str, np.ndarray] = {}
         for d in self.dims:

@@ -121,15 +121,7 @@ def design_values(c, u: np.ndarray) -> dict[str, np.ndarray]:
     u = np.asarray(u, dtype=np.float64)
     if u.ndim != 2 or u.shape[1] != sampler.n_dims:
         raise ValueError(f"design_values: u must be (n, {sampler.n_dims}), got {u.shape}")
-    out: dict[str, np.ndarray] = {}
-    groups: dict[str, np.ndarray] = {}
-    for d in sampler.dims:
-        for path, nominal in zip(d.paths, d.nominal, strict=True):
-            out[path] = sampling.inverse_cdf(d.entry, u[:, d.index], nominal)
-        if d.group_column:
-            groups[d.group_column] = sampling.group_factor(d.entry, u[:, d.index])
-    out.update(groups)
-    return out
+    return sampler.values_at(u)
 
 
 # --- the analysis --------------------------------------------------------------------------------
