@@ -12,7 +12,7 @@ rows of shape (N,) (``x[i]`` is one state component of every sample), the Numba 
 re-executes this same source with scalar primitives (``where``, ``layer``, ``wind_envelope``,
 ``all_finite``, ``sign``) and ``njit``s every function, so ``x[i]`` is one float. Arrays:
 
-* ``x`` (NX, ...): the continuous state, ravel order of ``marv_jax.dynamics.State``;
+* ``x`` (NX, ...): the continuous state, ravel order of ``marv_jax.model.dynamics.State``;
 * ``d`` (ND, ...): the discrete carry (latched command time, alive, status, metrics);
 * ``prm`` (NP, ...): the parameters (index constants below), rows scalar or per sample;
 * ``sig`` (NS, ...): the signals of a vector-field evaluation that ``post`` folds in.
@@ -37,7 +37,7 @@ from numpy import (
     tan,
 )
 
-# --- constants of the engine (marv_jax.atmosphere, marv_jax.simulate, marv_jax.metrics) --------
+# --- constants of the engine (marv_jax.model.atmosphere, marv_jax.model.simulate, marv_jax.numerics.metrics) --------
 G0 = 9.80665
 EARTH_RADIUS = 6_371_000.0
 R0_GEOPOTENTIAL = 6_356_766.0
@@ -197,7 +197,7 @@ def angular_acceleration(prm, v, w0, w1, w2, p0, p1, p2, pd0, pd1, pd2, pdd0, pd
     b0 = m0 - eps * c0 - mu * e0 - 2.0 * mu * k0 - j0
     b1 = m1 - eps * c1 - mu * e1 - 2.0 * mu * k1 - j1
     b2 = m2 - eps * c2 - mu * e2 - 2.0 * mu * k2 - j2
-    # the adjugate of the symmetric J_s (as marv_jax.dynamics.solve_sym3)
+    # the adjugate of the symmetric J_s (as marv_jax.model.dynamics.solve_sym3)
     c00 = a11 * a22 - a12 * a12
     c01 = a12 * a02 - a01 * a22
     c02 = a01 * a12 - a11 * a02
@@ -377,7 +377,7 @@ def rk4_step(x, t, dt, prm, d, xs, k, acc, sig, sig_stage):
 
 
 def crossing(t0, y0, t1, y1, level):
-    """marv_jax.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at ``level``."""
+    """marv_jax.numerics.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at ``level``."""
     dy = y1 - y0
     ok = logical_not(isinf(t0)) & (dy != 0.0)
     frac = (level - y0) / where(ok, dy, 1.0)
@@ -386,7 +386,7 @@ def crossing(t0, y0, t1, y1, level):
 
 
 def update_running(d, sig, t, prm, t_ss):
-    """Fold the signals at t into the running metrics (marv_jax.metrics.update_running)."""
+    """Fold the signals at t into the running metrics (marv_jax.numerics.metrics.update_running)."""
     active = d[D_ALIVE] != 0.0
     roll0, final = prm[P_ROLL0], prm[P_FINAL]
     delta = final - roll0
@@ -434,7 +434,7 @@ def update_running(d, sig, t, prm, t_ss):
 
 
 def post(x, xn, sig, d, t, dt, prm, t_ss):
-    """marv_jax.simulate.post_step: metrics at t, the q-trigger latch, failure checks, freeze.
+    """marv_jax.model.simulate.post_step: metrics at t, the q-trigger latch, failure checks, freeze.
 
     ``xn`` is x(t + dt) from RK4; on return ``x`` holds the (possibly frozen) new state.
     """
@@ -464,7 +464,7 @@ def post(x, xn, sig, d, t, dt, prm, t_ss):
 # --- host-side set-up and finish (NumPy, vectorised over samples) ---------------------------------
 
 def initial_state(prm_rows, ini):
-    """x(0) of every sample (marv_jax.simulate.initial_state with ``trim``), shape (NX, N)."""
+    """x(0) of every sample (marv_jax.model.simulate.initial_state with ``trim``), shape (NX, N)."""
     n = prm_rows.shape[1]
     one = np.ones(n)
     alpha = -prm_rows[P_MZ0] / prm_rows[P_MZA] + ini["alpha_offset_rad"]
@@ -501,7 +501,7 @@ def initial_discrete(n):
 
 
 def finalize(d, prm_rows, dt, t_end):
-    """marv_jax.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics, status)."""
+    """marv_jax.numerics.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics, status)."""
     roll0, final = prm_rows[P_ROLL0], prm_rows[P_FINAL]
     delta = np.abs(final - roll0)
     safe_delta = np.where(delta > 0, delta, np.nan)

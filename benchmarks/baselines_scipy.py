@@ -18,7 +18,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from scipy.integrate import solve_ivp
 
-from marv_jax import simulate
+from marv_jax.model import simulate
 
 RTOL = ATOL = 1e-10
 

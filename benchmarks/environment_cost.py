@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from marv_jax import campaign, config
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
 
     sets = _sets(args)
     campaigns = CAMPAIGNS if args.worker is None else {args.worker: args.worker}

@@ -160,7 +160,7 @@ def _transcendentals(pl, batch):
 
     from benchmarks import engine_variants as ev
     from benchmarks import scenario
-    from marv_jax import simulate
+    from marv_jax.model import simulate
 
     pb = scenario.host_params(pl, batch)
     x0 = simulate.initial_state(pl.nominal)

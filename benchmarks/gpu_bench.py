@@ -1,7 +1,7 @@
 """GPU throughput of the campaign kernel, without pydantic (issue 16 item 8; ``benchmarks/gpu.sh``).
 
 The GPU machine has JAX, NumPy, SciPy, pandas and pyarrow but not the campaign stack
-(pydantic, PyYAML). The model (``marv_jax.simulate`` and what it imports) needs none of it;
+(pydantic, PyYAML). The model (``marv_jax.model.simulate`` and what it imports) needs none of it;
 only ``config`` builds ``Params`` from YAML. So the plant is prepared here, where the stack is:
 
     python -m benchmarks.gpu_bench --prepare        # → benchmarks/gpu_plant.pkl (a few kB)
@@ -64,7 +64,9 @@ def prepare(path: Path = PLANT_FILE, campaign_file: Path = CAMPAIGN) -> dict:
     import jax
     import numpy as np
 
-    from marv_jax import campaign, config, worst_case
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
+    from marv_jax.studies import worst_case
 
     c = config.load_campaign(campaign_file, [])
     plants = {}
@@ -151,7 +153,7 @@ class Bench:
             return self._compiled[key], 0.0
         import contextlib
 
-        from marv_jax import simulate
+        from marv_jax.model import simulate
 
         jax, np = self.jax, self.np
         in_axes = _steps(self.plant["in_axes"], n_steps)

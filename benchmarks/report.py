@@ -296,7 +296,7 @@ def targets_section(res: dict) -> list[str]:
             "Where the engine's time goes (`perf record`, profile section below): before "
             "2026-12-14 (second round) 44 % of the sweep was in scalar libm calls (sin/cos, "
             "atan2, tan: XLA:CPU does not vectorise them) and 45 % in the JIT-compiled fusions. "
-            "`marv_jax.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
+            "`marv_jax.numerics.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
             "kernel); what remains is the fusions themselves (≈ 100 per RK4 stage, each a pass "
             "over the chunk, with XLA copying cheap producers into several consumers) and the "
             "XLA runtime's per-fusion dispatch. On 2026-12-16 the scans began to carry the "
@@ -346,7 +346,7 @@ def profile_section() -> list[str]:
                  for s in pr["top_symbols"][:6]) + ".", ""]
     before = pr.get("before")
     if before:
-        lines += [f"Before `marv_jax.trig` ({before['note']}): " + ", ".join(
+        lines += [f"Before `marv_jax.numerics.trig` ({before['note']}): " + ", ".join(
             f"{k} {v:.1f} %" for k, v in before["groups"].items()) + ".", ""]
     return lines
 
@@ -384,7 +384,7 @@ def summary_section(res: dict, ex: dict) -> list[str]:
          "1e-12) but **not the default** (`simulate.STAGE_UNROLL = 1`): with the stages "
          "unrolled XLA:CPU compiled the step differently for batches of 8 and 64, so a "
          "sample's metrics changed in the last bits with the chunk size and against its "
-         "history re-run (tests/test_campaign.py now checks this on a flown manoeuvre). "
+         "history re-run (tests/engine/test_campaign.py now checks this on a flown manoeuvre). "
          "Measured on the current engine, 2 devices: 1.28–1.31×. Re-checked on 2026-12-16 "
          "with the component carry: chunk sizes 8–1024 and the history re-run are now "
          "bitwise equal with unrolled stages, but 1 and 2 XLA devices still differ (one "
@@ -434,10 +434,10 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   f"{su(integ, 'unroll=4')}; elementwise 3×3 products: "
                   f"{su(integ, 'matvec (elementwise 3×3 products)')} alone, "
                   f"{su(integ, 'stage_unroll=4 + trig + lookup + matvec')} with the three "
-                  "others (worse than without); re-tried after `marv_jax.trig` (2026-12-14, "
+                  "others (worse than without); re-tried after `marv_jax.numerics.trig` (2026-12-14, "
                   "2 devices, chunk 1024): 6.7–7.0e5 against 8.1e5 sample-steps/s with `@`", "",
                   "keep `A @ x` and `unroll=1`."))
-    items.append(("sin/cos/tan/atan2 as polynomials (`marv_jax.trig`)",
+    items.append(("sin/cos/tan/atan2 as polynomials (`marv_jax.numerics.trig`)",
                   "first try 0.85–0.87×; then 0.5× without and 1.5–1.75× with materialised "
                   "results", "",
                   "**applied** (2026-12-14, second round): fdlibm (float64) and Cephes "
@@ -451,7 +451,7 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   "did the libm calls. `custom_jvp` was dropped (under `vmap` it traced every "
                   "JVP rule: 9 s of compile time); autodiff of the polynomials is within 1e-14 "
                   "of the derivatives. Bitwise across chunk sizes, history re-runs and 1 vs 2 "
-                  "devices on the flown manoeuvre (tests/test_campaign.py)."))
+                  "devices on the flown manoeuvre (tests/engine/test_campaign.py)."))
     flags = ex.get("parts", {}).get("flags", {}).get("rows", [])
     if flags:
         items.append(("XLA CPU flags", "; ".join(

@@ -46,7 +46,7 @@ FULL_STEPS = 10_000  # the issue's 10⁶-sample × 10 s campaign, extrapolated f
 def campaign_yaml(samples: int, steps: int, path: Path) -> None:
     """The benchmark scenario as a campaign file with ``samples`` samples of ``steps`` steps."""
     from benchmarks import scenario
-    from marv_jax import config
+    from marv_jax.scenario import config
 
     data, _ = config.read_yaml(scenario.SCENARIO_YAML)
     data = config.apply_overrides(

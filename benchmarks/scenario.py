@@ -1,4 +1,4 @@
-"""The one scenario every implementation runs (issue 6), as a campaign of marv_jax.campaign.
+"""The one scenario every implementation runs (issue 6), as a campaign of marv_jax.engine.campaign.
 
 ``campaigns/paper_nominal.yaml`` closed loop — TLC, servo with limits, 40°/s ramp to 40° through
 the ω_c = 5 rad/s prefilter, triggered when q rises through 200 kPa — with two overrides so that
@@ -27,7 +27,8 @@ import jax
 import numpy as np
 
 import marv_jax  # noqa: F401  (float64 on)
-from marv_jax import campaign, config
+from marv_jax.engine import campaign
+from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_YAML = ROOT / "campaigns" / "paper_nominal.yaml"

@@ -5,7 +5,7 @@
 Runs the scenario of ``benchmarks/scenario.py`` (paper_nominal closed loop, trimmed start at
 36 km, 200 kPa trigger, 3 s = 3000 RK4 steps of 1 ms, four dispersed parameters) through
 
-1. the engine as ``marv run`` uses it: ``marv_jax.campaign``'s compiled kernel (``Plant``,
+1. the engine as ``marv run`` uses it: ``marv_jax.engine.campaign``'s compiled kernel (``Plant``,
    ``get_kernel``) on one XLA host device per core, swept over the samples in chunks of
    ``CHUNK`` (the campaign default, 1024;
    chunk k+1 dispatched before k is fetched), float64 and float32;
@@ -13,7 +13,7 @@ Runs the scenario of ``benchmarks/scenario.py`` (paper_nominal closed loop, trim
    (``baselines_numba``); 4. diffrax, constant 1 ms step, classical RK4 tableau, vmapped, on
    ``simulate.vector_field`` (``baselines_diffrax``); 5. SciPy ``solve_ivp`` DOP853 per sample
    (``baselines_scipy``); 6. a prototype, not a baseline: the same equations in component
-   form (``_equations.py``) in JAX with ``marv_jax.trig``, on every core
+   form (``_equations.py``) in JAX with ``marv_jax.numerics.trig``, on every core
    (``baselines_jax_soa``), which measures what the engine's (B, 3)-array layout costs.
 
 Each implementation runs in its own subprocess (its peak RSS is that process's VmHWM after the
@@ -159,7 +159,8 @@ def cost_per_step(precision: str, batch: int = 1024) -> dict:
     import jax.numpy as jnp
 
     from benchmarks import scenario
-    from marv_jax import integrate, simulate
+    from marv_jax.model import simulate
+    from marv_jax.numerics import integrate
 
     pl = scenario.plant(precision=precision)
     pb = scenario.host_params(pl, batch)
@@ -317,7 +318,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
     elif impl == "jax_soa":
         from benchmarks import baselines_jax_soa as bj
         from benchmarks import baselines_numpy
-        from marv_jax import campaign
+        from marv_jax.engine import campaign
 
         pl = scenario.plant()
         x, d, m, s, _ = bj.run(scenario.host_params(pl, N_CHECK), N_CHECK)

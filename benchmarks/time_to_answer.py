@@ -50,7 +50,7 @@ def _stats(store: Path) -> dict:
     import numpy as np
     import pandas as pd
 
-    from marv_jax import stats
+    from marv_jax.analysis import stats
 
     rows = pd.read_parquet(store / "runs")
     failed = rows["status"].astype(str) != "ok"

@@ -17,12 +17,12 @@ else:
 
 # Imported on first use so that `import marv_jax` stays light.
 _LAZY = {
-    "Params": "marv_jax.simulate", "run": "marv_jax.simulate",
-    "Campaign": "marv_jax.config", "load_campaign": "marv_jax.config",
-    "run_campaign": "marv_jax.campaign", "compute_rows": "marv_jax.campaign",
-    "rerun_sample": "marv_jax.campaign", "merge": "marv_jax.campaign",
-    "verify": "marv_jax.campaign", "config_hash": "marv_jax.campaign",
-    "Sampler": "marv_jax.sampling",
+    "Params": "marv_jax.model.simulate", "run": "marv_jax.model.simulate",
+    "Campaign": "marv_jax.scenario.config", "load_campaign": "marv_jax.scenario.config",
+    "run_campaign": "marv_jax.engine.campaign", "compute_rows": "marv_jax.engine.campaign",
+    "rerun_sample": "marv_jax.engine.campaign", "merge": "marv_jax.engine.campaign",
+    "verify": "marv_jax.engine.campaign", "config_hash": "marv_jax.engine.campaign",
+    "Sampler": "marv_jax.engine.sampling",
 }
 
 

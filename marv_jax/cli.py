@@ -13,9 +13,12 @@ from pathlib import Path
 def _simulate(args) -> int:
     import jax
 
-    from marv_jax import config, io, report, simulate
-    from marv_jax.integrate import history_times
-    from marv_jax.metrics import STATUS_NAMES
+    from marv_jax.analysis import report
+    from marv_jax.model import simulate
+    from marv_jax.numerics.integrate import history_times
+    from marv_jax.numerics.metrics import STATUS_NAMES
+    from marv_jax.scenario import config
+    from marv_jax.store import io
 
     if getattr(args, "sample", None) is not None:
         return _simulate_sample(args)
@@ -47,7 +50,10 @@ def _simulate_cases(args) -> int:
     run, its resolved.yaml reproducing it), plus ``OUT/cases.csv`` and ``OUT/overlay.png``."""
     import pandas as pd
 
-    from marv_jax import cases, config, io, report
+    from marv_jax.analysis import report
+    from marv_jax.scenario import config
+    from marv_jax.store import io
+    from marv_jax.studies import cases
 
     loaded = config.load_cases(args.scenario, args.set)
     out = Path(args.out)
@@ -74,7 +80,10 @@ def _simulate_cases(args) -> int:
 def _simulate_sample(args) -> int:
     """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
     (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
-    from marv_jax import campaign, config, io, report
+    from marv_jax.analysis import report
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
+    from marv_jax.store import io
 
     c = config.load_campaign(args.scenario, args.set)
     row, df = campaign.rerun_sample(c, args.sample)
@@ -96,7 +105,7 @@ def _simulate_sample(args) -> int:
 
 
 def _run(args) -> int:
-    from marv_jax import config
+    from marv_jax.scenario import config
 
     overrides = list(args.set)
     if args.samples is not None:
@@ -104,7 +113,7 @@ def _run(args) -> int:
     if args.chunk_size is not None:
         overrides.append(f"chunk_size={args.chunk_size}")
     c = config.load_campaign(args.campaign, overrides)  # validated before JAX starts
-    from marv_jax import campaign
+    from marv_jax.engine import campaign
 
     shard = campaign.parse_shard(args.shard) if args.shard else None
     out = Path(args.out) if args.out else Path("results") / c.name
@@ -126,9 +135,9 @@ def _run(args) -> int:
 
 def _run_dask(args, c, out: Path, shard) -> int:
     """``marv run --scheduler ADDRESS | --dask-workers N``: the chunks as Dask tasks
-    (marv_jax.cluster; dask is imported only here)."""
-    from marv_jax import cluster
-    from marv_jax.config import ConfigError
+    (marv_jax.engine.cluster; dask is imported only here)."""
+    from marv_jax.engine import cluster
+    from marv_jax.scenario.config import ConfigError
 
     if args.scheduler is not None and args.dask_workers is not None:
         raise ConfigError("--scheduler and --dask-workers: give one of them")
@@ -149,7 +158,7 @@ def _run_dask(args, c, out: Path, shard) -> int:
 
 
 def _merge(args) -> int:
-    from marv_jax import campaign
+    from marv_jax.engine import campaign
 
     info = campaign.merge(args.dirs, args.out, force=args.force)
     state = "complete" if info["complete"] else "INCOMPLETE (see `marv verify`)"
@@ -159,8 +168,8 @@ def _merge(args) -> int:
 
 
 def _verify(args) -> int:
-    from marv_jax import results
-    from marv_jax.config import ConfigError
+    from marv_jax.scenario.config import ConfigError
+    from marv_jax.store import results
 
     folder = Path(args.results_dir)
     if not (folder / "manifest.json").is_file():  # not a campaign folder: bad input, like the rest
@@ -206,7 +215,7 @@ def _cores() -> int:
 def _check_device_count(n: int | None, oversubscribe: bool) -> None:
     """``--devices N`` with more CPU devices than cores runs every device at a fraction of a
     core (99 devices on 2 cores: 0.5 samples/s): refused unless ``--oversubscribe``."""
-    from marv_jax.config import ConfigError
+    from marv_jax.scenario.config import ConfigError
 
     if n is None or oversubscribe:
         return
@@ -225,7 +234,7 @@ def _print_metrics(row: dict) -> None:
 
 def _parse_tolerance(text: str) -> tuple[float, float]:
     """'99/90' (percent coverage/confidence) → (0.99, 0.90)."""
-    from marv_jax.config import ConfigError
+    from marv_jax.scenario.config import ConfigError
 
     try:
         cov, conf = (float(v) / 100.0 for v in text.split("/"))
@@ -238,7 +247,7 @@ def _parse_tolerance(text: str) -> tuple[float, float]:
 
 
 def _report(args) -> int:
-    from marv_jax import report
+    from marv_jax.analysis import report
 
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
                  else report.DEFAULT_TOLERANCE)
@@ -252,13 +261,13 @@ def _report(args) -> int:
 
 
 def _check(args) -> int:
-    from marv_jax import check
+    from marv_jax.analysis import check
 
     return check.main(args.results_dir, args.bounds)
 
 
 def _compare(args) -> int:
-    from marv_jax import compare
+    from marv_jax.studies import compare
 
     names = compare.parse_controllers(args.controllers)  # exit 2 before anything runs
     res = compare.run_compare(args.campaign, names, out=args.out, overrides=args.set,
@@ -270,7 +279,8 @@ def _compare(args) -> int:
 
 
 def _sobol(args) -> int:
-    from marv_jax import config, sensitivity
+    from marv_jax.scenario import config
+    from marv_jax.studies import sensitivity
 
     overrides = list(args.set)
     if args.chunk_size is not None:
@@ -288,7 +298,9 @@ def _worst_case(args) -> int:
     """``marv worst-case CAMPAIGN.yaml``: gradient ascent over the dispersion box."""
     import numpy as np
 
-    from marv_jax import config, io, results, worst_case
+    from marv_jax.scenario import config
+    from marv_jax.store import io, results
+    from marv_jax.studies import worst_case
 
     c = config.load_campaign(args.campaign, args.set)
     out = Path(args.out) if args.out else Path("results") / c.name / "worst_case"
@@ -316,21 +328,22 @@ def _worst_case(args) -> int:
 
 
 def _margins(args) -> int:
-    from marv_jax import margins
+    from marv_jax.studies import margins
 
     return margins.run_cli(args)
 
 
 def _converge(args) -> int:
     """``marv converge CAMPAIGN.yaml --samples N --dt A,B,C``: the same samples at each step."""
-    from marv_jax import converge
+    from marv_jax.studies import converge
 
     return converge.main(args)
 
 
 def _rare(args) -> int:
     """``marv rare CAMPAIGN.yaml --metric M --threshold X | --failed-only``: P(event)."""
-    from marv_jax import config, rare
+    from marv_jax.scenario import config
+    from marv_jax.studies import rare
 
     if not args.failed_only and (args.metric is None or args.threshold is None):
         raise config.ConfigError("marv rare: give --metric and --threshold, or --failed-only")
@@ -530,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "duration, the turbulence/sensor tick and the flight-computer period")
     cnv.add_argument("--tolerance", default=None, metavar="FILE",
                      help="YAML mapping metric: largest |difference| (none: report only); "
-                          "default: marv_jax.converge.DEFAULT_TOLERANCE")
+                          "default: marv_jax.studies.converge.DEFAULT_TOLERANCE")
     cnv.add_argument("--tol", action="append", default=[], metavar="METRIC=VALUE",
                      help="override one tolerance (repeatable; after --tolerance)")
     cnv.add_argument("--out", default=None, help="output directory (default "
@@ -584,13 +597,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = [a for a in argv if a != "--no-cache"]
     parser = build_parser()
     args = parser.parse_args(argv)
-    from marv_jax.config import ConfigError
+    from marv_jax.scenario.config import ConfigError
 
     try:
         _check_device_count(getattr(args, "devices", None), getattr(args, "oversubscribe", False))
         _configure_devices(getattr(args, "devices", None))  # before JAX initialises its backends
         if no_cache:
-            from marv_jax import cache
+            from marv_jax.engine import cache
 
             cache.disable()  # JAX is imported only by the commands that compute
         return args.func(args)

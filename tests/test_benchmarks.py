@@ -19,7 +19,7 @@ import jax
 import marv_jax  # noqa: F401  (float64)
 from benchmarks import _equations as eq
 from benchmarks import baselines_numpy, engine_variants, scenario
-from marv_jax.metrics import AIR_COLUMNS, METRIC_COLUMNS
+from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS
 
 N = 4  # the campaign pads to its 8 lanes; the engine check uses the first 4 of them
 STEPS = 200  # 0.2 s: the servo, TLC, wind and the density model are all active
@@ -110,7 +110,7 @@ def test_scale_section_is_replaced_in_place_and_extrapolates_linearly(tmp_path):
 
 
 def test_component_form_prototype_matches_engine(engine):
-    """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.trig (one compile,
+    """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.numerics.trig (one compile,
     ≈ 10 s)."""
     from benchmarks import baselines_jax_soa
 
@@ -195,7 +195,8 @@ def test_gpu_plant_file_is_current():
 
     got = pickle.loads(gpu_bench.PLANT_FILE.read_bytes())
     assert got["format"] == gpu_bench.FORMAT
-    from marv_jax import campaign, config
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
 
     c = config.load_campaign(gpu_bench.CAMPAIGN, [])
     assert got["config_hash"] == campaign.config_hash(c), "re-run --prepare"

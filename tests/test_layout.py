@@ -1,30 +1,55 @@
-"""The house rules of the package's imports (issue 18), read from the source with ``ast``:
-no circle among module-level imports, the store and the analysis never start JAX, and the
-parameter types and the YAML schema are JAX-free (so that validation answers at once)."""
+"""The house rules of the package's imports (issue 18), read from the source with ``ast``.
+
+The packages are floors, each importing only the floors below it (the data flow
+scenario → engine → store → analysis, with the model and the numerics underneath and the
+studies, which drive the engine, on top)::
+
+    cli
+    studies     compare, sensitivity (Sobol'), dgsm, worst_case, rare, converge, margins, cases
+    analysis    stats, report, check, worlds          — reads the store, never the engine/model
+    engine      sampling, campaign, cache, cluster
+    store       io, results
+    scenario    config
+    model       types, vehicle, aero, dynamics, …, simulate
+    numerics    tree, trig, integrate, metrics, columns
+
+Checked: no circle among module-level imports; no import (module level or inside a function)
+from a floor to a higher one; the analysis imports neither the engine, the model nor the
+studies, anywhere; the store, the analysis, the schema, the parameter types and the command
+line stay JAX-free at import; the tests mirror the packages.
+"""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
-PKG = Path(__file__).resolve().parents[1] / "marv_jax"
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "marv_jax"
+FLOORS = {"numerics": 0, "model": 1, "scenario": 2, "store": 3, "engine": 4, "analysis": 5,
+          "studies": 6, "cli": 7}
+# Modules that must not reach JAX through their module-level imports (a command that only
+# validates, reads or reports answers without starting JAX).
+JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
+JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli"}
+NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
 
-# Modules that must not import JAX at module level, directly or through another module.
-JAX_FREE = {"tree", "types", "columns", "config", "cache", "cli", "results", "check", "stats",
-            "io", "report"}
-# The store and the analysis read rows; they never import the engine or the model at module
-# level (``report`` imports ``sensitivity`` and ``worst_case`` inside ``--dgsm``: it runs the
-# engine — a known exception of issue 18, listed in FUNCTION_LEVEL_EXCEPTIONS).
-ANALYSIS = {"results", "check", "stats", "report"}
-ENGINE_AND_MODEL = {"campaign", "simulate", "sampling", "integrate", "dynamics", "aero", "wind",
-                    "atmosphere", "actuator", "tlc", "command", "sensors", "flight_computer",
-                    "metrics", "sensitivity", "worst_case", "compare", "margins", "cases",
-                    "rare", "converge", "cluster"}
-FUNCTION_LEVEL_EXCEPTIONS = {("report", "sensitivity"), ("report", "worst_case")}
+
+def _name(path: Path) -> str:
+    """'engine.campaign' for marv_jax/engine/campaign.py, 'cli' for marv_jax/cli.py."""
+    parts = path.relative_to(PKG).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts) or "__init__"
+
+
+MODULES = {_name(p): p for p in PKG.rglob("*.py")}
+
+
+def _floor(mod: str) -> int | None:
+    return FLOORS.get(mod.split(".")[0])
 
 
 def _imports(path: Path, module_level: bool) -> set[str]:
-    """Names imported by ``path``: 'jax' for any jax import, 'marv_jax.X' for the package's."""
+    """What ``path`` imports: 'jax' for any JAX import, the package's modules by their names."""
     tree = ast.parse(path.read_text())
     nodes = tree.body if module_level else list(ast.walk(tree))
     out = set()
@@ -38,22 +63,26 @@ def _imports(path: Path, module_level: bool) -> set[str]:
         else:
             continue
         for name in names:
-            if name == "jax" or name.startswith("jax.") or name.startswith("jaxlib"):
+            if name == "jax" or name.startswith(("jax.", "jaxlib")):
                 out.add("jax")
             elif name.startswith("marv_jax."):
-                mod = name.split(".")[1]
-                if (PKG / f"{mod}.py").exists():
+                mod = name.removeprefix("marv_jax.")
+                if mod in MODULES:
                     out.add(mod)
     return out
 
 
-def _graph(module_level: bool = True) -> dict[str, set[str]]:
-    return {p.stem: _imports(p, module_level) - {p.stem}
-            for p in PKG.glob("*.py") if p.stem != "__init__"}
+def _graph(module_level: bool) -> dict[str, set[str]]:
+    return {m: _imports(p, module_level) - {m} for m, p in MODULES.items()}
+
+
+def test_every_module_lives_on_a_floor():
+    loose = sorted(m for m in MODULES if m != "__init__" and _floor(m) is None)
+    assert not loose, f"modules outside the packages: {loose}"
 
 
 def test_no_import_circles():
-    graph = _graph()
+    graph = _graph(module_level=True)
     state: dict[str, int] = {}
 
     def visit(node, stack):
@@ -70,8 +99,22 @@ def test_no_import_circles():
             visit(node, [])
 
 
+def test_no_upward_imports():
+    upward = sorted((m, d) for m, deps in _graph(module_level=False).items()
+                    for d in deps - {"jax"}
+                    if _floor(m) is not None and _floor(d) is not None and _floor(d) > _floor(m))
+    assert not upward, f"imports from a floor to a higher one: {upward}"
+
+
+def test_analysis_reads_only_the_store():
+    for mod, deps in _graph(module_level=False).items():
+        if mod.startswith("analysis"):
+            bad = sorted(d for d in deps if d.split(".")[0] in NOT_FOR_ANALYSIS)
+            assert not bad, f"{mod} imports {bad}: the analysis reads the store only"
+
+
 def test_jax_free_modules_stay_jax_free():
-    graph = _graph()
+    graph = _graph(module_level=True)
 
     def reaches_jax(mod, seen=()):
         deps = graph.get(mod, set())
@@ -84,14 +127,17 @@ def test_jax_free_modules_stay_jax_free():
                     return [mod] + path
         return None
 
-    for mod in sorted(JAX_FREE):
+    free = {m for m in MODULES if m.split(".")[0] in JAX_FREE_PACKAGES} | JAX_FREE_MODULES
+    for mod in sorted(free):
         path = reaches_jax(mod)
         assert path is None, "imports JAX at module level: " + " → ".join(path)
 
 
-def test_analysis_does_not_import_the_engine():
-    for mod in sorted(ANALYSIS):
-        module_level = _imports(PKG / f"{mod}.py", module_level=True)
-        assert not module_level & ENGINE_AND_MODEL, (mod, module_level & ENGINE_AND_MODEL)
-        anywhere = _imports(PKG / f"{mod}.py", module_level=False) & ENGINE_AND_MODEL
-        assert {(mod, m) for m in anywhere} <= FUNCTION_LEVEL_EXCEPTIONS, (mod, anywhere)
+def test_the_tests_mirror_the_packages():
+    """Every test folder is a package's name; every package with code has its tests folder."""
+    folders = {p.name for p in (ROOT / "tests").iterdir()
+               if p.is_dir() and not p.name.startswith((".", "_"))}
+    packages = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert folders <= packages, f"test folders that are no package: {folders - packages}"
+    untested = sorted(packages - folders - {"store"})  # the store's tests: tests/test_store.py?
+    assert not untested, f"packages without a tests folder: {untested}"

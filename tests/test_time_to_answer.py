@@ -22,7 +22,7 @@ import pytest
 import yaml
 from test_report import make_results
 
-from marv_jax import integrate
+from marv_jax.numerics import integrate
 
 ROOT = Path(__file__).resolve().parents[1]
 _EXACT = 0.0  # the same program on the same inputs: bitwise
@@ -73,12 +73,12 @@ def test_store_commands_do_not_start_jax(tmp_path):
 
 
 def test_the_model_types_and_the_schema_are_jax_free():
-    r = _python("import sys\nimport marv_jax, marv_jax.types, marv_jax.config, marv_jax.columns\n"
-                "from marv_jax import config\n"
+    r = _python("import sys\nimport marv_jax, marv_jax.model.types, marv_jax.scenario.config, marv_jax.numerics.columns\n"
+                "from marv_jax.scenario import config\n"
                 "config.load_campaign('campaigns/quickstart.yaml')\n"
                 "print('jax' in sys.modules)\n"
                 "import jax\n"
-                "from marv_jax.types import Params\n"
+                "from marv_jax.model.types import Params\n"
                 "print(len(jax.tree_util.tree_leaves(Params())) > 50, "
                 "jax.config.jax_enable_x64)\n")
     assert r.returncode == 0, r.stderr[-2000:]

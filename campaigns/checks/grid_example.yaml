@@ -1,4 +1,4 @@
-# A small grid campaign (sampler: grid, docs in marv_jax/sampling.py): the paper's TLC autopilot
+# A small grid campaign (sampler: grid, docs in marv_jax/engine/sampling.py): the paper's TLC autopilot
 # over its bandwidth controller.omega_n × the moving mass's rate limit actuator.rate_max_mps,
 # 3 × 3 cells with 4 Monte-Carlo repeats each of the paper's aerodynamic (±30 %) and density
 # (±10 %) dispersions = 36 runs. The vehicle starts trimmed at 36 km (q ≈ 180 kPa), the paper's

@@ -3,7 +3,7 @@
 # airspeed is exactly V = 7000 m/s at h = 40 km for the whole run and the only air motion is the
 # turbulence. σ is a constant 2 m/s (custom) and L = 533.4 m (1750 ft, MIL-F-8785C above
 # 2000 ft): τ = L/V = 76.2 ms, against a noise tick of 4 ms (T_n/τ = 0.052). The spectra in time
-# are then Φ(ω) = Φ(Ω)/V with ω = ΩV, corner at V/L = 13.1 rad/s. tests/test_environment.py
+# are then Φ(ω) = Φ(Ω)/V with ω = ΩV, corner at V/L = 13.1 rad/s. tests/model/test_environment.py
 # runs several samples of it (different keys) and checks the variance, the spectra and the
 # cross-correlation of u, v, w, and that the realisation does not depend on sim.dt_s.
 name: turbulence

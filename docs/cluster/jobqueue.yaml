@@ -2,7 +2,7 @@
 #   DASK_CONFIG=docs/cluster python run_on_slurm.py      # dask reads every YAML file there
 # or copy it to ~/.config/dask/jobqueue.yaml. One batch job = one node: as many worker
 # processes as cores, one thread and one JAX device each (a chunk is one task on one core).
-# tests/test_cluster.py renders both job scripts from this file.
+# tests/engine/test_cluster.py renders both job scripts from this file.
 jobqueue:
   slurm:
     name: marv-worker

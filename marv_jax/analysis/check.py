@@ -1,0 +1,351 @@
+"""The envelope gate: ``marv check RESULTS_DIR [--bounds BOUNDS.yaml]``.
+
+A bounds file (or the campaign's own ``bounds:`` list, recorded in ``manifest.json``; a file
+given on the command line wins) is a mapping with one key, ``bounds``, a list of bounds::
+
+    bounds:
+      - {metric: overshoot_pct, statistic: max, limit: 3.0}
+      - {metric: overshoot_pct, statistic: quantile, q: 0.99, confidence: 0.90, limit: 2.25}
+      - {metric: overshoot_pct, statistic: failure_probability, threshold: 2.25,
+         confidence: 0.95, limit: 0.01}
+      - {metric: status, statistic: failure_probability, confidence: 0.95, limit: 0.01}
+
+Every bound may carry a ``name`` (shown in the table). Unknown keys are errors. What each
+statistic computes over the ``n`` runs of the campaign, and when it holds:
+
+``max``
+    the largest value; holds when ``max <= limit``.
+``quantile``
+    the distribution-free (Wilks) one-sided upper confidence bound on the ``q`` quantile: the
+    ``r``-th largest value, ``r`` the largest order with ``P(Bin(n, 1-q) >= r) >= confidence``
+    (:func:`marv_jax.analysis.stats.upper_tolerance_bound`); holds when it is ``<= limit``. With fewer
+    runs than the first-order sample size the bound *fails* with "not enough runs: needs N".
+``failure_probability`` with ``threshold``
+    the one-sided Clopper--Pearson upper confidence bound on ``P(metric > threshold or the run
+    failed)``; holds when it is ``<= limit``.
+``failure_probability`` of ``metric: status`` (no threshold)
+    the same bound on ``P(run failed)``.
+
+Failed runs (status other than ``'ok'``, or a non-finite value of the metric) are never left
+out. For ``max`` and ``quantile`` a failed run counts as ``+inf``: it can only make the bound
+fail (a failed run among the top ``r`` makes the statistic ``+inf``), never pass. For
+``failure_probability`` a failed run counts as an exceedance. So a gate never passes because
+the runs that would have broken it did not finish.
+
+Exit codes of the command: 0 all bounds hold, 1 at least one fails, 2 bad input (unknown
+metric or statistic, ``q`` outside (0, 1), missing file, a results directory that
+:func:`marv_jax.store.results.verify_results` rejects).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pandas as pd
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from marv_jax.analysis import stats
+from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.scenario.config import read_yaml, yaml_line
+from marv_jax.store import results as results_mod
+from marv_jax.store.results import ResultsError
+
+STATUS_METRIC = "status"
+STATISTICS = ("max", "quantile", "failure_probability")
+
+
+def _known_metric(name: str, allow_status: bool) -> str:
+    if name in results_mod.NOT_STATISTICS:
+        raise ValueError(f"{name!r} is the time of a run's failure or onset, NaN for every "
+                         "healthy run: not a metric to bound (bound 'status' for failures)")
+    if name in METRIC_COLUMNS or (allow_status and name == STATUS_METRIC):
+        return name
+    known = ", ".join(METRIC_COLUMNS + ((STATUS_METRIC,) if allow_status else ()))
+    raise ValueError(f"unknown metric {name!r} (known: {known})")
+
+
+class _Bound(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = Field(None, description="label shown in the table")
+    metric: str = Field(description="a column of metrics.METRIC_COLUMNS")
+    limit: float = Field(allow_inf_nan=False)
+
+    @pydantic.field_validator("metric")
+    @classmethod
+    def _metric(cls, v: str) -> str:
+        return _known_metric(v, allow_status=False)
+
+
+class MaxBound(_Bound):
+    """Largest value over all runs (failed runs count as +inf) ≤ limit."""
+
+    statistic: Literal["max"]
+
+    @property
+    def label(self) -> str:
+        return "max"
+
+
+class QuantileBound(_Bound):
+    """Order-statistic upper confidence bound on the q quantile (failed runs +inf) ≤ limit."""
+
+    statistic: Literal["quantile"]
+    q: float = Field(gt=0.0, lt=1.0)
+    confidence: float = Field(gt=0.0, lt=1.0)
+
+    @property
+    def label(self) -> str:
+        return f"quantile q={self.q:g} @{self.confidence:g}"
+
+
+class FailureProbabilityBound(_Bound):
+    """Clopper–Pearson upper bound of P(metric > threshold or failed) — or, for
+    ``metric: status``, of P(failed) — ≤ limit."""
+
+    statistic: Literal["failure_probability"]
+    limit: float = Field(ge=0.0, le=1.0, allow_inf_nan=False)
+    confidence: float = Field(gt=0.0, lt=1.0)
+    threshold: float | None = Field(None, allow_inf_nan=False)
+
+    @pydantic.field_validator("metric")
+    @classmethod
+    def _metric(cls, v: str) -> str:
+        return _known_metric(v, allow_status=True)
+
+    @pydantic.model_validator(mode="after")
+    def _threshold(self):
+        if self.metric == STATUS_METRIC and self.threshold is not None:
+            raise ValueError("a 'status' failure_probability bound takes no 'threshold'")
+        if self.metric != STATUS_METRIC and self.threshold is None:
+            raise ValueError(f"failure_probability of {self.metric!r} needs a 'threshold' "
+                             "(or use metric: status for P(run failed))")
+        return self
+
+    @property
+    def label(self) -> str:
+        event = "failed" if self.threshold is None else f">{self.threshold:g} or failed"
+        return f"P({event}) @{self.confidence:g}"
+
+
+Bound = Annotated[MaxBound | QuantileBound | FailureProbabilityBound,
+                  Field(discriminator="statistic")]
+
+
+class BoundsFile(BaseModel):
+    """A bounds file: ``bounds:`` and a non-empty list."""
+
+    model_config = ConfigDict(extra="forbid")
+    bounds: list[Bound] = Field(min_length=1)
+
+
+# --- reading bounds ----------------------------------------------------------------------------
+
+
+
+def _clean_loc(err: dict) -> tuple:
+    """Drop pydantic's union tag from a location; point tag errors at ``statistic``."""
+    loc = list(err["loc"])
+    out = [x for i, x in enumerate(loc)
+           if not (x in STATISTICS and i > 0 and isinstance(loc[i - 1], int))]
+    if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        out.append("statistic")
+    return tuple(out)
+
+
+def _messages(err: pydantic.ValidationError, source: str, text: str | None,
+              prefix: tuple = ()) -> str:
+    lines = []
+    for e in err.errors():
+        loc = _clean_loc(e)
+        key = ".".join(str(x) for x in prefix + loc) or "(top level)"
+        where = ""
+        if text is not None:
+            line = yaml_line(text, loc)
+            if line is not None:
+                where = f" (line {line})"
+        msg = e["msg"]
+        if e["type"] == "union_tag_invalid":
+            msg = (f"unknown statistic {e['ctx'].get('tag')!r} "
+                   f"(known: {', '.join(STATISTICS)})")
+        elif e["type"] == "union_tag_not_found":
+            msg = f"missing 'statistic' (one of: {', '.join(STATISTICS)})"
+        lines.append(f"{source}: key '{key}'{where}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_bounds(data: Any, source: str, text: str | None = None,
+                 prefix: tuple = ()) -> list:
+    """Validate a ``{'bounds': [...]}`` mapping → list of bound models (ResultsError, exit 2)."""
+    if not isinstance(data, dict):
+        raise ResultsError(f"{source}: the top level must be a mapping with the key 'bounds'")
+    try:
+        return list(BoundsFile.model_validate(data).bounds)
+    except pydantic.ValidationError as err:
+        raise ResultsError(_messages(err, source, text, prefix)) from None
+
+
+def load_bounds(path: str | Path) -> list:
+    """Read and validate a bounds YAML file."""
+    data, text = read_yaml(path)
+    return parse_bounds(data, str(path), text)
+
+
+def campaign_bounds(results_dir: str | Path, manifest: dict | None = None) -> list | None:
+    """The campaign's ``bounds:`` as recorded in ``manifest.json`` (None when it has none)."""
+    manifest = results_mod.load_manifest(results_dir) if manifest is None else manifest
+    campaign = manifest.get("campaign") or {}
+    if not isinstance(campaign, dict) or campaign.get("bounds") is None:
+        return None
+    source = str(Path(results_dir) / results_mod.MANIFEST)
+    return parse_bounds({"bounds": campaign["bounds"]}, source, prefix=("campaign",))
+
+
+# --- evaluating --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BoundResult:
+    """One evaluated bound."""
+
+    bound: Any
+    value: float
+    passed: bool
+    runs_used: int
+    detail: str
+
+    @property
+    def label(self) -> str:
+        return self.bound.name or self.bound.label
+
+
+def _values_failed_as_inf(runs: pd.DataFrame, metric: str) -> tuple[np.ndarray, int]:
+    x = runs[metric].to_numpy(dtype=float).copy()
+    bad = results_mod.failed_mask(runs, metric)
+    x[bad] = np.inf
+    return x, int(bad.sum())
+
+
+def _failed_note(k: int) -> str:
+    return f"; {k} failed run(s) count as +inf" if k else ""
+
+
+def evaluate(bound, runs: pd.DataFrame, source: str = "results") -> BoundResult:
+    """Evaluate one bound over all runs (see the module docstring for the rules)."""
+    n = len(runs)
+    if n == 0:
+        raise ResultsError(f"{source}: no runs")
+    if bound.metric != STATUS_METRIC and bound.metric not in runs.columns:
+        raise ResultsError(f"{source}: the runs have no column '{bound.metric}' "
+                           f"(bound {bound.label!r})")
+    if isinstance(bound, MaxBound):
+        x, k = _values_failed_as_inf(runs, bound.metric)
+        value = float(x.max())
+        return BoundResult(bound, value, value <= bound.limit, n,
+                           f"largest of {n} runs{_failed_note(k)}")
+    if isinstance(bound, QuantileBound):
+        x, k = _values_failed_as_inf(runs, bound.metric)
+        tb = stats.upper_tolerance_bound(x, bound.q, bound.confidence)
+        if not tb.enough:
+            return BoundResult(bound, math.nan, False, n,
+                               f"not enough runs: needs {tb.needed} (have {n})")
+        return BoundResult(bound, tb.value, tb.value <= bound.limit, n,
+                           f"order {tb.order} of {n} (largest = 1), achieved confidence "
+                           f"{tb.achieved_confidence:.4f}{_failed_note(k)}")
+    if isinstance(bound, FailureProbabilityBound):
+        if bound.metric == STATUS_METRIC:
+            k = int(results_mod.failed_mask(runs).sum())
+            _, upper = stats.clopper_pearson(k, n, bound.confidence)
+            return BoundResult(bound, upper, upper <= bound.limit, n,
+                               f"{k} of {n} runs failed (p̂ = {k / n:.4g})")
+        bad = results_mod.failed_mask(runs, bound.metric)
+        ok = runs[bound.metric].to_numpy(dtype=float)[~bad]
+        ex = stats.exceedance(ok, bound.threshold, bound.confidence, n_failed=int(bad.sum()))
+        return BoundResult(bound, ex["upper"], ex["upper"] <= bound.limit, ex["n"],
+                           f"{ex['k']} of {ex['n']} runs above {bound.threshold:g} or failed "
+                           f"({ex['n_failed']} failed; p̂ = {ex['p_hat']:.4g})")
+    raise TypeError(f"not a bound: {bound!r}")  # pragma: no cover
+
+
+@dataclass
+class CheckReport:
+    """All bounds evaluated on one results directory."""
+
+    results_dir: Path
+    source: str
+    config_hash: str
+    n_runs: int
+    outcomes: list[BoundResult]
+
+    @property
+    def passed(self) -> bool:
+        return all(o.passed for o in self.outcomes)
+
+
+def run_check(results_dir: str | Path, bounds_path: str | Path | None = None) -> CheckReport:
+    """Verify the results directory, read the bounds (the file wins over the campaign's) and
+    evaluate them. Bad input raises :class:`ResultsError`."""
+    results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        raise ResultsError(f"{results_dir}: not a results directory (no such directory)")
+    problems = results_mod.verify_results(results_dir)
+    if problems:
+        raise ResultsError(f"{results_dir}: results directory fails verification:\n  "
+                           + "\n  ".join(problems))
+    manifest = results_mod.load_manifest(results_dir)
+    if bounds_path is not None:
+        bounds, source = load_bounds(bounds_path), str(bounds_path)
+    else:
+        bounds = campaign_bounds(results_dir, manifest)
+        source = f"{results_dir / results_mod.MANIFEST} (campaign.bounds)"
+        if bounds is None:
+            raise ResultsError(f"{results_dir / results_mod.MANIFEST}: key 'campaign.bounds' "
+                               "is absent and no --bounds file was given: nothing to check")
+    runs = results_mod.load_runs(results_dir)
+    outcomes = [evaluate(b, runs, str(results_dir)) for b in bounds]
+    return CheckReport(results_dir, source, str(manifest.get("config_hash", "?")), len(runs),
+                       outcomes)
+
+
+def _fmt(v: float) -> str:
+    if isinstance(v, float) and math.isnan(v):
+        return "n/a"
+    if isinstance(v, float) and math.isinf(v):
+        return "+inf" if v > 0 else "-inf"
+    return f"{v:.6g}"
+
+
+def format_table(report: CheckReport) -> str:
+    """The table ``marv check`` prints: one row per bound, then the verdict."""
+    header = ("bound", "metric", "statistic", "value", "limit", "result", "runs", "detail")
+    rows = [(o.label, o.bound.metric, o.bound.statistic, _fmt(o.value), _fmt(o.bound.limit),
+             "PASS" if o.passed else "FAIL", str(o.runs_used), o.detail)
+            for o in report.outcomes]
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header) - 1)]
+
+    def line(r):
+        return "  ".join(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1]
+
+    n_ok = sum(o.passed for o in report.outcomes)
+    out = [f"results: {report.results_dir}  (config {report.config_hash}, {report.n_runs} runs)",
+           f"bounds:  {report.source}", "", line(header),
+           line(["-" * w for w in widths] + ["-" * 6])]
+    out += [line(r) for r in rows]
+    verdict = "PASS" if report.passed else "FAIL"
+    out += ["", f"{verdict}: {n_ok} of {len(report.outcomes)} bounds hold"]
+    return "\n".join(out)
+
+
+def main(results_dir: str | Path, bounds_path: str | Path | None = None) -> int:
+    """Run the gate, print the table; 0 when every bound holds, 1 otherwise."""
+    report = run_check(results_dir, bounds_path)
+    print(format_table(report))
+    return 0 if report.passed else 1
+
+
+__all__ = ["Bound", "BoundsFile", "MaxBound", "QuantileBound", "FailureProbabilityBound",
+           "BoundResult", "CheckReport", "parse_bounds", "load_bounds", "campaign_bounds",
+           "evaluate", "run_check", "format_table", "main"]

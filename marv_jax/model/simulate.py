@@ -1,0 +1,662 @@
+"""One closed-loop vehicle: parameters, initial state, the vector field, and a run.
+
+The step function reads as a list of calls (docs/model.md §1–7): environment → air data → controller
+→ actuator → aerodynamics → two-body dynamics → kinematics. Everything here is written for one
+vehicle; the campaign runner is the one place that ``vmap``s it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from marv_jax.model import actuator as act
+from marv_jax.model import aero, atmosphere, dynamics, sensors, tlc, wind
+from marv_jax.model import flight_computer as fcomp
+from marv_jax.model.atmosphere import DensityModel
+from marv_jax.model.command import (
+    final_value_rad,
+    initial_command_time_s,
+    prefilter_accel,
+    raw_command_rad,
+    span_rad,
+    trigger_fired,
+)
+from marv_jax.model.dynamics import State
+from marv_jax.model.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
+from marv_jax.model.sensors import Measurement
+from marv_jax.model.tlc import Controller, Reference
+
+# The parameter types live in marv_jax.model.types (re-exported here under their old names).
+from marv_jax.model.types import Environment as Environment
+from marv_jax.model.types import Initial as Initial
+from marv_jax.model.types import MassAxisCommand as MassAxisCommand
+from marv_jax.model.types import MassCommand as MassCommand
+from marv_jax.model.types import Params as Params
+from marv_jax.model.types import TrimTo as TrimTo
+from marv_jax.model.vehicle import trim_alpha_rad
+from marv_jax.model.wind import GustOnset, GustShape
+from marv_jax.numerics import metrics, trig
+from marv_jax.numerics.integrate import integrate
+from marv_jax.numerics.tree import pytree_dataclass
+
+_SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitude singularity
+
+
+def random_environment(p: Params) -> bool:
+    """Whether a run draws from its key (layered profiles or turbulence): static."""
+    return (p.atmosphere.model == DensityModel.LAYERED
+            or (p.env.wind and (p.wind.model == wind.WindModel.LAYERED
+                                or wind.turbulence_on(p.turbulence))))
+
+
+def with_draws(p: Params, dtype=jnp.float64) -> Params:
+    """``p`` with its sample's layered profiles drawn from its key (unchanged when the air is
+    not random): what every run does first."""
+    if not random_environment(p):
+        return p
+    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype))
+
+
+def gust_on(p: Params) -> bool:
+    return p.env.wind and p.gust.shape != GustShape.OFF
+
+
+def turbulence_on(p: Params) -> bool:
+    return p.env.wind and wind.turbulence_on(p.turbulence)
+
+
+@pytree_dataclass
+class Discrete:
+    """Discrete carry of a run: latched command and gust-onset times, whether the gust has begun
+    by the start of the current step (held over the step, so that no RK4 stage inside it sees a
+    different onset), the held turbulence noise of the current tick ((3,), or (0,) without
+    turbulence), liveness, status, running metrics; the continuous law's held sensor noise
+    ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
+    before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``) and the
+    flight computer's carry (None for the continuous law; docs/model.md §7a)."""
+
+    t_cmd_s: jnp.ndarray
+    t_gust_s: jnp.ndarray
+    gust_active: jnp.ndarray
+    turb_noise: jnp.ndarray
+    alive: jnp.ndarray
+    status: jnp.ndarray
+    status_t_s: jnp.ndarray
+    running: metrics.Running
+    sensor_noise: jnp.ndarray
+    hold_rad: jnp.ndarray
+    fc: fcomp.Carry | None = None
+
+
+# --- initial state --------------------------------------------------------------------------------
+
+def initial_velocity_g(ini: Initial):
+    """v_g(0) along the flight path and heading: (cos θ cos χ, sin θ, −cos θ sin χ) V, m/s."""
+    cth, sth = jnp.cos(ini.flight_path_rad), jnp.sin(ini.flight_path_rad)
+    return ini.speed_mps * jnp.stack([cth * jnp.cos(ini.heading_rad), sth,
+                                      -cth * jnp.sin(ini.heading_rad)])
+
+
+def initial_turbulence(p: Params, dtype):
+    """The Dryden filter states at t = 0, drawn stationary ((0,) without turbulence)."""
+    if not turbulence_on(p):
+        return jnp.zeros((0,), dtype)
+    return wind.turbulence_initial_states(p.key, dtype)
+
+
+def initial_euler(p: Params, turb0=None):
+    """(pitch, yaw, roll) at t = 0, rad (docs/model.md §3a).
+
+    With ``trim_to: air`` the trim is solved against v_a0 = v_g0 − w(h₀, 0), every wind
+    component at t = 0 included (a gust is 0 at its own onset); where that wind is exactly 0 the
+    given flight-path angle and heading are used unchanged (the ground trim, bit for bit).
+    """
+    ini = p.initial
+    if not ini.trim:
+        return jnp.stack([jnp.asarray(ini.pitch_rad), jnp.asarray(ini.yaw_rad),
+                          jnp.asarray(ini.roll_rad)])
+    alpha = trim_alpha_rad(p.aero) + ini.alpha_offset_rad
+    theta, chi = jnp.asarray(ini.flight_path_rad), jnp.asarray(ini.heading_rad)
+    if ini.trim_to == TrimTo.AIR and p.env.wind:
+        # Each product is materialised before it is summed: XLA:CPU contracts a·b + c into one
+        # fused multiply–add only inside a fusion, and the sweep and history programs fuse this
+        # code differently, which moved the trim in its last bits between the two (measured).
+        m = trig.materialize
+        v_g = m(initial_velocity_g(ini))
+        w0 = m(air_motion(p, jnp.asarray(ini.alt_m), v_g, turb0)[0])
+        v_a = v_g - w0
+        calm = jnp.all(w0 == 0.0)
+        theta_a = jnp.arctan2(v_a[1], jnp.sqrt(m(v_a[0] ** 2) + m(v_a[2] ** 2)))
+        chi_a = jnp.arctan2(-v_a[2], v_a[0])
+        theta = jnp.where(calm, theta, theta_a)
+        chi = jnp.where(calm, chi, chi_a)
+    return attitude_for_trim(alpha, ini.roll_rad, theta, chi)
+
+
+def initial_state(p: Params, dtype=jnp.float64) -> State:
+    """The continuous state at t = 0 (velocity along the flight path and heading; sensor lags
+    settled on the true values)."""
+    x = _initial_state(p, dtype)
+    if p.env.sensors:
+        # the flight software starts its reference filters on its first reading of the roll
+        # (a bumpless start: a sensor bias is no step in the tracking error at t = 0)
+        x = dataclasses.replace(x, sensor_lag=true_channels(x))
+        roll_read = measurement(p, x, sensors.noise(p.key, 0, dtype)).euler_rad[2]
+        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p.controller, roll_read))
+                                .astype(dtype))
+    return x
+
+
+def _initial_state(p: Params, dtype) -> State:
+    ini = p.initial
+    f = lambda *xs: jnp.stack([jnp.asarray(x, dtype) for x in xs])  # noqa: E731
+    roll0 = ini.roll_rad
+    turb0 = initial_turbulence(p, dtype)
+    return State(
+        pos_g_m=f(ini.x_m, ini.alt_m, ini.z_m),
+        vel_g_mps=initial_velocity_g(ini).astype(dtype),
+        euler_rad=initial_euler(p, turb0).astype(dtype),
+        omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
+        mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
+        mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
+        ctrl=f(*controller_state0(p.controller, roll0)),
+        turb=turb0,
+        gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
+        sensor_lag=jnp.zeros((0,), dtype),
+    )
+
+
+def controller_state0(k: Controller, roll0_rad) -> tuple:
+    """Filter states at t = 0: prefilter (γ, γ̇), the two pseudo-differentiators, and for
+    ``tlc_dob`` the observer's (ẑ = γ̇ estimate, d̂)."""
+    base = (roll0_rad, 0.0, roll0_rad, 0.0)
+    return base + (0.0, 0.0) if k.kind == "tlc_dob" else base
+
+
+def _initial_gust_time_s(p: Params):
+    """The gust's onset time if known at t = 0 (a time onset, or h₀ already below the onset
+    altitude), else +∞ (latched later by :func:`post_step`)."""
+    g = p.gust
+    if g.onset == GustOnset.TIME:
+        return jnp.asarray(g.onset_time_s)
+    return jnp.where(p.initial.alt_m <= g.onset_alt_m, 0.0, jnp.inf)
+
+
+def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
+    t_gust = (_initial_gust_time_s(p).astype(dtype) if gust_on(p)
+              else jnp.asarray(jnp.inf, dtype))
+    return Discrete(
+        t_cmd_s=initial_command_time_s(p.command).astype(dtype),
+        t_gust_s=t_gust,
+        gust_active=t_gust <= 0.0,
+        turb_noise=(wind.turbulence_noise(p.key, 0, dtype) if turbulence_on(p)
+                    else jnp.zeros((0,), dtype)),
+        alive=jnp.asarray(True),
+        status=jnp.asarray(metrics.STATUS["ok"], jnp.int32),
+        status_t_s=jnp.asarray(jnp.nan, dtype),
+        running=metrics.init_running(dtype),
+        sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
+                      else jnp.zeros((0,), dtype)),
+        hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
+    )
+
+
+def held_roll_rad(p: Params, d: Discrete):
+    """The roll the command holds before t_c (command.raw_command_rad's roll0)."""
+    return d.hold_rad if p.env.sensors else p.initial.roll_rad
+
+
+def continuous_sensor_noise(p: Params) -> bool:
+    """Whether the continuous law reads held sensor noise (static)."""
+    return p.env.sensors and not p.env.sampled
+
+
+def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Discrete]:
+    """t = 0 of the flight software (docs/model.md §7a): with sensors the command holds the
+    first reading of the roll; a sampled computer gets its carry (the exact-ZOH reference
+    filter, an empty delay line). Its first frame runs in :func:`pre_step`, inside the scan.
+    Unchanged for the continuous law without sensors."""
+    if p.env.sensors:
+        d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
+    if not p.env.sampled:
+        return x0, d0
+    ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
+    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, p.env.delay_steps,
+                             x0.vel_g_mps.dtype)
+    return x0, dataclasses.replace(d0, fc=fc)
+
+
+def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
+    """Before the first step (t = 0) of a sampled computer: its first frame — the first law
+    output, held in every slot of the delay line (bumpless) — and its reference filter stepped
+    once. It runs inside the scan (``lax.cond`` on t = 0, an unbatched predicate): evaluated
+    before the scan, the law was fused with the surrounding code differently in the sweep and
+    history programs and moved the runs in their last bits (measured)."""
+    if not p.env.sampled:
+        return x, d
+    first = functools.partial(flight_computer_boundary, p, t_s=t_s, first=True)
+    return jax.lax.cond(t_s == 0.0, first, lambda x, d: (x, d), x, d)
+
+
+def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
+                             first: bool = False) -> tuple[State, Discrete]:
+    """The flight computer at the step boundary t_s = i·dt: a frame when n_T divides i — read
+    the sensors (the noise of frame i/n_T), evaluate the law (gain factor included), hold, step
+    the reference filter — then the delay line (fcomp.advance; ``first``, static: the frame at
+    t = 0, see :func:`pre_step`)."""
+    k, fc = p.controller, d.fc
+    i = fcomp.step_index(t_s, p.dt_s)
+    n_T = fcomp.steps_per_period(k.rate_hz, p.dt_s)
+    is_frame = (i % n_T) == 0
+    u = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
+    ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
+    noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
+             if p.env.sensors else None)
+    law = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)[0][1]
+    n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
+    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
+    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
+
+
+# --- the pieces of one evaluation ----------------------------------------------------------------
+
+def open_loop_mass_command_m(mc: MassCommand, t_s):
+    """(q_c, r_c) of the open-loop command, m, shape (2,)."""
+    def axis(a: MassAxisCommand):
+        return (a.offset_m + a.step_m * (t_s >= a.step_time_s)
+                + a.amplitude_m * trig.sin(2.0 * jnp.pi * a.frequency_hz * t_s + a.phase_rad))
+    return jnp.stack([axis(mc.y), axis(mc.z)])
+
+
+def reference(p: Params, ctrl_state, u_rad):
+    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21)."""
+    c, k = p.command, p.controller
+    pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
+    if c.shaped:
+        pf_ddot = prefilter_accel(c, u_rad, pf, pf_dot)
+        gamma_bar = pf
+    else:
+        pf_ddot = jnp.zeros_like(pf)
+        gamma_bar = u_rad
+    if k.reference == "prefilter":
+        ref = Reference(gamma_bar, pf_dot, pf_ddot)
+        d1_dot, d2_dot = jnp.zeros_like(d1), jnp.zeros_like(d2)
+    else:
+        gamma_bar_dot, d1_dot = tlc.pseudo_differentiator(k.omega_diff, gamma_bar, d1)
+        gamma_bar_ddot, d2_dot = tlc.pseudo_differentiator(k.omega_diff, gamma_bar_dot, d2)
+        ref = Reference(gamma_bar, gamma_bar_dot, gamma_bar_ddot)
+    return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
+
+
+def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
+    """(λ1, λ2) for a dynamic-pressure bandwidth schedule, from the controller's own estimate
+    q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
+    None for the other schedules (they depend on t only)."""
+    k = p.controller
+    if k.bandwidth != "dynamic_pressure":
+        return None
+    speed2 = jnp.sum(m.vel_g_mps**2)
+    q_hat = 0.5 * p.model.density_factor * rho_std * speed2
+    dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(m.alt_m)
+    return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * m.vel_g_mps[1])
+
+
+def true_channels(x: State):
+    """The (10,) true values of the channels the controller reads (sensors.py)."""
+    return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+
+
+def measurement(p: Params, x: State, noise=None) -> Measurement:
+    """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
+    off, else lag + bias + σ·``noise``."""
+    if not p.env.sensors:
+        return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+    if noise is None:  # the reading without its noise (linearisation: margins.py)
+        noise = jnp.zeros((sensors.N_CHANNELS,), x.vel_g_mps.dtype)
+    return sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
+
+
+def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_s,
+                         derived=None):
+    """Mass command (q_c, r_c), m, and the observer-state rates (empty unless ``tlc_dob``).
+
+    The roll autopilot drives r from the reading ``m`` (its mass position and filter states
+    from x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b) of the
+    reading, when the caller has them (the truth, without sensors); else computed from ``m``.
+    r_c is multiplied by ``controller.gain_factor`` (docs/model.md §7a).
+    """
+    open_loop = open_loop_mass_command_m(p.mass_command, t_s)
+    k = p.controller
+    no_obs = jnp.zeros((0,), x.ctrl.dtype)
+    if k.kind == "open_loop":
+        return open_loop, no_obs
+    if derived is None:
+        derived = (euler_rates(m.euler_rad, m.omega_radps)[2], atmosphere.us76(m.alt_m)[0],
+                   dcm_ground_to_body(m.euler_rad))
+    roll_dot, rho_std, C_gb = derived
+    gamma = m.euler_rad[2]
+    spectrum = scheduled_spectrum(p, m, t_s, rho_std)
+    if k.kind == "pd":
+        r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
+        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
+    P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
+    P_dot = dynamics.lift_to_3(x.mass_vel_mps)
+    coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps,
+                                           C_gb @ m.vel_g_mps, rho_std, P, P_dot)
+    r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
+    if k.kind != "tlc_dob":
+        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
+    z, d_hat = x.ctrl[4], x.ctrl[5]
+    f_f = tlc.roll_coupling(coupling, gamma, roll_dot)
+    z_dot, d_hat_dot = tlc.disturbance_observer_rates(k, f_f, g_f, P[2], roll_dot, z, d_hat)
+    r_c = r_c - d_hat / tlc.safe_gain(g_f)
+    return jnp.stack([open_loop[0], k.gain_factor * r_c]), jnp.stack([z_dot, d_hat_dot])
+
+
+def mass_motion(p: Params, x: State, r_cmd):
+    """(P, Ṗ, P̈) in body axes and the mass-state rates, from the servo (or the ideal actuator)."""
+    a = p.actuator
+    if a.ideal:
+        pos = r_cmd
+        vel = jnp.zeros_like(r_cmd)
+        acc = jnp.zeros_like(r_cmd)
+        d_pos, d_vel = jnp.zeros_like(r_cmd), jnp.zeros_like(r_cmd)
+    else:
+        pos, vel = x.mass_pos_m, x.mass_vel_mps
+        acc = act.servo_accel_mps2(a, r_cmd, pos, vel)
+        d_pos, d_vel = vel, acc
+    v = p.vehicle
+    return (dynamics.mass_position_body(v, pos), dynamics.lift_to_3(vel), dynamics.lift_to_3(acc),
+            d_pos, d_vel)
+
+
+def air_motion(p: Params, alt_m, v_g, turb, gust_dist_m=None):
+    """The air's velocity at the vehicle (docs/model.md §3–3d), ground axes, m/s:
+    (w total, w_mean = profile + gust, turbulence (u, v, w) in flight-path axes or None).
+
+    ``gust_dist_m`` None leaves the gust out (it is 0 at its onset anyway: t = 0).
+    """
+    zero3 = jnp.zeros_like(v_g)
+    if not p.env.wind:
+        return zero3, zero3, None
+    w_mean = wind.profile_wind_g(p.wind, p.draws, alt_m)
+    if gust_on(p) and gust_dist_m is not None:
+        w_mean = w_mean + wind.gust_speed_mps(p.gust, gust_dist_m) * wind.gust_direction_g(p.gust)
+    if not turbulence_on(p):
+        return w_mean, w_mean, None
+    axes = wind.flight_path_axes_g(v_g - w_mean)
+    uvw = wind.turbulence_sigma_mps(p.turbulence, alt_m) * wind.turbulence_uvw(turb)
+    return w_mean + axes @ uvw, w_mean, uvw
+
+
+def air_state_rates(p: Params, x: State, t_s, d: Discrete, w_mean_g):
+    """d/dt of the turbulence filters and of the gust's distance flown through the air (the
+    mean air: profile + gust), each empty when its effect is off."""
+    empty = jnp.zeros((0,), x.vel_g_mps.dtype)
+    if not (turbulence_on(p) or gust_on(p)):
+        return empty, empty
+    speed = jnp.sqrt(jnp.sum((x.vel_g_mps - w_mean_g) ** 2))
+    d_turb = (wind.turbulence_rates(p.turbulence, x.turb, d.turb_noise, speed)
+              if turbulence_on(p) else empty)
+    d_gust = jnp.where(d.gust_active, speed, 0.0) if gust_on(p) else empty
+    return d_turb, d_gust
+
+
+def vector_field(p: Params, x: State, t_s, d: Discrete):
+    """dx/dt of the closed loop and the signals at (x, t). Signature f(p, x, t, c)."""
+    env = p.env
+    zero3 = jnp.zeros_like(x.vel_g_mps)
+    C_gb = dcm_ground_to_body(x.euler_rad)
+    C_bg = C_gb.T
+    alt = x.pos_g_m[1]
+    rho_std, _, _, sound = atmosphere.us76(alt)
+    # Environment (docs/model.md §3–3d)
+    w_g, w_mean_g, turb_uvw = air_motion(p, alt, x.vel_g_mps, x.turb, x.gust_dist_m)
+    d_turb, d_gust = air_state_rates(p, x, t_s, d, w_mean_g)
+    g = atmosphere.gravity_mps2(alt) if env.gravity else jnp.zeros_like(alt)
+    G_g = (p.vehicle.mass_kg + p.vehicle.moving_mass_kg) * g * jnp.array([0.0, -1.0, 0.0])
+    # Air data (docs/model.md §1, §4)
+    v_air_b = C_gb @ (x.vel_g_mps - w_g)
+    speed, alpha, beta = aero.air_data(v_air_b)
+    rho = atmosphere.density_kgpm3(p.atmosphere, rho_std)
+    if p.atmosphere.model == DensityModel.LAYERED:
+        rho = rho * wind.layered_density_scale(p.wind.knot_spacing_m, p.draws, alt)
+    q_pa = aero.dynamic_pressure_pa(rho, speed)
+    # Controller (docs/model.md §7): reference, then the mass command
+    euler_dot = euler_rates(x.euler_rad, x.omega_radps)
+    u_rad = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
+    if env.sampled:
+        # the flight computer's held, delayed output (docs/model.md §7a): no law in the stages
+        ref = Reference(*d.fc.ref)
+        d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
+        r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
+    else:
+        ref, d_ctrl = reference(p, x.ctrl, u_rad)
+        m = measurement(p, x, d.sensor_noise)
+        derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
+        r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
+    d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
+             else jnp.zeros((0,), x.vel_g_mps.dtype))
+    # Actuator (docs/model.md §6)
+    P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
+    # Aerodynamics (paper eqs. 11, 14)
+    if env.aerodynamics:
+        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta)
+        M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
+    else:
+        F_b, M_b = zero3, zero3
+    # Two-body dynamics (paper eqs. 13 then 10, docs/model.md §5)
+    omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot, M_b, F_b)
+    vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,
+                                                  P_dot, P_ddot, C_bg @ F_b, G_g)
+    if env.aerodynamics and env.unsteady_aero:
+        vel_dot, omega_dot = _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot,
+                                                  P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
+    dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
+               mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
+               ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,
+               sensor_lag=d_lag)
+    turb = zero3 if turb_uvw is None else turb_uvw
+    if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
+        fc_signals = {"law_output_m": d.fc.outputs_m[0], "ref_rate_radps": d.fc.ref[1],
+                      "ref_acc_radps2": d.fc.ref[2]}
+    else:
+        fc_signals = {}
+    signals = {
+        "roll_rad": x.euler_rad[2],
+        "roll_rate_radps": euler_dot[2],
+        "roll_cmd_rad": u_rad,
+        "roll_ref_rad": ref.gamma,
+        "mass_cmd_z_m": r_cmd[1],
+        "mass_z_m": P[2],
+        "mass_vz_mps": P_dot[2],
+        "at_position_limit": act.at_position_limit(p.actuator, r_cmd[1]).astype(alt.dtype)
+        * (not p.actuator.ideal),
+        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2]).astype(alt.dtype)
+        * (not p.actuator.ideal),
+        "alpha_rad": alpha,
+        "beta_rad": beta,
+        "q_pa": q_pa,
+        "alt_m": alt,
+        "speed_mps": speed,
+        "mach": speed / sound,
+        "wind_x_mps": w_g[0],
+        "wind_y_mps": w_g[1],
+        "wind_z_mps": w_g[2],
+        "turb_u_mps": turb[0],
+        "turb_v_mps": turb[1],
+        "turb_w_mps": turb[2],
+        # the mean air's components; its speed and direction are taken once per step or at the
+        # command (metrics.update_running), not in every RK4 stage
+        "mean_wind_x_mps": w_mean_g[0],
+        "mean_wind_y_mps": w_mean_g[1],
+        "mean_wind_z_mps": w_mean_g[2],
+        **fc_signals,
+    }
+    return dx, signals
+
+
+def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddot, M_b, F_b,
+                         G_g, omega_dot0, vel_dot0, w_g):
+    """Add the α̇, β̇ moment terms (docs/model.md §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
+    with v̇_g of eq. (10) evaluated without them (no algebraic loop through ω̇ × P)."""
+    alt_rate = x.vel_g_mps[1]
+    # The profile's shear only: gusts and turbulence vary in time, and their α̇, β̇ are left out.
+    dw_dh = jax.jacfwd(lambda h: wind.profile_wind_g(p.wind, p.draws, h))(x.pos_g_m[1])
+    v_air_dot_b = C_gb @ (vel_dot0 - dw_dh * alt_rate) - jnp.cross(x.omega_radps, v_air_b)
+    alpha_dot, beta_dot = aero.air_data_rates(v_air_b, v_air_dot_b)
+    dM = aero.unsteady_moment_body(p.aero, p.vehicle, q_pa, speed, alpha_dot, beta_dot)
+    omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot,
+                                              M_b + dM, F_b)
+    vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,
+                                                  P_dot, P_ddot, C_bg @ F_b, G_g)
+    return vel_dot, omega_dot
+
+
+# --- discrete updates after each step ------------------------------------------------------------
+
+def _finite(x: State):
+    leaves = jax.tree_util.tree_leaves(x)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def _closed_loop(p: Params) -> bool:
+    return p.controller.kind != "open_loop"
+
+
+def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
+    """Fold the signals at t into the running metrics (only while the run is alive)."""
+    t_end = p.n_steps * p.dt_s
+    t_ss = (1.0 - metrics.STEADY_STATE_FRACTION) * t_end
+    running = metrics.update_running(d.running, sig, t_s, d.t_cmd_s, p.initial.roll_rad,
+                                     final_value_rad(p.command), t_ss, d.alive, _closed_loop(p),
+                                     span_rad(p.command, p.initial.roll_rad))
+    return dataclasses.replace(d, running=running)
+
+
+def _noise_tick(p: Params, t_s, tick_s: float):
+    """Index of the noise tick (period ``tick_s``, static) holding time ``t_s`` (a step
+    boundary), uint32: the step index round(t/dt) divided by the steps per tick (tick_s is a
+    whole number of steps)."""
+    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
+    step = jnp.round(t_s / p.dt_s)
+    return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
+
+
+def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
+    """The command time t_c of a dynamic-pressure or altitude trigger that holds at ``t_s``
+    (docs/model.md §10): where the straight line through the previous sample (``prev``, a step
+    boundary earlier) and this one crosses the threshold, in (t − dt, t]; ``t_s`` itself when
+    the condition already holds at the first sample. The command then acts from the next step
+    boundary as the profile of t − t_c (command.raw_command_rad), so a ramp starts on its line
+    (it misses the ≤ 2 dt before that boundary: an O(dt²) deficit; docs/model.md §10)."""
+    c = p.command
+    if c.trigger == "dynamic_pressure":
+        return metrics.crossing_time_s(prev.prev_t_s, prev.prev_q_pa, t_s, sig["q_pa"],
+                                       c.trigger_q_pa)
+    if c.trigger == "altitude":  # h falls through the threshold: −h rises through −h_c
+        return metrics.crossing_time_s(prev.prev_t_s, -prev.prev_alt_m, t_s, -sig["alt_m"],
+                                       -c.trigger_alt_m)
+    return jnp.asarray(t_s)
+
+
+def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
+    """Metrics at t, the command-trigger (interpolated: :func:`trigger_time_s`) and gust-onset
+    latches, the next step's turbulence noise, failure checks on the new state (terminal ones
+    freeze it)."""
+    prev = d.running  # the sample before t (for the interpolated trigger time)
+    d = update_running(p, d, sig, t_s)
+    t_next = t_s + p.dt_s
+    fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
+    t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive,
+                      trigger_time_s(p, prev, sig, t_s), d.t_cmd_s)
+    t_gust = d.t_gust_s
+    if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
+        reached = sig["alt_m"] <= p.gust.onset_alt_m
+        t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_next, t_gust)
+    gust_active = t_next >= t_gust
+    noise = d.turb_noise
+    if turbulence_on(p):
+        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),
+                                      noise.dtype)
+    sensor_noise = d.sensor_noise
+    if continuous_sensor_noise(p):
+        sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
+                                     sensor_noise.dtype)
+    # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
+    # value and override a non-terminal status recorded before.
+    nonfinite = ~_finite(x_next)
+    singular = jnp.abs(trig.cos(x_next.euler_rad[0])) < _SINGULAR_COS
+    ground = x_next.pos_g_m[1] < 0.0
+    diverged = (metrics.is_diverged(d.running, t_s) if _closed_loop(p)
+                else jnp.asarray(False))
+    stroke = jnp.abs(x_next.mass_pos_m[1]) > p.actuator.r_stop_m
+    if p.actuator.ideal:
+        stroke = jnp.asarray(False)
+    S = metrics.STATUS
+    code = jnp.where(nonfinite, S["nonfinite"],
+                     jnp.where(singular, S["singular_attitude"],
+                               jnp.where(ground, S["below_ground"],
+                                         jnp.where(diverged, S["diverged"],
+                                                   jnp.where(stroke, S["mass_past_stroke"],
+                                                             S["ok"])))))
+    fatal = nonfinite | singular | ground | diverged
+    was_fatal = functools.reduce(jnp.logical_or, [d.status == S[n] for n in metrics.FATAL])
+    first = (((d.status == S["ok"]) | (fatal & ~was_fatal)) & (code != S["ok"]) & d.alive)
+    status = jnp.where(first, code, d.status).astype(jnp.int32)
+    status_t = jnp.where(first, t_next, d.status_t_s)
+    alive = d.alive & ~fatal
+    x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
+    d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
+                                turb_noise=noise, alive=alive, status=status,
+                                status_t_s=status_t, sensor_noise=sensor_noise)
+    if p.env.sampled:
+        x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
+    return x_out, d_out
+
+
+# --- one run --------------------------------------------------------------------------------------
+
+# RK4 stages as an inner scan (1), not unrolled (4): unrolled is 1.3× faster, but XLA:CPU then
+# compiles the step differently for different batch sizes (a sample's metrics changed in the
+# last bits between chunks of 8 and 64, and between the sweep and its history re-run), which
+# would break the bitwise reproducibility across chunking that the campaign promises.
+STAGE_UNROLL = 1
+
+
+def _finished(d: Discrete):
+    """A run with a terminal status (docs/model.md §10a): its state and metrics are frozen, so
+    stepping it further changes nothing that is reported."""
+    return ~d.alive
+
+
+def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
+        stage_unroll: int = STAGE_UNROLL, early_exit: bool = False):
+    """Simulate one vehicle. Returns (metrics dict, status code, history or None).
+
+    The history (``save_every`` > 0) is ``(State, signals)`` stacked over the saved samples.
+    ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
+    (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
+    ``early_exit`` (static, no history): stop stepping once the run has a terminal status
+    (under ``vmap``: once every run of the batch has; ``integrate``'s ``done``).
+    """
+    p = with_draws(p, dtype)
+    x0 = initial_state(p, dtype)
+    d0 = initial_discrete(p, dtype)
+    x0, d0 = start_flight_software(p, x0, d0)
+    x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
+                                         n_steps=p.n_steps, save_every=save_every,
+                                         stage_unroll=stage_unroll, pre=pre_step,
+                                         done=_finished if early_exit else None)
+    t_end = p.n_steps * p.dt_s
+    d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
+    values, status = metrics.finalize(
+        d_f.running, dt_s=p.dt_s, t_cmd_s=d_f.t_cmd_s, roll0_rad=p.initial.roll_rad,
+        roll_final_rad=final_value_rad(p.command), status=d_f.status, status_t_s=d_f.status_t_s,
+        t_end_s=t_end, closed_loop=p.controller.kind != "open_loop")
+    return values, status, history

@@ -1,0 +1,569 @@
+"""Every parameter type of the model, in one place: frozen pytree dataclasses and their enums.
+
+A parameter object is an immutable dataclass whose data fields are array leaves (dispersible,
+``vmap``-able over a batch axis) and whose static fields (enums, switches, sizes, step counts)
+are part of the tree structure (changing one retraces; changing a leaf does not). The units are
+in the names (SI inside; YAML → SI happens once, in ``config``). The functions that use these
+types live with the physics (``vehicle``, ``aero``, ``atmosphere``, ``wind``, ``command``,
+``tlc``, ``sensors``, ``simulate``), which re-export them under their old names.
+
+This module imports neither JAX nor anything that does: validating a YAML file (``config``)
+needs only these definitions, so ``marv run bad.yaml`` answers before JAX has started
+(``tree.pytree_dataclass`` registers each class with JAX when JAX is imported).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from marv_jax.numerics.tree import pytree_dataclass, static_field
+
+if TYPE_CHECKING:  # annotations only: no JAX at run time
+    import jax.numpy as jnp
+
+
+# --- vehicle and actuator (docs/model.md §5, §6, §6a, §9) -----------------------------------------
+
+_CONE_BASE_RADIUS_M = 0.60
+
+
+@pytree_dataclass
+class Vehicle:
+    """Mass properties and reference geometry (docs/model.md §5, §6a, §9). All scalars.
+
+    The shell's inertia tensor about O is (docs/model.md §6a, ``dynamics.shell_inertia``)
+
+        J = [[J_x, −J_xy, −J_xz], [−J_xy, J_y, −J_yz], [−J_xz, −J_yz, J_z]]
+
+    with the products of inertia J_xy = ∫ x y dm, J_xz = ∫ x z dm, J_yz = ∫ y z dm (J_xy > 0
+    when more of the shell's mass lies where x y > 0, and so on). J must be positive definite;
+    nothing here checks it.
+
+    O is the shell's centre of mass; the aerodynamic moment coefficients (eq. 14) are referenced
+    to the geometric (symmetry) axis at the axial station of O. ``cm_y_m``, ``cm_z_m`` place O
+    off that axis: the axis point is at −c from O, c = (0, c_y, c_z) in body axes, and the
+    moment about O gains −c × F_b (``dynamics.rotational_rhs``).
+    """
+
+    mass_kg: float = 900.0  # shell mass M
+    moving_mass_kg: float = 100.0  # moving mass m
+    inertia_x_kgm2: float = 150.0  # J_x of the shell about O
+    inertia_y_kgm2: float = 600.0
+    inertia_z_kgm2: float = 600.0
+    moving_mass_inertia_kgm2: float = 0.0  # J_m0 (isotropic) of the mass about its own centre
+    length_m: float = 3.4  # reference length L
+    ref_area_m2: float = math.pi * _CONE_BASE_RADIUS_M**2  # reference area S
+    track_x_m: float = 0.0  # fixed axial offset l of the mass track
+    # Hardware non-idealities (docs/model.md §6a); 0 = the ideal shell, bitwise the old model.
+    inertia_xy_kgm2: float = 0.0  # J_xy = ∫ x y dm of the shell about O (enters J as −J_xy)
+    inertia_xz_kgm2: float = 0.0  # J_xz = ∫ x z dm
+    inertia_yz_kgm2: float = 0.0  # J_yz = ∫ y z dm
+    cm_y_m: float = 0.0  # c_y: the shell's centre of mass O off the geometric axis, body y
+    cm_z_m: float = 0.0  # c_z: ... body z
+
+
+@pytree_dataclass
+class Aero:
+    """Aerodynamic coefficients of paper eqs. (11) and (14); angles in rad, rates normalised."""
+
+    cx0: float = 0.08
+    cx_alpha2: float = 0.91  # per rad²
+    cx_beta2: float = 0.91  # per rad²
+    cy0: float = 0.0
+    cy_alpha: float = 1.94  # per rad
+    cz0: float = 0.0
+    cz_beta: float = -1.94  # per rad
+    mx0: float = 0.0
+    mx_beta: float = -0.01
+    mx_wx: float = -0.01  # per unit ω̄_x = ω_x L / V
+    mx_wy: float = 0.0
+    my_beta: float = -0.078
+    my_wy: float = -0.12
+    my_betadot: float = 0.0
+    mz0: float = 0.006807
+    mz_alpha: float = -0.078
+    mz_wz: float = -0.12
+    mz_alphadot: float = 0.0
+
+
+@pytree_dataclass
+class Actuator:
+    """Moving-mass position servo of docs/model.md §6 (one servo per moving axis, same parameters).
+
+    ``ideal`` (static) replaces the servo by r ≡ r_c with no limits and no mass-motion reaction
+    terms (Ṗ = P̈ = 0): what the paper's controller does when authority is unlimited.
+    ``smooth`` (static) replaces both clips by a C^∞ soft clip (corner width 1 % of the limit):
+    the differentiable surrogate that the worst-case search climbs (``marv worst-case``).
+    Under ``smooth`` the dead zone uses the same soft clip and the quantiser passes the gradient
+    straight through (docs/model.md §6a); friction is smooth (tanh) in both modes.
+    Stability of the friction term under RK4: dt·(2ζ_aω_a + friction/friction_speed) < 2.78
+    (``actuator.friction_stiffness_problem``).
+    """
+
+    omega_a: float = 300.0  # rad/s
+    zeta_a: float = 0.7
+    rate_max_mps: float = 2.0
+    r_max_m: float = 0.5  # command limit
+    r_stop_m: float = 0.55  # physical stroke: past it a run gets a status
+    # Hardware non-idealities (docs/model.md §6a, ``actuator.servo_accel_mps2``); 0 = ideal, and
+    # at 0 each leaves the servo's output bitwise unchanged.
+    friction_mps2: float = 0.0  # Coulomb friction deceleration of the mass f_c, m/s²
+    friction_speed_mps: float = 0.005  # v_s of the smooth sign tanh(ṙ/v_s), m/s
+    deadband_m: float = 0.0  # total width of the position-error dead zone (play), m
+    quantum_m: float = 0.0  # resolution of the servo's position feedback, m
+    ideal: bool = static_field(False)
+    smooth: bool = static_field(False)
+
+
+# Classical RK4 on ẏ = λy, λ < 0 real, is stable (and its step factor positive, so the decay is
+# monotone) for λ·dt > −2.785293 (the real root of 1 + z/2 + z²/6 + z³/24 = 0).
+RK4_REAL_STABILITY_LIMIT = 2.785293
+
+
+def friction_stiffness_problem(omega_a: float, zeta_a: float, friction_mps2: float,
+                               friction_speed_mps: float, dt_s: float) -> str | None:
+    """None, or why RK4 at ``dt_s`` is unstable for the servo with this friction (plain floats;
+    for a configuration check): dt·(2ζ_aω_a + f_c/v_s) ≥ 2.785 (``friction_accel_mps2``)."""
+    stiffness = 2.0 * zeta_a * omega_a + friction_mps2 / friction_speed_mps
+    if stiffness * dt_s < RK4_REAL_STABILITY_LIMIT:
+        return None
+    return (f"the servo's damping 2ζ_aω_a + friction_mps2/friction_speed_mps = {stiffness:g} /s "
+            f"times sim.dt_s = {dt_s:g} s is {stiffness * dt_s:.3g}, past RK4's stability limit "
+            f"{RK4_REAL_STABILITY_LIMIT:.3f}: raise friction_speed_mps or lower friction_mps2")
+
+
+# --- atmosphere (docs/model.md §3, §3b) -----------------------------------------------------------
+
+class DensityModel(enum.StrEnum):
+    """``constant``: ρ = k_ρ ρ_US76(h); ``layered``: ρ = k_ρ exp(σ_ρ z(h)) ρ_US76(h), z a
+    Gauss–Markov profile in altitude drawn per sample (docs/model.md §3b)."""
+
+    CONSTANT = "constant"
+    LAYERED = "layered"
+
+
+@pytree_dataclass
+class Atmosphere:
+    """Density dispersion: ρ = density_factor · ρ_US76(h) (the paper disperses ±10 %), times
+    exp(σ_ρ z(h)) with σ_ρ = ``layered_std`` and vertical correlation length
+    ``correlation_length_m`` when ``model`` (static) is layered."""
+
+    density_factor: float = 1.0
+    layered_std: float = 0.0
+    correlation_length_m: float = 5_000.0
+    model: DensityModel = static_field(DensityModel.CONSTANT)
+
+
+# --- wind, gusts, turbulence (docs/model.md §3, §3b–§3d) ------------------------------------------
+
+FT_M = 0.3048
+
+
+class WindModel(enum.StrEnum):
+    """``envelope``: the Table 1 envelope scaled and turned (paper §5); ``layered``: a sampled
+    profile below the envelope (docs/model.md §3b)."""
+
+    ENVELOPE = "envelope"
+    LAYERED = "layered"
+
+
+class GustShape(enum.StrEnum):
+    """1 − cosine discrete gust (docs/model.md §3c): ``pulse`` (FAR/CS 25.341, up and back down
+    over 2d) or ``ramp`` (MIL-F-8785C discrete gust: up over d, then held)."""
+
+    OFF = "off"
+    PULSE = "pulse"
+    RAMP = "ramp"
+
+
+class GustOnset(enum.StrEnum):
+    """When the gust starts: the first time h ≤ ``onset_alt_m``, or at t = ``onset_time_s``."""
+
+    ALTITUDE = "altitude"
+    TIME = "time"
+
+
+class TurbulenceIntensity(enum.StrEnum):
+    """σ(h) of the Dryden turbulence: MIL-HDBK-1797's high-altitude table at a probability of
+    exceedance of 10⁻² (light), 10⁻³ (moderate) or 10⁻⁵ (severe), or a constant ``sigma_mps``
+    (custom)."""
+
+    OFF = "off"
+    LIGHT = "light"
+    MODERATE = "moderate"
+    SEVERE = "severe"
+    CUSTOM = "custom"
+
+
+@pytree_dataclass
+class Wind:
+    """The wind profile (docs/model.md §3, §3b).
+
+    ``scale`` k_w (1 = the Table 1 envelope, 0 = calm) and ``azimuth_rad`` χ₀ (the direction
+    the wind blows *towards*, from down-range x_g towards cross-range z_g). ``model`` (static):
+    the envelope ``scale · W(h) (cos χ₀, 0, sin χ₀)``, or a layered profile with speed
+    ``scale · k(h) · W(h)``, k a uniform Gauss–Markov factor of vertical correlation length
+    ``correlation_length_m``, and direction χ₀ + ``direction_std_rad`` · z'(h).
+    ``knot_spacing_m`` (static) spaces the layered knots; it divides 1 km, so the grid holds
+    every Table 1 altitude.
+    """
+
+    scale: float = 0.0
+    azimuth_rad: float = 0.0
+    direction_std_rad: float = 0.0
+    correlation_length_m: float = 5_000.0
+    model: WindModel = static_field(WindModel.ENVELOPE)
+    knot_spacing_m: float = static_field(1_000.0)
+
+
+@pytree_dataclass
+class Gust:
+    """A 1 − cosine discrete gust (docs/model.md §3c): amplitude A, length d (half-length of a
+    pulse, rise length of a ramp), onset, direction ê = (cos e cos a, sin e, cos e sin a) in
+    ground axes (a = ``azimuth_rad`` from x_g towards z_g, e = ``elevation_rad`` up)."""
+
+    amplitude_mps: float = 0.0
+    length_m: float = 500.0
+    onset_alt_m: float = 40_000.0
+    onset_time_s: float = 0.0
+    azimuth_rad: float = 0.5 * math.pi
+    elevation_rad: float = 0.0
+    shape: GustShape = static_field(GustShape.OFF)
+    onset: GustOnset = static_field(GustOnset.ALTITUDE)
+
+
+@pytree_dataclass
+class Turbulence:
+    """Dryden turbulence (docs/model.md §3d, MIL-F-8785C notation: L_u = L_v = L_w = L).
+
+    σ = ``scale`` · σ(h) of ``intensity`` (static), or ``scale`` · ``sigma_mps`` for custom;
+    ``length_m`` L (1750 ft above 2000 ft); ``tick_s`` (static) the period of the noise grid.
+    """
+
+    scale: float = 1.0
+    sigma_mps: float = 0.0
+    length_m: float = 1_750.0 * FT_M
+    intensity: TurbulenceIntensity = static_field(TurbulenceIntensity.OFF)
+    tick_s: float = static_field(0.004)
+
+
+@pytree_dataclass
+class Draws:
+    """A sample's realisation of the layered profiles, drawn once per run from its key.
+
+    wind_knots_mps (n, 2): horizontal wind (x_g, z_g) at the knots of :func:`knot_altitudes_m`
+    ((0, 2) unless the wind is layered); log_density_knots (n,): σ_ρ z_ρ at the knots ((0,)
+    unless the density is layered).
+    """
+
+    wind_knots_mps: jnp.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 2)))
+    log_density_knots: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
+
+
+def spacing_problem(spacing_m: float) -> str | None:
+    """Why ``spacing_m`` cannot space the knots (None if it can): it must divide 1 km."""
+    if not spacing_m > 0:
+        return "must be > 0"
+    ratio = 1_000.0 / spacing_m
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        return ("must divide 1000 m (e.g. 1000, 500, 250), so that the knots hold every "
+                "Table 1 altitude")
+    return None
+
+
+# --- roll command (docs/model.md §7) --------------------------------------------------------------
+
+class CommandProfile(enum.StrEnum):
+    """The roll command's shape (``Command.profile``)."""
+
+    STEP = "step"
+    RAMP = "ramp"
+    STEPS = "steps"
+
+
+class CommandTrigger(enum.StrEnum):
+    """What starts the command (``Command.trigger``)."""
+
+    TIME = "time"
+    DYNAMIC_PRESSURE = "dynamic_pressure"
+    ALTITUDE = "altitude"
+
+
+PROFILES = tuple(m.value for m in CommandProfile)
+TRIGGERS = tuple(m.value for m in CommandTrigger)
+
+
+@pytree_dataclass
+class Command:
+    """Roll command (angles in rad, times in s).
+
+    profile (static): "step" (to ``final_rad``), "ramp" (at ``rate_radps`` to ``final_rad``),
+    "steps" (piecewise constant: ``step_values_rad[k]`` from τ ≥ ``step_times_s[k]``).
+    shaped (static): pass the profile through the prefilter ω_c = ``shaping_omega``,
+    ζ_c = ``shaping_zeta``; otherwise the raw profile is the reference γ̄.
+    trigger (static): "time" (t_c = ``time_s``), "dynamic_pressure" (q ≥ ``trigger_q_pa``),
+    "altitude" (h ≤ ``trigger_alt_m``).
+    """
+
+    final_rad: float = float(np.deg2rad(40.0))
+    rate_radps: float = float(np.deg2rad(20.0))
+    step_times_s: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(1))
+    step_values_rad: jnp.ndarray = dataclasses.field(
+        default_factory=lambda: np.full(1, np.deg2rad(40.0)))
+    shaping_omega: float = 10.0
+    shaping_zeta: float = 1.0
+    time_s: float = 0.0
+    trigger_q_pa: float = 1.0e5
+    trigger_alt_m: float = 30_000.0
+    profile: CommandProfile = static_field(CommandProfile.STEP)
+    shaped: bool = static_field(False)
+    trigger: CommandTrigger = static_field(CommandTrigger.TIME)
+
+
+# --- roll autopilot (paper §4–§5, docs/model.md §7, §7a) ------------------------------------------
+
+class ControllerKind(enum.StrEnum):
+    """The roll autopilot (``Controller.kind``)."""
+
+    TLC = "tlc"
+    TLC_DOB = "tlc_dob"
+    PD = "pd"
+    OPEN_LOOP = "open_loop"
+
+
+class ReferenceSource(enum.StrEnum):
+    """Where γ̄̇, γ̄̈ come from (``Controller.reference``)."""
+
+    DIFFERENTIATOR = "differentiator"
+    PREFILTER = "prefilter"
+
+
+class Bandwidth(enum.StrEnum):
+    """How ω_n is scheduled (``Controller.bandwidth``)."""
+
+    CONSTANT = "constant"
+    EXPONENTIAL = "exponential"
+    DYNAMIC_PRESSURE = "dynamic_pressure"
+
+
+KINDS = tuple(m.value for m in ControllerKind)
+REFERENCES = tuple(m.value for m in ReferenceSource)
+BANDWIDTHS = tuple(m.value for m in Bandwidth)
+
+
+@pytree_dataclass
+class Controller:
+    """Roll-autopilot parameters (paper §5: ζ = 0.8, ω_n = 50 rad/s, ω_diff = 10 rad/s).
+
+    kind (static): "tlc", "tlc_dob" (TLC plus a disturbance observer that estimates and cancels
+    d_s: the paper's future work (i)), "pd" (fixed gains designed at dynamic pressure
+    ``pd_design_q_pa`` and the nominal trim) or "open_loop" (the mass follows the scenario's
+    open-loop command).
+    feedforward (static): include the nominal control r̄ of eq. (20).
+    reference (static): γ̄̇, γ̄̈ from the cascaded pseudo-differentiators of eq. (21) or from the
+    prefilter's own states (a consistent reference; needs a shaped command).
+    bandwidth (static): ω_n constant; "exponential": ω_n(t) = ω_f + (ω_n − ω_f) e^{−t/τ} with
+    ω_f = ``omega_n_final``, τ = ``omega_n_tau_s``; or "dynamic_pressure" (the paper's future
+    work (ii), TVB): ω_n(q) = clip(ω_n √(q/q_ref), ω_min, ω_n) with q_ref = ``tvb_q_ref_pa``,
+    ω_min = ``omega_n_min``, q the controller's own estimate — authority grows with q, so the
+    bandwidth is lowered where the rate-limited mass cannot follow a 50 rad/s loop.
+    ``dob_omega``: the disturbance observer's bandwidth (rad/s).
+
+    The flight computer (docs/model.md §7a): ``rate_hz`` f_c (0 = the continuous law; else the
+    law runs once per period T_c = 1/f_c, a whole number of steps, on sampled measurements, its
+    output held), ``delay_s`` τ_d (the output's transport delay: whole steps, 0 ≤ τ_d ≤ T_c),
+    ``gain_factor`` k_g (multiplies r_c: gain-margin sweeps).
+    """
+
+    zeta: float = 0.8
+    omega_n: float = 50.0
+    omega_diff: float = 10.0
+    omega_n_final: float = 50.0
+    omega_n_tau_s: float = 1.0
+    pd_design_q_pa: float = 25_000.0
+    dob_omega: float = 20.0
+    tvb_q_ref_pa: float = 2_000_000.0
+    omega_n_min: float = 10.0
+    rate_hz: float = 0.0
+    delay_s: float = 0.0
+    gain_factor: float = 1.0
+    kind: ControllerKind = static_field(ControllerKind.TLC)
+    feedforward: bool = static_field(True)
+    reference: ReferenceSource = static_field(ReferenceSource.DIFFERENTIATOR)
+    bandwidth: Bandwidth = static_field(Bandwidth.CONSTANT)
+
+
+@pytree_dataclass
+class NominalModel:
+    """What the controller believes: the nominal vehicle, aerodynamics and density factor."""
+
+    vehicle: Vehicle
+    aero: Aero
+    density_factor: float = 1.0
+
+
+# --- sensors (docs/model.md §7a) ------------------------------------------------------------------
+
+N_CHANNELS = 10
+
+
+CHANNELS = ("pitch", "yaw", "roll", "rate_x", "rate_y", "rate_z", "velocity", "altitude")
+
+
+@pytree_dataclass
+class AngleSensor:
+    """An attitude angle's error model: bias (rad), noise σ per reading (rad), lag τ (s)."""
+
+    bias_rad: float = 0.0
+    noise_rad: float = 0.0
+    lag_s: float = 0.0
+
+
+@pytree_dataclass
+class RateSensor:
+    """A gyro's error model: bias (rad/s), noise σ per reading (rad/s), lag τ (s)."""
+
+    bias_radps: float = 0.0
+    noise_radps: float = 0.0
+    lag_s: float = 0.0
+
+
+@pytree_dataclass
+class VelocitySensor:
+    """The navigation velocity's error model: a speed bias along v (m/s), noise σ per ground
+    axis per reading (m/s), lag τ (s)."""
+
+    bias_mps: float = 0.0
+    noise_mps: float = 0.0
+    lag_s: float = 0.0
+
+
+@pytree_dataclass
+class AltitudeSensor:
+    """The altitude's error model: bias (m), noise σ per reading (m), lag τ (s)."""
+
+    bias_m: float = 0.0
+    noise_m: float = 0.0
+    lag_s: float = 0.0
+
+
+@pytree_dataclass
+class Sensors:
+    """Error models of every channel the autopilot reads (docs/model.md §7a); all zero by
+    default (the controller reads the true state). ``tick_s`` (static): the noise grid of the
+    continuous law, a whole number of steps."""
+
+    roll: AngleSensor = AngleSensor()
+    pitch: AngleSensor = AngleSensor()
+    yaw: AngleSensor = AngleSensor()
+    rate_x: RateSensor = RateSensor()
+    rate_y: RateSensor = RateSensor()
+    rate_z: RateSensor = RateSensor()
+    velocity: VelocitySensor = VelocitySensor()
+    altitude: AltitudeSensor = AltitudeSensor()
+    tick_s: float = static_field(0.001)
+
+
+# --- one run: initial condition, open-loop command, switches, Params ------------------------------
+
+class TrimTo(enum.StrEnum):
+    """What the initial attitude is trimmed to (docs/model.md §3a): ``air`` — α = α_trim,
+    β = 0 against the air-relative velocity v_g − w(h₀, 0), as a vehicle that has weather-vaned
+    into the local air; ``ground`` — against the inertial velocity, which in wind is a step gust
+    of |w(h₀)| at t = 0."""
+
+    AIR = "air"
+    GROUND = "ground"
+
+
+@pytree_dataclass
+class Initial:
+    """Initial condition (SI, rad). With ``trim`` (static) the attitude is solved so that
+    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll against the velocity that
+    ``trim_to`` (static) names; otherwise pitch/yaw are used. The inertial velocity is set by
+    ``speed_mps``, ``flight_path_rad`` and ``heading_rad`` either way."""
+
+    alt_m: float = 50_000.0
+    speed_mps: float = 7_000.0
+    flight_path_rad: float = -0.17453292519943295  # −10°: descending (docs/model.md §8)
+    heading_rad: float = 0.0
+    x_m: float = 0.0
+    z_m: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    roll_rad: float = 0.0
+    alpha_offset_rad: float = 0.0
+    wx_radps: float = 0.0
+    wy_radps: float = 0.0
+    wz_radps: float = 0.0
+    mass_y_m: float = 0.0
+    mass_z_m: float = 0.0
+    mass_vy_mps: float = 0.0
+    mass_vz_mps: float = 0.0
+    trim: bool = static_field(True)
+    trim_to: TrimTo = static_field(TrimTo.AIR)
+
+
+@pytree_dataclass
+class MassAxisCommand:
+    """Open-loop mass command on one axis: offset + step·H(t − t_step) + A sin(2πft + φ), m."""
+
+    offset_m: float = 0.0
+    step_m: float = 0.0
+    step_time_s: float = 0.0
+    amplitude_m: float = 0.0
+    frequency_hz: float = 0.0
+    phase_rad: float = 0.0
+
+
+@pytree_dataclass
+class MassCommand:
+    y: MassAxisCommand = MassAxisCommand()
+    z: MassAxisCommand = MassAxisCommand()
+
+
+@pytree_dataclass
+class Environment:
+    """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated;
+    the flight software (docs/model.md §7a): ``sampled`` (the law runs on a flight computer of
+    ``controller.rate_hz``), ``sensors`` (the controller reads through the sensor model),
+    ``delay_steps`` (the longest output delay of any sample, steps: the output buffer's length).
+    """
+
+    aerodynamics: bool = static_field(True)
+    gravity: bool = static_field(True)
+    wind: bool = static_field(True)
+    unsteady_aero: bool = static_field(False)
+    sampled: bool = static_field(False)
+    sensors: bool = static_field(False)
+    delay_steps: int = static_field(0)
+
+
+@pytree_dataclass
+class Params:
+    """Everything one run depends on. Array leaves can be dispersed; static fields cannot."""
+
+    vehicle: Vehicle = Vehicle()
+    aero: Aero = Aero()
+    atmosphere: Atmosphere = Atmosphere()
+    wind: Wind = Wind()
+    gust: Gust = Gust()
+    turbulence: Turbulence = Turbulence()
+    actuator: Actuator = Actuator()
+    initial: Initial = Initial()
+    mass_command: MassCommand = MassCommand()
+    controller: Controller = Controller()
+    command: Command = Command()
+    sensors: Sensors = Sensors()
+    model: NominalModel = NominalModel(Vehicle(), Aero())
+    env: Environment = Environment()
+    key: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
+    draws: Draws = Draws()
+    dt_s: float = static_field(1e-3)
+    n_steps: int = static_field(10_000)

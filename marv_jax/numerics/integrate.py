@@ -1,0 +1,238 @@
+"""Fixed-step classical RK4 over ``lax.scan``, generic over pytrees (written once).
+
+A vector field has the signature ``f(p, x, t, c) -> (dx, out)``: parameters first, then the
+continuous state ``x`` (any pytree), the time, and a discrete carry ``c`` that is held constant
+during a step (latched command time, status, running metrics). ``out`` is whatever the field
+computes on the way (signals): RK4 returns the ``out`` of its first stage, i.e. the signals at
+the start of the step, for free.
+
+After each step a ``post(p, x, x_next, out, c, t) -> (x_next, c)`` function applies discrete
+updates (latches, failure status, running reductions). The scan returns reduced outputs only,
+unless a decimated history is asked for.
+
+Compile time: the four RK4 stages are one ``lax.scan`` over the Butcher coefficients, so the
+vector field is traced once per step body (``stage_unroll=4`` unrolls them for speed), and the
+history path traces the step once too (blocks padded to whole multiples of ``save_every``).
+
+Layout: inside the scans the state is a flat tuple of scalars (:func:`components`), reassembled
+into the caller's pytree for each call of ``f`` and ``post``; the reassembly is only indexing
+and stacking, which XLA folds away, so ``f`` is written on the natural (3,)-vector state.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from marv_jax.numerics import trig
+
+_RK4_NODES = (0.0, 0.5, 0.5, 1.0)  # c_i = a_{i,i−1} of the classical tableau
+_RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+EXIT_BLOCK = 250  # steps between the early-exit tests of ``integrate(done=...)``
+
+
+def _axpy(x, k, h):
+    return jax.tree_util.tree_map(lambda xi, ki: xi + h * ki, x, k)
+
+
+def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: int = 1):
+    """One classical Runge–Kutta 4 step of ``f`` from (x, t) to t + dt.
+
+    Stage i evaluates k_i = f(x + c_i dt k_{i−1}, t + c_i dt); x_next = x + dt Σ b_i k_i.
+    Returns (x_next, out) with ``out`` the signals of the first stage (at t, x).
+    """
+    dtype = jnp.result_type(dt)
+    nodes = jnp.asarray(_RK4_NODES, dtype)
+    weights = jnp.asarray(_RK4_WEIGHTS, dtype)
+
+    def stage(carry, coef):
+        k_prev, acc = carry
+        node, weight = coef
+        k, out = f(p, _axpy(x, k_prev, node * dt), t + node * dt, c)
+        return (k, _axpy(acc, k, weight * dt)), out
+
+    # k_prev of stage 1 is multiplied by c_1 = 0: x serves (not zeros) because it is batched like
+    # the state under vmap, so JAX batches the stage body once instead of twice (its carry
+    # fixpoint), which cut the campaign kernel's tracing time.
+    (_, x_next), outs = lax.scan(stage, (x, x), (nodes, weights), unroll=stage_unroll)
+    return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
+
+
+def _batched_like(p: Any, tree: Any) -> Any:
+    """``tree`` with the same values, made to depend on every leaf of ``p``.
+
+    XLA folds ``where(c, a, a)`` to ``a``, so nothing is computed; but under ``vmap`` a scan
+    whose initial carry is partly unbatched (constants such as zeros, ``alive = True``) is
+    batched twice by JAX (its carry fixpoint). Tied to ``p``, the carry is batched from the
+    start whichever parameter leaves are dispersed: this cut the campaign kernel's tracing.
+    """
+    same = functools.reduce(jnp.logical_and,
+                            [jnp.all(leaf == leaf) for leaf in jax.tree_util.tree_leaves(p)],
+                            jnp.asarray(True))
+    return jax.tree_util.tree_map(lambda a: jnp.where(same, a, a), tree)
+
+
+def history_times(n_steps: int, dt: float, save_every: int) -> np.ndarray:
+    """Times of the samples that :func:`integrate` saves with ``save_every`` > 0, s."""
+    n_blocks = math.ceil(n_steps / save_every)
+    return np.concatenate([np.arange(n_blocks) * save_every * dt, [n_steps * dt]])
+
+
+def components(x: Any) -> tuple:
+    """The state ``x`` (any pytree) as a flat tuple of scalars, one per array element.
+
+    The scans carry the state in this form: under ``vmap`` each component is then its own
+    contiguous (B,) row, where a (3,) leaf would be a (B, 3) array whose every read and write in
+    the vector field is strided (1.22–1.24× on the campaign kernel, benchmarks/RESULTS.md).
+    Zero-size leaves are kept whole.
+    """
+    out = []
+    for leaf in jax.tree_util.tree_leaves(x):
+        flat = jnp.reshape(leaf, (-1,))
+        out.extend([leaf] if flat.shape[0] == 0 else [flat[i] for i in range(flat.shape[0])])
+    return tuple(out)
+
+
+def assembler(x: Any) -> Callable[[tuple], Any]:
+    """The inverse of :func:`components` for states shaped like ``x``; components may carry
+    common leading axes (a history's time axis), which the leaves then carry too."""
+    leaves, treedef = jax.tree_util.tree_flatten(x)
+    shapes = [jnp.shape(leaf) for leaf in leaves]
+
+    def assemble(comps: tuple) -> Any:
+        out, i = [], 0
+        for shape in shapes:
+            n = math.prod(shape)
+            if n == 0:
+                out.append(comps[i])
+                i += 1
+                continue
+            lead = jnp.shape(comps[i])
+            out.append(jnp.reshape(jnp.stack(comps[i:i + n], axis=-1), lead + shape))
+            i += n
+        return jax.tree_util.tree_unflatten(treedef, out)
+    return assemble
+
+
+def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
+              n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
+              remat: bool = False, pre: Callable | None = None, done: Callable | None = None):
+    """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
+
+    ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
+    ``i·dt`` from the step index (no accumulated rounding). With ``save_every = k > 0`` the
+    history holds ``(x, out)`` at the times of :func:`history_times`; otherwise it is None.
+
+    ``remat`` (static) recomputes each step in the backward pass (``jax.checkpoint``) so that
+    reverse-mode gradients through a long scan store one carry per step, not every intermediate.
+
+    ``pre(p, x, c, t) -> (x, c)``, when given, runs at the start of every step, inside the scan
+    (e.g. a discrete update at t = 0 that must be compiled as part of the loop body: code before
+    the scan is fused with its surroundings, differently in the sweep and history programs).
+
+    ``done(c) -> bool``, when given (and no history is asked for), ends the run early: the steps
+    become a ``lax.while_loop`` that stops once ``done`` holds. Under ``vmap`` the loop runs
+    while any run of the batch is not done, and a run that is done keeps its carry (a batched
+    ``while_loop``'s semantics): a batch stops stepping when every run in it has finished. Only
+    valid when nothing observable changes after ``done`` (a terminal status freezes the state
+    and the metrics, docs/model.md §10a); ``out_final`` is then evaluated on the frozen state.
+
+    Returns (xs_final, c_final, out_final, history), ``out_final`` the signals at the end.
+    """
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(x0))
+    dt_arr = jnp.asarray(dt, dtype)
+    assemble = assembler(x0)
+
+    def f_comp(p, xs, t, c):
+        # Each derivative passes through trig.materialize (an exact divide), so that XLA
+        # computes it once rather than copying its producers into every consumer fusion.
+        dx, out = f(p, assemble(xs), t, c)
+        return tuple(trig.materialize(v) for v in components(dx)), out
+
+    def step(xs, c, i):
+        t = i.astype(dtype) * dt_arr
+        if pre is not None:
+            x_pre, c = pre(p, assemble(xs), c, t)
+            xs = components(x_pre)
+        xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
+        if post is not None:
+            x_next, c = post(p, assemble(xs), assemble(xs_next), out, c, t)
+            xs_next = components(x_next)
+        return xs_next, c, out
+
+    xs0, c0 = _batched_like(p, (components(x0), c0))
+
+    if remat:
+        step = jax.checkpoint(step)
+    history = None
+    if save_every > 0:
+        k = save_every
+        template = jax.eval_shape(lambda: (xs0, f_comp(p, xs0, dt_arr * 0, c0)[1]))
+        saved0 = _batched_like(p, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                                         template))
+
+        def inner(carry, i):
+            x, c, saved, j = carry
+            idx = j * k + i
+            x_next, c_next, out = step(x, c, idx)
+            live = idx < n_steps  # the last block is padded to a whole multiple of k
+            x_next, c_next = jax.tree_util.tree_map(
+                lambda new, old: jnp.where(live, new, old), (x_next, c_next), (x, c))
+            saved = jax.tree_util.tree_map(lambda new, old: jnp.where(i == 0, new, old),
+                                           (x, out), saved)
+            return (x_next, c_next, saved, j), None
+
+        def block(carry, j):
+            x, c = carry
+            (x, c, saved, _), _ = lax.scan(inner, (x, c, saved0, j), jnp.arange(k),
+                                           unroll=unroll)
+            return (x, c), saved
+
+        (xs_final, c_final), history = lax.scan(block, (xs0, c0),
+                                                jnp.arange(math.ceil(n_steps / k)))
+    elif done is not None:
+        # Blocks of EXIT_BLOCK steps in a while loop: the test (and, under vmap, the select of
+        # every carry element that a batched loop does) once per block, not once per step.
+        k = min(EXIT_BLOCK, n_steps)
+        n_blocks = math.ceil(n_steps / k)
+
+        def inner(carry, i):
+            x, c = carry
+            x_next, c_next, _ = step(x, c, i)
+            if n_blocks * k != n_steps:  # the last block is padded
+                live = i < n_steps
+                x_next, c_next = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(live, new, old), (x_next, c_next), (x, c))
+            return (x_next, c_next), None
+
+        def going(carry):
+            j, _, c = carry
+            return (j < n_blocks) & ~done(c)
+
+        def advance(carry):
+            j, x, c = carry
+            (x, c), _ = lax.scan(inner, (x, c), j * k + jnp.arange(k), unroll=unroll)
+            return j + 1, x, c
+
+        _, xs_final, c_final = lax.while_loop(going, advance, (jnp.asarray(0), xs0, c0))
+    else:
+        def quiet(carry, i):
+            x, c, _ = step(*carry, i)
+            return (x, c), None
+
+        (xs_final, c_final), _ = lax.scan(quiet, (xs0, c0), jnp.arange(n_steps), unroll=unroll)
+    t_final = jnp.asarray(n_steps, dtype) * dt_arr
+    _, out_final = f_comp(p, xs_final, t_final, c_final)
+    if history is not None:
+        states, outs = jax.tree_util.tree_map(
+            lambda h, last: jnp.concatenate([h, last[None]], axis=0), history,
+            (xs_final, out_final))
+        history = (assemble(states), outs)
+    return assemble(xs_final), c_final, out_final, history

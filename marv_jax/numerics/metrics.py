@@ -1,0 +1,357 @@
+"""Per-run metrics (model.md §10), computed online inside the scan, and the same from a history.
+
+Roll error is measured against the command's final value γ_f from the command time t_c:
+overshoot max(0, sign(Δγ)(γ − γ_f)); rise time 10 %→90 % of Δγ = γ_f − γ_0; settling time: the
+last exit from the band |γ − γ_f| ≤ 2 % |Δγ|, from t_c (NaN, status ``not_settled``, when still
+outside the band at the end); steady-state error: mean |γ − γ_f| over the last 10 % of the run.
+The crossing times (rise, settling, the tracking onset; the command trigger in simulate.py) are
+interpolated linearly between the two step boundaries that bracket the crossing
+(:func:`crossing_time_s`, docs/model.md §10), so that they converge with the step like the
+integration does, not in whole steps.
+Actuator use, flight envelope and a status (the first failure seen, with its time; a terminal
+failure overrides a non-terminal one) complete a row. Each run also records when its trouble
+began (``onset_s``, docs/model.md §10a) and three summaries of the air it met (the wind speed
+at its peak and at the command, and its direction there), so that a sensitivity ranking can see
+a drawn wind profile.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from marv_jax.numerics import trig
+from marv_jax.numerics.columns import AIR_COLUMNS as AIR_COLUMNS
+from marv_jax.numerics.columns import FATAL as FATAL
+from marv_jax.numerics.columns import LABEL_COLUMNS as LABEL_COLUMNS
+from marv_jax.numerics.columns import METRIC_COLUMNS as METRIC_COLUMNS
+from marv_jax.numerics.columns import ONSET_CAUSES as ONSET_CAUSES
+from marv_jax.numerics.columns import ONSET_PHASES as ONSET_PHASES
+from marv_jax.numerics.columns import STATUS as STATUS
+
+# The row schema (statuses, columns) lives in marv_jax.numerics.columns (re-exported here).
+from marv_jax.numerics.columns import STATUS_NAMES as STATUS_NAMES
+from marv_jax.numerics.tree import pytree_dataclass
+
+SETTLING_BAND = 0.02  # of |Δγ|
+RISE_LOW, RISE_HIGH = 0.1, 0.9
+STEADY_STATE_FRACTION = 0.1  # last 10 % of the run
+
+# Lost roll control (docs/model.md §10a): the tracking error |γ − γ̄| beyond 90° + |Δγ| for
+# 0.25 s without a break. The |Δγ| term keeps a raw step (γ̄ jumps by Δγ at once: the literal
+# case starts 40° off and settles) from counting; 90° beyond it is a roll the loop has lost.
+DIVERGED_MARGIN_RAD = 0.5 * np.pi
+DIVERGED_TIME_S = 0.25
+# Onset of trouble: the first |γ − γ̄| > 5°, or the start of the first rate-limit episode longer
+# than 0.1 s (healthy crosswind runs touch the limit for up to ≈ 30 ms), whichever is first.
+ONSET_ERROR_RAD = float(np.deg2rad(5.0))
+ONSET_RATE_LIMIT_S = 0.1
+
+
+
+@pytree_dataclass
+class Running:
+    """Running reductions carried through the scan (all scalars)."""
+
+    max_dev_rad: jnp.ndarray
+    t_rise_low_s: jnp.ndarray
+    t_rise_high_s: jnp.ndarray
+    t_last_out_s: jnp.ndarray
+    last_out: jnp.ndarray
+    ss_sum_rad: jnp.ndarray
+    ss_count: jnp.ndarray
+    last_err_rad: jnp.ndarray
+    max_track_err_rad: jnp.ndarray
+    peak_mass_m: jnp.ndarray
+    peak_mass_rate_mps: jnp.ndarray
+    sat_count: jnp.ndarray
+    rate_count: jnp.ndarray
+    max_alpha_rad: jnp.ndarray
+    max_beta_rad: jnp.ndarray
+    max_q_pa: jnp.ndarray
+    min_alt_m: jnp.ndarray
+    t_beyond_s: jnp.ndarray  # start of the current |γ − γ̄| > diverged-bound stretch (+∞: none)
+    t_rate_s: jnp.ndarray  # start of the current rate-limit episode (+∞: none)
+    onset_s: jnp.ndarray  # +∞ until trouble begins
+    onset_cause: jnp.ndarray  # index into ONSET_CAUSES
+    max_wind2_m2ps2: jnp.ndarray  # the largest |w_mean|² so far (its root at the end)
+    wind_cmd_x_mps: jnp.ndarray  # the mean wind's x, z at the command (NaN until then)
+    wind_cmd_z_mps: jnp.ndarray
+    wind_cmd_mps: jnp.ndarray
+    # the previous sample (a step boundary earlier; −∞ before the first), for the interpolated
+    # crossing times: its time, roll, signed tracking error γ − γ̄, dynamic pressure, altitude
+    prev_t_s: jnp.ndarray
+    prev_roll_rad: jnp.ndarray
+    prev_track_rad: jnp.ndarray
+    prev_q_pa: jnp.ndarray
+    prev_alt_m: jnp.ndarray
+
+
+def init_running(dtype) -> Running:
+    """Initial reductions (−∞ maxima, +∞ first-crossing times)."""
+    z = jnp.zeros((), dtype)
+    inf = jnp.asarray(jnp.inf, dtype)
+    nan = jnp.asarray(jnp.nan, dtype)
+    return Running(max_dev_rad=-inf, t_rise_low_s=inf, t_rise_high_s=inf, t_last_out_s=-inf,
+                   last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
+                   max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
+                   rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
+                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
+                   wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
+                   prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z)
+
+
+def crossing_time_s(t0_s, y0, t1_s, y1, level):
+    """When the straight line through (t0, y0) and (t1, y1) reaches ``level``, s (scalars;
+    docs/model.md §10): t0 + (level − y0)/(y1 − y0)·(t1 − t0), the fraction clipped to [0, 1];
+    t1 when there is no earlier sample (t0 = −∞) or y1 = y0. The products are materialised
+    (trig.materialize) so that XLA cannot contract them into a fused multiply–add in one
+    program and not in another: the command time feeds the dynamics, and rows must stay
+    bitwise the same in the sweep and history programs. So are the inputs, which are mostly
+    products (sgn·(γ − γ₀), 0.1·|Δγ|, i·dt) that XLA would otherwise contract into the
+    differences below (measured: a rise time 5e-16 s apart between the two programs)."""
+    m = trig.materialize
+    t0_s, y0, t1_s, y1, level = (m(jnp.asarray(v)) for v in (t0_s, y0, t1_s, y1, level))
+    dy = y1 - y0
+    ok = jnp.isfinite(t0_s) & (dy != 0.0)
+    frac = m((level - y0) / jnp.where(ok, dy, 1.0))
+    frac = jnp.clip(jnp.where(ok, frac, 1.0), 0.0, 1.0)
+    return jnp.where(ok, t0_s + m(frac * (t1_s - jnp.where(ok, t0_s, t1_s))), t1_s)
+
+
+def diverged_bound_rad(span_rad):
+    """|γ − γ̄| beyond which a run counts as out of control: 90° + the command's largest jump
+    ``span_rad`` (|Δγ| of a step or ramp; the largest change of a ``steps`` profile)."""
+    return DIVERGED_MARGIN_RAD + span_rad
+
+
+def is_diverged(m: Running, t_s):
+    """Whether the tracking error has stayed beyond the bound for DIVERGED_TIME_S by ``t_s``."""
+    return (t_s - m.t_beyond_s) >= DIVERGED_TIME_S
+
+
+def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_rad, t_ss_s,
+                   active, closed_loop: bool = True, span_rad=None) -> Running:
+    """Fold one sample (signals ``sig`` at time ``t_s``) into the reductions.
+
+    ``active`` is False once a fatal failure has frozen the run; ``t_ss_s`` starts the
+    steady-state window. ``closed_loop`` (static): the tracking-error episodes (divergence,
+    onset) only mean something when an autopilot flies the command. ``span_rad``: the command's
+    largest jump (default |γ_f − γ₀|), which sets the divergence bound. The previous sample
+    (``prev_*``, a step boundary earlier) and this one bracket the rise, settling and tracking
+    onset crossings, which are interpolated (:func:`crossing_time_s`; never before t_c once
+    commanded); t_c itself comes interpolated from simulate.post_step.
+    """
+    def upd(new, old):
+        return jnp.where(active, new, old)
+
+    inf = jnp.asarray(jnp.inf, m.onset_s.dtype)
+    roll = sig["roll_rad"]
+    track_signed = roll - sig["roll_ref_rad"]
+    track = jnp.abs(track_signed)
+    span = jnp.abs(roll_final_rad - roll0_rad) if span_rad is None else span_rad
+    beyond = track > diverged_bound_rad(span)
+    at_rate = sig["at_rate_limit"] > 0
+    t_beyond = jnp.where(beyond, jnp.minimum(m.t_beyond_s, t_s), inf)
+    t_rate = jnp.where(at_rate, jnp.minimum(m.t_rate_s, t_s), inf)
+    rate_onset = at_rate & ((t_s - t_rate) >= ONSET_RATE_LIMIT_S)
+    track_onset = track > ONSET_ERROR_RAD
+    if not closed_loop:
+        beyond_ok = jnp.asarray(False)
+        t_beyond, track_onset, rate_onset = inf, beyond_ok, beyond_ok
+    delta = roll_final_rad - roll0_rad
+    sgn = jnp.where(delta >= 0, 1.0, -1.0)
+    after = active & (t_s >= t_cmd_s)
+    prev_t = m.prev_t_s
+
+    def cross(y0, y1, level):  # the interpolated crossing, not before t_c once commanded
+        t = crossing_time_s(prev_t, y0, t_s, y1, level)
+        return jnp.where(after, jnp.maximum(t, t_cmd_s), t)
+
+    # the tracking onset: where |γ − γ̄| passes 5° (on the side the error is on now)
+    t_track = cross(m.prev_track_rad, track_signed,
+                    jnp.where(track_signed >= 0, 1.0, -1.0) * ONSET_ERROR_RAD)
+    candidate = jnp.where(rate_onset, t_rate, jnp.where(track_onset, t_track, inf))
+    first = jnp.isinf(m.onset_s) & jnp.isfinite(candidate)
+    cause = jnp.where(rate_onset, float(ONSET_CAUSES.index("rate_limit")),
+                      float(ONSET_CAUSES.index("tracking")))
+    latch = jnp.isnan(m.wind_cmd_mps) & (t_s >= t_cmd_s)
+    wx, wz = sig["mean_wind_x_mps"], sig["mean_wind_z_mps"]
+    wind2 = wx**2 + sig["mean_wind_y_mps"] ** 2 + wz**2
+
+    err = roll - roll_final_rad
+    progress = sgn * (roll - roll0_rad)
+    prev_progress = sgn * (m.prev_roll_rad - roll0_rad)
+    band = SETTLING_BAND * jnp.abs(delta)
+    out_band = jnp.abs(err) > band
+    prev_err = m.prev_roll_rad - roll_final_rad
+    prev_out = jnp.isfinite(prev_t) & (jnp.abs(prev_err) > band)
+    # the exit from the band: where γ − γ_f passes the band's edge on the side it came from
+    t_exit = cross(prev_err, err, jnp.where(prev_err >= 0, 1.0, -1.0) * band)
+    low, high = RISE_LOW * jnp.abs(delta), RISE_HIGH * jnp.abs(delta)
+    rise_low = after & (progress >= low) & jnp.isinf(m.t_rise_low_s)
+    rise_high = after & (progress >= high) & jnp.isinf(m.t_rise_high_s)
+    in_ss = after & (t_s >= t_ss_s)
+    return Running(
+        max_dev_rad=jnp.where(after, jnp.maximum(m.max_dev_rad, sgn * err), m.max_dev_rad),
+        t_rise_low_s=jnp.where(rise_low, cross(prev_progress, progress, low), m.t_rise_low_s),
+        t_rise_high_s=jnp.where(rise_high, cross(prev_progress, progress, high),
+                                m.t_rise_high_s),
+        t_last_out_s=jnp.where(after & out_band, t_s,
+                               jnp.where(after & prev_out, t_exit, m.t_last_out_s)),
+        last_out=jnp.where(after, out_band, m.last_out),
+        ss_sum_rad=jnp.where(in_ss, m.ss_sum_rad + jnp.abs(err), m.ss_sum_rad),
+        ss_count=jnp.where(in_ss, m.ss_count + 1.0, m.ss_count),
+        last_err_rad=jnp.where(after, err, m.last_err_rad),
+        max_track_err_rad=jnp.where(after, jnp.maximum(m.max_track_err_rad, track),
+                                    m.max_track_err_rad),
+        peak_mass_m=upd(jnp.maximum(m.peak_mass_m, jnp.abs(sig["mass_z_m"])), m.peak_mass_m),
+        peak_mass_rate_mps=upd(jnp.maximum(m.peak_mass_rate_mps, jnp.abs(sig["mass_vz_mps"])),
+                               m.peak_mass_rate_mps),
+        sat_count=upd(m.sat_count + sig["at_position_limit"], m.sat_count),
+        rate_count=upd(m.rate_count + sig["at_rate_limit"], m.rate_count),
+        max_alpha_rad=upd(jnp.maximum(m.max_alpha_rad, jnp.abs(sig["alpha_rad"])), m.max_alpha_rad),
+        max_beta_rad=upd(jnp.maximum(m.max_beta_rad, jnp.abs(sig["beta_rad"])), m.max_beta_rad),
+        max_q_pa=upd(jnp.maximum(m.max_q_pa, sig["q_pa"]), m.max_q_pa),
+        min_alt_m=upd(jnp.minimum(m.min_alt_m, sig["alt_m"]), m.min_alt_m),
+        t_beyond_s=upd(t_beyond, m.t_beyond_s),
+        t_rate_s=upd(t_rate, m.t_rate_s),
+        onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
+        onset_cause=upd(jnp.where(first, cause, m.onset_cause), m.onset_cause),
+        max_wind2_m2ps2=upd(jnp.maximum(m.max_wind2_m2ps2, wind2), m.max_wind2_m2ps2),
+        wind_cmd_x_mps=upd(jnp.where(latch, wx, m.wind_cmd_x_mps), m.wind_cmd_x_mps),
+        wind_cmd_z_mps=upd(jnp.where(latch, wz, m.wind_cmd_z_mps), m.wind_cmd_z_mps),
+        wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(wind2), m.wind_cmd_mps), m.wind_cmd_mps),
+        prev_t_s=upd(t_s, m.prev_t_s),
+        prev_roll_rad=upd(roll, m.prev_roll_rad),
+        prev_track_rad=upd(track_signed, m.prev_track_rad),
+        prev_q_pa=upd(sig["q_pa"], m.prev_q_pa),
+        prev_alt_m=upd(sig["alt_m"], m.prev_alt_m),
+    )
+
+
+def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, status_t_s,
+             t_end_s, closed_loop: bool = True):
+    """Metrics dict of scalars and the final status code (docs/model.md §10).
+
+    ``closed_loop`` (static): the roll-tracking statuses (trigger never reached, never settled)
+    only apply when an autopilot flies the command.
+    """
+    delta = jnp.abs(roll_final_rad - roll0_rad)
+    safe_delta = jnp.where(delta > 0, delta, jnp.nan)
+    overshoot = jnp.maximum(0.0, m.max_dev_rad)
+    overshoot = jnp.where(jnp.isfinite(m.max_dev_rad), overshoot, jnp.nan)
+    triggered = jnp.isfinite(t_cmd_s)
+    settled = triggered & ~m.last_out
+    settling = jnp.where(jnp.isfinite(m.t_last_out_s), m.t_last_out_s - t_cmd_s, 0.0)
+    settling = jnp.where(settled, settling, jnp.nan)
+    rise = jnp.where(jnp.isfinite(m.t_rise_high_s) & jnp.isfinite(m.t_rise_low_s),
+                     m.t_rise_high_s - m.t_rise_low_s, jnp.nan)
+    ok = (status == STATUS["ok"]) & closed_loop
+    status = jnp.where(ok & ~triggered, STATUS["trigger_not_reached"], status)
+    status_t_s = jnp.where(ok & ~triggered, t_end_s, status_t_s)
+    ok = (status == STATUS["ok"]) & closed_loop
+    status = jnp.where(ok & ~settled, STATUS["not_settled"], status)
+    status_t_s = jnp.where(ok & ~settled, t_end_s, status_t_s)
+    deg = 180.0 / jnp.pi
+    metrics = {
+        "overshoot_deg": overshoot * deg,
+        "overshoot_pct": 100.0 * overshoot / safe_delta,
+        "rise_time_s": rise,
+        "settling_time_s": settling,
+        "steady_state_error_deg": jnp.where(m.ss_count > 0, m.ss_sum_rad / m.ss_count,
+                                            jnp.nan) * deg,
+        "final_error_deg": jnp.where(triggered, m.last_err_rad, jnp.nan) * deg,
+        "max_tracking_error_deg": m.max_track_err_rad * deg,
+        "peak_mass_offset_m": m.peak_mass_m,
+        "peak_mass_rate_mps": m.peak_mass_rate_mps,
+        "saturation_time_s": m.sat_count * dt_s,
+        "rate_limit_time_s": m.rate_count * dt_s,
+        "max_alpha_deg": m.max_alpha_rad * deg,
+        "max_beta_deg": m.max_beta_rad * deg,
+        "max_q_pa": m.max_q_pa,
+        "min_alt_m": m.min_alt_m,
+        "command_time_s": jnp.where(triggered, t_cmd_s, jnp.nan),
+        "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
+        "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
+        "onset_cause_code": m.onset_cause,
+        "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
+        "wind_at_command_mps": m.wind_cmd_mps,
+        "wind_dir_at_command_deg": jnp.mod(
+            jnp.arctan2(m.wind_cmd_z_mps, m.wind_cmd_x_mps) * deg, 360.0),
+    }
+    return metrics, status
+
+
+def labels(values: dict) -> dict[str, np.ndarray]:
+    """The string columns of :data:`LABEL_COLUMNS` from a batch of finalized metrics (numpy):
+    ``onset_cause`` (none | tracking | rate_limit) and ``onset_phase`` (none | before_command |
+    after_command: the onset against the command time, before it when never commanded)."""
+    onset = np.asarray(values["onset_s"], dtype=np.float64)
+    cmd = np.asarray(values["command_time_s"], dtype=np.float64)
+    code = np.asarray(values["onset_cause_code"], dtype=np.float64)
+    none = ~np.isfinite(onset)
+    cause = np.array(ONSET_CAUSES, dtype=object)[np.where(none, 0, code.astype(np.int64))]
+    before = np.isnan(cmd) | (onset < np.where(np.isnan(cmd), np.inf, cmd))
+    phase = np.where(none, "none", np.where(before, "before_command", "after_command"))
+    return {"onset_phase": phase.astype(str), "onset_cause": cause.astype(str)}
+
+
+def _crossing_np(t0, y0, t1, y1, level) -> float:
+    """numpy twin of :func:`crossing_time_s` (t0 None: no earlier sample)."""
+    if t0 is None or y1 == y0:
+        return float(t1)
+    return float(t0 + min(max((level - y0) / (y1 - y0), 0.0), 1.0) * (t1 - t0))
+
+
+def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):
+    """The roll metrics of docs/model.md §10 from a saved history (numpy; an independent check).
+
+    Uses every sample of the history (save every step to compare with the online metrics); the
+    crossing times are interpolated between a sample and the one before it, as online.
+    """
+    t = np.asarray(t_s)
+    roll = np.asarray(roll_rad)
+    after = t >= t_cmd_s
+    delta = roll_final_rad - roll0_rad
+    sgn = 1.0 if delta >= 0 else -1.0
+    err = roll - roll_final_rad
+    ea = err[after]
+    dev = np.max(sgn * ea) if ea.size else np.nan
+    overshoot = max(0.0, dev)
+    progress = sgn * (roll - roll0_rad)
+    idx = np.nonzero(after)[0]
+
+    def crossing(k, y, level):  # sample k (after t_c) and the one before it
+        t0, y0 = (t[k - 1], y[k - 1]) if k > 0 else (None, None)
+        return max(_crossing_np(t0, y0, t[k], y[k], level), t_cmd_s)
+
+    def first_at(level):
+        hit = idx[progress[idx] >= level]
+        return crossing(hit[0], progress, level) if hit.size else np.nan
+
+    rise = first_at(RISE_HIGH * abs(delta)) - first_at(RISE_LOW * abs(delta))
+    band = SETTLING_BAND * abs(delta)
+    out = np.abs(err) > band
+    if not idx.size or out[idx[-1]]:
+        settling = np.nan
+    else:
+        # the last out-of-band sample after t_c, or the last exit into the band (an in-band
+        # sample after t_c whose predecessor was out), whichever is later
+        exits = [k for k in idx if not out[k] and k > 0 and out[k - 1]]
+        if exits:
+            k = exits[-1]
+            settling = crossing(k, err, np.sign(err[k - 1]) * band) - t_cmd_s
+        else:
+            settling = 0.0
+    ss = after & (t >= (1.0 - STEADY_STATE_FRACTION) * t_end_s)
+    deg = 180.0 / np.pi
+    return {
+        "overshoot_deg": overshoot * deg,
+        "overshoot_pct": 100.0 * overshoot / abs(delta) if delta != 0 else np.nan,
+        "rise_time_s": rise,
+        "settling_time_s": settling,
+        "steady_state_error_deg": np.mean(np.abs(err[ss])) * deg if ss.any() else np.nan,
+        "final_error_deg": ea[-1] * deg if ea.size else np.nan,
+        "max_tracking_error_deg": np.max(np.abs(roll - np.asarray(roll_ref_rad))[after]) * deg,
+    }

@@ -1,0 +1,1009 @@
+"""Small failure probabilities: subset simulation, FORM + importance sampling, plain Monte Carlo
+(``marv rare``).
+
+A campaign of 10 000 samples cannot resolve P ≈ 10⁻⁴. This module estimates
+P(F), F = {y(θ) > x}, y a metric of the run with failed runs counted as +∞, with far fewer
+model runs, by working in **standard-normal space**: every dispersed input θ_d is a function of
+one coordinate u_d ~ N(0, 1) through θ_d = F_d⁻¹(Φ(u_d)) (``sampling.inverse_cdf`` applied to
+the uniform Φ(u_d), so a point has exactly the campaign's distribution).
+
+Estimators (generic: they see a batched function ``limit_state(u, noise) → y`` with
+u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
+
+* :func:`subset_simulation` — Au & Beck (2001): P(F) = P(F_1) ∏ P(F_{i+1} | F_i) with
+  intermediate events F_i = {y > b_i}, b_i the (1 − p0) sample quantile of level i; the
+  conditional samples of level i + 1 by the modified (component-wise) Metropolis algorithm
+  (MMA) started from the N·p0 seeds above b_i, each chain 1/p0 long (the seed counted). Each
+  Markov step of all chains of a level is one batched call of ``limit_state``. Coefficient of
+  variation δ² = Σ_i δ_i², δ_1² = (1 − p_1)/(N p_1), δ_i² = (1 − p_i)/(N p_i)(1 + γ_i) with
+  the chain correlation factor γ_i = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ_i(k) (Au & Beck 2001, eqs.
+  27–29; Papaioannou et al. 2015, eq. 10). The sum ignores the correlation *between* levels
+  (the seeds of level i + 1 are samples of level i), so δ is an under-estimate; the estimator
+  also has an O(1/N) bias. The 95 % interval p̂·exp(±1.96 √ln(1 + δ²)) (log-normal, so it
+  stays positive) therefore has an expected coverage somewhat below 95 %; the tests measure it
+  on exact problems (≥ 85 % required there, measured ≈ 90–95 %).
+* :func:`form_search` + :func:`importance_sampling` — the most probable point u* of a smooth
+  surrogate's limit state (HL-RF iteration, the FORM search: Hasofer–Lind, Rackwitz–Fiessler)
+  then n points from N(u*, I), weights w = φ(u)/φ(u − u*); p̂ = mean(w·1_F), its CoV and the
+  Kish effective sample size of the weights of the failed points.
+* :func:`monte_carlo` — p̂ = k/n with its Clopper–Pearson interval.
+
+Randomness that is not a coordinate (``noise``). The campaign's layered wind/density profiles
+and the turbulence are drawn from a PRNG key, hundreds to thousands of numbers per run. They are
+held as an **independent per-point input**: every model run (every MCMC proposal included) gets
+a fresh noise seed s, drawn from the level's generator, and its air is the air of the key
+``fold_in(key(s), 0)`` — exactly the air of a scenario with ``seed: s``, so a ``cases:`` file
+reproduces each listed failure. The MMA chain then moves on (u, ω) jointly: the ω part is an
+independence proposal from its own prior (acceptance ratio 1), followed by the accept-if-in-F_i
+rejection, which is reversible for p(u) p(ω) 1_F(u, ω). So p̂ estimates the **same P(F) as plain
+Monte Carlo** over the whole distribution (coordinates and noise); only the coordinates are
+explored locally, the noise is re-drawn each step (where F depends strongly on ω the acceptance
+rates fall and γ_i rises, and the CoV says so). For importance sampling the noise is drawn from
+its prior (weight 1), so p̂ is unbiased whatever the design point; the design point itself is a
+property of the surrogate with the air held at one noise seed.
+
+``choice`` inputs: u ↦ values[⌊Φ(u)·n⌋], the campaign's own mapping (exact distribution; the
+level function is piecewise constant along that coordinate, which the MCMC handles and the
+gradient cannot see: FORM holds it). ``fixed`` entries are not coordinates. ``grid`` campaigns
+are refused (a grid is a design, not a distribution).
+
+References: S.-K. Au, J. L. Beck, "Estimation of small failure probabilities in high
+dimensions by subset simulation", Probab. Eng. Mech. 16 (2001) 263–277; I. Papaioannou,
+W. Betz, K. Zwirglmaier, D. Straub, "MCMC algorithms for subset simulation", Probab. Eng. Mech.
+41 (2015) 89–103; R. Rackwitz, B. Fiessler, "Structural reliability under combined random
+load sequences", Comput. Struct. 9 (1978) 489–494.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import special, stats
+
+from marv_jax.scenario.config import ConfigError
+
+Z95 = 1.959963984540054
+FAIL_ONLY_THRESHOLD = float(np.finfo(np.float64).max)  # y > this ⇔ y = +∞ ⇔ a failed run
+NOISE_SEEDS = 2**31  # noise seeds are drawn in [0, 2³¹)
+STATE_FORMAT = "marv_jax.studies.rare/1"
+
+LimitState = Callable[[np.ndarray, np.ndarray], Any]  # (u (N, d), noise (N,)) → y (N,) [, rows]
+
+
+# --- small statistics ----------------------------------------------------------------------------
+
+def lognormal_interval(p: float, cov: float, z: float = Z95) -> tuple[float, float]:
+    """p·exp(∓z σ), σ² = ln(1 + cov²): a positive interval for an estimate with that CoV."""
+    if not (p > 0 and np.isfinite(cov)):
+        return (0.0, math.nan) if p == 0 else (math.nan, math.nan)
+    s = math.sqrt(math.log1p(cov * cov))
+    return p * math.exp(-z * s), p * math.exp(z * s)
+
+
+def clopper_pearson(k: int, n: int, conf: float = 0.95) -> tuple[float, float]:
+    """Two-sided exact binomial interval for k successes in n trials."""
+    a = (1 - conf) / 2
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a, k + 1, n - k))
+    return lo, hi
+
+
+def correlation_factor(indicator: np.ndarray) -> float:
+    """Au & Beck (2001) eq. 29: γ = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ(k) for the indicators of
+    n_c chains of length L, ``indicator`` (n_c, L) bool; ρ(k) = R(k)/R(0) with
+    R(k) = mean over lag-k pairs of I_j,l I_j,l+k − p². 0 where R(0) = 0 (all 0 or all 1)."""
+    ind = np.asarray(indicator, dtype=np.float64)
+    nc, length = ind.shape
+    p = ind.mean()
+    r0 = p * (1 - p)
+    if r0 <= 0 or length < 2:
+        return 0.0
+    gamma = 0.0
+    for k in range(1, length):
+        rk = float(np.mean(ind[:, :length - k] * ind[:, k:])) - p * p
+        gamma += 2.0 * (1.0 - k / length) * rk / r0
+    return max(gamma, 0.0)
+
+
+def _to_y(out) -> tuple[np.ndarray, pd.DataFrame | None]:
+    if isinstance(out, tuple):
+        y, rows = out
+    else:
+        y, rows = out, None
+    y = np.asarray(y, dtype=np.float64).ravel()
+    y = np.where(np.isnan(y), np.inf, y)  # a NaN metric is a failed run: +∞
+    return y, rows
+
+
+# --- subset simulation ---------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Level:
+    """One level: its N samples (conditional on y > ``conditioned_on``) and what they gave."""
+
+    index: int
+    conditioned_on: float  # b_{i−1} (−∞ for the Monte-Carlo level 0)
+    u: np.ndarray  # (N, d)
+    y: np.ndarray  # (N,)
+    noise: np.ndarray  # (N,) int64
+    chain: np.ndarray  # (N,) chain index (−1 at level 0)
+    step: np.ndarray  # (N,) step in its chain (0: the seed)
+    accepted: np.ndarray  # (N,) bool: the state was a newly accepted proposal
+    runs: int  # model runs this level cost
+    proposal_std: float
+    rows: pd.DataFrame | None = None
+    seconds: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return len(self.y)
+
+    @property
+    def acceptance_rate(self) -> float:
+        moves = self.step > 0
+        return float(np.mean(self.accepted[moves])) if moves.any() else math.nan
+
+
+@dataclasses.dataclass
+class SubsetResult:
+    p: float
+    cov: float
+    interval: tuple[float, float]
+    runs: int
+    levels: list[dict]  # per level: threshold b_i, p_i, acceptance rate, γ_i, δ_i, runs
+    last: Level  # the samples of the last level
+    threshold: float
+    reached: bool  # the last level's threshold reached the target (else max_levels / max_runs)
+    p0: float
+    n_per_level: int
+    note: str = ""
+
+    def summary(self) -> dict:
+        return {"method": "subset", "p": self.p, "cov": self.cov,
+                "interval_95": list(self.interval), "runs": self.runs, "reached": self.reached,
+                "threshold": self.threshold, "p0": self.p0, "n_per_level": self.n_per_level,
+                "levels": self.levels, "note": self.note}
+
+
+def _level_threshold(y: np.ndarray, p0: float) -> tuple[float, int]:
+    """b_i = midpoint of the N·p0-th and (N·p0 + 1)-th largest values (Au & Beck), and how many
+    samples lie above it. +∞ when N·p0 or more are +∞ (failed runs: the next threshold is the
+    target's). On a tie at the N·p0-th value, b moves down to the next distinct value so that
+    at least N·p0 samples seed the next level."""
+    n = len(y)
+    nc = min(max(1, int(round(p0 * n))), n - 1)
+    s = np.sort(y)[::-1]
+    a, b = s[nc - 1], s[nc]
+    if np.isposinf(a):
+        return math.inf, int(np.sum(np.isposinf(y)))
+    if a == b:
+        lower = s[s < a]
+        b = lower[0] if len(lower) else a
+    level = float(0.5 * (a + b)) if a != b else float(a)
+    return level, int(np.sum(y > level))
+
+
+def _settings_hash(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _save_level(state_dir: Path, lev: Level, fingerprint: str) -> None:
+    from marv_jax.store import io
+
+    state_dir.mkdir(parents=True, exist_ok=True)
+    tmp = state_dir / f".level-{lev.index:02d}.npz.tmp"
+    with open(tmp, "wb") as fh:
+        np.savez(fh, u=lev.u, y=lev.y, noise=lev.noise, chain=lev.chain, step=lev.step,
+                 accepted=lev.accepted, conditioned_on=np.float64(lev.conditioned_on))
+    tmp.replace(state_dir / f"level-{lev.index:02d}.npz")
+    if lev.rows is not None:
+        io.write_parquet(state_dir / f"level-{lev.index:02d}.parquet", lev.rows)
+    io.write_json(state_dir / f"level-{lev.index:02d}.json",
+                  {"format": STATE_FORMAT, "fingerprint": fingerprint, "index": lev.index,
+                   "conditioned_on": str(lev.conditioned_on), "runs": lev.runs,
+                   "proposal_std": lev.proposal_std, "seconds": lev.seconds})
+
+
+def _load_level(state_dir: Path, index: int, fingerprint: str) -> Level | None:
+    meta_p = state_dir / f"level-{index:02d}.json"
+    data_p = state_dir / f"level-{index:02d}.npz"
+    if not (meta_p.exists() and data_p.exists()):
+        return None
+    try:
+        meta = json.loads(meta_p.read_text())
+        if meta.get("fingerprint") != fingerprint:
+            return None
+        with np.load(data_p) as z:
+            arrays = {k: z[k] for k in ("u", "y", "noise", "chain", "step", "accepted")}
+            b = float(z["conditioned_on"])
+        rows_p = state_dir / f"level-{index:02d}.parquet"
+        rows = pd.read_parquet(rows_p) if rows_p.exists() else None
+    except (OSError, ValueError, KeyError):
+        return None
+    return Level(index, b, rows=rows, runs=int(meta["runs"]),
+                 proposal_std=float(meta["proposal_std"]), seconds=float(meta["seconds"]),
+                 **arrays)
+
+
+def _take_rows(rows: pd.DataFrame | None, idx: np.ndarray) -> pd.DataFrame | None:
+    return None if rows is None else rows.iloc[np.asarray(idx)].reset_index(drop=True)
+
+
+def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: float,
+               n: int, sigma: float, rng: np.random.Generator, noise: bool,
+               refresh: float = 1.0) -> Level:
+    """Level ``index``: modified Metropolis (Au & Beck 2001 §4) chains from the samples of
+    ``prev`` above b, ⌈n / n_seeds⌉ states each (the seed counted), all chains one batched call
+    per step. Per component k: ξ_k ~ N(u_k, σ²), kept with probability min(1, φ(ξ_k)/φ(u_k));
+    the candidate (with a fresh noise seed when ``noise``, per chain and step with probability
+    ``refresh``) is accepted if y > b. Holding ω for a step is the MMA kernel on u given ω,
+    refreshing it the joint kernel; both are reversible for p(u) p(ω) 1_F, so is their random
+    mixture."""
+    seeds = np.flatnonzero(prev.y > b)
+    order = seeds[np.argsort(-prev.y[seeds], kind="stable")]
+    nc = len(order)
+    length = max(1, math.ceil(n / nc))
+    u, y, nz = prev.u[order].copy(), prev.y[order].copy(), prev.noise[order].copy()
+    frames = [prev.rows]  # evaluated row frames; a state points at (frame, row)
+    ptr = np.stack([np.zeros(nc, int), order], axis=1)
+    us, ys, nzs, ptrs = [u.copy()], [y.copy()], [nz.copy()], [ptr.copy()]
+    steps, accs = [np.zeros(nc, int)], [np.zeros(nc, bool)]
+    runs = 0
+    d = u.shape[1]
+    for k in range(1, length):
+        xi = u + sigma * rng.standard_normal((nc, d))
+        ratio = np.exp(-0.5 * (xi * xi - u * u))
+        keep = rng.random((nc, d)) < np.minimum(1.0, ratio)
+        cand = np.where(keep, xi, u)
+        fresh = rng.integers(0, NOISE_SEEDS, nc)
+        if noise and refresh < 1.0:
+            fresh = np.where(rng.random(nc) < refresh, fresh, nz)
+        cand_noise = fresh if noise else nz
+        y_c, rows_c = _to_y(limit_state(cand, cand_noise))
+        frames.append(rows_c)
+        runs += nc
+        acc = y_c > b
+        u = np.where(acc[:, None], cand, u)
+        y = np.where(acc, y_c, y)
+        nz = np.where(acc, cand_noise, nz)
+        ptr = np.where(acc[:, None], np.stack([np.full(nc, k), np.arange(nc)], axis=1), ptr)
+        us.append(u.copy())
+        ys.append(y.copy())
+        nzs.append(nz.copy())
+        ptrs.append(ptr.copy())
+        steps.append(np.full(nc, k))
+        accs.append(acc.copy())
+    # sample (chain j, step l) at position j·L + l (chain-major: the correlation factor reads it)
+    stack = lambda xs: np.stack(xs, axis=1).reshape((nc * length,) + xs[0].shape[1:])  # noqa: E731
+    all_rows = None
+    if all(f is not None for f in frames):
+        flat = stack(ptrs)
+        all_rows = pd.concat([frames[f].iloc[[r]] for f, r in flat], ignore_index=True)
+    return Level(index, b, stack(us), stack(ys), stack(nzs),
+                 np.repeat(np.arange(nc), length), stack(steps), stack(accs), runs, sigma,
+                 all_rows)
+
+
+def check_subset_settings(p0: float, n_per_level: int) -> None:
+    """ConfigError (exit 2) for a level probability outside (0, 0.5) or fewer than 2 chains."""
+    if not 0 < p0 < 0.5:
+        raise ConfigError(f"--level-probability: {p0} must be in (0, 0.5)")
+    if n_per_level * p0 < 2 or n_per_level < 4:
+        raise ConfigError(f"--per-level: {n_per_level} × {p0} gives fewer than 2 chains")
+
+
+def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: float = 0.1,
+                      n_per_level: int = 1000, threshold: float = 0.0, *,
+                      max_levels: int = 12, max_runs: int | None = None,
+                      proposal_std: float = 1.0, adapt: bool = True,
+                      target_acceptance: float = 0.44, noise: bool = True,
+                      noise_refresh: float = 1.0,
+                      state_dir: str | Path | None = None, settings: dict | None = None,
+                      progress: Callable[[str], None] | None = None) -> SubsetResult:
+    """Subset simulation (Au & Beck 2001) of P(y(u, ω) > ``threshold``), u ~ N(0, I_dim).
+
+    ``limit_state(u, noise)``: u (N, dim) float64, noise (N,) int64 seeds in [0, 2³¹) → y (N,)
+    (NaN counts as +∞), or (y, rows DataFrame with one row per point: carried with the samples).
+    Level 0 draws N = ``n_per_level`` points by plain Monte Carlo; level i + 1 runs
+    ⌈N p0⌉ MMA chains of ⌈1/p0⌉ states (proposal N(u_k, σ²) per component, σ =
+    ``proposal_std``) conditioned on y > b_i; with ``adapt`` σ is rescaled after each level,
+    σ ← σ·exp((a_i − a*)/√i) with a_i its acceptance rate and a* = ``target_acceptance``
+    (the adaptive scaling of Papaioannou et al. 2015 §4, between levels rather than inside
+    one, so every level is a plain Markov chain). Stops when b_i ≥ ``threshold`` (then
+    p̂ = p0^i·P̂(y > threshold | F_i)), or after ``max_levels`` levels or ``max_runs`` model runs
+    (``reached`` false: p̂ then is the probability of the last level's threshold, and the
+    result says so). With ``noise`` every proposal gets a fresh noise seed (see the module
+    docstring) — or, with ``noise_refresh`` q < 1, a fraction q of them (the others keep the
+    state's seed: a mixture of two valid kernels, for an event that depends strongly on the
+    noise, where fresh noise at every step is rarely accepted); without, the seed travels with
+    the state for ever (the chains then never explore the noise: biased, for tests only).
+
+    Resumable: with ``state_dir`` each finished level is saved (``level-NN.npz``/.json,
+    ``.parquet`` for rows) under a fingerprint of the settings; a re-run with the same settings
+    loads the levels it finds and continues. Level i's random numbers come from
+    ``numpy.random.default_rng([seed, i])``, so a resumed run gives the same result as one that
+    was never interrupted. Returns a :class:`SubsetResult`.
+    """
+    check_subset_settings(p0, n_per_level)
+    say = progress or (lambda _msg: None)
+    fp = _settings_hash({"seed": int(seed), "p0": p0, "n": int(n_per_level), "dim": int(dim),
+                         "threshold": float(threshold), "sigma": float(proposal_std),
+                         "adapt": bool(adapt), "target": float(target_acceptance),
+                         "noise": bool(noise), **(settings or {}),
+                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {})})
+    sdir = Path(state_dir) if state_dir is not None else None
+    levels: list[Level] = []
+    info: list[dict] = []
+    runs = 0
+    p_prod = 1.0
+    cov2 = 0.0
+    sigma = float(proposal_std)
+    reached = False
+    note = ""
+    b = -math.inf
+    for i in range(max_levels):
+        lev = _load_level(sdir, i, fp) if sdir is not None else None
+        if lev is None:
+            rng = np.random.default_rng([int(seed), i])
+            t0 = time.perf_counter()
+            if i == 0:
+                u = rng.standard_normal((n_per_level, dim))
+                nz = rng.integers(0, NOISE_SEEDS, n_per_level)
+                y, rows = _to_y(limit_state(u, nz))
+                lev = Level(0, -math.inf, u, y, nz, np.full(n_per_level, -1),
+                            np.zeros(n_per_level, int), np.zeros(n_per_level, bool),
+                            n_per_level, sigma, rows)
+            else:
+                lev = _mma_level(limit_state, levels[-1], b, i, p0, n_per_level, sigma, rng,
+                                 noise, noise_refresh)
+            lev.seconds = time.perf_counter() - t0
+            if sdir is not None:
+                _save_level(sdir, lev, fp)
+        levels.append(lev)
+        runs += lev.runs
+        sigma = lev.proposal_std
+        if adapt and i > 0 and np.isfinite(lev.acceptance_rate):
+            # Papaioannou et al. (2015) §4's scaling rule, applied between levels
+            sigma = float(np.clip(sigma * math.exp((lev.acceptance_rate - target_acceptance)
+                                                   / math.sqrt(i)), 0.05, 3.0))
+        b, n_above = _level_threshold(lev.y, p0)
+        final = b >= threshold
+        if final:
+            p_i = float(np.mean(lev.y > threshold))
+        else:
+            p_i = n_above / lev.n
+        if i == 0:
+            gamma = 0.0
+        else:
+            nc = int(lev.chain.max()) + 1
+            ind = (lev.y > (threshold if final else b)).reshape(nc, -1)
+            gamma = correlation_factor(ind)
+        d2 = (1 - p_i) / (lev.n * p_i) * (1 + gamma) if p_i > 0 else math.inf
+        cov2 += d2
+        p_prod *= p_i
+        info.append({"level": i, "conditioned_on": lev.conditioned_on,
+                     "threshold": float(threshold) if final else b, "p_conditional": p_i,
+                     "n": lev.n, "chains": int(lev.chain.max()) + 1 if i else 0,
+                     "acceptance_rate": lev.acceptance_rate, "gamma": gamma,
+                     "cov": math.sqrt(d2), "runs": lev.runs, "seconds": round(lev.seconds, 2),
+                     "final": final})
+        say(f"level {i}: b = {info[-1]['threshold']:.6g}, p_i = {p_i:.4g}, "
+            f"acceptance {lev.acceptance_rate:.3f}, γ = {gamma:.2f}, {runs} runs")
+        if final:
+            reached = True
+            break
+        if n_above == 0:
+            note = f"no sample above the level threshold at level {i} (b = {b:.6g})"
+            break
+        if max_runs is not None and runs + (n_per_level - n_above) > max_runs:
+            note = f"stopped at {runs} model runs (max_runs {max_runs})"
+            break
+    else:
+        note = f"stopped after max_levels = {max_levels}"
+    if not reached:
+        target = ("a failure (y = +∞)" if threshold >= FAIL_ONLY_THRESHOLD
+                  else f"y > {threshold:.6g}")
+        note += (f"; the target threshold was not reached: p̂ is P(y > {info[-1]['threshold']:.6g})"
+                 f", the last level's threshold, and P({target}) is below it (that event lies "
+                 "inside the last level's)")
+    p = p_prod
+    cov = math.sqrt(cov2)
+    return SubsetResult(p, cov, lognormal_interval(p, cov), runs, info, levels[-1],
+                        float(threshold) if reached else float(info[-1]["threshold"]), reached,
+                        p0, n_per_level, note.lstrip("; "))
+
+
+# --- FORM and importance sampling ----------------------------------------------------------------
+
+@dataclasses.dataclass
+class FormResult:
+    u: np.ndarray  # design point (d,)
+    beta: float
+    converged: bool
+    iterations: int
+    value: float  # surrogate at u*
+    grad_norm: float
+    reason: str  # why the design point is not usable ('' when it is)
+    trace: list
+
+    @property
+    def usable(self) -> bool:
+        return self.converged and not self.reason
+
+
+def form_search(value_and_grad: Callable[[np.ndarray], tuple[float, np.ndarray]], dim: int,
+                threshold: float, *, u0: np.ndarray | None = None, iterations: int = 30,
+                tol: float = 1e-3, max_step: float = 1.0) -> FormResult:
+    """The most probable point of {s(u) ≥ threshold}: HL-RF iteration on G(u) = threshold −
+    s(u), u_{k+1} = [(∇G·u_k − G(u_k))/|∇G|²] ∇G, each step limited to ``max_step`` in norm.
+
+    ``value_and_grad(u (d,)) → (s, ∂s/∂u (d,))``. Converged when |Δu| < tol·max(1, |u|) and
+    |G| < tol·max(1, |threshold|). The design point is refused (``reason`` set) when a gradient is
+    not finite or vanishes (the surrogate is flat or saturated: no direction to follow), or when
+    the iteration does not converge — importance sampling around it would then be a guess."""
+    u = np.zeros(dim) if u0 is None else np.asarray(u0, dtype=np.float64).copy()
+    trace = []
+    reason = ""
+    converged = False
+    s, g = math.nan, np.full(dim, math.nan)
+    k = 0
+    for k in range(1, iterations + 1):
+        s, g = value_and_grad(u)
+        s, g = float(s), np.asarray(g, dtype=np.float64)
+        gn = float(np.linalg.norm(g))
+        trace.append({"iteration": k, "value": s, "grad_norm": gn,
+                      "beta": float(np.linalg.norm(u))})
+        if not (np.isfinite(s) and np.all(np.isfinite(g))):
+            reason = f"the surrogate or its gradient is not finite at iteration {k}"
+            break
+        if gn < 1e-12 * max(1.0, abs(s)):
+            reason = (f"the surrogate's gradient vanishes at iteration {k} (|∇s| = {gn:.3g}): "
+                      "it is flat or saturated there")
+            break
+        G, dG = threshold - s, -g
+        new = (dG @ u - G) / (dG @ dG) * dG
+        step = new - u
+        sn = float(np.linalg.norm(step))
+        if sn > max_step:
+            step *= max_step / sn
+        u = u + step
+        if sn < tol * max(1.0, float(np.linalg.norm(u))) and abs(G) < tol * max(1.0,
+                                                                               abs(threshold)):
+            converged = True
+            break
+    if not converged and not reason:
+        reason = (f"the HL-RF iteration did not converge in {iterations} iterations "
+                  f"(last surrogate {s:.6g} against {threshold:.6g})")
+    return FormResult(u, float(np.linalg.norm(u)), converged, k, s,
+                      float(np.linalg.norm(g)), reason, trace)
+
+
+@dataclasses.dataclass
+class SamplingResult:
+    method: str
+    p: float
+    cov: float
+    interval: tuple[float, float]
+    runs: int
+    failures: int
+    ess: float | None = None  # Kish ESS of the weights of the failed points (IS)
+    ess_all: float | None = None  # Kish ESS of all weights (IS)
+    u: np.ndarray | None = None
+    y: np.ndarray | None = None
+    noise: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    rows: pd.DataFrame | None = None
+    threshold: float = 0.0
+    note: str = ""
+
+    def summary(self) -> dict:
+        return {"method": self.method, "p": self.p, "cov": self.cov,
+                "interval_95": list(self.interval), "runs": self.runs,
+                "failures": self.failures, "ess": self.ess, "ess_all": self.ess_all,
+                "threshold": self.threshold, "note": self.note}
+
+
+def _kish(w: np.ndarray) -> float:
+    s2 = float(np.sum(w * w))
+    return float(np.sum(w) ** 2 / s2) if s2 > 0 else 0.0
+
+
+def _batched(limit_state: LimitState, u: np.ndarray, noise: np.ndarray, batch: int):
+    ys, rows = [], []
+    for a in range(0, len(u), batch):
+        y, r = _to_y(limit_state(u[a:a + batch], noise[a:a + batch]))
+        ys.append(y)
+        rows.append(r)
+    return np.concatenate(ys), (None if rows[0] is None else pd.concat(rows, ignore_index=True))
+
+
+def importance_sampling(limit_state: LimitState, center: np.ndarray, n: int, seed: int = 0,
+                        threshold: float = 0.0, *, batch: int = 1024) -> SamplingResult:
+    """P(y > threshold) from n points u ~ N(center, I), weights w = φ(u)/φ(u − c) =
+    exp(|c|²/2 − u·c); noise seeds from their prior (weight 1). p̂ = mean(w·1_F),
+    CoV = std(w·1_F)/(√n p̂), a normal 95 % interval (clipped at 0), the Kish ESS."""
+    c = np.asarray(center, dtype=np.float64)
+    rng = np.random.default_rng([int(seed), 1_000_001])
+    u = c + rng.standard_normal((n, len(c)))
+    nz = rng.integers(0, NOISE_SEEDS, n)
+    y, rows = _batched(limit_state, u, nz, batch)
+    w = np.exp(0.5 * c @ c - u @ c)
+    f = y > threshold
+    wf = w * f
+    p = float(wf.mean())
+    sd = float(wf.std(ddof=1)) if n > 1 else math.nan
+    cov = sd / (math.sqrt(n) * p) if p > 0 else math.inf
+    half = Z95 * sd / math.sqrt(n)
+    return SamplingResult("is", p, cov, (max(0.0, p - half), p + half), n, int(f.sum()),
+                          _kish(wf[f]) if f.any() else 0.0, _kish(w), u, y, nz, w, rows,
+                          float(threshold))
+
+
+def monte_carlo(limit_state: LimitState, dim: int, n: int, seed: int = 0,
+                threshold: float = 0.0, *, batch: int = 1024) -> SamplingResult:
+    """Plain Monte Carlo: p̂ = k/n, CoV √((1 − p̂)/(n p̂)), the Clopper–Pearson 95 % interval."""
+    rng = np.random.default_rng([int(seed), 2_000_003])
+    u = rng.standard_normal((n, dim))
+    nz = rng.integers(0, NOISE_SEEDS, n)
+    y, rows = _batched(limit_state, u, nz, batch)
+    f = y > threshold
+    k = int(f.sum())
+    p = k / n
+    cov = math.sqrt((1 - p) / (n * p)) if k else math.inf
+    return SamplingResult("mc", p, cov, clopper_pearson(k, n), n, k, u=u, y=y, noise=nz,
+                          rows=rows, threshold=float(threshold))
+
+
+# --- the campaign adapter ------------------------------------------------------------------------
+
+DEFAULT_SURROGATE = "rate_limit_time_s"
+FORM_SURROGATE = "peak_mass_offset_m"
+
+
+class CampaignProblem:
+    """A campaign as a limit state in standard-normal space.
+
+    Coordinates: one per dispersion entry that is not ``fixed`` (a group is one coordinate), in
+    list order (``names``). A point u (N, d) → uniforms Φ(u) (clipped to [2⁻⁵³, 1 − 2⁻⁵³]) →
+    ``sampling.inverse_cdf`` → the input columns of ``campaign.rows_frame`` → the campaign's own
+    compiled kernel (``campaign.get_kernel``, one program for every call, batches padded to it).
+    The noise seeds s (N,) give each run the key ``fold_in(key(s), 0)`` (a scenario with
+    ``seed: s``). ``__call__`` → (level values y (N,), rows): y = the metric, +∞ for a failed run
+    (status not ``ok`` or a non-finite metric).
+    """
+
+    def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None):
+        from marv_jax.engine import campaign as camp
+        from marv_jax.numerics.metrics import METRIC_COLUMNS
+
+        if metric not in METRIC_COLUMNS:
+            raise ConfigError(f"--metric: '{metric}' is not a metric (one of "
+                              f"{', '.join(METRIC_COLUMNS)})")
+        c = camp.resolve(c)
+        if c.sampler == "grid":
+            raise ConfigError(f"{c.name}: key 'sampler': a grid campaign is a design, not a "
+                              "distribution; rare events need mc (lhs/sobol: their marginals)")
+        self.campaign = c
+        self.metric = metric
+        self.plant = camp.Plant(c)
+        self.dims = self.plant.sampler.dims
+        self.coords = [d for d in self.dims if d.entry.dist != "fixed"]
+        if not self.coords:
+            raise ConfigError(f"{c.name}: no dispersed input: nothing to sample")
+        self.names = [d.group_column or d.paths[0] for d in self.coords]
+        self.devs = camp.select_devices(devices)
+        self.batch = camp.kernel_batch(batch, len(self.devs))
+        self.kern = camp.get_kernel(self.plant, self.batch, self.devs)
+        self.runs = 0
+        self.seconds = 0.0
+
+    @property
+    def dim(self) -> int:
+        return len(self.coords)
+
+    def uniforms(self, u: np.ndarray) -> np.ndarray:
+        """(N, n_dims) uniforms of the sampler's dimensions (fixed ones 0.5, unused)."""
+        u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+        out = np.full((len(u), len(self.dims)), 0.5)
+        for j, d in enumerate(self.coords):
+            out[:, d.index] = np.clip(special.ndtr(u[:, j]), 2.0**-53, 1 - 2.0**-53)
+        return out
+
+    def values(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """Input columns (``Sampler.columns``, YAML units) of the points u (N, d)."""
+        return self.plant.sampler.values_at(self.uniforms(u))
+
+    def rows(self, u: np.ndarray, noise: np.ndarray) -> pd.DataFrame:
+        """The campaign rows of the points (``sample_id`` = index in the call) with
+        ``noise_seed`` and the coordinates ``u.<name>``."""
+        import jax
+
+        from marv_jax.engine import campaign as camp
+
+        u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+        noise = np.asarray(noise, dtype=np.int64)
+        frames = []
+        t0 = time.perf_counter()
+        for a in range(0, len(u), self.batch):
+            part = np.arange(a, min(a + self.batch, len(u)))
+            padded = camp._pad(part, self.batch)
+            vals = self.values(u[padded])
+            leaves = [(np.asarray(vals[p], dtype=np.float64) / f).astype(self.plant.np_dtype)
+                      for p, (_, f) in zip(self.plant.paths, self.plant.attrs, strict=True)]
+            if self.plant.random:
+                leaves.append(noise_keys(noise[padded]))
+            metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.plant,
+                                                                               leaves)))
+            fr = camp.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
+                                                           for k, v in vals.items()},
+                                 metrics, status)
+            frames.append(fr)
+        self.seconds += time.perf_counter() - t0
+        self.runs += len(u)
+        df = pd.concat(frames, ignore_index=True)
+        df.insert(2, "noise_seed", noise)
+        for j, name in enumerate(self.names):
+            df[f"u.{name}"] = u[:, j]
+        return df
+
+    def level_values(self, rows: pd.DataFrame) -> np.ndarray:
+        y = rows[self.metric].to_numpy(dtype=np.float64)
+        failed = (rows["status"].astype(str).to_numpy() != "ok") | ~np.isfinite(y)
+        return np.where(failed, np.inf, y)
+
+    def __call__(self, u, noise):
+        rows = self.rows(u, noise)
+        return self.level_values(rows), rows
+
+
+_NOISE_KEYS: dict = {}
+
+
+def noise_keys(seeds) -> np.ndarray:
+    """Key data (n, 2) uint32 of fold_in(key(s), 0) per seed s: the air of a scenario with
+    ``seed: s`` (the bits of ``config.sample_key_data(s, 0)``: the tests check them)."""
+    import jax
+    import jax.numpy as jnp
+
+    seeds = np.asarray(seeds, dtype=np.int64)
+    if not len(seeds):
+        return np.zeros((0, 2), np.uint32)
+    if "f" not in _NOISE_KEYS:
+        _NOISE_KEYS["f"] = jax.jit(jax.vmap(lambda s: jax.random.key_data(
+            jax.random.fold_in(jax.random.key(s), np.uint32(0)))))
+    size = 1 << max(3, (len(seeds) - 1).bit_length())
+    padded = np.concatenate([seeds, np.zeros(size - len(seeds), np.int64)])
+    return np.asarray(_NOISE_KEYS["f"](jnp.asarray(padded)), dtype=np.uint32)[:len(seeds)]
+
+
+# --- the smooth surrogate for FORM (jax.grad through the scan) ------------------------------------
+
+class CampaignSurrogate:
+    """s(u): the smooth surrogate of ``worst_case`` (soft-max through the scan, soft clips) of
+    the peak mass offset |r| (m) over the whole flight, as a function of the coordinates u, the
+    air held at the noise seed ``noise_seed``; ``value_and_grad(u (d,))`` by ``jax.grad``.
+    ``choice`` coordinates are held at the values of ``u_hold`` (their gradient is 0)."""
+
+    def __init__(self, problem: CampaignProblem, noise_seed: int, u_hold: np.ndarray,
+                 temperature: float = 1e-4):
+        import jax
+        import jax.numpy as jnp
+        import jax.scipy.special as jsp
+
+        from marv_jax.studies import worst_case
+
+        self.problem = problem
+        plant = problem.plant
+        if plant.nominal.env.sampled:
+            raise ConfigError(f"{problem.campaign.name}: key 'controller.rate_hz': the gradient "
+                              "search runs the continuous law only")
+        held_vals = problem.values(np.asarray(u_hold)[None])
+        smooth = worst_case.smooth_params(plant.nominal)
+        key = noise_keys([noise_seed])[0] if plant.random else None
+        eps = 2.0**-53
+        col = {d.index: j for j, d in enumerate(problem.coords)}
+
+        def mapped(entry, uj, nominal, held):
+            dist = entry.dist
+            phi = jnp.clip(jsp.ndtr(uj), eps, 1 - eps)
+            if dist == "uniform":
+                return entry.low + phi * (entry.high - entry.low)
+            if dist == "normal":
+                if entry.std == 0.0:
+                    return jnp.asarray(entry.mean)
+                if entry.truncate is None:
+                    return entry.mean + entry.std * uj
+                if isinstance(entry.truncate, tuple):
+                    lo, hi = ((t - entry.mean) / entry.std for t in entry.truncate)
+                else:
+                    lo, hi = -entry.truncate, entry.truncate
+                pa, pb = float(special.ndtr(lo)), float(special.ndtr(hi))
+                return entry.mean + entry.std * jnp.clip(jsp.ndtri(pa + phi * (pb - pa)), lo, hi)
+            if dist == "relative":
+                if entry.shape == "uniform":
+                    s = 2.0 * phi - 1.0
+                else:
+                    pa, pb = float(special.ndtr(-3.0)), float(special.ndtr(3.0))
+                    s = jnp.clip(jsp.ndtri(pa + phi * (pb - pa)), -3.0, 3.0) / 3.0
+                return nominal * (1.0 + s * (entry.pct / 100.0))
+            return jnp.asarray(held)  # choice: held
+
+        def surrogate(u):
+            leaves = []
+            for d in problem.dims:
+                for path, nominal in zip(d.paths, d.nominal, strict=True):
+                    held = float(held_vals[path][0])
+                    v = (mapped(d.entry, u[col[d.index]], nominal, held)
+                         if d.index in col else jnp.asarray(held))
+                    leaves.append((path, v))
+            by_path = dict(leaves)
+            out = [by_path[p] / f for p, (_, f) in zip(plant.paths, plant.attrs, strict=True)]
+            if key is not None:
+                out.append(jnp.asarray(key))
+            p = plant.params(out, smooth)
+            return worst_case._surrogate_run(p, FORM_SURROGATE, temperature,
+                                             problem.campaign.sim.n_steps > 5000)
+
+        self._vg = jax.jit(jax.value_and_grad(surrogate))
+
+    def value_and_grad(self, u):
+        import jax
+
+        v, g = jax.device_get(self._vg(np.asarray(u, dtype=np.float64)))
+        return float(v), np.asarray(g)
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def _most_probable(rows: pd.DataFrame, u: np.ndarray, failed: np.ndarray, k: int):
+    """Indices of the k failed points of highest standard-normal density (smallest |u|),
+    distinct (noise seed, u)."""
+    idx = np.flatnonzero(failed)
+    if not len(idx):
+        return []
+    r2 = np.sum(u[idx] ** 2, axis=1)
+    order = idx[np.argsort(r2, kind="stable")]
+    seen, out = set(), []
+    for i in order:
+        key = (int(rows["noise_seed"].iloc[i]), tuple(np.round(u[i], 12)))
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append(int(i))
+        if len(out) == k:
+            break
+    return out
+
+
+def cases_file(c, problem: CampaignProblem, rows: pd.DataFrame, picks: list[int],
+               u: np.ndarray) -> dict:
+    """A scenario file (``cases:`` form) of the campaign's scenario with one case per pick:
+    every dispersed path's value and ``seed`` = the point's noise seed (its air)."""
+    from marv_jax.scenario import config
+
+    base = {k: v for k, v in config.resolved_dict(c).items()
+            if k in config.Scenario.model_fields}
+    base["name"] = f"{c.name}_rare_failures"
+    cases = []
+    for rank, i in enumerate(picks):
+        sets: dict[str, Any] = {p: float(rows[p].iloc[i]) for p in problem.plant.paths}
+        if problem.plant.random:
+            sets["seed"] = int(rows["noise_seed"].iloc[i])
+        cases.append({"name": f"failure_{rank}",
+                      "description": f"|u| = {float(np.linalg.norm(u[i])):.4f}, status "
+                                     f"{rows['status'].iloc[i]}, {problem.metric} = "
+                                     f"{float(rows[problem.metric].iloc[i]):.6g}",
+                      "set": sets})
+    base["cases"] = cases
+    return base
+
+
+def verify_cases(path: Path, metric: str, threshold: float, expected: list[float]) -> list[dict]:
+    """Run a written cases file (``cases.run_cases``: one unbatched run per case) → per case its
+    status, its level value (metric, +∞ when failed) against the expected, and whether the
+    event (level value > ``threshold``) is reproduced."""
+    from marv_jax.studies import cases as cases_mod
+
+    df, _ = cases_mod.run_cases(path)
+    out = []
+    for (_, r), e in zip(df.iterrows(), expected, strict=True):
+        v = float(r[metric])
+        lv = math.inf if str(r["status"]) != "ok" or not math.isfinite(v) else v
+        out.append({"case": str(r["case"]), "status": str(r["status"]), "level_value": lv,
+                    "expected_level_value": float(e), "reproduced": bool(lv > threshold)})
+    return out
+
+
+def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
+             method: str = "subset", p0: float = 0.1, n_per_level: int = 1000,
+             failed_only: bool = False, surrogate: str = DEFAULT_SURROGATE, seed: int = 0,
+             max_levels: int = 12, max_runs: int | None = None, is_samples: int = 1000,
+             mc_samples: int = 10000, n_cases: int = 3, verify: bool = True,
+             devices: int | None = None, quiet: bool = False) -> dict:
+    """``marv rare``: estimate P(metric > threshold) (failed runs +∞) or, with ``failed_only``,
+    P(failure) with ``surrogate`` as the continuous level metric; write ``rare.json``,
+    ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
+    ``failures.yaml`` (the most probable failure points as runnable cases) into ``out``;
+    ``out/levels/`` holds the per-level state (subset: resumable)."""
+    from marv_jax.engine import campaign as camp
+    from marv_jax.store import io
+
+    if method not in ("subset", "is", "mc"):
+        raise ConfigError(f"--method: '{method}' (choose subset, is or mc)")
+    if method == "subset":
+        check_subset_settings(p0, n_per_level)
+    if method == "is" and not failed_only:
+        raise ConfigError("--method is: runs with --failed-only (its FORM search uses the "
+                          "smooth peak-mass-offset surrogate of a failure)")
+    if min(is_samples, mc_samples) < 2:
+        raise ConfigError("--samples: needs at least 2 model runs")
+    if failed_only:
+        level_metric = surrogate
+        x = FAIL_ONLY_THRESHOLD
+    else:
+        if metric is None or threshold is None:
+            raise ConfigError("marv rare: --metric and --threshold are needed (or --failed-only)")
+        if not np.isfinite(threshold):
+            raise ConfigError(f"--threshold: {threshold} must be finite")
+        level_metric, x = metric, float(threshold)
+    outp = Path(out)
+    if problem := io.writable_dir_problem(outp):
+        raise ConfigError(f"{outp}: output directory not writable: {problem}")
+    c = camp.resolve(c)
+    say = (lambda m: None) if quiet else (lambda m: print(f"marv rare: {m}", flush=True))
+    n_chains = max(2, math.ceil(n_per_level * p0))
+    prob = CampaignProblem(c, level_metric, batch={"subset": n_chains, "is": 64}.get(method, 256),
+                           devices=devices)
+    event = ("failure (any status but ok)" if failed_only
+             else f"{metric} > {threshold:g} (failed runs +∞)")
+    settings = {"campaign": camp.config_hash(c), "metric": level_metric, "event": event}
+    t0 = time.perf_counter()
+    extra: dict[str, Any] = {}
+    if method == "subset":
+        res = subset_simulation(prob, prob.dim, seed, p0, n_per_level, x,
+                                max_levels=max_levels, max_runs=max_runs,
+                                noise=prob.plant.random, state_dir=outp / "levels",
+                                settings=settings, progress=say)
+        summary = res.summary()
+        u_last, y_last, rows_last = res.last.u, res.last.y, res.last.rows
+    elif method == "mc":
+        res = monte_carlo(prob, prob.dim, mc_samples, seed, x, batch=prob.batch)
+        summary = res.summary()
+        u_last, y_last, rows_last = res.u, res.y, res.rows
+    else:
+        res, form = _importance(prob, c, x, failed_only, is_samples, seed, say)
+        extra["form"] = form
+        if res is None:
+            summary = {"method": "is", "p": None, "declined": True, "reason": form["reason"],
+                       "runs": prob.runs}
+            u_last = y_last = rows_last = None
+        else:
+            summary = res.summary()
+            u_last, y_last, rows_last = res.u, res.y, res.rows
+    wall = time.perf_counter() - t0
+    summary.update({"campaign": c.name, "config_hash": camp.config_hash(c), "event": event,
+                    "level_metric": level_metric, "seed": seed,
+                    "model_runs_this_process": prob.runs,
+                    "model_seconds_this_process": round(prob.seconds, 1),
+                    "wall_s": round(wall, 1), "coordinates": prob.names,
+                    "noise": ("a fresh noise seed per model run (the air of fold_in(key(s), 0)):"
+                              " p̂ is over coordinates and air jointly" if prob.plant.random
+                              else "none (the campaign's air is deterministic)"), **extra})
+    if method != "subset" and summary.get("p") is not None:
+        summary["interval_95"] = list(summary["interval_95"])
+    if rows_last is not None:
+        rows_last = rows_last.copy()
+        rows_last["level_value"] = y_last
+        io.write_parquet(outp / "samples.parquet", rows_last)
+        failed = y_last > x
+        picks = _most_probable(rows_last, u_last, failed, n_cases)
+        if picks:
+            doc = cases_file(c, prob, rows_last, picks, u_last)
+            io.write_yaml(outp / "failures.yaml", doc)
+            summary["cases_file"] = str(outp / "failures.yaml")
+            if verify:
+                summary["cases_check"] = verify_cases(
+                    outp / "failures.yaml", level_metric, x,
+                    [float(y_last[i]) for i in picks])
+    io.write_json(outp / "rare.json", _jsonable(summary))
+    io.write_text(outp / "rare.md", markdown(summary))
+    return summary
+
+
+def _importance(prob: CampaignProblem, c, x: float, failed_only: bool, n: int, seed: int, say):
+    """FORM on the smooth peak-mass-offset surrogate, then IS with the exact event."""
+    r_max = float(c.actuator.r_max_m)
+    s_threshold = 0.9 * r_max  # the surrogate's limit state: |r| reaches 90 % of its stroke
+    noise_seed = 0
+    surr = CampaignSurrogate(prob, noise_seed, np.zeros(prob.dim))
+    say(f"FORM: HL-RF on the smooth peak mass offset ≥ {s_threshold:g} m (air of noise seed "
+        f"{noise_seed})")
+    form = form_search(surr.value_and_grad, prob.dim, s_threshold, iterations=20)
+    info = {"surrogate": f"smooth {FORM_SURROGATE} ≥ {s_threshold:g} m",
+            "noise_seed": noise_seed, "beta": form.beta, "converged": form.converged,
+            "iterations": form.iterations, "value": form.value, "grad_norm": form.grad_norm,
+            "reason": form.reason, "trace": form.trace,
+            "design_point": dict(zip(prob.names, form.u.tolist(), strict=True))}
+    if form.usable:
+        y_star, rows_star = prob(form.u[None], np.array([noise_seed]))
+        info["exact_at_design_point"] = {"status": str(rows_star["status"].iloc[0]),
+                                         "level_value": float(y_star[0])}
+        if not y_star[0] > x:
+            form.reason = ("the exact model does not fail at the surrogate's design point "
+                           f"(status {rows_star['status'].iloc[0]}): the surrogate's gradient "
+                           "does not lead into the failure domain")
+            info["reason"] = form.reason
+    if not form.usable:
+        say(f"importance sampling declined: {form.reason}")
+        return None, info
+    res = importance_sampling(prob, form.u, n, seed, x, batch=prob.batch)
+    return res, info
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else str(v)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def markdown(s: dict) -> str:
+    """``rare.md`` from a ``rare.json`` summary."""
+    lines = [f"# Rare event: {s.get('campaign', '')}", "",
+             f"Event: {s.get('event')}; level metric `{s.get('level_metric')}`; method "
+             f"**{s['method']}**; noise: {s.get('noise')}.", ""]
+    if s.get("declined"):
+        lines += [f"**Declined**: {s['reason']}.", ""]
+    else:
+        lo, hi = s["interval_95"]
+        lines += ["| p̂ | CoV | 95 % interval | model runs |", "|---|---|---|---|",
+                  f"| {s['p']:.4g} | {s['cov']:.3g} | [{lo:.3g}, {hi:.3g}] | {s['runs']} |", ""]
+    if s.get("levels"):
+        lines += ["| level | threshold b_i | p_i | chains | acceptance | γ_i | δ_i | runs |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for lv in s["levels"]:
+            b = ("failure" if float(lv["threshold"]) >= FAIL_ONLY_THRESHOLD
+                 else f"{float(lv['threshold']):.6g}")
+            lines.append(f"| {lv['level']} | {b} | {lv['p_conditional']:.4g} "
+                         f"| {lv['chains']} | {float(lv['acceptance_rate']):.3f} "
+                         f"| {float(lv['gamma']):.2f} | {float(lv['cov']):.3f} | {lv['runs']} |")
+        lines += ["", "CoV: Au & Beck (2001), with the chain correlation factor γ_i and without "
+                  "the correlation between levels (an under-estimate); the interval is "
+                  "p̂·exp(±1.96 √ln(1 + δ²)), expected coverage somewhat below 95 %.", ""]
+    if s.get("ess") is not None:
+        lines += [f"Importance sampling: {s['failures']} failed points, Kish ESS of their "
+                  f"weights {s['ess']:.1f} (of all weights {s['ess_all']:.1f}).", ""]
+    if s.get("note"):
+        lines += [f"Note: {s['note']}.", ""]
+    if s.get("cases_file"):
+        lines += [f"Most probable failure points: `{s['cases_file']}` (run it with "
+                  "`marv simulate FILE --out DIR`)."]
+        for cc in s.get("cases_check", []):
+            lines.append(f"- {cc['case']}: re-run status {cc['status']}, level value "
+                         f"{float(cc['level_value']):.6g} (in the estimate: "
+                         f"{float(cc['expected_level_value']):.6g}): event "
+                         f"{'reproduced' if cc['reproduced'] else 'NOT reproduced'}")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["subset_simulation", "importance_sampling", "monte_carlo", "form_search",
+           "correlation_factor", "lognormal_interval", "clopper_pearson", "CampaignProblem",
+           "CampaignSurrogate", "noise_keys", "run_rare", "markdown", "SubsetResult",
+           "SamplingResult", "FormResult"]

@@ -1,0 +1,640 @@
+"""Variance-based (Sobol') sensitivity of a campaign's metrics (``marv sobol``).
+
+Design. Every entry of the campaign's ``dispersions`` is one sampling dimension (``sampling``), so
+the unit hypercube of the analysis is the sampler's: SALib's Saltelli/Sobol' design
+(``SALib.sample.sobol.sample``, scrambled, ``calc_second_order=False``: N (D + 2) points for N
+base samples and D dimensions, N a power of two) gives u ∈ [0, 1)^D, and column d goes through
+the inverse CDF of dispersion d (``sampling.inverse_cdf``; a group's paths all take the same u,
+as in the sampler) — :func:`design_values` is ``Sampler.values`` with the design's u in place of
+the sampler's. The points run through the campaign's own compiled kernel
+(``campaign.compute_rows_from_values``, in chunks of ``chunk_size``); the campaign's ``seed``
+seeds the design (and the bootstrap of the confidence intervals), its ``samples`` and
+``sampler`` are not used.
+
+Analysis. ``SALib.analyze.sobol.analyze`` (Saltelli 2010 estimators of the first-order S1 and
+total-order ST indices, bootstrap confidence intervals at ``conf_level``) → one DataFrame per
+metric with columns input, S1, S1_conf, ST, ST_conf (:func:`sobol_indices`). An input is named
+by its dispersed path, or ``group.<name>`` for a group.
+
+Failed runs. The estimators need an output for every point. A failed run (status other than
+'ok', or a non-finite metric; the convention of ``marv report``) gets the **largest healthy
+value** of that metric (a worst-case imputation: failures count as "large" outcomes, which is
+what they are for an overshoot or a settling time); the count is reported beside the indices
+(``n_failed``), and the indices then describe the imputed output — treat them with care when
+more than a few percent of the runs failed. A metric that is constant over the design has no
+variance to apportion: its indices are NaN.
+
+Spearman. For comparison, :func:`run_sobol` also computes Spearman's ρ of each input against
+the metric on the 2N base points of the design (its A and B matrices: a scrambled Sobol' sample
+of the campaign's distribution) and, with ``mc_samples`` > 0, on a plain Monte-Carlo run of the
+campaign (its own sampler, through the same compiled kernel), over the healthy runs, with input
+values in YAML units (a group by its factor), as ``marv report`` does. ``sobol.md`` compares the
+rankings (:func:`compare_rankings`): ρ measures monotone trends only, S1 all of an input's main
+effect (ρ² ≈ S1 for a near-linear effect), ST − S1 its interactions; a difference is explained
+only where it stands out of the estimators' noise, and a design too small to resolve the
+indices is said to be so.
+
+Derivative-based measures (DGSM, ``marv report --dgsm N``). :func:`run_dgsm` samples N points of
+the campaign's dispersion box (``worst_case.build_box``: one coordinate z_i ∈ [0, 1] per bounded
+entry, x_i = lo_i + z_i (hi_i − lo_i), a group's shared factor for a relative group), takes
+∂f/∂z of the smooth surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the
+RK4 scan, vmapped over points) and reduces them (:func:`dgsm_indices`, Sobol' & Kucherenko 2009;
+Kucherenko et al. 2009) to ν_i = E[(∂f/∂x_i)²], the upper bound (hi − lo)² ν_i / (π² Var f) on
+the total Sobol' index S_T,i of an input uniform on [lo, hi], and μ*_i = E|∂f/∂x_i| (hi − lo).
+The expectations are over the box with every coordinate **uniform** (a ``normal`` entry is
+spread uniformly over its box, mean ± kσ), so the indices describe the surrogate on the box,
+not the campaign's own distribution; ``choice``/``fixed`` entries are held at the campaign's
+own draws (their variance enters Var f, never a gradient). Points whose value or gradient is
+not finite are dropped and counted.
+
+References: I. M. Sobol', S. Kucherenko, "Derivative based global sensitivity measures and
+their link with global sensitivity indices", Math. Comput. Simul. 79 (2009) 3009–3017;
+S. Kucherenko, M. Rodriguez-Fernandez, C. Pantelides, N. Shah, "Monte Carlo evaluation of
+derivative-based global sensitivity measures", Reliab. Eng. Syst. Saf. 94 (2009) 1135–1148.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import qmc
+
+from marv_jax.analysis import stats
+from marv_jax.engine import sampling
+from marv_jax.scenario.config import ConfigError
+from marv_jax.store import io
+
+INDEX_COLUMNS = ("input", "S1", "S1_conf", "ST", "ST_conf")
+NUM_RESAMPLES = 100
+CONF_LEVEL = 0.95
+
+
+# --- the design ----------------------------------------------------------------------------------
+
+def problem(names: Sequence[str]) -> dict:
+    """SALib problem on the unit hypercube, one variable per name."""
+    names = list(names)
+    return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
+
+
+def check_base_samples(n: int) -> int:
+    n = int(n)
+    if n < 2 or n & (n - 1):
+        raise ConfigError(f"--base-samples: {n} must be a power of two ≥ 2 (Sobol' sequence "
+                          "balance), e.g. 64, 256, 1024")
+    return n
+
+
+def saltelli_design(n_dims: int, base_samples: int, seed: int) -> np.ndarray:
+    """SALib's Saltelli/Sobol' design in [0, 1)^n_dims, first and total order only:
+    (base_samples · (n_dims + 2), n_dims), rows in SALib's order (A, AB_1 … AB_D, B per base
+    sample)."""
+    from SALib.sample import sobol as sobol_sample
+
+    n = check_base_samples(base_samples)
+    return np.asarray(sobol_sample.sample(problem([f"u{d}" for d in range(n_dims)]), n,
+                                          calc_second_order=False, scramble=True,
+                                          seed=int(seed)), dtype=np.float64)
+
+
+def base_rows(n_dims: int, base_samples: int) -> np.ndarray:
+    """Row indices of the A and B matrices of a design (2N points of the input distribution)."""
+    step = n_dims + 2
+    starts = np.arange(base_samples) * step
+    return np.sort(np.concatenate([starts, starts + step - 1]))
+
+
+def input_names(c) -> list[str]:
+    """One name per sampling dimension: its path, or ``group.<name>`` for a group."""
+    return [d.group_column or d.paths[0] for d in sampling.dimensions(c)]
+
+
+def design_values(c, u: np.ndarray) -> dict[str, np.ndarray]:
+    """Input columns (``Sampler.columns``, YAML units) of the points ``u`` (n, D) in [0, 1):
+    ``Sampler.values`` with these uniforms."""
+    sampler = sampling.Sampler(c)
+    u = np.asarray(u, dtype=np.float64)
+    if u.ndim != 2 or u.shape[1] != sampler.n_dims:
+        raise ValueError(f"design_values: u must be (n, {sampler.n_dims}), got {u.shape}")
+    return sampler.values_at(u)
+
+
+# --- the analysis --------------------------------------------------------------------------------
+
+def fill_failed(y, failed=None) -> tuple[np.ndarray, int, float]:
+    """Outputs with failed runs (``failed`` or non-finite) set to the largest healthy value →
+    (filled outputs, number filled, the fill value; NaN when no run is healthy)."""
+    y = np.asarray(y, dtype=np.float64).copy()
+    bad = ~np.isfinite(y)
+    if failed is not None:
+        bad |= np.asarray(failed, dtype=bool)
+    if bad.all():
+        return np.full_like(y, np.nan), int(bad.sum()), float("nan")
+    fill = float(np.max(y[~bad]))
+    y[bad] = fill
+    return y, int(bad.sum()), fill
+
+
+def sobol_indices(y, names: Sequence[str], *, seed: int = 1,
+                  num_resamples: int = NUM_RESAMPLES,
+                  conf_level: float = CONF_LEVEL) -> pd.DataFrame:
+    """First- and total-order Sobol' indices of outputs ``y`` of a :func:`saltelli_design`
+    (``SALib.analyze.sobol.analyze``) → DataFrame (input, S1, S1_conf, ST, ST_conf). NaN
+    indices for a constant output; ValueError on a non-finite output (see :func:`fill_failed`).
+    """
+    from SALib.analyze import sobol as sobol_analyze
+
+    names = list(names)
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if y.size % (len(names) + 2):
+        raise ValueError(f"{y.size} outputs is not N·(D + 2) for D = {len(names)}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("sobol_indices: non-finite outputs (replace failed runs first)")
+    if np.ptp(y) <= np.finfo(float).eps * max(1.0, float(np.max(np.abs(y)))):
+        nan = np.full(len(names), np.nan)
+        return pd.DataFrame({"input": names, "S1": nan, "S1_conf": nan, "ST": nan,
+                             "ST_conf": nan})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        # SALib treats seed 0 as "no seed"
+        res = sobol_analyze.analyze(problem(names), y, calc_second_order=False,
+                                    num_resamples=int(num_resamples),
+                                    conf_level=float(conf_level), seed=int(seed) or 1)
+    return pd.DataFrame({"input": names, **{k: np.asarray(res[k], dtype=np.float64)
+                                            for k in INDEX_COLUMNS[1:]}})
+
+
+@dataclasses.dataclass
+class SobolResult:
+    campaign: object
+    base_samples: int
+    names: list  # one per dimension
+    design: np.ndarray  # u, (N (D + 2), D)
+    rows: pd.DataFrame  # the engine's rows of the design points (sample_id = design row)
+    indices: dict  # metric → DataFrame(input, S1, S1_conf, ST, ST_conf, spearman[, spearman_mc])
+    failed: dict  # metric → {"n_failed", "fill_value", "by_status"}
+    timings: dict
+    mc_rows: pd.DataFrame | None = None  # rows of the plain Monte-Carlo run, if one was asked
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.rows)
+
+
+def _input_matrix(c, rows: pd.DataFrame) -> pd.DataFrame:
+    """One column per dimension (its path's values, or its group factor), named by input."""
+    dims = sampling.dimensions(c)
+    return pd.DataFrame({name: rows[d.group_column or d.paths[0]].to_numpy(dtype=float)
+                         for name, d in zip(input_names(c), dims, strict=True)},
+                        index=rows.index)
+
+
+def _healthy_spearman(c, rows: pd.DataFrame, metric: str) -> np.ndarray:
+    """Spearman ρ of each input against ``metric`` over the healthy rows (as ``marv report``)."""
+    y = rows[metric].to_numpy(dtype=float)
+    bad = (rows["status"].astype(str).to_numpy() != "ok") | ~np.isfinite(y)
+    X = _input_matrix(c, rows)
+    yb = pd.DataFrame({metric: np.where(bad, np.nan, y)}, index=X.index)
+    return stats.spearman(X, yb)[metric].to_numpy()
+
+
+def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",), *,
+              seed: int | None = None, chunk_size: int | None = None, devices=None,
+              num_resamples: int = NUM_RESAMPLES, conf_level: float = CONF_LEVEL,
+              mc_samples: int = 0) -> SobolResult:
+    """Sobol' indices of ``metrics`` over the campaign's dispersions (see the module doc).
+
+    ``mc_samples`` > 0 also runs the campaign itself with ``samples = mc_samples`` (its own
+    sampler, sample ids 0 … mc_samples − 1, what ``marv run --samples`` computes) through the
+    same kernel, and adds its Spearman ρ as ``spearman_mc``."""
+    from marv_jax.engine import campaign
+    from marv_jax.numerics.metrics import METRIC_COLUMNS
+
+    metrics = list(metrics)
+    bad = [m for m in metrics if m not in METRIC_COLUMNS]
+    if bad:
+        raise ConfigError(f"--metric: unknown metric(s) {bad} (one of "
+                          f"{', '.join(METRIC_COLUMNS)})")
+    n = check_base_samples(base_samples)
+    if mc_samples < 0:
+        raise ConfigError(f"--mc-samples: {mc_samples} must be ≥ 0")
+    seed = int(c.seed if seed is None else seed)
+    names = input_names(c)
+    d = len(names)
+    u = saltelli_design(d, n, seed)
+    cs = min(chunk_size or c.chunk_size, len(u))  # one kernel for the design and the MC run
+    devs = campaign.select_devices(devices)
+    kern = campaign.get_kernel(campaign.Plant(campaign.resolve(c)),
+                               campaign.kernel_batch(cs, len(devs)), devs)  # (cached) compile
+    t0 = time.perf_counter()
+    rows = campaign.compute_rows_from_values(c, design_values(c, u), devices=devices,
+                                             chunk_size=cs)
+    run_s = time.perf_counter() - t0
+    mc_rows, mc_s = None, 0.0
+    if mc_samples:
+        t0 = time.perf_counter()
+        mc_rows = campaign.compute_rows(c.model_copy(update={"samples": int(mc_samples)}),
+                                        np.arange(mc_samples), devices=devices, chunk_size=cs)
+        mc_s = time.perf_counter() - t0
+    status = rows["status"].astype(str).to_numpy()
+    base = base_rows(d, n)
+    indices, failed = {}, {}
+    for m in metrics:
+        y = rows[m].to_numpy(dtype=float)
+        is_bad = (status != "ok") | ~np.isfinite(y)
+        filled, n_bad, fill = fill_failed(y, is_bad)
+        by = pd.Series(status[is_bad]).value_counts().to_dict() if n_bad else {}
+        failed[m] = {"n_failed": n_bad, "fill_value": fill, "by_status": by}
+        if n_bad == len(y):
+            nan = np.full(d, np.nan)
+            df = pd.DataFrame({"input": names, "S1": nan, "S1_conf": nan, "ST": nan,
+                               "ST_conf": nan})
+        else:
+            df = sobol_indices(filled, names, seed=seed, num_resamples=num_resamples,
+                               conf_level=conf_level)
+        df["spearman"] = _healthy_spearman(c, rows.iloc[base], m)
+        if mc_rows is not None:
+            df["spearman_mc"] = _healthy_spearman(c, mc_rows, m)
+        indices[m] = df
+    timings = {"compile_s": round(kern.compile_s, 3), "runs": len(rows), "run_s": round(run_s, 3),
+               "runs_per_s": round(len(rows) / run_s, 3) if run_s > 0 else None,
+               "mc_runs": int(mc_samples), "mc_s": round(mc_s, 3)}
+    return SobolResult(c, n, names, u, rows, indices, failed, timings, mc_rows)
+
+
+# --- Sobol' against Spearman ---------------------------------------------------------------------
+
+NOISY_CONF = 0.1  # a ± half-width above this on an index: the ranking is not resolved
+
+
+def compare_rankings(df: pd.DataFrame, n_points: int, rho: str = "spearman",
+                     top: int = 3) -> dict:
+    """How the ST ranking compares with the |ρ| ranking (column ``rho``, from ``n_points``
+    healthy runs) and why they may differ; a reason is given only where it stands out of both
+    estimators' noise (the bootstrap ± of S1 and ST; about 2/√n for ρ).
+    Returns {'verdict', 'top_st', 'top_rho', 'rank_corr', 'overlap', 'noise', 's1_sum',
+    'noisy', 'reasons'}."""
+    ok = df.dropna(subset=["ST"])
+    k = min(top, max(1, len(ok) - 1))  # not every input: that "agrees" trivially
+    by_st = ok.sort_values("ST", ascending=False, kind="mergesort")
+    by_rho = ok.assign(a=ok[rho].abs()).sort_values("a", ascending=False,
+                                                    na_position="last", kind="mergesort")
+    top_st, top_rho = list(by_st["input"][:k]), list(by_rho["input"][:k])
+    noise = 2.0 / math.sqrt(max(n_points, 1))
+    rank_corr = float("nan")
+    if len(ok) >= 3:
+        rank_corr = float(stats.spearman(
+            pd.DataFrame({"ST": ok["ST"].to_numpy()}),
+            pd.DataFrame({"rho": ok[rho].abs().to_numpy()}))["rho"].iloc[0])
+    overlap = len(set(top_st) & set(top_rho))
+    if k == 0:
+        verdict = "undefined (no index: constant metric or every run failed)"
+    elif top_st == top_rho:
+        verdict = "agree"
+    elif set(top_st) == set(top_rho):
+        verdict = "agree on the top inputs (not on their order)"
+    elif top_st[:1] == top_rho[:1] or overlap >= max(1, k - 1):
+        verdict = "partly agree"
+    else:
+        verdict = "disagree"
+    s1_sum = float(ok["S1"].clip(lower=0).sum()) if len(ok) else float("nan")
+    head = by_st.head(max(k, 1))
+    worst_conf = float(np.nanmax(head[["S1_conf", "ST_conf"]].to_numpy())) if len(ok) else 0.0
+    noisy = worst_conf > NOISY_CONF
+    reasons = []
+    if len(ok) and s1_sum < 0.8 and not noisy:
+        reasons.append(f"ΣS1 = {s1_sum:.2f} < 1: about {max(0.0, 1 - s1_sum):.0%} of the "
+                       "variance comes from interactions, which no one-input-at-a-time "
+                       "correlation can see")
+    for r in by_st.itertuples():
+        st, s1, r_ = r.ST, r.S1, getattr(r, rho)
+        s1c = r.S1_conf if np.isfinite(r.S1_conf) else 0.0
+        stc = r.ST_conf if np.isfinite(r.ST_conf) else 0.0
+        if not np.isfinite(st) or st < 0.05:
+            continue
+        if np.isfinite(r_) and s1 - s1c > (abs(r_) + noise) ** 2:
+            kind = ("a non-monotone main effect (U-shaped or periodic, e.g. an azimuth), "
+                    "invisible to a rank correlation" if abs(r_) < noise else
+                    "a main effect that is partly non-monotone")
+            reasons.append(f"{r.input}: S1 = {s1:.2f} ± {s1c:.2f} but |ρ| = {abs(r_):.2f} "
+                           f"(noise {noise:.2f}): {kind}")
+        if st - max(s1, 0.0) > max(0.05, math.hypot(s1c, stc)):
+            reasons.append(f"{r.input}: ST − S1 = {st - max(s1, 0.0):.2f} (± about "
+                           f"{math.hypot(s1c, stc):.2f}): acts through interactions with other "
+                           "inputs")
+    return {"verdict": verdict, "top_st": top_st, "top_rho": top_rho, "rank_corr": rank_corr,
+            "overlap": overlap, "noise": noise, "s1_sum": s1_sum, "noisy": noisy,
+            "worst_conf": worst_conf, "reasons": reasons}
+
+
+def write_sobol(result: SobolResult, out: str | Path, source: str | Path = "") -> Path:
+    """``sobol.md`` (tables, the comparison with Spearman) and ``sobol.csv`` (one row per
+    metric and input) in ``out``; returns the path of sobol.md."""
+    from marv_jax.analysis.report import _md
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    c = result.campaign
+    n, d = result.base_samples, len(result.names)
+    mc = result.mc_rows is not None
+    table = pd.concat([df.assign(metric=m, n_failed=result.failed[m]["n_failed"])
+                       for m, df in result.indices.items()], ignore_index=True)
+    table = table[["metric", *INDEX_COLUMNS, "spearman", *(["spearman_mc"] if mc else []),
+                   "n_failed"]]
+    table.to_csv(out / "sobol.csv", index=False)
+    t = result.timings
+    md = [f"# Sobol' sensitivity: {c.name}", "",
+          f"- campaign: `{source}` (seed {c.seed})",
+          f"- design: SALib Saltelli/Sobol' (scrambled, first and total order), N = {n} base "
+          f"samples × (D + 2) = {result.n_runs} runs over D = {d} dispersions (one dimension "
+          "per `dispersions` entry, mapped through its inverse CDF; a group is one input)",
+          f"- engine: compile {t['compile_s']:.1f} s, then {t['runs']} runs in "
+          f"{t['run_s']:.1f} s"
+          + (f" ({t['runs_per_s']:.1f} runs/s)" if t.get("runs_per_s") else "")
+          + (f"; plain Monte-Carlo run of the campaign: {t['mc_runs']} samples in "
+             f"{t['mc_s']:.1f} s" if mc else ""),
+          f"- indices: `SALib.analyze.sobol`, ± = {CONF_LEVEL:.0%} bootstrap half-width "
+          f"({NUM_RESAMPLES} resamples). Spearman ρ over the healthy runs, input values in "
+          f"YAML units (a group by its factor): 'ρ base' on the design's 2N = {2 * n} base "
+          "points (its A and B matrices, a scrambled Sobol' sample of the campaign's "
+          "distribution)"
+          + (f", 'ρ MC' on the plain Monte-Carlo run ({t['mc_runs']} samples of the campaign's "
+             "own sampler, as `marv report` computes it)" if mc else ""),
+          "- failed runs (status other than 'ok', or a non-finite metric) get the largest "
+          "healthy value of the metric (worst-case imputation; Sobol' needs every output); "
+          "Spearman leaves them out", ""]
+    for m, df in result.indices.items():
+        f = result.failed[m]
+        rho = "spearman_mc" if mc else "spearman"
+        n_rho = int(result.mc_rows["status"].astype(str).eq("ok").sum()) if mc else 2 * n
+        cmp = compare_rankings(df, n_rho, rho)
+        md += [f"## {m}", ""]
+        if f["n_failed"]:
+            by = ", ".join(f"{k}: {v}" for k, v in f["by_status"].items())
+            md += [f"{f['n_failed']} of {result.n_runs} runs failed ({by}) and were set to "
+                   f"{f['fill_value']:.4g}"
+                   + (" — **more than 5 % of the runs: the indices describe the imputed "
+                      "output**" if f["n_failed"] > 0.05 * result.n_runs else "") + ".", ""]
+        else:
+            md += [f"no failed run among the {result.n_runs}.", ""]
+        if df["ST"].isna().all():
+            md += ["no index: the metric is constant over the design (or every run failed).",
+                   ""]
+            continue
+        srt = df.sort_values("ST", ascending=False, kind="mergesort")
+        heads = ["rank", "input", "S1", "± S1", "ST", "± ST", "ST − S1", "ρ base"]
+        heads += ["ρ MC"] if mc else []
+        md += [_md(heads, [(i + 1, r.input, r.S1, r.S1_conf, r.ST, r.ST_conf, r.ST - r.S1,
+                            r.spearman, *([r.spearman_mc] if mc else []))
+                           for i, r in enumerate(srt.itertuples())]), ""]
+        which = "ρ MC" if mc else "ρ base"
+        md += ["### Sobol' against Spearman", "",
+               f"- top {len(cmp['top_st'])} by ST: {', '.join(cmp['top_st'])}",
+               f"- top {len(cmp['top_rho'])} by |{which}|: {', '.join(cmp['top_rho'])}",
+               f"- rank correlation of ST and |{which}| over the inputs: "
+               f"{cmp['rank_corr']:.2f}; ΣS1 = {cmp['s1_sum']:.2f}; |ρ| below about "
+               f"2/√n = {cmp['noise']:.2f} is noise (n = {n_rho})",
+               f"- the rankings **{cmp['verdict']}**."]
+        if cmp["noisy"]:
+            md += [f"- at N = {n} the indices are not resolved (± up to {cmp['worst_conf']:.2f} "
+                   "on the leading inputs" + ("; ΣS1 > 1 is estimator noise" if
+                                              cmp["s1_sum"] > 1 else "")
+                   + "): differences between the rankings within these bands mean nothing; "
+                   "raise --base-samples (the ± shrink as 1/√N)"]
+        if cmp["reasons"]:
+            md += ["- where they differ beyond the noise:"] + [f"  - {r}"
+                                                                for r in cmp["reasons"]]
+        elif cmp["verdict"] != "agree" and not cmp["noisy"]:
+            md += ["- no interaction or non-monotone effect stands out of the noise: the "
+                   "difference is within the estimators' uncertainty at this N"]
+        md += [""]
+    path = out / "sobol.md"
+    io.write_text(path, "\n".join(md))
+    return path
+
+
+# --- derivative-based global sensitivity measures (DGSM) -----------------------------------------
+
+DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank")
+# Points per gradient call: one compile per batch shape, memory ∝ chunk × steps (the remat'ed
+# scan keeps one carry per step: `marv report --dgsm 64` of the quickstart peaked at 2.2 GB). On
+# CPU the reverse pass is bound by XLA's per-op dispatch, not by the batch: 64 points in one call
+# cost 1.5× one call of 8 (benchmarks/RESULTS.md, 2026-12-16), so `--dgsm 64` is one call.
+DGSM_CHUNK = 64
+
+
+def dgsm_indices(grad_z, values, lo, hi, names: Sequence[str]) -> tuple[pd.DataFrame, int]:
+    """Derivative-based global sensitivity measures of one output (Sobol' & Kucherenko 2009;
+    Kucherenko et al. 2009) from gradients at N points of a box.
+
+    ``grad_z`` (N, D): ∂f/∂z_i at points z uniform in [0, 1]^D, where input i is
+    x_i = lo_i + z_i (hi_i − lo_i); ``values`` (N,): f at the same points; ``lo``, ``hi`` (D,):
+    the inputs' ranges in their own units. Rows with a non-finite value or gradient are dropped.
+    Returns (DataFrame with one row per input: input, lo, hi, nu, bound_st, mu_star, rank; the
+    number of dropped rows):
+
+    - ``nu`` = ν_i = E[(∂f/∂x_i)²] = E[(∂f/∂z_i)²] / (hi_i − lo_i)², in (f units / x_i units)²;
+    - ``bound_st`` = (hi_i − lo_i)² ν_i / (π² Var f): for x_i uniform on [lo_i, hi_i], the
+      Poincaré inequality gives S_T,i ≤ bound_st (Sobol' & Kucherenko 2009; 12/π² ≈ 1.22
+      times S_T,i for a linear f); Var f with ddof = 1; NaN when Var f = 0 or N < 2;
+    - ``mu_star`` = E|∂f/∂x_i| (hi_i − lo_i) = E|∂f/∂z_i|, in f units (Morris' μ*, the limit
+      of elementary effects, Kucherenko et al. 2009);
+    - ``rank``: 1 = the largest E[(∂f/∂z_i)²] (the order of ``bound_st``; units-free).
+    """
+    names = list(names)
+    g = np.asarray(grad_z, dtype=np.float64)
+    f = np.asarray(values, dtype=np.float64).ravel()
+    lo = np.asarray(lo, dtype=np.float64).ravel()
+    hi = np.asarray(hi, dtype=np.float64).ravel()
+    if g.shape != (f.size, len(names)) or lo.shape != (len(names),) or hi.shape != lo.shape:
+        raise ValueError(f"dgsm_indices: grad_z {g.shape}, values {f.shape}, lo {lo.shape}, "
+                         f"hi {hi.shape} for {len(names)} inputs")
+    span = hi - lo
+    if not np.all(np.isfinite(span) & (span > 0)):
+        raise ValueError("dgsm_indices: every range needs finite hi > lo")
+    keep = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
+    g, f = g[keep], f[keep]
+    nan = np.full(len(names), np.nan)
+    nu_z, mu_star, var = nan, nan, np.nan
+    if len(f):
+        nu_z = np.mean(g * g, axis=0)  # E[(∂f/∂z_i)²]
+        mu_star = np.mean(np.abs(g), axis=0)
+    if len(f) >= 2:
+        var = float(np.var(f, ddof=1))
+    bound = nu_z / (math.pi**2 * var) if var > 0 else nan
+    rank = pd.Series(nu_z).rank(method="min", ascending=False).astype("Int64")
+    df = pd.DataFrame({"input": names, "lo": lo, "hi": hi, "nu": nu_z / span**2,
+                       "bound_st": bound, "mu_star": mu_star, "rank": rank.to_numpy()})
+    return df, int(np.count_nonzero(~keep))
+
+
+def check_dgsm_points(n) -> int:
+    n = int(n)
+    if n < 2:
+        raise ConfigError(f"--dgsm: {n} points; needs at least 2 (Var f), e.g. 64")
+    return n
+
+
+def dgsm_design(n_dims: int, n_points: int, seed: int) -> np.ndarray:
+    """Scrambled Sobol' points (n_points, n_dims) in [0, 1) (``scipy.stats.qmc``, seeded with
+    ``numpy.random.default_rng(seed)``): a prefix of one sequence, so point i depends on
+    (seed, n_dims, i) only. Not a power of two: scipy's balance warning is silenced."""
+    engine = qmc.Sobol(d=int(n_dims), scramble=True, rng=np.random.default_rng(int(seed)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return np.asarray(engine.random(int(n_points)), dtype=np.float64)
+
+
+_SEARCHES: dict = {}  # (config hash, metric) → worst_case.Search: one compile per campaign
+
+
+def dgsm_search(c, metric: str = "overshoot_pct"):
+    """The (cached) ``worst_case.Search`` of a campaign: its jitted, vmapped
+    ``value_and_grad(z, held)`` of the surrogate compiles once per batch shape."""
+    from marv_jax.engine import campaign
+    from marv_jax.studies import worst_case
+
+    key = (campaign.config_hash(c), metric)
+    if key not in _SEARCHES:
+        if len(_SEARCHES) >= 4:
+            _SEARCHES.pop(next(iter(_SEARCHES)))
+        _SEARCHES[key] = worst_case.Search(c, metric)
+    return _SEARCHES[key]
+
+
+def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
+    """Per box coordinate: its input name (path, or ``group.<name>``), lo and hi in the units of
+    that input's results column (a relative group: its shared factor 1 ± pct/100), and notes."""
+    box = search.box
+    names = list(box.names)
+    lo, hi = np.empty(box.n_coords), np.empty(box.n_coords)
+    notes = []
+    for d in search.plant.sampler.dims:
+        j = box.paths.index(d.paths[0])
+        k = box.coord[j]
+        if k < 0:
+            continue
+        if d.group_column and d.entry.dist == "relative":
+            lo[k], hi[k] = 1.0 - d.entry.pct / 100.0, 1.0 + d.entry.pct / 100.0
+            if len({math.copysign(1.0, v) for v in d.nominal if v != 0}) > 1:
+                notes.append(f"{d.group_column}: its nominal values have both signs; the box "
+                             "coordinate (worst_case.build_box: each path from its min to its "
+                             "max) moves them in opposite factor directions, so its indices "
+                             "are those of that coordinate, not of the sampler's shared factor")
+        else:
+            lo[k], hi[k] = box.lo[j], box.hi[j]
+    return names, lo, hi, notes
+
+
+def _held_values(search, n: int) -> np.ndarray:
+    """(n, paths) values of the box's held (choice / fixed) paths: the campaign's own draws of
+    samples 0 … n − 1 (zeros where every path is searched; searched columns are ignored)."""
+    box = search.box
+    held = np.zeros((n, len(box.paths)))
+    if all(k >= 0 for k in box.coord):
+        return held
+    c = search.campaign.model_copy(update={"samples": max(n, search.campaign.samples)})
+    values = sampling.Sampler(c).values(np.arange(n))
+    for j, path in enumerate(box.paths):
+        held[:, j] = values[path]
+    return held
+
+
+def surrogate_value_and_grad(search, z: np.ndarray, held: np.ndarray,
+                             chunk: int = DGSM_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """Surrogate values (n,) and ∂f/∂z (n, D) at the rows of ``z`` (n, D) through
+    ``search.value_and_grad`` in batches of min(chunk, n) rows (the last one padded with its
+    final row; one compile per batch shape)."""
+    import jax
+    import jax.numpy as jnp
+
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    held = np.atleast_2d(np.asarray(held, dtype=np.float64))
+    n = len(z)
+    batch = max(1, min(int(chunk), n))
+    fs, gs = [], []
+    for start in range(0, n, batch):
+        zb, hb = z[start:start + batch], held[start:start + batch]
+        m = len(zb)
+        if m < batch:
+            zb = np.concatenate([zb, np.repeat(zb[-1:], batch - m, axis=0)])
+            hb = np.concatenate([hb, np.repeat(hb[-1:], batch - m, axis=0)])
+        f, g = jax.device_get(search.value_and_grad(jnp.asarray(zb), jnp.asarray(hb)))
+        fs.append(np.asarray(f, dtype=np.float64)[:m])
+        gs.append(np.asarray(g, dtype=np.float64)[:m])
+    return np.concatenate(fs), np.concatenate(gs)
+
+
+@dataclasses.dataclass
+class DgsmResult:
+    campaign: object
+    metric: str
+    temperature: float  # τ of the surrogate (metric units of its running maximum)
+    names: list  # one per box coordinate
+    lo: np.ndarray  # (D,) in the input's units
+    hi: np.ndarray
+    design: np.ndarray  # z, (N, D)
+    values: np.ndarray  # surrogate values, (N,)
+    grad_z: np.ndarray  # ∂f/∂z, (N, D)
+    indices: pd.DataFrame  # dgsm_indices
+    n_dropped: int
+    held: list  # paths held at the campaign's draws (choice / fixed entries)
+    held_values: np.ndarray  # (N, paths): those draws (searched columns ignored)
+    notes: list
+    timings: dict
+
+    @property
+    def n_points(self) -> int:
+        return len(self.values)
+
+
+def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | None = None,
+             chunk: int = DGSM_CHUNK) -> DgsmResult:
+    """DGSM of the smooth surrogate of ``metric`` over the campaign's dispersion box at
+    ``n_points`` scrambled Sobol' points (seeded by the campaign's ``seed``); see the module
+    doc and :func:`dgsm_indices`."""
+    n = check_dgsm_points(n_points)
+    search = dgsm_search(c, metric)
+    names, lo, hi, notes = dgsm_inputs(search)
+    seed = int(search.campaign.seed if seed is None else seed)
+    z = dgsm_design(search.box.n_coords, n, seed)
+    held = _held_values(search, n)
+    t0 = time.perf_counter()
+    f, g = surrogate_value_and_grad(search, z, held, chunk)
+    grad_s = time.perf_counter() - t0
+    df, dropped = dgsm_indices(g, f, lo, hi, names)
+    held_paths = [p for p, k in zip(search.box.paths, search.box.coord, strict=True) if k < 0]
+    return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, z, f, g, df,
+                      dropped, held_paths, held, notes,
+                      {"points": n, "grad_s": round(grad_s, 3), "chunk": min(chunk, n)})
+
+
+def campaign_from_manifest(manifest: dict, source: str | Path = "manifest.json"):
+    """The campaign a results directory ran (``manifest.json``'s ``campaign``, validated), its
+    config hash checked against the manifest's; ConfigError (exit 2) otherwise."""
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
+
+    data = manifest.get("campaign")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: no 'campaign' mapping (not written by `marv run`)")
+    c = config.campaign_from_dict(data, f"{source}: key 'campaign'")
+    want = manifest.get(campaign.HASH_KEY)
+    if want is not None and campaign.config_hash(c) != want:
+        raise ConfigError(f"{source}: its 'campaign' does not match its '{campaign.HASH_KEY}' "
+                          f"{str(want)[:12]} (edited, or written by another version)")
+    return c
+
+
+__all__ = ["problem", "saltelli_design", "base_rows", "input_names", "design_values",
+           "fill_failed", "sobol_indices", "run_sobol", "compare_rankings", "write_sobol",
+           "SobolResult", "check_base_samples", "dgsm_indices", "dgsm_design", "dgsm_search",
+           "dgsm_inputs", "surrogate_value_and_grad", "run_dgsm", "DgsmResult",
+           "check_dgsm_points", "campaign_from_manifest", "DGSM_COLUMNS"]

@@ -1,0 +1,127 @@
+"""Step convergence (docs/model.md §10): interpolated crossing times and ``marv converge``.
+
+Cost, measured on the 2-core machine shared with other jobs (load average 7–9, so perhaps a
+third of it idle): the nominal study 24 s (three single-run compiles), the quickstart gate 55 s
+(two campaign-kernel compiles, 16 samples of 18 s at 1 and 0.5 ms); the rest is milliseconds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from marv_jax import cli
+from marv_jax.model import simulate
+from marv_jax.numerics import metrics
+from marv_jax.scenario import config
+from marv_jax.studies import converge
+
+ROOT = Path(__file__).resolve().parents[2]
+_EXACT = 1e-15  # float64 round-off of one interpolation (|t| ≤ 1 s)
+# The nominal crossing times at dt = 2 and 4 ms against 1 ms: measured 4 µs and 13 µs (rise),
+# 1 µs and 8 µs (settling), 6e-8 s and 2e-7 s (command time); a time quantised to the step
+# moved by whole steps (1–3 ms) here. 50 µs is dt/20 at the coarsest step.
+_SMOOTH_S = 5e-5
+_TRIGGER_S = 1e-6  # the interpolated q-trigger crossing: measured 2e-7 s at 4 ms
+
+
+def test_crossing_time_interpolates_clips_and_falls_back():
+    c = lambda *a: float(metrics.crossing_time_s(*map(np.float64, a)))  # noqa: E731
+    assert c(1.0, 0.0, 2.0, 4.0, 1.0) == pytest.approx(1.25, abs=_EXACT)
+    assert c(1.0, 4.0, 2.0, 0.0, 1.0) == pytest.approx(1.75, abs=_EXACT)  # falling through
+    assert c(1.0, 2.0, 2.0, 4.0, 1.0) == 1.0  # already past the level: clipped to t0
+    assert c(1.0, 0.0, 2.0, 0.5, 1.0) == 2.0  # not reached: clipped to t1
+    assert c(-np.inf, 0.0, 2.0, 4.0, 1.0) == 2.0  # no earlier sample
+    assert c(1.0, 3.0, 2.0, 3.0, 1.0) == 2.0  # flat: no line
+
+
+@pytest.fixture(scope="module")
+def nominal_by_dt():
+    """paper_nominal (the command at q = 200 kPa, t ≈ 12.38 s, settled by ≈ 14.2 s) cut to
+    15 s, at dt = 1, 2 and 4 ms."""
+    out = {}
+    for dt in (0.001, 0.002, 0.004):
+        sc = config.load_scenario(ROOT / "campaigns/paper_nominal.yaml",
+                                  [f"sim.dt_s={dt}", "sim.duration_s=15"])
+        m, status, _ = jax.jit(lambda p: simulate.run(p))(config.to_params(sc))
+        assert int(status) == metrics.STATUS["ok"]
+        out[dt] = {k: float(v) for k, v in m.items()}
+    return out
+
+
+@pytest.mark.parametrize("key", ["rise_time_s", "settling_time_s", "command_time_s"])
+def test_nominal_crossing_times_converge_smoothly_with_the_step(nominal_by_dt, key):
+    """The crossing times move by microseconds between 1, 2 and 4 ms, less at 2 than at 4 ms:
+    like the integration error, not like dt/2."""
+    ref = nominal_by_dt[0.001][key]
+    d2 = abs(nominal_by_dt[0.002][key] - ref)
+    d4 = abs(nominal_by_dt[0.004][key] - ref)
+    tol = _TRIGGER_S if key == "command_time_s" else _SMOOTH_S
+    assert d2 < tol and d4 < tol, (key, d2, d4)
+    assert d2 < d4, (key, d2, d4)
+    # and they are not on the step grid any more
+    assert abs(ref / 0.001 - round(ref / 0.001)) > 1e-6, (key, ref)
+
+
+def test_bad_step_and_bad_tolerance_exit_2(tmp_path, capsys):
+    # 3 ms does not divide the 4 ms turbulence tick: refused before anything runs
+    assert cli.main(["converge", "campaigns/quickstart.yaml", "--samples", "8", "--dt",
+                     "0.001,0.003", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "--dt 0.003" in err and "tick_s" in err
+    # the 500 Hz flight computer's 2 ms period: 4 ms is not a whole number of steps of it
+    assert cli.main(["converge", "campaigns/paper_flight_software.yaml", "--samples", "8",
+                     "--dt", "0.001,0.004", "--out", str(tmp_path / "b")]) == 2
+    assert "--dt 0.004" in capsys.readouterr().err
+    for args in (["--dt", "0.001"], ["--dt", "0.001,x"], ["--tol", "nonsense=1"],
+                 ["--tol", "rise_time_s=-1"]):
+        assert cli.main(["converge", "campaigns/quickstart.yaml", "--samples", "8",
+                         "--out", str(tmp_path / "c"), *args]) == 2, args
+    assert not (tmp_path / "c").exists()
+
+
+def _rows(values: dict, status=("ok", "ok", "diverged")) -> pd.DataFrame:
+    n = len(status)
+    cols = {"sample_id": np.arange(n), "status": pd.array(list(status), dtype="string")}
+    for m in converge.COMPARED:
+        cols[m] = np.full(n, 1.0)
+    for m, v in values.items():
+        cols[m] = np.asarray(v, dtype=float)
+    return pd.DataFrame(cols)
+
+
+def test_compare_rows_counts_differences_over_healthy_runs_and_status_changes():
+    ref = _rows({"rise_time_s": [1.0, 1.0, 9.0]})
+    same = converge.compare_rows(ref, _rows({"rise_time_s": [1.0, 1.0005, 0.0]}),
+                                 converge.tolerances())
+    # the diverged sample is not compared; 0.5 ms is inside the 1 ms default
+    assert same["metrics"]["rise_time_s"]["max_abs_diff"] == pytest.approx(5e-4, abs=_EXACT)
+    assert same["metrics"]["rise_time_s"]["sample_id"] == 1 and same["broken"] == []
+    worse = converge.compare_rows(ref, _rows({"rise_time_s": [1.0, 1.002, 9.0]},
+                                             ("ok", "ok", "ok")), converge.tolerances())
+    assert set(worse["broken"]) == {"rise_time_s", "status_mismatches", "failure_difference"}
+    assert worse["status_mismatch_ids"] == [2]
+    lenient = converge.tolerances(flags=["rise_time_s=none", "status_mismatches=1",
+                                         "failure_difference=1"])
+    assert converge.compare_rows(ref, _rows({"rise_time_s": [1.0, 1.002, 9.0]},
+                                            ("ok", "ok", "ok")), lenient)["broken"] == []
+
+
+def test_default_step_agrees_with_half_of_it_on_the_realistic_world(tmp_path, capsys):
+    """The CI gate of the step: 16 quickstart samples (layered wind and density, a gust,
+    severe Dryden turbulence on its 4 ms tick, dispersed entry) at the campaigns' 1 ms and at
+    0.5 ms agree within converge.DEFAULT_TOLERANCE, statuses included."""
+    out = tmp_path / "conv"
+    rc = cli.main(["converge", "campaigns/quickstart.yaml", "--samples", "16",
+                   "--dt", "0.0005,0.001", "--out", str(out), "--quiet"])
+    res = json.loads((out / "converge.json").read_text())
+    cmp = res["comparisons"]["0.001"]
+    assert rc == 0 and res["ok"], (cmp["broken"], capsys.readouterr().out)
+    assert cmp["status_mismatches"] == 0 and cmp["healthy_in_both"] >= 12
+    assert cmp["metrics"]["rise_time_s"]["compared"] == cmp["healthy_in_both"]
+    assert "| `rise_time_s` | 0.001 |" in (out / "converge.md").read_text()

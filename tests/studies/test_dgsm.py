@@ -1,0 +1,234 @@
+"""Derivative-based global sensitivity measures (issue 7, ``marv report --dgsm``): the index
+formula against the Ishigami function's closed-form DGSM and a linear function, the dropping of
+non-finite points, and one tiny engine run (4 dispersions, 4 points of a 1.2 s flight, one
+compile, about 30 s of the module's time, shared by the CLI report and the finite-difference
+check)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_report import make_results
+
+from marv_jax import cli
+from marv_jax.engine import campaign
+from marv_jax.scenario import config
+from marv_jax.studies import sensitivity
+
+REPO = Path(__file__).resolve().parents[2]
+QUICKSTART = REPO / "campaigns" / "quickstart.yaml"
+
+# --- the formula ---------------------------------------------------------------------------------
+
+A, B = 7.0, 0.1  # Ishigami f = sin x1 + A sin² x2 + B x3⁴ sin x1 on [−π, π]³
+ISHIGAMI_N = 4096  # scrambled Sobol' points
+# relative; over seeds 1…10 at N = 4096 the largest errors were 1.1e-3 (ν), 1.6e-4 (μ*) and
+# the S_T bound carries the sample variance's error as well
+ISHIGAMI_RTOL = 5e-3
+_EXACT = 1e-12  # same arithmetic on the same rows (constant gradients): rounding only
+
+
+def ishigami_dgsm(a: float = A, b: float = B):
+    """Closed-form ν_i = E[(∂f/∂x_i)²], μ*_i = E|∂f/∂x_i|·2π and Var f of the Ishigami
+    function, x uniform on [−π, π]³ (E cos² = E sin² = 1/2, E|cos| = 2/π, E x⁴ = π⁴/5,
+    E x⁶ = π⁶/7, E x⁸ = π⁸/9, E|x|³ = π³/4)."""
+    pi = math.pi
+    nu = np.array([0.5 * (1 + 2 * b * pi**4 / 5 + b**2 * pi**8 / 9), a**2 / 2,
+                   8 * b**2 * pi**6 / 7])
+    mu_star = np.array([4 * (1 + b * pi**4 / 5), 4 * a, 4 * b * pi**3])
+    var = 0.5 * (1 + b * pi**4 / 5) ** 2 + a**2 / 8 + b**2 * pi**8 * (1 / 18 - 1 / 50)
+    return nu, mu_star, var
+
+
+def ishigami_points(n: int, seed: int):
+    """Values (n,) and ∂f/∂z (n, 3) at n Sobol' points, x = −π + 2π z."""
+    x = -math.pi + 2 * math.pi * sensitivity.dgsm_design(3, n, seed)
+    f = np.sin(x[:, 0]) + A * np.sin(x[:, 1]) ** 2 + B * x[:, 2] ** 4 * np.sin(x[:, 0])
+    grad_x = np.stack([np.cos(x[:, 0]) * (1 + B * x[:, 2] ** 4), A * np.sin(2 * x[:, 1]),
+                       4 * B * x[:, 2] ** 3 * np.sin(x[:, 0])], axis=1)
+    return f, grad_x * 2 * math.pi  # chain rule: ∂f/∂z = ∂f/∂x (hi − lo)
+
+
+def test_dgsm_of_ishigami():
+    f, g = ishigami_points(ISHIGAMI_N, seed=7)
+    df, dropped = sensitivity.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3,
+                                           ["x1", "x2", "x3"])
+    assert dropped == 0
+    assert list(df.columns) == list(sensitivity.DGSM_COLUMNS)
+    nu, mu_star, var = ishigami_dgsm()
+    np.testing.assert_allclose(nu, [7.72, 24.5, 10.99], rtol=1e-3)  # the usual 3 digits
+    np.testing.assert_allclose(df["nu"], nu, rtol=ISHIGAMI_RTOL)
+    np.testing.assert_allclose(df["mu_star"], mu_star, rtol=ISHIGAMI_RTOL)
+    bound = (2 * math.pi) ** 2 * nu / (math.pi**2 * var)
+    np.testing.assert_allclose(df["bound_st"], bound, rtol=ISHIGAMI_RTOL)
+    # the bound holds: S_T = 0.5576, 0.4424, 0.2437 (test_sensitivity.ishigami_indices)
+    assert (df["bound_st"].to_numpy() >= [0.5576, 0.4424, 0.2437]).all()
+    # the DGSM order (x2, x3, x1) is not the S_T order (x1, x2, x3): a bound, not an estimate
+    assert df.sort_values("rank")["input"].tolist() == ["x2", "x3", "x1"]
+
+
+def test_dgsm_of_a_linear_function():
+    """f = Σ c_i x_i, x_i uniform on [lo_i, hi_i]: ν_i = c_i², μ*_i = |c_i| (hi_i − lo_i),
+    bound_i = (12/π²) S_T,i (S_T,i = c_i² (hi − lo)² / 12 / Var f)."""
+    c = np.array([2.0, -0.4, 0.0, 30.0])
+    lo, hi = np.array([0.0, -1.0, 5.0, 0.9]), np.array([1.0, 3.0, 6.0, 1.1])
+    z = sensitivity.dgsm_design(4, 1024, seed=3)
+    f = (lo + z * (hi - lo)) @ c
+    g = np.tile(c * (hi - lo), (len(z), 1))
+    df, dropped = sensitivity.dgsm_indices(g, f, lo, hi, list("abcd"))
+    assert dropped == 0
+    np.testing.assert_allclose(df["nu"], c**2, rtol=_EXACT, atol=0)
+    np.testing.assert_allclose(df["mu_star"], np.abs(c) * (hi - lo), rtol=_EXACT, atol=0)
+    var = float(np.var(f, ddof=1))
+    st = c**2 * (hi - lo) ** 2 / 12 / var
+    np.testing.assert_allclose(df["bound_st"], 12 / math.pi**2 * st, rtol=_EXACT, atol=0)
+    assert df["rank"].tolist() == [2, 3, 4, 1]
+
+
+def test_dgsm_drops_non_finite_points():
+    f, g = ishigami_points(64, seed=1)
+    ref, _ = sensitivity.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3, ["a", "b", "c"])
+    f_bad, g_bad = f.copy(), g.copy()
+    f_bad[3] = np.nan
+    g_bad[10, 1] = np.inf
+    g_bad[20, 2] = np.nan
+    df, dropped = sensitivity.dgsm_indices(g_bad, f_bad, [-math.pi] * 3, [math.pi] * 3,
+                                           ["a", "b", "c"])
+    assert dropped == 3
+    assert np.isfinite(df[["nu", "bound_st", "mu_star"]].to_numpy()).all()
+    keep = np.setdiff1d(np.arange(64), [3, 10, 20])
+    want, _ = sensitivity.dgsm_indices(g[keep], f[keep], [-math.pi] * 3, [math.pi] * 3,
+                                       ["a", "b", "c"])
+    pd.testing.assert_frame_equal(df, want)
+    assert not df.equals(ref)
+    every, n = sensitivity.dgsm_indices(np.full((4, 3), np.nan), np.ones(4), [0] * 3, [1] * 3,
+                                        ["a", "b", "c"])
+    assert n == 4 and every[["nu", "bound_st", "mu_star"]].isna().all().all()
+
+
+def test_dgsm_design_is_a_prefix():
+    """Point i depends on (seed, dimension, i) only: a longer design extends a shorter one."""
+    np.testing.assert_array_equal(sensitivity.dgsm_design(5, 8, 11)[:4],
+                                  sensitivity.dgsm_design(5, 4, 11))
+    with pytest.raises(config.ConfigError):
+        sensitivity.check_dgsm_points(1)
+
+
+def test_dgsm_inputs_groups_and_held_entries():
+    """Input ranges in the results' column units (a relative group by its factor), the note on
+    a group whose nominal values have both signs, and held choice entries (no compile: a Search
+    compiles on its first call)."""
+    from marv_jax.studies import worst_case
+
+    c = config.load_campaign(REPO / "campaigns" / "paper_dispersion_grouped.yaml",
+                             ["dispersions=[{group: aero_all, paths: [aero.cy_alpha, aero.mz0, "
+                              "aero.mz_alpha], dist: relative, pct: 30}, {path: wind.scale, "
+                              "dist: uniform, low: 0, high: 1}, {path: actuator.omega_a, "
+                              "dist: choice, values: [250, 300, 350]}]"])
+    search = worst_case.Search(c)
+    names, lo, hi, notes = sensitivity.dgsm_inputs(search)
+    assert names == ["group.aero_all", "wind.scale"]
+    np.testing.assert_allclose(lo, [0.7, 0.0], rtol=_EXACT)
+    np.testing.assert_allclose(hi, [1.3, 1.0], rtol=_EXACT)
+    assert len(notes) == 1 and notes[0].startswith("group.aero_all: its nominal values have "
+                                                   "both signs")
+    held = sensitivity._held_values(search, 16)
+    j = search.box.paths.index("actuator.omega_a")
+    assert set(held[:, j]) <= {250.0, 300.0, 350.0} and len(set(held[:, j])) > 1
+
+
+# --- the engine: one short campaign, one compile -------------------------------------------------
+
+_GRAD_RTOL = 1e-4  # jax.grad vs central differences, h = 1e-4 in box units, float64
+_H = 1e-4
+_POINTS = 4  # the DGSM batch; the finite-difference batch has the same shape (no recompile)
+# the dispersions of test_report.make_results' synthetic rows, on a 1.2 s flight from 35.5 km
+# (q ≈ 200 kPa, as the paper campaign's trigger) with the command at t = 0.1 s: the roll is
+# still short of the command at the end, so the surrogate is its closest approach (negative);
+# smooth all the same, and what matters here is the gradient, not the physics
+DISPERSIONS = ("dispersions=[{path: aero.cy_alpha, dist: relative, pct: 30}, "
+               "{path: atmosphere.density_factor, dist: relative, pct: 10}, "
+               "{path: wind.azimuth_deg, dist: uniform, low: 0, high: 360}, "
+               "{path: aero.mz_alpha, dist: relative, pct: 30}]")
+SHORT = ["command.trigger=time", "command.time_s=0.1", "initial.alt_m=35500",
+         "sim.duration_s=1.2", "samples=40", "wind.scale=0"]  # the wind profile off
+INPUTS = ["aero.cy_alpha", "atmosphere.density_factor", "wind.azimuth_deg", "aero.mz_alpha"]
+
+
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory):
+    """A tiny results directory (test_report's 40 synthetic rows) whose manifest holds a real
+    short campaign with the same dispersions, reported with ``--dgsm 4``."""
+    c = config.load_campaign(QUICKSTART, [DISPERSIONS, *SHORT])
+    path = make_results(tmp_path_factory.mktemp("dgsm"), 40, histories=False,
+                        config_hash=campaign.config_hash(c))
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["campaign"] = campaign.resolved_campaign(c)
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    rc = cli.main(["report", str(path), "--dgsm", str(_POINTS)])
+    return rc, path, c
+
+
+def test_report_dgsm_cli(reported):
+    rc, path, _ = reported
+    assert rc == 0
+    table = pd.read_csv(path / "report" / "dgsm.csv")
+    assert sorted(table["input"]) == sorted(INPUTS)  # every box input
+    assert np.isfinite(table[["lo", "hi", "nu", "bound_st", "mu_star", "spearman",
+                              "prcc"]].to_numpy()).all()
+    assert set(table["rank"]) <= {1, 2, 3, 4}
+    assert (table["n_points"] == _POINTS).all() and (table["n_dropped"] == 0).all()
+    assert (table["metric"] == "overshoot_pct").all()
+    # the wind is off (scale 0) in this campaign: its azimuth has exactly no effect
+    az = table.set_index("input").loc["wind.azimuth_deg"]
+    assert az["nu"] == 0.0 and az["mu_star"] == 0.0 and az["rank"] == 4
+    text = (path / "report" / "summary.md").read_text()
+    section = text.split("## Derivative-based sensitivity", 1)[1].split("\n## ", 1)[0]
+    assert "points: 4" in section and "dropped (non-finite surrogate or gradient): 0" in section
+    assert "| DGSM rank | input |" in section and "rank by \\|ρ\\|" in section
+    for name in INPUTS:
+        assert f"| {name} |" in section
+    # off by default: the report is unchanged without the flag
+    assert cli.build_parser().parse_args(["report", str(path)]).dgsm == 0
+
+
+def test_dgsm_gradient_matches_central_differences(reported):
+    """The gradients the indices use (``surrogate_value_and_grad`` through the report's
+    compiled search) equal central differences of the same surrogate, at the report's first
+    point, for its two most influential inputs: one batch of 4 rows z0 ± h e_k."""
+    _, path, c = reported
+    manifest = json.loads((path / "manifest.json").read_text())
+    search = sensitivity.dgsm_search(sensitivity.campaign_from_manifest(manifest))
+    assert search is sensitivity.dgsm_search(c)  # cached: no second compile
+    assert all(k >= 0 for k in search.box.coord)  # nothing held: the held values are unused
+    names = list(search.box.names)
+    table = pd.read_csv(path / "report" / "dgsm.csv").sort_values("rank")
+    top = [names.index(name) for name in table["input"][:2]]
+    z0 = sensitivity.dgsm_design(len(names), _POINTS, c.seed)[0]
+    rows = []
+    for k in top:
+        e = np.zeros(len(names))
+        e[k] = _H
+        rows += [z0 + e, z0 - e]
+    f, g = sensitivity.surrogate_value_and_grad(search, np.array(rows),
+                                                np.zeros((len(rows), len(search.box.paths))))
+    assert np.isfinite(f).all() and np.isfinite(g).all()
+    for j, k in enumerate(top):
+        fd = (f[2 * j] - f[2 * j + 1]) / (2 * _H)
+        grad = 0.5 * (g[2 * j, k] + g[2 * j + 1, k])  # = ∂f/∂z_k at z0 up to O(h²)
+        assert grad == pytest.approx(fd, rel=_GRAD_RTOL), names[k]
+
+
+def test_report_dgsm_bad_input_is_exit_2(tmp_path, capsys):
+    path = make_results(tmp_path / "r", 20, histories=False)  # its manifest: no real campaign
+    assert cli.main(["report", str(path), "--dgsm", "4"]) == 2
+    assert "manifest.json" in capsys.readouterr().err
+    assert cli.main(["report", str(path), "--dgsm", "4", "--dgsm-metric", "rise_time_s"]) == 2
+    assert "no smooth surrogate" in capsys.readouterr().err
+    assert cli.main(["report", str(path), "--dgsm", "1"]) == 2
+    assert not (path / "report").exists()

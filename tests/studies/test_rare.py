@@ -1,0 +1,212 @@
+"""Rare-event estimators (``marv_jax.studies.rare``) on problems with exact answers, and one tiny engine
+check of the campaign adapter.
+
+Tolerances. A single seeded estimate is required to lie within 3 of its own stated standard
+deviations of the exact value, on the log scale (|ln(p̂/p)| ≤ 3 √ln(1 + δ²)): the seeds are fixed,
+so these are deterministic checks, and 3σ leaves room for the known under-statement of δ (Au &
+Beck's CoV ignores the correlation between levels). The coverage test repeats a problem over
+many seeds and requires the stated 95 % interval to cover the exact value in ≥ 85 % of them
+(the interval is approximate: see the module docstring; 85 % is 4 binomial standard deviations
+below 95 % at 200 repetitions, and what we want to catch is an interval that is badly wrong).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, special, stats
+
+from marv_jax.studies import rare
+
+
+def _within(p_hat: float, cov: float, p: float, k: float = 3.0) -> bool:
+    return abs(math.log(p_hat / p)) <= k * math.sqrt(math.log1p(cov * cov))
+
+
+def linear(beta: float, d: int):
+    a = np.ones(d) / math.sqrt(d)
+    return (lambda u, _noise: u @ a), a
+
+
+@pytest.mark.parametrize("beta", [2.0, 3.0, 4.0, 5.0])
+def test_linear_limit_state(beta):
+    """y = aᵀu, |a| = 1, in 20 dimensions: P(y > β) = Φ(−β) exactly."""
+    f, _ = linear(beta, 20)
+    res = rare.subset_simulation(f, 20, seed=7, p0=0.1, n_per_level=1000, threshold=beta,
+                                 noise=False)
+    p = stats.norm.sf(beta)
+    assert res.reached
+    assert _within(res.p, res.cov, p), (res.p, p, res.cov)
+    n_levels = len(res.levels)
+    # 900 new runs a level, a few more where tied (repeated) chain states put > 100 seeds
+    # above b_i
+    assert 1000 + (n_levels - 1) * 900 <= res.runs <= 1000 + (n_levels - 1) * 1000
+    assert n_levels == math.ceil(-math.log10(p))  # one level per decade at p0 = 0.1
+
+
+def series_system_reference(k: float) -> float:
+    """P(min(g1..g4) ≤ 0) of the four-branch series system, by quadrature: with
+    s = (x1 + x2)/√2, t = (x1 − x2)/√2 (independent standard normals) the failure domain is
+    |s| ≥ 3 + 0.2 t² or |t| ≥ k/2, so P = 2Φ(−k/2) + ∫_{|t|<k/2} φ(t) 2Φ(−3 − 0.2 t²) dt."""
+    inner, _ = integrate.quad(lambda t: stats.norm.pdf(t) * 2 * stats.norm.cdf(-3 - 0.2 * t * t),
+                              -k / 2, k / 2, epsabs=1e-14, epsrel=1e-12)
+    return 2 * stats.norm.cdf(-k / 2) + inner
+
+
+def series_system(k: float):
+    def y(u, _noise):
+        x1, x2 = u[:, 0], u[:, 1]
+        g = np.minimum.reduce([3 + 0.1 * (x1 - x2) ** 2 - (x1 + x2) / math.sqrt(2),
+                               3 + 0.1 * (x1 - x2) ** 2 + (x1 + x2) / math.sqrt(2),
+                               (x1 - x2) + k / math.sqrt(2), (x2 - x1) + k / math.sqrt(2)])
+        return -g
+    return y
+
+
+def test_series_system_against_quadrature():
+    """Four-branch series system with k = 7: the reference by quadrature (≈ 2.2e-3), not the
+    literature's Monte-Carlo value; and a 2-D Monte-Carlo check of the quadrature itself."""
+    p = series_system_reference(7.0)
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((2_000_000, 2))
+    mc = float(np.mean(series_system(7.0)(u, None) > 0))
+    assert abs(mc - p) < 4 * math.sqrt(p / 2e6)  # the quadrature, within 4 MC sd
+    res = rare.subset_simulation(series_system(7.0), 2, seed=3, n_per_level=1000,
+                                 threshold=0.0, noise=False)
+    assert _within(res.p, res.cov, p), (res.p, p, res.cov)
+
+
+def irwin_hall_sf(c: float, d: int) -> float:
+    """P(Σ x_i > c) for d independent U(0, 1) (Irwin–Hall; by symmetry P(S < d − c))."""
+    x = d - c
+    return sum((-1) ** j * math.comb(d, j) * (x - j) ** d
+               for j in range(int(math.floor(x)) + 1)) / math.factorial(d)
+
+
+def test_uniform_inputs():
+    """Six uniform inputs through x = Φ(u): P(Σ x_i > 5.2) = 3.64e-4 exactly (Irwin–Hall)."""
+    d, c = 6, 5.2
+    p = irwin_hall_sf(c, d)
+    res = rare.subset_simulation(lambda u, _n: special.ndtr(u).sum(axis=1), d, seed=11,
+                                 n_per_level=1000, threshold=c, noise=False)
+    assert 1e-5 < p < 1e-3
+    assert _within(res.p, res.cov, p), (res.p, p, res.cov)
+
+
+def _noise_normal(seeds):
+    return np.array([np.random.default_rng(int(s)).standard_normal() for s in seeds])
+
+
+def test_noise_held_as_independent_input():
+    """y = u₁ + ω with ω ~ N(0, 1) drawn from the per-run noise seed (not a coordinate): the
+    estimate is of the joint probability P(u₁ + ω > b) = Φ(−b/√2)."""
+    b = 3.5 * math.sqrt(2)
+    res = rare.subset_simulation(lambda u, nz: u[:, 0] + _noise_normal(nz), 2, seed=5,
+                                 n_per_level=1000, threshold=b, noise=True)
+    assert _within(res.p, res.cov, stats.norm.sf(3.5)), (res.p, res.cov)
+
+
+def test_coverage_of_the_stated_interval():
+    """β = 3 in 10 dimensions, N = 500, 200 seeds: the 95 % interval's empirical coverage
+    (≥ 0.85, see the module docstring) and the stated CoV against the spread of the estimates
+    (within a factor 2)."""
+    f, _ = linear(3.0, 10)
+    p = stats.norm.sf(3.0)
+    hits, ests, covs = 0, [], []
+    for seed in range(200):
+        res = rare.subset_simulation(f, 10, seed=seed, n_per_level=500, threshold=3.0,
+                                     noise=False)
+        hits += res.interval[0] <= p <= res.interval[1]
+        ests.append(res.p)
+        covs.append(res.cov)
+    coverage = hits / 200
+    empirical_cov = np.std(ests) / p
+    assert coverage >= 0.85, coverage
+    assert 0.5 < empirical_cov / np.mean(covs) < 2.0, (empirical_cov, np.mean(covs))
+
+
+def test_correlation_factor_limits():
+    """γ = 0 for independent indicators (to sampling error), L − 1 for chains that never move."""
+    rng = np.random.default_rng(0)
+    assert abs(rare.correlation_factor(rng.random((2000, 10)) < 0.3)) < 0.2
+    frozen = np.repeat(rng.random((200, 1)) < 0.3, 10, axis=1)
+    assert rare.correlation_factor(frozen) == pytest.approx(9.0)
+
+
+def test_resume_continues_and_repeats_no_level(tmp_path):
+    """A run killed after level 1 resumes there: same estimate, only the missing levels run."""
+    f, _ = linear(4.0, 5)
+    calls = {"n": 0}
+
+    def counted(u, nz):
+        calls["n"] += len(u)
+        return f(u, nz)
+
+    full = rare.subset_simulation(counted, 5, seed=2, threshold=4.0, noise=False,
+                                  state_dir=tmp_path)
+    total = calls["n"]
+    for path in tmp_path.glob("level-0[2-9].*"):
+        path.unlink()
+    calls["n"] = 0
+    again = rare.subset_simulation(counted, 5, seed=2, threshold=4.0, noise=False,
+                                   state_dir=tmp_path)
+    assert again.p == full.p and again.cov == full.cov
+    assert calls["n"] == total - 1000 - 900  # levels 0 and 1 were loaded, not re-run
+    other = rare.subset_simulation(counted, 5, seed=3, threshold=4.0, noise=False,
+                                   state_dir=tmp_path)  # other settings: nothing reused
+    assert other.p != full.p
+
+
+def test_form_and_importance_sampling_linear():
+    """FORM finds β of a linear limit state; IS around it is within 3σ, with its ESS."""
+    d, beta = 8, 4.5
+    f, a = linear(beta, d)
+    form = rare.form_search(lambda u: (float(u @ a), a), d, beta)
+    assert form.usable and form.beta == pytest.approx(beta, rel=1e-6)
+    res = rare.importance_sampling(f, form.u, 2000, seed=1, threshold=beta)
+    assert _within(res.p, res.cov, stats.norm.sf(beta))
+    assert res.ess > 100
+
+
+def test_form_declines_a_flat_surrogate():
+    """A saturated surrogate (zero gradient) has no design point: FORM says so."""
+    form = rare.form_search(lambda u: (1.0, np.zeros(3)), 3, 2.0)
+    assert not form.usable and "vanishes" in form.reason
+
+
+def test_noise_keys_are_a_scenarios_air():
+    """The noise seed s gives the key of a scenario with ``seed: s`` (config.sample_key_data)."""
+    from marv_jax.scenario import config
+
+    seeds = [0, 1, 20240601, 2**31 - 1]
+    keys = rare.noise_keys(seeds)
+    for s, k in zip(seeds, keys, strict=True):
+        np.testing.assert_array_equal(k, config.sample_key_data(s, 0))
+
+
+def test_campaign_adapter_matches_the_campaign_kernel():
+    """The one engine test: a point of the adapter (coordinates → Φ → the sampler's inverse
+    CDFs → the kernel) gives bitwise the row of ``compute_rows_from_values`` for the same values
+    and air (noise seed = the campaign's seed ⇔ point 0's key), through one compiled kernel."""
+    from marv_jax.engine import campaign
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_dispersion.yaml",
+                             ["sim.duration_s=0.2", "samples=8", "chunk_size=8"])
+    prob = rare.CampaignProblem(c, "peak_mass_offset_m", batch=8, devices=1)
+    u = np.random.default_rng(0).standard_normal((3, prob.dim))
+    u[1, 0] = 9.0  # far in the tail: Φ(u) clipped below 1
+    y, rows = prob(u, np.array([c.seed, 5, 6]))
+    values = {k: v[:1] for k, v in prob.values(u).items()}
+    ref = campaign.compute_rows_from_values(c, values, devices=1, chunk_size=8)
+    assert ref["peak_mass_offset_m"].iloc[0] == rows["peak_mass_offset_m"].iloc[0]
+    assert rows["aero.cx0"].iloc[1] == pytest.approx(c_nominal(c, "aero.cx0") * 1.3)
+    assert np.all(np.isinf(y) == (rows["status"] != "ok").to_numpy())
+
+
+def c_nominal(c, path):
+    from marv_jax.scenario import config
+
+    return config.nominal_value(c, path)
