@@ -54,19 +54,20 @@ def main(argv=None) -> int:
 
     from marv_jax.engine import campaign
     from marv_jax.scenario import config
+    from marv_jax.store import layout
 
     sets = _sets(args)
     campaigns = CAMPAIGNS if args.worker is None else {args.worker: args.worker}
     kernels, compile_s, inputs = {}, {}, {}
     for name, path in campaigns.items():
-        c = campaign.resolve(config.load_campaign(ROOT / path, sets))
+        c = layout.resolve(config.load_campaign(ROOT / path, sets))
         plant = campaign.Plant(c)
         devs = campaign.select_devices(None)
         kern = campaign.get_kernel(plant, campaign.kernel_batch(c.chunk_size, len(devs)), devs)
         compile_s[name] = kern.compile_s
         chunks = []
-        for k in range(campaign.n_chunks(c)):
-            ids = campaign._pad(campaign.chunk_ids(c, k), kern.batch)
+        for k in range(layout.n_chunks(c)):
+            ids = campaign._pad(layout.chunk_ids(c, k), kern.batch)
             values = plant.sampler.values(ids)
             try:
                 leaves = plant.leaves(values, ids)

@@ -66,6 +66,7 @@ def prepare(path: Path = PLANT_FILE, campaign_file: Path = CAMPAIGN) -> dict:
 
     from marv_jax.engine import campaign
     from marv_jax.scenario import config
+    from marv_jax.store import layout
     from marv_jax.studies import worst_case
 
     c = config.load_campaign(campaign_file, [])
@@ -87,7 +88,7 @@ def prepare(path: Path = PLANT_FILE, campaign_file: Path = CAMPAIGN) -> dict:
                              "attrs": [a for a, _ in pl.attrs], "lo": lo, "hi": hi,
                              "random": bool(pl.random)}
     data = {"format": FORMAT, "campaign": c.name, "source": str(campaign_file.relative_to(ROOT)),
-            "config_hash": campaign.config_hash(c), "seed": int(c.seed),
+            "config_hash": layout.config_hash(c), "seed": int(c.seed),
             "n_steps": int(c.sim.n_steps), "dt_s": float(c.sim.dt_s), "plants": plants}
     path.write_bytes(pickle.dumps(data, protocol=4))
     return data

@@ -7,7 +7,6 @@
 #     marv margins campaigns/margins.yaml --at-time 16 --out margins.json
 #     marv margins campaigns/margins.yaml --at-q 200000 --set controller.omega_n=40
 #
-# (before the lead wires `marv margins`: python -m marv_jax.studies.margins … with the same arguments).
 # It flies this scenario, linearises the whole 6-DOF closed loop (jax.jacfwd, frozen time) about
 # the state at that flight condition and prints GM, PM, the gain crossover and the delay margin
 # with the loop broken at the mass command r_c and, separately, at the roll measurement γ.

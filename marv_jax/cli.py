@@ -83,7 +83,7 @@ def _simulate_sample(args) -> int:
     from marv_jax.analysis import report
     from marv_jax.engine import campaign
     from marv_jax.scenario import config
-    from marv_jax.store import io
+    from marv_jax.store import io, layout
 
     c = config.load_campaign(args.scenario, args.set)
     row, df = campaign.rerun_sample(c, args.sample)
@@ -91,12 +91,12 @@ def _simulate_sample(args) -> int:
     if problem := io.writable_dir_problem(out):
         raise config.ConfigError(f"{out}: output directory not writable: {problem}")
     io.write_parquet(out / "trajectory.parquet", df,
-                     metadata={campaign.HASH_KEY: campaign.config_hash(c),
+                     metadata={layout.HASH_KEY: layout.config_hash(c),
                                "sample_id": str(args.sample)})
-    io.write_yaml(out / "resolved.yaml", campaign.resolved_campaign(c))
+    io.write_yaml(out / "resolved.yaml", layout.resolved_campaign(c))
     row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
     row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
-    io.write_json(out / "metrics.json", {**row, campaign.HASH_KEY: campaign.config_hash(c)})
+    io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c)})
     report.plot_trajectory(df, out / "trajectory.png",
                            title=f"{c.name} sample {args.sample}: {row['status']}")
     _print_metrics(row)
@@ -113,10 +113,11 @@ def _run(args) -> int:
     if args.chunk_size is not None:
         overrides.append(f"chunk_size={args.chunk_size}")
     c = config.load_campaign(args.campaign, overrides)  # validated before JAX starts
-    from marv_jax.engine import campaign
+    from marv_jax.store import layout
 
-    shard = campaign.parse_shard(args.shard) if args.shard else None
+    shard = layout.parse_shard(args.shard) if args.shard else None
     out = Path(args.out) if args.out else Path("results") / c.name
+    from marv_jax.engine import campaign
     if args.scheduler is not None or args.dask_workers is not None:
         return _run_dask(args, c, out, shard)
     result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
@@ -251,12 +252,28 @@ def _report(args) -> int:
 
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
                  else report.DEFAULT_TOLERANCE)
+    if args.dgsm:  # the shorthand of `marv dgsm DIR --points N --metric M`, then the report
+        _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
-                               dgsm=args.dgsm, dgsm_metric=args.dgsm_metric,
                                sobol=args.sobol, map_axes=args.map,
                                map_metric=args.map_metric, map_stat=args.map_stat)
     print(f"wrote {path} and its plots in {path.parent}"
           + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
+    return 0
+
+
+def _dgsm_study(results_dir, points: int, metric: str, seed: int | None):
+    from marv_jax.studies import dgsm
+
+    result, folder = dgsm.run_study(results_dir, points, metric, seed=seed)
+    print(f"wrote {folder} (DGSM of {metric}: {result.n_points} points, {result.n_dropped} "
+          f"dropped, {result.timings['grad_s']:.1f} s)")
+
+
+def _dgsm(args) -> int:
+    """``marv dgsm DIR``: derivative-based indices of the campaign a results directory ran,
+    stored in DIR/dgsm/ (``marv report DIR`` shows them)."""
+    _dgsm_study(args.results_dir, args.points, args.metric, args.seed)
     return 0
 
 
@@ -402,12 +419,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Wilks upper tolerance bound in percent, e.g. 99/90 (repeatable; "
                           "default 95/95 and 99/90)")
     rep.add_argument("--dgsm", type=int, default=0, metavar="N",
-                     help="also compute derivative-based sensitivity indices (jax.grad of the "
-                          "smooth surrogate) at N points of the campaign's dispersion box: "
-                          "dgsm.csv and a summary.md section (default: off)")
+                     help="first run `marv dgsm RESULTS_DIR --points N` (the report shows a "
+                          "stored DGSM study whenever there is one; default: off)")
     rep.add_argument("--dgsm-metric", default="overshoot_pct",
-                     help="metric of --dgsm: overshoot_pct | overshoot_deg | "
-                          "max_tracking_error_deg | peak_mass_offset_m")
+                     help="metric of --dgsm (as `marv dgsm --metric`)")
     rep.add_argument("--sobol", default=None, metavar="SOBOL_DIR",
                      help="add the Sobol' indices of `marv sobol` (SOBOL_DIR/sobol.csv, the same "
                           "campaign) beside the Monte-Carlo ranking")
@@ -419,6 +434,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--map-stat", default="mean", choices=("mean", "p50", "p90", "p99", "max"),
                      help="statistic of --map-metric per cell (default mean)")
     rep.set_defaults(func=_report)
+    dgs = sub.add_parser("dgsm", help="derivative-based sensitivity indices (jax.grad of the "
+                         "smooth surrogate) of the campaign a results directory ran, stored in "
+                         "RESULTS_DIR/dgsm/ for `marv report`")
+    dgs.add_argument("results_dir", help="results directory written by `marv run`")
+    dgs.add_argument("--points", type=int, default=64, metavar="N",
+                     help="scrambled Sobol' points of the dispersion box (default 64)")
+    dgs.add_argument("--metric", default="overshoot_pct",
+                     help="overshoot_pct | overshoot_deg | max_tracking_error_deg | "
+                          "peak_mass_offset_m (default overshoot_pct)")
+    dgs.add_argument("--seed", type=int, default=None,
+                     help="seed of the points (default: the campaign's seed)")
+    dgs.set_defaults(func=_dgsm)
     chk = sub.add_parser("check", help="envelope gate: exit 0 when every bound holds, 1 when "
                          "one fails, 2 on bad input")
     chk.add_argument("results_dir", help="results directory written by `marv run`")

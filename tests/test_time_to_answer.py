@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from test_report import make_results
+from support import make_results
 
 from marv_jax.numerics import integrate
 

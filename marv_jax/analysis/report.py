@@ -657,13 +657,13 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
     return _finish(fig, path)
 
 
-# --- derivative-based sensitivity (marv report --dgsm) --------------------------------------------
+# --- derivative-based sensitivity (stored by marv dgsm) -------------------------------------------
 
 DGSM_FILE = "dgsm.csv"
 
 
 def dgsm_table(indices: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
-    """DGSM indices (``sensitivity.dgsm_indices``) beside the Monte-Carlo ranking of the same
+    """DGSM indices (``marv dgsm``: ``studies.dgsm.dgsm_indices``, read from the store) beside the Monte-Carlo ranking of the same
     metric (:func:`sensitivity_ranking` of the results' rows): adds ``spearman``,
     ``rank_spearman`` (by |ρ|, 1 = largest), ``prcc`` and ``rank_prcc`` (the report's order, by
     |PRCC|); NaN where the rows lack the input or the coefficient. Sorted by the DGSM rank."""
@@ -694,15 +694,18 @@ def _rank_agreement(table: pd.DataFrame) -> float:
                  ["rho"].iloc[0])
 
 
-def _dgsm_markdown(dg, table: pd.DataFrame, n_rows: int) -> list[str]:
-    """The "Derivative-based sensitivity" section of summary.md."""
-    m = dg.metric
-    kept = dg.n_points - dg.n_dropped
-    f = dg.values[np.isfinite(dg.values) & np.all(np.isfinite(dg.grad_z), axis=1)]
+def _dgsm_markdown(meta: dict, table: pd.DataFrame, n_rows: int) -> list[str]:
+    """The "Derivative-based sensitivity" section of summary.md, from the study stored by
+    ``marv dgsm`` (``meta``: its dgsm.json; ``table``: :func:`dgsm_table`)."""
+    from marv_jax.store.results import DGSM_DIR
+
+    m = meta["metric"]
+    n_points, n_dropped = int(meta["n_points"]), int(meta["n_dropped"])
+    kept = n_points - n_dropped
     md = ["## Derivative-based sensitivity", "",
           f"Derivative-based global sensitivity measures (DGSM; Sobol' & Kucherenko 2009, "
           f"Kucherenko et al. 2009) of the smooth surrogate f of `{m}` (`marv worst-case`'s: a "
-          f"softmax-weighted maximum at τ = {dg.temperature:.3g}, C^∞ soft servo clips), from "
+          f"softmax-weighted maximum at τ = {meta['temperature']:.3g}, C^∞ soft servo clips), from "
           "`jax.grad` through the RK4 scan at scrambled Sobol' points of the dispersion box, "
           "every bounded input **uniform** on its [lo, hi] (a normal entry over mean ± kσ, a "
           "relative group by its shared factor). ν = E[(∂f/∂x)²] in (metric / input unit)²; "
@@ -713,22 +716,26 @@ def _dgsm_markdown(dg, table: pd.DataFrame, n_rows: int) -> list[str]:
           f"healthy runs among the {n_rows} Monte-Carlo rows (the campaign's own distribution, "
           "as in the Sensitivity section): the two rankings side by side. The surrogate is not "
           "re-run with the exact model, so a point where the exact run would fail is not "
-          f"flagged. The full table is `{DGSM_FILE}`.", "",
-          f"- points: {dg.n_points} (seed {dg.campaign.seed}); dropped (non-finite surrogate or "
-          f"gradient): {dg.n_dropped}; used: {kept}"]
-    if dg.held:
-        md += [f"- held at the campaign's own draws (no gradient): {', '.join(dg.held)}"]
-    if len(f):
-        md += [f"- surrogate over the used points: mean {format_number(float(np.mean(f)))}, "
-               f"std {format_number(float(np.std(f, ddof=1)) if len(f) > 1 else math.nan)}"]
-    md += [f"- gradients: {dg.n_points} points in {dg.timings['grad_s']:.1f} s (batches of "
-           f"{dg.timings['chunk']}, including the compile)"]
+          f"flagged. The full table is `{DGSM_FILE}`; the study is `marv dgsm` (its files: "
+          f"`{DGSM_DIR}/`).", "",
+          f"- points: {n_points} (seed {meta['seed']}); dropped (non-finite surrogate or "
+          f"gradient): {n_dropped}; used: {kept}"]
+    if meta.get("held"):
+        md += [f"- held at the campaign's own draws (no gradient): {', '.join(meta['held'])}"]
+    if meta.get("surrogate_mean") is not None:
+        std = meta.get("surrogate_std")
+        md += [f"- surrogate over the used points: mean {format_number(meta['surrogate_mean'])}"
+               f", std {format_number(math.nan if std is None else std)}"]
+    timings = meta.get("timings", {})
+    if "grad_s" in timings:
+        md += [f"- gradients: {n_points} points in {timings['grad_s']:.1f} s (batches of "
+               f"{timings.get('chunk', n_points)}, including the compile)"]
     agree = _rank_agreement(table)
     if np.isfinite(agree):
         md += [f"- rank correlation of the S_T bound and |ρ| over the inputs: {agree:.2f}"]
-    md += [f"- note: {n}" for n in dg.notes]
-    if dg.n_dropped > 0.05 * dg.n_points:
-        md += [f"- **{dg.n_dropped} of {dg.n_points} points dropped (more than 5 %): the "
+    md += [f"- note: {n}" for n in meta.get("notes", [])]
+    if n_dropped > 0.05 * n_points:
+        md += [f"- **{n_dropped} of {n_points} points dropped (more than 5 %): the "
                "indices describe the rest of the box only**"]
     md += [""]
     if kept == 0:
@@ -1097,15 +1104,13 @@ def _sobol_markdown(tables: dict[str, pd.DataFrame], source: Path) -> list[str]:
 
 def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                  tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
-                 confidence: float = CONFIDENCE, dgsm: int = 0,
-                 dgsm_metric: str = OVERSHOOT, sobol: str | Path | None = None,
+                 confidence: float = CONFIDENCE, sobol: str | Path | None = None,
                  map_axes: str | Sequence[str] | None = None, map_metric: str | None = None,
                  map_stat: str = "mean") -> Path:
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
-    (default ``RESULTS_DIR/report``); returns the path of summary.md. ``dgsm`` = N > 0 also
-    computes derivative-based indices of ``dgsm_metric`` at N points of the campaign's
-    dispersion box (``sensitivity.run_dgsm``, the campaign from ``manifest.json``) into
-    ``dgsm.csv`` and a section of summary.md. ``sobol`` = the output folder of ``marv sobol``
+    (default ``RESULTS_DIR/report``); returns the path of summary.md. A DGSM study stored
+    in the folder (``marv dgsm``: ``DIR/dgsm/``) adds its indices beside the Monte-Carlo ranking
+    of the same metric (``dgsm.csv`` and a section; a study of another campaign is refused). ``sobol`` = the output folder of ``marv sobol``
     for this campaign adds its indices beside the Monte-Carlo ranking (a section).
 
     A grid campaign (manifest sampler ``grid``) gets a "Map" section: P(failure) per cell of
@@ -1118,16 +1123,7 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     from marv_jax.store.io import write_text
 
     res = results_mod.load(results_dir)
-    dgsm_campaign = None
-    if dgsm:  # bad input fails here, before anything is written
-        from marv_jax.studies import sensitivity, worst_case
-
-        sensitivity.check_dgsm_points(dgsm)
-        if dgsm_metric not in worst_case.SURROGATES:
-            raise results_mod.ResultsError(f"--dgsm-metric: '{dgsm_metric}' has no smooth "
-                                           f"surrogate (one of {', '.join(worst_case.SURROGATES)})")
-        dgsm_campaign = sensitivity.campaign_from_manifest(res.manifest,
-                                                           res.path / results_mod.MANIFEST)
+    dgsm_in = results_mod.load_dgsm(res.path, res.manifest)  # bad input fails before writing
     sobol_in = read_sobol(sobol, res.inputs) if sobol is not None else None
     all_axes = grid_axes(res.manifest)
     if map_metric is not None and not all_axes:
@@ -1263,14 +1259,15 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     else:
         md += ["## Sensitivity", "", "no dispersed inputs: sensitivity not computed", ""]
 
-    if dgsm_campaign is not None:
-        dg = sensitivity.run_dgsm(dgsm_campaign, dgsm, dgsm_metric)
+    if dgsm_in is not None:
+        indices, meta = dgsm_in
+        dgsm_metric = meta["metric"]
         mc_rank = (sensitivity_ranking(runs, inputs, dgsm_metric)
                    if inputs and dgsm_metric in metrics else None)
-        dtab = dgsm_table(dg.indices, mc_rank)
-        dtab.assign(metric=dgsm_metric, n_points=dg.n_points, n_dropped=dg.n_dropped) \
-            .to_csv(out / DGSM_FILE, index=False)
-        md += _dgsm_markdown(dg, dtab, n)
+        dtab = dgsm_table(indices, mc_rank)
+        dtab.assign(metric=dgsm_metric, n_points=meta["n_points"],
+                    n_dropped=meta["n_dropped"]).to_csv(out / DGSM_FILE, index=False)
+        md += _dgsm_markdown(meta, dtab, n)
 
     if sobol_in is not None:
         tables = {m: sobol_table(g.drop(columns="metric"),

@@ -37,7 +37,6 @@ import concurrent.futures as cf
 import contextlib
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import platform
@@ -65,80 +64,29 @@ from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
+from marv_jax.store.layout import (
+    HASH_KEY,
+    MANIFEST_FORMAT,
+    chunk_ids,
+    chunks_on_disk,
+    config_hash,
+    hashed_fields,
+    n_chunks,
+    parse_shard,
+    part_hash,
+    part_matches,
+    preflight,
+    resolve,
+    resolved_campaign,
+)
 from marv_jax.store.results import verify as verify  # the store's check, JAX-free
 
 LANES = 8  # per-device batch granularity (see the module docstring)
-MANIFEST_FORMAT = "marv_jax.engine.campaign/1"
-HASH_KEY = "config_hash"  # Parquet schema metadata key (and manifest key)
-_NOT_HASHED = ("name", "description", "outputs", "bounds")
-GROWING_SAMPLERS = ("mc", "grid")  # sample i depends on (seed, i) only: samples is not hashed
 
 # Number of times each kernel kind was traced (the tests check that a campaign traces once).
 TRACE_COUNT = {"sweep": 0, "history": 0}
 _KERNELS: dict[Any, Any] = {}
 
-
-# --- the resolved campaign, its hash, its chunks -------------------------------------------------
-
-def resolve(c):
-    """The campaign as it runs: ``chunk_size`` capped at ``samples``."""
-    if c.chunk_size > c.samples:
-        c = c.model_copy(update={"chunk_size": c.samples})
-    return c
-
-
-def resolved_campaign(c) -> dict:
-    """Every field of the resolved campaign as plain data."""
-    return resolve(c).model_dump(mode="json")
-
-
-def hashed_fields(c) -> dict:
-    """The part of the resolved campaign that the config hash covers.
-
-    For the ``mc`` and ``grid`` samplers the sample count is left out: sample i depends on
-    (seed, i) only (grid: its cell is i mod n_cells, the other draws are mc's), so a campaign
-    grown from 64 to 200 samples into the same folder is the same campaign and runs only the
-    new chunks (a chunk whose ids changed — the old last, partial one — is re-run). ``lhs`` and
-    ``sobol`` designs depend on the count, which stays in their hash.
-    """
-    d = resolved_campaign(c)
-    for key in _NOT_HASHED:
-        d.pop(key, None)
-    d["sim"].pop("save_every", None)
-    if not d["sim"].get("early_exit"):  # off, the default: the hash of the rows before it existed
-        d["sim"].pop("early_exit", None)
-    if d.get("sampler") in GROWING_SAMPLERS:
-        d.pop("samples", None)
-    return d
-
-
-def config_hash(c) -> str:
-    """sha256 of the canonical JSON (sorted keys, no spaces) of ``hashed_fields``."""
-    text = json.dumps(hashed_fields(c), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def n_chunks(c) -> int:
-    c = resolve(c)
-    return math.ceil(c.samples / c.chunk_size)
-
-
-def chunk_ids(c, index: int) -> np.ndarray:
-    """Sample ids of chunk ``index``."""
-    c = resolve(c)
-    return np.arange(index * c.chunk_size, min((index + 1) * c.chunk_size, c.samples),
-                     dtype=np.int64)
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"K/N"`` → (K, N) with 0 ≤ K < N."""
-    try:
-        k, n = (int(x) for x in text.split("/"))
-    except ValueError:
-        raise ConfigError(f"--shard: '{text}' is not K/N (e.g. 0/2)") from None
-    if n < 1 or not 0 <= k < n:
-        raise ConfigError(f"--shard: '{text}' needs 0 ≤ K < N")
-    return k, n
 
 
 # --- the plant of a batch and the kernels --------------------------------------------------------
@@ -412,61 +360,6 @@ class RunResult:
         return "interrupted" if self.interrupted else ("complete" if self.complete else "partial")
 
 
-def _part_hash(path: Path) -> str | None:
-    try:
-        return io.parquet_metadata(path).get(HASH_KEY)
-    except Exception:  # noqa: BLE001 — a corrupt file is re-run, not a crash
-        return None
-
-
-def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
-    """Everything that can refuse a run, before anything is created. Returns what the output
-    folder holds: {'manifest': dict|None, 'parts': {index: path}}."""
-    out = Path(out_dir)
-    problem = io.writable_dir_problem(out)
-    if problem:
-        raise ConfigError(f"{out}: output directory not writable: {problem}")
-    h = config_hash(c)
-    manifest = None
-    mpath = out / "manifest.json"
-    if mpath.exists():
-        try:
-            manifest = io.read_json(mpath)
-        except (OSError, ValueError):
-            manifest = {}
-        theirs = manifest.get(HASH_KEY)
-        if theirs != h and not force:
-            why = ""
-            if (manifest.get("samples") != c.samples and c.sampler not in GROWING_SAMPLERS
-                    and manifest.get("sampler") == c.sampler):
-                why = (f" — a {c.sampler} design depends on the number of samples "
-                       f"({manifest.get('samples')} there, {c.samples} here), so every sample "
-                       "would change; only an mc or grid campaign grows in place")
-            raise ConfigError(
-                f"{out}: holds another campaign ('{manifest.get('name', '?')}', config "
-                f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to replace its "
-                "results, or choose another --out")
-    parts = io.list_parts(out / "runs")
-    if not force:
-        for path in parts.values():
-            theirs = _part_hash(path)
-            if theirs is not None and theirs != h:
-                raise ConfigError(
-                    f"{out}: {path.name} belongs to another campaign (config {theirs[:12]}; this "
-                    f"one is {h[:12]}): use --force to replace its results, or another --out")
-    return {"manifest": manifest, "parts": parts}
-
-
-def _valid_part(path: Path, h: str, ids: np.ndarray) -> bool:
-    if _part_hash(path) != h:
-        return False
-    try:
-        got = io.read_parquet_columns(path, ["sample_id"])["sample_id"].to_numpy()
-    except Exception:  # noqa: BLE001
-        return False
-    return got.shape == ids.shape and bool(np.all(got == ids))
-
-
 def _versions() -> dict:
     import jaxlib
 
@@ -548,13 +441,6 @@ def air_inputs(c) -> list[str]:
     windy = p.env.wind and (c.wind.scale != 0.0 or "wind.scale" in Sampler(c).paths
                             or simulate.gust_on(p) or simulate.turbulence_on(p))
     return list(AIR_COLUMNS) if windy else []
-
-
-def _scan_done(c, out: Path) -> list[int]:
-    """Chunks whose part file on disk carries this campaign's hash (metadata only)."""
-    h = config_hash(c)
-    return [k for k, p in io.list_parts(out / "runs").items()
-            if k < n_chunks(c) and _part_hash(p) == h]
 
 
 class _StopFlag:
@@ -697,7 +583,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            done_now = sorted(set(_scan_done(c, out)))
+            done_now = sorted(set(chunks_on_disk(c, out)))
             status = ("interrupted" if interrupted else
                       "complete" if len(done_now) == total else "partial")
             io.write_json(out / "manifest.json",
@@ -739,7 +625,7 @@ def prepare_folder(c, out: Path, state: dict, shard: tuple[int, int] | None,
     io.remove_temp_files(runs)
     io.remove_temp_files(out)
     done = {k for k, p in state["parts"].items()
-            if k < total and _valid_part(p, h, chunk_ids(c, k))}
+            if k < total and part_matches(p, h, chunk_ids(c, k))}
     mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
     return done, [k for k in mine if k not in done]
 
@@ -812,7 +698,7 @@ def write_part(runs: str | Path, k: int, frame: pd.DataFrame, c, h: str | None =
 
 def valid_part(path: str | Path, c, k: int) -> bool:
     """Whether ``path`` is chunk ``k`` of this campaign (its hash, exactly its sample ids)."""
-    return _valid_part(Path(path), config_hash(c), chunk_ids(c, k))
+    return part_matches(Path(path), config_hash(c), chunk_ids(c, k))
 
 
 # --- histories and single-sample re-runs ---------------------------------------------------------
@@ -971,10 +857,10 @@ def merge(sources: list[str | Path], out_dir: str | Path, force: bool = False) -
     copied = skipped = 0
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
-    have = {k for k, p in io.list_parts(runs).items() if _part_hash(p) == h}
+    have = {k for k, p in io.list_parts(runs).items() if part_hash(p) == h}
     for src in map(Path, sources):
         for k, p in io.list_parts(src / "runs").items():
-            if k in have or _part_hash(p) != h:
+            if k in have or part_hash(p) != h:
                 skipped += 1
                 continue
             dst = io.part_path(runs, k)
@@ -982,7 +868,7 @@ def merge(sources: list[str | Path], out_dir: str | Path, force: bool = False) -
                 io.copy_file(p, dst)
             have.add(k)
             copied += 1
-    done = sorted(set(_scan_done(c, out)))
+    done = sorted(set(chunks_on_disk(c, out)))
     timings = [{"source": str(s), "shard": m.get("shard"), **(m.get("timings") or {})}
                for s, m in zip(sources, manifests, strict=True)]
     status = "complete" if len(done) == n_chunks(c) else "partial"

@@ -5,7 +5,7 @@ The lead process (the *client*) does what ``campaign.run_campaign`` does around 
 (``build_manifest``), the scan of the finished parts (``_scan_done``), the histories — and
 hands every chunk to the cluster as one task, :func:`run_chunk`. A task
 
-* rebuilds the campaign from its resolved dict (``campaign.resolved_campaign``) and checks that
+* rebuilds the campaign from its resolved dict (``layout.resolved_campaign``) and checks that
   its config hash is the client's (a worker with another marv_jax version refuses to run);
 * builds the ``Plant`` and the compiled kernel once per worker process (cached here, keyed by
   a digest of the resolved campaign and the device count; JAX's persistent compilation cache
@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from marv_jax.scenario.config import ConfigError
+from marv_jax.store import layout
 
 DEFAULT_RETRIES = 3  # re-runs of a task that raised (a dead worker is the scheduler's business)
 CONNECT_TIMEOUT_S = 10.0  # --scheduler: how long to wait for the scheduler to answer
@@ -98,22 +99,21 @@ def campaign_spec(c) -> dict:
     import hashlib
     import json
 
-    from marv_jax.engine import campaign
+    from marv_jax.store import layout
 
-    c = campaign.resolve(c)
-    resolved = campaign.resolved_campaign(c)
+    c = layout.resolve(c)
+    resolved = layout.resolved_campaign(c)
     digest = hashlib.sha256(json.dumps(resolved, sort_keys=True).encode()).hexdigest()
-    return {"campaign": resolved, "config_hash": campaign.config_hash(c), "key": digest}
+    return {"campaign": resolved, "config_hash": layout.config_hash(c), "key": digest}
 
 
 def _campaign_of(spec: dict):
-    from marv_jax.engine import campaign
     from marv_jax.scenario import config
 
     key = ("campaign", spec["key"])
     if key not in _STATE:
-        c = campaign.resolve(config.campaign_from_dict(spec["campaign"], "<cluster task>"))
-        _STATE[key] = (c, campaign.config_hash(c))
+        c = layout.resolve(config.campaign_from_dict(spec["campaign"], "<cluster task>"))
+        _STATE[key] = (c, layout.config_hash(c))
     c, h = _STATE[key]
     if h != spec["config_hash"]:
         raise RuntimeError(
@@ -159,7 +159,7 @@ def run_chunk(spec: dict, out_dir: str, k: int, devices: int | None = None) -> d
     c = _campaign_of(spec)
     runs = Path(out_dir) / "runs"
     path = io.part_path(runs, k)
-    n = len(campaign.chunk_ids(c, k))
+    n = len(layout.chunk_ids(c, k))
     info = {"chunk": int(k), "samples": n, "worker": _worker_address(), "pid": os.getpid()}
     if path.exists() and campaign.valid_part(path, c, k):
         return {**info, "skipped": True, "setup_s": 0.0, "compute_s": 0.0}
@@ -259,13 +259,12 @@ def run_campaign_dask(c, out_dir: str | Path, *, scheduler: str | None = None,
     scheduler; ClusterError (finished parts and the manifest kept) when a chunk failed after
     its retries. Returns ``campaign.RunResult``.
     """
-    from marv_jax.engine import campaign
 
     if retries < 0:
         raise ConfigError(f"--retries {retries}: must be ≥ 0")
-    c = campaign.resolve(c)
+    c = layout.resolve(c)
     out = Path(out_dir)
-    state = campaign.preflight(c, out, force)  # before connecting: a refusal costs nothing
+    state = layout.preflight(c, out, force)  # before connecting: a refusal costs nothing
     if client is not None:
         return _run_on(client, c, out, state, shard, force, quiet, histories, retries,
                        devices, f"client {client.scheduler.address}")
@@ -283,8 +282,8 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
     from marv_jax.engine import campaign
     from marv_jax.store import io
 
-    h = campaign.config_hash(c)
-    total = campaign.n_chunks(c)
+    h = layout.config_hash(c)
+    total = layout.n_chunks(c)
     # -- nothing was created before this point --
     done, todo = campaign.prepare_folder(c, out, state, shard, force)
     executor = {"kind": "dask", "where": where, "scheduler": client.scheduler.address,
@@ -302,7 +301,7 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
     if todo:
         campaign._say(quiet, f"{c.name}: {len(todo)} chunk(s) on the Dask cluster: "
                       f"{_where(client)}")
-        bar = campaign._progress(sum(len(campaign.chunk_ids(c, k)) for k in todo), quiet,
+        bar = campaign._progress(sum(len(layout.chunk_ids(c, k)) for k in todo), quiet,
                                  c.name)
         token = uuid.uuid4().hex[:8]
         t0 = time.perf_counter()
@@ -333,7 +332,7 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
                            samples_per_s=round(n_run / run_s, 3) if run_s > 0 else None,
                            compile_s=max([r["setup_s"] for r in ran], default=0.0),
                            compute_s=round(sum(r["compute_s"] for r in ran), 3))
-    done_now = sorted(set(campaign._scan_done(c, out)))
+    done_now = sorted(set(layout.chunks_on_disk(c, out)))
     complete = len(done_now) == total
     status = "interrupted" if interrupted else "complete" if complete else "partial"
     executor["tasks"] = sorted(results, key=lambda r: r["chunk"])

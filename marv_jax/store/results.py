@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 
 from marv_jax.numerics.columns import METRIC_COLUMNS
 from marv_jax.scenario.config import ConfigError
+from marv_jax.store.layout import HASH_KEY, part_hash
 
 MANIFEST = "manifest.json"
 RUNS = "runs"
@@ -36,7 +37,9 @@ PART_GLOB = "part-*.parquet"
 ID_COLUMN = "sample_id"
 STATUS_COLUMN = "status"
 OK = "ok"
-HASH_KEY = "config_hash"
+DGSM_DIR = "dgsm"  # DIR/dgsm/: a DGSM study of the campaign (``marv dgsm``)
+DGSM_INDICES = "indices.csv"  # one row per input (studies.dgsm.DGSM_COLUMNS)
+DGSM_META = "dgsm.json"  # metric, points, seed, τ, notes, timings, the campaign's config hash
 
 
 class ResultsError(ConfigError):
@@ -148,12 +151,6 @@ def failed_mask(runs: pd.DataFrame, metric: str | None = None) -> np.ndarray:
     return bad
 
 
-def _part_hash(file: Path) -> str | None:
-    meta = pq.read_schema(file).metadata or {}
-    value = meta.get(HASH_KEY.encode())
-    return value.decode() if value is not None else None
-
-
 def _id_ranges(ids: np.ndarray, limit: int = 10) -> str:
     """[0, 1, 2, 7, 9, 10] → '0-2, 7, 9-10' (at most ``limit`` ranges, then '…')."""
     ids = np.unique(ids)
@@ -203,7 +200,7 @@ def verify_results(path: str | Path) -> list[str]:
                 problems.append(f"{f}: missing column(s) {', '.join(map(repr, missing))}")
             if ID_COLUMN in schema.names:
                 ids.append(pq.read_table(f, columns=[ID_COLUMN]).column(0).to_numpy())
-            hashes[f] = _part_hash(f)
+            hashes[f] = part_hash(f)
         except Exception as exc:  # noqa: BLE001
             problems.append(f"{f}: cannot read Parquet: {exc}")
     for f, h in hashes.items():
@@ -279,6 +276,28 @@ def load(path: str | Path, *, strict: bool = False) -> Results:
 __all__ = ["ResultsError", "Results", "load", "load_manifest", "load_runs", "load_histories",
            "verify_results", "part_files", "input_columns", "metric_columns", "failed_mask",
            "resolve_dir"]
+
+
+def load_dgsm(path: str | Path, manifest: dict | None = None) -> tuple[pd.DataFrame, dict] | None:
+    """The DGSM study ``marv dgsm`` stored in a results directory: (its indices table, its
+    ``dgsm.json``), or None when there is none. ResultsError (exit 2) when it is unreadable or
+    was computed for another campaign (its config hash differs from ``manifest``'s)."""
+    folder = _dir(path) / DGSM_DIR
+    meta_path, table_path = folder / DGSM_META, folder / DGSM_INDICES
+    if not meta_path.exists():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+        table = pd.read_csv(table_path)
+    except (OSError, ValueError) as exc:
+        raise ResultsError(f"{folder}: unreadable DGSM study ({exc}); run `marv dgsm` again") \
+            from None
+    theirs = meta.get(HASH_KEY)
+    if manifest is not None and theirs != manifest.get(HASH_KEY):
+        raise ResultsError(f"{folder}: a DGSM study of another campaign (config "
+                           f"{str(theirs)[:12]}; these results are "
+                           f"{str(manifest.get(HASH_KEY))[:12]}): run `marv dgsm` again")
+    return table, meta
 
 
 def verify(out_dir: str | Path) -> tuple[bool, list[str]]:

@@ -38,7 +38,7 @@ import pandas as pd
 from marv_jax.analysis import stats
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
-from marv_jax.store import io
+from marv_jax.store import io, layout
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     "tlc": ("controller.kind=tlc",),
@@ -111,13 +111,13 @@ def check_same_inputs(rows: dict, columns: Sequence[str]) -> None:
 
 def _complete(c, folder: Path) -> bool:
     """Whether ``folder`` already holds this campaign complete (a re-run has nothing to do)."""
-    from marv_jax.engine import campaign
+    from marv_jax.store import layout
 
     try:
         m = io.read_json(folder / "manifest.json")
     except (OSError, ValueError):
         return False
-    return m.get(campaign.HASH_KEY) == campaign.config_hash(c) and m.get("status") == "complete"
+    return m.get(layout.HASH_KEY) == layout.config_hash(c) and m.get("status") == "complete"
 
 
 def precompile(camps: dict, devices: int | None = None) -> dict:
@@ -133,7 +133,7 @@ def precompile(camps: dict, devices: int | None = None) -> dict:
     devs = campaign.select_devices(devices)
 
     def one(c):
-        c = campaign.resolve(c)
+        c = layout.resolve(c)
         batch = campaign.kernel_batch(c.chunk_size, len(devs))
         return campaign.get_kernel(campaign.Plant(c), batch, devs).compile_s
 
@@ -158,7 +158,7 @@ def run_compare(path: str | Path, controllers: Sequence[str] | str = DEFAULT_CON
     if problem := io.writable_dir_problem(out):
         raise ConfigError(f"{out}: output directory not writable: {problem}")
     for v, c in camps.items():  # refuse before running anything (run_campaign checks again)
-        campaign.preflight(c, out / v, force)
+        layout.preflight(c, out / v, force)
     compile_s = precompile({v: c for v, c in camps.items()
                             if force or not _complete(c, out / v)}, devices)
     rows, timings = {}, {}
@@ -262,7 +262,6 @@ def _cell(v) -> str:
 def write_compare(result: CompareResult, source: str | Path = "") -> Path:
     """``compare.md``, ``compare.csv`` (and ``status.csv``) and ``overshoot_hist.png``."""
     from marv_jax.analysis.report import _md
-    from marv_jax.engine import campaign
 
     out = result.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -285,7 +284,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
     md += [_md(["controller", "overrides", "kind", "bandwidth", "config hash",
                 "samples run now", "compile [s]", "run [s]"],
                [(v, ", ".join(VARIANTS[v]), c.controller.kind, c.controller.bandwidth,
-                 f"`{campaign.config_hash(c)[:12]}`", result.timings[v].get("samples_run", 0),
+                 f"`{layout.config_hash(c)[:12]}`", result.timings[v].get("samples_run", 0),
                  result.timings[v].get("compile_s", 0.0), result.timings[v].get("run_s", 0.0))
                 for v, c in result.campaigns.items()]),
            "", "'samples run now' is 0 where the folder already held the complete campaign (a "

@@ -174,6 +174,7 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
 
     from marv_jax.engine import campaign
     from marv_jax.scenario import config
+    from marv_jax.store import layout
 
     if samples < 1:
         raise ConfigError(f"--samples {samples}: need at least one sample")
@@ -190,7 +191,7 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
     ids = np.arange(samples, dtype=np.int64)
     rows, timing = {}, {}
     for dt, c in variants.items():
-        c = campaign.resolve(c)
+        c = layout.resolve(c)
         devs = campaign.select_devices(devices)
         plant = campaign.Plant(c)
         t0 = time.perf_counter()

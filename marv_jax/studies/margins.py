@@ -69,7 +69,7 @@ count above is computed directly instead.
 
 Command line (the lead wires it as ``marv margins``)::
 
-    python -m marv_jax.studies.margins SCENARIO.yaml [--at-time T | --at-q Q] [--delay S]
+    marv margins SCENARIO.yaml [--at-time T | --at-q Q] [--delay S]
                                              [--out FILE] [--set K=V ...]
 """
 
@@ -78,7 +78,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import sys
 import time
 from typing import Any
 
@@ -637,17 +636,3 @@ def run_cli(args) -> int:
         io.write_json(args.out, rep)
         print(f"wrote {args.out}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m marv_jax.studies.margins ...`` is ``marv margins ...`` (one parser: marv_jax.cli)."""
-    from marv_jax import cli
-
-    try:
-        return cli.main(["margins", *(sys.argv[1:] if argv is None else argv)])
-    except SystemExit as exc:  # argparse: bad usage is exit 2 already
-        return int(exc.code or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -70,11 +70,12 @@ import pandas as pd
 from scipy import special, stats
 
 from marv_jax.scenario.config import ConfigError
+from marv_jax.store import layout
 
 Z95 = 1.959963984540054
 FAIL_ONLY_THRESHOLD = float(np.finfo(np.float64).max)  # y > this ⇔ y = +∞ ⇔ a failed run
 NOISE_SEEDS = 2**31  # noise seeds are drawn in [0, 2³¹)
-STATE_FORMAT = "marv_jax.studies.rare/1"
+STATE_FORMAT = "marv_jax.rare/1"  # a file format name: it stays as first written
 
 LimitState = Callable[[np.ndarray, np.ndarray], Any]  # (u (N, d), noise (N,)) → y (N,) [, rows]
 
@@ -584,11 +585,12 @@ class CampaignProblem:
     def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None):
         from marv_jax.engine import campaign as camp
         from marv_jax.numerics.metrics import METRIC_COLUMNS
+        from marv_jax.store import layout
 
         if metric not in METRIC_COLUMNS:
             raise ConfigError(f"--metric: '{metric}' is not a metric (one of "
                               f"{', '.join(METRIC_COLUMNS)})")
-        c = camp.resolve(c)
+        c = layout.resolve(c)
         if c.sampler == "grid":
             raise ConfigError(f"{c.name}: key 'sampler': a grid campaign is a design, not a "
                               "distribution; rare events need mc (lhs/sobol: their marginals)")
@@ -834,7 +836,6 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
     ``failures.yaml`` (the most probable failure points as runnable cases) into ``out``;
     ``out/levels/`` holds the per-level state (subset: resumable)."""
-    from marv_jax.engine import campaign as camp
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
@@ -858,14 +859,14 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     outp = Path(out)
     if problem := io.writable_dir_problem(outp):
         raise ConfigError(f"{outp}: output directory not writable: {problem}")
-    c = camp.resolve(c)
+    c = layout.resolve(c)
     say = (lambda m: None) if quiet else (lambda m: print(f"marv rare: {m}", flush=True))
     n_chains = max(2, math.ceil(n_per_level * p0))
     prob = CampaignProblem(c, level_metric, batch={"subset": n_chains, "is": 64}.get(method, 256),
                            devices=devices)
     event = ("failure (any status but ok)" if failed_only
              else f"{metric} > {threshold:g} (failed runs +∞)")
-    settings = {"campaign": camp.config_hash(c), "metric": level_metric, "event": event}
+    settings = {"campaign": layout.config_hash(c), "metric": level_metric, "event": event}
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if method == "subset":
@@ -890,7 +891,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
             summary = res.summary()
             u_last, y_last, rows_last = res.u, res.y, res.rows
     wall = time.perf_counter() - t0
-    summary.update({"campaign": c.name, "config_hash": camp.config_hash(c), "event": event,
+    summary.update({"campaign": c.name, "config_hash": layout.config_hash(c), "event": event,
                     "level_metric": level_metric, "seed": seed,
                     "model_runs_this_process": prob.runs,
                     "model_seconds_this_process": round(prob.seconds, 1),

@@ -36,12 +36,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.engine.campaign import Plant, compute_rows, resolve
+from marv_jax.engine.campaign import Plant, compute_rows
 from marv_jax.model import simulate
 from marv_jax.model.command import final_value_rad
 from marv_jax.numerics import metrics
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
+from marv_jax.store.layout import resolve
 
 SURROGATES = ("overshoot_pct", "overshoot_deg", "max_tracking_error_deg", "peak_mass_offset_m")
 _NEG = -1e30  # log-sum-exp mask value (finite: no NaN gradients through where)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from test_report import make_results, write_part
+from support import make_results, write_part
 
 from marv_jax import cli
 from marv_jax.analysis import check, stats

@@ -16,7 +16,7 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
-from test_report import make_results
+from support import make_results
 
 from marv_jax import cli
 

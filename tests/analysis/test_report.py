@@ -1,7 +1,7 @@
 """Tests of the campaign report (``marv report``) on synthetic results directories.
 
-``make_results`` writes the runner's format (runs/part-NNNNN.parquet, histories.parquet,
-manifest.json) with pandas; test_check.py and test_notebook.py use it too.
+The synthetic results come from ``support.make_results`` (the runner's format, written with
+pandas).
 """
 
 from __future__ import annotations
@@ -12,113 +12,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from support import INPUTS, make_results, write_part
 
 from marv_jax import cli
 from marv_jax.analysis import report, stats
 from marv_jax.numerics.metrics import METRIC_COLUMNS
-from marv_jax.store import io, results
+from marv_jax.store import results
 
-INPUTS = ("aero.cy_alpha", "atmosphere.density_factor", "wind.azimuth_deg", "aero.mz_alpha")
-HASH = "c0ffee00deadbeef"
 _EXACT = 1e-12  # CSV round trip of float64 and the same numpy computation: rounding only
-_T = np.round(np.arange(0.0, 2.0 + 1e-9, 0.02), 10)  # history time grid [s]
-
-
-def _metrics(inp: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
-    """Smooth synthetic metrics: overshoot driven mostly by cy_alpha, then density."""
-    n = len(inp)
-    cy = (inp["aero.cy_alpha"] / 1.94 - 1.0) / 0.3  # in [-1, 1]
-    rho = (inp["atmosphere.density_factor"] - 1.0) / 0.1
-    overshoot_pct = 1.6 + 0.35 * cy + 0.12 * rho + 0.03 * rng.standard_normal(n)
-    m = {c: np.abs(rng.normal(1.0, 0.1, n)) for c in METRIC_COLUMNS}
-    m["overshoot_pct"] = overshoot_pct
-    m["overshoot_deg"] = overshoot_pct * 0.4
-    m["settling_time_s"] = 0.5 - 0.1 * cy + 0.02 * rng.standard_normal(n)
-    m["rise_time_s"] = 0.2 + 0.05 * rho + 0.01 * rng.standard_normal(n)
-    m["min_alt_m"] = 45_000.0 + 100.0 * rng.standard_normal(n)
-    return pd.DataFrame(m)
-
-
-def make_results(path: Path, n: int = 300, *, seed: int = 0,
-                 failures: dict[str, int] | None = None, histories: bool = True,
-                 bounds: list | None = None, part_size: int = 100,
-                 overshoot: np.ndarray | None = None, config_hash: str = HASH) -> Path:
-    """A synthetic results directory in the runner's format.
-
-    ``failures``: status → number of runs given that status (the last ids); 'nonfinite' and
-    'below_ground' runs get NaN metrics, others keep finite ones. ``overshoot`` replaces the
-    overshoot_pct column (and overshoot_deg accordingly)."""
-    path = Path(path)
-    rng = np.random.default_rng(seed)
-    inp = pd.DataFrame({
-        "aero.cy_alpha": 1.94 * rng.uniform(0.7, 1.3, n),
-        "atmosphere.density_factor": rng.uniform(0.9, 1.1, n),
-        "wind.azimuth_deg": rng.uniform(0.0, 360.0, n),
-        "aero.mz_alpha": -0.078 * rng.uniform(0.7, 1.3, n),
-    })
-    met = _metrics(inp, rng)
-    if overshoot is not None:
-        met["overshoot_pct"] = np.asarray(overshoot, dtype=float)
-        met["overshoot_deg"] = met["overshoot_pct"] * 0.4
-    status = np.array(["ok"] * n, dtype=object)
-    start = n
-    for name, count in (failures or {}).items():
-        ids = np.arange(start - count, start)
-        start -= count
-        status[ids] = name
-        if name in ("nonfinite", "below_ground"):
-            met.loc[ids, :] = np.nan
-        if name == "not_settled":
-            met.loc[ids, "settling_time_s"] = np.nan
-    runs = pd.concat([pd.DataFrame({"sample_id": np.arange(n, dtype=np.int64),
-                                    "status": status.astype(str)}), inp, met], axis=1)
-    for k, lo in enumerate(range(0, n, part_size)):
-        write_part(path, k, runs.iloc[lo:lo + part_size], config_hash)
-    if histories:
-        write_histories(path, runs)
-    campaign = {"name": "synthetic", "samples": n, "dispersions": {c: {} for c in INPUTS}}
-    if bounds is not None:
-        campaign["bounds"] = bounds
-    io.write_json(path / "manifest.json", {"campaign": campaign, "config_hash": config_hash,
-                                           "dispersed": list(INPUTS), "samples": n})
-    return path
-
-
-def write_part(path: Path, k: int, df: pd.DataFrame, config_hash: str = HASH) -> None:
-    io.write_parquet(Path(path) / "runs" / f"part-{k:05d}.parquet",
-                     df.reset_index(drop=True), metadata={"config_hash": config_hash})
-
-
-def write_histories(path: Path, runs: pd.DataFrame, first: int = 8, worst: int = 3) -> None:
-    """Second-order roll responses to a 40° command at t = 0.2 s, overshoot as in ``runs``."""
-    key = runs["overshoot_pct"].fillna(np.inf).to_numpy()
-    pick = [(int(i), "first") for i in runs["sample_id"].iloc[:first]]
-    pick += [(int(runs["sample_id"].iloc[j]), "worst") for j in np.argsort(-key)[:worst]]
-    frames = []
-    for sid, sel in pick:
-        os_pct = runs.loc[runs["sample_id"] == sid, "overshoot_pct"].iloc[0]
-        zeta = 0.8 if not np.isfinite(os_pct) else float(np.clip(0.9 - os_pct / 20, 0.3, 0.99))
-        wn, tau = 12.0, np.maximum(_T - 0.2, 0.0)
-        wd = wn * math.sqrt(1 - zeta**2)
-        resp = 1 - np.exp(-zeta * wn * tau) * (np.cos(wd * tau)
-                                               + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * tau))
-        df = pd.DataFrame({c: np.zeros_like(_T) for c in (
-            "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "pitch_deg", "yaw_deg",
-            "wx_radps", "wy_radps", "wz_radps", "mass_y_m", "mass_vy_mps", "mass_vz_mps",
-            "speed_mps", "mach", "beta_deg", "mass_cmd_z_m")})
-        df.insert(0, "t_s", _T)
-        df["roll_deg"] = 40.0 * resp
-        df["roll_cmd_deg"] = np.where(_T >= 0.2, 40.0, 0.0)
-        df["roll_ref_deg"] = 40.0 * (1 - np.exp(-wn * tau) * (1 + wn * tau))
-        df["mass_z_m"] = 0.3 * np.exp(-tau)
-        df["alpha_deg"] = 5.0
-        df["q_pa"] = 25e3
-        df["alt_m"] = 50e3
-        df.insert(0, "selection", sel)
-        df.insert(0, "sample_id", np.int64(sid))
-        frames.append(df)
-    io.write_parquet(Path(path) / "histories.parquet", pd.concat(frames, ignore_index=True))
-
 
 # --- fixtures ------------------------------------------------------------------------------------
 

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats as sps
-from test_report import make_results, write_part
+from support import make_results, write_part
 
 from marv_jax.analysis import worlds
 from marv_jax.store import io

@@ -7,7 +7,6 @@ reuse them through a JAX persistent compilation cache in a temporary folder).
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -24,72 +23,16 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from support import TINY, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
 from marv_jax import cli
 from marv_jax.engine import campaign, sampling
 from marv_jax.numerics.integrate import history_times
 from marv_jax.numerics.metrics import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario import config
-from marv_jax.store import io
+from marv_jax.store import io, layout
 
 REPO = Path(__file__).resolve().parents[2]
-
-TINY = {
-    "name": "tiny",
-    "seed": 11,
-    "samples": 24,
-    "chunk_size": 8,
-    "initial": {"alt_m": 25000.0},
-    "command": {"profile": "step", "final_deg": 3.0, "shaped": True, "shaping_omega": 15.0},
-    "sim": {"duration_s": 0.5, "dt_s": 0.001, "save_every": 50},
-    "dispersions": [
-        {"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
-        {"group": "moments", "paths": ["aero.mz0", "aero.mz_alpha"], "dist": "relative",
-         "pct": 20},
-        {"path": "atmosphere.density_factor", "dist": "relative", "pct": 10, "shape": "normal"},
-        {"path": "wind.scale", "dist": "uniform", "low": 0.0, "high": 1.0},
-        {"path": "wind.azimuth_deg", "dist": "uniform", "low": 0.0, "high": 360.0},
-        {"path": "vehicle.inertia_x_kgm2", "dist": "choice", "values": [150.0]},
-    ],
-    "outputs": {"histories": {"first": 2, "worst": 2, "metric": "overshoot_pct",
-                              "save_every": 50}},
-}
-
-
-def tiny(**changes) -> dict:
-    d = copy.deepcopy(TINY)
-    d.update(changes)
-    return d
-
-
-def write_yaml(path: Path, data: dict) -> Path:
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def read_rows(folder: Path) -> pd.DataFrame:
-    df = pd.read_parquet(folder / "runs")
-    return df.sort_values("sample_id").reset_index(drop=True)
-
-
-def assert_rows_equal(a: pd.DataFrame, b: pd.DataFrame) -> None:
-    """Bitwise equality of two row tables (NaN equal to NaN), whatever the string dtypes."""
-    a, b = a.reset_index(drop=True), b.reset_index(drop=True)
-    assert list(a.columns) == list(b.columns)
-    assert a["status"].astype(str).tolist() == b["status"].astype(str).tolist()
-    for col in a.columns:
-        if col == "status":
-            continue
-        x, y = a[col].to_numpy(), b[col].to_numpy()
-        assert x.dtype == y.dtype, col
-        same = (x == y) | (np.isnan(x) & np.isnan(y)) if x.dtype.kind == "f" else x == y
-        assert same.all(), f"{col} differs in rows {np.nonzero(~same)[0].tolist()}"
-
-
-def marv(*args: str, env: dict | None = None, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "marv_jax.cli", *args], cwd=REPO,
-                          capture_output=True, text=True, env=env, timeout=300, **kw)
-
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
@@ -220,22 +163,22 @@ def test_group_shares_one_draw_and_distributions_map_as_documented():
 
 
 def test_config_hash_covers_results_not_operations():
-    h = campaign.config_hash(config.campaign_from_dict(tiny()))
+    h = layout.config_hash(config.campaign_from_dict(tiny()))
     same = [tiny(name="renamed"), tiny(description="x"), tiny(bounds=[{"metric": "a"}]),
             tiny(outputs={"histories": {"first": 0, "worst": 9}}),
             tiny(chunk_size=8), tiny(sim=dict(TINY["sim"], save_every=10)),
             tiny(samples=25)]  # mc: sample i depends on (seed, i), so a campaign can grow
     for d in same:
-        assert campaign.config_hash(config.campaign_from_dict(d)) == h
-    lhs = campaign.config_hash(config.campaign_from_dict(tiny(sampler="lhs")))
-    assert campaign.config_hash(config.campaign_from_dict(tiny(sampler="lhs", samples=25))) != lhs
+        assert layout.config_hash(config.campaign_from_dict(d)) == h
+    lhs = layout.config_hash(config.campaign_from_dict(tiny(sampler="lhs")))
+    assert layout.config_hash(config.campaign_from_dict(tiny(sampler="lhs", samples=25))) != lhs
     changed = [tiny(seed=12), tiny(chunk_size=7), tiny(sampler="lhs"),
                tiny(precision="float32"), tiny(initial={"alt_m": 25001.0})]
     for d in changed:
-        assert campaign.config_hash(config.campaign_from_dict(d)) != h
+        assert layout.config_hash(config.campaign_from_dict(d)) != h
     # chunk_size is capped at samples: the same partition, the same hash
-    assert (campaign.config_hash(config.campaign_from_dict(tiny(chunk_size=24)))
-            == campaign.config_hash(config.campaign_from_dict(tiny(chunk_size=1000))))
+    assert (layout.config_hash(config.campaign_from_dict(tiny(chunk_size=24)))
+            == layout.config_hash(config.campaign_from_dict(tiny(chunk_size=1000))))
 
 
 # --- the runner ----------------------------------------------------------------------------------
@@ -254,7 +197,7 @@ def test_reference_run_files_and_compile_once(ref):
     assert rows["sample_id"].dtype == np.int64
     assert rows["wind.azimuth_deg"].max() > 90  # YAML units (degrees)
     assert rows["max_q_pa"].std() > 0
-    h = campaign.config_hash(ref["campaign"])
+    h = layout.config_hash(ref["campaign"])
     for p in (out / "runs").iterdir():
         assert io.parquet_metadata(p)["config_hash"] == h
     m = io.read_json(out / "manifest.json")
@@ -389,7 +332,7 @@ def test_ctrl_c_stops_after_the_chunk_in_flight(ref, work, capsys):
     c = config.load_campaign(ref["yaml"], ["samples=120"])
     assert_rows_equal(read_rows(out).iloc[:24], ref["rows"])
     assert len(read_rows(out)) == 120 and io.read_json(out / "manifest.json")["complete"]
-    assert campaign.config_hash(c) == io.read_json(out / "manifest.json")["config_hash"]
+    assert layout.config_hash(c) == io.read_json(out / "manifest.json")["config_hash"]
     capsys.readouterr()
 
 
@@ -409,7 +352,7 @@ def test_shards_merge_and_verify(ref, work, capsys):
                      str(merged)]) == 0
     assert_rows_equal(read_rows(merged), ref["rows"])
     m = io.read_json(merged / "manifest.json")
-    assert m["complete"] and m["config_hash"] == campaign.config_hash(ref["campaign"])
+    assert m["complete"] and m["config_hash"] == layout.config_hash(ref["campaign"])
     capsys.readouterr()
     assert cli.main(["verify", str(merged)]) == 0
     assert capsys.readouterr().out.startswith("ok: 24 samples")

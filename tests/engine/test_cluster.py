@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from test_campaign import TINY, assert_rows_equal, read_rows, write_yaml
+from support import TINY, assert_rows_equal, read_rows, write_yaml
 
 from marv_jax import cli
 from marv_jax.engine import campaign

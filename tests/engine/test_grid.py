@@ -20,15 +20,14 @@ import pandas as pd
 import pytest
 import yaml
 from scipy import stats as sps
-from test_campaign import TINY, assert_rows_equal, read_rows, write_yaml
-from test_report import write_part
+from support import TINY, assert_rows_equal, read_rows, write_part, write_yaml
 
 from marv_jax import cli
 from marv_jax.analysis import report
-from marv_jax.engine import campaign, sampling
+from marv_jax.engine import sampling
 from marv_jax.numerics.metrics import METRIC_COLUMNS
 from marv_jax.scenario import config
-from marv_jax.store import io
+from marv_jax.store import io, layout
 
 # Three axes (one a group of two paths sharing each value) between mc dimensions, so that the
 # dimension indices of the mc draws are not simply 0, 1, 2.
@@ -129,11 +128,11 @@ def test_grid_other_dimensions_are_bitwise_the_mc_draws():
 def test_grid_config_hash_leaves_the_sample_count_out():
     # Fails if growing a grid campaign by whole repeats changes its hash (it could not resume),
     # or if the grid's values stopped being hashed.
-    h = campaign.config_hash(config.campaign_from_dict(grid_campaign(2 * N_CELLS)))
-    assert campaign.config_hash(config.campaign_from_dict(grid_campaign(7 * N_CELLS))) == h
+    h = layout.config_hash(config.campaign_from_dict(grid_campaign(2 * N_CELLS)))
+    assert layout.config_hash(config.campaign_from_dict(grid_campaign(7 * N_CELLS))) == h
     other = grid_campaign(2 * N_CELLS)
     other["dispersions"][1] = dict(AXES[0], values=[30.0, 50.0, 81.0])
-    assert campaign.config_hash(config.campaign_from_dict(other)) != h
+    assert layout.config_hash(config.campaign_from_dict(other)) != h
     d = config.campaign_from_dict(grid_campaign()).dispersions[1]
     assert config.dispersion_range(d, 50.0) == (30.0, 80.0)
 
@@ -402,7 +401,7 @@ def test_map_with_an_unknown_axis_exits_2_naming_it(grid_results, tmp_path, caps
     assert cli.main(["report", str(grid_results), "--out", str(out), "--map-metric",
                      "overshot_pct"]) == 2
     assert "--map-metric: 'overshot_pct'" in capsys.readouterr().err
-    from test_report import make_results
+    from support import make_results
 
     mc = make_results(tmp_path / "mc", n=60)
     assert cli.main(["report", str(mc), "--map", "aero.cy_alpha"]) == 2

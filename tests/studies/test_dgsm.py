@@ -1,4 +1,4 @@
-"""Derivative-based global sensitivity measures (issue 7, ``marv report --dgsm``): the index
+"""Derivative-based global sensitivity measures (issue 7, ``marv dgsm``): the index
 formula against the Ishigami function's closed-form DGSM and a linear function, the dropping of
 non-finite points, and one tiny engine run (4 dispersions, 4 points of a 1.2 s flight, one
 compile, about 30 s of the module's time, shared by the CLI report and the finite-difference
@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_report import make_results
+from support import make_results
 
 from marv_jax import cli
-from marv_jax.engine import campaign
 from marv_jax.scenario import config
-from marv_jax.studies import sensitivity
+from marv_jax.store import layout
+from marv_jax.studies import dgsm
 
 REPO = Path(__file__).resolve().parents[2]
 QUICKSTART = REPO / "campaigns" / "quickstart.yaml"
@@ -47,7 +47,7 @@ def ishigami_dgsm(a: float = A, b: float = B):
 
 def ishigami_points(n: int, seed: int):
     """Values (n,) and ∂f/∂z (n, 3) at n Sobol' points, x = −π + 2π z."""
-    x = -math.pi + 2 * math.pi * sensitivity.dgsm_design(3, n, seed)
+    x = -math.pi + 2 * math.pi * dgsm.dgsm_design(3, n, seed)
     f = np.sin(x[:, 0]) + A * np.sin(x[:, 1]) ** 2 + B * x[:, 2] ** 4 * np.sin(x[:, 0])
     grad_x = np.stack([np.cos(x[:, 0]) * (1 + B * x[:, 2] ** 4), A * np.sin(2 * x[:, 1]),
                        4 * B * x[:, 2] ** 3 * np.sin(x[:, 0])], axis=1)
@@ -56,10 +56,10 @@ def ishigami_points(n: int, seed: int):
 
 def test_dgsm_of_ishigami():
     f, g = ishigami_points(ISHIGAMI_N, seed=7)
-    df, dropped = sensitivity.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3,
+    df, dropped = dgsm.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3,
                                            ["x1", "x2", "x3"])
     assert dropped == 0
-    assert list(df.columns) == list(sensitivity.DGSM_COLUMNS)
+    assert list(df.columns) == list(dgsm.DGSM_COLUMNS)
     nu, mu_star, var = ishigami_dgsm()
     np.testing.assert_allclose(nu, [7.72, 24.5, 10.99], rtol=1e-3)  # the usual 3 digits
     np.testing.assert_allclose(df["nu"], nu, rtol=ISHIGAMI_RTOL)
@@ -77,10 +77,10 @@ def test_dgsm_of_a_linear_function():
     bound_i = (12/π²) S_T,i (S_T,i = c_i² (hi − lo)² / 12 / Var f)."""
     c = np.array([2.0, -0.4, 0.0, 30.0])
     lo, hi = np.array([0.0, -1.0, 5.0, 0.9]), np.array([1.0, 3.0, 6.0, 1.1])
-    z = sensitivity.dgsm_design(4, 1024, seed=3)
+    z = dgsm.dgsm_design(4, 1024, seed=3)
     f = (lo + z * (hi - lo)) @ c
     g = np.tile(c * (hi - lo), (len(z), 1))
-    df, dropped = sensitivity.dgsm_indices(g, f, lo, hi, list("abcd"))
+    df, dropped = dgsm.dgsm_indices(g, f, lo, hi, list("abcd"))
     assert dropped == 0
     np.testing.assert_allclose(df["nu"], c**2, rtol=_EXACT, atol=0)
     np.testing.assert_allclose(df["mu_star"], np.abs(c) * (hi - lo), rtol=_EXACT, atol=0)
@@ -92,31 +92,31 @@ def test_dgsm_of_a_linear_function():
 
 def test_dgsm_drops_non_finite_points():
     f, g = ishigami_points(64, seed=1)
-    ref, _ = sensitivity.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3, ["a", "b", "c"])
+    ref, _ = dgsm.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3, ["a", "b", "c"])
     f_bad, g_bad = f.copy(), g.copy()
     f_bad[3] = np.nan
     g_bad[10, 1] = np.inf
     g_bad[20, 2] = np.nan
-    df, dropped = sensitivity.dgsm_indices(g_bad, f_bad, [-math.pi] * 3, [math.pi] * 3,
+    df, dropped = dgsm.dgsm_indices(g_bad, f_bad, [-math.pi] * 3, [math.pi] * 3,
                                            ["a", "b", "c"])
     assert dropped == 3
     assert np.isfinite(df[["nu", "bound_st", "mu_star"]].to_numpy()).all()
     keep = np.setdiff1d(np.arange(64), [3, 10, 20])
-    want, _ = sensitivity.dgsm_indices(g[keep], f[keep], [-math.pi] * 3, [math.pi] * 3,
+    want, _ = dgsm.dgsm_indices(g[keep], f[keep], [-math.pi] * 3, [math.pi] * 3,
                                        ["a", "b", "c"])
     pd.testing.assert_frame_equal(df, want)
     assert not df.equals(ref)
-    every, n = sensitivity.dgsm_indices(np.full((4, 3), np.nan), np.ones(4), [0] * 3, [1] * 3,
+    every, n = dgsm.dgsm_indices(np.full((4, 3), np.nan), np.ones(4), [0] * 3, [1] * 3,
                                         ["a", "b", "c"])
     assert n == 4 and every[["nu", "bound_st", "mu_star"]].isna().all().all()
 
 
 def test_dgsm_design_is_a_prefix():
     """Point i depends on (seed, dimension, i) only: a longer design extends a shorter one."""
-    np.testing.assert_array_equal(sensitivity.dgsm_design(5, 8, 11)[:4],
-                                  sensitivity.dgsm_design(5, 4, 11))
+    np.testing.assert_array_equal(dgsm.dgsm_design(5, 8, 11)[:4],
+                                  dgsm.dgsm_design(5, 4, 11))
     with pytest.raises(config.ConfigError):
-        sensitivity.check_dgsm_points(1)
+        dgsm.check_dgsm_points(1)
 
 
 def test_dgsm_inputs_groups_and_held_entries():
@@ -131,13 +131,13 @@ def test_dgsm_inputs_groups_and_held_entries():
                               "dist: uniform, low: 0, high: 1}, {path: actuator.omega_a, "
                               "dist: choice, values: [250, 300, 350]}]"])
     search = worst_case.Search(c)
-    names, lo, hi, notes = sensitivity.dgsm_inputs(search)
+    names, lo, hi, notes = dgsm.dgsm_inputs(search)
     assert names == ["group.aero_all", "wind.scale"]
     np.testing.assert_allclose(lo, [0.7, 0.0], rtol=_EXACT)
     np.testing.assert_allclose(hi, [1.3, 1.0], rtol=_EXACT)
     assert len(notes) == 1 and notes[0].startswith("group.aero_all: its nominal values have "
                                                    "both signs")
-    held = sensitivity._held_values(search, 16)
+    held = dgsm._held_values(search, 16)
     j = search.box.paths.index("actuator.omega_a")
     assert set(held[:, j]) <= {250.0, 300.0, 350.0} and len(set(held[:, j])) > 1
 
@@ -163,14 +163,18 @@ INPUTS = ["aero.cy_alpha", "atmosphere.density_factor", "wind.azimuth_deg", "aer
 @pytest.fixture(scope="module")
 def reported(tmp_path_factory):
     """A tiny results directory (test_report's 40 synthetic rows) whose manifest holds a real
-    short campaign with the same dispersions, reported with ``--dgsm 4``."""
+    short campaign with the same dispersions: ``marv dgsm DIR --points 4`` stores the study in
+    DIR/dgsm/, then ``marv report DIR`` (which never runs the engine) shows it."""
     c = config.load_campaign(QUICKSTART, [DISPERSIONS, *SHORT])
     path = make_results(tmp_path_factory.mktemp("dgsm"), 40, histories=False,
-                        config_hash=campaign.config_hash(c))
+                        config_hash=layout.config_hash(c))
     manifest = json.loads((path / "manifest.json").read_text())
-    manifest["campaign"] = campaign.resolved_campaign(c)
+    manifest["campaign"] = layout.resolved_campaign(c)
     (path / "manifest.json").write_text(json.dumps(manifest))
-    rc = cli.main(["report", str(path), "--dgsm", str(_POINTS)])
+    rc = cli.main(["dgsm", str(path), "--points", str(_POINTS)])
+    assert rc == 0
+    assert not (path / "report").exists()  # the study writes into the store only
+    rc = cli.main(["report", str(path)])
     return rc, path, c
 
 
@@ -193,8 +197,29 @@ def test_report_dgsm_cli(reported):
     assert "| DGSM rank | input |" in section and "rank by \\|ρ\\|" in section
     for name in INPUTS:
         assert f"| {name} |" in section
-    # off by default: the report is unchanged without the flag
-    assert cli.build_parser().parse_args(["report", str(path)]).dgsm == 0
+    # the stored study: its indices and its metadata, keyed to the campaign's config hash
+    meta = json.loads((path / "dgsm" / "dgsm.json").read_text())
+    assert meta["config_hash"] == layout.config_hash(reported[2])
+    assert meta["n_points"] == _POINTS and meta["metric"] == "overshoot_pct"
+    stored = pd.read_csv(path / "dgsm" / "indices.csv").set_index("input")
+    np.testing.assert_allclose(table.set_index("input").loc[stored.index, "nu"], stored["nu"],
+                               rtol=1e-12)  # the report shows the stored numbers (CSV round trip)
+
+
+def test_report_refuses_a_dgsm_study_of_another_campaign(reported, tmp_path, capsys):
+    """A DGSM study left in a folder whose campaign changed is never shown as this one's."""
+    import shutil
+
+    _, path, _ = reported
+    other = tmp_path / "other"
+    shutil.copytree(path, other)
+    meta_path = other / "dgsm" / "dgsm.json"
+    meta = json.loads(meta_path.read_text())
+    meta["config_hash"] = "0" * 64
+    meta_path.write_text(json.dumps(meta))
+    assert cli.main(["report", str(other), "--out", str(tmp_path / "rep")]) == 2
+    assert "another campaign" in capsys.readouterr().err
+    assert not (tmp_path / "rep").exists()
 
 
 def test_dgsm_gradient_matches_central_differences(reported):
@@ -203,19 +228,19 @@ def test_dgsm_gradient_matches_central_differences(reported):
     point, for its two most influential inputs: one batch of 4 rows z0 ± h e_k."""
     _, path, c = reported
     manifest = json.loads((path / "manifest.json").read_text())
-    search = sensitivity.dgsm_search(sensitivity.campaign_from_manifest(manifest))
-    assert search is sensitivity.dgsm_search(c)  # cached: no second compile
+    search = dgsm.dgsm_search(layout.campaign_from_manifest(manifest))
+    assert search is dgsm.dgsm_search(c)  # cached: no second compile
     assert all(k >= 0 for k in search.box.coord)  # nothing held: the held values are unused
     names = list(search.box.names)
     table = pd.read_csv(path / "report" / "dgsm.csv").sort_values("rank")
     top = [names.index(name) for name in table["input"][:2]]
-    z0 = sensitivity.dgsm_design(len(names), _POINTS, c.seed)[0]
+    z0 = dgsm.dgsm_design(len(names), _POINTS, c.seed)[0]
     rows = []
     for k in top:
         e = np.zeros(len(names))
         e[k] = _H
         rows += [z0 + e, z0 - e]
-    f, g = sensitivity.surrogate_value_and_grad(search, np.array(rows),
+    f, g = dgsm.surrogate_value_and_grad(search, np.array(rows),
                                                 np.zeros((len(rows), len(search.box.paths))))
     assert np.isfinite(f).all() and np.isfinite(g).all()
     for j, k in enumerate(top):
@@ -225,10 +250,14 @@ def test_dgsm_gradient_matches_central_differences(reported):
 
 
 def test_report_dgsm_bad_input_is_exit_2(tmp_path, capsys):
+    """``marv report --dgsm N`` is the shorthand of ``marv dgsm DIR --points N`` then the
+    report: bad input stops it before anything is written."""
     path = make_results(tmp_path / "r", 20, histories=False)  # its manifest: no real campaign
+    assert cli.main(["dgsm", str(path), "--points", "4"]) == 2
+    assert "manifest.json" in capsys.readouterr().err
     assert cli.main(["report", str(path), "--dgsm", "4"]) == 2
     assert "manifest.json" in capsys.readouterr().err
     assert cli.main(["report", str(path), "--dgsm", "4", "--dgsm-metric", "rise_time_s"]) == 2
     assert "no smooth surrogate" in capsys.readouterr().err
     assert cli.main(["report", str(path), "--dgsm", "1"]) == 2
-    assert not (path / "report").exists()
+    assert not (path / "report").exists() and not (path / "dgsm").exists()

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
+from marv_jax import cli
 from marv_jax.model import simulate
 from marv_jax.scenario import config
 from marv_jax.studies import margins
@@ -310,8 +311,8 @@ def test_margins_along(paper):
 
 def test_main_writes_json_and_refuses_bad_input(tmp_path, capsys):
     out = tmp_path / "m.json"
-    assert margins.main(["campaigns/margins.yaml", "--at-q", "200000", "--delay", "0.002",
-                         "--out", str(out)]) == 0
+    assert cli.main(["margins", "campaigns/margins.yaml", "--at-q", "200000", "--delay", "0.002",
+                     "--out", str(out)]) == 0
     rep = json.loads(out.read_text())
     assert set(rep["breaks"]) == set(margins.BREAKS)
     for key in ("t_s", "alt_m", "speed_mps", "q_pa", "alpha_deg", "g_f"):
@@ -324,10 +325,12 @@ def test_main_writes_json_and_refuses_bad_input(tmp_path, capsys):
                  ["campaigns/margins.yaml", "--at-time", "99"],
                  ["campaigns/margins.yaml", "--at-time", "1", "--delay", "-0.1"],
                  ["campaigns/no_such_file.yaml", "--at-q", "1e5"],
-                 ["campaigns/margins.yaml", "--at-q", "1e5", "--set", "controller.bogus=1"],
-                 ["campaigns/margins.yaml"]):
-        assert margins.main(argv) == 2, argv
+                 ["campaigns/margins.yaml", "--at-q", "1e5", "--set", "controller.bogus=1"]):
+        assert cli.main(["margins", *argv]) == 2, argv
     assert "never reaches" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:  # argparse: neither --at-time nor --at-q
+        cli.main(["margins", "campaigns/margins.yaml"])
+    assert usage.value.code == 2
 
 
 def test_margins_yaml_is_the_paper_scenario():

@@ -1,0 +1,166 @@
+"""A run's folder as the store names it: the campaign's identity (its config hash), its chunks
+and their part files (``DIR/runs/part-NNNNN.parquet``), the preflight that refuses a folder
+holding another campaign, and the campaign a manifest describes (docs/model.md §10a; the layout
+of the folder is in ``results``).
+
+JAX-free: the engine writes through these names, the analysis and the studies read with them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from marv_jax.scenario import config
+from marv_jax.scenario.config import ConfigError
+from marv_jax.store import io
+
+MANIFEST_FORMAT = "marv_jax.campaign/1"  # a file format name: it stays as first written
+HASH_KEY = "config_hash"  # Parquet schema metadata key (and manifest key)
+NOT_HASHED = ("name", "description", "outputs", "bounds")
+GROWING_SAMPLERS = ("mc", "grid")  # sample i depends on (seed, i) only: samples is not hashed
+
+
+# --- the campaign's identity and its chunks --------------------------------------------------------
+
+def resolve(c):
+    """The campaign as it runs: ``chunk_size`` capped at ``samples``."""
+    if c.chunk_size > c.samples:
+        c = c.model_copy(update={"chunk_size": c.samples})
+    return c
+
+
+def resolved_campaign(c) -> dict:
+    """Every field of the resolved campaign as plain data."""
+    return resolve(c).model_dump(mode="json")
+
+
+def hashed_fields(c) -> dict:
+    """The part of the resolved campaign that the config hash covers.
+
+    For the ``mc`` and ``grid`` samplers the sample count is left out: sample i depends on
+    (seed, i) only (grid: its cell is i mod n_cells, the other draws are mc's), so a campaign
+    grown from 64 to 200 samples into the same folder is the same campaign and runs only the
+    new chunks (a chunk whose ids changed — the old last, partial one — is re-run). ``lhs`` and
+    ``sobol`` designs depend on the count, which stays in their hash.
+    """
+    d = resolved_campaign(c)
+    for key in NOT_HASHED:
+        d.pop(key, None)
+    d["sim"].pop("save_every", None)
+    if not d["sim"].get("early_exit"):  # off, the default: the hash of the rows before it existed
+        d["sim"].pop("early_exit", None)
+    if d.get("sampler") in GROWING_SAMPLERS:
+        d.pop("samples", None)
+    return d
+
+
+def config_hash(c) -> str:
+    """sha256 of the canonical JSON (sorted keys, no spaces) of ``hashed_fields``."""
+    text = json.dumps(hashed_fields(c), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def n_chunks(c) -> int:
+    c = resolve(c)
+    return math.ceil(c.samples / c.chunk_size)
+
+
+def chunk_ids(c, index: int) -> np.ndarray:
+    """Sample ids of chunk ``index``."""
+    c = resolve(c)
+    return np.arange(index * c.chunk_size, min((index + 1) * c.chunk_size, c.samples),
+                     dtype=np.int64)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` → (K, N) with 0 ≤ K < N."""
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"--shard: '{text}' is not K/N (e.g. 0/2)") from None
+    if n < 1 or not 0 <= k < n:
+        raise ConfigError(f"--shard: '{text}' needs 0 ≤ K < N")
+    return k, n
+
+
+# --- the part files -------------------------------------------------------------------------------
+
+def part_hash(path: Path) -> str | None:
+    try:
+        return io.parquet_metadata(path).get(HASH_KEY)
+    except Exception:  # noqa: BLE001 — a corrupt file is re-run, not a crash
+        return None
+
+
+def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
+    """Everything that can refuse a run, before anything is created. Returns what the output
+    folder holds: {'manifest': dict|None, 'parts': {index: path}}."""
+    out = Path(out_dir)
+    problem = io.writable_dir_problem(out)
+    if problem:
+        raise ConfigError(f"{out}: output directory not writable: {problem}")
+    h = config_hash(c)
+    manifest = None
+    mpath = out / "manifest.json"
+    if mpath.exists():
+        try:
+            manifest = io.read_json(mpath)
+        except (OSError, ValueError):
+            manifest = {}
+        theirs = manifest.get(HASH_KEY)
+        if theirs != h and not force:
+            why = ""
+            if (manifest.get("samples") != c.samples and c.sampler not in GROWING_SAMPLERS
+                    and manifest.get("sampler") == c.sampler):
+                why = (f" — a {c.sampler} design depends on the number of samples "
+                       f"({manifest.get('samples')} there, {c.samples} here), so every sample "
+                       "would change; only an mc or grid campaign grows in place")
+            raise ConfigError(
+                f"{out}: holds another campaign ('{manifest.get('name', '?')}', config "
+                f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to replace its "
+                "results, or choose another --out")
+    parts = io.list_parts(out / "runs")
+    if not force:
+        for path in parts.values():
+            theirs = part_hash(path)
+            if theirs is not None and theirs != h:
+                raise ConfigError(
+                    f"{out}: {path.name} belongs to another campaign (config {theirs[:12]}; this "
+                    f"one is {h[:12]}): use --force to replace its results, or another --out")
+    return {"manifest": manifest, "parts": parts}
+
+
+def part_matches(path: Path, h: str, ids: np.ndarray) -> bool:
+    if part_hash(path) != h:
+        return False
+    try:
+        got = io.read_parquet_columns(path, ["sample_id"])["sample_id"].to_numpy()
+    except Exception:  # noqa: BLE001
+        return False
+    return got.shape == ids.shape and bool(np.all(got == ids))
+
+
+def chunks_on_disk(c, out: Path) -> list[int]:
+    """Chunks whose part file on disk carries this campaign's hash (metadata only)."""
+    h = config_hash(c)
+    return [k for k, p in io.list_parts(out / "runs").items()
+            if k < n_chunks(c) and part_hash(p) == h]
+
+
+def campaign_from_manifest(manifest: dict, source: str | Path = "manifest.json"):
+    """The campaign a results directory ran (``manifest.json``'s ``campaign``, validated), its
+    config hash checked against the manifest's; ConfigError (exit 2) otherwise."""
+    data = manifest.get("campaign")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: no 'campaign' mapping (not written by `marv run`)")
+    c = config.campaign_from_dict(data, f"{source}: key 'campaign'")
+    want = manifest.get(HASH_KEY)
+    if want is not None and config_hash(c) != want:
+        raise ConfigError(f"{source}: its 'campaign' does not match its '{HASH_KEY}' "
+                          f"{str(want)[:12]} (edited, or written by another version)")
+    return c
