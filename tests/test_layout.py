@@ -139,5 +139,5 @@ def test_the_tests_mirror_the_packages():
                if p.is_dir() and not p.name.startswith((".", "_"))}
     packages = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert folders <= packages, f"test folders that are no package: {folders - packages}"
-    untested = sorted(packages - folders - {"store"})  # the store's tests: tests/test_store.py?
+    untested = sorted(packages - folders)
     assert not untested, f"packages without a tests folder: {untested}"

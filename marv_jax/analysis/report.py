@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from marv_jax.analysis import stats  # noqa: E402
+from marv_jax.numerics.columns import METRIC_LABELS, UPPER_BOUNDED  # noqa: E402
 
 WIND_COLUMNS = ("wind_x_mps", "wind_y_mps", "wind_z_mps")
 TURBULENCE_COLUMNS = ("turb_u_mps", "turb_v_mps", "turb_w_mps")
@@ -305,6 +306,24 @@ def exceedance_table(runs: pd.DataFrame, metric: str, limits: Sequence[float],
     return pd.DataFrame(out)
 
 
+def tolerance_metrics(runs: pd.DataFrame, metrics: Sequence[str]
+                      ) -> tuple[list[str], dict[str, str]]:
+    """The metrics whose upper tolerance bound means something, and why each other is left out:
+    not bounded above as a requirement (``columns.UPPER_BOUNDED``: ``min_alt_m`` is bounded
+    below, ``command_time_s`` is a condition of the run), or the same value in every healthy run
+    (a bound of a constant says nothing: e.g. no run reached the mass-offset limit)."""
+    shown, skipped = [], {}
+    for m in metrics:
+        ok = runs[m].to_numpy(dtype=float)[~_failed(runs, m)]
+        if m not in UPPER_BOUNDED:
+            skipped[m] = "not an upper-bounded requirement"
+        elif ok.size and np.all(ok == ok[0]):
+            skipped[m] = f"the same value in every healthy run ({format_number(ok[0])})"
+        else:
+            shown.append(m)
+    return shown, skipped
+
+
 def tolerance_table(runs: pd.DataFrame, metrics: Sequence[str],
                     tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
                     confidence: float = CONFIDENCE,
@@ -497,34 +516,96 @@ def _finish(fig, path) -> Any:
     return fig
 
 
+def metric_label(metric: str) -> str:
+    """A figure's name for a metric: what it is, with its unit (``columns.METRIC_LABELS``)."""
+    return METRIC_LABELS.get(metric, metric)
+
+
+def _unit(metric: str) -> str:
+    return " %" if metric.endswith("_pct") else ""
+
+
+def _zoom(ax, healthy: np.ndarray, marks: Sequence[float], limits: Sequence[float],
+          metric: str, *, show_limits: bool) -> None:
+    """x range from the healthy runs and the bounds drawn (``marks``), never from the failed
+    runs; a paper limit inside it is a line, one far off-scale is said in a note at the right
+    edge (with its ratio to the largest mark)."""
+    finite = [float(v) for v in [*healthy.tolist(), *marks] if np.isfinite(v)]
+    if not finite:
+        return
+    lo, hi = min(min(finite), 0.0), max(finite)
+    hi = hi + 0.06 * ((hi - lo) or abs(hi) or 1.0)
+    ax.set_xlim(lo, hi)
+    if not show_limits:
+        return
+    inside = [v for v in limits if v <= hi]
+    outside = [v for v in limits if v > hi]
+    for limit, style in zip(limits, ("--", "-"), strict=False):
+        if limit in inside:
+            ax.axvline(limit, color="k", ls=style, lw=1.2, label=f"paper: {limit:g}{_unit(metric)}")
+    if outside:
+        ref = max(finite)
+        ratio = " and ".join(f"{v:g}{_unit(metric)}" for v in outside)
+        times = (" (×" + ", ×".join(f"{v / ref:.0f}" for v in outside) + " the largest value "
+                 "shown)") if ref > 0 else ""
+        ax.text(0.98, 0.5, f"paper limits {ratio}: off-scale{times} →", transform=ax.transAxes,
+                ha="right", va="center", fontsize=8, color="0.2",
+                bbox={"boxstyle": "round", "fc": "white", "ec": "0.6", "alpha": 0.9})
+
+
+def _bound_labels(runs: pd.DataFrame, metric: str, tolerance: tuple[float, float]):
+    """The cov/conf Wilks bound over the healthy runs and with the failed runs at +∞ (the
+    numbers of summary.md's tolerance table): (bound, bound_with_failures, text, text_all)."""
+    x = runs[metric].to_numpy(dtype=float).copy()
+    bad = _failed(runs, metric)
+    tb = stats.upper_tolerance_bound(x[~bad], *tolerance)
+    x[bad] = np.inf
+    tb_all = stats.upper_tolerance_bound(x, *tolerance)
+    u = _unit(metric)
+    text = (f"{tb.label} bound, healthy runs: {format_number(tb.value)}{u} (order {tb.order} "
+            f"of {tb.n})" if tb.enough else
+            f"{tb.label} bound, healthy runs: not enough runs (needs {tb.needed}, has {tb.n})")
+    text_all = (f"{tb.label} bound, failed runs at +∞: {format_number(tb_all.value)}{u} "
+                f"(order {tb_all.order} of {tb_all.n})" if tb_all.enough else
+                f"{tb.label} bound, failed runs at +∞: not enough runs")
+    return tb, tb_all, text, text_all
+
+
 def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
                              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
                              tolerance: tuple[float, float] = (0.99, 0.90)):
-    """Histogram of the healthy runs with the paper's limits and the Wilks bound; the failed
-    runs are counted in the title. Returns the figure (saved and closed when ``path``)."""
-    s = stats.summarize(runs[metric].to_numpy(dtype=float), runs["status"].to_numpy(),
-                        bounds=(tuple(tolerance),))
-    ok = runs[metric].to_numpy(dtype=float)[~_failed(runs, metric)]
+    """Histogram of the healthy runs, zoomed on them, with the Wilks bound over the healthy runs
+    and with the failed runs at +∞ (both labelled, the numbers of summary.md), the paper's
+    limits as lines when in range or as a note when far off-scale; the failed runs are counted
+    in the legend and never set an axis. Returns the figure (saved and closed when ``path``)."""
+    bad = _failed(runs, metric)
+    ok = runs[metric].to_numpy(dtype=float)[~bad]
+    tb, tb_all, text, text_all = _bound_labels(runs, metric, tolerance)
     fig, ax = plt.subplots(figsize=(8, 4.8))
     if ok.size:
         ax.hist(ok, bins=min(60, max(10, int(np.sqrt(ok.size)) * 2)), color="C0", alpha=0.8,
                 edgecolor="white", label=f"healthy runs (n = {ok.size})")
-    for limit, style in zip(limits, ("--", "-"), strict=False):
-        ax.axvline(limit, color="k", ls=style, lw=1.2,
-                   label=f"paper: {limit:g}{' %' if metric.endswith('_pct') else ''}")
-    tb = s[f"ub_{_label(*tolerance)}"]
+    marks = []
     if tb.enough:
-        ax.axvline(tb.value, color="C3", lw=1.6,
-                   label=f"{tb.label} upper tolerance bound = {tb.value:.4g} "
-                         f"(order {tb.order} of {tb.n})")
+        ax.axvline(tb.value, color="C3", lw=1.6, label=text)
+        marks.append(tb.value)
     else:
-        ax.plot([], [], color="C3", label=f"{tb.label} bound: not enough runs: needs "
-                                          f"{tb.needed} (have {tb.n})")
-    ax.set_xlabel(metric)
+        ax.plot([], [], color="C3", label=text)
+    if bad.any():
+        if tb_all.enough and np.isfinite(tb_all.value):
+            ax.axvline(tb_all.value, color="C3", ls="--", lw=1.3, label=text_all)
+            marks.append(tb_all.value)
+        else:
+            ax.plot([], [], color="C3", ls="--", label=text_all + (" (+∞: too many failures)"
+                                                                   if tb_all.enough else ""))
+        by = stats.summarize(runs[metric].to_numpy(dtype=float),
+                             runs["status"].to_numpy())["failed_by_status"]
+        ax.plot([], [], ls="none", marker="x", color="C3",
+                label=f"{int(bad.sum())} failed runs, not drawn ({_failed_text(by)})")
+    _zoom(ax, ok, marks, limits, metric, show_limits=True)
+    ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("runs")
-    failed = (f"{s['failed']} failed run(s) not in the histogram "
-              f"({_failed_text(s['failed_by_status'])})" if s["failed"] else "no failed runs")
-    ax.set_title(f"{metric}: {s['count']} runs; {failed}", fontsize=10)
+    ax.set_title(f"{metric}: {len(runs)} runs, {int(bad.sum())} failed", fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     return _finish(fig, path)
@@ -532,30 +613,43 @@ def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVE
 
 def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
               confidence: float = CONFIDENCE,
-              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
-    """Empirical CDF over *all* runs, failed runs at +inf (so the curve ends at 1 − failed/n),
-    with the simultaneous DKW band at ``confidence``."""
+              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
+              tolerance: tuple[float, float] = (0.99, 0.90)):
+    """Empirical CDF over *all* runs, failed runs at +∞ (the curve ends at 1 − failed/n, a
+    labelled line), with the simultaneous DKW band at ``confidence``; zoomed on the healthy
+    runs and the cov/conf bounds, the paper's limits as lines or an off-scale note."""
     x = runs[metric].to_numpy(dtype=float).copy()
     bad = _failed(runs, metric)
     x[bad] = np.inf
     xs, F = stats.ecdf(x)
     eps = stats.ecdf_band(len(x), confidence)
     fin = np.isfinite(xs)
+    tb, tb_all, text, text_all = _bound_labels(runs, metric, tolerance)
     fig, ax = plt.subplots(figsize=(8, 4.8))
     if fin.any():
         xf, Ff = xs[fin], F[fin]
-        ax.step(xf, Ff, where="post", color="C0", label=f"ECDF (n = {len(x)})")
+        ax.step(np.r_[min(xf[0], 0.0), xf], np.r_[0.0, Ff], where="post", color="C0",
+                label=f"ECDF of all {len(x)} runs (failed at +∞)")
         ax.fill_between(xf, np.clip(Ff - eps, 0, 1), np.clip(Ff + eps, 0, 1), step="post",
                         color="C0", alpha=0.2,
                         label=f"{confidence * 100:g} % DKW band (±{eps:.3f})")
-    if metric == OVERSHOOT:
-        for limit, style in zip(limits, ("--", "-"), strict=False):
-            ax.axvline(limit, color="k", ls=style, lw=1.2, label=f"paper: {limit:g} %")
+    marks = []
+    for bound, label, style in ((tb, text, "-"), (tb_all, text_all, "--")):
+        if style == "--" and not bad.any():
+            continue
+        if bound.enough and np.isfinite(bound.value):
+            ax.axvline(bound.value, color="C3", ls=style, lw=1.2, label=label)
+            marks.append(bound.value)
+        else:
+            ax.plot([], [], color="C3", ls=style, label=label + (" (+∞: too many failures)"
+                                                                 if bound.enough else ""))
     if bad.any():
         ax.axhline(1 - bad.sum() / len(x), color="C3", ls=":", lw=1.2,
-                   label=f"1 − failed/n ({int(bad.sum())} failed runs at +inf)")
+                   label=f"1 − failed/n = {1 - bad.sum() / len(x):.4f} "
+                         f"({int(bad.sum())} failed runs at +∞)")
+    _zoom(ax, x[~bad], marks, limits, metric, show_limits=metric == OVERSHOOT)
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel(metric)
+    ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("fraction of runs ≤ x")
     ax.set_title(f"{metric}: empirical CDF", fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
@@ -569,13 +663,21 @@ def _history_matrix(h: pd.DataFrame, column: str) -> pd.DataFrame:
     return h.pivot(index="t_s", columns="sample_id", values=column).sort_index()
 
 
+ENVELOPE_MIN_RUNS = 20  # saved runs below which a percentile band is not drawn (5–95 % of 20)
+
+
 def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None = None,
                        path=None, *, worst: int = 5, band: tuple[float, float] = (5.0, 95.0),
                        metric: str = OVERSHOOT):
     """Roll angle and tracking error γ − γ̄ (against the reference the autopilot tracks) over
-    the saved histories, as in the paper's Figs. 7–8:
-    the 5–95 percentile band and the min–max envelope of the 'first' (unselected) histories,
-    with up to ``worst`` of the 'worst' histories drawn on top. None when there are none."""
+    the saved histories, as in the paper's Figs. 7–8.
+
+    The k 'first' (unselected) histories: with k ≥ :data:`ENVELOPE_MIN_RUNS`, their
+    ``band`` percentile band, min–max envelope and median, labelled "of k saved runs"; with
+    fewer, each run drawn as a thin line (k runs are no percentile: raise
+    ``outputs.histories.first``). Up to ``worst`` of the 'worst' histories on top. The axes
+    follow the first runs and the healthy worst runs: a failed run (diverged, ±180°) is drawn
+    but does not set the scale (its legend entry says so). None when there are none."""
     if histories is None or len(histories) == 0:
         return None
     h = histories.copy()
@@ -583,28 +685,43 @@ def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None
     sel = h["selection"].astype(str) if "selection" in h.columns else pd.Series("first", h.index)
     base = h[sel == "first"] if (sel == "first").any() else h
     worst_ids = list(dict.fromkeys(h.loc[sel == "worst", "sample_id"]))
+    failed_ids: set = set()
+    if runs is not None and "status" in runs.columns:
+        failed_ids = set(runs.loc[_failed(runs), "sample_id"].tolist())
     if runs is not None and worst_ids and metric in runs.columns:
         key = runs.set_index("sample_id")[metric].astype(float)
         bad = pd.Series(_failed(runs, metric), index=runs["sample_id"])
         key[bad] = np.inf
         worst_ids = sorted(worst_ids, key=lambda i: -key.get(i, -np.inf))
     worst_ids = worst_ids[:worst]
-    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    failed_worst = [sid for sid in worst_ids if sid in failed_ids]
+    fig, axes = plt.subplots(3 if failed_worst else 2, 1, figsize=(9, 9.5 if failed_worst else 7),
+                             sharex=True, squeeze=True)
     n_base = base["sample_id"].nunique()
+    percentile = n_base >= ENVELOPE_MIN_RUNS
     for ax, column, ylabel in ((axes[0], "roll_deg", "roll γ [deg]"),
                                (axes[1], "track_err_deg", "tracking error γ − γ̄ [deg]")):
         M = _history_matrix(base, column)
         t = M.index.to_numpy()
         A = M.to_numpy(dtype=float)
-        with warnings.catch_warnings():  # all-NaN time rows (every run ended) stay NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            lo, hi = np.nanmin(A, axis=1), np.nanmax(A, axis=1)
-            p_lo, p_hi = np.nanpercentile(A, band, axis=1)
-            med = np.nanmedian(A, axis=1)
-        ax.fill_between(t, lo, hi, color="C0", alpha=0.15, label=f"min–max ({n_base} runs)")
-        ax.fill_between(t, p_lo, p_hi, color="C0", alpha=0.35,
-                        label=f"{band[0]:g}–{band[1]:g} percentile")
-        ax.plot(t, med, color="C0", lw=1.0, label="median")
+        scale = [A[np.isfinite(A)]]
+        if percentile:
+            with warnings.catch_warnings():  # all-NaN time rows (every run ended) stay NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                lo, hi = np.nanmin(A, axis=1), np.nanmax(A, axis=1)
+                p_lo, p_hi = np.nanpercentile(A, band, axis=1)
+                med = np.nanmedian(A, axis=1)
+            ax.fill_between(t, lo, hi, color="C0", alpha=0.15,
+                            label=f"min–max of {n_base} saved runs")
+            ax.fill_between(t, p_lo, p_hi, color="C0", alpha=0.35,
+                            label=f"{band[0]:g}–{band[1]:g} percentile of {n_base} saved runs")
+            ax.plot(t, med, color="C0", lw=1.0, label="median")
+        else:
+            for j in range(A.shape[1]):
+                ax.plot(t, A[:, j], color="C0", lw=0.8, alpha=0.7,
+                        label=(f"{n_base} saved runs, each drawn (a percentile band needs "
+                               f"≥ {ENVELOPE_MIN_RUNS}: outputs.histories.first)")
+                        if j == 0 else None)
         for j, sid in enumerate(worst_ids):
             w = h[(h["sample_id"] == sid)].drop_duplicates("t_s").sort_values("t_s")
             text = f"worst #{sid}"
@@ -613,17 +730,42 @@ def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None
                 if len(r):
                     text += f" ({metric} {format_number(r[metric].iloc[0])}, " \
                             f"{r['status'].iloc[0]})"
+            if sid in failed_ids:  # drawn in the panel below, on their own scale
+                continue
+            scale.append(w[column].to_numpy(dtype=float))
             ax.plot(w["t_s"], w[column], color=f"C{(j + 1) % 10}", lw=1.1, label=text)
         if column == "roll_deg":
             cmd = _history_matrix(base, "roll_cmd_deg")
             ax.plot(cmd.index, cmd.iloc[:, 0], "k--", lw=1.0, label="command γ_c (first run)")
             ref = _history_matrix(base, "roll_ref_deg")
             ax.plot(ref.index, ref.iloc[:, 0], "k:", lw=1.0, label="reference γ̄ (first run)")
+            scale.append(cmd.to_numpy(dtype=float).ravel())
+        values = np.concatenate([v[np.isfinite(v)] for v in scale]) if scale else np.array([])
+        if values.size:
+            lo_y, hi_y = float(values.min()), float(values.max())
+            pad = 0.08 * ((hi_y - lo_y) or abs(hi_y) or 1.0)
+            ax.set_ylim(lo_y - pad, hi_y + pad)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=7)
+    if failed_worst:
+        ax = axes[2]
+        for j, sid in enumerate(worst_ids):
+            if sid not in failed_ids:
+                continue
+            w = h[(h["sample_id"] == sid)].drop_duplicates("t_s").sort_values("t_s")
+            status = (runs.loc[runs["sample_id"] == sid, "status"].iloc[0]
+                      if runs is not None and (runs["sample_id"] == sid).any() else "failed")
+            ax.plot(w["t_s"], w["roll_deg"], color=f"C{(j + 1) % 10}", lw=1.1,
+                    label=f"worst #{sid} ({status})")
+        ax.set_ylabel("roll γ of the failed\nworst runs [deg]")
+        ax.set_title(f"{len(failed_worst)} failed runs among the worst, on their own scale "
+                     "(they set no axis above)", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
     axes[-1].set_xlabel("t [s]")
-    axes[0].set_title("roll time-history envelope over the saved histories", fontsize=10)
+    axes[0].set_title(f"roll time histories: {n_base} saved runs"
+                      + (f" and the {len(worst_ids)} worst" if worst_ids else ""), fontsize=10)
     return _finish(fig, path)
 
 
@@ -651,7 +793,7 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
         ax.set_title(f"ρ = {format_number(row['spearman'])}, PRCC = "
                      f"{format_number(row['prcc'])}", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel(metric)
+    axes[0][0].set_ylabel(metric_label(metric))
     if bad.any():
         axes[0][0].legend(fontsize=8)
     return _finish(fig, path)
@@ -1152,7 +1294,8 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     tolerance = tuple(tuple(map(float, t)) for t in tolerance)
     summaries = metric_summaries(runs, metrics, tolerance)
     ptab = percentile_table(runs, metrics, tolerance, summaries)
-    ttab = tolerance_table(runs, metrics, tolerance, confidence, summaries)
+    tol_metrics, tol_skipped = tolerance_metrics(runs, metrics)
+    ttab = tolerance_table(runs, tol_metrics, tolerance, confidence, summaries)
     stab = status_table(runs, confidence)
     ptab.to_csv(out / "metrics.csv")
     ttab.to_csv(out / "tolerance_bounds.csv", index=False)
@@ -1219,6 +1362,9 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                      f"{r.achieved_confidence:.4f} (of the max)", exc, r.upper))
     md += [_md(["metric", "bound", "value (order of n)", "with failures", "achieved confidence",
                 f"P(exceed): k/n, {pct} CP", f"one-sided {pct} upper"], rows), ""]
+    if tol_skipped:
+        md += ["Not shown (an upper bound would say nothing): "
+               + "; ".join(f"`{m}`: {why}" for m, why in tol_skipped.items()) + ".", ""]
 
     if OVERSHOOT in metrics:
         etab = exceedance_table(runs, OVERSHOOT, PAPER_OVERSHOOT_LIMITS_PCT, confidence)

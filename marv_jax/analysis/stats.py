@@ -296,14 +296,16 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95,
 # empirical CDF
 # ---------------------------------------------------------------------------
 def ecdf(values: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Empirical CDF: ``x`` sorted ascending and ``F[i] = (i + 1) / n``.
+    """Empirical CDF F(x) = #{X_i ≤ x}/n at the distinct values: ``x`` (m,) sorted ascending,
+    unique (tied values once, so F jumps by their count: F(x_k) is the fraction ≤ x_k, not an
+    intermediate step), ``F`` (m,) in (0, 1], F[-1] = 1. +inf is a value (failed runs).
 
     NaN raises ``ValueError`` (remove failed runs explicitly)."""
-    x = np.sort(_as_1d(values))
-    n = x.size
-    if n == 0:
+    x = _as_1d(values)
+    if x.size == 0:
         raise ValueError("ecdf of an empty sample")
-    return x, np.arange(1, n + 1, dtype=float) / n
+    xs, counts = np.unique(x, return_counts=True)
+    return xs, np.cumsum(counts, dtype=float) / x.size
 
 
 def ecdf_band(n: int, confidence: float = 0.95) -> float:

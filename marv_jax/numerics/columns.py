@@ -23,3 +23,31 @@ METRIC_COLUMNS = (
 AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
 # Per-run labels derived on the host from ``onset_cause_code`` and the times (string columns).
 LABEL_COLUMNS = ("onset_phase", "onset_cause")
+
+# Metrics whose requirement is an upper bound (a tolerance bound, ``marv check``'s ``max``). The
+# others are not: ``min_alt_m`` is bounded below, ``command_time_s`` is when the trigger fired (a
+# condition of the run, not a performance), the failure and onset times are NaN when healthy.
+UPPER_BOUNDED = (
+    "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
+    "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
+    "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
+)
+# How a figure names a metric: what it is, with its unit (docs/model.md §10).
+METRIC_LABELS = {
+    "overshoot_deg": "peak overshoot of the roll [deg]",
+    "overshoot_pct": "peak overshoot of the roll [% of the roll step]",
+    "rise_time_s": "rise time, 10–90 % [s]",
+    "settling_time_s": "settling time, 2 % band [s]",
+    "steady_state_error_deg": "steady-state roll error [deg]",
+    "final_error_deg": "final roll error [deg]",
+    "max_tracking_error_deg": "largest tracking error |γ − γ̄| [deg]",
+    "peak_mass_offset_m": "peak moving-mass offset [m]",
+    "peak_mass_rate_mps": "peak moving-mass rate [m/s]",
+    "saturation_time_s": "time at the mass-offset limit [s]",
+    "rate_limit_time_s": "time at the mass-rate limit [s]",
+    "max_alpha_deg": "largest angle of attack [deg]",
+    "max_beta_deg": "largest sideslip angle [deg]",
+    "max_q_pa": "largest dynamic pressure [Pa]",
+    "min_alt_m": "lowest altitude [m]",
+    "command_time_s": "time of the roll command [s]",
+}

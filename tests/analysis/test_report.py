@@ -402,3 +402,98 @@ def test_report_with_onset_columns(tmp_path):
         c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
     worst = text.split("## Worst runs by overshoot", 1)[1]
     assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
+
+
+# --- readable figures (issue 18) -----------------------------------------------------------------
+
+def _legend(ax) -> list[str]:
+    leg = ax.get_legend()
+    return [t.get_text() for t in leg.get_texts()] if leg is not None else []
+
+
+def _small_runs(n: int = 3000, n_failed: int = 6, failed_value: float = 50.0) -> pd.DataFrame:
+    """Healthy overshoots ≈ 0.02 % (far below the paper's 1.75 / 2.25 %) and a few diverged
+    runs whose overshoot is *finite and huge* — they must not set the axis."""
+    rng = np.random.default_rng(5)
+    x = np.abs(rng.normal(0.02, 0.01, n))
+    status = np.array(["ok"] * n, dtype=object)
+    status[-n_failed:] = "diverged"
+    x[-n_failed:] = failed_value
+    return pd.DataFrame({"sample_id": np.arange(n), "status": status.astype(str),
+                         "overshoot_pct": x})
+
+
+def test_histogram_and_ecdf_zoom_on_the_healthy_runs_and_label_both_bounds():
+    import matplotlib.pyplot as plt
+
+    runs = _small_runs()
+    tab = report.tolerance_table(runs, ["overshoot_pct"], [(0.99, 0.90)]).iloc[0]
+    for plot in (report.plot_overshoot_histogram, report.plot_ecdf):
+        fig = plot(runs)
+        ax = fig.axes[0]
+        assert ax.get_xlim()[1] < 1.0, plot.__name__  # not the failed runs' 50 %, nor 2.25 %
+        labels = _legend(ax)
+        healthy = next(s for s in labels if s.startswith("99/90 bound, healthy runs"))
+        with_failed = next(s for s in labels if s.startswith("99/90 bound, failed runs at +∞"))
+        # the figure quotes the numbers of summary.md's tolerance table
+        assert report.format_number(tab["value"]) in healthy
+        assert report.format_number(tab["value_with_failures"]) in with_failed
+        notes = [t.get_text() for t in ax.texts]
+        assert any("paper limits 1.75 % and 2.25 %: off-scale" in s for s in notes), notes
+        assert not any(s.startswith("paper:") for s in labels)  # off-scale: no line
+        assert ax.get_xlabel() == "peak overshoot of the roll [% of the roll step]"
+        plt.close(fig)
+    fig = report.plot_overshoot_histogram(runs)
+    assert any("6 failed runs, not drawn (diverged: 6)" in s for s in _legend(fig.axes[0]))
+    plt.close(fig)
+    few = _small_runs(n=400)  # 6 failures above order 2 of 400: the bound with them is +∞
+    for plot in (report.plot_overshoot_histogram, report.plot_ecdf):
+        fig = plot(few)
+        assert any(s.startswith("99/90 bound, failed runs at +∞: +inf") and "too many" in s
+                   for s in _legend(fig.axes[0])), plot.__name__
+        plt.close(fig)
+    near = _small_runs(failed_value=50.0).assign(overshoot_pct=lambda d: np.where(
+        d["status"] == "ok", d["overshoot_pct"] * 100.0, 50.0))  # healthy up to ≈ 5 %
+    fig = report.plot_overshoot_histogram(near)
+    assert {"paper: 1.75 %", "paper: 2.25 %"} <= set(_legend(fig.axes[0]))  # in range: lines
+    plt.close(fig)
+
+
+def test_roll_envelope_says_how_many_runs_and_keeps_failed_runs_off_the_scale(tmp_path):
+    import matplotlib.pyplot as plt
+
+    path = make_results(tmp_path / "few", 40, failures={"diverged": 2})
+    res = results.load(path)
+    fig = report.plot_roll_envelope(res.histories, res.runs)
+    n_first = res.histories.loc[res.histories["selection"] == "first", "sample_id"].nunique()
+    top = _legend(fig.axes[0])
+    assert n_first < report.ENVELOPE_MIN_RUNS
+    assert any(s.startswith(f"{n_first} saved runs, each drawn") for s in top), top
+    assert not any("percentile" in s and "needs" not in s for s in top)
+    failed = set(res.runs.loc[res.runs["status"] != "ok", "sample_id"])
+    worst = set(res.histories.loc[res.histories["selection"] == "worst", "sample_id"])
+    if failed & worst:  # the failed worst runs have their own panel and set no axis above
+        assert len(fig.axes) == 3 and "own scale" in fig.axes[2].get_title()
+        assert not any(f"#{sid} " in s for sid in failed for s in top)
+    plt.close(fig)
+    many = make_results(tmp_path / "many", 60, histories=False)
+    runs = results.load(many).runs
+    from support import write_histories
+
+    write_histories(many, runs, first=report.ENVELOPE_MIN_RUNS, worst=2)
+    fig = report.plot_roll_envelope(results.load(many).histories, runs)
+    assert any(s.startswith(f"5–95 percentile of {report.ENVELOPE_MIN_RUNS} saved runs")
+               for s in _legend(fig.axes[0]))
+    plt.close(fig)
+
+
+def test_tolerance_table_only_where_a_bound_means_something():
+    runs = pd.DataFrame({"sample_id": np.arange(50), "status": ["ok"] * 50,
+                         "overshoot_pct": np.linspace(0.0, 1.0, 50),
+                         "saturation_time_s": np.zeros(50),  # constant: nothing to bound
+                         "min_alt_m": np.linspace(3e4, 3.1e4, 50)})  # bounded below
+    shown, skipped = report.tolerance_metrics(runs, ["overshoot_pct", "saturation_time_s",
+                                                     "min_alt_m"])
+    assert shown == ["overshoot_pct"]
+    assert "same value in every healthy run (0)" in skipped["saturation_time_s"]
+    assert "not an upper-bounded requirement" in skipped["min_alt_m"]

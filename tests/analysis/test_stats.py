@@ -158,10 +158,26 @@ def test_clopper_pearson_one_sided_edges_and_validation():
 # ECDF -----------------------------------------------------------------------------
 def test_ecdf_and_dkw():
     x, F = stats.ecdf([3.0, 1.0, 2.0, 2.0])
-    np.testing.assert_array_equal(x, [1.0, 2.0, 2.0, 3.0])
-    np.testing.assert_allclose(F, [0.25, 0.5, 0.75, 1.0])
+    np.testing.assert_array_equal(x, [1.0, 2.0, 3.0])  # a tie is one step of its count
+    np.testing.assert_allclose(F, [0.25, 0.75, 1.0], rtol=_EXACT_TOL)
+    x, F = stats.ecdf([1.0, np.inf, np.inf, 0.5])  # failed runs at +inf are values too
+    np.testing.assert_array_equal(x, [0.5, 1.0, np.inf])
+    np.testing.assert_allclose(F, [0.25, 0.5, 1.0], rtol=_EXACT_TOL)
     eps = stats.ecdf_band(100, 0.95)
     assert abs(eps - math.sqrt(math.log(2 / 0.05) / 200)) < _EXACT_TOL
+
+
+def test_ecdf_matches_scipy_with_ties():
+    """Against scipy.stats.ecdf (which we did not write), on a sample with many ties (values
+    rounded to a coarse grid, as crossing times on a 1 ms grid or a metric pinned at a limit)."""
+    scipy_stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(3)
+    sample = np.round(rng.normal(size=500), 1)
+    x, F = stats.ecdf(sample)
+    ref = scipy_stats.ecdf(sample).cdf
+    np.testing.assert_array_equal(x, ref.quantiles)
+    np.testing.assert_allclose(F, ref.probabilities, rtol=_EXACT_TOL)
+    assert np.all(np.diff(x) > 0) and F[-1] == 1.0
 
 
 # Sensitivity -----------------------------------------------------------------------
