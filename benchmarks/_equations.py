@@ -37,7 +37,7 @@ from numpy import (
     tan,
 )
 
-# --- constants of the engine (marv_jax.model.atmosphere, marv_jax.model.simulate, marv_jax.numerics.metrics) --------
+# --- constants of the engine (marv_jax.model.atmosphere, marv_jax.model.simulate, marv_jax.numerics
 G0 = 9.80665
 EARTH_RADIUS = 6_371_000.0
 R0_GEOPOTENTIAL = 6_356_766.0
@@ -377,7 +377,8 @@ def rk4_step(x, t, dt, prm, d, xs, k, acc, sig, sig_stage):
 
 
 def crossing(t0, y0, t1, y1, level):
-    """marv_jax.numerics.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at ``level``."""
+    """marv_jax.numerics.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at
+    ``level``."""
     dy = y1 - y0
     ok = logical_not(isinf(t0)) & (dy != 0.0)
     frac = (level - y0) / where(ok, dy, 1.0)
@@ -501,7 +502,8 @@ def initial_discrete(n):
 
 
 def finalize(d, prm_rows, dt, t_end):
-    """marv_jax.numerics.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics, status)."""
+    """marv_jax.numerics.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics,
+    status)."""
     roll0, final = prm_rows[P_ROLL0], prm_rows[P_FINAL]
     delta = np.abs(final - roll0)
     safe_delta = np.where(delta > 0, delta, np.nan)

@@ -3,7 +3,8 @@ vmapped over samples, on the engine's own vector field ``simulate.vector_field``
 
 diffrax 0.7 has no classical RK4 (it has Euler, Heun, Midpoint, Ralston, Bosh3, Tsit5, Dopri5,
 Dopri8, …), so ``RK4`` below defines it from its Butcher tableau as an ``AbstractERK`` — the
-same method as ``marv_jax.numerics.integrate``. The discrete carry of the engine (latched command time,
+same method as ``marv_jax.numerics.integrate``. The discrete carry of the engine (latched command
+time,
 status, running metrics) has no place in an ODE solve: it is held at its initial value, so the
 comparison uses a *time*-triggered command (``command.trigger = time``, ``time_s`` = 0.50025 s,
 between RK4 stage times) and compares the continuous state only; ``post_step``'s latch, failure

@@ -5,7 +5,8 @@ DCM a (3, 3) ``jnp.array``); under ``vmap`` they become (B, 3) and (B, 3, 3) arr
 slices, stacks and batched 3×3 ``dot``s XLA:CPU executes as separate, partly scalar passes.
 This prototype runs the *same equations* in the form of ``benchmarks/_equations.py`` — every
 state component and intermediate its own scalar, so under ``vmap`` its own contiguous (B,)
-row — with ``jax.numpy``, ``marv_jax.numerics.trig`` and the campaign kernel's machinery (jit of a vmap
+row — with ``jax.numpy``, ``marv_jax.numerics.trig`` and the campaign kernel's machinery (jit of a
+vmap
 of a ``lax.scan`` over the steps, sharded over one XLA device per core, chunks of 1024).
 
 Outputs of the model functions pass through ``trig.materialize`` (an exact divide) so that XLA

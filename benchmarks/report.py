@@ -296,7 +296,8 @@ def targets_section(res: dict) -> list[str]:
             "Where the engine's time goes (`perf record`, profile section below): before "
             "2026-12-14 (second round) 44 % of the sweep was in scalar libm calls (sin/cos, "
             "atan2, tan: XLA:CPU does not vectorise them) and 45 % in the JIT-compiled fusions. "
-            "`marv_jax.numerics.trig` replaced them by polynomials that vectorise (1.5–1.75× on the "
+            "`marv_jax.numerics.trig` replaced them by polynomials that vectorise (1.5–1.75× on "
+            "the "
             "kernel); what remains is the fusions themselves (≈ 100 per RK4 stage, each a pass "
             "over the chunk, with XLA copying cheap producers into several consumers) and the "
             "XLA runtime's per-fusion dispatch. On 2026-12-16 the scans began to carry the "
@@ -434,7 +435,8 @@ def summary_section(res: dict, ex: dict) -> list[str]:
                   f"{su(integ, 'unroll=4')}; elementwise 3×3 products: "
                   f"{su(integ, 'matvec (elementwise 3×3 products)')} alone, "
                   f"{su(integ, 'stage_unroll=4 + trig + lookup + matvec')} with the three "
-                  "others (worse than without); re-tried after `marv_jax.numerics.trig` (2026-12-14, "
+                  "others (worse than without); re-tried after `marv_jax.numerics.trig` "
+                  "(2026-12-14, "
                   "2 devices, chunk 1024): 6.7–7.0e5 against 8.1e5 sample-steps/s with `@`", "",
                   "keep `A @ x` and `unroll=1`."))
     items.append(("sin/cos/tan/atan2 as polynomials (`marv_jax.numerics.trig`)",

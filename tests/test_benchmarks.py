@@ -110,7 +110,8 @@ def test_scale_section_is_replaced_in_place_and_extrapolates_linearly(tmp_path):
 
 
 def test_component_form_prototype_matches_engine(engine):
-    """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.numerics.trig (one compile,
+    """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.numerics.trig (one
+    compile,
     ≈ 10 s)."""
     from benchmarks import baselines_jax_soa
 

@@ -18,7 +18,8 @@ statistic computes over the ``n`` runs of the campaign, and when it holds:
 ``quantile``
     the distribution-free (Wilks) one-sided upper confidence bound on the ``q`` quantile: the
     ``r``-th largest value, ``r`` the largest order with ``P(Bin(n, 1-q) >= r) >= confidence``
-    (:func:`marv_jax.analysis.stats.upper_tolerance_bound`); holds when it is ``<= limit``. With fewer
+    (:func:`marv_jax.analysis.stats.upper_tolerance_bound`); holds when it is ``<= limit``. With
+    fewer
     runs than the first-order sample size the bound *fails* with "not enough runs: needs N".
 ``failure_probability`` with ``threshold``
     the one-sided Clopper--Pearson upper confidence bound on ``P(metric > threshold or the run

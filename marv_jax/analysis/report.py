@@ -2,7 +2,8 @@
 
 The campaign report reads a results directory (:mod:`marv_jax.store.results`) and writes
 ``DIR/report/summary.md`` with its PNGs and CSVs. Every number comes from
-:mod:`marv_jax.analysis.stats`; the functions below also serve the notebooks, which compute nothing of
+:mod:`marv_jax.analysis.stats`; the functions below also serve the notebooks, which compute nothing
+of
 their own. Failed runs (status other than ``'ok'``, or a non-finite metric) never enter a mean,
 percentile or tolerance bound and are always shown beside them; exceedance probabilities count
 them as exceedances; empirical CDFs put them at ``+inf`` (the curve ends below 1).
@@ -33,6 +34,7 @@ import pandas as pd  # noqa: E402
 
 from marv_jax.analysis import stats  # noqa: E402
 from marv_jax.numerics.columns import METRIC_LABELS, UPPER_BOUNDED  # noqa: E402
+from marv_jax.store.results import failed_mask  # noqa: E402
 
 WIND_COLUMNS = ("wind_x_mps", "wind_y_mps", "wind_z_mps")
 TURBULENCE_COLUMNS = ("turb_u_mps", "turb_v_mps", "turb_w_mps")
@@ -213,13 +215,6 @@ def format_number(v: Any) -> str:
     return f"{v:.4g}"
 
 
-def _failed(runs: pd.DataFrame, metric: str | None = None) -> np.ndarray:
-    bad = runs["status"].astype(str).to_numpy() != "ok"
-    if metric is not None:
-        bad = bad | ~np.isfinite(runs[metric].to_numpy(dtype=float))
-    return bad
-
-
 def _failed_text(by_status: dict[str, int]) -> str:
     return ", ".join(f"{k}: {v}" for k, v in sorted(by_status.items(), key=lambda kv: -kv[1])) \
         or "none"
@@ -275,7 +270,7 @@ def status_table(runs: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.DataF
     counts = runs["status"].astype(str).value_counts()
     order = (["ok"] if "ok" in counts else []) + [s for s in counts.index if s != "ok"]
     rows = [(s, int(counts[s])) for s in order]
-    rows.append(("any failure", int(_failed(runs).sum())))
+    rows.append(("any failure", int(failed_mask(runs).sum())))
     out = []
     for name, k in rows:
         lo, hi = stats.clopper_pearson(k, n, confidence, two_sided=True)
@@ -291,7 +286,7 @@ def exceedance_table(runs: pd.DataFrame, metric: str, limits: Sequence[float],
     """P(metric > limit) for each limit, failed runs counted as exceedances
     (:func:`stats.exceedance`), with the two-sided Clopper–Pearson interval and the one-sided
     upper bound at ``confidence``."""
-    bad = _failed(runs, metric)
+    bad = failed_mask(runs, metric)
     ok = runs[metric].to_numpy(dtype=float)[~bad]
     out = []
     for i, limit in enumerate(limits):
@@ -314,7 +309,7 @@ def tolerance_metrics(runs: pd.DataFrame, metrics: Sequence[str]
     (a bound of a constant says nothing: e.g. no run reached the mass-offset limit)."""
     shown, skipped = [], {}
     for m in metrics:
-        ok = runs[m].to_numpy(dtype=float)[~_failed(runs, m)]
+        ok = runs[m].to_numpy(dtype=float)[~failed_mask(runs, m)]
         if m not in UPPER_BOUNDED:
             skipped[m] = "not an upper-bounded requirement"
         elif ok.size and np.all(ok == ok[0]):
@@ -335,7 +330,7 @@ def tolerance_table(runs: pd.DataFrame, metrics: Sequence[str],
     rows = []
     for m in metrics:
         s = summaries[m]
-        bad = _failed(runs, m)
+        bad = failed_mask(runs, m)
         x_all = runs[m].to_numpy(dtype=float).copy()
         x_all[bad] = np.inf
         ok = x_all[~bad]
@@ -364,7 +359,7 @@ def _healthy_outputs(runs: pd.DataFrame, metrics: Sequence[str]) -> pd.DataFrame
     """Metric columns with failed runs (any status but 'ok') and non-finite values as NaN."""
     out = runs[list(metrics)].astype(float).copy()
     out[~np.isfinite(out.to_numpy())] = np.nan
-    out.loc[_failed(runs)] = np.nan
+    out.loc[failed_mask(runs)] = np.nan
     return out
 
 
@@ -393,7 +388,7 @@ def worst_runs(runs: pd.DataFrame, metric: str = OVERSHOOT, n: int = 10,
     ``marv check``): sample_id, status, the ``extra`` columns (e.g. the onset labels), the
     metric and the given inputs."""
     key = runs[metric].to_numpy(dtype=float).copy()
-    key[_failed(runs, metric)] = np.inf
+    key[failed_mask(runs, metric)] = np.inf
     idx = np.argsort(-key, kind="mergesort")[:n]
     cols = ["sample_id", "status", *[c for c in extra if c != metric], metric]
     cols += [c for c in inputs if c not in cols]
@@ -462,7 +457,7 @@ def failure_mode_counts(runs: pd.DataFrame) -> dict[str, Any] | None:
     of ``failed_before_ids``. None without an ``onset_phase`` column."""
     if ONSET_PHASE not in runs.columns:
         return None
-    bad = _failed(runs)
+    bad = failed_mask(runs)
     phase = _labels(runs, ONSET_PHASE).to_numpy()
     onset = phase != "none"
     before = bad & (phase == BEFORE_COMMAND)
@@ -557,7 +552,7 @@ def _bound_labels(runs: pd.DataFrame, metric: str, tolerance: tuple[float, float
     """The cov/conf Wilks bound over the healthy runs and with the failed runs at +∞ (the
     numbers of summary.md's tolerance table): (bound, bound_with_failures, text, text_all)."""
     x = runs[metric].to_numpy(dtype=float).copy()
-    bad = _failed(runs, metric)
+    bad = failed_mask(runs, metric)
     tb = stats.upper_tolerance_bound(x[~bad], *tolerance)
     x[bad] = np.inf
     tb_all = stats.upper_tolerance_bound(x, *tolerance)
@@ -578,7 +573,7 @@ def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVE
     and with the failed runs at +∞ (both labelled, the numbers of summary.md), the paper's
     limits as lines when in range or as a note when far off-scale; the failed runs are counted
     in the legend and never set an axis. Returns the figure (saved and closed when ``path``)."""
-    bad = _failed(runs, metric)
+    bad = failed_mask(runs, metric)
     ok = runs[metric].to_numpy(dtype=float)[~bad]
     tb, tb_all, text, text_all = _bound_labels(runs, metric, tolerance)
     fig, ax = plt.subplots(figsize=(8, 4.8))
@@ -619,7 +614,7 @@ def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
     labelled line), with the simultaneous DKW band at ``confidence``; zoomed on the healthy
     runs and the cov/conf bounds, the paper's limits as lines or an off-scale note."""
     x = runs[metric].to_numpy(dtype=float).copy()
-    bad = _failed(runs, metric)
+    bad = failed_mask(runs, metric)
     x[bad] = np.inf
     xs, F = stats.ecdf(x)
     eps = stats.ecdf_band(len(x), confidence)
@@ -687,10 +682,10 @@ def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None
     worst_ids = list(dict.fromkeys(h.loc[sel == "worst", "sample_id"]))
     failed_ids: set = set()
     if runs is not None and "status" in runs.columns:
-        failed_ids = set(runs.loc[_failed(runs), "sample_id"].tolist())
+        failed_ids = set(runs.loc[failed_mask(runs), "sample_id"].tolist())
     if runs is not None and worst_ids and metric in runs.columns:
         key = runs.set_index("sample_id")[metric].astype(float)
-        bad = pd.Series(_failed(runs, metric), index=runs["sample_id"])
+        bad = pd.Series(failed_mask(runs, metric), index=runs["sample_id"])
         key[bad] = np.inf
         worst_ids = sorted(worst_ids, key=lambda i: -key.get(i, -np.inf))
     worst_ids = worst_ids[:worst]
@@ -780,7 +775,7 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
     top = ranking.dropna(subset=["prcc"]).head(k)
     if top.empty:
         top = ranking.head(k)
-    bad = _failed(runs, metric)
+    bad = failed_mask(runs, metric)
     y = runs[metric].to_numpy(dtype=float)
     fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 4), squeeze=False)
     for ax, (_, row) in zip(axes[0], top.iterrows(), strict=True):
@@ -805,7 +800,8 @@ DGSM_FILE = "dgsm.csv"
 
 
 def dgsm_table(indices: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
-    """DGSM indices (``marv dgsm``: ``studies.dgsm.dgsm_indices``, read from the store) beside the Monte-Carlo ranking of the same
+    """DGSM indices (``marv dgsm``: ``studies.dgsm.dgsm_indices``, read from the store) beside the
+    Monte-Carlo ranking of the same
     metric (:func:`sensitivity_ranking` of the results' rows): adds ``spearman``,
     ``rank_spearman`` (by |ρ|, 1 = largest), ``prcc`` and ``rank_prcc`` (the report's order, by
     |PRCC|); NaN where the rows lack the input or the coefficient. Sorted by the DGSM rank."""
@@ -1252,7 +1248,8 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
     (default ``RESULTS_DIR/report``); returns the path of summary.md. A DGSM study stored
     in the folder (``marv dgsm``: ``DIR/dgsm/``) adds its indices beside the Monte-Carlo ranking
-    of the same metric (``dgsm.csv`` and a section; a study of another campaign is refused). ``sobol`` = the output folder of ``marv sobol``
+    of the same metric (``dgsm.csv`` and a section; a study of another campaign is refused).
+    ``sobol`` = the output folder of ``marv sobol``
     for this campaign adds its indices beside the Monte-Carlo ranking (a section).
 
     A grid campaign (manifest sampler ``grid``) gets a "Map" section: P(failure) per cell of
@@ -1300,7 +1297,7 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     ptab.to_csv(out / "metrics.csv")
     ttab.to_csv(out / "tolerance_bounds.csv", index=False)
     stab.to_csv(out / "status.csv")
-    n_failed = int(_failed(runs).sum())
+    n_failed = int(failed_mask(runs).sum())
     pct = f"{confidence * 100:g} %"
 
     md = [f"# Campaign report: {res.name}", ""]

@@ -27,7 +27,8 @@ not depend on the chunk size, the chunk order, the device count or a resume; the
 
 On CPU, several cores become several JAX devices only with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX starts (``marv run
---devices N`` does it). The persistent compilation cache (``marv_jax.engine.cache``, on by default) makes a
+--devices N`` does it). The persistent compilation cache (``marv_jax.engine.cache``, on by default)
+makes a
 second run of the same campaign shape load its kernels instead of compiling them.
 """
 
@@ -79,6 +80,7 @@ from marv_jax.store.layout import (
     resolve,
     resolved_campaign,
 )
+from marv_jax.store.results import failed_mask
 from marv_jax.store.results import verify as verify  # the store's check, JAX-free
 
 LANES = 8  # per-device batch granularity (see the module docstring)
@@ -748,7 +750,7 @@ def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str):
     ids = rows["sample_id"].to_numpy()
     out = [(int(i), "first") for i in np.sort(ids)[:first]]
     value = rows[metric].to_numpy(dtype=np.float64)
-    failed = (rows["status"].astype(str).to_numpy() != "ok") | ~np.isfinite(value)
+    failed = failed_mask(rows, metric)
     key = np.where(failed, np.inf, value)
     order = np.lexsort((ids, -key))
     out += [(int(ids[j]), "worst") for j in order[:worst]]

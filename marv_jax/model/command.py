@@ -15,58 +15,59 @@ from marv_jax.model.types import TRIGGERS as TRIGGERS
 
 # The parameter types live in marv_jax.model.types (re-exported here under their old names).
 from marv_jax.model.types import Command as Command
+from marv_jax.model.types import CommandProfile, CommandTrigger
 
 
-def final_value_rad(c: Command):
+def final_value_rad(cmd: Command):
     """γ_f, the command's final value, rad (metrics are measured against it, docs/model.md §10)."""
-    if c.profile == "steps":
-        return c.step_values_rad[-1]
-    return c.final_rad
+    if cmd.profile == CommandProfile.STEPS:
+        return cmd.step_values_rad[-1]
+    return cmd.final_rad
 
 
-def span_rad(c: Command, roll0_rad):
+def span_rad(cmd: Command, roll0_rad):
     """The command's largest jump, rad: |γ_f − γ₀| for a step or ramp, the largest change
     between consecutive values (γ₀ first) of a ``steps`` profile."""
-    if c.profile == "steps":
-        values = jnp.concatenate([jnp.reshape(jnp.asarray(roll0_rad, c.step_values_rad.dtype),
-                                              (1,)), jnp.asarray(c.step_values_rad)])
+    if cmd.profile == CommandProfile.STEPS:
+        values = jnp.concatenate([jnp.reshape(jnp.asarray(roll0_rad, cmd.step_values_rad.dtype),
+                                              (1,)), jnp.asarray(cmd.step_values_rad)])
         return jnp.max(jnp.abs(jnp.diff(values)))
-    return jnp.abs(c.final_rad - roll0_rad)
+    return jnp.abs(cmd.final_rad - roll0_rad)
 
 
-def initial_command_time_s(c: Command):
+def initial_command_time_s(cmd: Command):
     """t_c before the run: ``time_s`` for a time trigger, +∞ for a latched one."""
-    if c.trigger == "time":
-        return jnp.asarray(c.time_s)
+    if cmd.trigger == CommandTrigger.TIME:
+        return jnp.asarray(cmd.time_s)
     return jnp.asarray(jnp.inf)
 
 
-def trigger_fired(c: Command, q_pa, alt_m):
+def trigger_fired(cmd: Command, q_pa, alt_m):
     """Whether a dynamic-pressure or altitude trigger condition holds now (bool scalar)."""
-    if c.trigger == "dynamic_pressure":
-        return q_pa >= c.trigger_q_pa
-    if c.trigger == "altitude":
-        return alt_m <= c.trigger_alt_m
+    if cmd.trigger == CommandTrigger.DYNAMIC_PRESSURE:
+        return q_pa >= cmd.trigger_q_pa
+    if cmd.trigger == CommandTrigger.ALTITUDE:
+        return alt_m <= cmd.trigger_alt_m
     return jnp.asarray(False)
 
 
-def raw_command_rad(c: Command, t_s, t_cmd_s, roll0_rad):
+def raw_command_rad(cmd: Command, t_s, t_cmd_s, roll0_rad):
     """The unshaped command γ_c(t), rad: ``roll0`` before t_c, the profile after."""
     tau = t_s - t_cmd_s
-    if c.profile == "step":
-        value = jnp.asarray(c.final_rad)
-    elif c.profile == "ramp":
-        delta = c.final_rad - roll0_rad
-        value = roll0_rad + jnp.sign(delta) * jnp.minimum(c.rate_radps * jnp.maximum(tau, 0.0),
+    if cmd.profile == CommandProfile.STEP:
+        value = jnp.asarray(cmd.final_rad)
+    elif cmd.profile == CommandProfile.RAMP:
+        delta = cmd.final_rad - roll0_rad
+        value = roll0_rad + jnp.sign(delta) * jnp.minimum(cmd.rate_radps * jnp.maximum(tau, 0.0),
                                                           jnp.abs(delta))
     else:  # "steps": a static number of breakpoints
         value = jnp.asarray(roll0_rad)
-        for k in range(np.shape(c.step_times_s)[0]):
-            value = jnp.where(tau >= c.step_times_s[k], c.step_values_rad[k], value)
+        for k in range(np.shape(cmd.step_times_s)[0]):
+            value = jnp.where(tau >= cmd.step_times_s[k], cmd.step_values_rad[k], value)
     return jnp.where(tau >= 0.0, value, roll0_rad)
 
 
-def prefilter_accel(c: Command, u_rad, y_rad, y_dot_radps):
+def prefilter_accel(cmd: Command, u_rad, y_rad, y_dot_radps):
     """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (docs/model.md §8), rad/s²."""
-    w, z = c.shaping_omega, c.shaping_zeta
+    w, z = cmd.shaping_omega, cmd.shaping_zeta
     return w**2 * (u_rad - y_rad) - 2.0 * z * w * y_dot_radps

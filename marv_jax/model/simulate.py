@@ -30,6 +30,7 @@ from marv_jax.model.dynamics import State
 from marv_jax.model.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
 from marv_jax.model.sensors import Measurement
 from marv_jax.model.tlc import Controller, Reference
+from marv_jax.model.types import Bandwidth, CommandTrigger, ControllerKind, ReferenceSource
 
 # The parameter types live in marv_jax.model.types (re-exported here under their old names).
 from marv_jax.model.types import Environment as Environment
@@ -175,7 +176,7 @@ def controller_state0(k: Controller, roll0_rad) -> tuple:
     """Filter states at t = 0: prefilter (γ, γ̇), the two pseudo-differentiators, and for
     ``tlc_dob`` the observer's (ẑ = γ̇ estimate, d̂)."""
     base = (roll0_rad, 0.0, roll0_rad, 0.0)
-    return base + (0.0, 0.0) if k.kind == "tlc_dob" else base
+    return base + (0.0, 0.0) if k.kind == ControllerKind.TLC_DOB else base
 
 
 def _initial_gust_time_s(p: Params):
@@ -275,15 +276,15 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
 
 def reference(p: Params, ctrl_state, u_rad):
     """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21)."""
-    c, k = p.command, p.controller
+    cmd, k = p.command, p.controller
     pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
-    if c.shaped:
-        pf_ddot = prefilter_accel(c, u_rad, pf, pf_dot)
+    if cmd.shaped:
+        pf_ddot = prefilter_accel(cmd, u_rad, pf, pf_dot)
         gamma_bar = pf
     else:
         pf_ddot = jnp.zeros_like(pf)
         gamma_bar = u_rad
-    if k.reference == "prefilter":
+    if k.reference == ReferenceSource.PREFILTER:
         ref = Reference(gamma_bar, pf_dot, pf_ddot)
         d1_dot, d2_dot = jnp.zeros_like(d1), jnp.zeros_like(d2)
     else:
@@ -298,7 +299,7 @@ def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
     q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
     None for the other schedules (they depend on t only)."""
     k = p.controller
-    if k.bandwidth != "dynamic_pressure":
+    if k.bandwidth != Bandwidth.DYNAMIC_PRESSURE:
         return None
     speed2 = jnp.sum(m.vel_g_mps**2)
     q_hat = 0.5 * p.model.density_factor * rho_std * speed2
@@ -333,7 +334,7 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     open_loop = open_loop_mass_command_m(p.mass_command, t_s)
     k = p.controller
     no_obs = jnp.zeros((0,), x.ctrl.dtype)
-    if k.kind == "open_loop":
+    if k.kind == ControllerKind.OPEN_LOOP:
         return open_loop, no_obs
     if derived is None:
         derived = (euler_rates(m.euler_rad, m.omega_radps)[2], atmosphere.us76(m.alt_m)[0],
@@ -341,7 +342,7 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     roll_dot, rho_std, C_gb = derived
     gamma = m.euler_rad[2]
     spectrum = scheduled_spectrum(p, m, t_s, rho_std)
-    if k.kind == "pd":
+    if k.kind == ControllerKind.PD:
         r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
         return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
     P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
@@ -349,7 +350,7 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps,
                                            C_gb @ m.vel_g_mps, rho_std, P, P_dot)
     r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
-    if k.kind != "tlc_dob":
+    if k.kind != ControllerKind.TLC_DOB:
         return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
     z, d_hat = x.ctrl[4], x.ctrl[5]
     f_f = tlc.roll_coupling(coupling, gamma, roll_dot)
@@ -526,7 +527,7 @@ def _finite(x: State):
 
 
 def _closed_loop(p: Params) -> bool:
-    return p.controller.kind != "open_loop"
+    return p.controller.kind != ControllerKind.OPEN_LOOP
 
 
 def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
@@ -555,13 +556,13 @@ def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
     the condition already holds at the first sample. The command then acts from the next step
     boundary as the profile of t − t_c (command.raw_command_rad), so a ramp starts on its line
     (it misses the ≤ 2 dt before that boundary: an O(dt²) deficit; docs/model.md §10)."""
-    c = p.command
-    if c.trigger == "dynamic_pressure":
+    cmd = p.command
+    if cmd.trigger == CommandTrigger.DYNAMIC_PRESSURE:
         return metrics.crossing_time_s(prev.prev_t_s, prev.prev_q_pa, t_s, sig["q_pa"],
-                                       c.trigger_q_pa)
-    if c.trigger == "altitude":  # h falls through the threshold: −h rises through −h_c
+                                       cmd.trigger_q_pa)
+    if cmd.trigger == CommandTrigger.ALTITUDE:  # h falls through h_c: −h rises through −h_c
         return metrics.crossing_time_s(prev.prev_t_s, -prev.prev_alt_m, t_s, -sig["alt_m"],
-                                       -c.trigger_alt_m)
+                                       -cmd.trigger_alt_m)
     return jnp.asarray(t_s)
 
 
@@ -658,5 +659,5 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     values, status = metrics.finalize(
         d_f.running, dt_s=p.dt_s, t_cmd_s=d_f.t_cmd_s, roll0_rad=p.initial.roll_rad,
         roll_final_rad=final_value_rad(p.command), status=d_f.status, status_t_s=d_f.status_t_s,
-        t_end_s=t_end, closed_loop=p.controller.kind != "open_loop")
+        t_end_s=t_end, closed_loop=p.controller.kind != ControllerKind.OPEN_LOOP)
     return values, status, history

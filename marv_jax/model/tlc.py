@@ -24,6 +24,7 @@ from marv_jax.model.kinematics import euler_rates
 from marv_jax.model.types import BANDWIDTHS as BANDWIDTHS
 from marv_jax.model.types import KINDS as KINDS
 from marv_jax.model.types import REFERENCES as REFERENCES
+from marv_jax.model.types import Bandwidth
 from marv_jax.model.types import Controller as Controller
 from marv_jax.model.types import NominalModel as NominalModel
 from marv_jax.model.vehicle import Vehicle, mass_ratio, trim_alpha_rad
@@ -53,35 +54,35 @@ class Reference(NamedTuple):
 
 # --- roll-channel model ---------------------------------------------------------------------------
 
-def roll_coupling(c: Coupling, gamma, gamma_dot):
+def roll_coupling(coupling: Coupling, gamma, gamma_dot):
     """f_f(γ, γ̇) of paper eq. (18), corrected (sec²ϑ, not csc²ϑ: docs/model.md §7), rad/s²."""
-    tan_th = trig.tan(c.theta)
+    tan_th = trig.tan(coupling.theta)
     sec2 = 1.0 + tan_th**2
     sg, cg = trig.sincos(gamma)
-    return (-c.theta_dot * sec2 * (c.wy * cg - c.wz * sg)
-            - tan_th * (c.wy_dot * cg - c.wy * gamma_dot * sg - c.wz_dot * sg
-                        - c.wz * gamma_dot * cg))
+    return (-coupling.theta_dot * sec2 * (coupling.wy * cg - coupling.wz * sg)
+            - tan_th * (coupling.wy_dot * cg - coupling.wy * gamma_dot * sg - coupling.wz_dot * sg
+                        - coupling.wz * gamma_dot * cg))
 
 
-def roll_coupling_jacobian(c: Coupling, gamma, gamma_dot):
+def roll_coupling_jacobian(coupling: Coupling, gamma, gamma_dot):
     """(a1, a2) = (∂f_f/∂γ, ∂f_f/∂γ̇) by JAX autodiff (docs/model.md §7, eq. 23)."""
-    return jax.grad(roll_coupling, argnums=(1, 2))(c, gamma, gamma_dot)
+    return jax.grad(roll_coupling, argnums=(1, 2))(coupling, gamma, gamma_dot)
 
 
-def roll_coupling_jacobian_hand(c: Coupling, gamma, gamma_dot):
+def roll_coupling_jacobian_hand(coupling: Coupling, gamma, gamma_dot):
     """The corrected hand-derived a1, a2 of model.md §7 (the paper prints γ̇ for ϑ̇, csc² for sec²).
 
     a1 = ϑ̇ sec²ϑ (ω_y sin γ + ω_z cos γ)
          + tan ϑ (ω̇_y sin γ + ω_y γ̇ cos γ + ω̇_z cos γ − ω_z γ̇ sin γ),
     a2 = tan ϑ (ω_y sin γ + ω_z cos γ).
     """
-    tan_th = trig.tan(c.theta)
+    tan_th = trig.tan(coupling.theta)
     sec2 = 1.0 + tan_th**2
     sg, cg = trig.sincos(gamma)
-    a1 = (c.theta_dot * sec2 * (c.wy * sg + c.wz * cg)
-          + tan_th * (c.wy_dot * sg + c.wy * gamma_dot * cg + c.wz_dot * cg
-                      - c.wz * gamma_dot * sg))
-    a2 = tan_th * (c.wy * sg + c.wz * cg)
+    a1 = (coupling.theta_dot * sec2 * (coupling.wy * sg + coupling.wz * cg)
+          + tan_th * (coupling.wy_dot * sg + coupling.wy * gamma_dot * cg + coupling.wz_dot * cg
+                      - coupling.wz * gamma_dot * sg))
+    a2 = tan_th * (coupling.wy * sg + coupling.wz * cg)
     return a1, a2
 
 
@@ -106,14 +107,14 @@ def pseudo_differentiator(omega_diff, u, state):
 
 def bandwidth_schedule(ctrl: Controller, t_s, q_pa=None, q_dot_pa_s=None):
     """(ω_n, ω̇_n), rad/s and rad/s², of the configured schedule (see :class:`Controller`)."""
-    if ctrl.bandwidth == "dynamic_pressure":
+    if ctrl.bandwidth == Bandwidth.DYNAMIC_PRESSURE:
         q = jnp.maximum(q_pa, 1.0)
         raw = ctrl.omega_n * jnp.sqrt(q / ctrl.tvb_q_ref_pa)
         wn = jnp.clip(raw, ctrl.omega_n_min, ctrl.omega_n)
         inside = (raw > ctrl.omega_n_min) & (raw < ctrl.omega_n)
         wn_dot = jnp.where(inside, 0.5 * wn * q_dot_pa_s / q, 0.0)
         return wn, wn_dot
-    if ctrl.bandwidth == "exponential":
+    if ctrl.bandwidth == Bandwidth.EXPONENTIAL:
         decay = jnp.exp(-t_s / ctrl.omega_n_tau_s)
         wn = ctrl.omega_n_final + (ctrl.omega_n - ctrl.omega_n_final) * decay
         return wn, -(ctrl.omega_n - ctrl.omega_n_final) / ctrl.omega_n_tau_s * decay
@@ -134,9 +135,9 @@ def tlc_gains(lam1, lam2, a1, a2, g_f):
     return (-lam1 - a1) / g_f, (-lam2 - a2) / g_f
 
 
-def nominal_control_m(c: Coupling, g_f, ref: Reference):
+def nominal_control_m(coupling: Coupling, g_f, ref: Reference):
     """r̄ = [γ̄̈ − f_f(γ̄, γ̄̇)]/g_f (paper eq. 20), m."""
-    return (ref.gamma_ddot - roll_coupling(c, ref.gamma, ref.gamma_dot)) / g_f
+    return (ref.gamma_ddot - roll_coupling(coupling, ref.gamma, ref.gamma_dot)) / g_f
 
 
 def tlc_command_m(ctrl: Controller, c: Coupling, g_f, ref: Reference, gamma, gamma_dot, t_s,

@@ -25,7 +25,7 @@ NOT_HASHED = ("name", "description", "outputs", "bounds")
 GROWING_SAMPLERS = ("mc", "grid")  # sample i depends on (seed, i) only: samples is not hashed
 
 
-# --- the campaign's identity and its chunks --------------------------------------------------------
+# --- the campaign's identity and its chunks -------------------------------------------------------
 
 def resolve(c):
     """The campaign as it runs: ``chunk_size`` capped at ``samples``."""

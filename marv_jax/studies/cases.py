@@ -4,7 +4,8 @@ This is how the paper's cases are reproduced (``campaigns/paper_*.yaml``): each 
 deterministic run; the controller keeps the base scenario's nominal model. One jitted function
 serves every case whose static structure is the same (only leaves differ: no recompile).
 
-``python -m marv_jax.studies.cases FILE... [--controllers tlc,pd] [--out DIR]`` prints the metrics table
+``python -m marv_jax.studies.cases FILE... [--controllers tlc,pd] [--out DIR]`` prints the metrics
+table
 (Markdown) that the README shows.
 """
 

@@ -39,6 +39,7 @@ from marv_jax.analysis import stats
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout
+from marv_jax.store.results import failed_mask
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     "tlc": ("controller.kind=tlc",),
@@ -220,24 +221,19 @@ def status_table(rows: dict) -> pd.DataFrame:
                         index=pd.Index(statuses, name="status"))
 
 
-def _failed(r: pd.DataFrame, metric: str) -> np.ndarray:
-    return ((r["status"].astype(str).to_numpy() != "ok")
-            | ~np.isfinite(r[metric].to_numpy(dtype=float)))
-
-
 def plot_overlay(rows: dict, path, metric: str = OVERSHOOT):
     """Overlaid step histograms of the healthy runs of ``metric``, one per variant, on common
     bins; each legend entry counts the variant's healthy and failed runs."""
     from marv_jax.analysis import report  # sets the headless backend
 
     plt = report.plt
-    healthy = {v: r[metric].to_numpy(dtype=float)[~_failed(r, metric)] for v, r in rows.items()}
+    healthy = {v: r[metric].to_numpy(dtype=float)[~failed_mask(r, metric)] for v, r in rows.items()}
     pooled = np.concatenate([x for x in healthy.values() if x.size] or [np.zeros(1)])
     n_max = max((x.size for x in healthy.values()), default=1)
     edges = np.histogram_bin_edges(pooled, bins=min(60, max(10, int(np.sqrt(n_max)) * 2)))
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for i, (v, x) in enumerate(healthy.items()):
-        nf = int(_failed(rows[v], metric).sum())
+        nf = int(failed_mask(rows[v], metric).sum())
         label = f"{v}: {x.size} healthy, {nf} failed"
         if x.size:
             ax.hist(x, bins=edges, histtype="step", lw=1.8, color=f"C{i}", label=label)

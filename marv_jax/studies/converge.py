@@ -48,6 +48,7 @@ import numpy as np
 
 from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario.config import ConfigError
+from marv_jax.store.results import failed_mask
 
 _TIME_S = 1e-3
 DEFAULT_TOLERANCE: dict[str, float | None] = {
@@ -126,7 +127,7 @@ def compare_rows(ref, rows, tol: dict) -> dict:
     rows = rows.sort_values("sample_id").reset_index(drop=True)
     if not np.array_equal(ref["sample_id"], rows["sample_id"]):
         raise ValueError("compare_rows: the two variants ran different sample ids")
-    ok = (ref["status"] == "ok").to_numpy() & (rows["status"] == "ok").to_numpy()
+    ok = ~failed_mask(ref) & ~failed_mask(rows)
     metrics: dict[str, dict] = {}
     broken: list[str] = []
     for m in COMPARED:
@@ -146,8 +147,8 @@ def compare_rows(ref, rows, tol: dict) -> dict:
         if fails:
             broken.append(m)
     status_mismatch = int(np.sum(ref["status"].to_numpy() != rows["status"].to_numpy()))
-    failed = int(np.sum(rows["status"].to_numpy() != "ok"))
-    failed_ref = int(np.sum(ref["status"].to_numpy() != "ok"))
+    failed = int(np.sum(failed_mask(rows)))
+    failed_ref = int(np.sum(failed_mask(ref)))
     counts = {"status_mismatches": status_mismatch, "failure_difference": abs(failed - failed_ref)}
     for key, value in counts.items():
         t = tol.get(key)
@@ -204,7 +205,7 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
                       "sweep_s": round(sweep_s, 3),
                       "steps": int(c.sim.n_steps), "samples_per_s": round(samples / sweep_s, 2)}
         if not quiet:
-            failed = int((rows[dt]["status"] != "ok").sum())
+            failed = int(failed_mask(rows[dt]).sum())
             print(f"dt {dt:g} s: {samples} samples in {sweep_s:.1f} s (compile "
                   f"{timing[dt]['compile_s']:.1f} s), {failed} failed", file=sys.stderr,
                   flush=True)
@@ -215,7 +216,7 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
         "campaign": str(path), "name": c0.name, "samples": samples, "seed": c0.seed,
         "sampler": c0.sampler, "overrides": list(overrides or []), "dts": dts,
         "reference_dt": finest, "tolerance": tol,
-        "failed": {repr(dt): int((r["status"] != "ok").sum()) for dt, r in rows.items()},
+        "failed": {repr(dt): int(failed_mask(r).sum()) for dt, r in rows.items()},
         "timing": {repr(dt): t for dt, t in timing.items()},
         "comparisons": comparisons,
         "ok": not any(cmp["broken"] for cmp in comparisons.values()),

@@ -58,6 +58,7 @@ from marv_jax.analysis import stats
 from marv_jax.engine import sampling
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
+from marv_jax.store.results import failed_mask
 
 INDEX_COLUMNS = ("input", "S1", "S1_conf", "ST", "ST_conf")
 NUM_RESAMPLES = 100
@@ -187,7 +188,7 @@ def _input_matrix(c, rows: pd.DataFrame) -> pd.DataFrame:
 def _healthy_spearman(c, rows: pd.DataFrame, metric: str) -> np.ndarray:
     """Spearman ρ of each input against ``metric`` over the healthy rows (as ``marv report``)."""
     y = rows[metric].to_numpy(dtype=float)
-    bad = (rows["status"].astype(str).to_numpy() != "ok") | ~np.isfinite(y)
+    bad = failed_mask(rows, metric)
     X = _input_matrix(c, rows)
     yb = pd.DataFrame({metric: np.where(bad, np.nan, y)}, index=X.index)
     return stats.spearman(X, yb)[metric].to_numpy()
@@ -237,7 +238,7 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     indices, failed = {}, {}
     for m in metrics:
         y = rows[m].to_numpy(dtype=float)
-        is_bad = (status != "ok") | ~np.isfinite(y)
+        is_bad = failed_mask(rows, m)
         filled, n_bad, fill = fill_failed(y, is_bad)
         by = pd.Series(status[is_bad]).value_counts().to_dict() if n_bad else {}
         failed[m] = {"n_failed": n_bad, "fill_value": fill, "by_status": by}

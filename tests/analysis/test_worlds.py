@@ -1,4 +1,5 @@
-"""The re-answer's tables (marv_jax.analysis.worlds) on synthetic results directories with known counts:
+"""The re-answer's tables (marv_jax.analysis.worlds) on synthetic results directories with known
+counts:
 analysis of stored rows only, checked against scipy.stats and order statistics by hand."""
 
 from __future__ import annotations

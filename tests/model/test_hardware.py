@@ -155,7 +155,8 @@ def test_shell_inertia_default_products_bitwise():
 def test_free_flight_products_of_inertia_invariants():
     """The §5 invariants with all three products of inertia and the mass moving on both axes:
     H_C constant in ground axes, the system CM on a straight line; with the mass locked off
-    centre, ½ωᵀJ_sω constant (tests/model/test_model.py's set-up, campaigns/checks/free_flight.yaml)."""
+    centre, ½ωᵀJ_sω constant (tests/model/test_model.py's set-up,
+    campaigns/checks/free_flight.yaml)."""
     p = _params(FREE_FLIGHT, *_PRODUCTS, _CM_ALT)
     J = np.asarray(dynamics.shell_inertia(p.vehicle))
     assert np.min(np.abs(J[np.triu_indices(3, 1)])) >= 25.0  # a genuinely full tensor

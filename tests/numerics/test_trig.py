@@ -1,4 +1,5 @@
-"""marv_jax.numerics.trig: the vectorisable sin/cos/tan/atan2 against NumPy (libm), in float64 and float32.
+"""marv_jax.numerics.trig: the vectorisable sin/cos/tan/atan2 against NumPy (libm), in float64 and
+float32.
 
 Errors are measured in units in the last place (ulp) of the exact value's precision, against
 NumPy in float64 (correctly rounded to within 1 ulp on glibc, so a bound of n ulp here means at

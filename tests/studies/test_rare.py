@@ -1,4 +1,5 @@
-"""Rare-event estimators (``marv_jax.studies.rare``) on problems with exact answers, and one tiny engine
+"""Rare-event estimators (``marv_jax.studies.rare``) on problems with exact answers, and one tiny
+engine
 check of the campaign adapter.
 
 Tolerances. A single seeded estimate is required to lie within 3 of its own stated standard
