@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax.analysis import stats
 from marv_jax.numerics.columns import METRIC_COLUMNS
-from marv_jax.scenario.config import read_yaml, yaml_line
+from marv_jax.scenario.config import config_error, read_yaml
 from marv_jax.store import results as results_mod
 from marv_jax.store.results import ResultsError
 
@@ -160,23 +160,18 @@ def _clean_loc(err: dict) -> tuple:
 
 def _messages(err: pydantic.ValidationError, source: str, text: str | None,
               prefix: tuple = ()) -> str:
-    lines = []
+    """The validation errors of a bounds list, through the one formatter
+    (``config.config_error``), with the statistic union's messages said in words."""
+    problems = []
     for e in err.errors():
-        loc = _clean_loc(e)
-        key = ".".join(str(x) for x in prefix + loc) or "(top level)"
-        where = ""
-        if text is not None:
-            line = yaml_line(text, loc)
-            if line is not None:
-                where = f" (line {line})"
         msg = e["msg"]
         if e["type"] == "union_tag_invalid":
             msg = (f"unknown statistic {e['ctx'].get('tag')!r} "
                    f"(known: {', '.join(STATISTICS)})")
         elif e["type"] == "union_tag_not_found":
             msg = f"missing 'statistic' (one of: {', '.join(STATISTICS)})"
-        lines.append(f"{source}: key '{key}'{where}: {msg}")
-    return "\n".join(lines)
+        problems.append((_clean_loc(e), msg))
+    return str(config_error(problems, source, text, prefix=prefix))
 
 
 def parse_bounds(data: Any, source: str, text: str | None = None,

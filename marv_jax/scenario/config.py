@@ -868,13 +868,15 @@ def _override_for(key: str, overrides: typing.Sequence[str]) -> str | None:
 
 
 def config_error(problems: list[tuple[tuple, str]], source: str, text: str | None,
-                 overrides: typing.Sequence[str] = ()) -> ConfigError:
+                 overrides: typing.Sequence[str] = (), prefix: tuple = ()) -> ConfigError:
     """ConfigError naming, for each problem, the file, the key path and (when the YAML has it)
     the line — or the command-line ``--set`` item of ``overrides`` that set that key (the file's
-    line holds a value the run never saw)."""
+    line holds a value the run never saw). The one formatter of validation errors (the
+    campaign, the scenario, the bounds of ``marv check``); ``prefix`` is prepended to the key
+    shown (a ``bounds:`` list inside a campaign), not to the path looked up in ``text``."""
     lines = []
     for loc, msg in problems:
-        key = ".".join(str(x) for x in loc) if loc else "(top level)"
+        key = ".".join(str(x) for x in prefix + tuple(loc)) if (loc or prefix) else "(top level)"
         item = _override_for(key, overrides) if loc else None
         if item is not None:
             lines.append(f"--set {item}: key '{key}' (command line): {msg}")
