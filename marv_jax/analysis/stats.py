@@ -378,8 +378,19 @@ def spearman(inputs: pd.DataFrame, outputs: pd.DataFrame) -> pd.DataFrame:
     return res
 
 
+_PRCC_COND_MAX = 1e10  # above this condition number of the rank correlation matrix: regressions
+
+
 def _prcc_one(RX: np.ndarray, ry: np.ndarray) -> np.ndarray:
-    """PRCC of each column of the rank matrix ``RX`` with ranks ``ry``."""
+    """PRCC of each column of the rank matrix ``RX`` (n, p) with ranks ``ry`` (n,).
+
+    The partial correlation of x_j and y given the other inputs is read off the inverse P of
+    the correlation matrix of the centred columns [x_live…, y]: PRCC_j = −P_jy / √(P_jj P_yy),
+    which equals the correlation of the two least-squares residuals (regressions on the other
+    inputs with an intercept) exactly — one (p+1)² inverse instead of 2p regressions of n rows.
+    Where that matrix is ill-conditioned (an input nearly a combination of others) the
+    residuals are computed by the regressions (:func:`_prcc_regressions`), which flag an input
+    fully explained by the others as NaN."""
     n, p = RX.shape
     out = np.full(p, np.nan)
     if np.ptp(ry) == 0.0:
@@ -387,6 +398,23 @@ def _prcc_one(RX: np.ndarray, ry: np.ndarray) -> np.ndarray:
     live = np.nonzero(np.ptp(RX, axis=0) > 0.0)[0]  # drop constant inputs
     if n < len(live) + 2:  # need residual degrees of freedom
         return out
+    M = np.column_stack([RX[:, live], ry])
+    M = M - M.mean(axis=0)
+    M = M / np.sqrt(np.einsum("ij,ij->j", M, M))
+    C = M.T @ M
+    if not np.isfinite(C).all() or np.linalg.cond(C) > _PRCC_COND_MAX:
+        return _prcc_regressions(RX, ry, live, out)
+    P = np.linalg.inv(C)
+    d = np.sqrt(np.diag(P))
+    out[live] = np.clip(-P[:-1, -1] / (d[:-1] * d[-1]), -1.0, 1.0)
+    return out
+
+
+def _prcc_regressions(RX: np.ndarray, ry: np.ndarray, live: np.ndarray,
+                      out: np.ndarray) -> np.ndarray:
+    """PRCC by the residuals of least-squares regressions (the definition), for
+    ill-conditioned inputs; fills ``out`` at ``live``."""
+    n = RX.shape[0]
     for j in live:
         others = [i for i in live if i != j]
         Z = np.column_stack([np.ones(n), RX[:, others]])

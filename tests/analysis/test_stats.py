@@ -188,6 +188,29 @@ def _linear_model(n=1000, seed=7):
     return X, pd.DataFrame({"y": y, "ey": np.exp(X["x1"])})
 
 
+def test_prcc_by_the_inverse_equals_the_residual_regressions():
+    """The report's PRCC reads the partial correlations off the inverse correlation matrix; the
+    definition regresses both ranks on the other inputs. Same numbers, to float64 round-off
+    (1e-12: a (p+1)² inverse against QR least squares), on data with ties."""
+    rng = np.random.default_rng(11)
+    n, p = 2000, 6
+    X = rng.uniform(size=(n, p))
+    X[:, 3] = np.round(X[:, 3], 1)  # ties
+    y = X[:, 0] - 2 * X[:, 1] ** 3 + 0.5 * X[:, 2] * X[:, 3] + 0.2 * rng.standard_normal(n)
+    RX, ry = stats._rank(X), stats._rank(y)
+    fast = stats._prcc_one(RX, ry)
+    slow = stats._prcc_regressions(RX, ry, np.arange(p), np.full(p, np.nan))
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+    # an input that is a combination of others: ill-conditioned, so the regressions decide
+    # (and say NaN for it and its partners, as the definition does)
+    Xc = np.column_stack([X, X[:, 0] + X[:, 1]])
+    out = stats._prcc_one(stats._rank(Xc), ry)
+    RXc = np.column_stack([stats._rank(X), stats._rank(X[:, 0]) + stats._rank(X[:, 1])])
+    ref = stats._prcc_regressions(RXc, ry, np.arange(p + 1), np.full(p + 1, np.nan))
+    np.testing.assert_allclose(stats._prcc_one(RXc, ry), ref, rtol=0, atol=1e-12)
+    assert np.isnan(ref[[0, 1, p]]).all() and np.isfinite(out[2])
+
+
 def test_prcc_and_spearman_linear_model():
     X, Y = _linear_model()
     rho = stats.spearman(X, Y)

@@ -69,7 +69,7 @@ _TRIM_ALPHA_TOL_DEG = 0.1  # |α − 5°| over 10 s trimmed: 0.011° measured
 _SP_RTOL_Q0 = 0.10  # first quarter period vs ω from q(0): 0.65 % measured
 _SP_RTOL_LOCAL = 0.02  # each half period vs ω from q at its middle: 3e-4 measured
 _ROLL_ACCEL_RTOL = 1e-6  # ω̇_x vs ε r F_y,b / J_s,xx: 0 measured (same formula, exact)
-# Paper / DESIGN constants, written out independently of the package:
+# Paper / docs/model.md constants, written out independently of the package:
 _G0 = 9.80665  # m/s² (docs/model.md §3)
 _R_E = 6_371_000.0  # m (docs/model.md §3)
 _R_AIR = 8.31432 / 0.0289644  # J/(kg K): the standard's R*/M0
