@@ -63,7 +63,7 @@ from marv_jax.numerics import metrics as metrics_mod
 from marv_jax.numerics.integrate import history_times
 from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.scenario import config
-from marv_jax.scenario.config import ConfigError
+from marv_jax.scenario.config import ConfigError, Precision
 from marv_jax.store import io
 from marv_jax.store.layout import (
     HASH_KEY,
@@ -94,7 +94,7 @@ _KERNELS: dict[Any, Any] = {}
 # --- the plant of a batch and the kernels --------------------------------------------------------
 
 def _dtype(c):
-    return jnp.float32 if c.precision == "float32" else jnp.float64
+    return jnp.float32 if c.precision == Precision.FLOAT32 else jnp.float64
 
 
 class Plant:

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax.scenario import config
+from marv_jax.scenario.config import SamplerKind
 
 _U_EPS = 2.0**-53
 
@@ -107,11 +108,11 @@ def mc_uniforms(seed: int, ids: np.ndarray, n_dims: int) -> np.ndarray:
 def qmc_design(sampler: str, seed: int, samples: int, n_dims: int) -> np.ndarray:
     """The scrambled LHS or Sobol' design of a whole campaign → (samples, n_dims) in [0, 1)."""
     rng = np.random.default_rng(seed)
-    if sampler == "lhs":
+    if sampler == SamplerKind.LHS:
         from scipy.stats import qmc  # imported here: scipy.stats costs 0.5 s at start-up
 
         engine = qmc.LatinHypercube(d=n_dims, scramble=True, rng=rng)
-    elif sampler == "sobol":
+    elif sampler == SamplerKind.SOBOL:
         from scipy.stats import qmc
 
         engine = qmc.Sobol(d=n_dims, scramble=True, rng=rng)
@@ -198,7 +199,7 @@ class Sampler:
         self.samples = int(campaign.samples)
         self.dims = dimensions(campaign)
         self.n_dims = len(self.dims)
-        self.axes = grid_axes(self.dims) if self.kind == "grid" else []
+        self.axes = grid_axes(self.dims) if self.kind == SamplerKind.GRID else []
         self.grid_shape = tuple(len(d.entry.values) for d in self.axes)
 
     @property
@@ -220,9 +221,9 @@ class Sampler:
         ids = np.asarray(ids, dtype=np.int64)
         if ids.size and (ids.min() < 0 or ids.max() >= self.samples):
             raise IndexError(f"sample ids must be in [0, {self.samples})")
-        if self.kind == "mc":
+        if self.kind == SamplerKind.MC:
             return mc_uniforms(self.seed, ids, self.n_dims)
-        if self.kind == "grid":
+        if self.kind == SamplerKind.GRID:
             u = mc_uniforms(self.seed, ids, self.n_dims).copy()
             k = grid_indices(ids, self.grid_shape)
             for a, d in enumerate(self.axes):

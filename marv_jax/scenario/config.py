@@ -11,6 +11,7 @@ is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/of
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import typing
 from pathlib import Path
@@ -29,6 +30,7 @@ from marv_jax.model.types import (
     Atmosphere,
     Command,
     Controller,
+    ControllerKind,
     Draws,
     Environment,
     Gust,
@@ -294,7 +296,7 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
     dispersed = {p for d in getattr(sc, "dispersions", []) for p in d.targets}
     sampled = k.rate_hz > 0 or "controller.rate_hz" in dispersed
     if sampled and k.kind in ("tlc_dob", "open_loop"):
-        why = "a continuous observer" if k.kind == "tlc_dob" else "no roll law"
+        why = "a continuous observer" if k.kind == ControllerKind.TLC_DOB else "no roll law"
         problems.append((("controller", "rate_hz"),
                          f"a sampled flight computer runs the roll law; controller.kind "
                          f"'{k.kind}' has {why} (use rate_hz: 0)"))
@@ -677,8 +679,27 @@ from typing import Annotated  # noqa: E402
 
 from marv_jax.numerics import columns as _metrics  # noqa: E402
 
-SAMPLERS = ("mc", "lhs", "sobol", "grid")
-PRECISIONS = ("float64", "float32")
+
+class SamplerKind(enum.StrEnum):
+    """How a campaign's samples are drawn (docs/yaml.md ``sampler``): ``mc`` (sample i from the
+    key fold_in(seed, i): grows in place), ``lhs`` and ``sobol`` (designs over all samples),
+    ``grid`` (a full factorial of the ``grid`` dispersions, the others as ``mc``)."""
+
+    MC = "mc"
+    LHS = "lhs"
+    SOBOL = "sobol"
+    GRID = "grid"
+
+
+class Precision(enum.StrEnum):
+    """The kernel's floating-point type (``float64`` the default, ``float32`` compared to it)."""
+
+    FLOAT64 = "float64"
+    FLOAT32 = "float32"
+
+
+SAMPLERS = tuple(s.value for s in SamplerKind)
+PRECISIONS = tuple(s.value for s in Precision)
 DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed", "grid")
 _FINITE = {"allow_inf_nan": False}
 
@@ -835,11 +856,11 @@ Campaign = create_model(
                      description="campaign name; the default output is results/<name>/")),
     seed=(int, Field(..., ge=0, lt=2**63)),
     samples=(int, Field(..., gt=0, lt=2**32)),
-    sampler=(Literal[SAMPLERS], "mc"),  # type: ignore[valid-type]
+    sampler=(SamplerKind, SamplerKind.MC),
     dispersions=(list[Dispersion], Field(..., min_length=1)),
     outputs=(OutputsConfig, Field(default_factory=OutputsConfig)),
     chunk_size=(int, Field(1024, gt=0, description="samples per part file (and per kernel call)")),
-    precision=(Literal[PRECISIONS], "float64"),  # type: ignore[valid-type]
+    precision=(Precision, Precision.FLOAT64),
     bounds=(list[dict[str, Any]] | None,
             Field(None, description="requirements for `marv check` (opaque here)")),
 )
@@ -993,7 +1014,7 @@ def grid_problems(c) -> list[tuple[tuple, str]]:
     """The sampler and the ``dist: grid`` entries agree: grid axes only with ``sampler: grid``,
     which needs at least one, and ``samples`` a whole multiple of the number of cells."""
     axes = [i for i, d in enumerate(c.dispersions) if d.dist == "grid"]
-    if c.sampler != "grid":
+    if c.sampler != SamplerKind.GRID:
         return [(("dispersions", i, "dist"),
                  f"dist: grid is an axis of a grid campaign: it needs sampler: grid (this "
                  f"campaign's sampler is {c.sampler}; for a random pick of values use dist: "
@@ -1074,5 +1095,5 @@ def is_campaign_file(path: str | Path) -> bool:
 
 __all__ += ["Campaign", "Dispersion", "HistoriesConfig", "OutputsConfig", "load_campaign",
             "campaign_from_dict", "check_campaign", "nominal_value", "dispersion_range",
-            "is_campaign_file", "SAMPLERS", "PRECISIONS", "DISTRIBUTIONS", "grid_cells",
-            "grid_problems"]
+            "is_campaign_file", "SAMPLERS", "PRECISIONS", "SamplerKind", "Precision",
+            "DISTRIBUTIONS", "grid_cells", "grid_problems"]

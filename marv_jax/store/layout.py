@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from marv_jax.scenario import config
-from marv_jax.scenario.config import ConfigError
+from marv_jax.scenario.config import ConfigError, SamplerKind
 from marv_jax.store import io
 
 MANIFEST_FORMAT = "marv_jax.campaign/1"  # a file format name: it stays as first written
 HASH_KEY = "config_hash"  # Parquet schema metadata key (and manifest key)
 NOT_HASHED = ("name", "description", "outputs", "bounds")
-GROWING_SAMPLERS = ("mc", "grid")  # sample i depends on (seed, i) only: samples is not hashed
+# sample i depends on (seed, i) only: the sample count is not hashed (the campaign grows)
+GROWING_SAMPLERS = (SamplerKind.MC, SamplerKind.GRID)
 
 
 # --- the campaign's identity and its chunks -------------------------------------------------------

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from marv_jax.model import simulate
+from marv_jax.model.types import ControllerKind
 from marv_jax.numerics import metrics
 from marv_jax.numerics.integrate import history_times, integrate
 from marv_jax.numerics.metrics import STATUS_NAMES
@@ -54,7 +55,7 @@ def _design_model_field(p: simulate.Params, x, t, g_f):
     gamma, gamma_dot, ctrl = x[0], x[1], x[2:]
     u = raw_command_rad(p.command, t, p.command.time_s, p.initial.roll_rad)
     ref, d_ctrl = simulate.reference(p, ctrl, u)
-    if p.controller.kind == "pd":
+    if p.controller.kind == ControllerKind.PD:
         r_c = tlc.pd_command_m(p.controller, p.model, ref, gamma, gamma_dot, t)
     else:
         zero = jnp.zeros_like(gamma)

@@ -96,6 +96,7 @@ from marv_jax.model.command import raw_command_rad
 from marv_jax.model.kinematics import dcm_ground_to_body
 from marv_jax.model.simulate import Params
 from marv_jax.model.tlc import Reference
+from marv_jax.model.types import ControllerKind
 from marv_jax.numerics import metrics
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
@@ -495,7 +496,7 @@ def linear_loop(src, *, at_time=None, at_q=None, break_at: str = "command",
     if break_at not in BREAKS:
         raise config.ConfigError(f"margins: break_at must be one of {BREAKS}, not {break_at!r}")
     kind = (src.p if isinstance(src, Trajectory) else src).controller.kind
-    if kind == "open_loop":
+    if kind == ControllerKind.OPEN_LOOP:
         raise config.ConfigError("margins: controller.kind is open_loop: there is no loop")
     tr = _as_trajectory(src)
     p = tr.p
