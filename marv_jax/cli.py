@@ -13,7 +13,7 @@ from pathlib import Path
 def _simulate(args) -> int:
     import jax
 
-    from marv_jax.analysis import report
+    from marv_jax.analysis import run_plots
     from marv_jax.model import simulate
     from marv_jax.numerics.integrate import history_times
     from marv_jax.numerics.metrics import STATUS_NAMES
@@ -39,7 +39,7 @@ def _simulate(args) -> int:
     row = {name: float(v) for name, v in jax.device_get(metrics).items()}
     row["status"] = STATUS_NAMES[int(status)]
     io.write_json(out / "metrics.json", row)
-    report.plot_trajectory(df, out / "trajectory.png", title=f"{sc.name}: {row['status']}")
+    run_plots.plot_trajectory(df, out / "trajectory.png", title=f"{sc.name}: {row['status']}")
     _print_metrics(row)
     print(f"wrote {out}/trajectory.parquet, resolved.yaml, metrics.json, trajectory.png")
     return 0
@@ -50,7 +50,7 @@ def _simulate_cases(args) -> int:
     run, its resolved.yaml reproducing it), plus ``OUT/cases.csv`` and ``OUT/overlay.png``."""
     import pandas as pd
 
-    from marv_jax.analysis import report
+    from marv_jax.analysis import run_plots
     from marv_jax.scenario import config
     from marv_jax.store import io
     from marv_jax.studies import cases
@@ -66,13 +66,13 @@ def _simulate_cases(args) -> int:
         resolved["cases"] = [{"name": name, "set": config.case_difference(nominal, sc)}]
         io.write_yaml(case_dir / "resolved.yaml", resolved)
         io.write_json(case_dir / "metrics.json", row)
-        report.plot_trajectory(df, case_dir / "trajectory.png", title=f"{name}: {row['status']}")
+        run_plots.plot_trajectory(df, case_dir / "trajectory.png", title=f"{name}: {row['status']}")
         rows.append({"case": name, **row})
         trajectories[name] = df
         print(f"{name}: {row['status']}, overshoot {row['overshoot_pct']:.4g} %, "
               f"settling {row['settling_time_s']:.4g} s")
     io.write_text(out / "cases.csv", pd.DataFrame(rows).to_csv(index=False))
-    report.plot_case_overlay(trajectories, out / "overlay.png", title=Path(args.scenario).stem)
+    run_plots.plot_case_overlay(trajectories, out / "overlay.png", title=Path(args.scenario).stem)
     print(f"wrote {len(rows)} cases, cases.csv and overlay.png in {out}")
     return 0
 
@@ -80,7 +80,7 @@ def _simulate_cases(args) -> int:
 def _simulate_sample(args) -> int:
     """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
     (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
-    from marv_jax.analysis import report
+    from marv_jax.analysis import run_plots
     from marv_jax.engine import campaign
     from marv_jax.scenario import config
     from marv_jax.store import io, layout
@@ -97,7 +97,7 @@ def _simulate_sample(args) -> int:
     row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
     row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
     io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c)})
-    report.plot_trajectory(df, out / "trajectory.png",
+    run_plots.plot_trajectory(df, out / "trajectory.png",
                            title=f"{c.name} sample {args.sample}: {row['status']}")
     _print_metrics(row)
     print(f"wrote {out}/trajectory.parquet, resolved.yaml, metrics.json, trajectory.png")
@@ -248,10 +248,10 @@ def _parse_tolerance(text: str) -> tuple[float, float]:
 
 
 def _report(args) -> int:
-    from marv_jax.analysis import report
+    from marv_jax.analysis import report, tables
 
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
-                 else report.DEFAULT_TOLERANCE)
+                 else tables.DEFAULT_TOLERANCE)
     if args.dgsm:  # the shorthand of `marv dgsm DIR --points N --metric M`, then the report
         _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,

@@ -143,13 +143,13 @@ def main(argv=None) -> int:
         df, trajs = run_cases(f, args.set, ctrls)
         frames.append(df)
         if args.out:
-            from marv_jax.analysis import report
+            from marv_jax.analysis import run_plots
             from marv_jax.store import io
 
             out = Path(args.out) / Path(f).stem
             io.write_text(out / "cases.csv", df.to_csv(index=False))
             out.mkdir(parents=True, exist_ok=True)
-            report.plot_case_overlay(trajs, out / "overlay.png", title=Path(f).stem)
+            run_plots.plot_case_overlay(trajs, out / "overlay.png", title=Path(f).stem)
     print(markdown_table(pd.concat(frames, ignore_index=True)))
     return 0
 

@@ -224,9 +224,9 @@ def status_table(rows: dict) -> pd.DataFrame:
 def plot_overlay(rows: dict, path, metric: str = OVERSHOOT):
     """Overlaid step histograms of the healthy runs of ``metric``, one per variant, on common
     bins; each legend entry counts the variant's healthy and failed runs."""
-    from marv_jax.analysis import report  # sets the headless backend
+    from marv_jax.analysis import plots  # sets the headless backend
 
-    plt = report.plt
+    plt = plots.plt
     healthy = {v: r[metric].to_numpy(dtype=float)[~failed_mask(r, metric)] for v, r in rows.items()}
     pooled = np.concatenate([x for x in healthy.values() if x.size] or [np.zeros(1)])
     n_max = max((x.size for x in healthy.values()), default=1)
@@ -246,18 +246,18 @@ def plot_overlay(rows: dict, path, metric: str = OVERSHOOT):
                  "counted in the legend, not plotted", fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
-    return report._finish(fig, path)
+    return plots.finish_figure(fig, path)
 
 
 def _cell(v) -> str:
-    from marv_jax.analysis.report import format_number
+    from marv_jax.analysis.markdown import format_number
 
     return format_number(v)
 
 
 def write_compare(result: CompareResult, source: str | Path = "") -> Path:
     """``compare.md``, ``compare.csv`` (and ``status.csv``) and ``overshoot_hist.png``."""
-    from marv_jax.analysis.report import _md
+    from marv_jax.analysis.markdown import md_table
 
     out = result.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -277,7 +277,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
           f"the {len(result.input_columns)} input columns)",
           "- each controller is an ordinary results directory `<out>/<controller>/` "
           "(`marv report`, `marv check` work on it)", ""]
-    md += [_md(["controller", "overrides", "kind", "bandwidth", "config hash",
+    md += [md_table(["controller", "overrides", "kind", "bandwidth", "config hash",
                 "samples run now", "compile [s]", "run [s]"],
                [(v, ", ".join(VARIANTS[v]), c.controller.kind, c.controller.bandwidth,
                  f"`{layout.config_hash(c)[:12]}`", result.timings[v].get("samples_run", 0),
@@ -285,7 +285,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
                 for v, c in result.campaigns.items()]),
            "", "'samples run now' is 0 where the folder already held the complete campaign (a "
            "re-run resumes). The compiles run in parallel threads, so their times overlap.", ""]
-    md += ["## Run status", "", _md(["status", *variants],
+    md += ["## Run status", "", md_table(["status", *variants],
                                     [(s, *map(int, r)) for s, r in stab.iterrows()]), ""]
     md += ["## Metrics", "",
            "p50, p99 and max are over the **healthy runs** of each metric (status 'ok' and a "
@@ -298,7 +298,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
               if sub.loc[v, f"ub_{lab}_order"] > 0 else f"n/a (n_ok < {needed})"
               for v in variants]
         md += [f"### {m}", "",
-               _md(["", *variants],
+               md_table(["", *variants],
                    [("n ok", *[int(sub.loc[v, "n_ok"]) for v in variants]),
                     ("failed", *[int(sub.loc[v, "failed"]) for v in variants]),
                     ("failed by status", *[sub.loc[v, "failed_by_status"] for v in variants]),

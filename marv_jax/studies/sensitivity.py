@@ -327,7 +327,7 @@ def compare_rankings(df: pd.DataFrame, n_points: int, rho: str = "spearman",
 def write_sobol(result: SobolResult, out: str | Path, source: str | Path = "") -> Path:
     """``sobol.md`` (tables, the comparison with Spearman) and ``sobol.csv`` (one row per
     metric and input) in ``out``; returns the path of sobol.md."""
-    from marv_jax.analysis.report import _md
+    from marv_jax.analysis.markdown import md_table
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -381,7 +381,7 @@ def write_sobol(result: SobolResult, out: str | Path, source: str | Path = "") -
         srt = df.sort_values("ST", ascending=False, kind="mergesort")
         heads = ["rank", "input", "S1", "± S1", "ST", "± ST", "ST − S1", "ρ base"]
         heads += ["ρ MC"] if mc else []
-        md += [_md(heads, [(i + 1, r.input, r.S1, r.S1_conf, r.ST, r.ST_conf, r.ST - r.S1,
+        md += [md_table(heads, [(i + 1, r.input, r.S1, r.S1_conf, r.ST, r.ST_conf, r.ST - r.S1,
                             r.spearman, *([r.spearman_mc] if mc else []))
                            for i, r in enumerate(srt.itertuples())]), ""]
         which = "ρ MC" if mc else "ρ base"

@@ -15,7 +15,7 @@ import pytest
 from support import INPUTS, make_results, write_part
 
 from marv_jax import cli
-from marv_jax.analysis import report, stats
+from marv_jax.analysis import markdown, plots, report, run_plots, stats, tables
 from marv_jax.numerics.metrics import METRIC_COLUMNS
 from marv_jax.store import results
 
@@ -86,7 +86,7 @@ def test_report_numbers_equal_stats_summarize(big):
             assert row[f"ub_{label}"] == pytest.approx(tb.value, rel=_EXACT, nan_ok=True)
         md_row = next(ln for ln in text.splitlines() if ln.startswith(f"| {metric} | "))
         cells = [c.strip() for c in md_row.strip("|").split("|")]
-        assert cells[4:11] == [report.format_number(s[k]) for k in
+        assert cells[4:11] == [markdown.format_number(s[k]) for k in
                                ("mean", "std", "p50", "p90", "p99", "p99.73", "max")]
 
 
@@ -98,9 +98,9 @@ def test_tolerance_bounds_orders_and_exceedance(big):
     r, _ = stats.tolerance_order(ok.size, 0.95, 0.95)
     assert tb.order == r > 1
     text = _summary(big)
-    assert f"{report.format_number(tb.value)} (order {r} of {ok.size})" in text
+    assert f"{markdown.format_number(tb.value)} (order {r} of {ok.size})" in text
     # 99/90 needs 230 runs first-order and 388 second-order: with 294 it is the maximum
-    assert f"| overshoot_pct | 99/90 | {report.format_number(ok.max())} (order 1 of 294) |" \
+    assert f"| overshoot_pct | 99/90 | {markdown.format_number(ok.max())} (order 1 of 294) |" \
         in text
     tt = pd.read_csv(big / "report" / "tolerance_bounds.csv")
     row = tt[(tt.metric == "overshoot_pct") & (tt.bound == "95/95")].iloc[0]
@@ -124,7 +124,7 @@ def test_sensitivity_matches_stats_and_ranks_the_driver_first(big):
     expected = stats.spearman(runs[list(INPUTS)], y)
     np.testing.assert_allclose(rho.loc[list(INPUTS), "overshoot_pct"],
                                expected["overshoot_pct"], rtol=_EXACT)
-    rank = report.sensitivity_ranking(runs, list(INPUTS), "overshoot_pct")
+    rank = tables.sensitivity_ranking(runs, list(INPUTS), "overshoot_pct")
     assert list(rank["input"][:2]) == ["aero.cy_alpha", "atmosphere.density_factor"]
     text = _summary(big)
     section = text.split("### overshoot_pct", 1)[1]
@@ -166,13 +166,13 @@ def test_plots_return_figures_and_handle_edge_cases(tmp_path):
 
     path = make_results(tmp_path / "r", 30, failures={"nonfinite": 30}, histories=False)
     runs = results.load_runs(path)
-    for fig in (report.plot_overshoot_histogram(runs), report.plot_ecdf(runs)):
+    for fig in (plots.plot_overshoot_histogram(runs), plots.plot_ecdf(runs)):
         assert fig is not None
         plt.close(fig)
-    assert report.plot_roll_envelope(None) is None
-    assert report.plot_sensitivity_scatter(runs, []) is None
-    assert report.sensitivity_ranking(runs, []).empty
-    worst = report.worst_runs(runs, "overshoot_pct", 3)
+    assert plots.plot_roll_envelope(None) is None
+    assert plots.plot_sensitivity_scatter(runs, []) is None
+    assert tables.sensitivity_ranking(runs, []).empty
+    worst = tables.worst_runs(runs, "overshoot_pct", 3)
     assert list(worst["status"]) == ["nonfinite"] * 3
 
 
@@ -242,9 +242,9 @@ def test_plot_trajectory_clips_the_mass_to_the_stroke(tmp_path):
 
     df = _trajectory()
     png = tmp_path / "trajectory.png"
-    report.plot_trajectory(df, png, title="diverged")
+    run_plots.plot_trajectory(df, png, title="diverged")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    fig = report.plot_trajectory(df)
+    fig = run_plots.plot_trajectory(df)
     try:
         mass = _axis(fig, "mass position")
         lo, hi = mass.get_ylim()
@@ -276,7 +276,7 @@ def test_plot_trajectory_stroke_keyword_and_old_frames(tmp_path):
 
     # a frame without the wind columns (older trajectories): three rows, no wind panel
     df = _trajectory(wind=False)
-    fig = report.plot_trajectory(df, stroke_m=1.0)
+    fig = run_plots.plot_trajectory(df, stroke_m=1.0)
     try:
         assert len(fig.axes) == 6
         assert not any(a.get_ylabel().startswith("total wind") for a in fig.axes)
@@ -286,14 +286,14 @@ def test_plot_trajectory_stroke_keyword_and_old_frames(tmp_path):
     # a column carries the stroke; a run within the stroke is not clipped or shaded
     calm = df.assign(mass_cmd_z_m=0.2 * np.sin(df["t_s"]), mass_z_m=0.2 * np.sin(df["t_s"]),
                      r_stop_m=0.3)
-    fig = report.plot_trajectory(calm)
+    fig = run_plots.plot_trajectory(calm)
     try:
         mass = _axis(fig, "mass position")
         assert not [c for c in mass.collections if c.get_label().startswith("r_c clipped")]
         assert mass.get_ylim()[1] < 0.3  # autoscaled on the signals
     finally:
         plt.close(fig)
-    report.plot_trajectory(calm, tmp_path / "calm.png")
+    run_plots.plot_trajectory(calm, tmp_path / "calm.png")
     assert (tmp_path / "calm.png").stat().st_size > 0
 
 
@@ -317,7 +317,7 @@ def _mode_runs() -> pd.DataFrame:
 
 def test_failure_modes_table_counts():
     runs = _mode_runs()
-    table = report.failure_modes_table(runs)
+    table = tables.failure_modes_table(runs)
     # failed statuses first (most runs first), then ok, then the totals
     assert list(table.index) == ["not_settled", "diverged", "below_ground", "ok",
                                  "any failure", "all runs"]
@@ -333,7 +333,7 @@ def test_failure_modes_table_counts():
     assert table.loc["all runs", "after_command: tracking"] == 4
     assert table.loc["all runs", "runs"] == len(runs) == 62
     assert table.loc["ok", "runs"] == 53 and table.loc["diverged", "none"] == 0
-    c = report.failure_mode_counts(runs)
+    c = tables.failure_mode_counts(runs)
     assert c["failed"] == 9 and c["failed_before_command"] == 3
     assert c["failed_after_command"] == 5 and c["failed_no_onset"] == 1
     assert c["with_onset"] == 11 and c["healthy_with_onset"] == 3
@@ -349,13 +349,13 @@ def test_failure_modes_table_counts():
 
 def test_failure_modes_table_without_cause_or_onset_columns():
     runs = _mode_runs().drop(columns="onset_cause")
-    table = report.failure_modes_table(runs)
+    table = tables.failure_modes_table(runs)
     assert list(table.columns) == ["before_command", "after_command", "none", "runs"]
     assert table.loc["any failure", "before_command"] == 3
     assert table.loc["all runs", "after_command"] == 8
     old = _mode_runs().drop(columns=["onset_phase", "onset_cause", "onset_s"])
-    assert report.failure_modes_table(old) is None
-    assert report.failure_mode_counts(old) is None
+    assert tables.failure_modes_table(old) is None
+    assert tables.failure_mode_counts(old) is None
     md = "\n".join(report._failure_modes_markdown(old, None))
     assert "failure modes not available" in md
 
@@ -398,7 +398,7 @@ def test_report_with_onset_columns(tmp_path):
     rho = pd.read_csv(path / "report" / "spearman.csv", index_col=0)
     assert not {"onset_s", "onset_phase", "onset_cause"} & (set(rho.index) | set(rho.columns))
     assert not {"onset_phase", "onset_cause"} & set(results.input_columns(runs))
-    assert report.numeric_metrics(runs, [*METRIC_COLUMNS, "onset_phase"]) == [
+    assert tables.numeric_metrics(runs, [*METRIC_COLUMNS, "onset_phase"]) == [
         c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
     worst = text.split("## Worst runs by overshoot", 1)[1]
     assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
@@ -427,8 +427,8 @@ def test_histogram_and_ecdf_zoom_on_the_healthy_runs_and_label_both_bounds():
     import matplotlib.pyplot as plt
 
     runs = _small_runs()
-    tab = report.tolerance_table(runs, ["overshoot_pct"], [(0.99, 0.90)]).iloc[0]
-    for plot in (report.plot_overshoot_histogram, report.plot_ecdf):
+    tab = tables.tolerance_table(runs, ["overshoot_pct"], [(0.99, 0.90)]).iloc[0]
+    for plot in (plots.plot_overshoot_histogram, plots.plot_ecdf):
         fig = plot(runs)
         ax = fig.axes[0]
         assert ax.get_xlim()[1] < 1.0, plot.__name__  # not the failed runs' 50 %, nor 2.25 %
@@ -436,25 +436,25 @@ def test_histogram_and_ecdf_zoom_on_the_healthy_runs_and_label_both_bounds():
         healthy = next(s for s in labels if s.startswith("99/90 bound, healthy runs"))
         with_failed = next(s for s in labels if s.startswith("99/90 bound, failed runs at +∞"))
         # the figure quotes the numbers of summary.md's tolerance table
-        assert report.format_number(tab["value"]) in healthy
-        assert report.format_number(tab["value_with_failures"]) in with_failed
+        assert markdown.format_number(tab["value"]) in healthy
+        assert markdown.format_number(tab["value_with_failures"]) in with_failed
         notes = [t.get_text() for t in ax.texts]
         assert any("paper limits 1.75 % and 2.25 %: off-scale" in s for s in notes), notes
         assert not any(s.startswith("paper:") for s in labels)  # off-scale: no line
         assert ax.get_xlabel() == "peak overshoot of the roll [% of the roll step]"
         plt.close(fig)
-    fig = report.plot_overshoot_histogram(runs)
+    fig = plots.plot_overshoot_histogram(runs)
     assert any("6 failed runs, not drawn (diverged: 6)" in s for s in _legend(fig.axes[0]))
     plt.close(fig)
     few = _small_runs(n=400)  # 6 failures above order 2 of 400: the bound with them is +∞
-    for plot in (report.plot_overshoot_histogram, report.plot_ecdf):
+    for plot in (plots.plot_overshoot_histogram, plots.plot_ecdf):
         fig = plot(few)
         assert any(s.startswith("99/90 bound, failed runs at +∞: +inf") and "too many" in s
                    for s in _legend(fig.axes[0])), plot.__name__
         plt.close(fig)
     near = _small_runs(failed_value=50.0).assign(overshoot_pct=lambda d: np.where(
         d["status"] == "ok", d["overshoot_pct"] * 100.0, 50.0))  # healthy up to ≈ 5 %
-    fig = report.plot_overshoot_histogram(near)
+    fig = plots.plot_overshoot_histogram(near)
     assert {"paper: 1.75 %", "paper: 2.25 %"} <= set(_legend(fig.axes[0]))  # in range: lines
     plt.close(fig)
 
@@ -464,10 +464,10 @@ def test_roll_envelope_says_how_many_runs_and_keeps_failed_runs_off_the_scale(tm
 
     path = make_results(tmp_path / "few", 40, failures={"diverged": 2})
     res = results.load(path)
-    fig = report.plot_roll_envelope(res.histories, res.runs)
+    fig = plots.plot_roll_envelope(res.histories, res.runs)
     n_first = res.histories.loc[res.histories["selection"] == "first", "sample_id"].nunique()
     top = _legend(fig.axes[0])
-    assert n_first < report.ENVELOPE_MIN_RUNS
+    assert n_first < plots.ENVELOPE_MIN_RUNS
     assert any(s.startswith(f"{n_first} saved runs, each drawn") for s in top), top
     assert not any("percentile" in s and "needs" not in s for s in top)
     failed = set(res.runs.loc[res.runs["status"] != "ok", "sample_id"])
@@ -480,9 +480,9 @@ def test_roll_envelope_says_how_many_runs_and_keeps_failed_runs_off_the_scale(tm
     runs = results.load(many).runs
     from support import write_histories
 
-    write_histories(many, runs, first=report.ENVELOPE_MIN_RUNS, worst=2)
-    fig = report.plot_roll_envelope(results.load(many).histories, runs)
-    assert any(s.startswith(f"5–95 percentile of {report.ENVELOPE_MIN_RUNS} saved runs")
+    write_histories(many, runs, first=plots.ENVELOPE_MIN_RUNS, worst=2)
+    fig = plots.plot_roll_envelope(results.load(many).histories, runs)
+    assert any(s.startswith(f"5–95 percentile of {plots.ENVELOPE_MIN_RUNS} saved runs")
                for s in _legend(fig.axes[0]))
     plt.close(fig)
 
@@ -492,7 +492,7 @@ def test_tolerance_table_only_where_a_bound_means_something():
                          "overshoot_pct": np.linspace(0.0, 1.0, 50),
                          "saturation_time_s": np.zeros(50),  # constant: nothing to bound
                          "min_alt_m": np.linspace(3e4, 3.1e4, 50)})  # bounded below
-    shown, skipped = report.tolerance_metrics(runs, ["overshoot_pct", "saturation_time_s",
+    shown, skipped = tables.tolerance_metrics(runs, ["overshoot_pct", "saturation_time_s",
                                                      "min_alt_m"])
     assert shown == ["overshoot_pct"]
     assert "same value in every healthy run (0)" in skipped["saturation_time_s"]

@@ -23,7 +23,7 @@ from scipy import stats as sps
 from support import TINY, assert_rows_equal, read_rows, write_part, write_yaml
 
 from marv_jax import cli
-from marv_jax.analysis import report
+from marv_jax.analysis import markdown, plots, tables
 from marv_jax.engine import sampling
 from marv_jax.numerics.metrics import METRIC_COLUMNS
 from marv_jax.scenario import config
@@ -244,14 +244,14 @@ def test_report_of_a_flown_grid_campaign(flown):
     # the rows (the map reads the store only).
     assert cli.main(["report", str(flown["fresh"]), "--map-metric", "overshoot_pct"]) == 0
     rep = flown["fresh"] / "report"
-    table = pd.read_csv(rep / report.MAP_FILE)
+    table = pd.read_csv(rep / tables.MAP_FILE)
     rows = read_rows(flown["fresh"])
     want = rows.assign(failed=rows["status"].astype(str) != "ok").groupby(
         ["controller.omega_n", "actuator.rate_max_mps"])["failed"].agg(["size", "sum"])
     got = table.set_index(["controller.omega_n", "actuator.rate_max_mps"])
     np.testing.assert_array_equal(got["n"], want["size"])
     np.testing.assert_array_equal(got["failures"], want["sum"])
-    assert (rep / report.MAP_FAILURE_PNG).stat().st_size > 0
+    assert (rep / tables.MAP_FAILURE_PNG).stat().st_size > 0
     assert "## Map" in (rep / "summary.md").read_text()
 
 
@@ -382,8 +382,8 @@ def test_map_over_chosen_axes_and_its_cp_bound_is_the_beta_quantile(grid_results
     np.testing.assert_array_equal(cells["cp_upper"].to_numpy(), exact)
     md = (tmp_path / "full_rep" / "summary.md").read_text()
     for r in cells.itertuples():  # the annotation of each cell in summary.md's table
-        assert f"| {r.failures}/{r.n} ≤ {report._pct_text(r.cp_upper)} " in md or \
-            f" {r.failures}/{r.n} ≤ {report._pct_text(r.cp_upper)} |" in md
+        assert f"| {r.failures}/{r.n} ≤ {markdown.pct_text(r.cp_upper)} " in md or \
+            f" {r.failures}/{r.n} ≤ {markdown.pct_text(r.cp_upper)} |" in md
 
 
 def test_map_with_an_unknown_axis_exits_2_naming_it(grid_results, tmp_path, capsys):
@@ -424,8 +424,8 @@ def test_one_axis_grid_draws_a_line_of_p_failure(tmp_path):
     md = (res / "report" / "summary.md").read_text()
     assert "## Map" in md and "| controller.omega_n | failures/runs |" in md
     assert (res / "report" / "map_failure.png").stat().st_size > 0
-    fig = report.plot_failure_map(report.map_table(runs, report.grid_axes(
-        io.read_json(res / "manifest.json"))), report.grid_axes(io.read_json(
+    fig = plots.plot_failure_map(tables.map_table(runs, tables.grid_axes(
+        io.read_json(res / "manifest.json"))), tables.grid_axes(io.read_json(
             res / "manifest.json")))
     assert len(fig.axes) == 1
 
