@@ -312,7 +312,8 @@ def _sobol(args) -> int:
 
 
 def _worst_case(args) -> int:
-    """``marv worst-case CAMPAIGN.yaml``: gradient ascent over the dispersion box."""
+    """``marv worst-case CAMPAIGN.yaml``: gradient ascent over the dispersion box, in the
+    sampler's coordinates u (the worst point printed in YAML units and in u)."""
     import numpy as np
 
     from marv_jax.scenario import config
@@ -339,6 +340,11 @@ def _worst_case(args) -> int:
         lo_hi = res["box"][key]
         where = "held" if lo_hi == "held" else f"[{lo_hi[0]:.6g}, {lo_hi[1]:.6g}]"
         print(f"  {key:<{width}}  {value:.6g}  {where}")
+    print("its uniforms u (the sampler's coordinates, one per dispersion entry or group):")
+    width = max((len(k) for k in res["u"]), default=0)
+    for key, value in res["u"].items():
+        lo, hi = res["u_box"][key]
+        print(f"  {key:<{width}}  {value:.6g}  [{lo:.6g}, {hi:.6g}]")
     print(f"wrote {out}/worst_case.yaml (run it: marv simulate {out}/worst_case.yaml --out DIR) "
           f"and worst_case.json")
     return 0 if np.isfinite(res["exact_metric"]) or res["found_failure"] else 1

@@ -109,8 +109,8 @@ DGSM_FILE = "dgsm.csv"
 
 
 def dgsm_table(indices: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
-    """DGSM indices (``marv dgsm``: ``studies.dgsm.dgsm_indices``, read from the store) beside the
-    Monte-Carlo ranking of the same
+    """DGSM indices (``marv dgsm``: ``studies.dgsm.dgsm_indices``, ν in the sampler's
+    coordinates u, read from the store) beside the Monte-Carlo ranking of the same
     metric (:func:`sensitivity_ranking` of the results' rows): adds ``spearman``,
     ``rank_spearman`` (by |ρ|, 1 = largest), ``prcc`` and ``rank_prcc`` (the report's order, by
     |PRCC|); NaN where the rows lack the input or the coefficient. Sorted by the DGSM rank."""
@@ -153,13 +153,18 @@ def _dgsm_markdown(meta: dict, table: pd.DataFrame, n_rows: int) -> list[str]:
           f"Derivative-based global sensitivity measures (DGSM; Sobol' & Kucherenko 2009, "
           f"Kucherenko et al. 2009) of the smooth surrogate f of `{m}` (`marv worst-case`'s: a "
           f"softmax-weighted maximum at τ = {meta['temperature']:.3g}, C^∞ soft servo clips), from "
-          "`jax.grad` through the RK4 scan at scrambled Sobol' points of the dispersion box, "
-          "every bounded input **uniform** on its [lo, hi] (a normal entry over mean ± kσ, a "
-          "relative group by its shared factor). ν = E[(∂f/∂x)²] in (metric / input unit)²; "
-          "'S_T bound' = (hi − lo)² ν / (π² Var f) is an upper bound on the input's total "
-          "Sobol' index (1.22 S_T for a linear effect, far above S_T for a strongly non-linear "
-          "one; a bound ≥ 1 says nothing); μ* = E|∂f/∂x| (hi − lo) in metric units. DGSM "
-          f"rank 1 = largest bound. Spearman ρ and the PRCC rank are those of `{m}` over the "
+          "`jax.grad` through the RK4 scan at scrambled Sobol' points in the sampler's own "
+          "coordinates: one uniform u ∈ [0, 1] per dispersion entry (a group: its one shared "
+          "draw), mapped to the inputs by the campaign's inverse CDFs, so every input is "
+          "distributed as the campaign draws it (an untruncated normal: u on [Φ(−4), Φ(4)], "
+          "mean ± 4σ, its bound × that length², 0.99987). ν = E[(∂f/∂u)²] in metric² (per "
+          "unit u); 'S_T bound' = ν / (π² Var f) "
+          "is an upper bound on the input's total Sobol' index (1.22 S_T for an effect linear "
+          "in u; far above S_T for a strongly non-linear one, and for a normal input, whose "
+          "∂x/∂u grows in its tails; a bound ≥ 1 says nothing); μ* = E|∂f/∂u| in metric units; "
+          "lo, hi: the range of the input in its results column's units (a relative group: its "
+          "factor), for reading. DGSM rank 1 = largest bound. Spearman ρ and the PRCC rank "
+          f"are those of `{m}` over the "
           f"healthy runs among the {n_rows} Monte-Carlo rows (the campaign's own distribution, "
           "as in the Sensitivity section): the two rankings side by side. The surrogate is not "
           "re-run with the exact model, so a point where the exact run would fail is not "

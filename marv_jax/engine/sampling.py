@@ -30,7 +30,9 @@ truncated ones by Φ⁻¹(Φ(a) + u (Φ(b) − Φ(a))) with u kept inside [2⁻�
 nominal · (1 + s · pct/100) with s = 2u − 1 (shape uniform) or s = z/3, z a standard normal
 truncated to ±3 (shape normal: 1σ = pct/3, so the range is ±pct for both shapes); choice
 and grid values[⌊u · n⌋]; fixed its value. All mapping is elementwise float64 numpy, so a
-sample's values do not depend on which other samples are computed with it.
+sample's values do not depend on which other samples are computed with it. ``values_at(u)`` is
+the one map from uniforms to values (the gradient studies search and differentiate in u
+through it); ``inverse_cdf_slope`` is its analytic derivative dx/du.
 """
 
 from __future__ import annotations
@@ -168,6 +170,49 @@ def inverse_cdf(entry, u: np.ndarray, nominal: float) -> np.ndarray:
     raise ValueError(f"unknown distribution {dist!r}")
 
 
+def _normal_slope(u, lo_z=-np.inf, hi_z=np.inf):
+    """dz/du of :func:`_normal` (the map inside its clip of u): 1/φ(z), times Φ(b) − Φ(a) when
+    truncated to [a, b]."""
+    from scipy import special
+
+    u = np.clip(u, _U_EPS, 1.0 - _U_EPS)
+    if np.isinf(lo_z) and np.isinf(hi_z):
+        z, mass = special.ndtri(u), 1.0
+    else:
+        pa, pb = special.ndtr(lo_z), special.ndtr(hi_z)
+        z, mass = np.clip(special.ndtri(pa + u * (pb - pa)), lo_z, hi_z), pb - pa
+    return mass * math.sqrt(2.0 * math.pi) * np.exp(0.5 * z * z)
+
+
+def inverse_cdf_slope(entry, u: np.ndarray, nominal: float) -> np.ndarray:
+    """d/du of :func:`inverse_cdf` (YAML units per unit u), analytic, at the same ``u``: the
+    span of a uniform, σ/φ(z) for a normal (× Φ(b) − Φ(a) when truncated), the relative
+    factor's nominal · pct/100 · ds/du; 0 for choice, grid and fixed entries (steps, no
+    slope). The gradient search's chain rule (``studies.worst_case``) multiplies by it."""
+    u = np.asarray(u, dtype=np.float64)
+    dist = entry.dist
+    if dist == "uniform":
+        return np.full_like(u, entry.high - entry.low)
+    if dist == "normal":
+        if entry.std == 0.0:
+            return np.zeros_like(u)
+        if entry.truncate is None:
+            dz = _normal_slope(u)
+        elif isinstance(entry.truncate, tuple):
+            lo, hi = entry.truncate
+            dz = _normal_slope(u, (lo - entry.mean) / entry.std, (hi - entry.mean) / entry.std)
+        else:
+            dz = _normal_slope(u, -entry.truncate, entry.truncate)
+        return entry.std * dz
+    if dist == "relative":
+        ds = np.full_like(u, 2.0) if entry.shape == "uniform" else _normal_slope(u, -3.0,
+                                                                                  3.0) / 3.0
+        return nominal * (entry.pct / 100.0) * ds
+    if dist in ("choice", "grid", "fixed"):
+        return np.zeros_like(u)
+    raise ValueError(f"unknown distribution {dist!r}")
+
+
 def group_factor(entry, u: np.ndarray) -> np.ndarray:
     """The value a group's column holds: the shared factor (1 + s·pct/100) of a relative group,
     the shared value otherwise."""
@@ -250,4 +295,4 @@ class Sampler:
 
 
 __all__ = ["Sampler", "Dimension", "dimensions", "mc_uniforms", "qmc_design", "inverse_cdf",
-           "group_factor", "grid_axes", "grid_indices"]
+           "inverse_cdf_slope", "group_factor", "grid_axes", "grid_indices"]

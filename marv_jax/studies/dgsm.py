@@ -1,17 +1,25 @@
 """Derivative-based global sensitivity measures (``marv dgsm DIR --points N``).
 
-:func:`run_dgsm` samples N points of
-the campaign's dispersion box (``worst_case.build_box``: one coordinate z_i ∈ [0, 1] per bounded
-entry, x_i = lo_i + z_i (hi_i − lo_i), a group's shared factor for a relative group), takes
-∂f/∂z of the smooth surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the
-RK4 scan, vmapped over points) and reduces them (:func:`dgsm_indices`, Sobol' & Kucherenko 2009;
-Kucherenko et al. 2009) to ν_i = E[(∂f/∂x_i)²], the upper bound (hi − lo)² ν_i / (π² Var f) on
-the total Sobol' index S_T,i of an input uniform on [lo, hi], and μ*_i = E|∂f/∂x_i| (hi − lo).
-The expectations are over the box with every coordinate **uniform** (a ``normal`` entry is
-spread uniformly over its box, mean ± kσ), so the indices describe the surrogate on the box,
-not the campaign's own distribution; ``choice``/``fixed`` entries are held at the campaign's
-own draws (their variance enters Var f, never a gradient). Points whose value or gradient is
-not finite are dropped and counted.
+:func:`run_dgsm` samples N points of the campaign's dispersion box in the sampler's own
+coordinates (``worst_case.build_box``: one coordinate u_i per searched entry of the design —
+one path, or a whole group sharing one draw — the sampler's uniform for it, mapped to the
+values by the campaign's own inverse CDFs, ``Sampler.values_at``), takes ∂f/∂u of the smooth
+surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the RK4 scan, vmapped
+over points, times the inverse CDF's slope dx/du) and reduces them (:func:`dgsm_indices`,
+Sobol' & Kucherenko 2009; Kucherenko et al. 2009) to ν_i = E[(∂f/∂u_i)²], the Poincaré bound
+ν_i / (π² Var f) on the total Sobol' index S_T,i, and μ*_i = E|∂f/∂u_i|. Every u_i is
+**uniform** on [0, 1], so every input is distributed as the campaign draws it (a normal entry
+by its normal, a relative group by its shared factor) and the indices describe the surrogate
+under the campaign's own distribution; S_T is invariant under the monotone map u → x, so the
+bound is one on the same S_T that Monte Carlo and Saltelli estimate. An untruncated normal's
+u is uniform on [Φ(−4), Φ(4)] (``worst_case.U_TAIL``; its mean ± 4σ), length L = 1 − 6.3e-5,
+and its bound carries the factor L² (μ* the factor L): the Poincaré constant of that interval.
+In u a normal input's ν is large: dx/du = σ/φ(z) grows in the tails (f = x, x ~ N(μ, σ²)
+truncated at ±k: ν = σ² (Φ(k) − Φ(−k)) · 2π erfi(k/√2), bound 3.0 at k = 2, 18 at k = 3, 410
+at k = 4, against S_T = 1), so for a normal entry the bound is loose and its rank (by the
+bound) is a rank in u. ``choice``/``fixed``/``grid`` entries are held at the campaign's own
+draws (their variance enters Var f, never a gradient). Points whose value or gradient is not
+finite are dropped and counted.
 
 Where the indices go. :func:`write_dgsm` stores them in the results directory the campaign ran
 into (``DIR/dgsm/indices.csv`` and ``DIR/dgsm/dgsm.json``, which carries the campaign's config
@@ -52,47 +60,53 @@ DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank")
 DGSM_CHUNK = 64
 
 
-def dgsm_indices(grad_z, values, lo, hi, names: Sequence[str]) -> tuple[pd.DataFrame, int]:
+def dgsm_indices(grad, values, lo, hi, names: Sequence[str],
+                 span=None) -> tuple[pd.DataFrame, int]:
     """Derivative-based global sensitivity measures of one output (Sobol' & Kucherenko 2009;
-    Kucherenko et al. 2009) from gradients at N points of a box.
+    Kucherenko et al. 2009) from gradients at N points.
 
-    ``grad_z`` (N, D): ∂f/∂z_i at points z uniform in [0, 1]^D, where input i is
-    x_i = lo_i + z_i (hi_i − lo_i); ``values`` (N,): f at the same points; ``lo``, ``hi`` (D,):
-    the inputs' ranges in their own units. Rows with a non-finite value or gradient are dropped.
-    Returns (DataFrame with one row per input: input, lo, hi, nu, bound_st, mu_star, rank; the
-    number of dropped rows):
+    ``grad`` (N, D): ∂f/∂c_i at points where each coordinate c_i is uniform on an interval of
+    length ``span``_i (D,; default 1: c_i is the sampler's uniform u_i of :func:`run_dgsm`);
+    ``values`` (N,): f at the same points; ``lo``, ``hi`` (D,): the inputs' ranges in their
+    own units, for reading only (stored as columns). Rows with a non-finite value or gradient
+    are dropped. Returns (DataFrame with one row per input: input, lo, hi, nu, bound_st,
+    mu_star, rank; the number of dropped rows):
 
-    - ``nu`` = ν_i = E[(∂f/∂x_i)²] = E[(∂f/∂z_i)²] / (hi_i − lo_i)², in (f units / x_i units)²;
-    - ``bound_st`` = (hi_i − lo_i)² ν_i / (π² Var f): for x_i uniform on [lo_i, hi_i], the
-      Poincaré inequality gives S_T,i ≤ bound_st (Sobol' & Kucherenko 2009; 12/π² ≈ 1.22
-      times S_T,i for a linear f); Var f with ddof = 1; NaN when Var f = 0 or N < 2;
-    - ``mu_star`` = E|∂f/∂x_i| (hi_i − lo_i) = E|∂f/∂z_i|, in f units (Morris' μ*, the limit
-      of elementary effects, Kucherenko et al. 2009);
-    - ``rank``: 1 = the largest E[(∂f/∂z_i)²] (the order of ``bound_st``; units-free).
+    - ``nu`` = ν_i = E[(∂f/∂c_i)²], in (f units / c_i units)² (f units² for c = u);
+    - ``bound_st`` = span_i² ν_i / (π² Var f): for c_i uniform on its interval the Poincaré
+      inequality gives S_T,i ≤ bound_st (Sobol' & Kucherenko 2009; 12/π² ≈ 1.22 times S_T,i
+      for f linear in c_i); Var f with ddof = 1; NaN when Var f = 0 or N < 2;
+    - ``mu_star`` = span_i E|∂f/∂c_i|, in f units (Morris' μ*, the limit of elementary effects,
+      Kucherenko et al. 2009);
+    - ``rank``: 1 = the largest span_i² ν_i (the order of ``bound_st``; units-free).
+
+    With c_i = x_i itself (uniform on [lo_i, hi_i]) pass span = hi − lo: the textbook form
+    S_T,i ≤ (hi − lo)² E[(∂f/∂x_i)²] / (π² Var f).
     """
     names = list(names)
-    g = np.asarray(grad_z, dtype=np.float64)
+    g = np.asarray(grad, dtype=np.float64)
     f = np.asarray(values, dtype=np.float64).ravel()
     lo = np.asarray(lo, dtype=np.float64).ravel()
     hi = np.asarray(hi, dtype=np.float64).ravel()
+    span = (np.ones(len(names)) if span is None
+            else np.broadcast_to(np.asarray(span, dtype=np.float64), (len(names),)))
     if g.shape != (f.size, len(names)) or lo.shape != (len(names),) or hi.shape != lo.shape:
-        raise ValueError(f"dgsm_indices: grad_z {g.shape}, values {f.shape}, lo {lo.shape}, "
+        raise ValueError(f"dgsm_indices: grad {g.shape}, values {f.shape}, lo {lo.shape}, "
                          f"hi {hi.shape} for {len(names)} inputs")
-    span = hi - lo
     if not np.all(np.isfinite(span) & (span > 0)):
-        raise ValueError("dgsm_indices: every range needs finite hi > lo")
+        raise ValueError("dgsm_indices: every coordinate's span needs to be finite and > 0")
     keep = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
     g, f = g[keep], f[keep]
     nan = np.full(len(names), np.nan)
-    nu_z, mu_star, var = nan, nan, np.nan
+    nu, mu_star, var = nan, nan, np.nan
     if len(f):
-        nu_z = np.mean(g * g, axis=0)  # E[(∂f/∂z_i)²]
-        mu_star = np.mean(np.abs(g), axis=0)
+        nu = np.mean(g * g, axis=0)  # E[(∂f/∂c_i)²]
+        mu_star = np.mean(np.abs(g), axis=0) * span
     if len(f) >= 2:
         var = float(np.var(f, ddof=1))
-    bound = nu_z / (math.pi**2 * var) if var > 0 else nan
-    rank = pd.Series(nu_z).rank(method="min", ascending=False).astype("Int64")
-    df = pd.DataFrame({"input": names, "lo": lo, "hi": hi, "nu": nu_z / span**2,
+    bound = span**2 * nu / (math.pi**2 * var) if var > 0 else nan
+    rank = pd.Series(span**2 * nu).rank(method="min", ascending=False).astype("Int64")
+    df = pd.DataFrame({"input": names, "lo": lo, "hi": hi, "nu": nu,
                        "bound_st": bound, "mu_star": mu_star, "rank": rank.to_numpy()})
     return df, int(np.count_nonzero(~keep))
 
@@ -114,12 +128,20 @@ def dgsm_design(n_dims: int, n_points: int, seed: int) -> np.ndarray:
         return np.asarray(engine.random(int(n_points)), dtype=np.float64)
 
 
+def dgsm_points(box, n_points: int, seed: int) -> np.ndarray:
+    """(n_points, n_coords) points u of the box (``worst_case.Box``): the scrambled Sobol'
+    design of :func:`dgsm_design` stretched onto each coordinate's u interval
+    (u_lo + s (u_hi − u_lo); s = u for every coordinate but an untruncated normal's)."""
+    s = dgsm_design(box.n_coords, n_points, seed)
+    return box.u_lo + s * (box.u_hi - box.u_lo)
+
+
 _SEARCHES: dict = {}  # (config hash, metric) → worst_case.Search: one compile per campaign
 
 
 def dgsm_search(c, metric: str = "overshoot_pct"):
-    """The (cached) ``worst_case.Search`` of a campaign: its jitted, vmapped
-    ``value_and_grad(z, held)`` of the surrogate compiles once per batch shape."""
+    """The (cached) ``worst_case.Search`` of a campaign: its ``value_and_grad(u, held)`` of the
+    surrogate (jitted, vmapped) compiles once per batch shape."""
     from marv_jax.studies import worst_case
 
     key = (layout.config_hash(c), metric)
@@ -130,28 +152,37 @@ def dgsm_search(c, metric: str = "overshoot_pct"):
     return _SEARCHES[key]
 
 
-def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
-    """Per box coordinate: its input name (path, or ``group.<name>``), lo and hi in the units of
-    that input's results column (a relative group: its shared factor 1 ± pct/100), and notes."""
+def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """Per box coordinate: its input name (path, or ``group.<name>``); lo and hi, the range it
+    covers in the units of that input's results column (a relative group: its shared factor,
+    1 ± pct/100), for reading; the length of its u interval (1, or 1 − 2 Φ(−4) for an
+    untruncated normal); and notes."""
+    from marv_jax.studies import worst_case
+
     box = search.box
     names = list(box.names)
     lo, hi = np.empty(box.n_coords), np.empty(box.n_coords)
     notes = []
-    for d in search.plant.sampler.dims:
-        j = box.paths.index(d.paths[0])
-        k = box.coord[j]
-        if k < 0:
-            continue
-        if d.group_column and d.entry.dist == "relative":
-            lo[k], hi[k] = 1.0 - d.entry.pct / 100.0, 1.0 + d.entry.pct / 100.0
-            if len({math.copysign(1.0, v) for v in d.nominal if v != 0}) > 1:
-                notes.append(f"{d.group_column}: its nominal values have both signs; the box "
-                             "coordinate (worst_case.build_box: each path from its min to its "
-                             "max) moves them in opposite factor directions, so its indices "
-                             "are those of that coordinate, not of the sampler's shared factor")
+    for k, d in enumerate(box.dims):
+        ends = np.array([box.u_lo[k], box.u_hi[k]])
+        if d.group_column:
+            x = sampling.group_factor(d.entry, ends)
         else:
-            lo[k], hi[k] = box.lo[j], box.hi[j]
-    return names, lo, hi, notes
+            x = sampling.inverse_cdf(d.entry, ends, d.nominal[0])
+        lo[k], hi[k] = float(np.min(x)), float(np.max(x))
+        if (box.u_lo[k], box.u_hi[k]) != (0.0, 1.0):
+            notes.append(f"{names[k]}: an untruncated normal; its u is uniform on "
+                         f"[{box.u_lo[k]:.3g}, {box.u_hi[k]:.6g}] (mean ± "
+                         f"{worst_case.TAIL_SIGMA:g}σ), its bound carries that interval's "
+                         "length², and its ν grows without bound as the interval widens")
+    normal = [names[k] for k, d in enumerate(box.dims)
+              if d.entry.dist == "normal" or getattr(d.entry, "shape", None) == "normal"]
+    if normal:
+        notes.append(f"normal entries ({', '.join(normal)}): in u, ∂f/∂u = ∂f/∂x · σ/φ(z) grows "
+                     "in the tails, so their S_T bound is loose (18 × S_T for f = x at ±3σ) "
+                     "and their ν needs many more points than a uniform entry's (f = x at "
+                     "±3σ: 80 % mean error at 64 points, 4 % at 1024)")
+    return names, lo, hi, box.u_hi - box.u_lo, notes
 
 
 def _held_values(search, n: int) -> np.ndarray:
@@ -168,26 +199,23 @@ def _held_values(search, n: int) -> np.ndarray:
     return held
 
 
-def surrogate_value_and_grad(search, z: np.ndarray, held: np.ndarray,
+def surrogate_value_and_grad(search, u: np.ndarray, held: np.ndarray,
                              chunk: int = DGSM_CHUNK) -> tuple[np.ndarray, np.ndarray]:
-    """Surrogate values (n,) and ∂f/∂z (n, D) at the rows of ``z`` (n, D) through
+    """Surrogate values (n,) and ∂f/∂u (n, D) at the rows of ``u`` (n, D) through
     ``search.value_and_grad`` in batches of min(chunk, n) rows (the last one padded with its
     final row; one compile per batch shape)."""
-    import jax
-    import jax.numpy as jnp
-
-    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    u = np.atleast_2d(np.asarray(u, dtype=np.float64))
     held = np.atleast_2d(np.asarray(held, dtype=np.float64))
-    n = len(z)
+    n = len(u)
     batch = max(1, min(int(chunk), n))
     fs, gs = [], []
     for start in range(0, n, batch):
-        zb, hb = z[start:start + batch], held[start:start + batch]
-        m = len(zb)
+        ub, hb = u[start:start + batch], held[start:start + batch]
+        m = len(ub)
         if m < batch:
-            zb = np.concatenate([zb, np.repeat(zb[-1:], batch - m, axis=0)])
+            ub = np.concatenate([ub, np.repeat(ub[-1:], batch - m, axis=0)])
             hb = np.concatenate([hb, np.repeat(hb[-1:], batch - m, axis=0)])
-        f, g = jax.device_get(search.value_and_grad(jnp.asarray(zb), jnp.asarray(hb)))
+        f, g = search.value_and_grad(ub, hb)
         fs.append(np.asarray(f, dtype=np.float64)[:m])
         gs.append(np.asarray(g, dtype=np.float64)[:m])
     return np.concatenate(fs), np.concatenate(gs)
@@ -199,11 +227,11 @@ class DgsmResult:
     metric: str
     temperature: float  # τ of the surrogate (metric units of its running maximum)
     names: list  # one per box coordinate
-    lo: np.ndarray  # (D,) in the input's units
+    lo: np.ndarray  # (D,) the range covered, in the input's units (for reading)
     hi: np.ndarray
-    design: np.ndarray  # z, (N, D)
+    design: np.ndarray  # u, (N, D): the sampler's coordinates
     values: np.ndarray  # surrogate values, (N,)
-    grad_z: np.ndarray  # ∂f/∂z, (N, D)
+    grad_u: np.ndarray  # ∂f/∂u, (N, D)
     indices: pd.DataFrame  # dgsm_indices
     n_dropped: int
     held: list  # paths held at the campaign's draws (choice / fixed entries)
@@ -218,21 +246,21 @@ class DgsmResult:
 
 def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | None = None,
              chunk: int = DGSM_CHUNK) -> DgsmResult:
-    """DGSM of the smooth surrogate of ``metric`` over the campaign's dispersion box at
-    ``n_points`` scrambled Sobol' points (seeded by the campaign's ``seed``); see the module
-    doc and :func:`dgsm_indices`."""
+    """DGSM of the smooth surrogate of ``metric`` over the campaign's dispersion box in the
+    sampler's coordinates u, at ``n_points`` scrambled Sobol' points (:func:`dgsm_points`,
+    seeded by the campaign's ``seed``); see the module doc and :func:`dgsm_indices`."""
     n = check_dgsm_points(n_points)
     search = dgsm_search(c, metric)
-    names, lo, hi, notes = dgsm_inputs(search)
+    names, lo, hi, span, notes = dgsm_inputs(search)
     seed = int(search.campaign.seed if seed is None else seed)
-    z = dgsm_design(search.box.n_coords, n, seed)
+    u = dgsm_points(search.box, n, seed)
     held = _held_values(search, n)
     t0 = time.perf_counter()
-    f, g = surrogate_value_and_grad(search, z, held, chunk)
+    f, g = surrogate_value_and_grad(search, u, held, chunk)
     grad_s = time.perf_counter() - t0
-    df, dropped = dgsm_indices(g, f, lo, hi, names)
+    df, dropped = dgsm_indices(g, f, lo, hi, names, span)
     held_paths = [p for p, k in zip(search.box.paths, search.box.coord, strict=True) if k < 0]
-    return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, z, f, g, df,
+    return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, u, f, g, df,
                       dropped, held_paths, held, notes,
                       {"points": n, "grad_s": round(grad_s, 3), "chunk": min(chunk, n)})
 
@@ -245,7 +273,7 @@ def write_dgsm(result: DgsmResult, results_dir: str | Path) -> Path:
     campaign). Returns the folder."""
     out = Path(results_dir) / results_mod.DGSM_DIR
     out.mkdir(parents=True, exist_ok=True)
-    ok = np.isfinite(result.values) & np.all(np.isfinite(result.grad_z), axis=1)
+    ok = np.isfinite(result.values) & np.all(np.isfinite(result.grad_u), axis=1)
     f = result.values[ok]
     io.write_text(out / results_mod.DGSM_INDICES, result.indices.to_csv(index=False))
     io.write_json(out / results_mod.DGSM_META, {

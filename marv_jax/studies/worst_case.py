@@ -1,21 +1,31 @@
 """Gradient worst-case search over a campaign's dispersion box (``marv worst-case``).
 
-Monte Carlo samples the box; this climbs it. Each dispersion entry with a bounded range becomes
-one coordinate z_d ∈ [0, 1] of the box (a group shares one coordinate), mapped linearly to its
-values: uniform [low, high]; relative nominal·(1 ± pct/100); normal mean ± kσ (k = its
-truncation, else 3) or its truncation interval. ``choice`` and ``fixed`` entries are held at the
-value of the start point.
+Monte Carlo samples the box; this climbs it, in the sampler's own coordinates. Each dimension
+of the campaign's design (``engine.sampling.Sampler.dims``: one dispersion entry, a single path
+or a whole group sharing one draw) whose values move with its draw becomes one coordinate
+u ∈ [0, 1] of the box: the sampler's own uniform for that dimension, mapped to every path of
+the dimension by the sampler's own inverse CDF (``Sampler.values_at``, the one home of the
+dispersion ranges). So every point of the box is a point the sampler can draw: a relative group
+moves all its paths by its one shared factor (also where the nominal values have both signs),
+a normal entry follows its quantiles (mean + σ Φ⁻¹(u), truncated ones within their
+truncation). An untruncated normal's u stays inside [Φ(−4), Φ(4)] (``U_TAIL`` ≈ 3.17e-5: its
+values are unbounded at u → 0, 1), so the box holds its mean ± 4σ, 1 − 6.3e-5 of its draws.
+``choice``, ``grid`` and ``fixed`` entries are held at the value of the start point (the
+campaign's own draws). The gradient is ∂f/∂u = Σ_paths ∂f/∂x · dx/du, dx/du the inverse CDF's
+analytic slope (``sampling.inverse_cdf_slope``) computed on the host beside the values,
+contracted with ∂f/∂x inside the compiled function (:func:`chain_rule`).
 
 The metric is replaced by a smooth surrogate that ``jax.grad`` can differentiate through the
 RK4 scan: the maximum over t ≥ t_c becomes the softmax-weighted mean Σ w_i x_i,
 w = softmax(x/τ), accumulated online (never above the maximum, within about τ of it when the
 peak is resolved), and the servo's position and rate clips become C^∞ soft clips
-(``Actuator.smooth``). Projected gradient ascent (Adam steps, projection onto the box) runs
-from several starts at once (``vmap`` over starts): the worst healthy Monte-Carlo samples and
-two corners; it stops when no start has made progress for a few iterations. Every end point
-(and every failed sample among the worst, as it is) is then re-run with the exact, non-smooth
-model through the campaign's own compiled kernel; the worst exact value is the answer, and the
-surrogate's error against the exact metric is reported.
+(``Actuator.smooth``). Projected gradient ascent (Adam steps in u, projection onto the box) runs
+from several starts at once (``vmap`` over starts): the worst healthy Monte-Carlo samples (at
+their own uniforms) and two corners (every u low, every u high); it stops when no start has
+made progress for a few iterations. Every end point (and every failed sample among the worst,
+as it is) is then re-run with the exact, non-smooth model through the campaign's own compiled
+kernel; the worst exact value is the answer (its path values and its u), and the surrogate's
+error against the exact metric is reported.
 
 Cost (benchmarks/RESULTS.md, 2026-12-16). On CPU a gradient through the 18 000-step scan is
 bound by XLA's per-op dispatch, not by arithmetic: reverse mode (``Search(mode="reverse")``,
@@ -36,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from marv_jax.engine import sampling
 from marv_jax.engine.campaign import Plant, compute_rows
 from marv_jax.model import simulate
 from marv_jax.model.command import final_value_rad
@@ -49,68 +60,106 @@ _NEG = -1e30  # log-sum-exp mask value (finite: no NaN gradients through where)
 MODES = ("reverse", "forward")  # how Search differentiates the surrogate
 
 
+TAIL_SIGMA = 4.0  # an untruncated normal's coordinate u stays in [Φ(−4), Φ(4)]: mean ± 4σ
+U_TAIL = 0.5 * math.erfc(TAIL_SIGMA / math.sqrt(2.0))  # Φ(−4) ≈ 3.17e-5
+
+
+def u_range(entry) -> tuple[float, float]:
+    """The searched interval of a dimension's uniform u: [0, 1], or [Φ(−4), Φ(4)] for an
+    untruncated normal (whose values are unbounded at u → 0, 1: the box then holds
+    mean ± 4σ, 1 − 6.3e-5 of its draws; a 10 000-sample campaign draws beyond it 0.6 times on
+    average)."""
+    if entry.dist == "normal" and entry.truncate is None and entry.std > 0:
+        return U_TAIL, 1.0 - U_TAIL
+    return 0.0, 1.0
+
+
 @dataclasses.dataclass(frozen=True)
 class Box:
-    """The searchable box: per path its [lo, hi] and the coordinate it follows."""
+    """The searchable box in the sampler's own coordinates: one u ∈ [u_lo, u_hi] per searched
+    dimension of the campaign's design (``Sampler.dims``: one path, or a whole group sharing
+    one draw), mapped to every path of the dimension by the sampler itself
+    (``Sampler.values_at``), so every point of the box is a point the sampler can draw."""
 
-    paths: tuple[str, ...]
-    coord: tuple[int, ...]  # path → coordinate index, −1 for held (choice / fixed) paths
-    lo: np.ndarray
+    sampler: sampling.Sampler
+    dims: tuple[sampling.Dimension, ...]  # the searched dimensions, one coordinate each
+    u_lo: np.ndarray  # (n_coords,) the coordinate's interval (u_range)
+    u_hi: np.ndarray
+    paths: tuple[str, ...]  # every dispersed path (Sampler.paths)
+    coord: tuple[int, ...]  # path → coordinate index, −1 for held (choice / fixed / grid) paths
+    lo: np.ndarray  # per path: the range in YAML units the box covers (NaN where held)
     hi: np.ndarray
-    n_coords: int
     names: tuple[str, ...]  # one name per coordinate (the path, or 'group.NAME')
 
-    def values(self, z: np.ndarray, held: np.ndarray) -> np.ndarray:
-        """Path values (YAML units) at box coordinates ``z`` (…, n_coords); ``held`` (…, paths)
-        supplies the held paths."""
-        z = np.asarray(z)
-        out = np.array(held, dtype=np.float64, copy=True)
-        for j, d in enumerate(self.coord):
-            if d >= 0:
-                out[..., j] = self.lo[j] + z[..., d] * (self.hi[j] - self.lo[j])
+    @property
+    def n_coords(self) -> int:
+        return len(self.dims)
+
+    def _full_u(self, u: np.ndarray) -> np.ndarray:
+        """(n, n_coords) → (n, n_dims) uniforms of every dimension (½ for held ones: unused)."""
+        full = np.full((len(u), self.sampler.n_dims), 0.5)
+        full[:, [d.index for d in self.dims]] = u
+        return full
+
+    def values(self, u: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """Path values (YAML units) at the coordinates ``u`` (…, n_coords): the sampler's
+        ``values_at`` (the one map from uniforms to values); ``held`` (…, paths) supplies the
+        held paths."""
+        u = np.asarray(u, dtype=np.float64)
+        lead = u.shape[:-1]
+        flat = u.reshape(-1, self.n_coords)
+        out = np.array(np.broadcast_to(held, lead + (len(self.paths),)), dtype=np.float64)
+        out = out.reshape(-1, len(self.paths))
+        cols = self.sampler.values_at(self._full_u(flat))
+        for j, (path, k) in enumerate(zip(self.paths, self.coord, strict=True)):
+            if k >= 0:
+                out[:, j] = cols[path]
+        return out.reshape(lead + (len(self.paths),))
+
+    def jacobian(self, u: np.ndarray) -> np.ndarray:
+        """∂x_j/∂u_k (…, n_coords, paths) at ``u`` (…, n_coords): the slope of each path's
+        inverse CDF (``sampling.inverse_cdf_slope``) in its own dimension's column, 0 elsewhere."""
+        u = np.asarray(u, dtype=np.float64)
+        out = np.zeros(u.shape + (len(self.paths),))
+        for k, d in enumerate(self.dims):
+            for path, nominal in zip(d.paths, d.nominal, strict=True):
+                out[..., k, self.paths.index(path)] = sampling.inverse_cdf_slope(
+                    d.entry, u[..., k], nominal)
         return out
 
-    def coords(self, values: np.ndarray) -> np.ndarray:
-        """Box coordinates of path values (the inverse map; the first path of a group)."""
-        values = np.asarray(values, dtype=np.float64)
-        z = np.zeros(values.shape[:-1] + (self.n_coords,))
-        for j, d in enumerate(self.coord):
-            if d >= 0:
-                span = self.hi[j] - self.lo[j]
-                z[..., d] = (values[..., j] - self.lo[j]) / span if span else 0.5
-        return np.clip(z, 0.0, 1.0)
-
-
-def _range(entry, nominal: float) -> tuple[float, float] | None:
-    dist = entry.dist
-    if dist == "uniform":
-        return entry.low, entry.high
-    if dist == "relative":
-        a, b = nominal * (1 - entry.pct / 100), nominal * (1 + entry.pct / 100)
-        return min(a, b), max(a, b)
-    if dist == "normal":
-        if isinstance(entry.truncate, tuple):
-            return entry.truncate
-        k = 3.0 if entry.truncate is None else float(entry.truncate)
-        return entry.mean - k * entry.std, entry.mean + k * entry.std
-    return None  # choice, fixed: held
+    def sample_coords(self, ids) -> np.ndarray:
+        """(len(ids), n_coords) coordinates of the campaign's own samples ``ids``: their
+        uniforms (``Sampler.uniforms``), inside the box (an untruncated normal's clipped)."""
+        u = self.sampler.uniforms(np.asarray(ids, dtype=np.int64))
+        return np.clip(u[:, [d.index for d in self.dims]], self.u_lo, self.u_hi)
 
 
 def build_box(plant: Plant) -> Box:
-    paths, coord, lo, hi, names = [], [], [], [], []
-    n = 0
-    for d in plant.sampler.dims:
-        ranges = [_range(d.entry, nom) for nom in d.nominal]
-        searchable = all(r is not None and r[1] > r[0] for r in ranges)
-        for path, r in zip(d.paths, ranges, strict=True):
-            paths.append(path)
-            coord.append(n if searchable else -1)
-            lo.append(r[0] if r else np.nan)
-            hi.append(r[1] if r else np.nan)
-        if searchable:
+    """The box of a campaign's design: a dimension is searched when its values move with u
+    (uniform, normal, relative entries of nonzero width), held otherwise (choice, grid, fixed,
+    and degenerate entries)."""
+    sampler = plant.sampler
+    dims, u_lo, u_hi, names = [], [], [], []
+    for d in sampler.dims:
+        a, b = u_range(d.entry)
+        ends = [sampling.inverse_cdf(d.entry, np.array([a, b]), nom) for nom in d.nominal]
+        if d.entry.dist in ("uniform", "normal", "relative") and all(e[1] != e[0]
+                                                                       for e in ends):
+            dims.append(d)
+            u_lo.append(a)
+            u_hi.append(b)
             names.append(d.group_column or d.paths[0])
-            n += 1
-    return Box(tuple(paths), tuple(coord), np.array(lo), np.array(hi), n, tuple(names))
+    searched = {p: k for k, d in enumerate(dims) for p in d.paths}
+    paths = tuple(sampler.paths)
+    coord = tuple(searched.get(p, -1) for p in paths)
+    u_lo, u_hi = np.array(u_lo, dtype=np.float64), np.array(u_hi, dtype=np.float64)
+    box = Box(sampler, tuple(dims), u_lo, u_hi, paths, coord, np.full(len(paths), np.nan),
+              np.full(len(paths), np.nan), tuple(names))
+    if dims:  # the covered range: inverse CDFs are monotone in u, so the two ends
+        ends = box.values(np.stack([u_lo, u_hi]), np.zeros((2, len(paths))))
+        on = np.asarray(coord) >= 0
+        box.lo[on], box.hi[on] = ends.min(axis=0)[on], ends.max(axis=0)[on]
+    return box
 
 
 # --- the smooth surrogate -------------------------------------------------------------------------
@@ -169,6 +218,26 @@ def smooth_params(p: simulate.Params) -> simulate.Params:
     return dataclasses.replace(p, actuator=dataclasses.replace(p.actuator, smooth=True))
 
 
+def chain_rule(f, mode: str = "reverse"):
+    """(x, J) ↦ (f(x), J ∂f/∂x) for one point: ``x`` (paths,) the path values, ``J``
+    (n_coords, paths) = ∂x/∂u, so the second output is ∂f/∂u by the chain rule. Reverse mode:
+    one ``jax.grad`` then the product; forward mode: one JVP per coordinate along its row of J
+    (the tangent of the sampler's own curve through x), vmapped over the rows (the primal is
+    computed once: it does not depend on the tangent). ``f(x, remat)`` takes the remat flag."""
+    if mode == "reverse":
+        def reverse(x, jac):
+            value, gx = jax.value_and_grad(f)(x)
+            return value, jac @ gx
+
+        return reverse
+
+    def forward(x, jac):
+        return jax.vmap(lambda v: jax.jvp(lambda xx: f(xx, False), (x,), (v,)),
+                        out_axes=(None, 0))(jac)
+
+    return forward
+
+
 class Search:
     """Compiled pieces of a worst-case search for one campaign."""
 
@@ -200,28 +269,27 @@ class Search:
         # reverse mode: recompute steps in the backward pass only for long runs (memory ∝ steps
         # otherwise); forward mode stores nothing per step
         remat = self.campaign.sim.n_steps > 5000 if remat is None else remat
-        lo = jnp.asarray(np.nan_to_num(self.box.lo))
-        hi = jnp.asarray(np.nan_to_num(self.box.hi))
-        coord = np.asarray(self.box.coord)
         factors = np.array([f for _, f in self.plant.attrs])
-        searched = jnp.asarray(coord >= 0)
-        index = jnp.asarray(np.maximum(coord, 0))
 
-        def surrogate(z, held, remat=remat):
-            values = jnp.where(searched, lo + z[index] * (hi - lo), held)
-            leaves = [values[j] / factors[j] for j in range(len(factors))]
+        def surrogate(x, remat=remat):
+            """The surrogate at path values ``x`` (paths,), YAML units."""
+            leaves = [x[j] / factors[j] for j in range(len(factors))]
             p = self.plant.params(leaves, smooth_nominal)
             return _surrogate_run(p, metric, self.temperature, remat)
 
-        def forward(z, held):
-            """(f, ∂f/∂z) by forward mode: one JVP per box coordinate, vmapped over the basis
-            (the primal is computed once: it does not depend on the tangent)."""
-            basis = jnp.eye(z.shape[-1], dtype=z.dtype)
-            return jax.vmap(lambda v: jax.jvp(lambda zz: surrogate(zz, held, False), (z,),
-                                              (v,)), out_axes=(None, 0))(basis)
+        self._value_and_grad = jax.jit(jax.vmap(chain_rule(surrogate, mode), in_axes=(0, 0)))
 
-        one = jax.value_and_grad(surrogate) if mode == "reverse" else forward
-        self.value_and_grad = jax.jit(jax.vmap(one, in_axes=(0, 0)))
+    def value_and_grad(self, u, held) -> tuple[np.ndarray, np.ndarray]:
+        """Surrogate values (n,) and ∂f/∂u (n, n_coords) at the box coordinates ``u``
+        (n, n_coords), ``held`` (n, paths) supplying the held paths: the path values and
+        ∂x/∂u come from the sampler's maps on the host (:meth:`Box.values`,
+        :meth:`Box.jacobian`), the chain rule runs inside the compiled function
+        (:func:`chain_rule`); one compile per batch shape."""
+        u = np.asarray(u, dtype=np.float64)
+        x = self.box.values(u, np.asarray(held, dtype=np.float64))
+        f, g = jax.device_get(self._value_and_grad(jnp.asarray(x),
+                                                   jnp.asarray(self.box.jacobian(u))))
+        return np.asarray(f), np.asarray(g)
 
     def exact(self, values: np.ndarray) -> list[dict]:
         """Exact (non-smooth) metrics of path-value rows ``values`` (n, paths): the campaign's
@@ -255,8 +323,10 @@ CHECK_EVERY = 5  # iterations between exact re-runs of the best points (a failur
 
 
 def _adam(search: Search, z0: np.ndarray, held: np.ndarray, iterations: int, lr: float,
-          patience: int = PATIENCE, rtol: float = RTOL, stop=None, check_every: int = CHECK_EVERY):
-    """Projected Adam ascent from each row of ``z0``; returns (best z, best surrogate values
+          patience: int = PATIENCE, rtol: float = RTOL, stop=None, check_every: int = CHECK_EVERY,
+          lo=0.0, hi=1.0):
+    """Projected Adam ascent from each row of ``z0`` (projection: onto [lo, hi] per
+    coordinate, the box's u interval); returns (best z, best surrogate values
     (NaN where no iteration ran), the surrogate values of every iteration run). Stops early
     when for ``patience`` iterations in a row no start's best value rose by more than
     ``rtol`` × max(|best|, τ) (τ: the surrogate's temperature, the scale below which its values
@@ -286,22 +356,45 @@ def _adam(search: Search, z0: np.ndarray, held: np.ndarray, iterations: int, lr:
         m = 0.9 * m + 0.1 * g
         v = 0.999 * v + 0.001 * g * g
         step = lr * (m / (1 - 0.9**k)) / (np.sqrt(v / (1 - 0.999**k)) + 1e-12)
-        z = np.clip(z + step, 0.0, 1.0)
+        z = np.clip(z + step, lo, hi)
     return best_z, np.where(np.isfinite(best_f), best_f, np.nan), np.array(trace)
+
+
+def _rows_coords(box: Box, rows) -> np.ndarray:
+    """Box coordinates of Monte-Carlo rows: the sampler's uniforms of their ``sample_id``s,
+    after checking that the rows hold this campaign's draws (a results table of another
+    campaign would start the ascent from points it never computed)."""
+    if not len(rows):
+        return np.zeros((0, box.n_coords))
+    ids = rows["sample_id"].to_numpy(dtype=np.int64)
+    if ids.min() < 0 or ids.max() >= box.sampler.samples:
+        raise config.ConfigError(f"--results: sample ids outside [0, {box.sampler.samples}): "
+                                 "not this campaign's rows")
+    u = box.sample_coords(ids)
+    values = rows[list(box.paths)].to_numpy(dtype=np.float64)
+    on = np.asarray(box.coord) >= 0
+    drawn = box.values(box.sampler.uniforms(ids)[:, [d.index for d in box.dims]], values)
+    if not np.allclose(drawn[:, on], values[:, on], rtol=1e-12, atol=0.0):
+        raise config.ConfigError("--results: the rows' inputs are not this campaign's draws "
+                                 "of their sample ids (a results directory of another "
+                                 "campaign?)")
+    return u
 
 
 def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
                       starts: int = 4, iterations: int = 25, lr: float = 0.08,
                       mc_rows=None, search: Search | None = None, patience: int = PATIENCE,
                       rtol: float = RTOL, stop_at_failure: bool = True) -> dict[str, Any]:
-    """Multi-start projected gradient ascent over the dispersion box; see the module doc.
+    """Multi-start projected gradient ascent over the box in the sampler's coordinates u; see
+    the module doc.
 
-    Starts: the ``starts`` worst healthy samples of the first ``mc_samples`` Monte-Carlo
-    samples (or of the rows ``mc_rows`` of an existing results table), plus the all-low and
-    all-high corners; the failed samples among the ``starts`` worst are candidates as they are
-    (re-run exactly, surrogate NaN). The ascent stops after ``iterations``, or earlier when
-    ``patience`` iterations in a row made no progress (:func:`_adam`), or (``stop_at_failure``)
-    when an exact re-run of the current best points — before the first iteration and every
+    Starts: the uniforms of the ``starts`` worst healthy samples of the first ``mc_samples``
+    Monte-Carlo samples (or of the rows ``mc_rows`` of an existing results table of the same
+    campaign), plus the all-low and all-high corners (every u at its low / high end); the
+    failed samples among the ``starts`` worst are candidates as they are (re-run exactly,
+    surrogate NaN). The ascent stops after ``iterations``, or earlier when ``patience``
+    iterations in a row made no progress (:func:`_adam`), or (``stop_at_failure``) when an
+    exact re-run of the current best points — before the first iteration and every
     ``CHECK_EVERY`` iterations — fails: a failure is the worst answer there is.
     """
     search = search or Search(c, metric, mode="forward")
@@ -317,29 +410,33 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     # `starts` worst are re-run exactly where they are; the ascents start from the worst
     # healthy samples.
     top = ranked.head(starts)
-    failed = top[top["status"] != "ok"][list(box.paths)].to_numpy(dtype=np.float64)
+    failed_rows = top[top["status"] != "ok"]
+    failed = failed_rows[list(box.paths)].to_numpy(dtype=np.float64)
+    u_failed = _rows_coords(box, failed_rows)
     healthy = ranked[ranked["status"] == "ok"].head(starts)
     held = healthy[list(box.paths)].to_numpy(dtype=np.float64)
     if not len(held):  # every sample failed: the corners around the first one's held values
         held = ranked[list(box.paths)].to_numpy(dtype=np.float64)[:1]
-        z_starts = np.zeros((0, box.n_coords))
+        u_starts = np.zeros((0, box.n_coords))
     else:
-        z_starts = box.coords(held)
-    corners = np.stack([np.zeros(box.n_coords), np.ones(box.n_coords)])
-    z0 = np.concatenate([z_starts, corners])
-    held0 = np.concatenate([held[:len(z_starts)], np.repeat(held[:1], 2, axis=0)])
+        u_starts = _rows_coords(box, healthy)
+    corners = np.stack([box.u_lo, box.u_hi])
+    u0 = np.concatenate([u_starts, corners])
+    held0 = np.concatenate([held[:len(u_starts)], np.repeat(held[:1], 2, axis=0)])
     checked = {}
 
-    def settled(best_z):
+    def settled(best_u):
         """Exact re-runs of the current best points and the failed samples: a failed run is
         worse than any finite metric, so once one fails no further ascent changes the answer."""
-        values = np.concatenate([box.values(best_z, held0), failed])
+        values = np.concatenate([box.values(best_u, held0), failed])
         checked["values"], checked["exact"] = values, search.exact(values)
         return any(r["status"] != "ok" for r in checked["exact"])
 
-    best_z, best_f, trace = _adam(search, z0, held0, iterations, lr, patience, rtol,
-                                  stop=settled if stop_at_failure else None)
-    values = np.concatenate([box.values(best_z, held0), failed])
+    best_u, best_f, trace = _adam(search, u0, held0, iterations, lr, patience, rtol,
+                                  stop=settled if stop_at_failure else None,
+                                  lo=box.u_lo, hi=box.u_hi)
+    values = np.concatenate([box.values(best_u, held0), failed])
+    points = np.concatenate([best_u, u_failed])
     best_f = np.concatenate([best_f, np.full(len(failed), np.nan)])
     if "values" in checked and np.array_equal(checked["values"], values):
         exact = checked["exact"]  # the points of the last check: nothing moved since
@@ -349,16 +446,20 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     exact_values = np.array([r[metric] if r["status"] == "ok" else np.inf for r in exact])
     mc_values = np.where(mc_rows["status"] == "ok", mc_rows[metric], np.inf)
     i = int(np.argmax(exact_values))
-    inside = bool(np.all((values[i][np.asarray(box.coord) >= 0]
-                          >= box.lo[np.asarray(box.coord) >= 0] - 1e-12)
-                         & (values[i][np.asarray(box.coord) >= 0]
-                            <= box.hi[np.asarray(box.coord) >= 0] + 1e-12)))
+    on = np.asarray(box.coord) >= 0
+    # inside: u in its interval and the values the sampler's own at that u (a drawable point)
+    inside = bool(np.all((points[i] >= box.u_lo) & (points[i] <= box.u_hi))
+                  and np.allclose(box.values(points[i], values[i])[on], values[i][on],
+                                  rtol=1e-12, atol=0.0))
     return {
         "metric": metric,
         "temperature": search.temperature,
         "parameters": {p: float(values[i][j]) for j, p in enumerate(box.paths)},
+        "u": {name: float(points[i][k]) for k, name in enumerate(box.names)},
         "box": {p: [float(box.lo[j]), float(box.hi[j])] if box.coord[j] >= 0 else "held"
                 for j, p in enumerate(box.paths)},
+        "u_box": {name: [float(box.u_lo[k]), float(box.u_hi[k])]
+                  for k, name in enumerate(box.names)},
         "exact": exact[i],
         "exact_metric": float(exact_values[i]),
         "surrogate_metric": float(best_f[i]),

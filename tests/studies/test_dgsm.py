@@ -46,18 +46,19 @@ def ishigami_dgsm(a: float = A, b: float = B):
 
 
 def ishigami_points(n: int, seed: int):
-    """Values (n,) and ∂f/∂z (n, 3) at n Sobol' points, x = −π + 2π z."""
+    """Values (n,) and ∂f/∂x (n, 3) at n Sobol' points, x = −π + 2π z."""
     x = -math.pi + 2 * math.pi * dgsm.dgsm_design(3, n, seed)
     f = np.sin(x[:, 0]) + A * np.sin(x[:, 1]) ** 2 + B * x[:, 2] ** 4 * np.sin(x[:, 0])
     grad_x = np.stack([np.cos(x[:, 0]) * (1 + B * x[:, 2] ** 4), A * np.sin(2 * x[:, 1]),
                        4 * B * x[:, 2] ** 3 * np.sin(x[:, 0])], axis=1)
-    return f, grad_x * 2 * math.pi  # chain rule: ∂f/∂z = ∂f/∂x (hi − lo)
+    return f, grad_x
 
 
 def test_dgsm_of_ishigami():
     f, g = ishigami_points(ISHIGAMI_N, seed=7)
+    # the coordinate is x itself, uniform on an interval of length 2π
     df, dropped = dgsm.dgsm_indices(g, f, [-math.pi] * 3, [math.pi] * 3,
-                                           ["x1", "x2", "x3"])
+                                    ["x1", "x2", "x3"], span=2 * math.pi)
     assert dropped == 0
     assert list(df.columns) == list(dgsm.DGSM_COLUMNS)
     nu, mu_star, var = ishigami_dgsm()
@@ -74,14 +75,19 @@ def test_dgsm_of_ishigami():
 
 def test_dgsm_of_a_linear_function():
     """f = Σ c_i x_i, x_i uniform on [lo_i, hi_i]: ν_i = c_i², μ*_i = |c_i| (hi_i − lo_i),
-    bound_i = (12/π²) S_T,i (S_T,i = c_i² (hi − lo)² / 12 / Var f)."""
+    bound_i = (12/π²) S_T,i (S_T,i = c_i² (hi − lo)² / 12 / Var f); the same indices from
+    the gradients in z = (x − lo)/(hi − lo) (span 1), except ν, which is in z's units."""
     c = np.array([2.0, -0.4, 0.0, 30.0])
     lo, hi = np.array([0.0, -1.0, 5.0, 0.9]), np.array([1.0, 3.0, 6.0, 1.1])
     z = dgsm.dgsm_design(4, 1024, seed=3)
     f = (lo + z * (hi - lo)) @ c
-    g = np.tile(c * (hi - lo), (len(z), 1))
-    df, dropped = dgsm.dgsm_indices(g, f, lo, hi, list("abcd"))
+    g = np.tile(c, (len(z), 1))
+    df, dropped = dgsm.dgsm_indices(g, f, lo, hi, list("abcd"), span=hi - lo)
     assert dropped == 0
+    in_z, _ = dgsm.dgsm_indices(g * (hi - lo), f, lo, hi, list("abcd"))
+    np.testing.assert_allclose(in_z["nu"], (c * (hi - lo)) ** 2, rtol=_EXACT, atol=0)
+    pd.testing.assert_frame_equal(in_z.drop(columns="nu"), df.drop(columns="nu"),
+                                  rtol=_EXACT)
     np.testing.assert_allclose(df["nu"], c**2, rtol=_EXACT, atol=0)
     np.testing.assert_allclose(df["mu_star"], np.abs(c) * (hi - lo), rtol=_EXACT, atol=0)
     var = float(np.var(f, ddof=1))
@@ -120,9 +126,9 @@ def test_dgsm_design_is_a_prefix():
 
 
 def test_dgsm_inputs_groups_and_held_entries():
-    """Input ranges in the results' column units (a relative group by its factor), the note on
-    a group whose nominal values have both signs, and held choice entries (no compile: a Search
-    compiles on its first call)."""
+    """Input ranges in the results' column units (a relative group by its factor: one
+    coordinate, also where its nominal values have both signs), the u intervals' lengths, and
+    held choice entries (no compile: a Search compiles on its first call)."""
     from marv_jax.studies import worst_case
 
     c = config.load_campaign(REPO / "campaigns" / "paper_dispersion_grouped.yaml",
@@ -131,15 +137,82 @@ def test_dgsm_inputs_groups_and_held_entries():
                               "dist: uniform, low: 0, high: 1}, {path: actuator.omega_a, "
                               "dist: choice, values: [250, 300, 350]}]"])
     search = worst_case.Search(c)
-    names, lo, hi, notes = dgsm.dgsm_inputs(search)
+    names, lo, hi, span, notes = dgsm.dgsm_inputs(search)
     assert names == ["group.aero_all", "wind.scale"]
     np.testing.assert_allclose(lo, [0.7, 0.0], rtol=_EXACT)
     np.testing.assert_allclose(hi, [1.3, 1.0], rtol=_EXACT)
-    assert len(notes) == 1 and notes[0].startswith("group.aero_all: its nominal values have "
-                                                   "both signs")
+    np.testing.assert_array_equal(span, [1.0, 1.0])
+    assert notes == []
     held = dgsm._held_values(search, 16)
     j = search.box.paths.index("actuator.omega_a")
     assert set(held[:, j]) <= {250.0, 300.0, 350.0} and len(set(held[:, j])) > 1
+
+
+# --- normal inputs in the sampler's coordinates u (no compile) -----------------------------------
+
+_NORMALS = ("dispersions=[{path: initial.alt_m, dist: normal, mean: 50000, std: 300}, "
+            "{path: initial.speed_mps, dist: normal, mean: 7000, std: 20, truncate: 2}, "
+            "{path: wind.scale, dist: uniform, low: 0, high: 1}]")
+_NORMAL_N = 65536  # Sobol' points (numpy only: milliseconds)
+# relative, over seeds 1…8 at N = 65 536: the ±2σ normal's ν, μ* and bound within 3e-8, 5e-9,
+# 2e-5 (the bound carries Var f's sampling error); the untruncated normal's ν within 5 % (its
+# ∂x/∂u = σ/φ(z) peaks at the ±4σ ends of its u interval: 0.0021 of the mass carries most of ν)
+_TRUNC_RTOL, _TAIL_RTOL = 1e-4, 0.1
+
+
+def normal_dgsm(sigma: float, k: float):
+    """f = x, x ~ N(μ, σ²) truncated at ±k σ, in u: ∂f/∂u = σ m / φ(z) (m = Φ(k) − Φ(−k), u
+    uniform on [0, 1]), so ν = σ² m ∫ e^{z²/2} √(2π) dz over ±k = σ² m 2π erfi(k/√2),
+    μ* = E|∂f/∂u| = 2kσ (the range), Var f = σ² (1 − 2kφ(k)/m)."""
+    from scipy import special
+
+    m = special.ndtr(k) - special.ndtr(-k)
+    nu = sigma**2 * m * 2 * math.pi * special.erfi(k / math.sqrt(2))
+    var = sigma**2 * (1 - 2 * k * math.exp(-k * k / 2) / math.sqrt(2 * math.pi) / m)
+    return nu, 2 * k * sigma, var
+
+
+def test_dgsm_of_normal_inputs_in_u():
+    """f = a·x1 + b·x2 + c·x3 with x1 an untruncated normal (u on [Φ(−4), Φ(4)]), x2 a normal
+    truncated at ±2σ, x3 uniform, through the box's own map and slope (``dgsm_points``,
+    ``Box.values``, ``Box.jacobian``): ν, μ* and the bound against their closed forms, and the
+    bound above the exact S_T,i = coef_i² Var x_i / Σ (in u the bound of a normal input is
+    loose: ≈ 410 S_T at ±4σ, 3.0 S_T at ±2σ, against 12/π² for the uniform)."""
+    from marv_jax.studies import worst_case
+
+    c = config.load_campaign(QUICKSTART, [_NORMALS])
+    box = worst_case.build_box(worst_case.Plant(c))
+    names, lo, hi, span, notes = dgsm.dgsm_inputs(worst_case.Search(c))
+    assert names == ["initial.alt_m", "initial.speed_mps", "wind.scale"]
+    np.testing.assert_allclose(lo, [50000 - 4 * 300, 7000 - 2 * 20, 0.0], rtol=1e-12)
+    np.testing.assert_allclose(span, [1 - 2 * worst_case.U_TAIL, 1.0, 1.0], rtol=_EXACT)
+    assert any(n.startswith("initial.alt_m: an untruncated normal") for n in notes)
+    coef = np.array([1e-3, 0.05, 2.0])  # comparable variances: 0.09, 0.77, 0.33
+    u = dgsm.dgsm_points(box, _NORMAL_N, seed=5)
+    assert (u >= box.u_lo).all() and (u <= box.u_hi).all()
+    x = box.values(u, np.zeros((len(u), len(box.paths))))
+    g = np.einsum("nkj,j->nk", box.jacobian(u), coef)  # ∂f/∂u_k = Σ_j coef_j ∂x_j/∂u_k
+    df, dropped = dgsm.dgsm_indices(g, x @ coef, lo, hi, names, span)
+    assert dropped == 0
+    # the untruncated one: u uniform on [ε, 1 − ε] is the ±4σ truncated normal's u stretched
+    nu4, mu4, var4 = normal_dgsm(300.0, 4.0)
+    nu2, mu2, var2 = normal_dgsm(20.0, 2.0)
+    L = span[0]
+    var = np.array([var4, var2, 1 / 12]) * coef**2
+    assert df["nu"][0] == pytest.approx(coef[0] ** 2 * nu4 / L**2, rel=_TAIL_RTOL)
+    assert df["mu_star"][0] == pytest.approx(coef[0] * mu4, rel=_TAIL_RTOL)
+    assert df["nu"][1] == pytest.approx(coef[1] ** 2 * nu2, rel=_TRUNC_RTOL)
+    assert df["mu_star"][1] == pytest.approx(coef[1] * mu2, rel=_TRUNC_RTOL)
+    assert df["nu"][2] == pytest.approx(coef[2] ** 2, rel=_EXACT)
+    bound = np.array([coef[0] ** 2 * nu4, coef[1] ** 2 * nu2, coef[2] ** 2]) / (
+        math.pi**2 * var.sum())
+    np.testing.assert_allclose(df["bound_st"][1:], bound[1:], rtol=_TRUNC_RTOL)
+    assert df["bound_st"][0] == pytest.approx(bound[0], rel=_TAIL_RTOL)
+    s_t = var / var.sum()
+    assert (df["bound_st"].to_numpy() >= s_t).all()
+    np.testing.assert_allclose(df["bound_st"] / s_t,
+                               [nu4 / (math.pi**2 * var4), nu2 / (math.pi**2 * var2),
+                                12 / math.pi**2], rtol=_TAIL_RTOL)
 
 
 # --- the engine: one short campaign, one compile -------------------------------------------------
