@@ -1,4 +1,6 @@
-"""Gradient worst-case search (issue 7): gradients through the scan, and beating Monte Carlo."""
+"""Gradient worst-case search (issue 7): the box in the sampler's coordinates (issue 18: its
+points the sampler's draws, its slope and chain rule against central differences), gradients
+through the scan, and beating Monte Carlo."""
 
 from __future__ import annotations
 
