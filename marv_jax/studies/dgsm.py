@@ -52,7 +52,7 @@ from marv_jax.store import results as results_mod
 
 # --- derivative-based global sensitivity measures (DGSM) -----------------------------------------
 
-DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank")
+DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank", "constant")
 # Points per gradient call: one compile per batch shape, memory ∝ chunk × steps (the remat'ed
 # scan keeps one carry per step: `marv report --dgsm 64` of the quickstart peaked at 2.2 GB). On
 # CPU the reverse pass is bound by XLA's per-op dispatch, not by the batch: 64 points in one call
@@ -61,7 +61,7 @@ DGSM_CHUNK = 64
 
 
 def dgsm_indices(grad, values, lo, hi, names: Sequence[str],
-                 span=None) -> tuple[pd.DataFrame, int]:
+                 span=None, gauss_sigma=None, slope=None) -> tuple[pd.DataFrame, int]:
     """Derivative-based global sensitivity measures of one output (Sobol' & Kucherenko 2009;
     Kucherenko et al. 2009) from gradients at N points.
 
@@ -82,7 +82,15 @@ def dgsm_indices(grad, values, lo, hi, names: Sequence[str],
 
     With c_i = x_i itself (uniform on [lo_i, hi_i]) pass span = hi − lo: the textbook form
     S_T,i ≤ (hi − lo)² E[(∂f/∂x_i)²] / (π² Var f).
-    """
+
+    A coordinate whose input is (truncated) normal, x_i = F⁻¹(u_i) with standard deviation σ_i
+    (``gauss_sigma``, (D,), NaN for the others) and ``slope`` = dx_i/du_i at the points
+    ((N, D)), uses the Gaussian Poincaré constant instead (Lamboni et al. 2013; a Gaussian
+    restricted to an interval is more concentrated, so σ² still bounds its constant):
+    ``bound_st`` = σ_i² E[(∂f/∂x_i)²] / Var f with ∂f/∂x_i = (∂f/∂u_i)/(dx_i/du_i) — exact,
+    S_T,i, for f linear in x_i — where the uniform constant on u would be loose (18 × S_T at
+    ±3σ). ``constant`` says which was used ('uniform' or 'gaussian'); ``rank`` is by the
+    bound's numerator (its order)."""
     names = list(names)
     g = np.asarray(grad, dtype=np.float64)
     f = np.asarray(values, dtype=np.float64).ravel()
@@ -95,19 +103,33 @@ def dgsm_indices(grad, values, lo, hi, names: Sequence[str],
                          f"hi {hi.shape} for {len(names)} inputs")
     if not np.all(np.isfinite(span) & (span > 0)):
         raise ValueError("dgsm_indices: every coordinate's span needs to be finite and > 0")
+    sigma = (np.full(len(names), np.nan) if gauss_sigma is None
+             else np.asarray(gauss_sigma, dtype=np.float64).ravel())
+    gauss = np.isfinite(sigma) & (sigma > 0)
+    if gauss.any() and (slope is None or np.shape(slope) != g.shape):
+        raise ValueError("dgsm_indices: a Gaussian constant needs dx/du (slope) at every point")
     keep = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
+    if gauss.any():
+        keep &= np.all(np.asarray(slope)[:, gauss] != 0, axis=1)
     g, f = g[keep], f[keep]
     nan = np.full(len(names), np.nan)
     nu, mu_star, var = nan, nan, np.nan
+    numerator = nan
     if len(f):
         nu = np.mean(g * g, axis=0)  # E[(∂f/∂c_i)²]
         mu_star = np.mean(np.abs(g), axis=0) * span
+        numerator = span**2 * nu / math.pi**2
+        if gauss.any():
+            gx = g[:, gauss] / np.asarray(slope, dtype=np.float64)[keep][:, gauss]  # ∂f/∂x
+            numerator = numerator.copy()
+            numerator[gauss] = sigma[gauss] ** 2 * np.mean(gx * gx, axis=0)
     if len(f) >= 2:
         var = float(np.var(f, ddof=1))
-    bound = span**2 * nu / (math.pi**2 * var) if var > 0 else nan
-    rank = pd.Series(span**2 * nu).rank(method="min", ascending=False).astype("Int64")
+    bound = numerator / var if var > 0 else nan
+    rank = pd.Series(numerator).rank(method="min", ascending=False).astype("Int64")
     df = pd.DataFrame({"input": names, "lo": lo, "hi": hi, "nu": nu,
-                       "bound_st": bound, "mu_star": mu_star, "rank": rank.to_numpy()})
+                       "bound_st": bound, "mu_star": mu_star, "rank": rank.to_numpy(),
+                       "constant": np.where(gauss, "gaussian", "uniform")})
     return df, int(np.count_nonzero(~keep))
 
 
@@ -175,14 +197,40 @@ def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, 
                          f"[{box.u_lo[k]:.3g}, {box.u_hi[k]:.6g}] (mean ± "
                          f"{worst_case.TAIL_SIGMA:g}σ), its bound carries that interval's "
                          "length², and its ν grows without bound as the interval widens")
-    normal = [names[k] for k, d in enumerate(box.dims)
-              if d.entry.dist == "normal" or getattr(d.entry, "shape", None) == "normal"]
+    normal = [names[k] for k, d in enumerate(box.dims) if _gaussian(d.entry)]
     if normal:
-        notes.append(f"normal entries ({', '.join(normal)}): in u, ∂f/∂u = ∂f/∂x · σ/φ(z) grows "
-                     "in the tails, so their S_T bound is loose (18 × S_T for f = x at ±3σ) "
-                     "and their ν needs many more points than a uniform entry's (f = x at "
-                     "±3σ: 80 % mean error at 64 points, 4 % at 1024)")
+        notes.append(f"normal entries ({', '.join(normal)}): their S_T bound uses the Gaussian "
+                     "Poincaré constant σ² on ∂f/∂x (exact for a linear effect); on u the "
+                     "uniform constant would be loose (18 × S_T for f = x at ±3σ). Their ν "
+                     "(in u) needs more points than a uniform entry's (f = x at ±3σ: 80 % mean "
+                     "error at 64 points, 4 % at 1024)")
     return names, lo, hi, box.u_hi - box.u_lo, notes
+
+
+def _gaussian(entry) -> bool:
+    return entry.dist == "normal" or (entry.dist == "relative" and entry.shape == "normal")
+
+
+def gaussian_coordinates(box, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For the Gaussian Poincaré constant of :func:`dgsm_indices`: σ (D,) of each coordinate's
+    variable — a ``normal`` entry's value (σ = std), a ``relative`` entry of normal shape by its
+    factor 1 + s·pct/100 (σ = pct/300: s is N(0, 1/3²) cut at ±1) — NaN for the others; and
+    its slope d(variable)/du (N, D) at the points ``u`` (N, D) (``sampling.inverse_cdf_slope``;
+    a linear change of variable leaves σ² E[(∂f/∂x)²] unchanged)."""
+    u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+    sigma = np.full(box.n_coords, np.nan)
+    slope = np.ones_like(u)
+    for k, d in enumerate(box.dims):
+        e = d.entry
+        if not _gaussian(e):
+            continue
+        if e.dist == "normal":
+            sigma[k] = e.std
+            slope[:, k] = sampling.inverse_cdf_slope(e, u[:, k], d.nominal[0])
+        else:
+            sigma[k] = e.pct / 300.0
+            slope[:, k] = sampling.inverse_cdf_slope(e, u[:, k], 1.0)
+    return sigma, slope
 
 
 def _held_values(search, n: int) -> np.ndarray:
@@ -258,7 +306,8 @@ def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | Non
     t0 = time.perf_counter()
     f, g = surrogate_value_and_grad(search, u, held, chunk)
     grad_s = time.perf_counter() - t0
-    df, dropped = dgsm_indices(g, f, lo, hi, names, span)
+    sigma, slope = gaussian_coordinates(search.box, u)
+    df, dropped = dgsm_indices(g, f, lo, hi, names, span, sigma, slope)
     held_paths = [p for p, k in zip(search.box.paths, search.box.coord, strict=True) if k < 0]
     return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, u, f, g, df,
                       dropped, held_paths, held, notes,

@@ -216,6 +216,39 @@ def test_dgsm_of_normal_inputs_in_u():
                                 12 / math.pi**2], rtol=_TAIL_RTOL)
 
 
+def test_gaussian_poincare_constant_for_normal_inputs():
+    """The same linear f through ``run_dgsm``'s path (``gaussian_coordinates``): a normal
+    input's bound uses σ² E[(∂f/∂x)²] / Var f, which for f linear in x is σ_i² a_i² / Var f
+    exactly — S_T,i × σ²/Var x_i (1.29 at ±2σ, 1.00 at ±4σ: the truncation) instead of the
+    u-constant's 3.0 and 410 — while the uniform input keeps (hi − lo)²/π² (12/π² S_T)."""
+    from marv_jax.studies import worst_case
+
+    c = config.load_campaign(QUICKSTART, [_NORMALS])
+    box = worst_case.build_box(worst_case.Plant(c))
+    names, lo, hi, span, _ = dgsm.dgsm_inputs(worst_case.Search(c))
+    coef = np.array([1e-3, 0.05, 2.0])
+    u = dgsm.dgsm_points(box, _NORMAL_N, seed=5)
+    x = box.values(u, np.zeros((len(u), len(box.paths))))
+    g = np.einsum("nkj,j->nk", box.jacobian(u), coef)
+    sigma, slope = dgsm.gaussian_coordinates(box, u)
+    np.testing.assert_array_equal(sigma[:2], [300.0, 20.0])
+    assert np.isnan(sigma[2])
+    f = x @ coef
+    df, dropped = dgsm.dgsm_indices(g, f, lo, hi, names, span, sigma, slope)
+    assert dropped == 0 and list(df["constant"]) == ["gaussian", "gaussian", "uniform"]
+    var_f = np.var(f, ddof=1)
+    np.testing.assert_allclose(df["bound_st"][:2], (sigma[:2] * coef[:2]) ** 2 / var_f,
+                               rtol=_EXACT)  # ∂f/∂x = a exactly: only rounding
+    _, _, var4 = normal_dgsm(300.0, 4.0)
+    _, _, var2 = normal_dgsm(20.0, 2.0)
+    s_t = np.array([var4, var2, 1 / 12]) * coef**2
+    s_t /= s_t.sum()
+    ratio = df["bound_st"].to_numpy() / s_t
+    np.testing.assert_allclose(ratio, [300.0**2 / var4, 20.0**2 / var2, 12 / math.pi**2],
+                               rtol=_TRUNC_RTOL * 10)  # Var f of the design vs the closed form
+    assert (ratio >= 1.0).all() and ratio[1] == pytest.approx(1.29, abs=0.01)
+
+
 # --- the engine: one short campaign, one compile -------------------------------------------------
 
 _GRAD_RTOL = 1e-4  # jax.grad vs central differences, h = 1e-4 in box units, float64
