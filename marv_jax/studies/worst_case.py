@@ -54,6 +54,7 @@ from marv_jax.numerics import metrics
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 from marv_jax.store.layout import resolve
+from marv_jax.store.results import failed_mask
 
 SURROGATES = ("overshoot_pct", "overshoot_deg", "max_tracking_error_deg", "peak_mass_offset_m")
 _NEG = -1e30  # log-sum-exp mask value (finite: no NaN gradients through where)
@@ -173,8 +174,8 @@ def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = T
     delta = roll_final - p.initial.roll_rad
     sgn = jnp.where(delta >= 0, 1.0, -1.0)
 
-    def field(p, x, t, c):
-        return simulate.vector_field(p, x, t, c[0])
+    def field(p, x, t, carry):
+        return simulate.vector_field(p, x, t, carry[0])
 
     def sample(sig, t, d):
         after = (t >= d.t_cmd_s) & d.alive
@@ -402,7 +403,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     if mc_rows is None:
         mc_rows = compute_rows(search.campaign, np.arange(min(mc_samples,
                                                                search.campaign.samples)))
-    ok = (mc_rows["status"] == "ok").to_numpy()
+    ok = ~failed_mask(mc_rows, metric)
     ranked = mc_rows.assign(_v=np.where(ok, mc_rows[metric], np.inf))
     ranked = ranked.sort_values("_v", ascending=False, kind="mergesort")
     # A failed sample's surrogate is flat (its post-command maximum is masked once it is not
@@ -410,10 +411,10 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     # `starts` worst are re-run exactly where they are; the ascents start from the worst
     # healthy samples.
     top = ranked.head(starts)
-    failed_rows = top[top["status"] != "ok"]
+    failed_rows = top[failed_mask(top, metric)]
     failed = failed_rows[list(box.paths)].to_numpy(dtype=np.float64)
     u_failed = _rows_coords(box, failed_rows)
-    healthy = ranked[ranked["status"] == "ok"].head(starts)
+    healthy = ranked[~failed_mask(ranked, metric)].head(starts)
     held = healthy[list(box.paths)].to_numpy(dtype=np.float64)
     if not len(held):  # every sample failed: the corners around the first one's held values
         held = ranked[list(box.paths)].to_numpy(dtype=np.float64)[:1]
@@ -444,7 +445,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
         exact = search.exact(values)
     # a run that fails is worse than any finite metric (as in marv check and marv report)
     exact_values = np.array([r[metric] if r["status"] == "ok" else np.inf for r in exact])
-    mc_values = np.where(mc_rows["status"] == "ok", mc_rows[metric], np.inf)
+    mc_values = np.where(ok, mc_rows[metric], np.inf)
     i = int(np.argmax(exact_values))
     on = np.asarray(box.coord) >= 0
     # inside: u in its interval and the values the sampler's own at that u (a drawable point)
@@ -467,7 +468,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
         "inside_box": inside,
         "found_failure": bool(exact[i]["status"] != "ok"),
         "mc_worst": float(np.max(mc_values)) if len(mc_values) else math.nan,
-        "mc_failures": int(np.sum(mc_rows["status"] != "ok")),
+        "mc_failures": int(np.sum(failed_mask(mc_rows))),
         "mc_samples": int(len(mc_rows)),
         "starts": [{"start": k, "exact": float(exact_values[k]),
                     "surrogate": float(best_f[k])} for k in range(len(exact_values))],
