@@ -377,7 +377,8 @@ def _rare(args) -> int:
                       failed_only=args.failed_only, surrogate=args.surrogate, seed=args.seed,
                       max_levels=args.max_levels, max_runs=args.max_runs,
                       is_samples=args.samples, mc_samples=args.samples,
-                      verify=not args.no_verify, devices=args.devices)
+                      verify=not args.no_verify, noise_refresh=args.noise_refresh,
+                      air=args.air == "coordinates", devices=args.devices)
     if s.get("declined"):
         print(f"{s['method']}: declined: {s['reason']}")
     else:
@@ -611,6 +612,14 @@ def build_parser() -> argparse.ArgumentParser:
     rar.add_argument("--samples", type=int, default=10000, metavar="N",
                      help="mc and is: model runs (default 10000)")
     rar.add_argument("--seed", type=int, default=0, help="seed of the estimator (default 0)")
+    rar.add_argument("--air", default="coordinates", choices=("coordinates", "noise"),
+                     help="coordinates (default): the layered wind/density profiles' standard "
+                          "normals are coordinates the chains move locally; noise: they are "
+                          "redrawn with the noise seed (as before 2026-12-16)")
+    rar.add_argument("--noise-refresh", type=float, default=1.0, metavar="Q",
+                     help="subset: the fraction 0 < Q ≤ 1 of Markov proposals that redraw the "
+                          "noise seed (turbulence, sensor noise); the others keep the state's. "
+                          "Any Q estimates the same P (default 1)")
     rar.add_argument("--no-verify", action="store_true",
                      help="do not re-run failures.yaml to check that it reproduces the failures")
     rar.add_argument("--out", default=None, help="output directory (default results/<name>-rare;"

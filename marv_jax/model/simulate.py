@@ -57,10 +57,12 @@ def random_environment(p: Params) -> bool:
 
 def with_draws(p: Params, dtype=jnp.float64) -> Params:
     """``p`` with its sample's layered profiles drawn from its key (unchanged when the air is
-    not random): what every run does first."""
+    not random): what every run does first. Where ``p.draws.normals`` is set, the profiles'
+    standard normals are ``p.draws``' own instead of the key's (``types.Draws``)."""
     if not random_environment(p):
         return p
-    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype))
+    given = p.draws if p.draws.normals else None
+    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype, given))
 
 
 def gust_on(p: Params) -> bool:

@@ -259,11 +259,18 @@ class Draws:
     wind_knots_mps (n, 2): horizontal wind (x_g, z_g) at the knots of :func:`knot_altitudes_m`
     ((0, 2) unless the wind is layered); log_density_knots (n,): σ_ρ z_ρ at the knots ((0,)
     unless the density is layered).
+
+    ``normals`` (static, default False): the arrays are not the knots yet but the standard
+    normals ε the knots are made from (wind_knots_mps (n, 2): the ε of the wind speed and of the
+    direction; log_density_knots (n,): the ε of the density), which otherwise come from the
+    sample's key (``wind.draw``): a scenario's ``air_normals`` and ``marv rare``'s air
+    coordinates set them. ``simulate.with_draws`` turns them into knots.
     """
 
     wind_knots_mps: jnp.ndarray = dataclasses.field(
         default_factory=lambda: np.zeros((0, 2)))
     log_density_knots: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
+    normals: bool = static_field(False)
 
 
 def spacing_problem(spacing_m: float) -> str | None:

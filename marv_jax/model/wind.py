@@ -89,10 +89,14 @@ def stream_key(key_data, stream: str):
     return jax.random.fold_in(sample_key(key_data), STREAM[stream])
 
 
-def gauss_markov(key, n: int, rho, dtype):
+def gauss_markov(key, n: int, rho, dtype, eps=None):
     """A first-order Gauss–Markov sequence of n standard normals with lag-one correlation ρ:
-    z₀ ~ N(0, 1), z_{i+1} = ρ z_i + √(1 − ρ²) ε_{i+1} (docs/model.md §3b). Shape (n,)."""
-    eps = jax.random.normal(key, (n,), dtype)
+    z₀ ~ N(0, 1), z_{i+1} = ρ z_i + √(1 − ρ²) ε_{i+1} (docs/model.md §3b). Shape (n,).
+    The ε (n,) are ``jax.random.normal(key, (n,))``, or ``eps`` when given (``key`` unused)."""
+    if eps is None:
+        eps = jax.random.normal(key, (n,), dtype)
+    else:
+        eps = jnp.asarray(eps, dtype)
     gain = jnp.sqrt(1.0 - rho**2)
 
     def step(z, e):
@@ -103,14 +107,28 @@ def gauss_markov(key, n: int, rho, dtype):
     return jnp.concatenate([eps[:1], rest])
 
 
-def draw(wind: Wind, atm: Atmosphere, key_data, dtype) -> Draws:
-    """The sample's layered wind and density knots (docs/model.md §3b)."""
+def n_knots(wind: Wind | float) -> int:
+    """Number of knots of the layered profiles (a ``Wind`` or its knot spacing, m)."""
+    spacing = wind if isinstance(wind, (int, float)) else wind.knot_spacing_m
+    return len(knot_altitudes_m(spacing))
+
+
+def draw(wind: Wind, atm: Atmosphere, key_data, dtype, normals: Draws | None = None) -> Draws:
+    """The sample's layered wind and density knots (docs/model.md §3b).
+
+    ``normals`` (a ``Draws`` with ``normals`` set, see :class:`Draws`): the standard normals ε
+    of the three Gauss–Markov sequences (wind speed, wind direction, density; n knots each) in
+    place of the key's, whose ε are :func:`draw_normals`' — the same knots, bit for bit, when
+    they are equal."""
     out = Draws(np.zeros((0, 2), dtype), np.zeros((0,), dtype))
+    given = normals is not None
     if wind.model == WindModel.LAYERED:  # (drawn even with the wind switched off: unused then)
         h = knot_altitudes_m(wind.knot_spacing_m)
         rho = jnp.exp(-wind.knot_spacing_m / wind.correlation_length_m)
-        z_speed = gauss_markov(stream_key(key_data, "wind_speed"), len(h), rho, dtype)
-        z_dir = gauss_markov(stream_key(key_data, "wind_direction"), len(h), rho, dtype)
+        z_speed = gauss_markov(stream_key(key_data, "wind_speed"), len(h), rho, dtype,
+                               normals.wind_knots_mps[:, 0] if given else None)
+        z_dir = gauss_markov(stream_key(key_data, "wind_direction"), len(h), rho, dtype,
+                             normals.wind_knots_mps[:, 1] if given else None)
         speed = wind.scale * jax.scipy.special.ndtr(z_speed) * wind_speed_envelope_mps(
             jnp.asarray(h, dtype))
         chi = wind.azimuth_rad + wind.direction_std_rad * z_dir
@@ -119,9 +137,23 @@ def draw(wind: Wind, atm: Atmosphere, key_data, dtype) -> Draws:
     if atm.model == DensityModel.LAYERED:
         h = knot_altitudes_m(wind.knot_spacing_m)  # the density shares the wind's knot grid
         rho = jnp.exp(-wind.knot_spacing_m / atm.correlation_length_m)
-        z = gauss_markov(stream_key(key_data, "density"), len(h), rho, dtype)
+        z = gauss_markov(stream_key(key_data, "density"), len(h), rho, dtype,
+                         normals.log_density_knots if given else None)
         out = dataclasses.replace(out, log_density_knots=atm.layered_std * z)
     return out
+
+
+def draw_normals(wind: Wind, atm: Atmosphere, key_data, dtype) -> Draws:
+    """The standard normals ε the key gives :func:`draw` (a ``Draws`` with ``normals`` set:
+    (n, 2) wind speed and direction, (n,) density; (0, …) for a profile that is not layered)."""
+    ws = wd = dn = jnp.zeros((0,), dtype)
+    if wind.model == WindModel.LAYERED:
+        n = n_knots(wind)
+        ws = jax.random.normal(stream_key(key_data, "wind_speed"), (n,), dtype)
+        wd = jax.random.normal(stream_key(key_data, "wind_direction"), (n,), dtype)
+    if atm.model == DensityModel.LAYERED:
+        dn = jax.random.normal(stream_key(key_data, "density"), (n_knots(wind),), dtype)
+    return Draws(jnp.stack([ws, wd], -1), dn, normals=True)
 
 
 def _knot_interp(spacing_m: float, table, alt_m):
@@ -259,7 +291,8 @@ def dryden_psd(omega_radps, sigma_mps, length_m, speed_mps, component: str):
 
 
 __all__ = ["WindModel", "GustShape", "GustOnset", "TurbulenceIntensity", "Wind",
-           "Gust", "Turbulence", "Draws", "STREAM", "knot_altitudes_m", "draw", "profile_wind_g",
+           "Gust", "Turbulence", "Draws", "STREAM", "knot_altitudes_m", "n_knots", "draw",
+           "draw_normals", "profile_wind_g",
            "layered_density_scale", "gust_direction_g", "gust_speed_mps", "flight_path_axes_g",
            "turbulence_sigma_mps", "turbulence_initial_states", "turbulence_noise",
            "turbulence_uvw", "turbulence_rates", "dryden_psd", "gauss_markov"]

@@ -175,12 +175,28 @@ _section_fields = {key: (_section_model(cls, key), Field(default_factory=_sectio
                    for key, cls in SECTIONS.items()}
 
 
+class AirNormalsConfig(BaseModel):
+    """The standard normals ε of a run's layered profiles in place of its key's (one per knot
+    of ``wind.knot_spacing_m``'s grid, 1 … 80 km: the innovations of the Gauss–Markov sequences
+    of docs/model.md §3b). Written by ``marv rare`` into its ``failures.yaml``, so that a case
+    flies the air of the point it lists; ``seed`` still draws the turbulence and sensor noise.
+    An empty list for a profile that is not layered."""
+
+    model_config = ConfigDict(extra="forbid")
+    wind_speed: list[float] = Field(default_factory=list)
+    wind_direction: list[float] = Field(default_factory=list)
+    density: list[float] = Field(default_factory=list)
+
+
 class _ScenarioBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = "scenario"
     description: str = ""
     environment: EnvironmentConfig = Field(default_factory=EnvironmentConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
+    air_normals: AirNormalsConfig | None = Field(None, description=(
+        "the layered profiles' standard normals in place of the key's (written by `marv rare`;"
+        " absent: drawn from `seed`)"))
 
     @pydantic.model_validator(mode="after")
     def _consistent(self):
@@ -229,6 +245,17 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
     problem = spacing_problem(sc.wind.knot_spacing_m)
     if problem:
         problems.append((("wind", "knot_spacing_m"), f"{sc.wind.knot_spacing_m:g} m {problem}"))
+    elif getattr(sc, "air_normals", None) is not None:
+        n = int(round((80_000.0 - 1_000.0) / sc.wind.knot_spacing_m)) + 1
+        want = {"wind_speed": n if sc.wind.model == "layered" else 0,
+                "wind_direction": n if sc.wind.model == "layered" else 0,
+                "density": n if sc.atmosphere.model == "layered" else 0}
+        for key, size in want.items():
+            got = len(getattr(sc.air_normals, key))
+            if got != size:
+                problems.append((("air_normals", key),
+                                 f"{got} values; the {key.split('_')[0]} profile needs {size} "
+                                 f"(one per knot{' of its layered grid' if size else ''})"))
     return problems + flight_computer_problems(sc) + hardware_problems(sc)
 
 
@@ -576,6 +603,11 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
     draws = Draws(np.zeros((0, 2), np.dtype(dtype)), np.zeros((0,), np.dtype(dtype)))
+    if getattr(sc, "air_normals", None) is not None:
+        a = sc.air_normals
+        ws, wd = (np.asarray(v, dtype=np.dtype(dtype)) for v in (a.wind_speed, a.wind_direction))
+        draws = Draws(np.stack([ws, wd], -1).reshape(len(ws), 2),
+                      np.asarray(a.density, dtype=np.dtype(dtype)), normals=True)
     return Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
                   draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps)
 
@@ -590,8 +622,13 @@ def sample_key_data(seed: int, sample_id: int) -> np.ndarray:
 
 
 def resolved_dict(sc) -> dict:
-    """The full resolved scenario as plain data (every number included): reproduces the run."""
-    return sc.model_dump(mode="json")
+    """The full resolved scenario as plain data (every number included): reproduces the run.
+    ``air_normals`` appears only where it is set (so the dict, and every hash of it, is what it
+    was before the key existed)."""
+    d = sc.model_dump(mode="json")
+    if d.get("air_normals", 0) is None:
+        d.pop("air_normals")
+    return d
 
 
 def scalar_paths() -> dict[str, float]:
@@ -852,6 +889,7 @@ class OutputsConfig(BaseModel):
 
 Campaign = create_model(
     "Campaign", __base__=Scenario,
+    air_normals=(None, Field(None, description="not in a campaign: each sample draws its own")),
     name=(str, Field(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
                      description="campaign name; the default output is results/<name>/")),
     seed=(int, Field(..., ge=0, lt=2**63)),

@@ -36,8 +36,8 @@ def resolve(c):
 
 
 def resolved_campaign(c) -> dict:
-    """Every field of the resolved campaign as plain data."""
-    return resolve(c).model_dump(mode="json")
+    """Every field of the resolved campaign as plain data (``config.resolved_dict``)."""
+    return config.resolved_dict(resolve(c))
 
 
 def hashed_fields(c) -> dict:

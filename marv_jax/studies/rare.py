@@ -294,12 +294,16 @@ def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: f
                  all_rows)
 
 
-def check_subset_settings(p0: float, n_per_level: int) -> None:
-    """ConfigError (exit 2) for a level probability outside (0, 0.5) or fewer than 2 chains."""
+def check_subset_settings(p0: float, n_per_level: int, noise_refresh: float = 1.0) -> None:
+    """ConfigError (exit 2) for a level probability outside (0, 0.5), fewer than 2 chains or a
+    noise-refresh fraction outside (0, 1]."""
     if not 0 < p0 < 0.5:
         raise ConfigError(f"--level-probability: {p0} must be in (0, 0.5)")
     if n_per_level * p0 < 2 or n_per_level < 4:
         raise ConfigError(f"--per-level: {n_per_level} × {p0} gives fewer than 2 chains")
+    if not (isinstance(noise_refresh, (int, float)) and 0 < noise_refresh <= 1):
+        raise ConfigError(f"--noise-refresh: {noise_refresh} must be in (0, 1] (the fraction of "
+                          "Markov proposals that redraw the noise seed)")
 
 
 def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: float = 0.1,
@@ -334,7 +338,7 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     ``numpy.random.default_rng([seed, i])``, so a resumed run gives the same result as one that
     was never interrupted. Returns a :class:`SubsetResult`.
     """
-    check_subset_settings(p0, n_per_level)
+    check_subset_settings(p0, n_per_level, noise_refresh)
     say = progress or (lambda _msg: None)
     fp = _settings_hash({"seed": int(seed), "p0": p0, "n": int(n_per_level), "dim": int(dim),
                          "threshold": float(threshold), "sigma": float(proposal_std),
@@ -570,6 +574,36 @@ DEFAULT_SURROGATE = "rate_limit_time_s"
 FORM_SURROGATE = "peak_mass_offset_m"
 
 
+def _air_plant(c, n_wind: int, n_density: int):
+    """The campaign's ``Plant`` whose runs take their layered profiles' standard normals as
+    batched leaves (``Draws`` with ``normals`` set: (n_wind, 2) and (n_density,) per run, after
+    the dispersed leaves and the key) instead of drawing them from the key."""
+    import jax
+
+    from marv_jax.engine import campaign as camp
+    from marv_jax.scenario import config
+    from marv_jax.model.types import Draws
+
+    class AirPlant(camp.Plant):
+        def __init__(self, c):
+            super().__init__(c)
+            z = Draws(np.zeros((n_wind, 2), self.np_dtype), np.zeros((n_density,), self.np_dtype),
+                      normals=True)
+            self.nominal = dataclasses.replace(self.nominal, draws=z)
+            axes = jax.tree_util.tree_map(lambda _: None, self.nominal)
+            for attrs, _ in self.attrs:
+                axes = config.with_leaf(axes, attrs, 0)
+            axes = config.with_leaf(axes, ("key",), 0)
+            self.in_axes = dataclasses.replace(axes, draws=Draws(0, 0, normals=True))
+
+        def params(self, leaves, nominal=None):
+            *rest, wind_eps, density_eps = leaves
+            p = super().params(rest, nominal)
+            return dataclasses.replace(p, draws=Draws(wind_eps, density_eps, normals=True))
+
+    return AirPlant(c)
+
+
 class CampaignProblem:
     """A campaign as a limit state in standard-normal space.
 
@@ -577,15 +611,26 @@ class CampaignProblem:
     list order (``names``). A point u (N, d) → uniforms Φ(u) (clipped to [2⁻⁵³, 1 − 2⁻⁵³]) →
     ``sampling.inverse_cdf`` → the input columns of ``campaign.rows_frame`` → the campaign's own
     compiled kernel (``campaign.get_kernel``, one program for every call, batches padded to it).
-    The noise seeds s (N,) give each run the key ``fold_in(key(s), 0)`` (a scenario with
-    ``seed: s``). ``__call__`` → (level values y (N,), rows): y = the metric, +∞ for a failed run
-    (status not ``ok`` or a non-finite metric).
+
+    **The air's coordinates** (``air``, where the wind or the density is layered): then the
+    standard normals ε of the layered profiles (the innovations of their Gauss–Markov sequences,
+    docs/model.md §3b; ``n_knots`` each for the wind speed, the wind direction and the density,
+    80 on the default 1 km grid) are coordinates too, after the dispersions
+    (``air.wind_speed[k]``, ``air.wind_direction[k]``, ``air.density[k]``): ε = u exactly,
+    the campaign's own law (its key draws ε ~ N(0, 1) i.i.d.: ``wind.draw_normals``), so a
+    point still has exactly the campaign's distribution, and the chains explore the profiles
+    locally. The rest of the air (the turbulence's initial state and white noise, the sensor
+    noise: thousands of numbers) stays the per-run noise seed s (N,): each run's key is
+    ``fold_in(key(s), 0)`` (a scenario with ``seed: s``). Without ``air`` the profiles too come
+    from s (the behaviour before the coordinates existed). ``__call__`` → (level values y (N,),
+    rows): y = the metric, +∞ for a failed run (status not ``ok`` or a non-finite metric).
     """
 
-    def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None):
+    def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None,
+                 air: bool = True):
         from marv_jax.engine import campaign as camp
+        from marv_jax.model import wind
         from marv_jax.numerics.metrics import METRIC_COLUMNS
-        from marv_jax.store import layout
 
         if metric not in METRIC_COLUMNS:
             raise ConfigError(f"--metric: '{metric}' is not a metric (one of "
@@ -602,15 +647,41 @@ class CampaignProblem:
         if not self.coords:
             raise ConfigError(f"{c.name}: no dispersed input: nothing to sample")
         self.names = [d.group_column or d.paths[0] for d in self.coords]
+        nominal = self.plant.nominal
+        n = wind.n_knots(nominal.wind)
+        self.n_wind = n if self.plant.random and nominal.wind.model == wind.WindModel.LAYERED else 0
+        self.n_density = (n if self.plant.random
+                          and nominal.atmosphere.model == wind.DensityModel.LAYERED else 0)
+        self.air = bool(air and (self.n_wind or self.n_density))
+        if not self.air:
+            self.n_wind = self.n_density = 0
+        self.air_names = ([f"air.wind_speed[{k}]" for k in range(self.n_wind)]
+                          + [f"air.wind_direction[{k}]" for k in range(self.n_wind)]
+                          + [f"air.density[{k}]" for k in range(self.n_density)])
         self.devs = camp.select_devices(devices)
         self.batch = camp.kernel_batch(batch, len(self.devs))
-        self.kern = camp.get_kernel(self.plant, self.batch, self.devs)
+        self.run_plant = (_air_plant(c, self.n_wind, self.n_density) if self.air
+                          else self.plant)
+        self.kern = camp.get_kernel(self.run_plant, self.batch, self.devs)
         self.runs = 0
         self.seconds = 0.0
 
     @property
     def dim(self) -> int:
-        return len(self.coords)
+        """Coordinates: the dispersions' and (``air``) the air's."""
+        return len(self.coords) + len(self.air_names)
+
+    @property
+    def all_names(self) -> list[str]:
+        return self.names + self.air_names
+
+    def air_normals(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The layered profiles' ε of the points u (N, d): wind (N, n_wind, 2) (speed,
+        direction) and density (N, n_density); both (N, 0, …) without ``air``."""
+        u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+        a, nw = len(self.coords), self.n_wind
+        ws, wd = u[:, a:a + nw], u[:, a + nw:a + 2 * nw]
+        return np.stack([ws, wd], axis=-1), u[:, a + 2 * nw:a + 2 * nw + self.n_density]
 
     def uniforms(self, u: np.ndarray) -> np.ndarray:
         """(N, n_dims) uniforms of the sampler's dimensions (fixed ones 0.5, unused)."""
@@ -643,7 +714,9 @@ class CampaignProblem:
                       for p, (_, f) in zip(self.plant.paths, self.plant.attrs, strict=True)]
             if self.plant.random:
                 leaves.append(noise_keys(noise[padded]))
-            metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.plant,
+            if self.air:
+                leaves.extend(z.astype(self.plant.np_dtype) for z in self.air_normals(u[padded]))
+            metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.run_plant,
                                                                                leaves)))
             fr = camp.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
                                                            for k, v in vals.items()},
@@ -653,7 +726,7 @@ class CampaignProblem:
         self.runs += len(u)
         df = pd.concat(frames, ignore_index=True)
         df.insert(2, "noise_seed", noise)
-        for j, name in enumerate(self.names):
+        for j, name in enumerate(self.names):  # (the air's ε: the levels' u arrays, not here)
             df[f"u.{name}"] = u[:, j]
         return df
 
@@ -691,8 +764,9 @@ def noise_keys(seeds) -> np.ndarray:
 
 class CampaignSurrogate:
     """s(u): the smooth surrogate of ``worst_case`` (soft-max through the scan, soft clips) of
-    the peak mass offset |r| (m) over the whole flight, as a function of the coordinates u, the
-    air held at the noise seed ``noise_seed``; ``value_and_grad(u (d,))`` by ``jax.grad``.
+    the peak mass offset |r| (m) over the whole flight, as a function of the coordinates u (the
+    air's among them, where the problem has them), the rest of the air (the turbulence) held at
+    the noise seed ``noise_seed``; ``value_and_grad(u (d,))`` by ``jax.grad``.
     ``choice`` coordinates are held at the values of ``u_hold`` (their gradient is 0)."""
 
     def __init__(self, problem: CampaignProblem, noise_seed: int, u_hold: np.ndarray,
@@ -702,6 +776,7 @@ class CampaignSurrogate:
         import jax.scipy.special as jsp
 
         from marv_jax.studies import worst_case
+        from marv_jax.model.types import Draws
 
         self.problem = problem
         plant = problem.plant
@@ -752,6 +827,11 @@ class CampaignSurrogate:
             if key is not None:
                 out.append(jnp.asarray(key))
             p = plant.params(out, smooth)
+            if problem.air:  # the profiles from the air's coordinates (differentiable)
+                a, nw, nd = len(problem.coords), problem.n_wind, problem.n_density
+                z = Draws(jnp.stack([u[a:a + nw], u[a + nw:a + 2 * nw]], -1),
+                          u[a + 2 * nw:a + 2 * nw + nd], normals=True)
+                p = dataclasses.replace(p, draws=z)
             return worst_case._surrogate_run(p, FORM_SURROGATE, temperature,
                                              problem.campaign.sim.n_steps > 5000)
 
@@ -789,7 +869,10 @@ def _most_probable(rows: pd.DataFrame, u: np.ndarray, failed: np.ndarray, k: int
 def cases_file(c, problem: CampaignProblem, rows: pd.DataFrame, picks: list[int],
                u: np.ndarray) -> dict:
     """A scenario file (``cases:`` form) of the campaign's scenario with one case per pick:
-    every dispersed path's value and ``seed`` = the point's noise seed (its air)."""
+    every dispersed path's value, ``seed`` = the point's noise seed (its turbulence and sensor
+    noise; all its air without the air's coordinates) and, with them, ``air_normals``: the
+    point's ε of the layered profiles (``config.AirNormalsConfig``, exact: floats round-trip
+    through the YAML)."""
     from marv_jax.scenario import config
 
     base = {k: v for k, v in config.resolved_dict(c).items()
@@ -800,6 +883,11 @@ def cases_file(c, problem: CampaignProblem, rows: pd.DataFrame, picks: list[int]
         sets: dict[str, Any] = {p: float(rows[p].iloc[i]) for p in problem.plant.paths}
         if problem.plant.random:
             sets["seed"] = int(rows["noise_seed"].iloc[i])
+        if problem.air:
+            w, dn = problem.air_normals(u[i][None])
+            sets["air_normals"] = {"wind_speed": w[0, :, 0].tolist(),
+                                   "wind_direction": w[0, :, 1].tolist(),
+                                   "density": dn[0].tolist()}
         cases.append({"name": f"failure_{rank}",
                       "description": f"|u| = {float(np.linalg.norm(u[i])):.4f}, status "
                                      f"{rows['status'].iloc[i]}, {problem.metric} = "
@@ -830,18 +918,24 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
              failed_only: bool = False, surrogate: str = DEFAULT_SURROGATE, seed: int = 0,
              max_levels: int = 12, max_runs: int | None = None, is_samples: int = 1000,
              mc_samples: int = 10000, n_cases: int = 3, verify: bool = True,
+             noise_refresh: float = 1.0, air: bool = True,
              devices: int | None = None, quiet: bool = False) -> dict:
     """``marv rare``: estimate P(metric > threshold) (failed runs +∞) or, with ``failed_only``,
     P(failure) with ``surrogate`` as the continuous level metric; write ``rare.json``,
     ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
     ``failures.yaml`` (the most probable failure points as runnable cases) into ``out``;
-    ``out/levels/`` holds the per-level state (subset: resumable)."""
+    ``out/levels/`` holds the per-level state (subset: resumable). ``air``: the layered
+    profiles' normals are coordinates (:class:`CampaignProblem`); ``noise_refresh`` (subset):
+    the fraction of Markov proposals that redraw the noise seed (:func:`subset_simulation`)."""
+    from marv_jax.engine import campaign as camp
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
         raise ConfigError(f"--method: '{method}' (choose subset, is or mc)")
+    if noise_refresh != 1.0 and method != "subset":
+        raise ConfigError(f"--noise-refresh: only with --method subset (not {method})")
     if method == "subset":
-        check_subset_settings(p0, n_per_level)
+        check_subset_settings(p0, n_per_level, noise_refresh)
     if method == "is" and not failed_only:
         raise ConfigError("--method is: runs with --failed-only (its FORM search uses the "
                           "smooth peak-mass-offset surrogate of a failure)")
@@ -863,16 +957,18 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     say = (lambda m: None) if quiet else (lambda m: print(f"marv rare: {m}", flush=True))
     n_chains = max(2, math.ceil(n_per_level * p0))
     prob = CampaignProblem(c, level_metric, batch={"subset": n_chains, "is": 64}.get(method, 256),
-                           devices=devices)
+                           devices=devices, air=air)
     event = ("failure (any status but ok)" if failed_only
              else f"{metric} > {threshold:g} (failed runs +∞)")
-    settings = {"campaign": layout.config_hash(c), "metric": level_metric, "event": event}
+    settings = {"campaign": layout.config_hash(c), "metric": level_metric, "event": event,
+                **({"air": "coordinates"} if prob.air else {})}
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if method == "subset":
         res = subset_simulation(prob, prob.dim, seed, p0, n_per_level, x,
                                 max_levels=max_levels, max_runs=max_runs,
-                                noise=prob.plant.random, state_dir=outp / "levels",
+                                noise=prob.plant.random, noise_refresh=noise_refresh,
+                                state_dir=outp / "levels",
                                 settings=settings, progress=say)
         summary = res.summary()
         u_last, y_last, rows_last = res.last.u, res.last.y, res.last.rows
@@ -896,9 +992,9 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                     "model_runs_this_process": prob.runs,
                     "model_seconds_this_process": round(prob.seconds, 1),
                     "wall_s": round(wall, 1), "coordinates": prob.names,
-                    "noise": ("a fresh noise seed per model run (the air of fold_in(key(s), 0)):"
-                              " p̂ is over coordinates and air jointly" if prob.plant.random
-                              else "none (the campaign's air is deterministic)"), **extra})
+                    "air_coordinates": len(prob.air_names),
+                    "noise_refresh": noise_refresh, "noise": _noise_text(prob, noise_refresh),
+                    **extra})
     if method != "subset" and summary.get("p") is not None:
         summary["interval_95"] = list(summary["interval_95"])
     if rows_last is not None:
@@ -920,6 +1016,18 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     return summary
 
 
+def _noise_text(prob: CampaignProblem, refresh: float) -> str:
+    if not prob.plant.random:
+        return "none (the campaign's air is deterministic)"
+    air = (f"the layered profiles' {len(prob.air_names)} standard normals are coordinates; "
+           "the turbulence and sensor noise are" if prob.air else "the air is")
+    how = ("a fresh noise seed per model run" if refresh == 1.0 else
+           f"a fresh noise seed for a fraction {refresh:g} of the Markov proposals (the others "
+           "keep the state's)")
+    return (f"{air} {how} (the air of fold_in(key(s), 0)): p̂ is over coordinates and noise "
+            "jointly, the same P as plain Monte Carlo")
+
+
 def _importance(prob: CampaignProblem, c, x: float, failed_only: bool, n: int, seed: int, say):
     """FORM on the smooth peak-mass-offset surrogate, then IS with the exact event."""
     r_max = float(c.actuator.r_max_m)
@@ -933,7 +1041,7 @@ def _importance(prob: CampaignProblem, c, x: float, failed_only: bool, n: int, s
             "noise_seed": noise_seed, "beta": form.beta, "converged": form.converged,
             "iterations": form.iterations, "value": form.value, "grad_norm": form.grad_norm,
             "reason": form.reason, "trace": form.trace,
-            "design_point": dict(zip(prob.names, form.u.tolist(), strict=True))}
+            "design_point": dict(zip(prob.all_names, form.u.tolist(), strict=True))}
     if form.usable:
         y_star, rows_star = prob(form.u[None], np.array([noise_seed]))
         info["exact_at_design_point"] = {"status": str(rows_star["status"].iloc[0]),

@@ -187,24 +187,162 @@ def test_noise_keys_are_a_scenarios_air():
         np.testing.assert_array_equal(k, config.sample_key_data(s, 0))
 
 
-def test_campaign_adapter_matches_the_campaign_kernel():
-    """The one engine test: a point of the adapter (coordinates → Φ → the sampler's inverse
-    CDFs → the kernel) gives bitwise the row of ``compute_rows_from_values`` for the same values
-    and air (noise seed = the campaign's seed ⇔ point 0's key), through one compiled kernel."""
-    from marv_jax.engine import campaign
+def test_noise_refresh_estimates_the_same_probability():
+    """With ``noise_refresh`` q < 1 (a fraction q of the proposals redraw the noise) the
+    estimate of P(u₁ + ω > b) is still within 3σ of Φ(−b/√2); q outside (0, 1] is refused."""
+    b = 3.0 * math.sqrt(2)
+    res = rare.subset_simulation(lambda u, nz: u[:, 0] + _noise_normal(nz), 2, seed=3,
+                                 n_per_level=500, threshold=b, noise=True, noise_refresh=0.3)
+    assert res.reached and _within(res.p, res.cov, stats.norm.sf(3.0)), (res.p, res.cov)
+    for q in (0.0, -0.5, 1.5, math.nan):
+        with pytest.raises(rare.ConfigError, match="noise-refresh"):
+            rare.subset_simulation(lambda u, nz: u[:, 0], 2, noise_refresh=q)
+
+
+# --- the campaign adapter (one tiny campaign, one compiled kernel for the module) ---------------
+
+# 0.3 s of the main job's flight, open loop (so that every run is ``ok`` and its level value
+# finite: the roll-tracking statuses need a closed loop and a triggered command); its α peak
+# depends on the air (the trim to the wind at entry, the turbulence)
+SHORT = ["sim.duration_s=0.3", "samples=8", "chunk_size=8", "controller.kind=open_loop"]
+KS_ALPHA = 1e-3  # the KS tests' level: a correct map fails one with probability 0.1 %
+
+
+@pytest.fixture(scope="module")
+def problem():
     from marv_jax.scenario import config
 
-    c = config.load_campaign("campaigns/paper_dispersion.yaml",
-                             ["sim.duration_s=0.2", "samples=8", "chunk_size=8"])
-    prob = rare.CampaignProblem(c, "peak_mass_offset_m", batch=8, devices=1)
+    c = config.load_campaign("campaigns/paper_dispersion.yaml", SHORT)
+    return c, rare.CampaignProblem(c, "max_alpha_deg", batch=8, devices=1)
+
+
+def _key_normals(c, prob, ids):
+    """The campaign's own ε of samples ``ids`` (its keys' draws): (n, n_air) in the order of
+    ``prob.air_names``."""
+    import jax
+
+    from marv_jax.engine import campaign
+    from marv_jax.model import wind
+
+    p = prob.plant.nominal
+    z = jax.vmap(lambda k: wind.draw_normals(p.wind, p.atmosphere, k, np.float64))(
+        campaign.sample_keys(c.seed, ids))
+    w, dn = np.asarray(z.wind_knots_mps), np.asarray(z.log_density_knots)
+    return np.concatenate([w[:, :, 0], w[:, :, 1], dn], axis=1)
+
+
+def _knots(prob, normals):
+    """Layered knots (wind (n, k, 2), log density (n, k)) of ε ``normals`` (n, n_air) through
+    ``simulate.with_draws`` (the kernel's own path), correlation length at its nominal."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from marv_jax.model import simulate
+    from marv_jax.model.types import Draws
+
+    p, nw = prob.plant.nominal, prob.n_wind
+
+    def one(e):
+        z = Draws(jnp.stack([e[:nw], e[nw:2 * nw]], -1), e[2 * nw:], normals=True)
+        return simulate.with_draws(dataclasses.replace(p, draws=z)).draws
+
+    d = jax.jit(jax.vmap(one))(normals)
+    return np.asarray(d.wind_knots_mps), np.asarray(d.log_density_knots)
+
+
+def test_air_coordinates_have_the_campaigns_law(problem):
+    """The air's coordinates ε = u map to exactly the campaign's profiles: (1) where u equals a
+    sample's key draws, ``with_draws`` gives that sample's knots bit for bit; (2) the knots of
+    u ~ N(0, I) and of 2 000 campaign samples agree in law (two-sample KS at each of three
+    knots, level ``KS_ALPHA``), and the same test rejects a map shifted by 0.25σ (it can fail)."""
+    import dataclasses
+
+    import jax
+
+    from marv_jax.engine import campaign
+    from marv_jax.model import simulate
+
+    c, prob = problem
+    assert prob.air and prob.n_wind == prob.n_density == 80
+    assert len(prob.air_names) == prob.dim - len(prob.coords) == 240
+    ids = np.arange(2000)
+    eps = _key_normals(c, prob, ids)
+    w_key, d_key = _knots(prob, eps)
+    ref = jax.jit(jax.vmap(lambda k: simulate.with_draws(
+        dataclasses.replace(prob.plant.nominal, key=k)).draws))(
+        campaign.sample_keys(c.seed, ids[:50]))
+    np.testing.assert_array_equal(w_key[:50], np.asarray(ref.wind_knots_mps))
+    np.testing.assert_array_equal(d_key[:50], np.asarray(ref.log_density_knots))
+    u = np.random.default_rng(11).standard_normal(eps.shape)
+    for shift, ok in ((0.0, True), (0.25, False)):
+        w_u, d_u = _knots(prob, u + shift)
+        for k in (10, 40, 49):  # 11 km, 41 km (the flight's air), 50 km (the entry)
+            for a, b in ((w_u[:, k, 0], w_key[:, k, 0]), (d_u[:, k], d_key[:, k])):
+                pv = stats.ks_2samp(a, b).pvalue
+                assert (pv > KS_ALPHA) == ok, (shift, k, pv)
+
+
+def test_campaign_adapter_matches_the_campaign_kernel(problem):
+    """The one engine test: a point of the adapter (coordinates → Φ → the sampler's inverse
+    CDFs → the kernel; the air's coordinates → the profiles) gives bitwise the row of
+    ``compute_rows_from_values`` for the same values and air (noise seed = the campaign's seed
+    ⇔ point 0's key, the air's coordinates = that key's ε), through one compiled kernel."""
+    from marv_jax.engine import campaign
+
+    c, prob = problem
     u = np.random.default_rng(0).standard_normal((3, prob.dim))
     u[1, 0] = 9.0  # far in the tail: Φ(u) clipped below 1
+    u[0, len(prob.coords):] = _key_normals(c, prob, np.array([0]))[0]
     y, rows = prob(u, np.array([c.seed, 5, 6]))
     values = {k: v[:1] for k, v in prob.values(u).items()}
     ref = campaign.compute_rows_from_values(c, values, devices=1, chunk_size=8)
-    assert ref["peak_mass_offset_m"].iloc[0] == rows["peak_mass_offset_m"].iloc[0]
+    cols = [k for k in ref.columns if ref[k].dtype.kind == "f"]
+    assert len(cols) > 40
+    for k in cols:
+        np.testing.assert_array_equal(ref[k].to_numpy(), rows[k].to_numpy()[:1], err_msg=k)
     assert rows["aero.cx0"].iloc[1] == pytest.approx(c_nominal(c, "aero.cx0") * 1.3)
     assert np.all(np.isinf(y) == (rows["status"] != "ok").to_numpy())
+    u2 = u[:1].copy()
+    u2[0, len(prob.coords) + 49] += 2.0  # the wind speed's ε at 50 km: another air
+    assert prob(u2, np.array([c.seed]))[1]["max_wind_mps"].iloc[0] != \
+        rows["max_wind_mps"].iloc[0]
+
+
+def test_cases_file_reproduces_its_failures(problem, tmp_path):
+    """``failures.yaml`` (``cases_file``): each listed point, re-run as a scenario from the file
+    alone (its values, its noise seed and its ``air_normals``: 80 ε per profile), gives the
+    level value it had in the estimate (relative 1e-9) and so reproduces the event."""
+    from marv_jax.store import io
+
+    c, prob = problem
+    u = np.random.default_rng(4).standard_normal((8, prob.dim))
+    y, rows = prob(u, np.random.default_rng(5).integers(0, rare.NOISE_SEEDS, 8))
+    x = float(np.median(y))
+    picks = rare._most_probable(rows, u, y > x, 3)
+    doc = rare.cases_file(c, prob, rows, picks, u)
+    assert all(len(case["set"]["air_normals"]["wind_speed"]) == 80 for case in doc["cases"])
+    io.write_yaml(tmp_path / "failures.yaml", doc)
+    check = rare.verify_cases(tmp_path / "failures.yaml", prob.metric, x, list(y[picks]))
+    assert [cc["reproduced"] for cc in check] == [True] * 3
+    for cc in check:  # (another air moves α's peak by ~1e-3 relative: the adapter test)
+        assert cc["level_value"] == pytest.approx(cc["expected_level_value"], rel=1e-9)
+
+
+def test_rare_cli_refuses_a_bad_noise_refresh(tmp_path, capsys):
+    """``marv rare --noise-refresh Q``: Q outside (0, 1], or with a method that has no chains,
+    exits 2 with the flag named (before anything is compiled)."""
+    from marv_jax import cli
+
+    base = ["rare", "campaigns/paper_dispersion.yaml", "--metric", "overshoot_pct",
+            "--threshold", "0.5", "--out", str(tmp_path / "r")]
+    for q in ("0", "-0.1", "1.01", "nan"):
+        assert cli.main(base + ["--noise-refresh", q]) == 2
+        assert "--noise-refresh" in capsys.readouterr().err
+    assert cli.main(base + ["--noise-refresh", "0.5", "--method", "mc"]) == 2
+    assert "--noise-refresh" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 def c_nominal(c, path):
