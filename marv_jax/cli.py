@@ -378,7 +378,9 @@ def _rare(args) -> int:
                       max_levels=args.max_levels, max_runs=args.max_runs,
                       is_samples=args.samples, mc_samples=args.samples,
                       verify=not args.no_verify, noise_refresh=args.noise_refresh,
-                      air=args.air == "coordinates", devices=args.devices)
+                      air=args.air == "coordinates", proposal=args.proposal,
+                      adapt_within=args.adapt_within,
+                      devices=args.devices)
     if s.get("declined"):
         print(f"{s['method']}: declined: {s['reason']}")
     else:
@@ -620,6 +622,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="subset: the fraction 0 < Q ≤ 1 of Markov proposals that redraw the "
                           "noise seed (turbulence, sensor noise); the others keep the state's. "
                           "Any Q estimates the same P (default 1)")
+    rar.add_argument("--proposal", default="mma", choices=("mma", "acs"),
+                     help="subset: the chains' proposal: mma (component-wise Metropolis, one "
+                          "spread for every coordinate) or acs (conditional sampling scaled "
+                          "per coordinate by the seeds' spread, Papaioannou et al. 2015)")
+    rar.add_argument("--adapt-within", action="store_true",
+                     help="subset: adapt the proposal's spread after every Markov step of a "
+                          "level (towards 44 %% acceptance), not only between levels")
     rar.add_argument("--no-verify", action="store_true",
                      help="do not re-run failures.yaml to check that it reproduces the failures")
     rar.add_argument("--out", default=None, help="output directory (default results/<name>-rare;"

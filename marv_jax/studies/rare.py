@@ -239,21 +239,39 @@ def _take_rows(rows: pd.DataFrame | None, idx: np.ndarray) -> pd.DataFrame | Non
     return None if rows is None else rows.iloc[np.asarray(idx)].reset_index(drop=True)
 
 
+PROPOSALS = ("mma", "acs")
+
+
 def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: float,
                n: int, sigma: float, rng: np.random.Generator, noise: bool,
-               refresh: float = 1.0) -> Level:
-    """Level ``index``: modified Metropolis (Au & Beck 2001 §4) chains from the samples of
-    ``prev`` above b, ⌈n / n_seeds⌉ states each (the seed counted), all chains one batched call
-    per step. Per component k: ξ_k ~ N(u_k, σ²), kept with probability min(1, φ(ξ_k)/φ(u_k));
-    the candidate (with a fresh noise seed when ``noise``, per chain and step with probability
-    ``refresh``) is accepted if y > b. Holding ω for a step is the MMA kernel on u given ω,
-    refreshing it the joint kernel; both are reversible for p(u) p(ω) 1_F, so is their random
-    mixture."""
+               refresh: float = 1.0, proposal: str = "mma",
+               step_target: float | None = None) -> Level:
+    """Level ``index``: Markov chains from the samples of ``prev`` above b, ⌈n / n_seeds⌉
+    states each (the seed counted), all chains one batched call per step.
+
+    ``proposal`` "mma": modified Metropolis (Au & Beck 2001 §4): per component k,
+    ξ_k ~ N(u_k, σ²), kept with probability min(1, φ(ξ_k)/φ(u_k)). "acs": conditional sampling
+    scaled by the seeds (Papaioannou et al. 2015 §4, their aCS with λ = ``sigma`` held for the
+    level): σ_k = min(1, λ s_k), s_k the standard deviation of the seeds in coordinate k, and
+    ξ_k = √(1 − σ_k²) u_k + σ_k ε_k, reversible for N(0, 1) per component — coordinates the
+    event confines (s_k ≪ 1) move little, the others (s_k ≈ 1) far. Either way the candidate
+    (with a fresh noise seed when ``noise``, per chain and step with probability ``refresh``)
+    is accepted if y > b. Holding ω for a step is the kernel on u given ω, refreshing it the
+    joint kernel; both are reversible for p(u) p(ω) 1_F, so is their random mixture.
+
+    ``step_target`` a*: σ (λ) is adapted within the level, after each step k of all chains,
+    σ ← σ·exp((a_k − a*)/√k) with a_k that step's acceptance rate (Papaioannou et al. 2015's
+    rule, applied per batched step rather than per group of chains: each step's kernel is
+    reversible for the target given σ, and σ depends on the chains' past only)."""
     seeds = np.flatnonzero(prev.y > b)
     order = seeds[np.argsort(-prev.y[seeds], kind="stable")]
     nc = len(order)
     length = max(1, math.ceil(n / nc))
     u, y, nz = prev.u[order].copy(), prev.y[order].copy(), prev.noise[order].copy()
+    if proposal == "acs":
+        spread = prev.u[order].std(axis=0, ddof=1) if nc > 1 else np.ones(u.shape[1])
+        step_k = np.minimum(1.0, sigma * spread)
+        keep_k = np.sqrt(1.0 - step_k * step_k)
     frames = [prev.rows]  # evaluated row frames; a state points at (frame, row)
     ptr = np.stack([np.zeros(nc, int), order], axis=1)
     us, ys, nzs, ptrs = [u.copy()], [y.copy()], [nz.copy()], [ptr.copy()]
@@ -261,10 +279,13 @@ def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: f
     runs = 0
     d = u.shape[1]
     for k in range(1, length):
-        xi = u + sigma * rng.standard_normal((nc, d))
-        ratio = np.exp(-0.5 * (xi * xi - u * u))
-        keep = rng.random((nc, d)) < np.minimum(1.0, ratio)
-        cand = np.where(keep, xi, u)
+        if proposal == "acs":
+            cand = keep_k * u + step_k * rng.standard_normal((nc, d))
+        else:
+            xi = u + sigma * rng.standard_normal((nc, d))
+            ratio = np.exp(-0.5 * (xi * xi - u * u))
+            keep = rng.random((nc, d)) < np.minimum(1.0, ratio)
+            cand = np.where(keep, xi, u)
         fresh = rng.integers(0, NOISE_SEEDS, nc)
         if noise and refresh < 1.0:
             fresh = np.where(rng.random(nc) < refresh, fresh, nz)
@@ -283,6 +304,12 @@ def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: f
         ptrs.append(ptr.copy())
         steps.append(np.full(nc, k))
         accs.append(acc.copy())
+        if step_target is not None:
+            sigma = float(np.clip(sigma * math.exp((acc.mean() - step_target) / math.sqrt(k)),
+                                  0.05, 3.0))
+            if proposal == "acs":
+                step_k = np.minimum(1.0, sigma * spread)
+                keep_k = np.sqrt(1.0 - step_k * step_k)
     # sample (chain j, step l) at position j·L + l (chain-major: the correlation factor reads it)
     stack = lambda xs: np.stack(xs, axis=1).reshape((nc * length,) + xs[0].shape[1:])  # noqa: E731
     all_rows = None
@@ -311,8 +338,9 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                       max_levels: int = 12, max_runs: int | None = None,
                       proposal_std: float = 1.0, adapt: bool = True,
                       target_acceptance: float = 0.44, noise: bool = True,
-                      noise_refresh: float = 1.0,
-                      state_dir: str | Path | None = None, settings: dict | None = None,
+                      noise_refresh: float = 1.0, proposal: str = "mma",
+                      adapt_within: bool = False, state_dir: str | Path | None = None,
+                      settings: dict | None = None,
                       progress: Callable[[str], None] | None = None) -> SubsetResult:
     """Subset simulation (Au & Beck 2001) of P(y(u, ω) > ``threshold``), u ~ N(0, I_dim).
 
@@ -320,10 +348,13 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     (NaN counts as +∞), or (y, rows DataFrame with one row per point: carried with the samples).
     Level 0 draws N = ``n_per_level`` points by plain Monte Carlo; level i + 1 runs
     ⌈N p0⌉ MMA chains of ⌈1/p0⌉ states (proposal N(u_k, σ²) per component, σ =
-    ``proposal_std``) conditioned on y > b_i; with ``adapt`` σ is rescaled after each level,
+    ``proposal_std``; with ``proposal`` "acs" the seeds' conditional sampling of
+    :func:`_mma_level`, λ = ``proposal_std``) conditioned on y > b_i; with ``adapt`` σ (λ) is
+    rescaled after each level,
     σ ← σ·exp((a_i − a*)/√i) with a_i its acceptance rate and a* = ``target_acceptance``
     (the adaptive scaling of Papaioannou et al. 2015 §4, between levels rather than inside
-    one, so every level is a plain Markov chain). Stops when b_i ≥ ``threshold`` (then
+    one, so every level is a plain Markov chain; with ``adapt_within`` inside the level instead,
+    after every batched step: :func:`_mma_level`). Stops when b_i ≥ ``threshold`` (then
     p̂ = p0^i·P̂(y > threshold | F_i)), or after ``max_levels`` levels or ``max_runs`` model runs
     (``reached`` false: p̂ then is the probability of the last level's threshold, and the
     result says so). With ``noise`` every proposal gets a fresh noise seed (see the module
@@ -339,12 +370,16 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     was never interrupted. Returns a :class:`SubsetResult`.
     """
     check_subset_settings(p0, n_per_level, noise_refresh)
+    if proposal not in PROPOSALS:
+        raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     say = progress or (lambda _msg: None)
     fp = _settings_hash({"seed": int(seed), "p0": p0, "n": int(n_per_level), "dim": int(dim),
                          "threshold": float(threshold), "sigma": float(proposal_std),
                          "adapt": bool(adapt), "target": float(target_acceptance),
                          "noise": bool(noise), **(settings or {}),
-                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {})})
+                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {}),
+                         **({"proposal": proposal} if proposal != "mma" else {}),
+                         **({"adapt_within": True} if adapt_within else {})})
     sdir = Path(state_dir) if state_dir is not None else None
     levels: list[Level] = []
     info: list[dict] = []
@@ -369,14 +404,15 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                             n_per_level, sigma, rows)
             else:
                 lev = _mma_level(limit_state, levels[-1], b, i, p0, n_per_level, sigma, rng,
-                                 noise, noise_refresh)
+                                 noise, noise_refresh, proposal,
+                                 target_acceptance if adapt and adapt_within else None)
             lev.seconds = time.perf_counter() - t0
             if sdir is not None:
                 _save_level(sdir, lev, fp)
         levels.append(lev)
         runs += lev.runs
         sigma = lev.proposal_std
-        if adapt and i > 0 and np.isfinite(lev.acceptance_rate):
+        if adapt and not adapt_within and i > 0 and np.isfinite(lev.acceptance_rate):
             # Papaioannou et al. (2015) §4's scaling rule, applied between levels
             sigma = float(np.clip(sigma * math.exp((lev.acceptance_rate - target_acceptance)
                                                    / math.sqrt(i)), 0.05, 3.0))
@@ -918,15 +954,17 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
              failed_only: bool = False, surrogate: str = DEFAULT_SURROGATE, seed: int = 0,
              max_levels: int = 12, max_runs: int | None = None, is_samples: int = 1000,
              mc_samples: int = 10000, n_cases: int = 3, verify: bool = True,
-             noise_refresh: float = 1.0, air: bool = True,
-             devices: int | None = None, quiet: bool = False) -> dict:
+             noise_refresh: float = 1.0, air: bool = True, proposal: str = "mma",
+             adapt_within: bool = False, devices: int | None = None, quiet: bool = False) -> dict:
     """``marv rare``: estimate P(metric > threshold) (failed runs +∞) or, with ``failed_only``,
     P(failure) with ``surrogate`` as the continuous level metric; write ``rare.json``,
     ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
     ``failures.yaml`` (the most probable failure points as runnable cases) into ``out``;
     ``out/levels/`` holds the per-level state (subset: resumable). ``air``: the layered
     profiles' normals are coordinates (:class:`CampaignProblem`); ``noise_refresh`` (subset):
-    the fraction of Markov proposals that redraw the noise seed (:func:`subset_simulation`)."""
+    the fraction of Markov proposals that redraw the noise seed, ``proposal`` (subset): "mma"
+    (σ = 1 at level 1) or "acs" (λ = 0.6 at level 1, Papaioannou et al.'s start)
+    (:func:`subset_simulation`)."""
     from marv_jax.engine import campaign as camp
     from marv_jax.store import io
 
@@ -936,6 +974,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
         raise ConfigError(f"--noise-refresh: only with --method subset (not {method})")
     if method == "subset":
         check_subset_settings(p0, n_per_level, noise_refresh)
+        if proposal not in PROPOSALS:
+            raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     if method == "is" and not failed_only:
         raise ConfigError("--method is: runs with --failed-only (its FORM search uses the "
                           "smooth peak-mass-offset surrogate of a failure)")
@@ -968,6 +1008,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
         res = subset_simulation(prob, prob.dim, seed, p0, n_per_level, x,
                                 max_levels=max_levels, max_runs=max_runs,
                                 noise=prob.plant.random, noise_refresh=noise_refresh,
+                                proposal=proposal, adapt_within=adapt_within,
+                                proposal_std=0.6 if proposal == "acs" else 1.0,
                                 state_dir=outp / "levels",
                                 settings=settings, progress=say)
         summary = res.summary()
@@ -994,6 +1036,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                     "wall_s": round(wall, 1), "coordinates": prob.names,
                     "air_coordinates": len(prob.air_names),
                     "noise_refresh": noise_refresh, "noise": _noise_text(prob, noise_refresh),
+                    **({"proposal": proposal, "adapt_within": adapt_within}
+                       if method == "subset" else {}),
                     **extra})
     if method != "subset" and summary.get("p") is not None:
         summary["interval_95"] = list(summary["interval_95"])

@@ -47,6 +47,26 @@ def test_linear_limit_state(beta):
     assert n_levels == math.ceil(-math.log10(p))  # one level per decade at p0 = 0.1
 
 
+@pytest.mark.parametrize("problem", ["linear", "linear_within", "series"])
+def test_acs_proposal(problem):
+    """The seeds-scaled conditional sampling (``proposal="acs"``, with and without the
+    within-level adaptation): the linear β = 4 problem in 20 dimensions and the series system
+    (k = 7, quadrature) within 3σ; another name is refused."""
+    if problem.startswith("linear"):
+        f, _ = linear(4.0, 20)
+        res = rare.subset_simulation(f, 20, seed=7, threshold=4.0, noise=False,
+                                     proposal="acs", proposal_std=0.6,
+                                     adapt_within=problem == "linear_within")
+        p = stats.norm.sf(4.0)
+    else:
+        res = rare.subset_simulation(series_system(7.0), 2, seed=7, threshold=0.0, noise=False,
+                                     proposal="acs", proposal_std=0.6)
+        p = series_system_reference(7.0)
+    assert res.reached and _within(res.p, res.cov, p), (res.p, p, res.cov)
+    with pytest.raises(rare.ConfigError, match="--proposal"):
+        rare.subset_simulation(linear(2.0, 2)[0], 2, proposal="amh")
+
+
 def series_system_reference(k: float) -> float:
     """P(min(g1..g4) ≤ 0) of the four-branch series system, by quadrature: with
     s = (x1 + x2)/√2, t = (x1 − x2)/√2 (independent standard normals) the failure domain is
