@@ -13,8 +13,10 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
 * :func:`subset_simulation` — Au & Beck (2001): P(F) = P(F_1) ∏ P(F_{i+1} | F_i) with
   intermediate events F_i = {y > b_i}, b_i the (1 − p0) sample quantile of level i; the
   conditional samples of level i + 1 by the modified (component-wise) Metropolis algorithm
-  (MMA) started from the N·p0 seeds above b_i, each chain 1/p0 long (the seed counted). Each
-  Markov step of all chains of a level is one batched call of ``limit_state``. Coefficient of
+  (MMA) — or, ``proposal="acs"``, conditional sampling scaled per coordinate by the seeds'
+  spread (Papaioannou et al. 2015's aCS) — started from the N·p0 seeds above b_i, each chain
+  1/p0 long (the seed counted). Each Markov step of all chains of a level is one batched call
+  of ``limit_state``. Coefficient of
   variation δ² = Σ_i δ_i², δ_1² = (1 − p_1)/(N p_1), δ_i² = (1 − p_i)/(N p_i)(1 + γ_i) with
   the chain correlation factor γ_i = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ_i(k) (Au & Beck 2001, eqs.
   27–29; Papaioannou et al. 2015, eq. 10). The sum ignores the correlation *between* levels
@@ -28,19 +30,27 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
   Kish effective sample size of the weights of the failed points.
 * :func:`monte_carlo` — p̂ = k/n with its Clopper–Pearson interval.
 
-Randomness that is not a coordinate (``noise``). The campaign's layered wind/density profiles
-and the turbulence are drawn from a PRNG key, hundreds to thousands of numbers per run. They are
-held as an **independent per-point input**: every model run (every MCMC proposal included) gets
-a fresh noise seed s, drawn from the level's generator, and its air is the air of the key
-``fold_in(key(s), 0)`` — exactly the air of a scenario with ``seed: s``, so a ``cases:`` file
-reproduces each listed failure. The MMA chain then moves on (u, ω) jointly: the ω part is an
-independence proposal from its own prior (acceptance ratio 1), followed by the accept-if-in-F_i
-rejection, which is reversible for p(u) p(ω) 1_F(u, ω). So p̂ estimates the **same P(F) as plain
-Monte Carlo** over the whole distribution (coordinates and noise); only the coordinates are
-explored locally, the noise is re-drawn each step (where F depends strongly on ω the acceptance
-rates fall and γ_i rises, and the CoV says so). For importance sampling the noise is drawn from
-its prior (weight 1), so p̂ is unbiased whatever the design point; the design point itself is a
-property of the surrogate with the air held at one noise seed.
+The air. The campaign's layered wind and density profiles are Gauss–Markov sequences of
+standard normals ε drawn from each run's PRNG key (80 a profile on the 1 km grid); in
+:class:`CampaignProblem` these ε are **coordinates** like the dispersions' (ε = u: exactly the
+key's law, and bit for bit its profiles where u equals its draws), so the chains explore the
+profiles locally. Randomness that is not a coordinate (``noise``): the turbulence's initial
+state and white noise and the sensor noise, thousands of numbers a run. They are held as an
+**independent per-point input**: a model run with noise seed s gets the key
+``fold_in(key(s), 0)`` — the turbulence of a scenario with ``seed: s``, so a ``cases:`` file
+(``seed`` and ``air_normals``) reproduces each listed failure. Every MCMC proposal gets a fresh
+noise seed, drawn from the level's generator, or with ``noise_refresh`` q < 1 a fraction q of
+them (the others keep the state's). The chain then moves on (u, ω) jointly: a fresh ω is an
+independence proposal from its own prior (acceptance ratio 1), a held one leaves ω alone; either
+is followed by the accept-if-in-F_i rejection, and both kernels, so their random mixture, are
+reversible for p(u) p(ω) 1_F(u, ω). So p̂ estimates the **same P(F) as plain Monte Carlo** over
+the whole distribution (coordinates and noise), for every q; only the coordinates are explored
+locally. A small q raises the acceptance where F depends on ω, but ω then changes rarely along
+a chain (≈ q(L − 1) times in a chain of L states), so the states of a level share their
+seeds' turbulence: that correlation is within chains (γ_i sees it) and between levels (the
+stated CoV does not), so read the CoV of a small q with more caution. For importance sampling
+the noise is drawn from its prior (weight 1), so p̂ is unbiased whatever the design point; the
+design point itself is a property of the surrogate with the turbulence held at one noise seed.
 
 ``choice`` inputs: u ↦ values[⌊Φ(u)·n⌋], the campaign's own mapping (exact distribution; the
 level function is piecewise constant along that coordinate, which the MCMC handles and the
