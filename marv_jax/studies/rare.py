@@ -627,8 +627,8 @@ def _air_plant(c, n_wind: int, n_density: int):
     import jax
 
     from marv_jax.engine import campaign as camp
-    from marv_jax.scenario import config
     from marv_jax.model.types import Draws
+    from marv_jax.scenario import config
 
     class AirPlant(camp.Plant):
         def __init__(self, c):
@@ -821,8 +821,8 @@ class CampaignSurrogate:
         import jax.numpy as jnp
         import jax.scipy.special as jsp
 
-        from marv_jax.studies import worst_case
         from marv_jax.model.types import Draws
+        from marv_jax.studies import worst_case
 
         self.problem = problem
         plant = problem.plant
@@ -975,7 +975,6 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     the fraction of Markov proposals that redraw the noise seed, ``proposal`` (subset): "mma"
     (σ = 1 at level 1) or "acs" (λ = 0.6 at level 1, Papaioannou et al.'s start)
     (:func:`subset_simulation`)."""
-    from marv_jax.engine import campaign as camp
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
