@@ -112,8 +112,12 @@ def test_a_second_run_loads_its_kernels_from_the_cache(two_runs):
     tmp, (first, second) = two_runs
     t1 = json.loads((first / "manifest.json").read_text())["timings"]
     t2 = json.loads((second / "manifest.json").read_text())["timings"]
-    assert t1["cache"] == {"sweep": "miss", "history": "miss"}
-    assert t2["cache"] == {"sweep": "hit", "history": "hit"}
+    assert t1["cache"] == {"sweep": "miss", "history": "miss",
+                           "export": {"sweep": "miss", "history": "miss"}}
+    # The second run loads both exported programs (no trace) and their compiled executables.
+    assert t2["cache"] == {"sweep": "hit", "history": "hit",
+                           "export": {"sweep": "hit", "history": "hit"}}
+    assert len(list((tmp / "jaxcache" / "marv_export").glob("*.bin"))) == 2
     assert t1["cache_dir"] == t2["cache_dir"] == str(tmp / "jaxcache")
     assert any((tmp / "jaxcache").iterdir())
     # A loaded program is the compiled one: the same rows and histories, bitwise.
@@ -135,7 +139,8 @@ def test_no_cache_leaves_the_cache_off(tmp_path):
                        env={**os.environ, "MARV_CACHE_DIR": str(tmp_path / "never")})
     assert r.returncode == 0, r.stderr[-2000:]
     timings = json.loads((out / "manifest.json").read_text())["timings"]
-    assert timings["cache_dir"] == "off" and timings["cache"] == {"sweep": "off"}
+    assert timings["cache_dir"] == "off"
+    assert timings["cache"] == {"sweep": "off", "export": {"sweep": "off"}}  # traced, not exported
     assert not (tmp_path / "never").exists()
 
 

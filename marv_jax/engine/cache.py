@@ -11,13 +11,28 @@ the jax/jaxlib versions, so a stale entry is never loaded. Delete the folder to 
 :func:`counter` counts JAX's cache hits and misses per thread while a block compiles, so that a
 manifest can say which of its kernels were loaded and which were compiled.
 
+**Exported programs** (``marv_export/`` in the same folder). JAX's cache skips XLA's compile but
+not JAX's trace and lowering of the model (≈ 2–4 s a kernel on 2 cores). So a campaign kernel
+is also kept as its exported program (``jax.export``: the lowered StableHLO, serialised): a
+later run deserialises it and compiles it — a hit in JAX's cache — without tracing the model.
+An entry is keyed by :func:`export_key`: the kernel's whole static description (the plant's
+tree structure, the dispersed leaves, the abstract inputs, batch, devices, dtype, JAX's flags)
+*and* :func:`source_hash`, a hash of every source file of this package, and the jax/jaxlib
+versions — so an edited model, another JAX or another campaign shape never loads a stale
+program. The entry repeats its key's text and is used only if that matches too. Off with the
+cache (``MARV_CACHE_DIR=off``, ``--no-cache``). Serialisation needs the ``flatbuffers``
+package (a dependency); without it the kernels are traced as before.
+
 JAX is imported inside the functions: importing this module costs nothing.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
 import os
+import pickle
 import threading
 from pathlib import Path
 
@@ -132,8 +147,6 @@ def counter():
 
 
 def _marker(shape) -> Path | None:
-    import hashlib
-
     if _STATE["dir"] is None:
         return None
     digest = hashlib.sha256(repr(shape).encode()).hexdigest()[:32]
@@ -167,3 +180,99 @@ def describe(counts: dict[str, int]) -> str:
     if counts["hits"] == 0:
         return "miss"
     return "mixed"
+
+
+# --- exported programs (jax.export) --------------------------------------------------------------
+
+EXPORT_FORMAT = "marv_jax.export/1"
+EXPORT_DIR = "marv_export"
+
+
+def tree_hash(root: str | Path) -> str:
+    """sha256 (hex) of every ``*.py`` file under ``root`` (subfolders too), each by its path
+    relative to ``root`` and its bytes, in sorted order."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def source_hash() -> str:
+    """:func:`tree_hash` of this package's own folder (once per process, ≈ 2 ms). An edit
+    anywhere in the package — the model, the kernel, a helper — changes it, so an exported
+    program traced from other source is never loaded (conservative: an edited docstring
+    invalidates too)."""
+    return tree_hash(Path(__file__).resolve().parent)
+
+
+def export_key(description) -> str:
+    """The key text of an exported program: ``repr`` of (format, :func:`source_hash`, jax and
+    jaxlib versions, ``description``). ``description`` (plain data whose ``repr`` is exact: str,
+    int, float, tuples) is everything else that determines the traced program — the caller's."""
+    import jax
+    import jaxlib
+
+    return repr((EXPORT_FORMAT, source_hash(), jax.__version__, jaxlib.__version__,
+                 description))
+
+
+def _export_path(key: str) -> Path | None:
+    if _STATE["dir"] is None:
+        return None
+    return _STATE["dir"] / EXPORT_DIR / (hashlib.sha256(key.encode()).hexdigest() + ".bin")
+
+
+def export_available() -> str | None:
+    """None when exported programs can be used here, else why not (a sentence)."""
+    if _STATE["dir"] is None:
+        return "the cache is off"
+    try:
+        import flatbuffers  # noqa: F401  (jax.export's serialisation needs it)
+    except ImportError:
+        return "the flatbuffers package is not installed (jax.export serialisation needs it)"
+    return None
+
+
+def has_export(key: str) -> bool:
+    """Whether an entry for ``key`` exists (a hint: :func:`load_export` still checks it)."""
+    path = _export_path(key)
+    return path is not None and path.exists()
+
+
+def load_export(key: str):
+    """(``jax.export.Exported``, output treedef) stored under ``key``, or None: no entry, an
+    unreadable one, or one whose recorded key text differs from ``key`` (never a stale one)."""
+    path = _export_path(key)
+    if path is None or not path.exists():
+        return None
+    try:
+        import jax
+
+        with open(path, "rb") as f:
+            entry = pickle.load(f)  # noqa: S301 — our own cache folder, like JAX's executables
+        if not isinstance(entry, dict) or entry.get("key") != key:
+            return None
+        return jax.export.deserialize(bytearray(entry["exported"])), entry["out_tree"]
+    except Exception:  # noqa: BLE001 — a corrupt or foreign entry is a miss, never an error
+        return None
+
+
+def save_export(key: str, exported, out_tree) -> bool:
+    """Store ``exported`` (a ``jax.export.Exported``) and the output treedef of the kernel that
+    wraps it under ``key``, atomically (a temporary file renamed). Returns whether it wrote."""
+    path = _export_path(key)
+    if path is None:
+        return False
+    try:
+        blob = pickle.dumps({"key": key, "exported": bytes(exported.serialize()),
+                             "out_tree": out_tree}, protocol=pickle.HIGHEST_PROTOCOL)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
+        tmp.write_bytes(blob)
+        os.replace(tmp, path)
+        return True
+    except Exception:  # noqa: BLE001 — an unwritable cache is no cache
+        return False

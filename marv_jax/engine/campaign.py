@@ -85,8 +85,10 @@ from marv_jax.store.results import verify as verify  # the store's check, JAX-fr
 
 LANES = 8  # per-device batch granularity (see the module docstring)
 
-# Number of times each kernel kind was traced (the tests check that a campaign traces once).
+# Number of times each kernel kind was traced (the tests check that a campaign traces once),
+# and loaded as an exported program instead (``cache.load_export``: no trace).
 TRACE_COUNT = {"sweep": 0, "history": 0}
+LOAD_COUNT = {"sweep": 0, "history": 0}
 _KERNELS: dict[Any, Any] = {}
 
 
@@ -189,6 +191,8 @@ class Kernel:
     compile_s: float
     save_every: int
     cache: str = "off"  # the persistent cache: 'hit' (loaded), 'miss' (compiled), 'off', 'mixed'
+    export: str = "off"  # the exported program: 'hit' (loaded, not traced), 'miss' (traced and
+    #                     stored), 'off' (the cache is off), 'fallback: why' (traced, not exported)
 
     def put(self, plant: Plant, leaves) -> simulate.Params:
         arrays = [jax.device_put(leaf, self.batch_sharding) for leaf in leaves]
@@ -201,7 +205,7 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every)
     if key in _KERNELS:
         kern = _KERNELS[key]
-        return dataclasses.replace(kern, compile_s=0.0, cache="process",
+        return dataclasses.replace(kern, compile_s=0.0, cache="process", export="process",
                                    nominal_on_device=_replicate(plant, kern.replicated))
     cache.ensure_configured()
     if batch % (LANES * len(devices)):
@@ -231,12 +235,102 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     x64 = jax.enable_x64(False) if plant.np_dtype == np.float32 else contextlib.nullcontext()
     t0 = time.perf_counter()
     with x64, cache.counter() as counts:
-        compiled = jax.jit(kernel, in_shardings=(shardings,)).lower(abstract).compile()
+        why = cache.export_available()
+        if why is None:
+            try:
+                compiled, export = _exported_kernel(plant, kernel, kind, save_every, batch,
+                                                    devices, shardings, abstract)
+            except Exception as exc:  # noqa: BLE001 — a program that cannot be exported is traced
+                why = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        if why is not None:
+            compiled = jax.jit(kernel, in_shardings=(shardings,)).lower(abstract).compile()
+            export = "off" if cache.current_dir() is None else f"fallback: {why}"
     compile_s = time.perf_counter() - t0
     kern = Kernel(compiled, batch, devices, batch_sh, repl, None, compile_s, save_every,
-                  cache.describe(counts))
+                  cache.describe(counts), export)
     _KERNELS[key] = kern
     return dataclasses.replace(kern, nominal_on_device=_replicate(plant, repl))
+
+
+def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
+    """The key of a kernel's exported program (``cache.export_key``): the package source and
+    JAX versions, and everything static the trace depends on — kind and ``save_every``, batch
+    (samples), the device count, platform and kind, the plant's structure (tree, static fields,
+    dispersed leaves, dtype, early exit), which leaves are batched, every leaf's shape and
+    dtype, and the JAX flags that change a trace (64-bit types as in ``get_kernel``: off for a
+    float32 plant)."""
+    is_none = lambda x: x is None  # noqa: E731
+    axes = tuple(jax.tree_util.tree_leaves(plant.in_axes, is_leaf=is_none))
+    leaves = jax.tree_util.tree_leaves(plant.nominal)
+    if len(axes) != len(leaves):
+        raise ValueError("the plant's leaves and axes do not line up")
+    x64 = bool(jax.config.jax_enable_x64) and plant.np_dtype != np.float32
+    description = ("history" if save_every else "sweep", int(save_every), int(batch),
+                   len(devices), devices[0].platform, devices[0].device_kind,
+                   repr(plant.structure_key()), axes,
+                   tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves), x64,
+                   bool(jax.config.jax_threefry_partitionable),
+                   str(jax.config.jax_default_matmul_precision),
+                   str(jax.config.jax_numpy_dtype_promotion))
+    return cache.export_key(description)
+
+
+def export_ready(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:
+    """Whether :func:`get_kernel` would load this kernel's exported program (no trace)."""
+    return cache.export_available() is None and cache.has_export(
+        export_key(plant, batch, tuple(devices), save_every))
+
+
+class _FlatCall:
+    """A compiled program of flat leaves called like the traced kernel: ``self(params)`` →
+    the kernel's output tree (``out_tree``), ``params`` flattened in the plant's leaf order."""
+
+    def __init__(self, compiled, out_tree):
+        self.compiled, self.out_tree = compiled, out_tree
+
+    def __call__(self, p):
+        flat = self.compiled(*jax.tree_util.tree_leaves(p))
+        return jax.tree_util.tree_unflatten(self.out_tree, flat)
+
+
+def _exported_kernel(plant: Plant, kernel, kind: str, save_every: int, batch: int, devices,
+                     shardings, abstract) -> tuple[_FlatCall, str]:
+    """The kernel through ``jax.export`` (``marv_jax.cache``'s exported programs): loaded from
+    the cache folder when a run of the same source, JAX and static structure stored it (no
+    trace), else traced, exported and stored. Either way the program compiled is the exported
+    one — ``jit(exported.call)``, a hit in JAX's persistent cache from the second run on — so a
+    cold and a warm run run the same executable. Returns (callable, 'hit' | 'miss').
+
+    The exported function takes the plant's leaves flat (the ``Params`` classes need no
+    serialisation) and returns its outputs flat; the output treedef is stored beside it.
+    Per-device batch, shardings and devices enter the key, so the sharded program of
+    ``--devices N`` is exported like the one of a single device."""
+    ptree = jax.tree_util.tree_structure(plant.nominal)
+    flat_sh = tuple(jax.tree_util.tree_leaves(shardings))
+    flat_abs = tuple(jax.tree_util.tree_leaves(abstract))
+    if not len(flat_sh) == len(flat_abs) == ptree.num_leaves:
+        raise ValueError("the plant's leaves and shardings do not line up")
+    key = export_key(plant, batch, devices, save_every)
+    stored = cache.load_export(key)
+    if stored is not None:
+        exported, out_tree = stored
+        LOAD_COUNT[kind] += 1
+        state = "hit"
+    else:
+        box = []
+
+        def flat_kernel(*leaves):
+            out = kernel(jax.tree_util.tree_unflatten(ptree, leaves))
+            flat, tree = jax.tree_util.tree_flatten(out)
+            box.append(tree)
+            return flat
+
+        exported = jax.export.export(jax.jit(flat_kernel, in_shardings=flat_sh))(*flat_abs)
+        out_tree = box[-1]
+        cache.save_export(key, exported, out_tree)
+        state = "miss"
+    compiled = jax.jit(exported.call, in_shardings=flat_sh).lower(*flat_abs).compile()
+    return _FlatCall(compiled, out_tree), state
 
 
 def _replicate(plant: Plant, repl: NamedSharding):
@@ -551,11 +645,14 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     # The history kernel compiles on a second thread: no second compile after the sweep. A
     # compile is C++ on one core, so a cold run compiles both kernels at once; a cache hit is
     # mostly Python tracing (one thread at a time), so a run whose shape was compiled before
-    # (``cache.seen``, a hint) traces the history kernel while the sweep runs instead.
+    # (``cache.seen``, a hint) traces the history kernel while the sweep runs instead — unless
+    # its exported program is stored (no trace: both kernels load at once, before the sweep).
     will_complete = len(done) + len(todo) == total
     want_hist = bool(histories and todo and will_complete and histories_wanted(c, out))
     shape = (repr(plant.structure_key()), batch, tuple(d.id for d in devs))
-    warm = want_hist and cache.seen(shape)
+    warm = (want_hist and cache.seen(shape)
+            and not export_ready(plant, LANES, select_devices(None)[:1],
+                                 c.outputs.histories.save_every))
     hist_pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="marv-history")
     hist_kernel = (hist_pool.submit(_timed_history_kernel, c, plant) if want_hist and not warm
                    else None)
@@ -566,7 +663,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                      "device(s))…")
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
-                timings["cache"] = {"sweep": kern.cache}
+                timings["cache"] = {"sweep": kern.cache, "export": {"sweep": kern.export}}
                 if warm:
                     hist_kernel = hist_pool.submit(_timed_history_kernel, c, plant)
                 cache.remember(shape)
@@ -602,7 +699,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                     _say(quiet, f"{c.name}: waiting for the history kernel's compile…")
                 kern_h, compile_h = hist_kernel.result()
                 timings["history_compile_s"] = round(compile_h, 3)
-                timings.setdefault("cache", {})["history"] = kern_h.cache
+                cache_t = timings.setdefault("cache", {})
+                cache_t["history"] = kern_h.cache
+                cache_t.setdefault("export", {})["history"] = kern_h.export
             _say(quiet, f"{c.name}: re-running the saved histories…")
             result.histories_written = write_histories(c, out)
             timings["histories_s"] = round(time.perf_counter() - t0, 3)
@@ -890,4 +989,4 @@ __all__ = ["run_campaign", "compute_rows", "compute_rows_from_values", "rerun_sa
            "config_hash", "hashed_fields",
            "resolved_campaign", "resolve", "n_chunks", "chunk_ids", "parse_shard", "Plant",
            "get_kernel", "batched_run", "kernel_batch", "select_devices", "RunResult", "LANES",
-           "TRACE_COUNT"]
+           "TRACE_COUNT", "LOAD_COUNT"]

@@ -58,10 +58,12 @@ def ref(work):
     yaml_path = write_yaml(work["root"] / "tiny.yaml", TINY)
     c = config.load_campaign(yaml_path)
     campaign._KERNELS.clear()
-    before = dict(campaign.TRACE_COUNT)
+    before = dict(campaign.TRACE_COUNT), dict(campaign.LOAD_COUNT)
     out = work["root"] / "ref"
     result = campaign.run_campaign(c, out, quiet=True)
-    traces = {k: campaign.TRACE_COUNT[k] - before[k] for k in before}
+    # A kernel is traced, or loaded as an exported program stored by an earlier session.
+    traces = {k: campaign.TRACE_COUNT[k] - before[0][k] + campaign.LOAD_COUNT[k] - before[1][k]
+              for k in before[0]}
     return {"yaml": yaml_path, "campaign": c, "out": out, "result": result,
             "rows": read_rows(out), "traces": traces}
 
@@ -186,7 +188,7 @@ def test_config_hash_covers_results_not_operations():
 def test_reference_run_files_and_compile_once(ref):
     out, rows, res = ref["out"], ref["rows"], ref["result"]
     assert res.complete and not res.interrupted and res.chunks_done == [0, 1, 2]
-    assert ref["traces"] == {"sweep": 1, "history": 1}  # 3 chunks, one trace of each kernel
+    assert ref["traces"] == {"sweep": 1, "history": 1}  # 3 chunks, one trace (or load) each
     assert sorted(p.name for p in (out / "runs").iterdir()) == [
         "part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
     inputs = ["aero.cy_alpha", "aero.mz0", "aero.mz_alpha", "atmosphere.density_factor",

@@ -1,0 +1,146 @@
+"""The exported programs of the campaign kernels (``marv_jax.cache``'s export layer, issue 16):
+a kernel stored by one run is loaded by the next without a trace, runs bitwise like the traced
+kernel, and is never used once the package source or JAX differs.
+
+In process, on a tiny campaign (one kernel of batch 8 on one device), with a cache folder of
+the test's own; the cache's state of this process is put back afterwards.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from marv_jax import cache, campaign, config
+
+_EXACT = 0.0  # the same program on the same inputs: bitwise (largest |a − b| allowed)
+
+TINY = {
+    "name": "tiny_export",
+    "seed": 5,
+    "samples": 8,
+    "chunk_size": 8,
+    "initial": {"alt_m": 25000.0},
+    "command": {"profile": "step", "final_deg": 3.0},
+    "sim": {"duration_s": 0.05, "dt_s": 0.001, "save_every": 10},
+    "dispersions": [
+        {"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
+        {"path": "wind.azimuth_deg", "dist": "uniform", "low": 0.0, "high": 360.0},
+    ],
+}
+
+
+def _plant():
+    return campaign.Plant(config.campaign_from_dict(TINY))
+
+
+def _outputs(kern, plant):
+    ids = np.arange(kern.batch)
+    values = plant.sampler.values(ids)
+    return jax.device_get(kern.compiled(kern.put(plant, plant.leaves(values, ids))))
+
+
+def _kernel(plant):
+    campaign._KERNELS.clear()  # the process cache would hide the export layer
+    return campaign.get_kernel(plant, campaign.LANES, campaign.select_devices(1))
+
+
+def _max_diff(a, b) -> float:
+    diffs = jax.tree_util.tree_map(
+        lambda x, y: 0.0 if np.array_equal(x, y, equal_nan=True) else float("inf"), a, b)
+    return max(jax.tree_util.tree_leaves(diffs))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The tiny kernel traced with the cache off, then exported and stored into a fresh cache
+    folder (a miss), then loaded from it (a hit); the process's cache state restored after.
+    Two compiles of the model (the traced and the exported program) are this file's time."""
+    state = dict(cache._STATE)
+    previous = jax.config.jax_compilation_cache_dir
+    folder = tmp_path_factory.mktemp("export") / "cache"
+    plant = _plant()
+    try:
+        cache.configure(False)
+        traced = _kernel(plant)
+        out = {"plant": plant, "dir": folder, "traced": traced,
+               "ref": _outputs(traced, plant)}
+        cache.configure(True, folder)
+        before = dict(campaign.TRACE_COUNT), dict(campaign.LOAD_COUNT)
+        out["stored"] = _kernel(plant)
+        out["loaded"] = _kernel(plant)
+        out["traces"] = campaign.TRACE_COUNT["sweep"] - before[0]["sweep"]
+        out["loads"] = campaign.LOAD_COUNT["sweep"] - before[1]["sweep"]
+        yield out
+    finally:
+        campaign._KERNELS.clear()
+        cache._STATE.update(state)
+        jax.config.update("jax_compilation_cache_dir", previous)
+        cache._reset()
+
+
+def test_an_exported_kernel_round_trips_bitwise(runs):
+    """Traced (cache off), exported and stored (a miss), loaded (a hit: no trace): the same
+    metrics and statuses, bitwise."""
+    plant = runs["plant"]
+    assert runs["traced"].export == "off"
+    assert (runs["stored"].export, runs["stored"].cache) == ("miss", "miss")
+    assert (runs["loaded"].export, runs["loaded"].cache) == ("hit", "hit")
+    assert (runs["traces"], runs["loads"]) == (1, 1)  # the miss traced, the hit did not
+    assert len(list((runs["dir"] / cache.EXPORT_DIR).glob("*.bin"))) == 1
+    assert _max_diff(runs["ref"], _outputs(runs["stored"], plant)) <= _EXACT
+    assert _max_diff(runs["ref"], _outputs(runs["loaded"], plant)) <= _EXACT
+
+
+def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
+    """An edited package (another source hash), another JAX, or an entry whose recorded key
+    is not the one asked for: a miss, the kernel traced again."""
+    plant = runs["plant"]
+    monkeypatch.setitem(cache._STATE, "dir", runs["dir"])  # the folder of the stored entry
+    devs = campaign.select_devices(1)
+    key = campaign.export_key(plant, campaign.LANES, devs)
+    assert cache.load_export(key) is not None and campaign.export_ready(plant, campaign.LANES,
+                                                                        devs)
+    with monkeypatch.context() as m:
+        m.setattr(cache, "source_hash", lambda: "0" * 64)  # as if a model file had been edited
+        assert campaign.export_key(plant, campaign.LANES, devs) != key
+        assert not campaign.export_ready(plant, campaign.LANES, devs)
+        traces = campaign.TRACE_COUNT["sweep"]
+        assert _kernel(plant).export == "miss"
+        assert campaign.TRACE_COUNT["sweep"] == traces + 1
+    with monkeypatch.context() as m:
+        m.setattr(jax, "__version__", "0.0.0")
+        other = campaign.export_key(plant, campaign.LANES, devs)
+        assert other != key and cache.load_export(other) is None
+    # A file renamed to another key's name (or a hash collision) is refused by its own key text.
+    forged = cache._export_path(key + "x")
+    forged.write_bytes(cache._export_path(key).read_bytes())
+    assert cache.load_export(key + "x") is None
+    # The key covers the batch and the kind of kernel.
+    assert campaign.export_key(plant, 2 * campaign.LANES, devs) != key
+    assert campaign.export_key(plant, campaign.LANES, devs, save_every=10) != key
+
+
+def test_the_source_hash_sees_an_edit_anywhere(tmp_path):
+    """A changed byte, a new module or a renamed one in any subfolder changes the hash."""
+    (tmp_path / "model").mkdir()
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "model" / "b.py").write_text("y = 2\n")
+    (tmp_path / "notes.txt").write_text("not source\n")
+    h0 = cache.tree_hash(tmp_path)
+    (tmp_path / "notes.txt").write_text("still not source\n")
+    assert cache.tree_hash(tmp_path) == h0
+    (tmp_path / "model" / "b.py").write_text("y = 3\n")
+    h1 = cache.tree_hash(tmp_path)
+    assert h1 != h0
+    (tmp_path / "model" / "c.py").write_text("")
+    h2 = cache.tree_hash(tmp_path)
+    assert h2 != h1
+    (tmp_path / "model" / "c.py").rename(tmp_path / "model" / "d.py")
+    assert cache.tree_hash(tmp_path) not in (h0, h1, h2)
+    import marv_jax
+
+    assert cache.source_hash() == cache.tree_hash(Path(marv_jax.__file__).resolve().parent)
