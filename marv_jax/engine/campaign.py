@@ -628,6 +628,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     h = config_hash(c)
     state = preflight(c, out, force)
     devs = select_devices(devices)
+    cache_dir = cache.ensure_configured()  # before the plant's first small programs compile
     plant = Plant(c)
     total = n_chunks(c)
     runs = out / "runs"
@@ -639,7 +640,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     batch = kernel_batch(c.chunk_size, len(devs))
     timings: dict[str, Any] = {"compile_s": 0.0, "run_s": 0.0, "samples_run": 0,
                                "samples_per_s": None, "histories_s": 0.0,
-                               "cache_dir": str(cache.ensure_configured() or "off")}
+                               "cache_dir": str(cache_dir or "off")}
     interrupted = False
     written: list[int] = []
     # The history kernel compiles on a second thread: no second compile after the sweep. A

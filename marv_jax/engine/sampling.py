@@ -78,6 +78,9 @@ def dimensions(campaign) -> list[Dimension]:
     return out
 
 
+MIN_BUCKET = 1024  # the smallest batch of ids that mc_uniforms computes (a power of two)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 2))
 def _mc_uniforms_jit(seed: int, ids, n_dims: int):
     key = jax.random.key(seed)
@@ -100,7 +103,9 @@ def mc_uniforms(seed: int, ids: np.ndarray, n_dims: int) -> np.ndarray:
     n = len(ids)
     if n == 0:
         return np.zeros((0, n_dims), dtype=np.float64)
-    size = 1 << max(3, (n - 1).bit_length())  # power-of-two buckets: few compiles
+    # Power-of-two buckets of at least MIN_BUCKET ids: one program for a run's chunks and its
+    # histories' re-runs (a second compile cost 0.2 s of a warm start; 1024 ids take 0.6 ms).
+    size = 1 << max(MIN_BUCKET.bit_length() - 1, (n - 1).bit_length())
     padded = np.concatenate([ids, np.zeros(size - n, dtype=np.uint32)])
     u = _mc_uniforms_jit(int(seed), jnp.asarray(padded), int(n_dims))
     return np.asarray(u, dtype=np.float64)[:n]
