@@ -27,9 +27,12 @@ not depend on the chunk size, the chunk order, the device count or a resume; the
 
 On CPU, several cores become several JAX devices only with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX starts (``marv run
---devices N`` does it). The persistent compilation cache (``marv_jax.engine.cache``, on by default)
-makes a
-second run of the same campaign shape load its kernels instead of compiling them.
+--devices N`` does it). The persistent compilation cache (``marv_jax.engine.cache``, on by
+default) makes a second run of the same campaign shape load its kernels instead of compiling
+them, and its exported programs (``jax.export``, :func:`export_key`) let that run skip the trace
+too: with the cache on, a kernel is always compiled from its exported program
+(``jit(exported.call)``), the same executable whether the program was traced now or loaded; it
+is bitwise the traced one's.
 """
 
 from __future__ import annotations
