@@ -56,19 +56,21 @@ def _max_diff(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """The tiny kernel traced with the cache off, then exported and stored into a fresh cache
-    folder (a miss), then loaded from it (a hit); the process's cache state restored after.
-    Two compiles of the model (the traced and the exported program) are this file's time."""
+    """In a fresh cache folder, the tiny kernel traced as without the export layer (the
+    reference), then exported and stored (a miss), then loaded (a hit); the process's cache
+    state restored after. Two compiles of the model (the traced and the exported program) are
+    this file's time."""
     state = dict(cache._STATE)
     previous = jax.config.jax_compilation_cache_dir
     folder = tmp_path_factory.mktemp("export") / "cache"
     plant = _plant()
     try:
-        cache.configure(False)
-        traced = _kernel(plant)
+        cache.configure(True, folder)
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(cache, "export_available", lambda: "switched off by the test")
+            traced = _kernel(plant)
         out = {"plant": plant, "dir": folder, "traced": traced,
                "ref": _outputs(traced, plant)}
-        cache.configure(True, folder)
         before = dict(campaign.TRACE_COUNT), dict(campaign.LOAD_COUNT)
         out["stored"] = _kernel(plant)
         out["loaded"] = _kernel(plant)
@@ -86,8 +88,8 @@ def test_an_exported_kernel_round_trips_bitwise(runs):
     """Traced (cache off), exported and stored (a miss), loaded (a hit: no trace): the same
     metrics and statuses, bitwise."""
     plant = runs["plant"]
-    assert runs["traced"].export == "off"
-    assert (runs["stored"].export, runs["stored"].cache) == ("miss", "miss")
+    assert runs["traced"].export == "fallback: switched off by the test"
+    assert runs["stored"].export == "miss"
     assert (runs["loaded"].export, runs["loaded"].cache) == ("hit", "hit")
     assert (runs["traces"], runs["loads"]) == (1, 1)  # the miss traced, the hit did not
     assert len(list((runs["dir"] / cache.EXPORT_DIR).glob("*.bin"))) == 1
@@ -122,6 +124,20 @@ def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
     # The key covers the batch and the kind of kernel.
     assert campaign.export_key(plant, 2 * campaign.LANES, devs) != key
     assert campaign.export_key(plant, campaign.LANES, devs, save_every=10) != key
+
+
+def test_a_kernel_that_cannot_be_exported_is_traced(runs, monkeypatch):
+    """jax.export refusing a program: the kernel is traced as before (here a hit in JAX's cache:
+    the reference's executable) and the manifest's field says why."""
+    def refuse(*_args, **_kwargs):
+        raise RuntimeError("this program cannot be exported")
+
+    monkeypatch.setattr(cache, "source_hash", lambda: "1" * 64)  # no stored entry to load
+    monkeypatch.setattr(jax.export, "export", refuse)
+    kern = _kernel(runs["plant"])
+    assert kern.export == "fallback: RuntimeError: this program cannot be exported"
+    assert kern.cache == "hit"
+    assert _max_diff(runs["ref"], _outputs(kern, runs["plant"])) <= _EXACT
 
 
 def test_the_source_hash_sees_an_edit_anywhere(tmp_path):
