@@ -201,11 +201,13 @@ def tree_hash(root: str | Path) -> str:
 
 @functools.lru_cache(maxsize=1)
 def source_hash() -> str:
-    """:func:`tree_hash` of this package's own folder (once per process, ≈ 2 ms). An edit
-    anywhere in the package — the model, the kernel, a helper — changes it, so an exported
-    program traced from other source is never loaded (conservative: an edited docstring
-    invalidates too)."""
-    return tree_hash(Path(__file__).resolve().parent)
+    """:func:`tree_hash` of the whole ``marv_jax`` package folder, every subpackage included
+    (once per process, ≈ 2 ms). An edit anywhere in the package — the model, the kernel, a
+    helper — changes it, so an exported program traced from other source is never loaded
+    (conservative: an edited docstring invalidates too)."""
+    import marv_jax
+
+    return tree_hash(Path(marv_jax.__file__).resolve().parent)
 
 
 def export_key(description) -> str:

@@ -298,8 +298,8 @@ class _FlatCall:
 
 def _exported_kernel(plant: Plant, kernel, kind: str, save_every: int, batch: int, devices,
                      shardings, abstract) -> tuple[_FlatCall, str]:
-    """The kernel through ``jax.export`` (``marv_jax.cache``'s exported programs): loaded from
-    the cache folder when a run of the same source, JAX and static structure stored it (no
+    """The kernel through ``jax.export`` (``marv_jax.engine.cache``'s exported programs): loaded
+    from the cache folder when a run of the same source, JAX and static structure stored it (no
     trace), else traced, exported and stored. Either way the program compiled is the exported
     one — ``jit(exported.call)``, a hit in JAX's persistent cache from the second run on — so a
     cold and a warm run run the same executable. Returns (callable, 'hit' | 'miss').

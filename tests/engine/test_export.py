@@ -1,6 +1,6 @@
-"""The exported programs of the campaign kernels (``marv_jax.cache``'s export layer, issue 16):
-a kernel stored by one run is loaded by the next without a trace, runs bitwise like the traced
-kernel, and is never used once the package source or JAX differs.
+"""The exported programs of the campaign kernels (``marv_jax.engine.cache``'s export layer,
+issue 16): a kernel stored by one run is loaded by the next without a trace, runs bitwise like
+the traced kernel, and is never used once the package source or JAX differs.
 
 In process, on a tiny campaign (one kernel of batch 8 on one device), with a cache folder of
 the test's own; the cache's state of this process is put back afterwards.
@@ -14,7 +14,8 @@ import jax
 import numpy as np
 import pytest
 
-from marv_jax import cache, campaign, config
+from marv_jax.engine import cache, campaign
+from marv_jax.scenario import config
 
 _EXACT = 0.0  # the same program on the same inputs: bitwise (largest |a − b| allowed)
 
