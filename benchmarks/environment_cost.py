@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import layout
 
@@ -61,13 +61,13 @@ def main(argv=None) -> int:
     kernels, compile_s, inputs = {}, {}, {}
     for name, path in campaigns.items():
         c = layout.resolve(config.load_campaign(ROOT / path, sets))
-        plant = campaign.Plant(c)
-        devs = campaign.select_devices(None)
-        kern = campaign.get_kernel(plant, campaign.kernel_batch(c.chunk_size, len(devs)), devs)
+        plant = kernel.Plant(c)
+        devs = kernel.select_devices(None)
+        kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
         compile_s[name] = kern.compile_s
         chunks = []
         for k in range(layout.n_chunks(c)):
-            ids = campaign._pad(layout.chunk_ids(c, k), kern.batch)
+            ids = kernel.pad_ids(layout.chunk_ids(c, k), kern.batch)
             values = plant.sampler.values(ids)
             try:
                 leaves = plant.leaves(values, ids)

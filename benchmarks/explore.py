@@ -16,7 +16,7 @@ Writes ``benchmarks/explore.json`` (merged part by part) and re-renders RESULTS.
   rounds, ≈ 3 min);
 * ``chunks``: the campaign sweep of 16384 samples with chunk sizes 256 … 16384;
 * ``devices``: two XLA CPU devices (``--xla_force_host_platform_device_count=2``, the batch
-  sharded with NamedSharding by ``campaign.get_kernel``) against one, in a subprocess;
+  sharded with NamedSharding by ``kernel.get_kernel``) against one, in a subprocess;
 * ``flags``: XLA CPU flags, one subprocess each;
 * ``phase``: the per-step cost of a window with and without the manoeuvre (steps 0–300 vs
   0–3000), engine and Numba.
@@ -253,7 +253,7 @@ def part_devices():
                      "speed_up_vs_1_device": np.nan})
     return {"title": "Two XLA CPU devices (float64, 8192 samples, 30 steps)",
             "text": "`XLA_FLAGS=--xla_force_host_platform_device_count=2` in a subprocess; "
-                    "`campaign.get_kernel` shards each chunk over the devices with "
+                    "`kernel.get_kernel` shards each chunk over the devices with "
                     "`NamedSharding(mesh, P('batch'))` (what `marv run --devices 2` does). Numba "
                     "rows: the same machine's two cores used by `prange` (4096 samples, 100 "
                     "steps).",

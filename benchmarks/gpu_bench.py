@@ -64,7 +64,7 @@ def prepare(path: Path = PLANT_FILE, campaign_file: Path = CAMPAIGN) -> dict:
     import jax
     import numpy as np
 
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import layout
     from marv_jax.studies import worst_case
@@ -72,7 +72,7 @@ def prepare(path: Path = PLANT_FILE, campaign_file: Path = CAMPAIGN) -> dict:
     c = config.load_campaign(campaign_file, [])
     plants = {}
     for precision in ("float32", "float64"):
-        pl = campaign.Plant(c.model_copy(update={"precision": precision}))
+        pl = kernel.Plant(c.model_copy(update={"precision": precision}))
         box = worst_case.build_box(pl)
         lo, hi = [], []
         for path_, (_, factor) in zip(pl.paths, pl.attrs, strict=True):
@@ -161,13 +161,13 @@ class Bench:
         dtype = jax.numpy.float32 if self.precision == "float32" else jax.numpy.float64
         run = functools.partial(simulate.run, save_every=0, dtype=dtype)
 
-        def kernel(p):  # campaign.batched_run: the one vmap of the model
+        def kernel(p):  # kernel.batched_run: the one vmap of the model
             return jax.vmap(run, in_axes=(in_axes,))(p)
 
         p = self.params(batch, 0, n_steps)
         abstract = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), p)
         x64 = (jax.enable_x64(False) if self.precision == "float32"
-               else contextlib.nullcontext())  # as campaign.get_kernel
+               else contextlib.nullcontext())  # as kernel.get_kernel
         t0 = time.perf_counter()
         with x64:
             compiled = jax.jit(kernel).lower(abstract).compile()

@@ -133,7 +133,7 @@ def render(res: dict, explore: dict | None = None) -> str:
               "≈ 200–300 MB before any work). The engine is timed as `marv run` runs it: the "
               f"campaign kernel compiled ahead of time for a batch of `chunk_size` = "
               f"{res.get('chunk', 1024)} samples sharded over one XLA host device per core "
-              "(rounded up to 8 lanes per device, `campaign.LANES`; N = 1 and 100 use chunks of "
+              "(rounded up to 8 lanes per device, `kernel.LANES`; N = 1 and 100 use chunks of "
               "1 and 100, counting only the real samples), chunk k+1 "
               "dispatched before chunk k is fetched, sampling and host transfers included. "
               "Numba's compile time is the first call of the kernel; NumPy has none; diffrax "

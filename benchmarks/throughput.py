@@ -185,7 +185,7 @@ def cost_per_step(precision: str, batch: int = 1024) -> dict:
     res = {}
     import contextlib
 
-    # as campaign.get_kernel: a float32 kernel is traced with 64-bit types off
+    # as kernel.get_kernel: a float32 kernel is traced with 64-bit types off
     x64 = jax.enable_x64(False) if precision == "float32" else contextlib.nullcontext()
     parts = (("step", step), ("vector_field", field)) if precision == "float64" else (
         ("step", step),)
@@ -318,8 +318,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
     elif impl == "jax_soa":
         from benchmarks import baselines_jax_soa as bj
         from benchmarks import baselines_numpy
-        from marv_jax.engine import campaign
-
+        from marv_jax.engine import kernel
         pl = scenario.plant()
         x, d, m, s, _ = bj.run(scenario.host_params(pl, N_CHECK), N_CHECK)
         err = _state_error(x.T, ref["x"])
@@ -338,7 +337,7 @@ def worker(impl: str, precision: str, sizes: list[int], ref_path: str, out_path:
                 warm = scenario.host_params(pl, chunk)
                 kernels[key] = bj.kernel(baselines_numpy.param_table(warm, chunk), steps,
                                          scenario.DT,
-                                         campaign.kernel_batch(chunk, len(jax.devices())))
+                                         kernel.kernel_batch(chunk, len(jax.devices())))
                 compile_s = kernels[key][3]
                 bj.run(warm, chunk, n_steps=steps, chunk=chunk, compiled=kernels[key])
             pb = scenario.host_params(pl, n)

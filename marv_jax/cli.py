@@ -81,12 +81,12 @@ def _simulate_sample(args) -> int:
     """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
     (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
     from marv_jax.analysis import run_plots
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import io, layout
 
     c = config.load_campaign(args.scenario, args.set)
-    row, df = campaign.rerun_sample(c, args.sample)
+    row, df = kernel.rerun_sample(c, args.sample)
     out = Path(args.out)
     if problem := io.writable_dir_problem(out):
         raise config.ConfigError(f"{out}: output directory not writable: {problem}")
@@ -160,7 +160,6 @@ def _run_dask(args, c, out: Path, shard) -> int:
 
 def _merge(args) -> int:
     from marv_jax.engine import campaign
-
     info = campaign.merge(args.dirs, args.out, force=args.force)
     state = "complete" if info["complete"] else "INCOMPLETE (see `marv verify`)"
     print(f"merged {len(args.dirs)} folder(s) into {args.out}: copied {info['copied']} part "

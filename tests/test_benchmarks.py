@@ -196,12 +196,12 @@ def test_gpu_plant_file_is_current():
 
     got = pickle.loads(gpu_bench.PLANT_FILE.read_bytes())
     assert got["format"] == gpu_bench.FORMAT
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import layout
 
     c = config.load_campaign(gpu_bench.CAMPAIGN, [])
     assert got["config_hash"] == layout.config_hash(c), "re-run --prepare"
-    want = campaign.Plant(c)
+    want = kernel.Plant(c)
     assert (jax.tree_util.tree_structure(got["plants"]["float64"]["nominal"])
             == jax.tree_util.tree_structure(want.nominal)), "re-run --prepare"

@@ -125,17 +125,16 @@ def _campaign_of(spec: dict):
 
 def _kernel_of(spec: dict, devices: int | None):
     """(campaign, plant, kernel, devices, setup seconds: 0 when cached) for this process."""
-    from marv_jax.engine import campaign
-
+    from marv_jax.engine import kernel
     key = ("kernel", spec["key"], devices)
     with _LOCK:
         if key in _STATE:
             return (*_STATE[key], 0.0)
         t0 = time.perf_counter()
         c = _campaign_of(spec)
-        devs = campaign.select_devices(devices)
-        plant = campaign.Plant(c)
-        kern = campaign.get_kernel(plant, campaign.kernel_batch(c.chunk_size, len(devs)), devs)
+        devs = kernel.select_devices(devices)
+        plant = kernel.Plant(c)
+        kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
         _STATE[key] = (c, plant, kern, devs)
         return (c, plant, kern, devs, time.perf_counter() - t0)
 
@@ -177,7 +176,6 @@ def run_chunk(spec: dict, out_dir: str, k: int, devices: int | None = None) -> d
 def write_histories_task(spec: dict, out_dir: str) -> bool:
     """The histories step (``campaign.write_histories``) as a task, on a worker."""
     from marv_jax.engine import campaign
-
     return campaign.write_histories(_campaign_of(spec), out_dir)
 
 
@@ -363,15 +361,14 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
 
 def _device_fields(c, results: list[dict]) -> dict:
     """The manifest's ``platform``/``devices``/``kernel`` from what the workers reported."""
-    from marv_jax.engine import campaign
-
+    from marv_jax.engine import kernel
     ran = [r for r in results if not r["skipped"]]
     if not ran:
         return {}
     workers = sorted({r["worker"] or str(r["pid"]) for r in ran})
     return {"platform": ran[0]["platform"],
             "devices": {"count": ran[0]["devices"], "per": "worker", "workers": workers},
-            "kernel": {"lanes": campaign.LANES, "batch": ran[0]["batch"]}}
+            "kernel": {"lanes": kernel.LANES, "batch": ran[0]["batch"]}}
 
 
 def print_summary(c, out: Path, result) -> None:

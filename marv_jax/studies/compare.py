@@ -127,16 +127,15 @@ def precompile(camps: dict, devices: int | None = None) -> dict:
     to n compiles overlap (the CPU time is the same; on busy cores nothing is gained). The
     kernels land in the runner's cache, where ``run_campaign`` finds them. Returns variant →
     compile seconds (overlapping wall times)."""
-    from marv_jax.engine import campaign
-
+    from marv_jax.engine import kernel
     if not camps:
         return {}
-    devs = campaign.select_devices(devices)
+    devs = kernel.select_devices(devices)
 
     def one(c):
         c = layout.resolve(c)
-        batch = campaign.kernel_batch(c.chunk_size, len(devs))
-        return campaign.get_kernel(campaign.Plant(c), batch, devs).compile_s
+        batch = kernel.kernel_batch(c.chunk_size, len(devs))
+        return kernel.get_kernel(kernel.Plant(c), batch, devs).compile_s
 
     workers = max(1, min(len(camps), os.cpu_count() or 1))
     with cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="marv-compile") as ex:
@@ -150,7 +149,6 @@ def run_compare(path: str | Path, controllers: Sequence[str] | str = DEFAULT_CON
     """Run the campaign once per controller variant into ``out/<variant>/`` and write
     ``compare.md``, ``compare.csv`` and ``overshoot_hist.png`` into ``out``."""
     from marv_jax.engine import campaign
-
     names = parse_controllers(controllers)  # before anything runs
     overrides = list(overrides) + ([f"samples={samples}"] if samples is not None else [])
     camps = variant_campaigns(path, names, overrides)

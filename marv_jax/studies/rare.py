@@ -626,11 +626,11 @@ def _air_plant(c, n_wind: int, n_density: int):
     the dispersed leaves and the key) instead of drawing them from the key."""
     import jax
 
-    from marv_jax.engine import campaign as camp
+    from marv_jax.engine import kernel
     from marv_jax.model.types import Draws
     from marv_jax.scenario import config
 
-    class AirPlant(camp.Plant):
+    class AirPlant(kernel.Plant):
         def __init__(self, c):
             super().__init__(c)
             z = Draws(np.zeros((n_wind, 2), self.np_dtype), np.zeros((n_density,), self.np_dtype),
@@ -655,8 +655,8 @@ class CampaignProblem:
 
     Coordinates: one per dispersion entry that is not ``fixed`` (a group is one coordinate), in
     list order (``names``). A point u (N, d) → uniforms Φ(u) (clipped to [2⁻⁵³, 1 − 2⁻⁵³]) →
-    ``sampling.inverse_cdf`` → the input columns of ``campaign.rows_frame`` → the campaign's own
-    compiled kernel (``campaign.get_kernel``, one program for every call, batches padded to it).
+    ``sampling.inverse_cdf`` → the input columns of ``kernel.rows_frame`` → the campaign's own
+    compiled kernel (``kernel.get_kernel``, one program for every call, batches padded to it).
 
     **The air's coordinates** (``air``, where the wind or the density is layered): then the
     standard normals ε of the layered profiles (the innovations of their Gauss–Markov sequences,
@@ -674,7 +674,7 @@ class CampaignProblem:
 
     def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None,
                  air: bool = True):
-        from marv_jax.engine import campaign as camp
+        from marv_jax.engine import kernel
         from marv_jax.model import wind
         from marv_jax.numerics.metrics import METRIC_COLUMNS
 
@@ -687,7 +687,7 @@ class CampaignProblem:
                               "distribution; rare events need mc (lhs/sobol: their marginals)")
         self.campaign = c
         self.metric = metric
-        self.plant = camp.Plant(c)
+        self.plant = kernel.Plant(c)
         self.dims = self.plant.sampler.dims
         self.coords = [d for d in self.dims if d.entry.dist != "fixed"]
         if not self.coords:
@@ -704,11 +704,11 @@ class CampaignProblem:
         self.air_names = ([f"air.wind_speed[{k}]" for k in range(self.n_wind)]
                           + [f"air.wind_direction[{k}]" for k in range(self.n_wind)]
                           + [f"air.density[{k}]" for k in range(self.n_density)])
-        self.devs = camp.select_devices(devices)
-        self.batch = camp.kernel_batch(batch, len(self.devs))
+        self.devs = kernel.select_devices(devices)
+        self.batch = kernel.kernel_batch(batch, len(self.devs))
         self.run_plant = (_air_plant(c, self.n_wind, self.n_density) if self.air
                           else self.plant)
-        self.kern = camp.get_kernel(self.run_plant, self.batch, self.devs)
+        self.kern = kernel.get_kernel(self.run_plant, self.batch, self.devs)
         self.runs = 0
         self.seconds = 0.0
 
@@ -746,15 +746,14 @@ class CampaignProblem:
         ``noise_seed`` and the coordinates ``u.<name>``."""
         import jax
 
-        from marv_jax.engine import campaign as camp
-
+        from marv_jax.engine import kernel
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
         noise = np.asarray(noise, dtype=np.int64)
         frames = []
         t0 = time.perf_counter()
         for a in range(0, len(u), self.batch):
             part = np.arange(a, min(a + self.batch, len(u)))
-            padded = camp._pad(part, self.batch)
+            padded = kernel.pad_ids(part, self.batch)
             vals = self.values(u[padded])
             leaves = [(np.asarray(vals[p], dtype=np.float64) / f).astype(self.plant.np_dtype)
                       for p, (_, f) in zip(self.plant.paths, self.plant.attrs, strict=True)]
@@ -764,7 +763,7 @@ class CampaignProblem:
                 leaves.extend(z.astype(self.plant.np_dtype) for z in self.air_normals(u[padded]))
             metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.run_plant,
                                                                                leaves)))
-            fr = camp.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
+            fr = kernel.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
                                                            for k, v in vals.items()},
                                  metrics, status)
             frames.append(fr)

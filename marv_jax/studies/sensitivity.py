@@ -7,7 +7,7 @@ base samples and D dimensions, N a power of two) gives u ∈ [0, 1)^D, and colum
 the inverse CDF of dispersion d (``sampling.inverse_cdf``; a group's paths all take the same u,
 as in the sampler) — :func:`design_values` is ``Sampler.values`` with the design's u in place of
 the sampler's. The points run through the campaign's own compiled kernel
-(``campaign.compute_rows_from_values``, in chunks of ``chunk_size``); the campaign's ``seed``
+(``kernel.compute_rows_from_values``, in chunks of ``chunk_size``); the campaign's ``seed``
 seeds the design (and the bootstrap of the confidence intervals), its ``samples`` and
 ``sampler`` are not used.
 
@@ -203,7 +203,7 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     ``mc_samples`` > 0 also runs the campaign itself with ``samples = mc_samples`` (its own
     sampler, sample ids 0 … mc_samples − 1, what ``marv run --samples`` computes) through the
     same kernel, and adds its Spearman ρ as ``spearman_mc``."""
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.numerics.metrics import METRIC_COLUMNS
     from marv_jax.store import layout
 
@@ -220,17 +220,17 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     d = len(names)
     u = saltelli_design(d, n, seed)
     cs = min(chunk_size or c.chunk_size, len(u))  # one kernel for the design and the MC run
-    devs = campaign.select_devices(devices)
-    kern = campaign.get_kernel(campaign.Plant(layout.resolve(c)),
-                               campaign.kernel_batch(cs, len(devs)), devs)  # (cached) compile
+    devs = kernel.select_devices(devices)
+    kern = kernel.get_kernel(kernel.Plant(layout.resolve(c)),
+                               kernel.kernel_batch(cs, len(devs)), devs)  # (cached) compile
     t0 = time.perf_counter()
-    rows = campaign.compute_rows_from_values(c, design_values(c, u), devices=devices,
+    rows = kernel.compute_rows_from_values(c, design_values(c, u), devices=devices,
                                              chunk_size=cs)
     run_s = time.perf_counter() - t0
     mc_rows, mc_s = None, 0.0
     if mc_samples:
         t0 = time.perf_counter()
-        mc_rows = campaign.compute_rows(c.model_copy(update={"samples": int(mc_samples)}),
+        mc_rows = kernel.compute_rows(c.model_copy(update={"samples": int(mc_samples)}),
                                         np.arange(mc_samples), devices=devices, chunk_size=cs)
         mc_s = time.perf_counter() - t0
     status = rows["status"].astype(str).to_numpy()

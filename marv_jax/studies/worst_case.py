@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax.engine import sampling
-from marv_jax.engine.campaign import Plant, compute_rows
+from marv_jax.engine.kernel import Plant, compute_rows
 from marv_jax.model import simulate
 from marv_jax.model.command import final_value_rad
 from marv_jax.numerics import metrics
@@ -294,15 +294,14 @@ class Search:
 
     def exact(self, values: np.ndarray) -> list[dict]:
         """Exact (non-smooth) metrics of path-value rows ``values`` (n, paths): the campaign's
-        own compiled sweep kernel (``campaign.get_kernel``, the batch of its chunk size, shared
+        own compiled sweep kernel (``kernel.get_kernel``, the batch of its chunk size, shared
         with the Monte-Carlo start rows), every row with sample 0's random air (the air the
         surrogate holds)."""
-        from marv_jax.engine import campaign
-
+        from marv_jax.engine import kernel
         values = np.atleast_2d(np.asarray(values, dtype=np.float64))
         plant = self.plant
-        devs = campaign.select_devices(None)
-        kern = campaign.get_kernel(plant, campaign.kernel_batch(self.campaign.chunk_size,
+        devs = kernel.select_devices(None)
+        kern = kernel.get_kernel(plant, kernel.kernel_batch(self.campaign.chunk_size,
                                                                 len(devs)), devs)
         rows = []
         for start in range(0, len(values), kern.batch):

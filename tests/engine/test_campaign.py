@@ -26,7 +26,7 @@ import yaml
 from support import TINY, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
 from marv_jax import cli
-from marv_jax.engine import campaign, sampling
+from marv_jax.engine import campaign, kernel, sampling
 from marv_jax.numerics.integrate import history_times
 from marv_jax.numerics.metrics import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario import config
@@ -57,12 +57,12 @@ def ref(work):
     """The reference run (chunk size 8: three part files), traced and compiled from scratch."""
     yaml_path = write_yaml(work["root"] / "tiny.yaml", TINY)
     c = config.load_campaign(yaml_path)
-    campaign._KERNELS.clear()
-    before = dict(campaign.TRACE_COUNT), dict(campaign.LOAD_COUNT)
+    kernel._KERNELS.clear()
+    before = dict(kernel.TRACE_COUNT), dict(kernel.LOAD_COUNT)
     out = work["root"] / "ref"
     result = campaign.run_campaign(c, out, quiet=True)
     # A kernel is traced, or loaded as an exported program stored by an earlier session.
-    traces = {k: campaign.TRACE_COUNT[k] - before[0][k] + campaign.LOAD_COUNT[k] - before[1][k]
+    traces = {k: kernel.TRACE_COUNT[k] - before[0][k] + kernel.LOAD_COUNT[k] - before[1][k]
               for k in before[0]}
     return {"yaml": yaml_path, "campaign": c, "out": out, "result": result,
             "rows": read_rows(out), "traces": traces}
@@ -221,20 +221,20 @@ def test_reference_run_files_and_compile_once(ref):
     assert list(dict.fromkeys(worst["sample_id"])) == expect["sample_id"].tolist()[:2]
     assert list(hist.columns[:3]) == ["sample_id", "selection", "t_s"]
     # running it again finds everything done: nothing traced, nothing re-run
-    before = dict(campaign.TRACE_COUNT)
+    before = dict(kernel.TRACE_COUNT)
     again = campaign.run_campaign(ref["campaign"], out, quiet=True)
-    assert again.chunks_run == 0 and again.complete and campaign.TRACE_COUNT == before
+    assert again.chunks_run == 0 and again.complete and kernel.TRACE_COUNT == before
 
 
 def test_bitwise_equal_for_chunk_sizes_1_7_64(ref, work):
     c = ref["campaign"]
     for size in (1, 64):
-        assert_rows_equal(campaign.compute_rows(c, np.arange(24), chunk_size=size), ref["rows"])
+        assert_rows_equal(kernel.compute_rows(c, np.arange(24), chunk_size=size), ref["rows"])
     out = work["root"] / "chunk7"
-    before = campaign.TRACE_COUNT["sweep"]
+    before = kernel.TRACE_COUNT["sweep"]
     assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--chunk-size", "7",
                      "--quiet"]) == 0
-    assert campaign.TRACE_COUNT["sweep"] == before  # chunk 7 runs in the kernel of batch 8
+    assert kernel.TRACE_COUNT["sweep"] == before  # chunk 7 runs in the kernel of batch 8
     assert len(io.list_parts(out / "runs")) == 4
     assert_rows_equal(read_rows(out), ref["rows"])
 
@@ -294,7 +294,7 @@ def test_diverging_sample_is_a_row_and_spares_its_chunk(ref, work):
 
 def test_sigkill_then_resume_gives_the_uninterrupted_rows(ref, work):
     c = config.load_campaign(ref["yaml"], ["samples=400"])
-    expect = campaign.compute_rows(c, np.arange(400), chunk_size=64)
+    expect = kernel.compute_rows(c, np.arange(400), chunk_size=64)
     out = work["root"] / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "marv_jax.cli", "run", str(ref["yaml"]),
                              "--samples", "400", "--out", str(out), "--quiet"], cwd=REPO,
@@ -577,7 +577,7 @@ def test_shipped_campaigns_validate():
 
 def test_float32_precision_runs_close_to_float64(ref):
     c32 = config.campaign_from_dict(tiny(precision="float32"))
-    rows = campaign.compute_rows(c32, np.arange(24))
+    rows = kernel.compute_rows(c32, np.arange(24))
     assert rows["status"].astype(str).tolist() == ref["rows"]["status"].astype(str).tolist()
     for col in ("aero.cy_alpha", "wind.azimuth_deg"):  # inputs are the same (float64) draws
         np.testing.assert_array_equal(rows[col], ref["rows"][col])
@@ -591,9 +591,10 @@ import sys
 sys.path.insert(0, {root!r})
 import numpy as np
 from benchmarks import scenario
-from marv_jax.engine import campaign
+from marv_jax.engine import campaign, kernel
+from marv_jax.engine import kernel
 c = scenario.campaign_config(samples=16, chunk_size=16, extra={extra!r})
-campaign.compute_rows(c, np.arange(16), devices=2, chunk_size=32).to_parquet({out!r})
+kernel.compute_rows(c, np.arange(16), devices=2, chunk_size=32).to_parquet({out!r})
 """
 
 # Every random effect of the air on (docs/model.md §3a–3d): the start trimmed to it, layered wind
@@ -626,7 +627,7 @@ def flown(request):
 
     extra = request.param
     c = scenario.campaign_config(samples=16, chunk_size=16, extra=extra)
-    return c, campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=16), extra
+    return c, kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=16), extra
 
 
 def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
@@ -651,13 +652,13 @@ def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
     unrolled-stage step broke this in the last bits: simulate.STAGE_UNROLL; an unmaterialised
     air-relative trim broke the history re-run)."""
     c, a, extra = flown
-    b = campaign.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
+    b = kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=8)
     # flown and settled runs, so the metrics are defined (4 of 16 with the 4 ms delay)
     assert (a["status"] == "ok").sum() >= (4 if extra == SAMPLED else 8)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
-    part = campaign.compute_rows(c, np.arange(5, 13), devices=1, chunk_size=8)
+    part = kernel.compute_rows(c, np.arange(5, 13), devices=1, chunk_size=8)
     pd.testing.assert_frame_equal(part, a.iloc[5:13].reset_index(drop=True), check_exact=True)
-    for sid, row, traj in campaign.rerun_samples(c, [0, 3], 100):
+    for sid, row, traj in kernel.rerun_samples(c, [0, 3], 100):
         for m in METRIC_COLUMNS:
             assert campaign._same(row[m], a.iloc[sid][m]), (sid, m)
         if extra:  # the air really is random: turbulence and a gust in the history

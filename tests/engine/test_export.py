@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import pytest
 
-from marv_jax.engine import cache, campaign
+from marv_jax.engine import cache, kernel
 from marv_jax.scenario import config
 
 _EXACT = 0.0  # the same program on the same inputs: bitwise (largest |a − b| allowed)
@@ -35,7 +35,7 @@ TINY = {
 
 
 def _plant():
-    return campaign.Plant(config.campaign_from_dict(TINY))
+    return kernel.Plant(config.campaign_from_dict(TINY))
 
 
 def _outputs(kern, plant):
@@ -45,8 +45,8 @@ def _outputs(kern, plant):
 
 
 def _kernel(plant):
-    campaign._KERNELS.clear()  # the process cache would hide the export layer
-    return campaign.get_kernel(plant, campaign.LANES, campaign.select_devices(1))
+    kernel._KERNELS.clear()  # the process cache would hide the export layer
+    return kernel.get_kernel(plant, kernel.LANES, kernel.select_devices(1))
 
 
 def _max_diff(a, b) -> float:
@@ -72,14 +72,14 @@ def runs(tmp_path_factory):
             traced = _kernel(plant)
         out = {"plant": plant, "dir": folder, "traced": traced,
                "ref": _outputs(traced, plant)}
-        before = dict(campaign.TRACE_COUNT), dict(campaign.LOAD_COUNT)
+        before = dict(kernel.TRACE_COUNT), dict(kernel.LOAD_COUNT)
         out["stored"] = _kernel(plant)
         out["loaded"] = _kernel(plant)
-        out["traces"] = campaign.TRACE_COUNT["sweep"] - before[0]["sweep"]
-        out["loads"] = campaign.LOAD_COUNT["sweep"] - before[1]["sweep"]
+        out["traces"] = kernel.TRACE_COUNT["sweep"] - before[0]["sweep"]
+        out["loads"] = kernel.LOAD_COUNT["sweep"] - before[1]["sweep"]
         yield out
     finally:
-        campaign._KERNELS.clear()
+        kernel._KERNELS.clear()
         cache._STATE.update(state)
         jax.config.update("jax_compilation_cache_dir", previous)
         cache._reset()
@@ -103,28 +103,28 @@ def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
     is not the one asked for: a miss, the kernel traced again."""
     plant = runs["plant"]
     monkeypatch.setitem(cache._STATE, "dir", runs["dir"])  # the folder of the stored entry
-    devs = campaign.select_devices(1)
-    key = campaign.export_key(plant, campaign.LANES, devs)
-    assert cache.load_export(key) is not None and campaign.export_ready(plant, campaign.LANES,
+    devs = kernel.select_devices(1)
+    key = kernel.export_key(plant, kernel.LANES, devs)
+    assert cache.load_export(key) is not None and kernel.export_ready(plant, kernel.LANES,
                                                                         devs)
     with monkeypatch.context() as m:
         m.setattr(cache, "source_hash", lambda: "0" * 64)  # as if a model file had been edited
-        assert campaign.export_key(plant, campaign.LANES, devs) != key
-        assert not campaign.export_ready(plant, campaign.LANES, devs)
-        traces = campaign.TRACE_COUNT["sweep"]
+        assert kernel.export_key(plant, kernel.LANES, devs) != key
+        assert not kernel.export_ready(plant, kernel.LANES, devs)
+        traces = kernel.TRACE_COUNT["sweep"]
         assert _kernel(plant).export == "miss"
-        assert campaign.TRACE_COUNT["sweep"] == traces + 1
+        assert kernel.TRACE_COUNT["sweep"] == traces + 1
     with monkeypatch.context() as m:
         m.setattr(jax, "__version__", "0.0.0")
-        other = campaign.export_key(plant, campaign.LANES, devs)
+        other = kernel.export_key(plant, kernel.LANES, devs)
         assert other != key and cache.load_export(other) is None
     # A file renamed to another key's name (or a hash collision) is refused by its own key text.
     forged = cache._export_path(key + "x")
     forged.write_bytes(cache._export_path(key).read_bytes())
     assert cache.load_export(key + "x") is None
     # The key covers the batch and the kind of kernel.
-    assert campaign.export_key(plant, 2 * campaign.LANES, devs) != key
-    assert campaign.export_key(plant, campaign.LANES, devs, save_every=10) != key
+    assert kernel.export_key(plant, 2 * kernel.LANES, devs) != key
+    assert kernel.export_key(plant, kernel.LANES, devs, save_every=10) != key
 
 
 def test_a_kernel_that_cannot_be_exported_is_traced(runs, monkeypatch):

@@ -32,7 +32,7 @@ from scipy.linalg import solve_discrete_lyapunov
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
-from marv_jax.engine import campaign, sampling
+from marv_jax.engine import kernel, sampling
 from marv_jax.model import aero, atmosphere, kinematics, simulate, wind
 from marv_jax.model.vehicle import trim_alpha_rad
 from marv_jax.numerics import metrics
@@ -295,7 +295,7 @@ _SEED = 7
 @pytest.fixture(scope="module")
 def layered():
     p = _params(TRIM, *_LAYERED)
-    keys = campaign.sample_keys(_SEED, np.arange(_N_KEYS))
+    keys = kernel.sample_keys(_SEED, np.arange(_N_KEYS))
     d = jax.device_get(_draw_batch(jnp.asarray(keys), p.wind, p.atmosphere))
     return p, keys, d
 
@@ -358,7 +358,7 @@ def test_speed_factor_is_uniform_with_the_arcsine_correlation(layered):
 def test_layered_profile_depends_on_seed_and_sample_id_only(layered):
     p, keys, d = layered
     ids = np.array([17, 3, 19_999])
-    again = jax.device_get(_draw_batch(jnp.asarray(campaign.sample_keys(_SEED, ids)), p.wind,
+    again = jax.device_get(_draw_batch(jnp.asarray(kernel.sample_keys(_SEED, ids)), p.wind,
                                        p.atmosphere))
     np.testing.assert_array_equal(again.wind_knots_mps, d.wind_knots_mps[ids])
     np.testing.assert_array_equal(again.log_density_knots, d.log_density_knots[ids])
@@ -366,7 +366,7 @@ def test_layered_profile_depends_on_seed_and_sample_id_only(layered):
     single = np.stack([config.sample_key_data(_SEED, int(i)) for i in ids])
     alone = jax.device_get(_draw_batch(jnp.asarray(single), p.wind, p.atmosphere))
     np.testing.assert_array_equal(alone.wind_knots_mps, d.wind_knots_mps[ids])
-    other = jax.device_get(_draw_batch(jnp.asarray(campaign.sample_keys(_SEED + 1, ids)),
+    other = jax.device_get(_draw_batch(jnp.asarray(kernel.sample_keys(_SEED + 1, ids)),
                                        p.wind, p.atmosphere))
     assert not np.any(other.wind_knots_mps == d.wind_knots_mps[ids])
 
@@ -534,7 +534,7 @@ _COMPONENTS = ("u", "v", "w")
 @pytest.fixture(scope="module")
 def turbulence():
     p = _params(TURBULENCE)
-    keys = campaign.sample_keys(int(config.load_scenario(TURBULENCE).seed), np.arange(_N_TURB))
+    keys = kernel.sample_keys(int(config.load_scenario(TURBULENCE).seed), np.arange(_N_TURB))
     axes = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, p), key=0)
     batched = jax.jit(jax.vmap(functools.partial(simulate.run, save_every=_TURB_SAVE_EVERY),
                                in_axes=(axes,)))
@@ -780,13 +780,13 @@ def test_cli_simulate_returns_2_on_bad_environment(tmp_path, capsys):
 def test_sample_key_is_fold_in_of_seed_and_id():
     for seed in (0, 11, 2**40 + 3):
         ids = np.array([0, 1, 7, 1023, 2**31 - 1, 2**32 - 1])
-        batch = campaign.sample_keys(seed, ids)
+        batch = kernel.sample_keys(seed, ids)
         u = sampling.mc_uniforms(seed, ids, 2)
         for j, i in enumerate(ids):
             key = config.sample_key_data(seed, int(i))
             assert key.dtype == np.uint32 and key.shape == (2,)
             np.testing.assert_array_equal(key, batch[j])
-            np.testing.assert_array_equal(key, campaign.sample_keys(seed, [i])[0])
+            np.testing.assert_array_equal(key, kernel.sample_keys(seed, [i])[0])
             direct = jax.random.key_data(jax.random.fold_in(jax.random.key(seed), np.uint32(i)))
             np.testing.assert_array_equal(key, np.asarray(direct))
             # the mc sampler folds its dimension d into the same per-sample key

@@ -241,12 +241,12 @@ def _key_normals(c, prob, ids):
     ``prob.air_names``."""
     import jax
 
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.model import wind
 
     p = prob.plant.nominal
     z = jax.vmap(lambda k: wind.draw_normals(p.wind, p.atmosphere, k, np.float64))(
-        campaign.sample_keys(c.seed, ids))
+        kernel.sample_keys(c.seed, ids))
     w, dn = np.asarray(z.wind_knots_mps), np.asarray(z.log_density_knots)
     return np.concatenate([w[:, :, 0], w[:, :, 1], dn], axis=1)
 
@@ -281,7 +281,7 @@ def test_air_coordinates_have_the_campaigns_law(problem):
 
     import jax
 
-    from marv_jax.engine import campaign
+    from marv_jax.engine import kernel
     from marv_jax.model import simulate
 
     c, prob = problem
@@ -292,7 +292,7 @@ def test_air_coordinates_have_the_campaigns_law(problem):
     w_key, d_key = _knots(prob, eps)
     ref = jax.jit(jax.vmap(lambda k: simulate.with_draws(
         dataclasses.replace(prob.plant.nominal, key=k)).draws))(
-        campaign.sample_keys(c.seed, ids[:50]))
+        kernel.sample_keys(c.seed, ids[:50]))
     np.testing.assert_array_equal(w_key[:50], np.asarray(ref.wind_knots_mps))
     np.testing.assert_array_equal(d_key[:50], np.asarray(ref.log_density_knots))
     u = np.random.default_rng(11).standard_normal(eps.shape)
@@ -309,15 +309,14 @@ def test_campaign_adapter_matches_the_campaign_kernel(problem):
     CDFs → the kernel; the air's coordinates → the profiles) gives bitwise the row of
     ``compute_rows_from_values`` for the same values and air (noise seed = the campaign's seed
     ⇔ point 0's key, the air's coordinates = that key's ε), through one compiled kernel."""
-    from marv_jax.engine import campaign
-
+    from marv_jax.engine import kernel
     c, prob = problem
     u = np.random.default_rng(0).standard_normal((3, prob.dim))
     u[1, 0] = 9.0  # far in the tail: Φ(u) clipped below 1
     u[0, len(prob.coords):] = _key_normals(c, prob, np.array([0]))[0]
     y, rows = prob(u, np.array([c.seed, 5, 6]))
     values = {k: v[:1] for k, v in prob.values(u).items()}
-    ref = campaign.compute_rows_from_values(c, values, devices=1, chunk_size=8)
+    ref = kernel.compute_rows_from_values(c, values, devices=1, chunk_size=8)
     cols = [k for k in ref.columns if ref[k].dtype.kind == "f"]
     assert len(cols) > 40
     for k in cols:

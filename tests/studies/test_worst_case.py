@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from marv_jax.engine import campaign
+from marv_jax.engine import kernel
 from marv_jax.scenario import config
 from marv_jax.studies import worst_case
 
@@ -227,7 +227,7 @@ def test_gradient_matches_central_differences(search):
 def test_worst_case_beats_monte_carlo(short_campaign, search, tmp_path):
     """From the worst of the first 32 samples, the ascent reaches at least the maximum of all
     2 000 Monte-Carlo samples of the same box."""
-    mc = campaign.compute_rows(short_campaign, np.arange(2000))
+    mc = kernel.compute_rows(short_campaign, np.arange(2000))
     mc_max = float(np.where(mc["status"] == "ok", mc["overshoot_pct"], np.inf).max())
     res = worst_case.search_worst_case(short_campaign, "overshoot_pct", mc_rows=mc.head(32),
                                        starts=_STARTS, iterations=3, search=search)

@@ -1,0 +1,464 @@
+"""The one vmap and its kernels: a campaign's plant, the compiled, batched, sharded
+``simulate.run``, and rows from it (docs/model.md §10a).
+
+* ``Plant``: the nominal ``Params`` of a campaign and how sampled values (YAML units) become its
+  dispersed leaves (SI, through ``config.param_attr_path``: the one conversion), with an
+  ``in_axes`` pytree (0 dispersed, None elsewhere) for ``jax.vmap(simulate.run)`` — the only
+  vmap of the model (``batched_run``). The dispersed leaves belong to the plant only:
+  ``Params.model``, the controller's nominal model, keeps the nominal values.
+* ``get_kernel``: that vmap compiled once per plant structure, batch and devices (ahead of time:
+  ``jit(...).lower(...).compile()``), sharded over a 1-D mesh of the local devices
+  (``NamedSharding``, axis "batch").
+* ``compute_rows``: rows of sample ids through it; ``rerun_samples``: the same with histories.
+
+Bitwise reproducibility. XLA:CPU vectorises the batch loop 4 (float64) or 8 (float32) lanes wide
+and computes the lanes of a partial vector with scalar code whose last bits differ (measured:
+batches of 2 or 7 differ from 4, 8, 16, 64 in ~1e-17 of the state, then in the metrics); an
+unbatched ``simulate.run`` differs too. So the kernel's batch per device is always a multiple of
+``LANES`` = 8 (the chunk is padded by repeating its last sample; padded rows are dropped), and
+every single-sample re-run (``histories.parquet``, ``marv simulate --sample``) goes through the
+same vmapped ``simulate.run`` with a batch of ``LANES`` on one device. A sample's row then does
+not depend on the chunk size, the chunk order, the device count or a resume; the tests check it.
+
+On CPU, several cores become several JAX devices only with
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX starts (``marv run
+--devices N`` does it). The persistent compilation cache (``marv_jax.engine.cache``, on by
+default) makes a second run of the same campaign shape load its kernels instead of compiling
+them, and its exported programs (``jax.export``, :func:`export_key`) let that run skip the trace
+too: with the cache on, a kernel is always compiled from its exported program
+(``jit(exported.call)``), the same executable whether the program was traced now or loaded; it
+is bitwise the traced one's.
+"""
+
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from marv_jax.engine import cache
+from marv_jax.engine.sampling import Sampler
+from marv_jax.model import simulate
+from marv_jax.numerics import metrics as metrics_mod
+from marv_jax.numerics.integrate import history_times
+from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
+from marv_jax.scenario import config
+from marv_jax.scenario.config import ConfigError, Precision
+from marv_jax.store import io
+from marv_jax.store.layout import (
+    resolve,
+)
+from marv_jax.store.results import verify as verify  # the store's check, JAX-free
+
+LANES = 8  # per-device batch granularity (see the module docstring)
+
+# Number of times each kernel kind was traced (the tests check that a campaign traces once),
+# and loaded as an exported program instead (``cache.load_export``: no trace).
+TRACE_COUNT = {"sweep": 0, "history": 0}
+LOAD_COUNT = {"sweep": 0, "history": 0}
+_KERNELS: dict[Any, Any] = {}
+
+
+
+# --- the plant of a batch and the kernels --------------------------------------------------------
+
+def _dtype(c):
+    return jnp.float32 if c.precision == Precision.FLOAT32 else jnp.float64
+
+
+class Plant:
+    """Nominal ``Params`` of a campaign and how sampled values (YAML units) become leaves.
+
+    A campaign whose air is random (layered profiles, turbulence: ``simulate.random_environment``)
+    also batches ``Params.key``, each sample's key ``fold_in(key(seed), sample_id)``
+    (``config.sample_key_data``): its last leaf.
+    """
+
+    def __init__(self, c):
+        c = resolve(c)
+        self.campaign = c
+        self.dtype = _dtype(c)
+        self.np_dtype = np.dtype(self.dtype)
+        self.sampler = Sampler(c)
+        self.paths = self.sampler.paths
+        self.nominal = config.to_params(c, self.dtype, dispersed=self.paths)
+        self.attrs = [config.param_attr_path(p) for p in self.paths]
+        self.random = simulate.random_environment(self.nominal)
+        self.early_exit = bool(c.sim.early_exit)
+        axes = jax.tree_util.tree_map(lambda _: None, self.nominal)
+        for attrs, _ in self.attrs:
+            axes = config.with_leaf(axes, attrs, 0)
+        if self.random:
+            axes = config.with_leaf(axes, ("key",), 0)
+        self.in_axes = axes
+
+    def leaves(self, values: dict[str, np.ndarray], ids=None) -> list[np.ndarray]:
+        """SI arrays of the dispersed leaves (the unit conversion of ``config.to_params``), and
+        the samples' keys (uint32 (n, 2)) when the air is random: ``ids`` are then the sample
+        ids (for points that are not the campaign's samples, their index)."""
+        out = [(np.asarray(values[p], dtype=np.float64) / factor).astype(self.np_dtype)
+               for p, (_, factor) in zip(self.paths, self.attrs, strict=True)]
+        if self.random:
+            if ids is None:
+                raise ValueError("a campaign with a random environment needs the sample ids")
+            out.append(sample_keys(self.campaign.seed, ids))
+        return out
+
+    def params(self, leaves, nominal=None) -> simulate.Params:
+        """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``.
+
+        Without the key leaf (the gradient studies: ``worst_case``, DGSM) a random air is held
+        at the nominal's, which is sample 0's realisation (``config.to_params``)."""
+        p = self.nominal if nominal is None else nominal
+        attrs = [a for a, _ in self.attrs]
+        if self.random and len(leaves) == len(attrs) + 1:
+            attrs.append(("key",))
+        for path, leaf in zip(attrs, leaves, strict=True):
+            p = config.with_leaf(p, path, leaf)
+        return p
+
+    def structure_key(self):
+        leaves, treedef = jax.tree_util.tree_flatten(self.nominal)
+        return (treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves),
+                tuple(a for a, _ in self.attrs), str(self.np_dtype), self.early_exit)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _sample_keys_jit(seed: int, ids):
+    root = jax.random.key(seed)
+    return jax.vmap(lambda i: jax.random.key_data(jax.random.fold_in(root, i)))(ids)
+
+
+def sample_keys(seed: int, ids) -> np.ndarray:
+    """Raw key data fold_in(key(seed), i) of the sample ids ``ids`` → (n, 2) uint32 (the same
+    bits as :func:`config.sample_key_data` for each id: integer threefry batches exactly)."""
+    ids = np.asarray(ids, dtype=np.uint32)
+    return np.asarray(_sample_keys_jit(int(seed), jnp.asarray(ids)), dtype=np.uint32)
+
+
+def batched_run(p: simulate.Params, in_axes, save_every: int, dtype, early_exit: bool = False):
+    """``simulate.run`` over a batch of plants (the one vmap of the model). ``early_exit``
+    (static; ignored with a history): the batch stops stepping once every run in it has a
+    terminal status (``sim.early_exit``)."""
+    run = functools.partial(simulate.run, save_every=save_every, dtype=dtype,
+                            early_exit=early_exit and save_every == 0)
+    return jax.vmap(run, in_axes=(in_axes,))(p)
+
+
+@dataclasses.dataclass
+class Kernel:
+    """A compiled batched kernel: ``compiled(params)`` → (metrics, status[, history])."""
+
+    compiled: Any
+    batch: int
+    devices: tuple
+    batch_sharding: NamedSharding
+    replicated: NamedSharding
+    nominal_on_device: Any
+    compile_s: float
+    save_every: int
+    cache: str = "off"  # the persistent cache: 'hit' (loaded), 'miss' (compiled), 'off', 'mixed'
+    export: str = "off"  # the exported program: 'hit' (loaded, not traced), 'miss' (traced and
+    #                     stored), 'off' (the cache is off), 'fallback: why' (traced, not exported)
+
+    def put(self, plant: Plant, leaves) -> simulate.Params:
+        arrays = [jax.device_put(leaf, self.batch_sharding) for leaf in leaves]
+        return plant.params(arrays, self.nominal_on_device)
+
+
+def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel:
+    """The compiled kernel for this plant structure, batch and devices (cached per process)."""
+    devices = tuple(devices)
+    key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every)
+    if key in _KERNELS:
+        kern = _KERNELS[key]
+        return dataclasses.replace(kern, compile_s=0.0, cache="process", export="process",
+                                   nominal_on_device=_replicate(plant, kern.replicated))
+    cache.ensure_configured()
+    if batch % (LANES * len(devices)):
+        raise ValueError(f"batch {batch} is not a multiple of {LANES} × {len(devices)} devices")
+    mesh = jax.make_mesh((len(devices),), ("batch",), axis_types=(jax.sharding.AxisType.Auto,),
+                         devices=devices)
+    batch_sh = NamedSharding(mesh, P("batch"))
+    repl = NamedSharding(mesh, P())
+    in_axes, dtype = plant.in_axes, plant.dtype
+    kind = "history" if save_every else "sweep"
+
+    def one_batch(p):
+        TRACE_COUNT[kind] += 1
+        metrics, status, history = batched_run(p, in_axes, save_every, dtype, plant.early_exit)
+        return (metrics, status, history) if save_every else (metrics, status)
+
+    is_none = lambda x: x is None  # noqa: E731
+    shardings = jax.tree_util.tree_map(lambda ax, _: batch_sh if ax == 0 else repl,
+                                       in_axes, plant.nominal, is_leaf=is_none)
+    abstract = jax.tree_util.tree_map(
+        lambda ax, leaf: jax.ShapeDtypeStruct(((batch,) if ax == 0 else ()) + np.shape(leaf),
+                                              np.asarray(leaf).dtype,
+                                              sharding=batch_sh if ax == 0 else repl),
+        in_axes, plant.nominal, is_leaf=is_none)
+    # A float32 campaign is traced with 64-bit types off, so that no float64 constant of the
+    # model (e.g. a jnp.array literal, an atmosphere table) promotes the state back to float64.
+    x64 = jax.enable_x64(False) if plant.np_dtype == np.float32 else contextlib.nullcontext()
+    t0 = time.perf_counter()
+    with x64, cache.counter() as counts:
+        why = cache.export_available()
+        if why is None:
+            try:
+                compiled, export = _exported_kernel(plant, one_batch, kind, save_every, batch,
+                                                    devices, shardings, abstract)
+            except Exception as exc:  # noqa: BLE001 — a program that cannot be exported is traced
+                why = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        if why is not None:
+            compiled = jax.jit(one_batch, in_shardings=(shardings,)).lower(abstract).compile()
+            export = "off" if cache.current_dir() is None else f"fallback: {why}"
+    compile_s = time.perf_counter() - t0
+    kern = Kernel(compiled, batch, devices, batch_sh, repl, None, compile_s, save_every,
+                  cache.describe(counts), export)
+    _KERNELS[key] = kern
+    return dataclasses.replace(kern, nominal_on_device=_replicate(plant, repl))
+
+
+def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
+    """The key of a kernel's exported program (``cache.export_key``): the package source and
+    JAX versions, and everything static the trace depends on — kind and ``save_every``, batch
+    (samples), the device count, platform and kind, the plant's structure (tree, static fields,
+    dispersed leaves, dtype, early exit), which leaves are batched, every leaf's shape and
+    dtype, and the JAX flags that change a trace (64-bit types as in ``get_kernel``: off for a
+    float32 plant)."""
+    is_none = lambda x: x is None  # noqa: E731
+    axes = tuple(jax.tree_util.tree_leaves(plant.in_axes, is_leaf=is_none))
+    leaves = jax.tree_util.tree_leaves(plant.nominal)
+    if len(axes) != len(leaves):
+        raise ValueError("the plant's leaves and axes do not line up")
+    x64 = bool(jax.config.jax_enable_x64) and plant.np_dtype != np.float32
+    description = ("history" if save_every else "sweep", int(save_every), int(batch),
+                   len(devices), devices[0].platform, devices[0].device_kind,
+                   repr(plant.structure_key()), axes,
+                   tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves), x64,
+                   bool(jax.config.jax_threefry_partitionable),
+                   str(jax.config.jax_default_matmul_precision),
+                   str(jax.config.jax_numpy_dtype_promotion))
+    return cache.export_key(description)
+
+
+def export_ready(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:
+    """Whether :func:`get_kernel` would load this kernel's exported program (no trace)."""
+    return cache.export_available() is None and cache.has_export(
+        export_key(plant, batch, tuple(devices), save_every))
+
+
+class _FlatCall:
+    """A compiled program of flat leaves called like the traced kernel: ``self(params)`` →
+    the kernel's output tree (``out_tree``), ``params`` flattened in the plant's leaf order."""
+
+    def __init__(self, compiled, out_tree):
+        self.compiled, self.out_tree = compiled, out_tree
+
+    def __call__(self, p):
+        flat = self.compiled(*jax.tree_util.tree_leaves(p))
+        return jax.tree_util.tree_unflatten(self.out_tree, flat)
+
+
+def _exported_kernel(plant: Plant, fn, kind: str, save_every: int, batch: int, devices,
+                     shardings, abstract) -> tuple[_FlatCall, str]:
+    """The kernel through ``jax.export`` (``marv_jax.engine.cache``'s exported programs): loaded
+    from the cache folder when a run of the same source, JAX and static structure stored it (no
+    trace), else traced, exported and stored. Either way the program compiled is the exported
+    one — ``jit(exported.call)``, a hit in JAX's persistent cache from the second run on — so a
+    cold and a warm run run the same executable. Returns (callable, 'hit' | 'miss').
+
+    The exported function takes the plant's leaves flat (the ``Params`` classes need no
+    serialisation) and returns its outputs flat; the output treedef is stored beside it.
+    Per-device batch, shardings and devices enter the key, so the sharded program of
+    ``--devices N`` is exported like the one of a single device."""
+    ptree = jax.tree_util.tree_structure(plant.nominal)
+    flat_sh = tuple(jax.tree_util.tree_leaves(shardings))
+    flat_abs = tuple(jax.tree_util.tree_leaves(abstract))
+    if not len(flat_sh) == len(flat_abs) == ptree.num_leaves:
+        raise ValueError("the plant's leaves and shardings do not line up")
+    key = export_key(plant, batch, devices, save_every)
+    stored = cache.load_export(key)
+    if stored is not None:
+        exported, out_tree = stored
+        LOAD_COUNT[kind] += 1
+        state = "hit"
+    else:
+        box = []
+
+        def flat_kernel(*leaves):
+            out = fn(jax.tree_util.tree_unflatten(ptree, leaves))
+            flat, tree = jax.tree_util.tree_flatten(out)
+            box.append(tree)
+            return flat
+
+        exported = jax.export.export(jax.jit(flat_kernel, in_shardings=flat_sh))(*flat_abs)
+        out_tree = box[-1]
+        cache.save_export(key, exported, out_tree)
+        state = "miss"
+    compiled = jax.jit(exported.call, in_shardings=flat_sh).lower(*flat_abs).compile()
+    return _FlatCall(compiled, out_tree), state
+
+
+def _replicate(plant: Plant, repl: NamedSharding):
+    return jax.tree_util.tree_map(lambda leaf: jax.device_put(leaf, repl), plant.nominal)
+
+
+def select_devices(devices: int | None = None) -> list:
+    """The first ``devices`` local JAX devices (all of them by default)."""
+    local = jax.local_devices()
+    if devices is None:
+        return list(local)
+    if devices < 1:
+        raise ConfigError(f"--devices: {devices} must be ≥ 1")
+    if devices > len(local):
+        raise ConfigError(
+            f"--devices {devices}: only {len(local)} JAX device(s) available "
+            f"({local[0].platform}); on CPU set XLA_FLAGS=--xla_force_host_platform_device_count="
+            f"{devices} before JAX starts (`marv run --devices N` does it when JAX has not "
+            "started yet)")
+    return list(local[:devices])
+
+
+def kernel_batch(chunk_size: int, n_devices: int) -> int:
+    """Chunk size rounded up to a multiple of LANES × devices."""
+    step = LANES * n_devices
+    return -(-chunk_size // step) * step
+
+
+# --- rows -----------------------------------------------------------------------------------------
+
+def pad_ids(ids: np.ndarray, batch: int) -> np.ndarray:
+    return np.concatenate([ids, np.full(batch - len(ids), ids[-1], dtype=np.int64)])
+
+
+def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
+               status) -> pd.DataFrame:
+    """The result table of some samples: id, status, inputs (YAML units), metrics."""
+    n = len(ids)
+    status = np.asarray(status)[:n]
+    cols: dict[str, Any] = {"sample_id": np.asarray(ids, dtype=np.int64),
+                            "status": pd.array([STATUS_NAMES[int(s)] for s in status],
+                                               dtype="string")}
+    for col in sampler.columns:
+        cols[col] = np.asarray(values[col][:n], dtype=np.float64)
+    for m in METRIC_COLUMNS + AIR_COLUMNS:
+        cols[m] = np.asarray(metrics[m], dtype=np.float64)[:n]
+    for name, labels in metrics_mod.labels(
+            {k: np.asarray(metrics[k])[:n] for k in ("onset_s", "command_time_s",
+                                                   "onset_cause_code")}).items():
+        cols[name] = pd.array(labels, dtype="string")
+    return pd.DataFrame(cols)
+
+
+def compute_rows(c, ids, *, devices=None, chunk_size: int | None = None) -> pd.DataFrame:
+    """Rows of the sample ids ``ids`` computed in memory (no files), in chunks of
+    ``chunk_size`` (default: the campaign's): the library form of a campaign sweep."""
+    c = resolve(c)
+    plant = Plant(c)
+    devs = select_devices(None if devices is None else devices)
+    cs = chunk_size or c.chunk_size
+    kern = get_kernel(plant, kernel_batch(cs, len(devs)), devs)
+    ids = np.asarray(ids, dtype=np.int64)
+    frames = []
+    for start in range(0, len(ids), cs):
+        part = ids[start:start + cs]
+        padded = pad_ids(part, kern.batch)
+        values = plant.sampler.values(padded)
+        metrics, status = jax.device_get(
+            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
+        frames.append(rows_frame(plant.sampler, part, values, metrics, status))
+    return pd.concat(frames, ignore_index=True)
+
+
+def compute_rows_from_values(c, values: dict, *, devices=None,
+                             chunk_size: int | None = None) -> pd.DataFrame:
+    """Rows of arbitrary input points (not the campaign's sampler: e.g. a Saltelli design)
+    computed in memory through the same kernel. ``values`` maps every input column of the
+    campaign (``Sampler.columns``: each dispersed path, then the group columns; YAML units) to
+    an array with one entry per point; a row's ``sample_id`` is its point's index. Chunks of
+    ``chunk_size`` points (default the campaign's ``chunk_size``, not capped at ``samples``)."""
+    cs = chunk_size or c.chunk_size
+    c = resolve(c)
+    plant = Plant(c)
+    cols = plant.sampler.columns
+    missing = [k for k in cols if k not in values]
+    if missing:
+        raise ValueError(f"compute_rows_from_values: no values for {missing}")
+    arrays = {k: np.asarray(values[k], dtype=np.float64).ravel() for k in cols}
+    n = len(arrays[cols[0]])
+    if n == 0 or any(len(a) != n for a in arrays.values()):
+        raise ValueError("compute_rows_from_values: every column needs the same number (≥ 1) "
+                         "of points")
+    devs = select_devices(devices)
+    kern = get_kernel(plant, kernel_batch(cs, len(devs)), devs)
+    frames = []
+    for start in range(0, n, cs):
+        part = np.arange(start, min(start + cs, n), dtype=np.int64)
+        padded = pad_ids(part, kern.batch)
+        vals = {k: a[padded] for k, a in arrays.items()}
+        metrics, status = jax.device_get(
+            kern.compiled(kern.put(plant, plant.leaves(vals, padded))))
+        frames.append(rows_frame(plant.sampler, part, vals, metrics, status))
+    return pd.concat(frames, ignore_index=True)
+
+
+# --- single-sample re-runs and the history kernel ------------------------------------------------
+
+def rerun_samples(c, ids, save_every: int):
+    """Re-run samples one lane each through the batched kernel with history (batch LANES, one
+    device). Yields (sample_id, row dict, trajectory DataFrame)."""
+    c = resolve(c)
+    plant = Plant(c)
+    dev = select_devices(None)[:1]
+    kern = get_kernel(plant, LANES, dev, save_every=save_every)
+    t = history_times(c.sim.n_steps, float(c.sim.dt_s), save_every)
+    ids = np.asarray(ids, dtype=np.int64)
+    for start in range(0, len(ids), LANES):
+        part = ids[start:start + LANES]
+        padded = pad_ids(part, LANES)
+        values = plant.sampler.values(padded)
+        metrics, status, history = jax.device_get(
+            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
+        frame = rows_frame(plant.sampler, part, values, metrics, status)
+        for lane, sid in enumerate(part):
+            lane_hist = jax.tree_util.tree_map(lambda a, j=lane: np.asarray(a)[j], history)
+            yield int(sid), frame.iloc[lane].to_dict(), io.trajectory_frame(lane_hist, t)
+
+
+def rerun_sample(c, sample_id: int, save_every: int | None = None):
+    """One sample's row (dict) and full history (DataFrame); its metrics equal the sample's
+    campaign row bitwise."""
+    c = resolve(c)
+    if not 0 <= sample_id < c.samples:
+        raise ConfigError(f"--sample: {sample_id} is not a sample id of '{c.name}' "
+                          f"(0 … {c.samples - 1})")
+    save_every = save_every or c.sim.save_every
+    _, row, traj = next(rerun_samples(c, [sample_id], save_every))
+    return row, traj
+
+
+def history_kernel(c, plant: Plant | None = None) -> Kernel:
+    """The compiled history kernel of :func:`rerun_samples` (batch ``LANES`` on the first
+    device, ``save_every`` of the campaign's histories): compiled once per process, and loaded
+    from the persistent cache when a run of the same shape compiled it before. ``plant``: the
+    campaign's, when the caller has built it."""
+    c = resolve(c)
+    return get_kernel(plant or Plant(c), LANES, select_devices(None)[:1],
+                      save_every=c.outputs.histories.save_every)
+
+
+__all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batch",
+           "select_devices", "sample_keys", "pad_ids", "rows_frame", "compute_rows",
+           "compute_rows_from_values", "rerun_samples", "rerun_sample", "history_kernel",
+           "export_key", "export_ready", "TRACE_COUNT", "LOAD_COUNT"]
