@@ -28,6 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from benchmarks import _equations as eq
 from benchmarks import baselines_numpy
+from marv_jax.engine.kernel import kernel_batch
 from marv_jax.model import atmosphere
 from marv_jax.numerics import trig
 
@@ -139,7 +140,7 @@ def run(pb, n: int, n_steps: int | None = None, chunk: int = CHUNK, compiled=Non
     dt = float(pb.dt_s)
     x0 = eq.initial_state(rows, baselines_numpy.initial_conditions(pb))
     d0 = eq.initial_discrete(n)
-    batch = kernel.kernel_batch(min(n, chunk), len(jax.devices()))
+    batch = kernel_batch(min(n, chunk), len(jax.devices()))
     fn, varying, sh, compile_s = compiled or kernel(rows, n_steps, dt, batch)
 
     def padded(a, s):
