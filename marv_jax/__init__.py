@@ -19,9 +19,9 @@ else:
 _LAZY = {
     "Params": "marv_jax.model.simulate", "run": "marv_jax.model.simulate",
     "Campaign": "marv_jax.scenario.config", "load_campaign": "marv_jax.scenario.config",
-    "run_campaign": "marv_jax.engine.campaign", "compute_rows": "marv_jax.engine.campaign",
-    "rerun_sample": "marv_jax.engine.campaign", "merge": "marv_jax.engine.campaign",
-    "verify": "marv_jax.engine.campaign", "config_hash": "marv_jax.engine.campaign",
+    "run_campaign": "marv_jax.engine.campaign", "compute_rows": "marv_jax.engine.kernel",
+    "rerun_sample": "marv_jax.engine.kernel", "merge": "marv_jax.engine.campaign",
+    "verify": "marv_jax.store.results", "config_hash": "marv_jax.store.layout",
     "Sampler": "marv_jax.engine.sampling",
 }
 

@@ -141,3 +141,11 @@ def test_the_tests_mirror_the_packages():
     assert folders <= packages, f"test folders that are no package: {folders - packages}"
     untested = sorted(packages - folders)
     assert not untested, f"packages without a tests folder: {untested}"
+
+
+def test_the_package_exports_resolve():
+    """Every name of ``marv_jax.__all__`` (imported lazily from its home) exists there."""
+    import marv_jax
+
+    for name in marv_jax.__all__:
+        assert getattr(marv_jax, name) is not None, name

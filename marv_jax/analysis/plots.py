@@ -95,6 +95,23 @@ def _bound_labels(runs: pd.DataFrame, metric: str, tolerance: tuple[float, float
     return tb, tb_all, text, text_all
 
 
+def _draw_bounds(ax, bounds, labels, any_failed: bool) -> list[float]:
+    """The two cov/conf bounds of :func:`_bound_labels` as vertical lines (healthy runs solid,
+    failed runs at +∞ dashed — only when some run failed), or as a legend entry when a bound
+    is missing or +∞; returns the finite values drawn (for :func:`_zoom`)."""
+    marks = []
+    for bound, label, style in zip(bounds, labels, ("-", "--"), strict=True):
+        if style == "--" and not any_failed:
+            continue
+        if bound.enough and np.isfinite(bound.value):
+            ax.axvline(bound.value, color="C3", ls=style, lw=1.4, label=label)
+            marks.append(bound.value)
+        else:
+            ax.plot([], [], color="C3", ls=style, label=label + (" (+∞: too many failures)"
+                                                                 if bound.enough else ""))
+    return marks
+
+
 def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
                              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
                              tolerance: tuple[float, float] = (0.99, 0.90)):
@@ -109,19 +126,8 @@ def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVE
     if ok.size:
         ax.hist(ok, bins=min(60, max(10, int(np.sqrt(ok.size)) * 2)), color="C0", alpha=0.8,
                 edgecolor="white", label=f"healthy runs (n = {ok.size})")
-    marks = []
-    if tb.enough:
-        ax.axvline(tb.value, color="C3", lw=1.6, label=text)
-        marks.append(tb.value)
-    else:
-        ax.plot([], [], color="C3", label=text)
+    marks = _draw_bounds(ax, (tb, tb_all), (text, text_all), bool(bad.any()))
     if bad.any():
-        if tb_all.enough and np.isfinite(tb_all.value):
-            ax.axvline(tb_all.value, color="C3", ls="--", lw=1.3, label=text_all)
-            marks.append(tb_all.value)
-        else:
-            ax.plot([], [], color="C3", ls="--", label=text_all + (" (+∞: too many failures)"
-                                                                   if tb_all.enough else ""))
         by = stats.summarize(runs[metric].to_numpy(dtype=float),
                              runs["status"].to_numpy())["failed_by_status"]
         ax.plot([], [], ls="none", marker="x", color="C3",
@@ -157,16 +163,7 @@ def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
         ax.fill_between(xf, np.clip(Ff - eps, 0, 1), np.clip(Ff + eps, 0, 1), step="post",
                         color="C0", alpha=0.2,
                         label=f"{confidence * 100:g} % DKW band (±{eps:.3f})")
-    marks = []
-    for bound, label, style in ((tb, text, "-"), (tb_all, text_all, "--")):
-        if style == "--" and not bad.any():
-            continue
-        if bound.enough and np.isfinite(bound.value):
-            ax.axvline(bound.value, color="C3", ls=style, lw=1.2, label=label)
-            marks.append(bound.value)
-        else:
-            ax.plot([], [], color="C3", ls=style, label=label + (" (+∞: too many failures)"
-                                                                 if bound.enough else ""))
+    marks = _draw_bounds(ax, (tb, tb_all), (text, text_all), bool(bad.any()))
     if bad.any():
         ax.axhline(1 - bad.sum() / len(x), color="C3", ls=":", lw=1.2,
                    label=f"1 − failed/n = {1 - bad.sum() / len(x):.4f} "

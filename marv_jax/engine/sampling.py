@@ -133,6 +133,17 @@ def qmc_design(sampler: str, seed: int, samples: int, n_dims: int) -> np.ndarray
     return design
 
 
+def _z_bounds(entry) -> tuple[float, float]:
+    """A ``normal`` entry's truncation in standard units: (−∞, ∞) untruncated, ±k for
+    ``truncate: k``, ((lo − mean)/std, (hi − mean)/std) for ``truncate: [lo, hi]``."""
+    if entry.truncate is None:
+        return -np.inf, np.inf
+    if isinstance(entry.truncate, tuple):
+        lo, hi = entry.truncate
+        return (lo - entry.mean) / entry.std, (hi - entry.mean) / entry.std
+    return -entry.truncate, entry.truncate
+
+
 def _normal(u, lo_z=-np.inf, hi_z=np.inf):
     from scipy import special
 
@@ -152,14 +163,7 @@ def inverse_cdf(entry, u: np.ndarray, nominal: float) -> np.ndarray:
     if dist == "normal":
         if entry.std == 0.0:
             return np.full_like(u, entry.mean)
-        if entry.truncate is None:
-            z = _normal(u)
-        elif isinstance(entry.truncate, tuple):
-            lo, hi = entry.truncate
-            z = _normal(u, (lo - entry.mean) / entry.std, (hi - entry.mean) / entry.std)
-        else:
-            z = _normal(u, -entry.truncate, entry.truncate)
-        value = entry.mean + entry.std * z
+        value = entry.mean + entry.std * _normal(u, *_z_bounds(entry))
         if isinstance(entry.truncate, tuple):
             value = np.clip(value, *entry.truncate)
         return value
@@ -201,14 +205,7 @@ def inverse_cdf_slope(entry, u: np.ndarray, nominal: float) -> np.ndarray:
     if dist == "normal":
         if entry.std == 0.0:
             return np.zeros_like(u)
-        if entry.truncate is None:
-            dz = _normal_slope(u)
-        elif isinstance(entry.truncate, tuple):
-            lo, hi = entry.truncate
-            dz = _normal_slope(u, (lo - entry.mean) / entry.std, (hi - entry.mean) / entry.std)
-        else:
-            dz = _normal_slope(u, -entry.truncate, entry.truncate)
-        return entry.std * dz
+        return entry.std * _normal_slope(u, *_z_bounds(entry))
     if dist == "relative":
         ds = np.full_like(u, 2.0) if entry.shape == "uniform" else _normal_slope(u, -3.0,
                                                                                   3.0) / 3.0
