@@ -30,7 +30,14 @@ from marv_jax.model.dynamics import State
 from marv_jax.model.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
 from marv_jax.model.sensors import Measurement
 from marv_jax.model.tlc import Controller, Reference
-from marv_jax.model.types import Bandwidth, CommandTrigger, ControllerKind, ReferenceSource
+from marv_jax.model.types import (
+    Bandwidth,
+    Capture,
+    CommandTrigger,
+    ControllerKind,
+    LoopClosure,
+    ReferenceSource,
+)
 
 # The parameter types live in marv_jax.model.types (re-exported here under their old names).
 from marv_jax.model.types import Environment as Environment
@@ -81,7 +88,8 @@ class Discrete:
     turbulence), liveness, status, running metrics; the continuous law's held sensor noise
     ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
     before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``) and the
-    flight computer's carry (None for the continuous law; docs/model.md §7a)."""
+    flight computer's carry (None for the continuous law; docs/model.md §7a); the capture
+    filter's bandwidth ω_cap, rad/s (None without a capture phase; docs/model.md §7c)."""
 
     t_cmd_s: jnp.ndarray
     t_gust_s: jnp.ndarray
@@ -94,6 +102,7 @@ class Discrete:
     sensor_noise: jnp.ndarray
     hold_rad: jnp.ndarray
     fc: fcomp.Carry | None = None
+    capture_omega_radps: jnp.ndarray | None = None
 
 
 # --- initial state --------------------------------------------------------------------------------
@@ -143,16 +152,47 @@ def initial_euler(p: Params, turb0=None):
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
     """The continuous state at t = 0 (velocity along the flight path and heading; sensor lags
-    settled on the true values)."""
+    settled on the true values; the controller's filters closed on the first reading as
+    ``controller.loop_closure`` says: docs/model.md §7c)."""
     x = _initial_state(p, dtype)
     if p.env.sensors:
-        # the flight software starts its reference filters on its first reading of the roll
-        # (a bumpless start: a sensor bias is no step in the tracking error at t = 0)
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-        roll_read = measurement(p, x, sensors.noise(p.key, 0, dtype)).euler_rad[2]
-        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p.controller, roll_read))
-                                .astype(dtype))
+    if p.env.sensors or p.controller.loop_closure == LoopClosure.BUMPLESS:
+        # the flight software starts its filters on its own first reading (the truth without
+        # sensors; with them, the reading of frame/tick 0, the one the law reads at t = 0)
+        first = first_reading(p, x, dtype)
+        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first)).astype(dtype))
     return x
+
+
+def first_reading(p: Params, x0: State, dtype=jnp.float64) -> Measurement:
+    """The flight software's first reading at t = 0: the truth without sensors, else the
+    reading of frame/tick 0 (the one the law reads at t = 0)."""
+    return measurement(p, x0, sensors.noise(p.key, 0, dtype) if p.env.sensors else None)
+
+
+def capture_on(p: Params) -> bool:
+    """Whether the run has a capture phase (static; docs/model.md §7c)."""
+    k = p.controller
+    return (k.loop_closure == LoopClosure.BUMPLESS and k.capture == Capture.AUTHORITY
+            and k.kind != ControllerKind.OPEN_LOOP)
+
+
+def capture_omega_radps(p: Params, x0: State, m: Measurement):
+    """ω_cap = min(ω_cap,max, κ γ̈_max / (2|γ̇_m|)), rad/s (docs/model.md §7c): γ̈_max = |g_f| r_max
+    with g_f of the controller's own model at the first reading ``m`` (its mass where it is),
+    γ̇_m the reading's Euler roll rate. A critically damped filter from (γ_m, γ̇_m) to rest
+    starts at γ̄̈ = −2ω_cap γ̇_m: its feed-forward asks κ r_max at most, at t = 0."""
+    k = p.controller
+    C_gb = dcm_ground_to_body(m.euler_rad)
+    P = dynamics.mass_position_body(p.model.vehicle, x0.mass_pos_m)
+    P_dot = dynamics.lift_to_3(x0.mass_vel_mps)
+    _, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps, C_gb @ m.vel_g_mps,
+                                    atmosphere.us76(m.alt_m)[0], P, P_dot)
+    accel_max = jnp.abs(g_f) * p.actuator.r_max_m
+    rate = jnp.abs(euler_rates(m.euler_rad, m.omega_radps)[2])
+    sized = k.capture_authority * accel_max / (2.0 * jnp.maximum(rate, 1e-12))
+    return jnp.minimum(k.capture_omega_max, sized)
 
 
 def _initial_state(p: Params, dtype) -> State:
@@ -167,18 +207,65 @@ def _initial_state(p: Params, dtype) -> State:
         omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
         mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
         mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
-        ctrl=f(*controller_state0(p.controller, roll0)),
+        ctrl=f(*_zero_rate_state(p.controller, roll0)),
         turb=turb0,
         gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
         sensor_lag=jnp.zeros((0,), dtype),
     )
 
 
-def controller_state0(k: Controller, roll0_rad) -> tuple:
-    """Filter states at t = 0: prefilter (γ, γ̇), the two pseudo-differentiators, and for
-    ``tlc_dob`` the observer's (ẑ = γ̇ estimate, d̂)."""
-    base = (roll0_rad, 0.0, roll0_rad, 0.0)
+def _zero_rate_state(k: Controller, roll_rad) -> tuple:
+    """The filters at rest on ``roll_rad``: prefilter (γ, 0), pseudo-differentiators (γ, 0),
+    and for ``tlc_dob`` the observer at (0, 0) (``LoopClosure.ZERO_RATE``)."""
+    base = (roll_rad, 0.0, roll_rad, 0.0)
     return base + (0.0, 0.0) if k.kind == ControllerKind.TLC_DOB else base
+
+
+def bumpless_reference_state(p: Params, roll_rad, roll_rate_radps,
+                             capture_omega=None) -> tuple:
+    """The reference-filter states (prefilter γ, γ̇; pseudo-differentiators d₁, d₂) whose
+    outputs at t = 0 are γ̄ = γ_m, γ̄̇ = γ̇_m and γ̄̈ = the filter's own acceleration there
+    (docs/model.md §7c), for a command that holds γ_m until the manoeuvre.
+
+    Shaped command: the prefilter starts at (γ_m, γ̇_m), so γ̄̈(0) = ω_c²(γ_m − γ_m) − 2ζ_cω_c γ̇_m.
+    Raw command: γ̄ is the held command itself (no rate of its own), and γ̄̇ of the first
+    pseudo-differentiator decays as ω_d(0 − γ̄̇): γ̄̈(0) = −ω_d γ̇_m. The differentiators
+    y = ω_d(u − d) give their outputs with d₁ = γ̄ − γ̄̇/ω_d and d₂ = γ̄̇ − γ̄̈/ω_d. With
+    ``reference: prefilter`` the differentiators are not used (left at (γ_m, 0)). With a
+    capture phase (``capture_omega`` ω_cap) the prefilter's states are the capture filter's:
+    (γ_m, γ̇_m) and γ̄̈(0) = −2ω_cap γ̇_m, shaped or not.
+    rad, rad/s; a tuple of four scalars.
+    """
+    cmd, k = p.command, p.controller
+    if capture_omega is not None:
+        pf_dot = roll_rate_radps
+        acc = capture_accel(capture_omega, roll_rad, roll_rad, roll_rate_radps)
+    elif cmd.shaped:
+        pf_dot = roll_rate_radps
+        acc = prefilter_accel(cmd, roll_rad, roll_rad, roll_rate_radps)
+    else:
+        pf_dot = 0.0 * roll_rate_radps
+        acc = -k.omega_diff * roll_rate_radps
+    if k.reference == ReferenceSource.PREFILTER:
+        return roll_rad, pf_dot, roll_rad, 0.0 * roll_rate_radps
+    d1 = roll_rad - roll_rate_radps / k.omega_diff
+    d2 = roll_rate_radps - acc / k.omega_diff
+    return roll_rad, pf_dot, d1, d2
+
+
+def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
+    """The controller's filter states at t = 0 from its first reading ``m`` (docs/model.md
+    §7c): prefilter (γ, γ̇), the two pseudo-differentiators, and for ``tlc_dob`` the observer's
+    (ẑ = γ̇ estimate, d̂). ``bumpless`` (the default) starts them on the reading's roll and Euler
+    roll rate γ̇_m = ω_x − tan ϑ (ω_y cos γ − ω_z sin γ); ``zero_rate`` at rest on its roll."""
+    k = p.controller
+    roll = m.euler_rad[2]
+    if k.loop_closure == LoopClosure.ZERO_RATE:
+        return _zero_rate_state(k, roll)
+    rate = euler_rates(m.euler_rad, m.omega_radps)[2]
+    w_cap = capture_omega_radps(p, x0, m) if capture_on(p) else None
+    base = bumpless_reference_state(p, roll, rate, w_cap)
+    return base + (rate, 0.0 * rate) if k.kind == ControllerKind.TLC_DOB else base
 
 
 def _initial_gust_time_s(p: Params):
@@ -226,11 +313,18 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
     Unchanged for the continuous law without sensors."""
     if p.env.sensors:
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
+    w_cap = None
+    if capture_on(p):
+        w_cap = capture_omega_radps(p, x0, first_reading(p, x0, x0.vel_g_mps.dtype))
+        d0 = dataclasses.replace(d0, capture_omega_radps=w_cap)
     if not p.env.sampled:
         return x0, d0
+    dtype = x0.vel_g_mps.dtype
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
-    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, p.env.delay_steps,
-                             x0.vel_g_mps.dtype)
+    fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, p.env.delay_steps, dtype)
+    if w_cap is not None:
+        cap_fn = lambda xr, u: reference(p, xr, u, w_cap)  # noqa: E731
+        fc = fcomp.with_capture_filter(fc, cap_fn, p.controller.rate_hz, dtype)
     return x0, dataclasses.replace(d0, fc=fc)
 
 
@@ -257,13 +351,17 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     n_T = fcomp.steps_per_period(k.rate_hz, p.dt_s)
     is_frame = (i % n_T) == 0
     u = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
+    if d.capture_omega_radps is not None:  # the capture filter until the command
+        fc = fcomp.select_filter(fc, t_s < d.t_cmd_s)
     ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
     noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
              if p.env.sensors else None)
     law = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
-    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
-    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
+    fc_next, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
+    fc_next = dataclasses.replace(fc_next, phi=d.fc.phi, gamma=d.fc.gamma, c_out=d.fc.c_out,
+                                  d_out=d.fc.d_out)
+    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc_next)
 
 
 # --- the pieces of one evaluation ----------------------------------------------------------------
@@ -276,11 +374,23 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
     return jnp.stack([axis(mc.y), axis(mc.z)])
 
 
-def reference(p: Params, ctrl_state, u_rad):
-    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21)."""
+def capture_accel(omega_cap, u_rad, y_rad, y_dot_radps):
+    """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c)."""
+    return omega_cap**2 * (u_rad - y_rad) - 2.0 * omega_cap * y_dot_radps
+
+
+def reference(p: Params, ctrl_state, u_rad, capture_omega=None):
+    """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21).
+
+    ``capture_omega`` ω_cap (rad/s): the capture phase's reference (docs/model.md §7c), the
+    prefilter's states driven by the critically damped capture filter whatever the command's
+    shaping; None: the manoeuvre's."""
     cmd, k = p.command, p.controller
     pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
-    if cmd.shaped:
+    if capture_omega is not None:
+        pf_ddot = capture_accel(capture_omega, u_rad, pf, pf_dot)
+        gamma_bar = pf
+    elif cmd.shaped:
         pf_ddot = prefilter_accel(cmd, u_rad, pf, pf_dot)
         gamma_bar = pf
     else:
@@ -294,6 +404,18 @@ def reference(p: Params, ctrl_state, u_rad):
         gamma_bar_ddot, d2_dot = tlc.pseudo_differentiator(k.omega_diff, gamma_bar_dot, d2)
         ref = Reference(gamma_bar, gamma_bar_dot, gamma_bar_ddot)
     return ref, jnp.stack([pf_dot, pf_ddot, d1_dot, d2_dot])
+
+
+def current_reference(p: Params, x: State, d: Discrete, t_s, u_rad):
+    """The continuous law's reference and filter-state rates at (x, t): the capture filter's
+    before the command time where the run has a capture phase, the manoeuvre's after."""
+    ref, d_ctrl = reference(p, x.ctrl, u_rad)
+    if d.capture_omega_radps is None:
+        return ref, d_ctrl
+    ref_c, d_ctrl_c = reference(p, x.ctrl, u_rad, d.capture_omega_radps)
+    capture = t_s < d.t_cmd_s
+    pick = lambda a, b: jnp.where(capture, a, b)  # noqa: E731
+    return Reference(*map(pick, ref_c, ref)), pick(d_ctrl_c, d_ctrl)
 
 
 def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
@@ -439,7 +561,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
-        ref, d_ctrl = reference(p, x.ctrl, u_rad)
+        ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)
         m = measurement(p, x, d.sensor_noise)
         derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
         r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)

@@ -359,6 +359,36 @@ class Bandwidth(enum.StrEnum):
     DYNAMIC_PRESSURE = "dynamic_pressure"
 
 
+class LoopClosure(enum.StrEnum):
+    """How the roll loop closes at t = 0 (``Controller.loop_closure``, docs/model.md §7c).
+
+    ``bumpless``: the flight software starts every reference-filter state from its own first
+    reading — γ̄(0) = γ_m, γ̄̇(0) = γ̇_m (the Euler roll rate of the reading), γ̄̈(0) the reference
+    filter's own acceleration there, the pseudo-differentiators at the values that give those
+    outputs, the observer at (γ̇_m, 0) — so that the feedback part of the mass command is zero
+    at t = 0. ``zero_rate``: the reference starts at rest, (γ_m, 0, γ_m, 0), whatever the
+    vehicle's roll rate (a step of k₂·γ̇_m in the command at t = 0): the engine's start before
+    2026-12-24, kept as a named alternative.
+    """
+
+    BUMPLESS = "bumpless"
+    ZERO_RATE = "zero_rate"
+
+
+class Capture(enum.StrEnum):
+    """The capture phase between the loop closure and the manoeuvre (``Controller.capture``,
+    docs/model.md §7c). ``authority``: until the command time the reference is a separate,
+    critically damped filter from the first reading (γ_m, γ̇_m) to rest on the held roll, of
+    bandwidth ω_cap = min(``capture_omega_max``, κ γ̈_max / (2|γ̇_m|)), κ =
+    ``capture_authority``, γ̈_max = |g_f| r_max of the controller's own model at the first
+    reading: its largest feed-forward, 2 ω_cap |γ̇_m| / |g_f| at t = 0, is κ r_max. At the
+    command the prefilter's states carry over (bumpless). ``none``: the manoeuvre's reference
+    from t = 0. Only with ``loop_closure: bumpless``."""
+
+    AUTHORITY = "authority"
+    NONE = "none"
+
+
 KINDS = tuple(m.value for m in ControllerKind)
 REFERENCES = tuple(m.value for m in ReferenceSource)
 BANDWIDTHS = tuple(m.value for m in Bandwidth)
@@ -386,6 +416,11 @@ class Controller:
     law runs once per period T_c = 1/f_c, a whole number of steps, on sampled measurements, its
     output held), ``delay_s`` τ_d (the output's transport delay: whole steps, 0 ≤ τ_d ≤ T_c),
     ``gain_factor`` k_g (multiplies r_c: gain-margin sweeps).
+
+    loop_closure (static): how the filters start at t = 0 (:class:`LoopClosure`, docs/model.md
+    §7c); ``bumpless`` by default. capture (static, :class:`Capture`): the capture phase,
+    with ``capture_authority`` κ (the fraction of γ̈_max its feed-forward may ask) and
+    ``capture_omega_max`` (rad/s, its bandwidth for a vehicle already at rest).
     """
 
     zeta: float = 0.8
@@ -400,10 +435,14 @@ class Controller:
     rate_hz: float = 0.0
     delay_s: float = 0.0
     gain_factor: float = 1.0
+    capture_authority: float = 0.08
+    capture_omega_max: float = 5.0
     kind: ControllerKind = static_field(ControllerKind.TLC)
     feedforward: bool = static_field(True)
     reference: ReferenceSource = static_field(ReferenceSource.DIFFERENTIATOR)
     bandwidth: Bandwidth = static_field(Bandwidth.CONSTANT)
+    loop_closure: LoopClosure = static_field(LoopClosure.BUMPLESS)
+    capture: Capture = static_field(Capture.AUTHORITY)
 
 
 @pytree_dataclass

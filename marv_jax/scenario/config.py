@@ -78,7 +78,8 @@ NON_NEGATIVE = {"wind.scale", "vehicle.moving_mass_inertia_kgm2", "command.rate_
                 "turbulence.scale", "turbulence.sigma_mps", "controller.rate_hz",
                 "controller.delay_s", "actuator.friction_mps2", "actuator.deadband_m",
                 "actuator.quantum_m"}
-POSITIVE |= {"controller.gain_factor", "actuator.friction_speed_mps"}
+POSITIVE |= {"controller.gain_factor", "actuator.friction_speed_mps",
+             "controller.capture_authority", "controller.capture_omega_max"}
 # every sensor channel's noise σ and lag τ (docs/model.md §7a)
 NON_NEGATIVE |= {f"sensors.{ch}.{k}" for ch in ("roll", "pitch", "yaw") for k in
                  ("noise_deg", "lag_s")}
