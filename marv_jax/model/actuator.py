@@ -1,5 +1,6 @@
-"""Moving-mass position servo with position and rate limits (docs/model.md §6) and its hardware
-non-idealities: Coulomb friction, a dead zone (play) and a quantised position feedback (§6a)."""
+"""Moving-mass position servo with position and rate limits (docs/model.md §6), its hardware
+non-idealities: Coulomb friction, a dead zone (play) and a quantised position feedback (§6a), and
+its drive's force and power limits (§6b)."""
 
 from __future__ import annotations
 
@@ -94,15 +95,60 @@ def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m):
     return a.omega_a / (2.0 * a.zeta_a) * dead_zone_m(a, error)
 
 
-def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps):
+def drive_accel_limit_mps2(a: Actuator, mass_kg, r_dot_mps):
+    """The largest acceleration the drive can give the mass, min(F_max/m, P_max/(m|ṙ|)), m/s²
+    (docs/model.md §6b), element-wise; m = ``mass_kg`` (vehicle.moving_mass_kg).
+
+    +∞ where neither limit binds: both at +∞ (the defaults), or ṙ = 0 with F_max = +∞ (the
+    power bound P_max/(m|ṙ|) is +∞ at rest; a ``where``, so no 0/0 and no NaN gradient).
+    """
+    speed = jnp.abs(r_dot_mps)
+    moving = speed > 0
+    power_bound = jnp.where(moving, a.power_max_w / (mass_kg * jnp.where(moving, speed, 1.0)),
+                            jnp.inf)
+    return jnp.minimum(a.force_max_n / mass_kg, power_bound)
+
+
+def _clip_to(a: Actuator, x, limit):
+    """clip(x, ±limit) for a limit that may be +∞. The hard clip is exact there (x itself);
+    the soft clip of a +∞ limit would be NaN (its corner ∞ wide), so x is selected instead."""
+    if not a.smooth:
+        return jnp.clip(x, -limit, limit)
+    finite = jnp.isfinite(limit)
+    return jnp.where(finite, soft_clip(x, jnp.where(finite, limit, 1.0)), x)
+
+
+def drive_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg):
+    """The drive's acceleration of the mass a_d = clip(a_s, ±min(F_max/m, P_max/(m|ṙ|))), m/s²
+    (docs/model.md §6b): a_s = 2ζ_aω_a [clip(ω_a/(2ζ_a) dz(clip(r_c) − r_q), ±ṙ_max) − ṙ] the
+    servo's demand (§6, §6a), m = ``mass_kg``. Its force is F = m a_d and its power F ṙ; the
+    mass's acceleration is r̈ = a_d − f_c tanh(ṙ/v_s) (``servo_accel_mps2``). Element-wise."""
+    rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m), a.rate_max_mps)
+    demand = 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
+    return _clip_to(a, demand, drive_accel_limit_mps2(a, mass_kg, r_dot_mps))
+
+
+def at_drive_limit(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg):
+    """True where the servo's demand a_s exceeds the drive's bound (force or power, §6b)."""
+    rate = jnp.clip(servo_rate_demand_mps(a, r_cmd_m, r_m), -a.rate_max_mps, a.rate_max_mps)
+    demand = 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
+    return jnp.abs(demand) > drive_accel_limit_mps2(a, mass_kg, r_dot_mps)
+
+
+def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None):
     """r̈ = 2ζ_aω_a [clip(ω_a/(2ζ_a) dz(clip(r_c, ±r_max) − r_q), ±ṙ_max) − ṙ] − f_c tanh(ṙ/v_s)
-    (docs/model.md §6, §6a), m/s².
+    (docs/model.md §6, §6a), m/s²; with ``mass_kg`` (m, kg: vehicle.moving_mass_kg) the drive's
+    part is clipped to its force and power limits first, r̈ = a_d − f_c tanh(ṙ/v_s)
+    (``drive_accel_mps2``, §6b). Without ``mass_kg`` the drive is unlimited (the servo of §6a).
 
     Element-wise, so one call serves both moving axes (y, z). With the hardware terms at their
-    defaults (r_q = r, no dead zone, f_c = 0) it is bitwise the ideal servo of §6, which equals
-    the linear servo r̈ = ω_a²(r_c − r) − 2ζ_aω_aṙ whenever neither limit is active. The rate
-    feedback ṙ is exact (only the position is quantised).
+    defaults (r_q = r, no dead zone, f_c = 0, and no ``mass_kg``) it is bitwise the ideal servo
+    of §6, which equals the linear servo r̈ = ω_a²(r_c − r) − 2ζ_aω_aṙ whenever neither limit is
+    active. The rate feedback ṙ is exact (only the position is quantised).
     """
+    if mass_kg is not None:
+        return drive_accel_mps2(a, r_cmd_m, r_m, r_dot_mps, mass_kg) - friction_accel_mps2(
+            a, r_dot_mps)
     rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m), a.rate_max_mps)
     gain = 2.0 * a.zeta_a * a.omega_a
     # The friction enters as an addition to the rate feedback, ṙ + f_c tanh(ṙ/v_s)/(2ζ_aω_a), so

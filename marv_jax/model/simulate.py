@@ -371,11 +371,33 @@ def mass_motion(p: Params, x: State, r_cmd):
         d_pos, d_vel = jnp.zeros_like(r_cmd), jnp.zeros_like(r_cmd)
     else:
         pos, vel = x.mass_pos_m, x.mass_vel_mps
-        acc = act.servo_accel_mps2(a, r_cmd, pos, vel)
+        mass = p.vehicle.moving_mass_kg if p.env.drive_limits else None  # §6b
+        acc = act.servo_accel_mps2(a, r_cmd, pos, vel, mass)
         d_pos, d_vel = vel, acc
     v = p.vehicle
     return (dynamics.mass_position_body(v, pos), dynamics.lift_to_3(vel), dynamics.lift_to_3(acc),
             d_pos, d_vel)
+
+
+def drive_signals(p: Params, x: State, r_cmd):
+    """The drive's force and power and whether it is at its limit (docs/model.md §6b, §10): the
+    largest |F| = m|a_d| (N) and |F ṙ| (W) of the two axes' drives, and 1.0 where either drive's
+    demand exceeds its force or power bound; all 0 for the ideal actuator."""
+    a = p.actuator
+    zero = jnp.zeros_like(x.pos_g_m[1])
+    if a.ideal:
+        return {"mass_force_n": zero, "mass_power_w": zero, "at_drive_limit": zero}
+    m = p.vehicle.moving_mass_kg
+    pos, vel = x.mass_pos_m, x.mass_vel_mps
+    if p.env.drive_limits:
+        accel = act.drive_accel_mps2(a, r_cmd, pos, vel, m)
+        at_limit = jnp.any(act.at_drive_limit(a, r_cmd, pos, vel, m)).astype(zero.dtype)
+    else:  # the unlimited drive: r̈ + f_c tanh(ṙ/v_s), r̈ the very expression mass_motion uses
+        accel = act.servo_accel_mps2(a, r_cmd, pos, vel) + act.friction_accel_mps2(a, vel)
+        at_limit = zero
+    force = m * accel
+    return {"mass_force_n": jnp.max(jnp.abs(force)), "mass_power_w": jnp.max(jnp.abs(force * vel)),
+            "at_drive_limit": at_limit}
 
 
 def air_motion(p: Params, alt_m, v_g, turb, gust_dist_m=None):
@@ -482,6 +504,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         * (not p.actuator.ideal),
         "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2]).astype(alt.dtype)
         * (not p.actuator.ideal),
+        **drive_signals(p, x, r_cmd),
         "alpha_rad": alpha,
         "beta_rad": beta,
         "q_pa": q_pa,

@@ -102,7 +102,9 @@ class Actuator:
     Under ``smooth`` the dead zone uses the same soft clip and the quantiser passes the gradient
     straight through (docs/model.md §6a); friction is smooth (tanh) in both modes.
     Stability of the friction term under RK4: dt·(2ζ_aω_a + friction/friction_speed) < 2.78
-    (``actuator.friction_stiffness_problem``).
+    (``actuator.friction_stiffness_problem``). The drive's force and power limits (§6b) clip the
+    servo's acceleration before the friction; under ``smooth`` by the soft clip, and not at all
+    with ``ideal``.
     """
 
     omega_a: float = 300.0  # rad/s
@@ -116,6 +118,11 @@ class Actuator:
     friction_speed_mps: float = 0.005  # v_s of the smooth sign tanh(ṙ/v_s), m/s
     deadband_m: float = 0.0  # total width of the position-error dead zone (play), m
     quantum_m: float = 0.0  # resolution of the servo's position feedback, m
+    # The drive's limits (docs/model.md §6b, ``actuator.drive_accel_mps2``): its force
+    # |F| = m|a_d| ≤ F_max and its power |F ṙ| ≤ P_max. +∞ (the default) is no limit, and then the
+    # servo's output is bitwise that of §6a.
+    force_max_n: float = math.inf  # F_max, N
+    power_max_w: float = math.inf  # P_max, W
     ideal: bool = static_field(False)
     smooth: bool = static_field(False)
 
@@ -540,7 +547,10 @@ class Environment:
     """Static switches: aerodynamics, gravity and wind on/off; α̇/β̇ moment terms evaluated;
     the flight software (docs/model.md §7a): ``sampled`` (the law runs on a flight computer of
     ``controller.rate_hz``), ``sensors`` (the controller reads through the sensor model),
-    ``delay_steps`` (the longest output delay of any sample, steps: the output buffer's length).
+    ``delay_steps`` (the longest output delay of any sample, steps: the output buffer's length);
+    ``drive_limits``: the mass's drive is limited in force and power (docs/model.md §6b; set
+    where ``actuator.force_max_n`` or ``power_max_w`` is finite or dispersed). Off, the servo is
+    computed as before the limits existed, bitwise, whatever the two values hold.
     """
 
     aerodynamics: bool = static_field(True)
@@ -550,6 +560,7 @@ class Environment:
     sampled: bool = static_field(False)
     sensors: bool = static_field(False)
     delay_steps: int = static_field(0)
+    drive_limits: bool = static_field(False)
 
 
 @pytree_dataclass

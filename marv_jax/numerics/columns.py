@@ -17,7 +17,8 @@ METRIC_COLUMNS = (
     "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
     "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
     "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
-    "min_alt_m", "command_time_s", "status_time_s", "onset_s",
+    "min_alt_m", "command_time_s", "status_time_s", "onset_s", "peak_mass_force_n",
+    "peak_mass_power_w", "drive_limit_time_s",
 )
 # Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
 AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
@@ -31,6 +32,7 @@ UPPER_BOUNDED = (
     "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
     "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
     "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
+    "peak_mass_force_n", "peak_mass_power_w", "drive_limit_time_s",
 )
 # How a figure names a metric: what it is, with its unit (docs/model.md §10).
 METRIC_LABELS = {
@@ -50,4 +52,7 @@ METRIC_LABELS = {
     "max_q_pa": "largest dynamic pressure [Pa]",
     "min_alt_m": "lowest altitude [m]",
     "command_time_s": "time of the roll command [s]",
+    "peak_mass_force_n": "peak force of the mass's drive [N]",
+    "peak_mass_power_w": "peak power of the mass's drive [W]",
+    "drive_limit_time_s": "time at the drive's force or power limit [s]",
 }

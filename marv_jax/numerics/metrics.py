@@ -85,6 +85,10 @@ class Running:
     prev_track_rad: jnp.ndarray
     prev_q_pa: jnp.ndarray
     prev_alt_m: jnp.ndarray
+    # the drive (docs/model.md §6b): the largest |F| and |F ṙ| so far, samples at its limit
+    peak_force_n: jnp.ndarray
+    peak_power_w: jnp.ndarray
+    drive_count: jnp.ndarray
 
 
 def init_running(dtype) -> Running:
@@ -98,7 +102,8 @@ def init_running(dtype) -> Running:
                    rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
                    t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
-                   prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z)
+                   prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
+                   peak_force_n=z, peak_power_w=z, drive_count=z)
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
@@ -227,6 +232,9 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         prev_track_rad=upd(track_signed, m.prev_track_rad),
         prev_q_pa=upd(sig["q_pa"], m.prev_q_pa),
         prev_alt_m=upd(sig["alt_m"], m.prev_alt_m),
+        peak_force_n=upd(jnp.maximum(m.peak_force_n, sig["mass_force_n"]), m.peak_force_n),
+        peak_power_w=upd(jnp.maximum(m.peak_power_w, sig["mass_power_w"]), m.peak_power_w),
+        drive_count=upd(m.drive_count + sig["at_drive_limit"], m.drive_count),
     )
 
 
@@ -274,6 +282,9 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "command_time_s": jnp.where(triggered, t_cmd_s, jnp.nan),
         "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
         "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
+        "peak_mass_force_n": m.peak_force_n,
+        "peak_mass_power_w": m.peak_power_w,
+        "drive_limit_time_s": m.drive_count * dt_s,
         "onset_cause_code": m.onset_cause,
         "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
         "wind_at_command_mps": m.wind_cmd_mps,

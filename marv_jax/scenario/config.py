@@ -86,6 +86,9 @@ NON_NEGATIVE |= {f"sensors.{ch}.{k}" for ch in ("rate_x", "rate_y", "rate_z") fo
                  ("noise_dps", "lag_s")}
 NON_NEGATIVE |= {"sensors.velocity.noise_mps", "sensors.velocity.lag_s",
                  "sensors.altitude.noise_m", "sensors.altitude.lag_s"}
+# The drive's limits (docs/model.md §6b): > 0, and +∞ (YAML .inf, the default) means no limit.
+POSITIVE |= {"actuator.force_max_n", "actuator.power_max_w"}
+MAY_BE_INFINITE = {"actuator.force_max_n", "actuator.power_max_w"}
 # Flight-computer paths whose values must fit the step grid (docs/model.md §7a).
 GRID_TIMED = ("controller.rate_hz", "controller.delay_s")
 
@@ -134,7 +137,8 @@ def _section_model(cls: type, path: str) -> type[BaseModel]:
             kw["gt"] = 0.0
         elif full in NON_NEGATIVE:
             kw["ge"] = 0.0
-        fields[key] = (float, Field(float(default) * factor, allow_inf_nan=False, **kw))
+        fields[key] = (float, Field(float(default) * factor,
+                                    allow_inf_nan=full in MAY_BE_INFINITE, **kw))
     name = "".join(part.title().replace("_", "") for part in path.split(".")) + "Config"
     return create_model(name, __config__=ConfigDict(extra="forbid"), **fields)
 
@@ -588,6 +592,16 @@ def unsteady_aero_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
             or any(p in ("aero.mz_alphadot", "aero.my_betadot") for p in dispersed))
 
 
+DRIVE_LIMIT_PATHS = ("actuator.force_max_n", "actuator.power_max_w")
+
+
+def drive_limits_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
+    """The drive's force and power limits (docs/model.md §6b) are applied only if a scenario
+    sets one finite or disperses one; at +∞ (the default) the servo is computed as before."""
+    return (any(math.isfinite(nominal_value(sc, p)) for p in DRIVE_LIMIT_PATHS)
+            or any(p in DRIVE_LIMIT_PATHS for p in dispersed))
+
+
 def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nominal=None) -> Params:
     """Scenario → ``Params`` (SI units, arrays of ``dtype``). The controller's nominal model is
     the (undispersed) vehicle, aerodynamics and density factor of ``nominal`` (default: ``sc``)."""
@@ -603,7 +617,8 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
                       wind=sc.environment.wind,
                       unsteady_aero=unsteady_aero_needed(sc, dispersed),
                       sampled=sc.controller.rate_hz > 0 or "controller.rate_hz" in dispersed,
-                      sensors=sensors_on(sc, dispersed), delay_steps=max_delay_steps(sc))
+                      sensors=sensors_on(sc, dispersed), delay_steps=max_delay_steps(sc),
+                      drive_limits=drive_limits_needed(sc, dispersed))
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
     draws = Draws(np.zeros((0, 2), np.dtype(dtype)), np.zeros((0,), np.dtype(dtype)))

@@ -55,6 +55,9 @@ def hashed_fields(c) -> dict:
     d["sim"].pop("save_every", None)
     if not d["sim"].get("early_exit"):  # off, the default: the hash of the rows before it existed
         d["sim"].pop("early_exit", None)
+    for key in ("force_max_n", "power_max_w"):  # +∞, no limit (the default, docs/model.md
+        if d["actuator"].get(key) == math.inf:  # §6b): the hash of the rows before it existed
+            d["actuator"].pop(key)
     if d.get("sampler") in GROWING_SAMPLERS:
         d.pop("samples", None)
     return d
