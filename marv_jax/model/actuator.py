@@ -100,13 +100,15 @@ def drive_accel_limit_mps2(a: Actuator, mass_kg, r_dot_mps):
     (docs/model.md §6b), element-wise; m = ``mass_kg`` (vehicle.moving_mass_kg).
 
     +∞ where neither limit binds: both at +∞ (the defaults), or ṙ = 0 with F_max = +∞ (the
-    power bound P_max/(m|ṙ|) is +∞ at rest; a ``where``, so no 0/0 and no NaN gradient).
+    power bound P_max/(m|ṙ|) is +∞ at rest). Each bound is a ``where`` whose unselected branch
+    divides finite numbers only, so there is no 0/0 and no ∞·0 in a gradient.
     """
-    speed = jnp.abs(r_dot_mps)
-    moving = speed > 0
-    power_bound = jnp.where(moving, a.power_max_w / (mass_kg * jnp.where(moving, speed, 1.0)),
-                            jnp.inf)
-    return jnp.minimum(a.force_max_n / mass_kg, power_bound)
+    def bound(limit, per):
+        on = jnp.isfinite(limit) & (per > 0)
+        return jnp.where(on, jnp.where(on, limit, 1.0) / jnp.where(on, per, 1.0), jnp.inf)
+
+    return jnp.minimum(bound(a.force_max_n, mass_kg),
+                       bound(a.power_max_w, mass_kg * jnp.abs(r_dot_mps)))
 
 
 def _clip_to(a: Actuator, x, limit):

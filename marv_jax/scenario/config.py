@@ -642,11 +642,15 @@ def sample_key_data(seed: int, sample_id: int) -> np.ndarray:
 
 def resolved_dict(sc) -> dict:
     """The full resolved scenario as plain data (every number included): reproduces the run.
-    ``air_normals`` appears only where it is set (so the dict, and every hash of it, is what it
-    was before the key existed)."""
+    ``air_normals`` appears only where it is set, and the drive's limits only where finite (so
+    the dict, and every hash of it, is what it was before the keys existed)."""
     d = sc.model_dump(mode="json")
     if d.get("air_normals", 0) is None:
         d.pop("air_normals")
+    for path in DRIVE_LIMIT_PATHS:  # +∞ (no limit, the default: docs/model.md §6b) is left out,
+        section, key = path.split(".")  # as before the key existed (JSON has no ∞)
+        if d[section][key] == math.inf:
+            d[section].pop(key)
     return d
 
 
