@@ -91,7 +91,11 @@ def _failure_modes_markdown(runs: pd.DataFrame, table: pd.DataFrame | None) -> l
            "An onset **before the command** means the vehicle lost roll control before the roll "
            "command came (or the command never came): the overshoot of such a run measures no "
            "response to the command.", "",
-           f"- failed runs: {c['failed']}; trouble began before the command: "
+           "An onset in **capture** fell in the hand-over window (`capture_end_s`: the capture "
+           "phase after the loop closure, at least its first second): the loop failed to "
+           "capture the vehicle's residual motion, before any manoeuvre.", "",
+           f"- failed runs: {c['failed']}; trouble began in the capture: "
+           f"**{c['failed_capture']}**; trouble began before the command: "
            f"**{c['failed_before_command']}**"
            + (f" (sample {shown})" if ids else "")
            + f"; after the command: {c['failed_after_command']}; no onset: "

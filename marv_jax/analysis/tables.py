@@ -32,7 +32,8 @@ OVERSHOOT = "overshoot_pct"
 # Per-run columns that are not statistics: the time of the failure and of the onset of trouble
 # (NaN for healthy runs by design) and the onset labels (strings). results.metric_columns leaves
 # the times out; the report checks again, so that none of them is ever summarised.
-NOT_METRICS = ("status_time_s", "onset_s", "onset_phase", "onset_cause", "onset_cause_code")
+NOT_METRICS = ("status_time_s", "onset_s", "onset_phase", "onset_cause", "onset_cause_code",
+               "capture_end_s")
 
 
 def numeric_metrics(runs: pd.DataFrame, metrics: Sequence[str]) -> list[str]:
@@ -206,7 +207,9 @@ def worst_runs(runs: pd.DataFrame, metric: str = OVERSHOOT, n: int = 10,
 
 ONSET_PHASE, ONSET_CAUSE = "onset_phase", "onset_cause"
 BEFORE_COMMAND = "before_command"
-_PHASE_ORDER = ("before_command", "after_command", "none")  # metrics.ONSET_PHASES, this order
+CAPTURE = "capture"
+# metrics.ONSET_PHASES, this order
+_PHASE_ORDER = ("capture", "before_command", "after_command", "none")
 _CAUSE_ORDER = ("tracking", "rate_limit", "none")
 FAILURE_MODES_FILE = "failure_modes.csv"
 
@@ -268,7 +271,8 @@ def failure_mode_counts(runs: pd.DataFrame) -> dict[str, Any] | None:
     phase = _labels(runs, ONSET_PHASE).to_numpy()
     onset = phase != "none"
     before = bad & (phase == BEFORE_COMMAND)
-    return {"failed": int(bad.sum()), "failed_before_command": int(before.sum()),
+    return {"failed": int(bad.sum()), "failed_capture": int((bad & (phase == CAPTURE)).sum()),
+            "failed_before_command": int(before.sum()),
             "failed_after_command": int((bad & (phase == "after_command")).sum()),
             "failed_no_onset": int((bad & ~onset).sum()), "with_onset": int(onset.sum()),
             "healthy_with_onset": int((~bad & onset).sum()),

@@ -46,6 +46,7 @@ def world_row(runs: pd.DataFrame) -> dict:
     b_all = stats.upper_tolerance_bound(with_inf, *TOLERANCE)
     return {
         "runs": n, "failed": k, "p_failure": k / n, "p_failure_upper95": upper,
+        "failed_capture": int((failed & (phase == "capture")).sum()),
         "failed_before_command": int((failed & (phase == "before_command")).sum()),
         "failed_after_command": int((failed & (phase == "after_command")).sum()),
         "failed_no_onset": int((failed & (phase == "none")).sum()),
@@ -101,14 +102,15 @@ def _fmt(v) -> str:
 
 def markdown(table: pd.DataFrame) -> str:
     """The table as GitHub Markdown: P(failure) as p̂ (≤ upper 95 %), overshoot bounds in %."""
-    head = ("| world | controller | failed / runs | P(failure) (95 % upper) | before / after "
-            "command | modes | 99/90 overshoot % (healthy) | 99/90 with failures at +∞ |")
+    head = ("| world | controller | failed / runs | P(failure) (95 % upper) | capture / before / "
+            "after command | modes | 99/90 overshoot % (healthy) | 99/90 with failures at +∞ |")
     lines = [head, "|" + "---|" * 8]
     for r in table.itertuples(index=False):
         lines.append(
             f"| {r.world} | {r.controller} | {r.failed} / {r.runs} | "
             f"{100 * r.p_failure:.2f} % (≤ {100 * r.p_failure_upper95:.2f} %) | "
-            f"{r.failed_before_command} / {r.failed_after_command} | {r.modes} | "
+            f"{r.failed_capture} / {r.failed_before_command} / {r.failed_after_command} | "
+            f"{r.modes} | "
             f"{_fmt(r.overshoot_9990_healthy_pct)} | {_fmt(r.overshoot_9990_failed_inf_pct)} |")
     return "\n".join(lines) + "\n"
 

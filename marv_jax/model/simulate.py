@@ -806,5 +806,6 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     values, status = metrics.finalize(
         d_f.running, dt_s=p.dt_s, t_cmd_s=d_f.t_cmd_s, roll0_rad=p.initial.roll_rad,
         roll_final_rad=final_value_rad(p.command), status=d_f.status, status_t_s=d_f.status_t_s,
-        t_end_s=t_end, closed_loop=p.controller.kind != ControllerKind.OPEN_LOOP)
+        t_end_s=t_end, closed_loop=p.controller.kind != ControllerKind.OPEN_LOOP,
+        capture_omega_radps=d_f.capture_omega_radps)
     return values, status, history

@@ -11,14 +11,15 @@ STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}
 # recorded before them (a mass past its stroke that goes on to lose roll control is diverged).
 FATAL = ("nonfinite", "singular_attitude", "below_ground", "diverged")
 ONSET_CAUSES = ("none", "tracking", "rate_limit")
-ONSET_PHASES = ("none", "before_command", "after_command")
+# capture: the onset fell in the hand-over window [0, capture_end_s) (docs/model.md §10a)
+ONSET_PHASES = ("none", "capture", "before_command", "after_command")
 
 METRIC_COLUMNS = (
     "overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s", "steady_state_error_deg",
     "final_error_deg", "max_tracking_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
     "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
     "min_alt_m", "command_time_s", "status_time_s", "onset_s", "peak_mass_force_n",
-    "peak_mass_power_w", "drive_limit_time_s",
+    "peak_mass_power_w", "drive_limit_time_s", "capture_end_s",
 )
 # Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
 AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
@@ -55,4 +56,5 @@ METRIC_LABELS = {
     "peak_mass_force_n": "peak force of the mass's drive [N]",
     "peak_mass_power_w": "peak power of the mass's drive [W]",
     "drive_limit_time_s": "time at the drive's force or power limit [s]",
+    "capture_end_s": "end of the hand-over window (the capture phase) [s]",
 }

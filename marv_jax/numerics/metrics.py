@@ -46,6 +46,12 @@ DIVERGED_TIME_S = 0.25
 # than 0.1 s (healthy crosswind runs touch the limit for up to ≈ 30 ms), whichever is first.
 ONSET_ERROR_RAD = float(np.deg2rad(5.0))
 ONSET_RATE_LIMIT_S = 0.1
+# The hand-over window (docs/model.md §10a): an onset before capture_end_s is a failure to
+# capture at the loop closure. It lasts CAPTURE_SETTLE/ω_cap (a critically damped capture
+# filter's reference rate is down to 4 % of γ̇_m by then) and at least CAPTURE_MIN_S (the first
+# second after the closure: the window without a capture phase), and ends at the command.
+CAPTURE_MIN_S = 1.0
+CAPTURE_SETTLE = 5.0
 
 
 
@@ -238,12 +244,23 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     )
 
 
+def capture_end_s(t_cmd_s, capture_omega_radps=None):
+    """The end of the hand-over window, s (docs/model.md §10a): max(CAPTURE_MIN_S,
+    CAPTURE_SETTLE/ω_cap), or CAPTURE_MIN_S without a capture phase (``capture_omega_radps``
+    None), and never past the command time."""
+    end = jnp.asarray(CAPTURE_MIN_S)
+    if capture_omega_radps is not None:
+        end = jnp.maximum(end, CAPTURE_SETTLE / capture_omega_radps)
+    return jnp.minimum(end, t_cmd_s)
+
+
 def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, status_t_s,
-             t_end_s, closed_loop: bool = True):
+             t_end_s, closed_loop: bool = True, capture_omega_radps=None):
     """Metrics dict of scalars and the final status code (docs/model.md §10).
 
     ``closed_loop`` (static): the roll-tracking statuses (trigger never reached, never settled)
-    only apply when an autopilot flies the command.
+    only apply when an autopilot flies the command. ``capture_omega_radps``: the run's capture
+    bandwidth (None without a capture phase), for ``capture_end_s``.
     """
     delta = jnp.abs(roll_final_rad - roll0_rad)
     safe_delta = jnp.where(delta > 0, delta, jnp.nan)
@@ -285,6 +302,7 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "peak_mass_force_n": m.peak_force_n,
         "peak_mass_power_w": m.peak_power_w,
         "drive_limit_time_s": m.drive_count * dt_s,
+        "capture_end_s": capture_end_s(t_cmd_s, capture_omega_radps),
         "onset_cause_code": m.onset_cause,
         "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
         "wind_at_command_mps": m.wind_cmd_mps,
@@ -296,15 +314,18 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
 
 def labels(values: dict) -> dict[str, np.ndarray]:
     """The string columns of :data:`LABEL_COLUMNS` from a batch of finalized metrics (numpy):
-    ``onset_cause`` (none | tracking | rate_limit) and ``onset_phase`` (none | before_command |
-    after_command: the onset against the command time, before it when never commanded)."""
+    ``onset_cause`` (none | tracking | rate_limit) and ``onset_phase`` (none | capture |
+    before_command | after_command: the onset against the hand-over window ``capture_end_s``
+    and the command time, before it when never commanded)."""
     onset = np.asarray(values["onset_s"], dtype=np.float64)
     cmd = np.asarray(values["command_time_s"], dtype=np.float64)
     code = np.asarray(values["onset_cause_code"], dtype=np.float64)
     none = ~np.isfinite(onset)
     cause = np.array(ONSET_CAUSES, dtype=object)[np.where(none, 0, code.astype(np.int64))]
     before = np.isnan(cmd) | (onset < np.where(np.isnan(cmd), np.inf, cmd))
-    phase = np.where(none, "none", np.where(before, "before_command", "after_command"))
+    capture = before & (onset < np.asarray(values.get("capture_end_s", -np.inf), dtype=float))
+    phase = np.where(none, "none", np.where(capture, "capture", np.where(
+        before, "before_command", "after_command")))
     return {"onset_phase": phase.astype(str), "onset_cause": cause.astype(str)}
 
 

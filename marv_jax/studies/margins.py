@@ -215,7 +215,7 @@ def reference_at(p: Params, x, d, t_s) -> Reference:
     if p.env.sampled:
         return Reference(*d.fc.ref)
     u = raw_command_rad(p.command, t_s, d.t_cmd_s, simulate.held_roll_rad(p, d))
-    return simulate.reference(p, x.ctrl, u)[0]
+    return simulate.current_reference(p, x, d, t_s, u)[0]
 
 
 # --- the loop, linearised -----------------------------------------------------------------------

@@ -179,6 +179,7 @@ def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = T
     p = simulate.with_draws(p)
     x0 = simulate.initial_state(p)
     d0 = simulate.initial_discrete(p)
+    x0, d0 = simulate.start_flight_software(p, x0, d0)  # the loop closure (continuous law only)
     roll_final = final_value_rad(p.command)
     delta = roll_final - p.initial.roll_rad
     sgn = jnp.where(delta >= 0, 1.0, -1.0)

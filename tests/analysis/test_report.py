@@ -70,7 +70,8 @@ def test_report_numbers_equal_stats_summarize(big):
     runs = results.load_runs(big)
     table = pd.read_csv(big / "report" / "metrics.csv", index_col="metric")
     # every metric, except the failure and onset times (NaN for healthy runs by design)
-    reported = [c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
+    reported = [c for c in METRIC_COLUMNS
+                if c not in ("status_time_s", "onset_s", "capture_end_s")]
     assert list(table.index) == reported
     text = _summary(big)
     for metric in reported:
@@ -399,7 +400,7 @@ def test_report_with_onset_columns(tmp_path):
     assert not {"onset_s", "onset_phase", "onset_cause"} & (set(rho.index) | set(rho.columns))
     assert not {"onset_phase", "onset_cause"} & set(results.input_columns(runs))
     assert tables.numeric_metrics(runs, [*METRIC_COLUMNS, "onset_phase"]) == [
-        c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s")]
+        c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s", "capture_end_s")]
     worst = text.split("## Worst runs by overshoot", 1)[1]
     assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
 
