@@ -35,7 +35,9 @@ from marv_jax.model.types import N_CHANNELS as N_CHANNELS
 # The parameter types live in marv_jax.model.types (re-exported here under their old names).
 from marv_jax.model.types import AltitudeSensor as AltitudeSensor
 from marv_jax.model.types import AngleSensor as AngleSensor
+from marv_jax.model.types import Ins as Ins
 from marv_jax.model.types import RateSensor as RateSensor
+from marv_jax.model.types import SensorModel as SensorModel
 from marv_jax.model.types import Sensors as Sensors
 from marv_jax.model.types import VelocitySensor as VelocitySensor
 
@@ -99,6 +101,127 @@ def noise(key_data, tick, dtype):
     return jax.random.normal(key, (N_CHANNELS,), dtype)
 
 
+# --- the strapdown INS (docs/model.md §7c) -----------------------------------------------------
+
+# max over τ of σ_A(τ)/σ_GM for a first-order Gauss–Markov rate process (reached at
+# τ = 1.8926 τ_BI): σ_A²(τ)/σ² = (2x − 3 + 4e^{−x} − e^{−2x})/x², x = τ/τ_BI (maximised
+# numerically to 1e-12 in x)
+GM_ALLAN_PEAK = 0.6173642831444414
+GM_ALLAN_PEAK_TAU = 1.892617779198338  # in units of τ_BI
+# IEEE Std 952 flicker floor: σ_A,min = √(2 ln 2/π) B = 0.664 B
+FLICKER_FLOOR = 0.6642824702679601
+N_INS_NOISE = 6  # per tick: ARW (3), then the Gauss–Markov driving noise (3)
+
+
+def ins_on(s: Sensors) -> bool:
+    """Whether the attitude and rates come from the INS (static; with ``env.sensors``)."""
+    return s.model == SensorModel.INS
+
+
+def gm_sigma_radps(ins: Ins):
+    """σ_GM of the bias-instability process, rad/s: its Allan maximum is the flicker floor of
+    B, σ_GM = (0.664/0.617) B (docs/model.md §7c)."""
+    return ins.bias_instability_radps * (FLICKER_FLOOR / GM_ALLAN_PEAK)
+
+
+def gyro_matrix(ins: Ins):
+    """S (3, 3): scale factors on the diagonal, misalignments S_ij (gyro i, rate j) off it."""
+    z = jnp.zeros_like(jnp.asarray(ins.scale_factor_x))
+    return jnp.stack([
+        jnp.stack([ins.scale_factor_x + z, ins.misalignment_xy_rad + z,
+                   ins.misalignment_xz_rad + z]),
+        jnp.stack([ins.misalignment_yx_rad + z, ins.scale_factor_y + z,
+                   ins.misalignment_yz_rad + z]),
+        jnp.stack([ins.misalignment_zx_rad + z, ins.misalignment_zy_rad + z,
+                   ins.scale_factor_z + z])])
+
+
+def turn_on_bias_radps(ins: Ins):
+    """b₀ (3,), rad/s."""
+    return jnp.stack([jnp.asarray(ins.turn_on_bias_x_radps), jnp.asarray(ins.turn_on_bias_y_radps),
+                      jnp.asarray(ins.turn_on_bias_z_radps)])
+
+
+def gyro_error_radps(ins: Ins, omega_radps, bias_gm_radps, noise, tick_s: float):
+    """ε = S ω + b₀ + b_GM + N n_k/√tick_s (3,), rad/s: the gyro's error before quantisation
+    (docs/model.md §7c); ``noise`` the (6,) held standard normals of the tick."""
+    return (gyro_matrix(ins) @ omega_radps + turn_on_bias_radps(ins) + bias_gm_radps
+            + ins.arw_rad_rts / jnp.sqrt(tick_s) * noise[:3])
+
+
+def gyro_reading_radps(ins: Ins, omega_radps, error_radps, tick_s: float):
+    """ω_m = Q(ω + ε) (3,), rad/s: quantised to the rate quantum q/tick_s (q = ``quantum_rad``;
+    0 = none)."""
+    w = omega_radps + error_radps
+    q = ins.quantum_rad / tick_s
+    on = q > 0.0
+    q_safe = jnp.where(on, q, 1.0)
+    return jnp.where(on, q_safe * jnp.round(w / q_safe), w)
+
+
+def ins_rates(ins: Ins, omega_radps, att_err_rad, bias_gm_radps, noise, tick_s: float):
+    """d/dt of the INS's error states (docs/model.md §7c): the attitude error δφ (3,), rad,
+    body axes, δφ̇ = ε − ω × δφ, and the Gauss–Markov bias (3,), rad/s,
+    ḃ = −b/τ_BI + σ_GM √(2/τ_BI) w, w the held n_k/√tick_s (unit two-sided PSD)."""
+    eps = gyro_error_radps(ins, omega_radps, bias_gm_radps, noise, tick_s)
+    d_att = eps - jnp.cross(omega_radps, att_err_rad)
+    tau = ins.bias_tau_s
+    d_bias = (-bias_gm_radps / tau
+              + gm_sigma_radps(ins) * jnp.sqrt(2.0 / tau) / jnp.sqrt(tick_s) * noise[3:])
+    return d_att, d_bias
+
+
+def _skew(v):
+    z = jnp.zeros_like(v[0])
+    return jnp.stack([jnp.stack([z, -v[2], v[1]]), jnp.stack([v[2], z, -v[0]]),
+                      jnp.stack([-v[1], v[0], z])])
+
+
+def error_rotation(att_err_rad):
+    """exp(−[δφ×]) (3, 3), Rodrigues (series below |δφ|² = 1e-12; exactly I at δφ = 0)."""
+    th2 = jnp.sum(att_err_rad**2)
+    small = th2 < 1e-12
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    K = _skew(att_err_rad)
+    return jnp.eye(3, dtype=att_err_rad.dtype) - a * K + b * (K @ K)
+
+
+def _wrap(x):
+    return x - 2.0 * jnp.pi * jnp.round(x / (2.0 * jnp.pi))
+
+
+def navigated_euler(C_gb, euler_rad, att_err_rad):
+    """The navigated (pitch, yaw, roll) (3,), rad: the Euler angles of Ĉ_g^b = exp(−[δφ×]) C_g^b
+    (``kinematics.dcm_ground_to_body``'s convention), each the true angle plus the wrapped
+    difference (no 2π jumps)."""
+    C = error_rotation(att_err_rad) @ C_gb
+    pitch = jnp.arcsin(jnp.clip(C[0, 1], -1.0, 1.0))
+    yaw = jnp.arctan2(-C[0, 2], C[0, 0])
+    roll = jnp.arctan2(-C[2, 1], C[1, 1])
+    raw = jnp.stack([pitch, yaw, roll])
+    return euler_rad + _wrap(raw - euler_rad)
+
+
+def ins_noise(key_data, tick, dtype):
+    """The (6,) standard normals of INS tick k (ARW, then the Gauss–Markov driving noise;
+    counter based, stream ``ins_noise``)."""
+    key = jax.random.fold_in(wind.stream_key(key_data, "ins_noise"), tick)
+    return jax.random.normal(key, (N_INS_NOISE,), dtype)
+
+
+def ins_initial(ins: Ins, key_data, dtype):
+    """(δφ(0), b_GM(0)): the alignment error (3,), rad, and the bias-instability state drawn
+    stationary, σ_GM N(0, 1)³ (stream ``ins_initial``), rad/s."""
+    att = jnp.stack([jnp.asarray(ins.alignment_x_rad), jnp.asarray(ins.alignment_y_rad),
+                     jnp.asarray(ins.alignment_z_rad)]).astype(dtype)
+    n = jax.random.normal(wind.stream_key(key_data, "ins_initial"), (3,), dtype)
+    return att, (gm_sigma_radps(ins) * n).astype(dtype)
+
+
 __all__ = ["AngleSensor", "RateSensor", "VelocitySensor", "AltitudeSensor", "Sensors",
            "Measurement", "CHANNELS", "N_CHANNELS", "true_vector", "as_measurement", "lagged",
-           "lag_rates", "measure", "noise"]
+           "lag_rates", "measure", "noise", "Ins", "SensorModel", "ins_on", "gm_sigma_radps",
+           "gyro_matrix", "gyro_error_radps", "gyro_reading_radps", "ins_rates",
+           "error_rotation", "navigated_euler", "ins_noise", "ins_initial"]

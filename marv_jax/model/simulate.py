@@ -80,8 +80,9 @@ class Discrete:
     different onset), the held turbulence noise of the current tick ((3,), or (0,) without
     turbulence), liveness, status, running metrics; the continuous law's held sensor noise
     ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
-    before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``) and the
-    flight computer's carry (None for the continuous law; docs/model.md §7a)."""
+    before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``), the
+    INS's held driving noise of the current tick ((6,), or (0,) without the INS, either law;
+    docs/model.md §7c) and the flight computer's carry (None for the continuous law; §7a)."""
 
     t_cmd_s: jnp.ndarray
     t_gust_s: jnp.ndarray
@@ -93,6 +94,7 @@ class Discrete:
     running: metrics.Running
     sensor_noise: jnp.ndarray
     hold_rad: jnp.ndarray
+    ins_noise: jnp.ndarray
     fc: fcomp.Carry | None = None
 
 
@@ -141,15 +143,32 @@ def initial_euler(p: Params, turb0=None):
     return attitude_for_trim(alpha, ini.roll_rad, theta, chi)
 
 
+def ins_on(p: Params) -> bool:
+    """Whether the controller reads attitude and rates from the INS (static, §7c)."""
+    return p.env.sensors and sensors.ins_on(p.sensors)
+
+
+def initial_ins_noise(p: Params, dtype):
+    """The INS's driving noise of tick 0 ((6,), or (0,) without the INS)."""
+    if not ins_on(p):
+        return jnp.zeros((0,), dtype)
+    return sensors.ins_noise(p.key, 0, dtype)
+
+
 def initial_state(p: Params, dtype=jnp.float64) -> State:
     """The continuous state at t = 0 (velocity along the flight path and heading; sensor lags
-    settled on the true values)."""
+    settled on the true values; the INS's attitude error at its alignment error, its
+    bias-instability state drawn stationary)."""
     x = _initial_state(p, dtype)
+    if ins_on(p):
+        att0, bias0 = sensors.ins_initial(p.sensors.ins, p.key, dtype)
+        x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         # the flight software starts its reference filters on its first reading of the roll
         # (a bumpless start: a sensor bias is no step in the tracking error at t = 0)
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-        roll_read = measurement(p, x, sensors.noise(p.key, 0, dtype)).euler_rad[2]
+        roll_read = measurement(p, x, sensors.noise(p.key, 0, dtype),
+                                initial_ins_noise(p, dtype)).euler_rad[2]
         x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p.controller, roll_read))
                                 .astype(dtype))
     return x
@@ -171,6 +190,8 @@ def _initial_state(p: Params, dtype) -> State:
         turb=turb0,
         gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
         sensor_lag=jnp.zeros((0,), dtype),
+        ins_att_rad=jnp.zeros((0,), dtype),
+        ins_bias_radps=jnp.zeros((0,), dtype),
     )
 
 
@@ -206,6 +227,7 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
                       else jnp.zeros((0,), dtype)),
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
+        ins_noise=initial_ins_noise(p, dtype),
     )
 
 
@@ -260,7 +282,7 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
     noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
              if p.env.sensors else None)
-    law = controller_command_m(p, x, measurement(p, x, noise), ref, t_s)[0][1]
+    law = controller_command_m(p, x, measurement(p, x, noise, d.ins_noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
     fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
@@ -314,14 +336,26 @@ def true_channels(x: State):
     return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
 
 
-def measurement(p: Params, x: State, noise=None) -> Measurement:
+def measurement(p: Params, x: State, noise=None, ins_noise=None, C_gb=None) -> Measurement:
     """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
-    off, else lag + bias + σ·``noise``."""
+    off, else lag + bias + σ·``noise``; with the INS (§7c) the attitude is the navigated one,
+    exp(−[δφ×]) C_g^b, and the rates the quantised gyro reading (``ins_noise`` the tick's
+    (6,) held normals; None: without noise). ``C_gb``: the true C_g^b where the caller has it."""
     if not p.env.sensors:
         return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
+    dtype = x.vel_g_mps.dtype
     if noise is None:  # the reading without its noise (linearisation: margins.py)
-        noise = jnp.zeros((sensors.N_CHANNELS,), x.vel_g_mps.dtype)
-    return sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
+        noise = jnp.zeros((sensors.N_CHANNELS,), dtype)
+    m = sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
+    if not ins_on(p):
+        return m
+    if ins_noise is None or ins_noise.shape[0] == 0:
+        ins_noise = jnp.zeros((sensors.N_INS_NOISE,), dtype)
+    ins, tick = p.sensors.ins, p.sensors.tick_s
+    C_gb = dcm_ground_to_body(x.euler_rad) if C_gb is None else C_gb
+    err = sensors.gyro_error_radps(ins, x.omega_radps, x.ins_bias_radps, ins_noise, tick)
+    return m._replace(euler_rad=sensors.navigated_euler(C_gb, x.euler_rad, x.ins_att_rad),
+                      omega_radps=sensors.gyro_reading_radps(ins, x.omega_radps, err, tick))
 
 
 def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_s,
@@ -440,11 +474,17 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = reference(p, x.ctrl, u_rad)
-        m = measurement(p, x, d.sensor_noise)
+        m = measurement(p, x, d.sensor_noise, d.ins_noise, C_gb)
         derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
         r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
     d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
              else jnp.zeros((0,), x.vel_g_mps.dtype))
+    if ins_on(p):  # the INS's error states (docs/model.md §7c), on either law
+        d_ins_att, d_ins_bias = sensors.ins_rates(p.sensors.ins, x.omega_radps, x.ins_att_rad,
+                                                  x.ins_bias_radps, d.ins_noise,
+                                                  p.sensors.tick_s)
+    else:
+        d_ins_att = d_ins_bias = jnp.zeros((0,), x.vel_g_mps.dtype)
     # Actuator (docs/model.md §6)
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
@@ -463,7 +503,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
                ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,
-               sensor_lag=d_lag)
+               sensor_lag=d_lag, ins_att_rad=d_ins_att, ins_bias_radps=d_ins_bias)
     turb = zero3 if turb_uvw is None else turb_uvw
     if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
         fc_signals = {"law_output_m": d.fc.outputs_m[0], "ref_rate_radps": d.fc.ref[1],
@@ -591,6 +631,10 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     if continuous_sensor_noise(p):
         sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
                                      sensor_noise.dtype)
+    ins_noise = d.ins_noise
+    if ins_on(p):
+        ins_noise = sensors.ins_noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
+                                      ins_noise.dtype)
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)
@@ -617,7 +661,8 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
     d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
                                 turb_noise=noise, alive=alive, status=status,
-                                status_t_s=status_t, sensor_noise=sensor_noise)
+                                status_t_s=status_t, sensor_noise=sensor_noise,
+                                ins_noise=ins_noise)
     if p.env.sampled:
         x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
     return x_out, d_out

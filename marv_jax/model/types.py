@@ -460,11 +460,108 @@ class AltitudeSensor:
     lag_s: float = 0.0
 
 
+class SensorModel(enum.StrEnum):
+    """How the attitude and body rates are read (docs/model.md §7a, §7c): ``white`` — each
+    channel its own bias, white noise per reading and lag; ``ins`` — a strapdown navigation
+    solution: rate gyros with scale-factor, misalignment, turn-on bias, Gauss–Markov bias
+    instability, angle random walk and quantisation, and the attitude their integral from an
+    aligned start (a correlated, wandering error)."""
+
+    WHITE = "white"
+    INS = "ins"
+
+
+class InsGrade(enum.StrEnum):
+    """The gyro grade (docs/model.md §7c): ``navigation`` and ``tactical`` fill the angle random
+    walk, the bias instability and its correlation time that the YAML leaves unset with the
+    values of :data:`INS_GRADES`; ``custom`` takes the file's numbers (unset: 0, τ 3600 s)."""
+
+    NAVIGATION = "navigation"
+    TACTICAL = "tactical"
+    CUSTOM = "custom"
+
+
+# The grades' numbers, in YAML units (°/√h, °/h, s), chosen inside the ranges of
+# docs/model.md §7c (IEEE Std 952 terms; Groves 2013, ch. 4): filled in by ``config`` where the
+# file leaves them unset.
+INS_GRADES = {
+    InsGrade.NAVIGATION: {"arw_deg_rthr": 0.003, "bias_instability_dph": 0.005,
+                          "bias_tau_s": 3600.0},
+    InsGrade.TACTICAL: {"arw_deg_rthr": 0.15, "bias_instability_dph": 3.0, "bias_tau_s": 300.0},
+}
+
+_DEG_PER_RAD = 180.0 / math.pi
+
+
+def yaml_unit(default: float, si_suffix: str, yaml_suffix: str, factor: float):
+    """A data field whose YAML key and unit differ from the rule of ``config.yaml_name``: the
+    field name's ``si_suffix`` becomes ``yaml_suffix`` in YAML, and a value in YAML is the SI
+    value times ``factor`` (e.g. rad/√s → °/√h)."""
+    return dataclasses.field(default=default,
+                             metadata={"yaml": (si_suffix, yaml_suffix, factor)})
+
+
+_RTS_TO_RTHR = _DEG_PER_RAD * 60.0  # rad/√s → °/√h (√h = 60 √s)
+_RADPS_TO_DPH = _DEG_PER_RAD * 3600.0  # rad/s → °/h
+
+
+def _dph(default=0.0):
+    return yaml_unit(default, "_radps", "_dph", _RADPS_TO_DPH)
+
+
+def _ppm(default=0.0):
+    return yaml_unit(default, "", "_ppm", 1e6)
+
+
+def _urad(default=0.0):
+    return yaml_unit(default, "_rad", "_urad", 1e6)
+
+
+@pytree_dataclass
+class Ins:
+    """The strapdown INS's gyro triad and alignment (docs/model.md §7c), SI inside.
+
+    ``arw_rad_rts`` N, angle random walk (rad/√s; YAML ``arw_deg_rthr``, °/√h);
+    ``bias_instability_radps`` B, the IEEE 952 bias-instability coefficient (YAML
+    ``bias_instability_dph``): a first-order Gauss–Markov bias of σ_GM = 1.076 B whose Allan
+    deviation peaks at the flicker floor 0.664 B; ``bias_tau_s`` τ_BI its correlation time;
+    ``turn_on_bias_*_radps`` b₀ per axis (YAML ``_dph``); ``scale_factor_*`` the diagonal of S
+    (a ratio; YAML ``_ppm``); ``misalignment_ij_rad`` S_ij, the sensitivity of gyro i to ω_j
+    (YAML ``_urad``); ``alignment_*_rad`` δφ(0), the initial attitude error about each body axis
+    (YAML ``_deg``); ``quantum_rad`` the angle-increment quantum of one count (YAML ``_arcsec``;
+    0 = none): the rate read is quantised to quantum/tick_s. ``grade`` (static): see
+    :class:`InsGrade`.
+    """
+
+    arw_rad_rts: float = yaml_unit(0.0, "_rad_rts", "_deg_rthr", _RTS_TO_RTHR)
+    bias_instability_radps: float = _dph()
+    bias_tau_s: float = 3600.0
+    turn_on_bias_x_radps: float = _dph()
+    turn_on_bias_y_radps: float = _dph()
+    turn_on_bias_z_radps: float = _dph()
+    scale_factor_x: float = _ppm()
+    scale_factor_y: float = _ppm()
+    scale_factor_z: float = _ppm()
+    misalignment_xy_rad: float = _urad()
+    misalignment_xz_rad: float = _urad()
+    misalignment_yx_rad: float = _urad()
+    misalignment_yz_rad: float = _urad()
+    misalignment_zx_rad: float = _urad()
+    misalignment_zy_rad: float = _urad()
+    alignment_x_rad: float = 0.0
+    alignment_y_rad: float = 0.0
+    alignment_z_rad: float = 0.0
+    quantum_rad: float = yaml_unit(0.0, "_rad", "_arcsec", _DEG_PER_RAD * 3600.0)
+    grade: InsGrade = static_field(InsGrade.NAVIGATION)
+
+
 @pytree_dataclass
 class Sensors:
     """Error models of every channel the autopilot reads (docs/model.md §7a); all zero by
     default (the controller reads the true state). ``tick_s`` (static): the noise grid of the
-    continuous law, a whole number of steps."""
+    continuous law, a whole number of steps, and of the INS's driving noise (either law).
+    ``model`` (static): how attitude and rates are read (:class:`SensorModel`); ``ins``: the
+    INS's parameters (used only with ``model: ins``, docs/model.md §7c)."""
 
     roll: AngleSensor = AngleSensor()
     pitch: AngleSensor = AngleSensor()
@@ -475,6 +572,8 @@ class Sensors:
     velocity: VelocitySensor = VelocitySensor()
     altitude: AltitudeSensor = AltitudeSensor()
     tick_s: float = static_field(0.001)
+    model: SensorModel = static_field(SensorModel.WHITE)
+    ins: Ins = Ins()
 
 
 # --- one run: initial condition, open-loop command, switches, Params ------------------------------

@@ -50,7 +50,7 @@ from marv_jax.numerics import trig
 # dispersion index d (< 2³¹) into the same key; these ids are ≥ 2³¹ so the streams never meet.
 STREAM = {"wind_speed": 2**31, "wind_direction": 2**31 + 1, "density": 2**31 + 2,
           "turbulence_initial": 2**31 + 3, "turbulence_noise": 2**31 + 4,
-          "sensor_noise": 2**31 + 5}
+          "sensor_noise": 2**31 + 5, "ins_noise": 2**31 + 6, "ins_initial": 2**31 + 7}
 
 # Knot grid of the layered profiles: 1 km … 80 km (the ends of Table 1) at ``knot_spacing_m``.
 KNOT_LOW_M, KNOT_HIGH_M = 1_000.0, 80_000.0

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 # The parameter types, without JAX: validating a file does not start it (``to_params`` does).
 from marv_jax.model.types import (
     CHANNELS,
+    INS_GRADES,
     Actuator,
     Aero,
     Atmosphere,
@@ -38,11 +39,13 @@ from marv_jax.model.types import (
     Gust,
     GustShape,
     Initial,
+    InsGrade,
     MassAxisCommand,
     MassCommand,
     NominalModel,
     Params,
     ReferenceSource,
+    SensorModel,
     Sensors,
     Turbulence,
     TurbulenceIntensity,
@@ -86,6 +89,10 @@ NON_NEGATIVE |= {f"sensors.{ch}.{k}" for ch in ("rate_x", "rate_y", "rate_z") fo
                  ("noise_dps", "lag_s")}
 NON_NEGATIVE |= {"sensors.velocity.noise_mps", "sensors.velocity.lag_s",
                  "sensors.altitude.noise_m", "sensors.altitude.lag_s"}
+# the INS's noise magnitudes and quantum, and the bias instability's correlation time (§7c)
+NON_NEGATIVE |= {"sensors.ins.arw_deg_rthr", "sensors.ins.bias_instability_dph",
+                 "sensors.ins.quantum_arcsec"}
+POSITIVE |= {"sensors.ins.bias_tau_s"}
 # Flight-computer paths whose values must fit the step grid (docs/model.md §7a).
 GRID_TIMED = ("controller.rate_hz", "controller.delay_s")
 
@@ -94,8 +101,13 @@ class ConfigError(Exception):
     """A scenario or campaign that cannot be used; the message names the file and the key."""
 
 
-def yaml_name(field_name: str) -> tuple[str, float]:
-    """Parameter field name → (YAML key, factor from SI to YAML units)."""
+def yaml_name(field_name: str, metadata=None) -> tuple[str, float]:
+    """Parameter field name → (YAML key, factor from SI to YAML units). A field declared with
+    ``types.yaml_unit`` (its ``metadata``) names its own suffix and factor."""
+    if metadata and "yaml" in metadata:
+        si_suffix, yaml_suffix, factor = metadata["yaml"]
+        stem = field_name[: len(field_name) - len(si_suffix)] if si_suffix else field_name
+        return stem + yaml_suffix, factor
     if field_name.endswith("_radps"):
         return field_name[: -len("_radps")] + "_dps", _DEG
     if field_name.endswith("_rad"):
@@ -116,7 +128,7 @@ def _default(f: dataclasses.Field):
 def _section_model(cls: type, path: str) -> type[BaseModel]:
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
-        key, factor = yaml_name(f.name)
+        key, factor = yaml_name(f.name, f.metadata)
         full = f"{path}.{key}"
         default = _default(f)
         if dataclasses.is_dataclass(default):
@@ -217,6 +229,12 @@ class _ScenarioBase(BaseModel):
         act = self.actuator  # type: ignore[attr-defined]
         if act.r_stop_m < act.r_max_m:
             raise ValueError("actuator.r_stop_m must be ≥ actuator.r_max_m")
+        ins = self.sensors.ins  # type: ignore[attr-defined]
+        if self.sensors.model == SensorModel.INS and ins.grade != InsGrade.CUSTOM:  # type: ignore[attr-defined]
+            # the grade's numbers where the file leaves them unset (docs/model.md §7c)
+            for key, value in INS_GRADES[ins.grade].items():
+                if key not in ins.model_fields_set:
+                    setattr(ins, key, value)
         return self
 
 
@@ -341,6 +359,7 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
         problems.append((("sensors", "tick_s"),
                          f"{s.tick_s:g} s is not a whole number (≥ 1) of steps of sim.dt_s = "
                          f"{dt:g} s"))
+    problems += ins_problems(sc, dispersed)
     for ch in CHANNELS:
         lag = getattr(s, ch).lag_s
         if 0 < lag < 2 * dt:
@@ -350,10 +369,35 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
     return problems
 
 
+def ins_problems(sc, dispersed) -> list[tuple[tuple, str]]:
+    """The INS (docs/model.md §7c): its driving noise needs a whole-step ``tick_s`` on either
+    law; with ``model: ins`` the attitude and rate channels are the INS's (their own bias,
+    noise and lag are refused); with ``model: white`` no ``sensors.ins`` key may be set."""
+    s, dt = sc.sensors, sc.sim.dt_s
+    problems: list[tuple[tuple, str]] = []
+    if s.model != SensorModel.INS:
+        for key in sorted(s.ins.model_fields_set):
+            problems.append((("sensors", "ins", key), "an INS parameter needs sensors.model: "
+                             "ins (the model is 'white')"))
+        return problems
+    if not (s.tick_s > 0 and _whole_steps(s.tick_s, dt) and round(s.tick_s / dt) >= 1):
+        problems.append((("sensors", "tick_s"),
+                         f"{s.tick_s:g} s is not a whole number (≥ 1) of steps of sim.dt_s = "
+                         f"{dt:g} s (the INS's noise grid)"))
+    for path in scalar_paths():
+        parts = path.split(".")
+        if (parts[0] == "sensors" and parts[1] in CHANNELS[:6]
+                and (nominal_value(sc, path) != 0 or path in dispersed)):
+            problems.append((tuple(parts), "with sensors.model: ins the attitude and body "
+                             "rates are the INS's (set its errors under sensors.ins)"))
+    return problems
+
+
 def _sensor_paths(kind: str) -> list[str]:
-    """YAML paths of every sensor channel's ``bias``, ``noise`` or ``lag`` parameter."""
+    """YAML paths of every sensor channel's ``bias``, ``noise`` or ``lag`` parameter (the
+    INS's parameters, ``sensors.ins.*``, are not channels)."""
     return [p for p in scalar_paths() if p.startswith("sensors.")
-            and p.split(".")[2].startswith(kind)]
+            and not p.startswith("sensors.ins.") and p.split(".")[2].startswith(kind)]
 
 
 def _noisy(sc, dispersed) -> bool:
@@ -361,10 +405,13 @@ def _noisy(sc, dispersed) -> bool:
 
 
 def sensors_on(sc, dispersed: typing.Iterable[str] = ()) -> bool:
-    """Whether the sensor model runs (static): some sensor parameter is set or dispersed."""
+    """Whether the sensor model runs (static): the INS is on (docs/model.md §7c), or some
+    channel's parameter is set or dispersed."""
     dispersed = set(dispersed)
+    if sc.sensors.model == SensorModel.INS:
+        return True
     return any(nominal_value(sc, p) != 0 or p in dispersed for p in scalar_paths()
-               if p.startswith("sensors."))
+               if p.startswith("sensors.") and not p.startswith("sensors.ins."))
 
 
 def max_delay_steps(sc) -> int:
@@ -570,7 +617,7 @@ def _section_params(cls: type, cfg: BaseModel, dtype):
 
     kwargs = {}
     for f in dataclasses.fields(cls):
-        key, factor = yaml_name(f.name)
+        key, factor = yaml_name(f.name, f.metadata)
         value = getattr(cfg, key)
         default = _default(f)
         if dataclasses.is_dataclass(default):
@@ -632,6 +679,9 @@ def resolved_dict(sc) -> dict:
     d = sc.model_dump(mode="json")
     if d.get("air_normals", 0) is None:
         d.pop("air_normals")
+    if d.get("sensors", {}).get("model") == SensorModel.WHITE:  # likewise the INS (§7c)
+        d["sensors"].pop("model")
+        d["sensors"].pop("ins")
     return d
 
 
@@ -641,7 +691,7 @@ def scalar_paths() -> dict[str, float]:
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):
-            key, factor = yaml_name(f.name)
+            key, factor = yaml_name(f.name, f.metadata)
             default = _default(f)
             if dataclasses.is_dataclass(default):
                 walk(type(default), f"{prefix}.{key}")
@@ -664,7 +714,7 @@ def param_attr_path(yaml_path: str) -> tuple[tuple[str, ...], float]:
     cls: Any = SECTIONS[parts[0]]
     for part in parts[1:]:
         for f in dataclasses.fields(cls):
-            if yaml_name(f.name)[0] == part:
+            if yaml_name(f.name, f.metadata)[0] == part:
                 attrs.append(f.name)
                 default = _default(f)
                 cls = type(default) if dataclasses.is_dataclass(default) else None
