@@ -1,0 +1,45 @@
+"""Cost of sensors.model: ins (docs/model.md §7c) against white. Usage, from the repo root:
+``PYTHONPATH=$PWD python benchmarks/ins_cost.py [duration_s] [rounds]``.
+
+INS on vs white: the campaign kernel (engine.kernel, campaign.chunk_frame) on quickstart,
+64 samples (2 chunks of 32), interleaved rounds, compile excluded."""
+import sys
+import time
+
+import numpy as np
+
+from marv_jax.engine import campaign, kernel
+from marv_jax.scenario import config
+
+DUR = sys.argv[1] if len(sys.argv) > 1 else "3.0"
+ROUNDS = int(sys.argv[2]) if len(sys.argv) > 2 else 3
+base = ["samples=64", f"sim.duration_s={DUR}"]
+variants = {"white": base, "ins": base + ["sensors.model=ins", "sensors.ins.grade=tactical"],
+            "white_sensors_on": base + ["sensors.velocity.noise_mps=0.1"]}
+setup = {}
+for name, sets in variants.items():
+    c = config.load_campaign("campaigns/quickstart.yaml", sets)
+    devs = kernel.select_devices(None)
+    plant = kernel.Plant(c)
+    t0 = time.perf_counter()
+    kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
+    frame = campaign.chunk_frame(c, plant, kern, 0)  # warm
+    print(name, "compile+first", round(time.perf_counter() - t0, 1), "s; devices", len(devs),
+          "batch", kern.batch, "status", frame["status"].astype(str).value_counts().to_dict(),
+          flush=True)
+    setup[name] = (c, plant, kern)
+times = {k: [] for k in variants}
+for r in range(ROUNDS):
+    for name in (variants if r % 2 == 0 else list(variants)[::-1]):
+        c, plant, kern = setup[name]
+        t0 = time.perf_counter()
+        for k in range(2):  # 64 samples
+            campaign.chunk_frame(c, plant, kern, k)
+        times[name].append(time.perf_counter() - t0)
+        print(r, name, round(times[name][-1], 3), flush=True)
+steps = 64 * round(float(DUR) / 1e-3)
+for name, t in times.items():
+    print(name, "min", round(min(t), 3), "median", round(float(np.median(t)), 3), "s;",
+          "µs per sample-step (min)", round(1e6 * min(t) / steps, 3))
+print("ratio ins/white: min", round(min(times["ins"]) / min(times["white"]), 3),
+      "median", round(float(np.median(times["ins"])) / float(np.median(times["white"])), 3))
