@@ -33,7 +33,7 @@ OVERSHOOT = "overshoot_pct"
 # (NaN for healthy runs by design) and the onset labels (strings). results.metric_columns leaves
 # the times out; the report checks again, so that none of them is ever summarised.
 NOT_METRICS = ("status_time_s", "onset_s", "onset_phase", "onset_cause", "onset_cause_code",
-               "capture_end_s")
+               "capture_end_s", "handover_q_pa", "handover_roll_rate_dps")
 
 
 def numeric_metrics(runs: pd.DataFrame, metrics: Sequence[str]) -> list[str]:

@@ -55,17 +55,26 @@ def euler_rates(euler, omega_b):
     ])
 
 
-def attitude_for_trim(alpha_rad, roll_rad, flight_path_rad, heading_rad):
-    """Euler angles (pitch, yaw, roll) that put the velocity at angle of attack α, sideslip 0.
+def attitude_for_trim(alpha_rad, roll_rad, flight_path_rad, heading_rad, beta_rad=None):
+    """Euler angles (pitch, yaw, roll) that put the velocity at angle of attack α and sideslip
+    β (0 when ``beta_rad`` is None).
 
     The velocity direction is v̂_g = (cos θ cos χ, sin θ, −cos θ sin χ) (θ flight path, χ the
-    heading, a yaw-like angle). Solving C_g^b v̂_g = (cos α, −sin α, 0) for ϑ, ψ at the given γ
-    in closed form: the yaw rotation sets the z component, the pitch rotation the x–y angle.
+    heading, a yaw-like angle). Solving C_g^b v̂_g = (cos α cos β, −sin α cos β, sin β) (the
+    air-data angles of docs/model.md §1) for ϑ, ψ at the given γ in closed form: the yaw rotation
+    sets the z component, the pitch rotation the x–y angle.
     """
     # Body-fixed target, rotated back through the roll: u = R_x(−γ) (cos α, −sin α, 0).
-    u_z = -jnp.sin(alpha_rad) * jnp.sin(roll_rad)
-    u_y = -jnp.sin(alpha_rad) * jnp.cos(roll_rad)
-    u_x = jnp.cos(alpha_rad)
+    if beta_rad is None:
+        u_z = -jnp.sin(alpha_rad) * jnp.sin(roll_rad)
+        u_y = -jnp.sin(alpha_rad) * jnp.cos(roll_rad)
+        u_x = jnp.cos(alpha_rad)
+    else:
+        b_x = jnp.cos(alpha_rad) * jnp.cos(beta_rad)
+        b_y = -jnp.sin(alpha_rad) * jnp.cos(beta_rad)
+        b_z = jnp.sin(beta_rad)
+        sg, cg = jnp.sin(roll_rad), jnp.cos(roll_rad)
+        u_x, u_y, u_z = b_x, cg * b_y - sg * b_z, sg * b_y + cg * b_z
     cth, sth = jnp.cos(flight_path_rad), jnp.sin(flight_path_rad)
     ratio = u_z / cth
     # No attitude exists when |sin α sin γ| > cos θ (near-vertical flight): NaN, so that the run

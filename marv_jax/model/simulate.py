@@ -35,6 +35,7 @@ from marv_jax.model.types import (
     Capture,
     CommandTrigger,
     ControllerKind,
+    Handover,
     LoopClosure,
     ReferenceSource,
 )
@@ -149,7 +150,29 @@ def initial_euler(p: Params, turb0=None):
         chi_a = jnp.arctan2(-v_a[2], v_a[0])
         theta = jnp.where(calm, theta, theta_a)
         chi = jnp.where(calm, chi, chi_a)
-    return attitude_for_trim(alpha, ini.roll_rad, theta, chi)
+    beta = ini.beta_offset_rad if ini.handover == Handover.CONING else None
+    return attitude_for_trim(alpha, ini.roll_rad, theta, chi, beta)
+
+
+def handover_body_rates(p: Params, euler_rad, v_air_g):
+    """The body rates ω_b (3,) at t = 0, rad/s (docs/model.md §3e): ``body_rates`` as given;
+    ``coning``: ω_x given, (ω_y, ω_z) the solution of α̇ = ``alpha_rate``, β̇ = ``beta_rate``
+    for the air velocity ``v_air_g`` held (ground axes), v̇_b = −ω × v_b — linear in ω, solved
+    with the Jacobian of aero.air_data_rates, the model's own air-data angles."""
+    ini = p.initial
+    if ini.handover != Handover.CONING:
+        return jnp.stack([jnp.asarray(ini.wx_radps), jnp.asarray(ini.wy_radps),
+                          jnp.asarray(ini.wz_radps)])
+    v_b = dcm_ground_to_body(euler_rad) @ v_air_g
+
+    def rates(omega):
+        return jnp.stack(aero.air_data_rates(v_b, -jnp.cross(omega, v_b)))
+    wx = jnp.asarray(ini.wx_radps, v_b.dtype)
+    zero = jnp.zeros((3,), v_b.dtype).at[0].set(wx)
+    J = jax.jacfwd(rates)(zero)  # (2, 3): rates(ω) = J ω exactly (linear)
+    target = jnp.stack([ini.alpha_rate_radps, ini.beta_rate_radps]) - J[:, 0] * wx
+    wyz = jnp.linalg.solve(J[:, 1:], target)
+    return jnp.stack([wx, wyz[0], wyz[1]])
 
 
 def ins_on(p: Params) -> bool:
@@ -220,11 +243,17 @@ def _initial_state(p: Params, dtype) -> State:
     f = lambda *xs: jnp.stack([jnp.asarray(x, dtype) for x in xs])  # noqa: E731
     roll0 = ini.roll_rad
     turb0 = initial_turbulence(p, dtype)
+    euler0 = initial_euler(p, turb0).astype(dtype)
+    v_g0 = initial_velocity_g(ini).astype(dtype)
     return State(
         pos_g_m=f(ini.x_m, ini.alt_m, ini.z_m),
-        vel_g_mps=initial_velocity_g(ini).astype(dtype),
-        euler_rad=initial_euler(p, turb0).astype(dtype),
-        omega_radps=f(ini.wx_radps, ini.wy_radps, ini.wz_radps),
+        vel_g_mps=v_g0,
+        euler_rad=euler0,
+        omega_radps=(f(ini.wx_radps, ini.wy_radps, ini.wz_radps)
+                     if ini.handover != Handover.CONING else
+                     handover_body_rates(p, euler0, v_g0 - air_motion(p, jnp.asarray(ini.alt_m),
+                                                                     v_g0, turb0)[0])
+                     .astype(dtype)),
         mass_pos_m=f(ini.mass_y_m, ini.mass_z_m),
         mass_vel_mps=f(ini.mass_vy_mps, ini.mass_vz_mps),
         ctrl=f(*_zero_rate_state(p.controller, roll0)),

@@ -634,12 +634,29 @@ class TrimTo(enum.StrEnum):
     GROUND = "ground"
 
 
+class Handover(enum.StrEnum):
+    """How the hand-over state's body rates are given (``Initial.handover``, docs/model.md §3e).
+
+    ``body_rates``: ``wx``, ``wy``, ``wz`` are the body rates at t = 0, about the trim offset
+    by ``alpha_offset`` (β = 0). ``coning``: the residual motion of the exo-atmospheric
+    control as a state of the vehicle's own angular motion — the attitude error about the trim
+    (``alpha_offset``, ``beta_offset``), the roll rate ``wx`` and the angle-of-attack and
+    sideslip rates (``alpha_rate``, ``beta_rate``); the pitch and yaw body rates are those that
+    give these α̇, β̇ at t = 0 with the roll rate (at α ≠ 0 a roll rate alone moves β), so that
+    angles and rates are one consistent state, not a trim plus independent rates."""
+
+    BODY_RATES = "body_rates"
+    CONING = "coning"
+
+
 @pytree_dataclass
 class Initial:
     """Initial condition (SI, rad). With ``trim`` (static) the attitude is solved so that
-    α = α_trim + ``alpha_offset_rad`` and β = 0 at the given roll against the velocity that
-    ``trim_to`` (static) names; otherwise pitch/yaw are used. The inertial velocity is set by
-    ``speed_mps``, ``flight_path_rad`` and ``heading_rad`` either way."""
+    α = α_trim + ``alpha_offset_rad`` and β = 0 (β = ``beta_offset_rad`` with ``handover:
+    coning``) at the given roll against the velocity that ``trim_to`` (static) names; otherwise
+    pitch/yaw are used. The inertial velocity is set by ``speed_mps``, ``flight_path_rad`` and
+    ``heading_rad`` either way. ``handover`` (static, :class:`Handover`): how the body rates at
+    t = 0 are given."""
 
     alt_m: float = 50_000.0
     speed_mps: float = 7_000.0
@@ -658,8 +675,12 @@ class Initial:
     mass_z_m: float = 0.0
     mass_vy_mps: float = 0.0
     mass_vz_mps: float = 0.0
+    beta_offset_rad: float = 0.0
+    alpha_rate_radps: float = 0.0
+    beta_rate_radps: float = 0.0
     trim: bool = static_field(True)
     trim_to: TrimTo = static_field(TrimTo.AIR)
+    handover: Handover = static_field(Handover.BODY_RATES)
 
 
 @pytree_dataclass

@@ -20,6 +20,7 @@ METRIC_COLUMNS = (
     "saturation_time_s", "rate_limit_time_s", "max_alpha_deg", "max_beta_deg", "max_q_pa",
     "min_alt_m", "command_time_s", "status_time_s", "onset_s", "peak_mass_force_n",
     "peak_mass_power_w", "drive_limit_time_s", "capture_end_s",
+    "handover_q_pa", "handover_roll_rate_dps",
 )
 # Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
 AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
@@ -57,4 +58,6 @@ METRIC_LABELS = {
     "peak_mass_power_w": "peak power of the mass's drive [W]",
     "drive_limit_time_s": "time at the drive's force or power limit [s]",
     "capture_end_s": "end of the hand-over window (the capture phase) [s]",
+    "handover_q_pa": "dynamic pressure at the hand-over (t = 0) [Pa]",
+    "handover_roll_rate_dps": "Euler roll rate at the hand-over (t = 0) [deg/s]",
 }

@@ -91,6 +91,9 @@ class Running:
     prev_track_rad: jnp.ndarray
     prev_q_pa: jnp.ndarray
     prev_alt_m: jnp.ndarray
+    # the hand-over (t = 0, the first sample): dynamic pressure and Euler roll rate (NaN before)
+    handover_q_pa: jnp.ndarray
+    handover_roll_rate_radps: jnp.ndarray
     # the drive (docs/model.md §6b): the largest |F| and |F ṙ| so far, samples at its limit
     peak_force_n: jnp.ndarray
     peak_power_w: jnp.ndarray
@@ -109,7 +112,8 @@ def init_running(dtype) -> Running:
                    t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
                    prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
-                   peak_force_n=z, peak_power_w=z, drive_count=z)
+                   peak_force_n=z, peak_power_w=z, drive_count=z, handover_q_pa=nan,
+                   handover_roll_rate_radps=nan)
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
@@ -238,6 +242,9 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         prev_track_rad=upd(track_signed, m.prev_track_rad),
         prev_q_pa=upd(sig["q_pa"], m.prev_q_pa),
         prev_alt_m=upd(sig["alt_m"], m.prev_alt_m),
+        handover_q_pa=jnp.where(jnp.isnan(m.handover_q_pa), sig["q_pa"], m.handover_q_pa),
+        handover_roll_rate_radps=jnp.where(jnp.isnan(m.handover_roll_rate_radps),
+                                           sig["roll_rate_radps"], m.handover_roll_rate_radps),
         peak_force_n=upd(jnp.maximum(m.peak_force_n, sig["mass_force_n"]), m.peak_force_n),
         peak_power_w=upd(jnp.maximum(m.peak_power_w, sig["mass_power_w"]), m.peak_power_w),
         drive_count=upd(m.drive_count + sig["at_drive_limit"], m.drive_count),
@@ -303,6 +310,8 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "peak_mass_power_w": m.peak_power_w,
         "drive_limit_time_s": m.drive_count * dt_s,
         "capture_end_s": capture_end_s(t_cmd_s, capture_omega_radps),
+        "handover_q_pa": m.handover_q_pa,
+        "handover_roll_rate_dps": m.handover_roll_rate_radps * deg,
         "onset_cause_code": m.onset_cause,
         "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
         "wind_at_command_mps": m.wind_cmd_mps,

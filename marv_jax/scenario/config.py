@@ -38,6 +38,7 @@ from marv_jax.model.types import (
     Environment,
     Gust,
     GustShape,
+    Handover,
     Initial,
     InsGrade,
     MassAxisCommand,
@@ -283,7 +284,32 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                 problems.append((("air_normals", key),
                                  f"{got} values; the {key.split('_')[0]} profile needs {size} "
                                  f"(one per knot{' of its layered grid' if size else ''})"))
-    return problems + flight_computer_problems(sc) + hardware_problems(sc)
+    return (problems + flight_computer_problems(sc) + hardware_problems(sc)
+            + handover_problems(sc))
+
+
+# the keys of each way of giving the hand-over state's rates (docs/model.md §3e)
+_HANDOVER_ONLY = {Handover.CONING: ("beta_offset_deg", "alpha_rate_dps", "beta_rate_dps"),
+                  Handover.BODY_RATES: ("wy_dps", "wz_dps")}
+
+
+def handover_problems(sc, dispersed: typing.Iterable[str] = ()) -> list[tuple[tuple, str]]:
+    """A key of the other ``initial.handover`` set or dispersed: with ``body_rates`` β and the
+    α̇, β̇ of the coning state are not used, with ``coning`` the pitch and yaw body rates are
+    derived (docs/model.md §3e)."""
+    mode = sc.initial.handover
+    other = Handover.BODY_RATES if mode == Handover.CONING else Handover.CONING
+    dispersed = set(dispersed)
+    problems = []
+    for key in _HANDOVER_ONLY[other]:
+        if getattr(sc.initial, key) != 0.0 or f"initial.{key}" in dispersed:
+            problems.append((("initial", key),
+                             f"is a key of initial.handover: {other.value} (this scenario has "
+                             f"{mode.value}: "
+                             + ("the pitch and yaw rates follow from alpha_rate_dps, "
+                                "beta_rate_dps and wx_dps)" if mode == Handover.CONING else
+                                "the body rates are wx_dps, wy_dps, wz_dps and β = 0)")))
+    return problems
 
 
 def _extreme(sc, path: str, high: bool) -> float:
@@ -1108,6 +1134,8 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
                                  f"{what} goes below zero for '{path}', which must stay ≥ 0"))
             if path in GRID_TIMED:
                 problems += _timed_dispersion_problems(c, d, i, path, field)
+    scenario_keys = {loc for loc, _ in handover_problems(c)}
+    problems += [p for p in handover_problems(c, seen) if p[0] not in scenario_keys]
     return problems
 
 

@@ -71,7 +71,8 @@ def test_report_numbers_equal_stats_summarize(big):
     table = pd.read_csv(big / "report" / "metrics.csv", index_col="metric")
     # every metric, except the failure and onset times (NaN for healthy runs by design)
     reported = [c for c in METRIC_COLUMNS
-                if c not in ("status_time_s", "onset_s", "capture_end_s")]
+                if c not in ("status_time_s", "onset_s", "capture_end_s", "handover_q_pa",
+                             "handover_roll_rate_dps")]
     assert list(table.index) == reported
     text = _summary(big)
     for metric in reported:
@@ -400,7 +401,8 @@ def test_report_with_onset_columns(tmp_path):
     assert not {"onset_s", "onset_phase", "onset_cause"} & (set(rho.index) | set(rho.columns))
     assert not {"onset_phase", "onset_cause"} & set(results.input_columns(runs))
     assert tables.numeric_metrics(runs, [*METRIC_COLUMNS, "onset_phase"]) == [
-        c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s", "capture_end_s")]
+        c for c in METRIC_COLUMNS if c not in ("status_time_s", "onset_s", "capture_end_s",
+                                               "handover_q_pa", "handover_roll_rate_dps")]
     worst = text.split("## Worst runs by overshoot", 1)[1]
     assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
 
