@@ -19,7 +19,6 @@ is constant over each frame (tested), and a command step between frames is seen 
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import jax
@@ -46,7 +45,6 @@ class Carry:
     gamma: jnp.ndarray
     c_out: jnp.ndarray
     d_out: jnp.ndarray
-    capture: tuple | None = None  # (Φ, Γ, C, D) of the capture filter (docs/model.md §7c)
 
 
 def steps_per_period(rate_hz, dt_s):
@@ -131,23 +129,6 @@ def initial_carry(reference: Callable, rate_hz, longest: int, dtype) -> Carry:
                  ref=jnp.zeros((3,), dtype), phi=phi, gamma=gamma, c_out=C, d_out=D)
 
 
-def with_capture_filter(fc: Carry, reference: Callable, rate_hz, dtype) -> Carry:
-    """``fc`` with the exact-ZOH discretisation of the capture phase's reference filter
-    (``reference`` as in :func:`linear_reference`) beside the manoeuvre's (docs/model.md §7c)."""
-    A, B, C, D = linear_reference(reference, dtype)
-    phi, gamma = zoh(A, B, 1.0 / rate_hz)
-    return dataclasses.replace(fc, capture=(phi, gamma, C, D))
-
-
-def select_filter(fc: Carry, capture) -> Carry:
-    """``fc`` whose (Φ, Γ, C, D) are the capture filter's where ``capture`` (a traced bool),
-    the manoeuvre's elsewhere."""
-    pick = lambda a, b: jnp.where(capture, a, b)  # noqa: E731
-    phi, gamma, c_out, d_out = fc.capture
-    return dataclasses.replace(fc, phi=pick(phi, fc.phi), gamma=pick(gamma, fc.gamma),
-                               c_out=pick(c_out, fc.c_out), d_out=pick(d_out, fc.d_out))
-
-
 def frame_reference(fc: Carry, x_ref, u_rad):
     """(γ̄, γ̄̇, γ̄̈) = C x_k + D u_k at a frame, (3,)."""
     return matvec(fc.c_out, x_ref) + fc.d_out * u_rad
@@ -165,8 +146,8 @@ def advance(fc: Carry, is_frame, law_m, ref, x_ref, u_rad, n_d, first=False):
         outputs = jnp.concatenate([held[None], fc.outputs_m[:-1]])
     x_next = jnp.where(is_frame, matvec(fc.phi, x_ref) + fc.gamma * u_rad, x_ref)
     ref = jnp.where(is_frame, ref, fc.ref)
-    return (dataclasses.replace(fc, outputs_m=outputs, applied_m=outputs[n_d], ref=ref), x_next)
+    return (Carry(outputs, outputs[n_d], ref, fc.phi, fc.gamma, fc.c_out, fc.d_out), x_next)
 
 
 __all__ = ["Carry", "steps_per_period", "delay_steps", "step_index", "linear_reference", "zoh",
-           "initial_carry", "with_capture_filter", "select_filter", "frame_reference", "advance"]
+           "initial_carry", "frame_reference", "advance"]

@@ -170,9 +170,14 @@ def handover_body_rates(p: Params, euler_rad, v_air_g):
     wx = jnp.asarray(ini.wx_radps, v_b.dtype)
     zero = jnp.zeros((3,), v_b.dtype).at[0].set(wx)
     J = jax.jacfwd(rates)(zero)  # (2, 3): rates(ω) = J ω exactly (linear)
-    target = jnp.stack([ini.alpha_rate_radps, ini.beta_rate_radps]) - J[:, 0] * wx
-    wyz = jnp.linalg.solve(J[:, 1:], target)
-    return jnp.stack([wx, wyz[0], wyz[1]])
+    ta = ini.alpha_rate_radps - J[0, 0] * wx
+    tb = ini.beta_rate_radps - J[1, 0] * wx
+    # Cramer's rule, not jnp.linalg.solve: a batched and an unbatched LU round differently, and
+    # the sweep and the history re-run must agree bit for bit
+    det = J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]
+    wy = (ta * J[1, 2] - J[0, 2] * tb) / det
+    wz = (J[0, 1] * tb - ta * J[1, 1]) / det
+    return jnp.stack([wx, wy, wz])
 
 
 def ins_on(p: Params) -> bool:
@@ -198,12 +203,36 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-    if p.env.sensors or p.controller.loop_closure == LoopClosure.BUMPLESS:
-        # the flight software starts its filters on its own first reading (the truth without
-        # sensors; with them, the reading of frame/tick 0, the one the law reads at t = 0)
-        first = first_reading(p, x, dtype)
-        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first)).astype(dtype))
+        if not bumpless(p):
+            # zero_rate: the filters at rest on the first reading of the roll
+            first = first_reading(p, x, dtype)
+            x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first))
+                                    .astype(dtype))
+    # bumpless: the filters start on the first reading inside the scan (close_loop, pre_step)
     return x
+
+
+def bumpless(p: Params) -> bool:
+    """Whether the loop closes bumpless (static; docs/model.md §7c)."""
+    return (p.controller.loop_closure == LoopClosure.BUMPLESS
+            and p.controller.kind != ControllerKind.OPEN_LOOP)
+
+
+def close_loop(p: Params, x: State, d: Discrete) -> tuple[State, Discrete]:
+    """The bumpless loop closure at t = 0 (docs/model.md §7c): the controller's filter states
+    from the flight software's first reading, the command's held roll (with sensors), the
+    capture bandwidth. It runs
+    inside the scan (:func:`pre_step`): evaluated before it, the same code was fused
+    differently in the sweep and history programs and moved the runs in their last bits
+    (measured, as for the sampled computer's first frame)."""
+    dtype = x.vel_g_mps.dtype
+    m = first_reading(p, x, dtype)
+    x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, m)).astype(dtype))
+    if p.env.sensors:
+        d = dataclasses.replace(d, hold_rad=x.ctrl[0])
+    if capture_on(p):
+        d = dataclasses.replace(d, capture_omega_radps=capture_omega_radps(p, x, m))
+    return x, d
 
 
 def first_reading(p: Params, x0: State, dtype=jnp.float64) -> Measurement:
@@ -363,33 +392,36 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
     first reading of the roll; a sampled computer gets its carry (the exact-ZOH reference
     filter, an empty delay line). Its first frame runs in :func:`pre_step`, inside the scan.
     Unchanged for the continuous law without sensors."""
+    dtype = x0.vel_g_mps.dtype
     if p.env.sensors:
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
-    w_cap = None
-    if capture_on(p):
-        w_cap = capture_omega_radps(p, x0, first_reading(p, x0, x0.vel_g_mps.dtype))
-        d0 = dataclasses.replace(d0, capture_omega_radps=w_cap)
+    if capture_on(p):  # a placeholder: close_loop sets it from the first reading at t = 0
+        d0 = dataclasses.replace(d0, capture_omega_radps=jnp.asarray(
+            p.controller.capture_omega_max, dtype))
     if not p.env.sampled:
         return x0, d0
-    dtype = x0.vel_g_mps.dtype
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
     fc = fcomp.initial_carry(ref_fn, p.controller.rate_hz, p.env.delay_steps, dtype)
-    if w_cap is not None:
-        cap_fn = lambda xr, u: reference(p, xr, u, w_cap)  # noqa: E731
-        fc = fcomp.with_capture_filter(fc, cap_fn, p.controller.rate_hz, dtype)
     return x0, dataclasses.replace(d0, fc=fc)
 
 
 def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
-    """Before the first step (t = 0) of a sampled computer: its first frame — the first law
-    output, held in every slot of the delay line (bumpless) — and its reference filter stepped
-    once. It runs inside the scan (``lax.cond`` on t = 0, an unbatched predicate): evaluated
-    before the scan, the law was fused with the surrounding code differently in the sweep and
-    history programs and moved the runs in their last bits (measured)."""
-    if not p.env.sampled:
+    """Before the first step (t = 0): the bumpless loop closure (:func:`close_loop`), then on a
+    sampled computer its first frame — the first law output, held in every slot of the delay
+    line — and its reference filter stepped once. It runs inside the scan (``lax.cond`` on
+    t = 0, an unbatched predicate): evaluated before the scan, the law was fused with the
+    surrounding code differently in the sweep and history programs and moved the runs in their
+    last bits (measured)."""
+    if not (p.env.sampled or bumpless(p)):
         return x, d
-    first = functools.partial(flight_computer_boundary, p, t_s=t_s, first=True)
-    return jax.lax.cond(t_s == 0.0, first, lambda x, d: (x, d), x, d)
+
+    def at_start(x, d):
+        if bumpless(p):
+            x, d = close_loop(p, x, d)
+        if p.env.sampled:
+            x, d = flight_computer_boundary(p, x, d, t_s, first=True)
+        return x, d
+    return jax.lax.cond(t_s == 0.0, at_start, lambda x, d: (x, d), x, d)
 
 
 def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
@@ -403,17 +435,24 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     n_T = fcomp.steps_per_period(k.rate_hz, p.dt_s)
     is_frame = (i % n_T) == 0
     u = raw_command_rad(p.command, t_s, d.t_cmd_s, held_roll_rad(p, d))
-    if d.capture_omega_radps is not None:  # the capture filter until the command
-        fc = fcomp.select_filter(fc, t_s < d.t_cmd_s)
     ref = Reference(*fcomp.frame_reference(fc, x.ctrl[:4], u))
+    capture = None
+    if d.capture_omega_radps is not None:
+        # the capture filter (docs/model.md §7c): its states run in continuous time
+        # (vector_field) on the held command — which a frame samples exactly as an exact-ZOH
+        # filter would, the command being constant — and the frame reads its output
+        capture = t_s < d.t_cmd_s
+        ref_c = reference(p, x.ctrl, u, d.capture_omega_radps)[0]
+        ref = Reference(*(jnp.where(capture, a, b) for a, b in zip(ref_c, ref, strict=True)))
     noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
              if p.env.sensors else None)
     law = controller_command_m(p, x, measurement(p, x, noise, d.ins_noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
-    fc_next, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
-    fc_next = dataclasses.replace(fc_next, phi=d.fc.phi, gamma=d.fc.gamma, c_out=d.fc.c_out,
-                                  d_out=d.fc.d_out)
-    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc_next)
+    fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
+    if capture is not None:
+        x_ref = jnp.where(capture, x.ctrl[:4], x_ref)
+    x_ref = jnp.concatenate([x_ref, x.ctrl[4:]]) if x.ctrl.shape[0] > 4 else x_ref
+    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
 # --- the pieces of one evaluation ----------------------------------------------------------------
@@ -645,6 +684,10 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         # the flight computer's held, delayed output (docs/model.md §7a): no law in the stages
         ref = Reference(*d.fc.ref)
         d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
+        if d.capture_omega_radps is not None:  # the capture filter runs in continuous time
+            rates = reference(p, x.ctrl, u_rad, d.capture_omega_radps)[1]
+            rates = jnp.concatenate([rates, jnp.zeros_like(x.ctrl[4:])])
+            d_ctrl = jnp.where(t_s < d.t_cmd_s, rates, d_ctrl)
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)

@@ -214,8 +214,12 @@ def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = T
 
     zero = jnp.zeros((), x0.pos_g_m.dtype)
     c0 = (d0, (zero + _NEG, zero))
+    def pre(p, x, c, t):  # the loop closure at t = 0 (simulate.pre_step)
+        x, d = simulate.pre_step(p, x, c[0], t)
+        return x, (d, c[1])
+
     _, (d_f, acc), out_f, _ = integrate(field, post, p, x0, c0, dt=p.dt_s, n_steps=p.n_steps,
-                                        remat=remat)
+                                        remat=remat, pre=pre)
     t_end = jnp.asarray(p.n_steps * p.dt_s, x0.pos_g_m.dtype)
     _, soft_max = fold(acc, sample(out_f, t_end, d_f))
     if metric == "overshoot_pct":

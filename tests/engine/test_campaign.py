@@ -603,7 +603,10 @@ kernel.compute_rows(c, np.arange(16), devices=2, chunk_size=32).to_parquet({out!
 REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_deg=30",
              "atmosphere.model=layered", "atmosphere.layered_std=0.02", "gust.shape=pulse",
              "gust.onset=time", "gust.onset_time_s=0.5", "gust.amplitude_mps=30",
-             "gust.length_m=700", "turbulence.intensity=severe", "turbulence.scale=10")
+             "gust.length_m=700", "turbulence.intensity=severe", "turbulence.scale=10",
+             # entry body rates: the bumpless loop closure and its capture phase at work
+             # (docs/model.md §7c; they start inside the scan, simulate.close_loop)
+             "initial.wx_dps=0.4", "initial.wy_dps=-0.3", "initial.wz_dps=0.2")
 
 
 # the flight software of docs/model.md §7a on top: sensor bias, noise and lag (noise on the
@@ -614,10 +617,17 @@ SENSED = REALISTIC + ("sensors.roll.bias_deg=0.01", "sensors.roll.noise_deg=0.00
                       "sensors.rate_x.noise_dps=0.005", "sensors.rate_x.lag_s=0.004",
                       "sensors.velocity.noise_mps=0.5", "sensors.altitude.bias_m=50")
 SAMPLED = SENSED + ("controller.rate_hz=500", "controller.delay_s=0.004")
+# the strapdown INS of docs/model.md §7d read by the 500 Hz computer, a coning hand-over state
+NAVIGATED = REALISTIC + ("sensors.model=ins", "sensors.ins.grade=tactical",
+                         "sensors.ins.turn_on_bias_x_dph=5", "sensors.ins.alignment_y_deg=0.05",
+                         "sensors.tick_s=0.002", "controller.rate_hz=500",
+                         "controller.delay_s=0.002", "initial.handover=coning",
+                         "initial.wy_dps=0", "initial.wz_dps=0", "initial.alpha_rate_dps=0.5",
+                         "initial.beta_offset_deg=0.1")
 
 
-@pytest.fixture(scope="module", params=[(), SENSED, SAMPLED],
-                ids=["envelope", "realistic+sensors", "flight_computer"])
+@pytest.fixture(scope="module", params=[(), SENSED, SAMPLED, NAVIGATED],
+                ids=["envelope", "realistic+sensors", "flight_computer", "ins"])
 def flown(request):
     """The benchmark scenario (paper_nominal trimmed at 36 km, 3 s: the whole 40° manoeuvre, every
     metric exercised), 16 samples in one chunk of 16 on one device; once as the benchmark flies

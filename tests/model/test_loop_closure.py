@@ -37,9 +37,9 @@ def _start(p):
     x0 = simulate.initial_state(p)
     d0 = simulate.initial_discrete(p)
     x0, d0 = simulate.start_flight_software(p, x0, d0)
+    x0, d0 = simulate.pre_step(p, x0, d0, jnp.asarray(0.0))
     m = simulate.first_reading(p, x0)
     if p.env.sampled:
-        x0, d0 = simulate.pre_step(p, x0, d0, jnp.asarray(0.0))
         ref = tlc.Reference(*d0.fc.ref)
     else:
         u = simulate.held_roll_rad(p, d0)

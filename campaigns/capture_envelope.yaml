@@ -1,0 +1,72 @@
+# The capture envelope (issue 26, docs/findings.md §1): P(failure) over the hand-over state's body
+# rates per axis, up to 3 °/s, and the trim corners (α_trim through m_z0 ±30 %, the lift through
+# C_y^α ±30 %), in the main job's world (layered air, gust, severe turbulence, the paper's
+# other aerodynamic and density dispersions, the entry state). A full factorial of
+# 3 roll × 3 pitch × 2 yaw rates × 2 × 2 trim corners = 72 cells, 8 runs a cell (sample i is
+# in cell i mod 72). Run it once per autopilot and closure:
+#   marv compare campaigns/capture_envelope.yaml --controllers tlc,tlc_tvb,pd
+#   marv compare campaigns/capture_envelope.yaml --controllers tlc,tlc_tvb,pd \
+#       --set controller.loop_closure=zero_rate --out results/capture_envelope-zero_rate
+# The hand-over dynamic pressure is the main job's: q ≈ 25 kPa at 50 km, 7 km/s (the rows'
+# handover_q_pa).
+name: capture_envelope
+description: "P(failure) over the hand-over body rates per axis (to 3 deg/s) x the trim corners, main-job world"
+seed: 20240601
+samples: 576
+sampler: grid
+chunk_size: 576
+precision: float64
+initial: {trim: true, trim_to: air, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
+controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
+             reference: differentiator,
+             pd_design_q_pa: 200000.0}
+command:
+  profile: ramp
+  final_deg: 40.0
+  rate_dps: 40.0
+  shaped: true
+  shaping_omega: 5.0
+  shaping_zeta: 1.0
+  trigger: dynamic_pressure
+  trigger_q_pa: 200000.0
+actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
+sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+wind: {model: layered, scale: 1.0, correlation_length_m: 5000.0, direction_std_deg: 30.0,
+       knot_spacing_m: 1000.0}
+atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}
+gust: {shape: pulse, amplitude_mps: 15.0, length_m: 500.0, onset: altitude,
+       onset_alt_m: 40000.0, azimuth_deg: 90.0, elevation_deg: 0.0}
+turbulence: {intensity: severe, scale: 1.0, length_m: 533.4, tick_s: 0.004}
+dispersions:
+  - {path: initial.wx_dps, dist: grid, values: [0.5, 1.5, 3.0]}
+  - {path: initial.wy_dps, dist: grid, values: [0.0, 1.5, 3.0]}
+  - {path: initial.wz_dps, dist: grid, values: [0.0, 3.0]}
+  - {path: aero.mz0, dist: grid, values: [0.0047649, 0.0088491]}      # α_trim 3.5° / 6.5°
+  - {path: aero.cy_alpha, dist: grid, values: [1.358, 2.522]}          # the lift ±30 %
+  - {path: aero.cx0, dist: relative, pct: 30}
+  - {path: aero.cx_alpha2, dist: relative, pct: 30}
+  - {path: aero.cx_beta2, dist: relative, pct: 30}
+  - {path: aero.cz_beta, dist: relative, pct: 30}
+  - {path: aero.mx_beta, dist: relative, pct: 30}
+  - {path: aero.mx_wx, dist: relative, pct: 30}
+  - {path: aero.my_beta, dist: relative, pct: 30}
+  - {path: aero.my_wy, dist: relative, pct: 30}
+  - {path: aero.mz_alpha, dist: relative, pct: 30}
+  - {path: aero.mz_wz, dist: relative, pct: 30}
+  - {path: atmosphere.density_factor, dist: relative, pct: 10}
+  - {path: wind.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  # the drawn air: the layered profile's vertical correlation length (its knots come from the
+  # sample's key), a discrete 1 − cosine gust met somewhere between 30 and 48 km
+  - {path: wind.correlation_length_m, dist: uniform, low: 2000.0, high: 10000.0}
+  - {path: gust.amplitude_mps, dist: uniform, low: 0.0, high: 30.0}
+  - {path: gust.length_m, dist: uniform, low: 150.0, high: 1500.0}
+  - {path: gust.onset_alt_m, dist: uniform, low: 30000.0, high: 48000.0}
+  - {path: gust.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
+  - {path: gust.elevation_deg, dist: uniform, low: -30.0, high: 30.0}
+  # body rates 1σ 0.5 °/s after the despin), all truncated at 3σ
+  - {path: initial.alt_m, dist: normal, mean: 50000.0, std: 300.0, truncate: 3}
+  - {path: initial.speed_mps, dist: normal, mean: 7000.0, std: 20.0, truncate: 3}
+  - {path: initial.flight_path_deg, dist: normal, mean: -10.0, std: 0.1, truncate: 3}
+  - {path: initial.heading_deg, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
+outputs:
+  histories: {first: 0, worst: 4, metric: overshoot_pct, save_every: 10}
