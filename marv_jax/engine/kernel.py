@@ -356,7 +356,8 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
         cols[m] = np.asarray(metrics[m], dtype=np.float64)[:n]
     for name, labels in metrics_mod.labels(
             {k: np.asarray(metrics[k])[:n] for k in ("onset_s", "command_time_s",
-                                                   "onset_cause_code")}).items():
+                                                   "onset_cause_code", "capture_end_s")}
+    ).items():
         cols[name] = pd.array(labels, dtype="string")
     return pd.DataFrame(cols)
 

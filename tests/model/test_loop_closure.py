@@ -188,3 +188,17 @@ def test_a_3_dps_entry_roll_rate_at_50km(closure, captured):
     else:
         assert float(values["peak_mass_offset_m"]) > 0.45
         assert float(values["onset_s"]) < 0.2
+
+
+def test_onset_phase_labels_the_capture_window():
+    """An onset before ``capture_end_s`` is a failure to capture; after it and before the
+    command, ``before_command``; after the command, ``after_command`` (docs/model.md §10a)."""
+    from marv_jax.numerics import metrics
+
+    nan = float("nan")
+    labels = metrics.labels({"onset_s": np.array([0.1, 2.0, 5.0, nan, 0.5]),
+                             "command_time_s": np.array([3.0, 3.0, 3.0, nan, nan]),
+                             "onset_cause_code": np.array([1.0, 2.0, 1.0, 0.0, 2.0]),
+                             "capture_end_s": np.array([1.0, 1.0, 1.0, 1.0, 1.0])})
+    assert list(labels["onset_phase"]) == ["capture", "before_command", "after_command", "none",
+                                           "capture"]
