@@ -725,8 +725,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
         fc_signals = {"law_output_m": d.fc.outputs_m[0], "ref_rate_radps": d.fc.ref[1],
                       "ref_acc_radps2": d.fc.ref[2]}
-    else:
-        fc_signals = {}
+    else:  # the reference's rate and acceleration (docs/model.md §7c: the loop closure)
+        fc_signals = {"ref_rate_radps": ref.gamma_dot, "ref_acc_radps2": ref.gamma_ddot}
     signals = {
         "roll_rad": x.euler_rad[2],
         "roll_rate_radps": euler_dot[2],

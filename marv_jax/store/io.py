@@ -108,6 +108,10 @@ def trajectory_frame(history: tuple, t_s: np.ndarray) -> pd.DataFrame:
         "roll_cmd_deg": np.asarray(sig["roll_cmd_rad"]) * _DEG,
         "roll_ref_deg": np.asarray(sig["roll_ref_rad"]) * _DEG,
         "mass_cmd_z_m": np.asarray(sig["mass_cmd_z_m"]),
+        # the Euler roll rate and the reference's rate (docs/model.md §7c: the loop closure)
+        "roll_rate_dps": np.asarray(sig["roll_rate_radps"]) * _DEG,
+        **({"ref_rate_dps": np.asarray(sig["ref_rate_radps"]) * _DEG} if "ref_rate_radps" in sig
+           else {}),
         **{name: np.asarray(sig[name]) for name in ("wind_x_mps", "wind_y_mps", "wind_z_mps",
                                                      "turb_u_mps", "turb_v_mps", "turb_w_mps")},
     })

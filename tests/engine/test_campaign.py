@@ -569,7 +569,7 @@ def test_shipped_campaigns_validate():
     quick = names["quickstart"]
     assert quick.samples == 64
     physics = ("initial", "controller", "command", "actuator", "sim", "aero", "vehicle",
-               "atmosphere", "wind", "gust", "turbulence")
+               "atmosphere", "wind", "gust", "turbulence", "sensors")
     assert quick.dispersions == paper.dispersions
     for section in physics:
         assert getattr(quick, section) == getattr(paper, section), section

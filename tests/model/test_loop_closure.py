@@ -17,7 +17,7 @@ from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]
 NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
-MAIN = ROOT / "campaigns" / "paper_dispersion.yaml"
+MAIN = ROOT / "campaigns" / "paper_continuous.yaml"  # the main job, continuous law
 SHORT = ["initial.alt_m=36000", "sim.duration_s=2.5"]
 # a steady roll with pitch and yaw rates: the Euler roll rate is not ω_x
 SPIN = ["initial.wx_dps=2.0", "initial.wy_dps=0.7", "initial.wz_dps=-0.4"]

@@ -324,7 +324,7 @@ KS_ALPHA = 1e-3  # the KS tests' level: a correct map fails one with probability
 def problem():
     from marv_jax.scenario import config
 
-    c = config.load_campaign("campaigns/paper_dispersion.yaml", SHORT)
+    c = config.load_campaign("campaigns/paper_continuous.yaml", SHORT)
     return c, rare.CampaignProblem(c, "max_alpha_deg", batch=8, devices=1)
 
 
@@ -446,7 +446,7 @@ def test_rare_cli_refuses_a_bad_noise_refresh(tmp_path, capsys):
     exits 2 with the flag named (before anything is compiled)."""
     from marv_jax import cli
 
-    base = ["rare", "campaigns/paper_dispersion.yaml", "--metric", "overshoot_pct",
+    base = ["rare", "campaigns/paper_continuous.yaml", "--metric", "overshoot_pct",
             "--threshold", "0.5", "--out", str(tmp_path / "r")]
     for q in ("0", "-0.1", "1.01", "nan"):
         assert cli.main(base + ["--noise-refresh", q]) == 2
