@@ -53,6 +53,7 @@ from marv_jax.numerics import metrics, trig
 from marv_jax.numerics.integrate import integrate
 from marv_jax.numerics.tree import pytree_dataclass
 
+_CAPTURE_GRID = 2.0**16  # ω_cap is rounded down to a multiple of 1/_CAPTURE_GRID rad/s
 _SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitude singularity
 
 
@@ -264,6 +265,10 @@ def capture_omega_radps(p: Params, x0: State, m: Measurement):
     accel_max = jnp.abs(g_f) * p.actuator.r_max_m
     rate = jnp.abs(euler_rates(m.euler_rad, m.omega_radps)[2])
     sized = k.capture_authority * accel_max / (2.0 * jnp.maximum(rate, 1e-12))
+    # on a grid of 2⁻¹⁶ rad/s: a sizing, not a measurement, and one that the sweep and history
+    # programs (which fuse the model evaluation above differently, moving its last bits) agree
+    # on to the bit unless it falls within an ulp of a grid point
+    sized = jnp.floor(sized * _CAPTURE_GRID) / _CAPTURE_GRID
     return jnp.minimum(k.capture_omega_max, sized)
 
 
@@ -466,8 +471,13 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
 
 
 def capture_accel(omega_cap, u_rad, y_rad, y_dot_radps):
-    """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c)."""
-    return omega_cap**2 * (u_rad - y_rad) - 2.0 * omega_cap * y_dot_radps
+    """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c).
+
+    Each product is materialised before the sum (``trig.materialize``): ω_cap is per run, and
+    XLA:CPU contracted a·b + c into a fused multiply–add differently in the sweep and history
+    programs of a sampled computer (a run's last bits moved; measured)."""
+    m = trig.materialize
+    return m(omega_cap**2 * (u_rad - y_rad)) - m(2.0 * omega_cap * y_dot_radps)
 
 
 def reference(p: Params, ctrl_state, u_rad, capture_omega=None):
