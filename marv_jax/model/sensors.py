@@ -40,6 +40,7 @@ from marv_jax.model.types import RateSensor as RateSensor
 from marv_jax.model.types import SensorModel as SensorModel
 from marv_jax.model.types import Sensors as Sensors
 from marv_jax.model.types import VelocitySensor as VelocitySensor
+from marv_jax.numerics import trig
 
 
 class Measurement(NamedTuple):
@@ -142,11 +143,38 @@ def turn_on_bias_radps(ins: Ins):
                       jnp.asarray(ins.turn_on_bias_z_radps)])
 
 
+# Every product in the INS's formulas passes through trig.materialize before it is summed: XLA:CPU
+# contracts a·b + c into one fused multiply–add only inside a fusion, the sweep and history
+# programs fuse the step differently, and with a dispersed alignment (|δφ| ~ 1e-3 rad) the
+# difference reached the rows' last bits (measured: paper_flight, 500 Hz computer).
+_m = trig.materialize
+
+
+def gyro_matrix_times(ins: Ins, omega_radps):
+    """S ω (3,), rad/s, as explicit sums of materialised products in a fixed order (no
+    dot_general, no FMA contraction: the note above; flight_computer.matvec)."""
+    w = omega_radps
+    return jnp.stack([
+        _m(ins.scale_factor_x * w[0]) + _m(ins.misalignment_xy_rad * w[1])
+        + _m(ins.misalignment_xz_rad * w[2]),
+        _m(ins.misalignment_yx_rad * w[0]) + _m(ins.scale_factor_y * w[1])
+        + _m(ins.misalignment_yz_rad * w[2]),
+        _m(ins.misalignment_zx_rad * w[0]) + _m(ins.misalignment_zy_rad * w[1])
+        + _m(ins.scale_factor_z * w[2]),
+    ])
+
+
 def gyro_error_radps(ins: Ins, omega_radps, bias_gm_radps, noise, tick_s: float):
     """ε = S ω + b₀ + b_GM + N n_k/√tick_s (3,), rad/s: the gyro's error before quantisation
     (docs/model.md §7d); ``noise`` the (6,) held standard normals of the tick."""
-    return (gyro_matrix(ins) @ omega_radps + turn_on_bias_radps(ins) + bias_gm_radps
-            + ins.arw_rad_rts / jnp.sqrt(tick_s) * noise[:3])
+    return (gyro_matrix_times(ins, omega_radps) + turn_on_bias_radps(ins) + bias_gm_radps
+            + _m(ins.arw_rad_rts / jnp.sqrt(tick_s) * noise[:3]))
+
+
+def _cross(a, b):
+    """a × b (3,) of materialised products (the note above)."""
+    return jnp.stack([_m(a[1] * b[2]) - _m(a[2] * b[1]), _m(a[2] * b[0]) - _m(a[0] * b[2]),
+                      _m(a[0] * b[1]) - _m(a[1] * b[0])])
 
 
 def gyro_reading_radps(ins: Ins, omega_radps, error_radps, tick_s: float):
@@ -164,10 +192,10 @@ def ins_rates(ins: Ins, omega_radps, att_err_rad, bias_gm_radps, noise, tick_s: 
     body axes, δφ̇ = ε − ω × δφ, and the Gauss–Markov bias (3,), rad/s,
     ḃ = −b/τ_BI + σ_GM √(2/τ_BI) w, w the held n_k/√tick_s (unit two-sided PSD)."""
     eps = gyro_error_radps(ins, omega_radps, bias_gm_radps, noise, tick_s)
-    d_att = eps - jnp.cross(omega_radps, att_err_rad)
+    d_att = eps - _cross(omega_radps, att_err_rad)
     tau = ins.bias_tau_s
     d_bias = (-bias_gm_radps / tau
-              + gm_sigma_radps(ins) * jnp.sqrt(2.0 / tau) / jnp.sqrt(tick_s) * noise[3:])
+              + _m(gm_sigma_radps(ins) * jnp.sqrt(2.0 / tau) / jnp.sqrt(tick_s) * noise[3:]))
     return d_att, d_bias
 
 
@@ -192,10 +220,28 @@ def _wrap(x):
     return x - 2.0 * jnp.pi * jnp.round(x / (2.0 * jnp.pi))
 
 
-def navigated_euler(C_gb, euler_rad, att_err_rad):
-    """The navigated (pitch, yaw, roll) (3,), rad: the Euler angles of Ĉ_g^b = exp(−[δφ×]) C_g^b
-    (``kinematics.dcm_ground_to_body``'s convention), each the true angle plus the wrapped
-    difference (no 2π jumps)."""
+def navigated_euler(euler_rad, att_err_rad):
+    """The navigated (pitch, yaw, roll) (3,), rad, to first order in δφ (docs/model.md §7d):
+    Θ̂ = Θ + E(Θ) δφ, E(Θ) the body-rate-to-Euler-rate map of paper eq. (16)
+    (``kinematics.euler_rates``, linear in its rate argument; written out here with
+    materialised products): Ĉ_g^b = exp(−[δφ×]) C_g^b is
+    C_g^b turned by the body-axis rotation δφ, as Ċ_g^b = −[ω×] C_g^b turns it by ω dt. The
+    neglected terms are O(|δφ|²/cos²ϑ), the order the first-order error kinematics already
+    drop (exp(−[δφ×]) ≈ E to O(|δφ|²)); :func:`navigated_euler_exact` is the reference
+    (tests/model/test_ins.py). No trig beyond that of the true angles, no 2π jumps."""
+    sth, cth = trig.sincos(euler_rad[0])
+    sga, cga = trig.sincos(euler_rad[2])
+    d = att_err_rad
+    lateral = _m(d[1] * cga) - _m(d[2] * sga)
+    return euler_rad + jnp.stack([_m(d[1] * sga) + _m(d[2] * cga), lateral / cth,
+                                  d[0] - _m(sth / cth * lateral)])
+
+
+def navigated_euler_exact(C_gb, euler_rad, att_err_rad):
+    """The navigated (pitch, yaw, roll) (3,), rad, exactly: the Euler angles of
+    Ĉ_g^b = exp(−[δφ×]) C_g^b (``kinematics.dcm_ground_to_body``'s convention), each the true
+    angle plus the wrapped difference (no 2π jumps). The reference of :func:`navigated_euler`
+    (not used in the run: DCM products and libm trig per stage)."""
     C = error_rotation(att_err_rad) @ C_gb
     pitch = jnp.arcsin(jnp.clip(C[0, 1], -1.0, 1.0))
     yaw = jnp.arctan2(-C[0, 2], C[0, 0])
@@ -224,4 +270,5 @@ __all__ = ["AngleSensor", "RateSensor", "VelocitySensor", "AltitudeSensor", "Sen
            "Measurement", "CHANNELS", "N_CHANNELS", "true_vector", "as_measurement", "lagged",
            "lag_rates", "measure", "noise", "Ins", "SensorModel", "ins_on", "gm_sigma_radps",
            "gyro_matrix", "gyro_error_radps", "gyro_reading_radps", "ins_rates",
-           "error_rotation", "navigated_euler", "ins_noise", "ins_initial"]
+           "gyro_matrix_times", "error_rotation", "navigated_euler",
+           "navigated_euler_exact", "ins_noise", "ins_initial"]

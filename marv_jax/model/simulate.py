@@ -203,12 +203,13 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-        if not bumpless(p):
-            # zero_rate: the filters at rest on the first reading of the roll
+        if not closes_in_scan(p):
+            # zero_rate (white sensors): the filters at rest on the first reading of the roll
             first = first_reading(p, x, dtype)
             x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first))
                                     .astype(dtype))
-    # bumpless: the filters start on the first reading inside the scan (close_loop, pre_step)
+    # bumpless, or any closure reading the INS: the filters start on the first reading inside
+    # the scan (close_loop, pre_step)
     return x
 
 
@@ -218,11 +219,21 @@ def bumpless(p: Params) -> bool:
             and p.controller.kind != ControllerKind.OPEN_LOOP)
 
 
+def closes_in_scan(p: Params) -> bool:
+    """Whether the loop closure on the first reading runs inside the scan at t = 0 (static;
+    :func:`close_loop` from :func:`pre_step`): bumpless, and with the INS either closure. The
+    INS's first reading (its navigated attitude, its gyro reading) evaluated before the scan
+    was fused differently in the sweep and history programs and moved a zero_rate run in its
+    last bits (measured: ``paper_flight`` sample 0 on a 500 Hz computer). The white model's
+    zero_rate closure stays before the scan (its rows are pinned bit for bit)."""
+    return bumpless(p) or ins_on(p)
+
+
 def close_loop(p: Params, x: State, d: Discrete) -> tuple[State, Discrete]:
-    """The bumpless loop closure at t = 0 (docs/model.md §7c): the controller's filter states
-    from the flight software's first reading, the command's held roll (with sensors), the
-    capture bandwidth. It runs
-    inside the scan (:func:`pre_step`): evaluated before it, the same code was fused
+    """The loop closure at t = 0 (docs/model.md §7c; bumpless, or either closure with the INS:
+    :func:`closes_in_scan`): the controller's filter states from the flight software's first
+    reading, the command's held roll (with sensors), the capture bandwidth. It runs inside the
+    scan (:func:`pre_step`): evaluated before it, the same code was fused
     differently in the sweep and history programs and moved the runs in their last bits
     (measured, as for the sampled computer's first frame)."""
     dtype = x.vel_g_mps.dtype
@@ -412,11 +423,11 @@ def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
     t = 0, an unbatched predicate): evaluated before the scan, the law was fused with the
     surrounding code differently in the sweep and history programs and moved the runs in their
     last bits (measured)."""
-    if not (p.env.sampled or bumpless(p)):
+    if not (p.env.sampled or closes_in_scan(p)):
         return x, d
 
     def at_start(x, d):
-        if bumpless(p):
+        if closes_in_scan(p):
             x, d = close_loop(p, x, d)
         if p.env.sampled:
             x, d = flight_computer_boundary(p, x, d, t_s, first=True)
@@ -527,11 +538,12 @@ def true_channels(x: State):
     return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
 
 
-def measurement(p: Params, x: State, noise=None, ins_noise=None, C_gb=None) -> Measurement:
+def measurement(p: Params, x: State, noise=None, ins_noise=None) -> Measurement:
     """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
     off, else lag + bias + σ·``noise``; with the INS (§7d) the attitude is the navigated one,
-    exp(−[δφ×]) C_g^b, and the rates the quantised gyro reading (``ins_noise`` the tick's
-    (6,) held normals; None: without noise). ``C_gb``: the true C_g^b where the caller has it."""
+    that of exp(−[δφ×]) C_g^b to first order in δφ (sensors.navigated_euler), and the rates
+    the quantised gyro reading (``ins_noise`` the tick's (6,) held normals; None: without
+    noise)."""
     if not p.env.sensors:
         return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
     dtype = x.vel_g_mps.dtype
@@ -543,9 +555,8 @@ def measurement(p: Params, x: State, noise=None, ins_noise=None, C_gb=None) -> M
     if ins_noise is None or ins_noise.shape[0] == 0:
         ins_noise = jnp.zeros((sensors.N_INS_NOISE,), dtype)
     ins, tick = p.sensors.ins, p.sensors.tick_s
-    C_gb = dcm_ground_to_body(x.euler_rad) if C_gb is None else C_gb
     err = sensors.gyro_error_radps(ins, x.omega_radps, x.ins_bias_radps, ins_noise, tick)
-    return m._replace(euler_rad=sensors.navigated_euler(C_gb, x.euler_rad, x.ins_att_rad),
+    return m._replace(euler_rad=sensors.navigated_euler(x.euler_rad, x.ins_att_rad),
                       omega_radps=sensors.gyro_reading_radps(ins, x.omega_radps, err, tick))
 
 
@@ -691,7 +702,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)
-        m = measurement(p, x, d.sensor_noise, d.ins_noise, C_gb)
+        m = measurement(p, x, d.sensor_noise, d.ins_noise)
         derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
         r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
     d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
@@ -809,6 +820,22 @@ def _noise_tick(p: Params, t_s, tick_s: float):
     return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
 
+def held_ins_noise(p: Params, held, t_s):
+    """The INS's driving noise (6,) held over the step from the boundary ``t_s`` (docs/model.md
+    §7d): tick k's normals, drawn only where tick k begins (``lax.cond`` on the step index, the
+    same for every lane, so a batch skips the draw between ticks: under ``vmap`` a draw in
+    ``jnp.where`` or a batched ``cond`` runs every step); ``held`` between ticks. The same
+    numbers as a draw at every step (counter based)."""
+    tick_s = p.sensors.tick_s
+    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
+    tick = _noise_tick(p, t_s, tick_s)
+    if steps_per_tick == 1:
+        return sensors.ins_noise(p.key, tick, held.dtype)
+    starts = jnp.round(t_s / p.dt_s).astype(jnp.int32) % steps_per_tick == 0
+    return jax.lax.cond(starts, lambda: sensors.ins_noise(p.key, tick, held.dtype),
+                        lambda: held)
+
+
 def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
     """The command time t_c of a dynamic-pressure or altitude trigger that holds at ``t_s``
     (docs/model.md §10): where the straight line through the previous sample (``prev``, a step
@@ -849,10 +876,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     if continuous_sensor_noise(p):
         sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
                                      sensor_noise.dtype)
-    ins_noise = d.ins_noise
-    if ins_on(p):
-        ins_noise = sensors.ins_noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
-                                      ins_noise.dtype)
+    ins_noise = held_ins_noise(p, d.ins_noise, t_next) if ins_on(p) else d.ins_noise
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)

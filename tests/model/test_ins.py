@@ -157,16 +157,41 @@ def test_small_angle_error_kinematics_match_the_exact_dcms():
 
 
 def test_navigated_euler_is_the_rotated_attitude():
-    """Zero error reads the true angles (round-off; roll past 180° without a 2π jump); a small
-    roll-axis error δφ_x adds to the roll when pitch and yaw are 0."""
+    """The exact reference (navigated_euler_exact): zero error reads the true angles (round-off;
+    roll past 180° without a 2π jump); a small roll-axis error δφ_x adds to the roll when pitch
+    and yaw are 0. The model's first-order reading (navigated_euler) does the same exactly."""
     from marv_jax.model.kinematics import dcm_ground_to_body
     for euler in ([0.3, -0.2, 3.5], [-0.1, 0.4, -2.0], [0.0, 0.0, 0.7]):
         e = jnp.asarray(euler)
-        got = sensors.navigated_euler(dcm_ground_to_body(e), e, jnp.zeros(3))
+        got = sensors.navigated_euler_exact(dcm_ground_to_body(e), e, jnp.zeros(3))
         np.testing.assert_allclose(np.asarray(got), euler, rtol=0, atol=1e-15)
+        assert np.array_equal(np.asarray(sensors.navigated_euler(e, jnp.zeros(3))), euler)
     e = jnp.array([0.0, 0.0, 0.7])
-    got = sensors.navigated_euler(dcm_ground_to_body(e), e, jnp.array([1e-3, 0.0, 0.0]))
+    got = sensors.navigated_euler_exact(dcm_ground_to_body(e), e, jnp.array([1e-3, 0.0, 0.0]))
     np.testing.assert_allclose(np.asarray(got), [0.0, 0.0, 0.701], rtol=0, atol=1e-15)
+    got = sensors.navigated_euler(e, jnp.array([1e-3, 0.0, 0.0]))
+    np.testing.assert_allclose(np.asarray(got), [0.0, 0.0, 0.701], rtol=0, atol=1e-15)
+
+
+def test_first_order_navigated_euler_is_within_the_error_models_order():
+    """Θ + E(Θ) δφ against the Euler angles of exp(−[δφ×]) C_g^b, 300 random attitudes
+    (|ϑ| ≤ 1.2 rad) and |δφ| from 1e-5 to 3e-3 rad (3σ of a 0.05° alignment and more): the
+    difference is O(|δφ|²/cos²ϑ), bounded here by 1 × that (measured 0.45×) — the order the
+    error kinematics already drop (exp(−[δφ×]) ≈ E to O(|δφ|²):
+    test_small_angle_error_kinematics_match_the_exact_dcms); and the first-order term is
+    really there: without it the error is |δφ|-sized (checked, so the test can fail)."""
+    from marv_jax.model.kinematics import dcm_ground_to_body
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        e = rng.uniform([-1.2, -3.0, -3.1], [1.2, 3.0, 3.1])
+        d = rng.normal(size=3)
+        d *= rng.uniform(1e-5, 3e-3) / np.linalg.norm(d)
+        exact = np.asarray(sensors.navigated_euler_exact(dcm_ground_to_body(jnp.asarray(e)),
+                                                         jnp.asarray(e), jnp.asarray(d)))
+        first = np.asarray(sensors.navigated_euler(jnp.asarray(e), jnp.asarray(d)))
+        bound = np.linalg.norm(d) ** 2 / np.cos(e[0]) ** 2
+        assert np.abs(first - exact).max() <= bound, (e, d)
+        assert np.abs(e - exact).max() > 0.3 * np.linalg.norm(d)
 
 
 def test_gyro_quantisation_rounds_to_the_rate_quantum():
