@@ -2,7 +2,13 @@
 ``PYTHONPATH=$PWD python benchmarks/ins_cost.py [duration_s] [rounds]``.
 
 INS on vs white: the campaign kernel (engine.kernel, campaign.chunk_frame) on quickstart,
-64 samples (2 chunks of 32), interleaved rounds, compile excluded."""
+64 samples (2 chunks of 32), interleaved rounds, compile excluded. Prints the ratios of the
+INS to white without sensors and to white with a sensor on (the INS's target: ≤ 1.10×).
+
+Measured on a shared 2-core host: before the per-tick draw and the first-order navigated
+attitude, ins/white_sensors_on 1.29× and ins/white 2×; after (commit 1df8c3d, 1 s, 3 rounds):
+ins/white_sensors_on 1.20× (min) / 1.15× (median), ins/white 1.78× / 1.75× — the 1.10× target
+is not reached yet."""
 import sys
 import time
 
@@ -41,5 +47,6 @@ steps = 64 * round(float(DUR) / 1e-3)
 for name, t in times.items():
     print(name, "min", round(min(t), 3), "median", round(float(np.median(t)), 3), "s;",
           "µs per sample-step (min)", round(1e6 * min(t) / steps, 3))
-print("ratio ins/white: min", round(min(times["ins"]) / min(times["white"]), 3),
-      "median", round(float(np.median(times["ins"])) / float(np.median(times["white"])), 3))
+for ref in ("white", "white_sensors_on"):
+    print(f"ratio ins/{ref}: min", round(min(times["ins"]) / min(times[ref]), 3),
+          "median", round(float(np.median(times["ins"])) / float(np.median(times[ref])), 3))
