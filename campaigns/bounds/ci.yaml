@@ -1,11 +1,11 @@
 # The project's own envelope gate (.ci/run) on `marv run campaigns/quickstart.yaml` (64 samples
-# of the main campaign's physics: the paper's dispersions in the realistic world, roll captured
-# at entry; docs/findings.md). The limits are unchanged since the ground-trimmed start of
-# 2026-12-14, which lost sample 27 before the command. In the realistic world 2 of the 64 runs
-# diverge before the command (entry pitch/yaw rates at 50 km: P(failure) ≈ 0.8 % on 10 000
-# samples of the same physics, so 2 of 64 is an unlucky draw, not a different world); a
-# one-sided 95 % Clopper–Pearson bound on 2/64 is 9.5 %, under the 10 % limit. A third failure
-# (11.8 %) fails the gate, as does any degradation that pushes runs past these thresholds.
+# of the main job: the paper's dispersions in the realistic world, the hand-over state on every
+# axis, flown through the INS on a 500 Hz computer; docs/findings.md §1). The limits are
+# unchanged since 2026-12-14. With the bumpless loop closure (2026-12-24) none of the 64 runs
+# fails (0 of 1 000 in the same world); until then 2 of 64 diverged at the zero-rate start. A
+# one-sided 95 % Clopper–Pearson bound on 0/64 is 4.6 %, on 2/64 9.5 %, under the 10 % limit; a
+# third failure (11.8 %) fails the gate, as does any degradation that pushes runs past these
+# thresholds.
 bounds:
   - {name: failed runs, metric: status, statistic: failure_probability, confidence: 0.95,
      limit: 0.10}

@@ -204,13 +204,13 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-        if not closes_in_scan(p):
-            # zero_rate (white sensors): the filters at rest on the first reading of the roll
-            first = first_reading(p, x, dtype)
-            x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first))
-                                    .astype(dtype))
-    # bumpless, or any closure reading the INS: the filters start on the first reading inside
-    # the scan (close_loop, pre_step)
+    if closes_in_scan(p):
+        return x  # the filters start on the first reading inside the scan (close_loop)
+    if p.env.sensors or bumpless(p):
+        # the filters on the first reading: at rest on its roll (zero_rate, with sensors), or
+        # on its roll and roll rate (bumpless, on the closure grid: on_closure_grid)
+        first = first_reading(p, x, dtype)
+        x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first)).astype(dtype))
     return x
 
 
@@ -222,12 +222,16 @@ def bumpless(p: Params) -> bool:
 
 def closes_in_scan(p: Params) -> bool:
     """Whether the loop closure on the first reading runs inside the scan at t = 0 (static;
-    :func:`close_loop` from :func:`pre_step`): bumpless, and with the INS either closure. The
-    INS's first reading (its navigated attitude, its gyro reading) evaluated before the scan
-    was fused differently in the sweep and history programs and moved a zero_rate run in its
-    last bits (measured: ``paper_flight`` sample 0 on a 500 Hz computer). The white model's
-    zero_rate closure stays before the scan (its rows are pinned bit for bit)."""
-    return bumpless(p) or ins_on(p)
+    :func:`close_loop` from :func:`pre_step`): on a sampled computer (which has its first
+    frame there already), bumpless or with the INS. The INS's first reading evaluated before
+    the scan was fused differently in the sweep and history programs and moved a zero_rate run
+    in its last bits (measured: the main job's sample 0 on a 500 Hz computer). For the
+    continuous law the closure stays before the scan: a ``lax.cond`` in its step changed how
+    XLA fused the rest of the step between one and two devices (measured), and the bumpless
+    start's reading is on the closure grid (:func:`on_closure_grid`), which absorbs the
+    prologue's last-bit differences. The white model's zero_rate closure stays where it was
+    (its rows are pinned bit for bit)."""
+    return p.env.sampled and (bumpless(p) or ins_on(p))
 
 
 def close_loop(p: Params, x: State, d: Discrete) -> tuple[State, Discrete]:
@@ -349,6 +353,19 @@ def bumpless_reference_state(p: Params, roll_rad, roll_rate_radps,
     return roll_rad, pf_dot, d1, d2
 
 
+_CLOSURE_GRID = 2.0**32  # the bumpless start's γ_m, γ̇_m on a grid of 2⁻³² rad (rad/s)
+
+
+def on_closure_grid(v):
+    """``v`` rounded to the nearest multiple of 2⁻³² ≈ 2.3·10⁻¹⁰ (rad or rad/s): the reading the
+    bumpless closure starts the filters on. The sweep's and the history's programs (and those of
+    one or two devices) fuse the reading's arithmetic at t = 0 differently, which moved γ̇_m in
+    its last bits (an FMA contracted or not, measured on two devices); on the grid they agree
+    unless a reading falls within an ulp of a grid midpoint (≈ 10⁻⁷ of the runs). The feedback
+    at t = 0 is then k₁e₁ + k₂e₂ with |e| ≤ 1.2·10⁻¹⁰: ≈ 10⁻⁷ m of mass command, not a step."""
+    return jnp.round(v * _CLOSURE_GRID) / _CLOSURE_GRID
+
+
 def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
     """The controller's filter states at t = 0 from its first reading ``m`` (docs/model.md
     §7c): prefilter (γ, γ̇), the two pseudo-differentiators, and for ``tlc_dob`` the observer's
@@ -360,6 +377,7 @@ def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
         return _zero_rate_state(k, roll)
     rate = euler_rates(m.euler_rad, m.omega_radps)[2]
     w_cap = capture_omega_radps(p, x0, m) if capture_on(p) else None
+    roll, rate = on_closure_grid(roll), on_closure_grid(rate)
     base = bumpless_reference_state(p, roll, rate, w_cap)
     return base + (rate, 0.0 * rate) if k.kind == ControllerKind.TLC_DOB else base
 
@@ -411,9 +429,12 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
     dtype = x0.vel_g_mps.dtype
     if p.env.sensors:
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
-    if capture_on(p):  # a placeholder: close_loop sets it from the first reading at t = 0
+    if capture_on(p) and closes_in_scan(p):  # a placeholder: close_loop sets it at t = 0
         d0 = dataclasses.replace(d0, capture_omega_radps=jnp.asarray(
             p.controller.capture_omega_max, dtype))
+    elif capture_on(p):
+        d0 = dataclasses.replace(d0, capture_omega_radps=capture_omega_radps(
+            p, x0, first_reading(p, x0, dtype)))
     if not p.env.sampled:
         return x0, d0
     ref_fn = lambda xr, u: reference(p, xr, u)  # noqa: E731
@@ -422,13 +443,13 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
 
 
 def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
-    """Before the first step (t = 0): the bumpless loop closure (:func:`close_loop`), then on a
-    sampled computer its first frame — the first law output, held in every slot of the delay
-    line — and its reference filter stepped once. It runs inside the scan (``lax.cond`` on
-    t = 0, an unbatched predicate): evaluated before the scan, the law was fused with the
-    surrounding code differently in the sweep and history programs and moved the runs in their
-    last bits (measured)."""
-    if not (p.env.sampled or closes_in_scan(p)):
+    """Before the first step (t = 0) of a sampled computer: the loop closure
+    (:func:`close_loop`, where :func:`closes_in_scan`), then its first frame — the first law
+    output, held in every slot of the delay line — and its reference filter stepped once. It
+    runs inside the scan (``lax.cond`` on t = 0, an unbatched predicate): evaluated before the
+    scan, the law was fused with the surrounding code differently in the sweep and history
+    programs and moved the runs in their last bits (measured)."""
+    if not p.env.sampled:
         return x, d
 
     def at_start(x, d):

@@ -415,6 +415,24 @@ BAD = {
     "relative crossing zero of a positive parameter": (
         "dispersions:\n  - {path: vehicle.mass_kg, dist: relative, pct: 120}\n",
         "dispersions.0.pct", "crosses zero for 'vehicle.mass_kg'"),
+    # the loop closure and the hand-over state (docs/model.md §3e, §7c)
+    "unknown loop closure": ("controller: {loop_closure: smooth}\n", "controller.loop_closure",
+                             "'bumpless' or 'zero_rate'"),
+    "unknown capture": ("controller: {capture: gentle}\n", "controller.capture",
+                        "'authority' or 'none'"),
+    "capture bandwidth <= 0": ("controller: {capture_omega_max: 0.0}\n",
+                               "controller.capture_omega_max", "greater than 0"),
+    "capture authority <= 0": ("controller: {capture_authority: -0.1}\n",
+                               "controller.capture_authority", "greater than 0"),
+    "a dispersed capture bandwidth crossing 0": (
+        "dispersions:\n  - {path: controller.capture_omega_max, dist: uniform, low: -1, high: 5}\n",
+        "dispersions.0.low", "must stay > 0"),
+    "unknown hand-over": ("initial: {handover: tumbling}\n", "initial.handover",
+                          "'body_rates' or 'coning'"),
+    "a coning key with body rates": ("initial: {beta_offset_deg: 0.2}\n",
+                                     "initial.beta_offset_deg", "initial.handover: coning"),
+    "a body rate with coning": ("initial: {handover: coning, wy_dps: 0.5}\n", "initial.wy_dps",
+                                "initial.handover: body_rates"),
 }
 
 

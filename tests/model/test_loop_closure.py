@@ -23,6 +23,7 @@ SHORT = ["initial.alt_m=36000", "sim.duration_s=2.5"]
 SPIN = ["initial.wx_dps=2.0", "initial.wy_dps=0.7", "initial.wz_dps=-0.4"]
 
 _ROUNDOFF = 1e-12  # float64: the same formulas evaluated twice (rad, rad/s)
+_CLOSURE_GRID = 2.0**-33 + 1e-15  # half the closure grid of 2⁻³² (simulate.on_closure_grid)
 _AUTHORITY_RTOL = 2e-3  # ambiance's US 1976 density against ours (tabulated vs analytic layers)
 
 
@@ -72,12 +73,12 @@ def test_bumpless_reference_starts_on_the_first_reading(sets):
     roll_m = float(m.euler_rad[2])
     rate_m = float(euler_rates(m.euler_rad, m.omega_radps)[2])
     assert abs(rate_m - float(m.omega_radps[0])) > 1e-4  # γ̇ is not ω_x here
-    np.testing.assert_allclose(float(ref.gamma), roll_m, rtol=0, atol=_ROUNDOFF)
-    np.testing.assert_allclose(float(ref.gamma_dot), rate_m, rtol=0, atol=_ROUNDOFF)
+    np.testing.assert_allclose(float(ref.gamma), roll_m, rtol=0, atol=_CLOSURE_GRID)
+    np.testing.assert_allclose(float(ref.gamma_dot), rate_m, rtol=0, atol=_CLOSURE_GRID)
     e1, e2 = roll_m - float(ref.gamma), rate_m - float(ref.gamma_dot)
-    assert abs(e1) < _ROUNDOFF and abs(e2) < _ROUNDOFF
+    assert abs(e1) < _CLOSURE_GRID and abs(e2) < _CLOSURE_GRID
     if p.controller.kind == simulate.ControllerKind.TLC_DOB:
-        np.testing.assert_allclose(float(x0.ctrl[4]), rate_m, rtol=0, atol=_ROUNDOFF)
+        np.testing.assert_allclose(float(x0.ctrl[4]), rate_m, rtol=0, atol=_CLOSURE_GRID)
         assert float(x0.ctrl[5]) == 0.0
 
 
@@ -170,7 +171,7 @@ def test_capture_feedforward_is_kappa_r_max_at_t0():
         p, x0, d0, m, ref = _start(_params(MAIN, f"initial.wx_dps={rate}"))
         w_cap = float(d0.capture_omega_radps)
         rate_m = float(euler_rates(m.euler_rad, m.omega_radps)[2])
-        np.testing.assert_allclose(float(ref.gamma_ddot), -2.0 * w_cap * rate_m, rtol=1e-12)
+        np.testing.assert_allclose(float(ref.gamma_ddot), -2.0 * w_cap * rate_m, rtol=1e-8)
         assert w_cap < 5.0
 
 
