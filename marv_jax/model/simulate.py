@@ -502,27 +502,35 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
     return jnp.stack([axis(mc.y), axis(mc.z)])
 
 
+def _second_order_accel(omega, zeta, u_rad, y_rad, y_dot_radps):
+    """ÿ = ω² (u − y) − 2ζω ẏ, rad/s² (the shaping prefilter's form: command.prefilter_accel)."""
+    return omega**2 * (u_rad - y_rad) - 2.0 * zeta * omega * y_dot_radps
+
+
 def capture_accel(omega_cap, u_rad, y_rad, y_dot_radps):
-    """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c).
-
-    Each product is materialised before the sum (``trig.materialize``): ω_cap is per run, and
-    XLA:CPU contracted a·b + c into a fused multiply–add differently in the sweep and history
-    programs of a sampled computer (a run's last bits moved; measured)."""
-    m = trig.materialize
-    return m(omega_cap**2 * (u_rad - y_rad)) - m(2.0 * omega_cap * y_dot_radps)
+    """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c)."""
+    return _second_order_accel(omega_cap, 1.0, u_rad, y_rad, y_dot_radps)
 
 
-def reference(p: Params, ctrl_state, u_rad, capture_omega=None):
+def reference(p: Params, ctrl_state, u_rad, capture_omega=None, capture=True):
     """Nominal trajectory (γ̄, γ̄̇, γ̄̈) and the filter-state rates (docs/model.md §7, paper eq. 21).
 
-    ``capture_omega`` ω_cap (rad/s): the capture phase's reference (docs/model.md §7c), the
-    prefilter's states driven by the critically damped capture filter whatever the command's
-    shaping; None: the manoeuvre's."""
+    ``capture_omega`` ω_cap (rad/s): the run has a capture phase (docs/model.md §7c), and where
+    ``capture`` (a traced bool, or True) the prefilter's states are driven by the critically
+    damped capture filter whatever the command's shaping; elsewhere, and with None, the
+    manoeuvre's. One evaluation either way: the capture and the shaping prefilter are the same
+    second-order filter with another (ω, ζ)."""
     cmd, k = p.command, p.controller
     pf, pf_dot, d1, d2 = ctrl_state[0], ctrl_state[1], ctrl_state[2], ctrl_state[3]
     if capture_omega is not None:
-        pf_ddot = capture_accel(capture_omega, u_rad, pf, pf_dot)
-        gamma_bar = pf
+        if cmd.shaped:
+            w = jnp.where(capture, capture_omega, cmd.shaping_omega)
+            z = jnp.where(capture, 1.0, cmd.shaping_zeta)
+            pf_ddot = _second_order_accel(w, z, u_rad, pf, pf_dot)
+            gamma_bar = pf
+        else:
+            pf_ddot = jnp.where(capture, capture_accel(capture_omega, u_rad, pf, pf_dot), 0.0)
+            gamma_bar = jnp.where(capture, pf, u_rad)
     elif cmd.shaped:
         pf_ddot = prefilter_accel(cmd, u_rad, pf, pf_dot)
         gamma_bar = pf
@@ -542,13 +550,9 @@ def reference(p: Params, ctrl_state, u_rad, capture_omega=None):
 def current_reference(p: Params, x: State, d: Discrete, t_s, u_rad):
     """The continuous law's reference and filter-state rates at (x, t): the capture filter's
     before the command time where the run has a capture phase, the manoeuvre's after."""
-    ref, d_ctrl = reference(p, x.ctrl, u_rad)
     if d.capture_omega_radps is None:
-        return ref, d_ctrl
-    ref_c, d_ctrl_c = reference(p, x.ctrl, u_rad, d.capture_omega_radps)
-    capture = t_s < d.t_cmd_s
-    pick = lambda a, b: jnp.where(capture, a, b)  # noqa: E731
-    return Reference(*map(pick, ref_c, ref)), pick(d_ctrl_c, d_ctrl)
+        return reference(p, x.ctrl, u_rad)
+    return reference(p, x.ctrl, u_rad, d.capture_omega_radps, t_s < d.t_cmd_s)
 
 
 def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
