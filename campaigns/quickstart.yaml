@@ -1,8 +1,9 @@
-# Quickstart: the main job (campaigns/paper_dispersion.yaml: the paper's dispersions in the
-# realistic world — layered wind and density, a gust, severe Dryden turbulence, the entry and
-# hand-over state — flown by flight software: bumpless loop closure, navigation-grade INS, a
-# 500 Hz flight computer with 2 ms of delay) with 64 samples — a first try of a minute or two
-# on 2 CPU cores:
+# Quickstart: the main job's physics (campaigns/paper_continuous.yaml, the continuous twin of
+# campaigns/paper_dispersion.yaml: the paper's dispersions in the realistic world — layered
+# wind and density, a gust, severe Dryden turbulence, the entry and coning hand-over state, the
+# loop closed bumpless — flown by the continuous law on the true state) with 64 samples — a
+# first try of about a minute on 2 CPU cores. The main job itself adds the INS and the 500 Hz
+# flight computer (its kernel compiles for ≈ 1 min more).
 #
 #   marv run campaigns/quickstart.yaml                      # → results/quickstart/
 #   marv verify results/quickstart
@@ -10,14 +11,14 @@
 #
 # (every CPU core is a JAX device by default; --devices 1 gives bitwise the same rows.)
 name: quickstart
-description: "64 samples of paper_dispersion (the main job)"
+description: "64 samples of paper_continuous (the main job's physics, continuous law)"
 seed: 20240601
 samples: 64
 sampler: mc
 chunk_size: 32
 precision: float64
 initial: {trim: true, trim_to: air, handover: coning, alt_m: 50000.0, speed_mps: 7000.0, flight_path_deg: -10.0}
-controller: {kind: tlc, rate_hz: 500.0, delay_s: 0.002, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
+controller: {kind: tlc, zeta: 0.8, omega_n: 50.0, omega_diff: 10.0, feedforward: true,
              reference: differentiator,
              pd_design_q_pa: 200000.0}
 command:
@@ -37,12 +38,6 @@ atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}
 gust: {shape: pulse, amplitude_mps: 15.0, length_m: 500.0, onset: altitude,
        onset_alt_m: 40000.0, azimuth_deg: 90.0, elevation_deg: 0.0}
 turbulence: {intensity: severe, scale: 1.0, length_m: 533.4, tick_s: 0.004}
-sensors:
-  tick_s: 0.002
-  model: ins
-  ins: {grade: navigation}
-  velocity: {noise_mps: 0.05}
-  altitude: {noise_m: 3.0}
 dispersions:
   - {path: aero.cx0, dist: relative, pct: 30}
   - {path: aero.cx_alpha2, dist: relative, pct: 30}
@@ -66,29 +61,17 @@ dispersions:
   - {path: gust.onset_alt_m, dist: uniform, low: 30000.0, high: 48000.0}
   - {path: gust.azimuth_deg, dist: uniform, low: 0.0, high: 360.0}
   - {path: gust.elevation_deg, dist: uniform, low: -30.0, high: 30.0}
-  # body rates 1σ 0.5 °/s after the despin), all truncated at 3σ
+  # the entry state (ours, stated: a navigated entry, 1σ 300 m, 20 m/s, 0.1°, 0.5°), all
+  # truncated at 3σ
   - {path: initial.alt_m, dist: normal, mean: 50000.0, std: 300.0, truncate: 3}
   - {path: initial.speed_mps, dist: normal, mean: 7000.0, std: 20.0, truncate: 3}
   - {path: initial.flight_path_deg, dist: normal, mean: -10.0, std: 0.1, truncate: 3}
   - {path: initial.heading_deg, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
-  # the entry state (ours, stated: a navigated entry, 1σ 300 m, 20 m/s, 0.1°, 0.5°) is above;
   # the hand-over state, a consistent coning state (see the head of the file)
   - {path: initial.alpha_offset_deg, dist: normal, mean: 0.0, std: 0.15, truncate: 3}
   - {path: initial.beta_offset_deg, dist: normal, mean: 0.0, std: 0.15, truncate: 3}
   - {path: initial.alpha_rate_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
   - {path: initial.beta_rate_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
   - {path: initial.wx_dps, dist: normal, mean: 0.0, std: 0.5, truncate: 3}
-  # the INS's per-run errors, 1σ as above, truncated at 3σ
-  - {path: sensors.ins.turn_on_bias_x_dph, dist: normal, mean: 0.0, std: 0.01, truncate: 3}
-  - {path: sensors.ins.turn_on_bias_y_dph, dist: normal, mean: 0.0, std: 0.01, truncate: 3}
-  - {path: sensors.ins.turn_on_bias_z_dph, dist: normal, mean: 0.0, std: 0.01, truncate: 3}
-  - {path: sensors.ins.scale_factor_x_ppm, dist: normal, mean: 0.0, std: 10.0, truncate: 3}
-  - {path: sensors.ins.scale_factor_y_ppm, dist: normal, mean: 0.0, std: 10.0, truncate: 3}
-  - {path: sensors.ins.scale_factor_z_ppm, dist: normal, mean: 0.0, std: 10.0, truncate: 3}
-  - {path: sensors.ins.alignment_x_deg, dist: normal, mean: 0.0, std: 0.05, truncate: 3}
-  - {path: sensors.ins.alignment_y_deg, dist: normal, mean: 0.0, std: 0.05, truncate: 3}
-  - {path: sensors.ins.alignment_z_deg, dist: normal, mean: 0.0, std: 0.05, truncate: 3}
-  - {path: sensors.velocity.bias_mps, dist: normal, mean: 0.0, std: 0.3, truncate: 3}
-  - {path: sensors.altitude.bias_m, dist: normal, mean: 0.0, std: 30.0, truncate: 3}
 outputs:
   histories: {first: 4, worst: 4, metric: overshoot_pct, save_every: 10}

@@ -47,12 +47,14 @@ def _check(run, engine):
     assert _rel(x.T, x_ref) < TOL
     assert np.array_equal(s, s_ref)
     assert np.isfinite(m_ref["command_time_s"]).any()  # the latch fired for some samples
-    # The baselines predate the onset and air-summary columns (docs/model.md §10a); every
-    # metric they do compute must agree, and they must compute every one of METRIC_COLUMNS
-    # but onset_s.
-    assert set(METRIC_COLUMNS) - {"onset_s"} <= set(m)
+    # The baselines predate the onset, air-summary and hand-over columns (docs/model.md §10a,
+    # §3e); every metric they do compute must agree, and they must compute every one of
+    # METRIC_COLUMNS but those.
+    later = {"onset_s", "capture_end_s", "handover_q_pa", "handover_roll_rate_dps",
+             "peak_mass_force_n", "peak_mass_power_w", "drive_limit_time_s"}
+    assert set(METRIC_COLUMNS) - later <= set(m)
     for k, ref in m_ref.items():
-        if k not in m and k in (*AIR_COLUMNS, "onset_s", "onset_cause_code"):
+        if k not in m and k in (*AIR_COLUMNS, "onset_cause_code", *later):
             continue
         got = np.asarray(m[k])
         assert np.array_equal(np.isnan(got), np.isnan(ref)), k

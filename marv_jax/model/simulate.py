@@ -204,11 +204,12 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
         x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
-    if closes_in_scan(p):
-        return x  # the filters start on the first reading inside the scan (close_loop)
     if p.env.sensors or bumpless(p):
         # the filters on the first reading: at rest on its roll (zero_rate, with sensors), or
-        # on its roll and roll rate (bumpless, on the closure grid: on_closure_grid)
+        # on its roll and roll rate (bumpless). This runs before the scan, where the sweep's
+        # and the history's programs (and those of one or two devices) fuse the reading's
+        # arithmetic differently: the bumpless reading (and the INS's) is therefore taken on
+        # the closure grid (on_closure_grid), which absorbs its last bits.
         first = first_reading(p, x, dtype)
         x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, first)).astype(dtype))
     return x
@@ -218,37 +219,6 @@ def bumpless(p: Params) -> bool:
     """Whether the loop closes bumpless (static; docs/model.md §7c)."""
     return (p.controller.loop_closure == LoopClosure.BUMPLESS
             and p.controller.kind != ControllerKind.OPEN_LOOP)
-
-
-def closes_in_scan(p: Params) -> bool:
-    """Whether the loop closure on the first reading runs inside the scan at t = 0 (static;
-    :func:`close_loop` from :func:`pre_step`): on a sampled computer (which has its first
-    frame there already), bumpless or with the INS. The INS's first reading evaluated before
-    the scan was fused differently in the sweep and history programs and moved a zero_rate run
-    in its last bits (measured: the main job's sample 0 on a 500 Hz computer). For the
-    continuous law the closure stays before the scan: a ``lax.cond`` in its step changed how
-    XLA fused the rest of the step between one and two devices (measured), and the bumpless
-    start's reading is on the closure grid (:func:`on_closure_grid`), which absorbs the
-    prologue's last-bit differences. The white model's zero_rate closure stays where it was
-    (its rows are pinned bit for bit)."""
-    return p.env.sampled and (bumpless(p) or ins_on(p))
-
-
-def close_loop(p: Params, x: State, d: Discrete) -> tuple[State, Discrete]:
-    """The loop closure at t = 0 (docs/model.md §7c; bumpless, or either closure with the INS:
-    :func:`closes_in_scan`): the controller's filter states from the flight software's first
-    reading, the command's held roll (with sensors), the capture bandwidth. It runs inside the
-    scan (:func:`pre_step`): evaluated before it, the same code was fused
-    differently in the sweep and history programs and moved the runs in their last bits
-    (measured, as for the sampled computer's first frame)."""
-    dtype = x.vel_g_mps.dtype
-    m = first_reading(p, x, dtype)
-    x = dataclasses.replace(x, ctrl=jnp.stack(controller_state0(p, x, m)).astype(dtype))
-    if p.env.sensors:
-        d = dataclasses.replace(d, hold_rad=x.ctrl[0])
-    if capture_on(p):
-        d = dataclasses.replace(d, capture_omega_radps=capture_omega_radps(p, x, m))
-    return x, d
 
 
 def first_reading(p: Params, x0: State, dtype=jnp.float64) -> Measurement:
@@ -374,7 +344,7 @@ def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
     k = p.controller
     roll = m.euler_rad[2]
     if k.loop_closure == LoopClosure.ZERO_RATE:
-        return _zero_rate_state(k, roll)
+        return _zero_rate_state(k, on_closure_grid(roll) if ins_on(p) else roll)
     rate = euler_rates(m.euler_rad, m.omega_radps)[2]
     w_cap = capture_omega_radps(p, x0, m) if capture_on(p) else None
     roll, rate = on_closure_grid(roll), on_closure_grid(rate)
@@ -429,10 +399,7 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
     dtype = x0.vel_g_mps.dtype
     if p.env.sensors:
         d0 = dataclasses.replace(d0, hold_rad=x0.ctrl[0])
-    if capture_on(p) and closes_in_scan(p):  # a placeholder: close_loop sets it at t = 0
-        d0 = dataclasses.replace(d0, capture_omega_radps=jnp.asarray(
-            p.controller.capture_omega_max, dtype))
-    elif capture_on(p):
+    if capture_on(p):
         d0 = dataclasses.replace(d0, capture_omega_radps=capture_omega_radps(
             p, x0, first_reading(p, x0, dtype)))
     if not p.env.sampled:
@@ -443,8 +410,7 @@ def start_flight_software(p: Params, x0: State, d0: Discrete) -> tuple[State, Di
 
 
 def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
-    """Before the first step (t = 0) of a sampled computer: the loop closure
-    (:func:`close_loop`, where :func:`closes_in_scan`), then its first frame — the first law
+    """Before the first step (t = 0) of a sampled computer: its first frame — the first law
     output, held in every slot of the delay line — and its reference filter stepped once. It
     runs inside the scan (``lax.cond`` on t = 0, an unbatched predicate): evaluated before the
     scan, the law was fused with the surrounding code differently in the sweep and history
@@ -452,13 +418,8 @@ def pre_step(p: Params, x: State, d: Discrete, t_s) -> tuple[State, Discrete]:
     if not p.env.sampled:
         return x, d
 
-    def at_start(x, d):
-        if closes_in_scan(p):
-            x, d = close_loop(p, x, d)
-        if p.env.sampled:
-            x, d = flight_computer_boundary(p, x, d, t_s, first=True)
-        return x, d
-    return jax.lax.cond(t_s == 0.0, at_start, lambda x, d: (x, d), x, d)
+    first = functools.partial(flight_computer_boundary, p, t_s=t_s, first=True)
+    return jax.lax.cond(t_s == 0.0, first, lambda x, d: (x, d), x, d)
 
 
 def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,

@@ -571,7 +571,7 @@ def test_bad_flags_and_unwritable_output(ref, tmp_path, capsys):
 
 def test_shipped_campaigns_validate():
     names = {}
-    for name in ("quickstart", "paper_dispersion", "paper_dispersion_grouped"):
+    for name in ("quickstart", "paper_dispersion", "paper_dispersion_grouped", "paper_continuous"):
         c = config.load_campaign(REPO / "campaigns" / f"{name}.yaml")
         names[name] = c
         assert c.name == name
@@ -584,13 +584,20 @@ def test_shipped_campaigns_validate():
     grouped = names["paper_dispersion_grouped"].dispersions[0]
     assert grouped.dist == "relative" and grouped.pct == 30 and sorted(grouped.paths) == sorted(
         nonzero)
-    quick = names["quickstart"]
+    quick, twin = names["quickstart"], names["paper_continuous"]
     assert quick.samples == 64
     physics = ("initial", "controller", "command", "actuator", "sim", "aero", "vehicle",
                "atmosphere", "wind", "gust", "turbulence", "sensors")
-    assert quick.dispersions == paper.dispersions
+    # the quickstart is the continuous twin's first 64 samples, and the twin is the main job
+    # less its flight software (the INS, the computer) and their dispersions
+    assert quick.dispersions == twin.dispersions
     for section in physics:
-        assert getattr(quick, section) == getattr(paper, section), section
+        assert getattr(quick, section) == getattr(twin, section), section
+    flight_software = [d for d in paper.dispersions if d.path.startswith("sensors.")]
+    assert [d for d in paper.dispersions if d not in flight_software] == twin.dispersions
+    for section in ("initial", "command", "actuator", "aero", "vehicle", "atmosphere", "wind",
+                    "gust", "turbulence"):
+        assert getattr(twin, section) == getattr(paper, section), section
 
 
 def test_float32_precision_runs_close_to_float64(ref):
@@ -623,7 +630,7 @@ REALISTIC = ("initial.trim_to=air", "wind.model=layered", "wind.direction_std_de
              "gust.onset=time", "gust.onset_time_s=0.5", "gust.amplitude_mps=30",
              "gust.length_m=700", "turbulence.intensity=severe", "turbulence.scale=10",
              # entry body rates: the bumpless loop closure and its capture phase at work
-             # (docs/model.md §7c; they start inside the scan, simulate.close_loop)
+             # (docs/model.md §7c; before the scan, on the closure grid: simulate.on_closure_grid)
              "initial.wx_dps=0.4", "initial.wy_dps=-0.3", "initial.wz_dps=0.2")
 
 

@@ -316,7 +316,7 @@ def test_noise_refresh_estimates_the_same_probability():
 # 0.3 s of the main job's flight, open loop (so that every run is ``ok`` and its level value
 # finite: the roll-tracking statuses need a closed loop and a triggered command); its α peak
 # depends on the air (the trim to the wind at entry, the turbulence)
-SHORT = ["sim.duration_s=0.3", "samples=8", "chunk_size=8", "controller.kind=open_loop"]
+SHORT = ["sim.duration_s=0.5", "samples=8", "chunk_size=8", "controller.kind=open_loop"]
 KS_ALPHA = 1e-3  # the KS tests' level: a correct map fails one with probability 0.1 %
 
 
