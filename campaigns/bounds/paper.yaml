@@ -10,5 +10,8 @@ bounds:
      confidence: 0.95, limit: 0.01}
   - {name: P(mass past 0.3 m or failure) ≤ 1 % at 95 %, metric: peak_mass_offset_m,
      statistic: failure_probability, threshold: 0.3, confidence: 0.95, limit: 0.01}
-# A strict bound — {metric: peak_mass_offset_m, statistic: max, limit: 0.5} — fails on the
-# 10 000-sample campaign: 46 runs diverge (status not_settled) and count as +inf (README).
+# On 2026-12-24 the main job became the flight-software world (docs/findings.md §1): 0 of its
+# 10 000 runs fail, so every bound above holds with P(failure) ≤ 0.03 % at 95 %; the limits are
+# unchanged (the paper's). A strict bound — {metric: peak_mass_offset_m, statistic: max, limit:
+# 0.5} — would hold on this sample, but marv rare puts P(failure) at ≈ 9·10⁻⁵: one failed run
+# in 10 000 (counted as +∞) is then an even bet, so it is not a gate.
