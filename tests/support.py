@@ -181,3 +181,23 @@ def assert_rows_equal(a: pd.DataFrame, b: pd.DataFrame) -> None:
 def marv(*args: str, env: dict | None = None, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "marv_jax.cli", *args], cwd=REPO,
                           capture_output=True, text=True, env=env, timeout=300, **kw)
+
+
+def rk4_states(f, y0, dt: float, n: int):
+    """Classical RK4 of ẏ = f(y) from ``y0``, ``n`` steps of ``dt`` (``lax.scan``, jittable):
+    the (n + 1, …) states at the step boundaries, ``y0`` first. Written here, not taken from
+    ``numerics.integrate``, so that the actuator tests check the servo against an integrator the
+    engine does not share."""
+    import jax
+    import jax.numpy as jnp
+
+    def step(y, _):
+        k1 = f(y)
+        k2 = f(y + 0.5 * dt * k1)
+        k3 = f(y + 0.5 * dt * k2)
+        k4 = f(y + dt * k3)
+        y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return y, y
+
+    _, ys = jax.lax.scan(step, y0, None, length=n)
+    return jnp.concatenate([y0[None], ys])

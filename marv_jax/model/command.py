@@ -67,7 +67,12 @@ def raw_command_rad(cmd: Command, t_s, t_cmd_s, roll0_rad):
     return jnp.where(tau >= 0.0, value, roll0_rad)
 
 
+def second_order_accel(omega, zeta, u_rad, y_rad, y_dot_radps):
+    """ÿ = ω² (u − y) − 2ζω ẏ, rad/s²: the second-order filter of the shaping prefilter and of
+    the capture phase (docs/model.md §7c, §8)."""
+    return omega**2 * (u_rad - y_rad) - 2.0 * zeta * omega * y_dot_radps
+
+
 def prefilter_accel(cmd: Command, u_rad, y_rad, y_dot_radps):
     """ÿ = ω_c² (u − y) − 2ζ_cω_c ẏ: the shaping prefilter (docs/model.md §8), rad/s²."""
-    w, z = cmd.shaping_omega, cmd.shaping_zeta
-    return w**2 * (u_rad - y_rad) - 2.0 * z * w * y_dot_radps
+    return second_order_accel(cmd.shaping_omega, cmd.shaping_zeta, u_rad, y_rad, y_dot_radps)

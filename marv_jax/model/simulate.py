@@ -23,6 +23,7 @@ from marv_jax.model.command import (
     initial_command_time_s,
     prefilter_accel,
     raw_command_rad,
+    second_order_accel,
     span_rad,
     trigger_fired,
 )
@@ -449,7 +450,6 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     if capture is not None:
         x_ref = jnp.where(capture, x.ctrl[:4], x_ref)
-    x_ref = jnp.concatenate([x_ref, x.ctrl[4:]]) if x.ctrl.shape[0] > 4 else x_ref
     return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
@@ -463,14 +463,9 @@ def open_loop_mass_command_m(mc: MassCommand, t_s):
     return jnp.stack([axis(mc.y), axis(mc.z)])
 
 
-def _second_order_accel(omega, zeta, u_rad, y_rad, y_dot_radps):
-    """ÿ = ω² (u − y) − 2ζω ẏ, rad/s² (the shaping prefilter's form: command.prefilter_accel)."""
-    return omega**2 * (u_rad - y_rad) - 2.0 * zeta * omega * y_dot_radps
-
-
 def capture_accel(omega_cap, u_rad, y_rad, y_dot_radps):
     """ÿ = ω_cap² (u − y) − 2ω_cap ẏ: the critically damped capture filter (docs/model.md §7c)."""
-    return _second_order_accel(omega_cap, 1.0, u_rad, y_rad, y_dot_radps)
+    return second_order_accel(omega_cap, 1.0, u_rad, y_rad, y_dot_radps)
 
 
 def reference(p: Params, ctrl_state, u_rad, capture_omega=None, capture=True):
@@ -487,7 +482,7 @@ def reference(p: Params, ctrl_state, u_rad, capture_omega=None, capture=True):
         if cmd.shaped:
             w = jnp.where(capture, capture_omega, cmd.shaping_omega)
             z = jnp.where(capture, 1.0, cmd.shaping_zeta)
-            pf_ddot = _second_order_accel(w, z, u_rad, pf, pf_dot)
+            pf_ddot = second_order_accel(w, z, u_rad, pf, pf_dot)
             gamma_bar = pf
         else:
             pf_ddot = jnp.where(capture, capture_accel(capture_omega, u_rad, pf, pf_dot), 0.0)
@@ -693,8 +688,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
         if d.capture_omega_radps is not None:  # the capture filter runs in continuous time
             rates = reference(p, x.ctrl, u_rad, d.capture_omega_radps)[1]
-            rates = jnp.concatenate([rates, jnp.zeros_like(x.ctrl[4:])])
-            d_ctrl = jnp.where(t_s < d.t_cmd_s, rates, d_ctrl)
+            d_ctrl = jnp.where(t_s < d.t_cmd_s, rates, d_ctrl)  # (4,): no observer when sampled
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import support
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
@@ -68,17 +69,7 @@ def _rk4(a, r_cmd, dt, n, mass_kg=MASS_KG):
     def f(y):
         return jnp.stack([y[1], act.servo_accel_mps2(a, r_cmd, y[0], y[1], mass_kg)])
 
-    def step(y, _):
-        k1 = f(y)
-        k2 = f(y + 0.5 * dt * k1)
-        k3 = f(y + 0.5 * dt * k2)
-        k4 = f(y + dt * k3)
-        y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return y, y
-
-    y0 = jnp.zeros(2)
-    _, ys = jax.lax.scan(step, y0, None, length=n)
-    ys = jnp.concatenate([y0[None], ys])
+    ys = support.rk4_states(f, jnp.zeros(2), dt, n)
     acc = act.drive_accel_mps2(a, r_cmd, ys[:, 0], ys[:, 1], mass_kg)
     return ys[:, 0], ys[:, 1], acc
 

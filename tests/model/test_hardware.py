@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import support
 from scipy.integrate import solve_ivp
 
 import marv_jax  # noqa: F401  (enables float64)
@@ -361,16 +362,7 @@ def _rk4_mass(a, r_dot0, dt, n):
     def f(y):
         return jnp.stack([y[1], act.servo_accel_mps2(a, 0.0, y[0], y[1])])
 
-    def step(y, _):
-        k1 = f(y)
-        k2 = f(y + 0.5 * dt * k1)
-        k3 = f(y + 0.5 * dt * k2)
-        k4 = f(y + dt * k3)
-        y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return y, y[1]
-
-    _, r_dot = jax.lax.scan(step, jnp.array([0.0, r_dot0]), None, length=n)
-    return r_dot
+    return support.rk4_states(f, jnp.array([0.0, r_dot0]), dt, n)[1:, 1]
 
 
 _rk4_mass_jitted = jax.jit(_rk4_mass, static_argnames=("n",))
