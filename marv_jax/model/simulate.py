@@ -450,6 +450,7 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     if capture is not None:
         x_ref = jnp.where(capture, x.ctrl[:4], x_ref)
+    x_ref = jnp.concatenate([x_ref, x.ctrl[4:]]) if x.ctrl.shape[0] > 4 else x_ref
     return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
@@ -688,7 +689,9 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         d_ctrl, d_obs = jnp.zeros_like(x.ctrl), jnp.zeros((0,), x.ctrl.dtype)
         if d.capture_omega_radps is not None:  # the capture filter runs in continuous time
             rates = reference(p, x.ctrl, u_rad, d.capture_omega_radps)[1]
-            d_ctrl = jnp.where(t_s < d.t_cmd_s, rates, d_ctrl)  # (4,): no observer when sampled
+            # margins' linearisation runs this branch with an observer state (ctrl[4:])
+            rates = jnp.concatenate([rates, jnp.zeros_like(x.ctrl[4:])])
+            d_ctrl = jnp.where(t_s < d.t_cmd_s, rates, d_ctrl)
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)
