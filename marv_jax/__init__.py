@@ -15,14 +15,14 @@ if "jax" in _sys.modules:
 else:
     _os.environ["JAX_ENABLE_X64"] = "1"
 
-# Imported on first use so that `import marv_jax` stays light.
+# The public names, imported on first use so that `import marv_jax` stays light: the Python API
+# (marv_jax.api: run a campaign, open a results folder), the campaign file's schema, the run
+# statuses, and the parameter pytree of one vehicle (marv_jax.model.simulate.run flies one).
 _LAZY = {
-    "Params": "marv_jax.model.simulate", "run": "marv_jax.model.simulate",
+    "run": "marv_jax.api", "open_results": "marv_jax.api", "Results": "marv_jax.api",
+    "Status": "marv_jax.numerics.columns",
     "Campaign": "marv_jax.scenario.config", "load_campaign": "marv_jax.scenario.config",
-    "run_campaign": "marv_jax.engine.campaign", "compute_rows": "marv_jax.engine.kernel",
-    "rerun_sample": "marv_jax.engine.kernel", "merge": "marv_jax.engine.campaign",
-    "verify": "marv_jax.store.results", "config_hash": "marv_jax.store.layout",
-    "Sampler": "marv_jax.engine.sampling",
+    "ConfigError": "marv_jax.scenario.config", "Params": "marv_jax.model.types",
 }
 
 

@@ -4,7 +4,7 @@ The packages are floors, each importing only the floors below it (the data flow
 scenario → engine → store → analysis, with the model and the numerics underneath and the
 studies, which drive the engine, on top)::
 
-    cli
+    cli, api    the command line and the Python API
     studies     compare, sensitivity (Sobol'), dgsm, worst_case, rare, converge, margins, cases
     analysis    stats, report, check, worlds          — reads the store, never the engine/model
     engine      sampling, campaign, cache, cluster
@@ -27,11 +27,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "marv_jax"
 FLOORS = {"numerics": 0, "model": 1, "scenario": 2, "store": 3, "engine": 4, "analysis": 5,
-          "studies": 6, "cli": 7}
+          "studies": 6, "cli": 7, "api": 7}
 # Modules that must not reach JAX through their module-level imports (a command that only
 # validates, reads or reports answers without starting JAX).
 JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
-JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli"}
+JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli",
+                    "api"}
 NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
 
 

@@ -50,6 +50,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
+from marv_jax.numerics.columns import Status
+
 __all__ = [
     "ToleranceBound",
     "wilks_sample_size",
@@ -519,7 +521,7 @@ def summarize(values: Any, status: Any = None, *,
         if st.size != count:
             raise ValueError(f"status has {st.size} entries, values has {count}")
         st_str = np.array([str(s) for s in st], dtype=object)
-        bad_status = st_str != "ok"
+        bad_status = st_str != Status.OK.value
         for s in st_str[bad_status]:
             failed_by_status[s] = failed_by_status.get(s, 0) + 1
         nf_only = nonfinite & ~bad_status

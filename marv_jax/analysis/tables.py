@@ -17,7 +17,7 @@ import pandas as pd
 
 from marv_jax.analysis import stats
 from marv_jax.analysis.markdown import bound_label, failed_text, format_number
-from marv_jax.numerics.columns import UPPER_BOUNDED
+from marv_jax.numerics.columns import UPPER_BOUNDED, Status
 from marv_jax.store.results import failed_mask
 
 PAPER_OVERSHOOT_LIMITS_PCT = (1.75, 2.25)  # the paper's nominal/wind and dispersed peaks (§5)
@@ -76,7 +76,8 @@ def status_table(runs: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.DataF
     and the one-sided upper bound; the last row, ``any failure``, pools every status but 'ok'."""
     n = len(runs)
     counts = runs["status"].astype(str).value_counts()
-    order = (["ok"] if "ok" in counts else []) + [s for s in counts.index if s != "ok"]
+    ok = Status.OK.value
+    order = ([ok] if ok in counts else []) + [s for s in counts.index if s != ok]
     rows = [(s, int(counts[s])) for s in order]
     rows.append(("any failure", int(failed_mask(runs).sum())))
     out = []
@@ -249,9 +250,10 @@ def failure_modes_table(runs: pd.DataFrame) -> pd.DataFrame | None:
     table = pd.crosstab(status, pd.Series(key, index=runs.index, name="onset"))
     table = table.reindex(columns=columns, fill_value=0)
     counts = status.value_counts()
-    order = [s for s in counts.index if s != "ok"] + (["ok"] if "ok" in counts else [])
+    ok = Status.OK.value
+    order = [s for s in counts.index if s != ok] + ([ok] if ok in counts else [])
     table = table.reindex(order, fill_value=0)
-    failed = table.loc[[s for s in order if s != "ok"]].sum()
+    failed = table.loc[[s for s in order if s != ok]].sum()
     table.loc["any failure"] = failed
     table.loc["all runs"] = table.loc[order].sum()
     table["runs"] = table.sum(axis=1)

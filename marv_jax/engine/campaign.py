@@ -52,7 +52,7 @@ from marv_jax.engine.kernel import (
 )
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
-from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS
+from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
@@ -503,7 +503,7 @@ def write_histories(c, out_dir: str | Path) -> bool:
     for sid, row, traj in rerun_samples(c, unique, hcfg.save_every):
         by_id[sid] = traj
         bad = [m for m in METRIC_COLUMNS if not _same(row[m], full.loc[sid, m])]
-        if c.sim.early_exit and str(full.loc[sid, "status"]) != "ok":
+        if c.sim.early_exit and full.loc[sid, "status"] != Status.OK:
             bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:
             warnings.warn(f"history re-run of sample {sid} differs from its row in {bad}",

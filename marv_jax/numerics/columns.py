@@ -1,15 +1,47 @@
 """The rows of a campaign: run statuses and metric columns (docs/model.md §10, §10a).
 
 JAX-free, so that the store and the analysis (``results``, ``check``, ``report``) read rows
-without starting JAX; ``metrics`` computes the values and re-exports these names.
+without starting JAX; ``metrics`` computes the values.
 """
 
-STATUS_NAMES = ("ok", "nonfinite", "singular_attitude", "below_ground", "mass_past_stroke",
-                "trigger_not_reached", "not_settled", "diverged")
-STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}
-# Terminal failures freeze the run at its last good state and override a non-terminal status
-# recorded before them (a mass past its stroke that goes on to lose roll control is diverged).
-FATAL = ("nonfinite", "singular_attitude", "below_ground", "diverged")
+import enum
+
+
+class Status(enum.StrEnum):
+    """How a run ended (docs/model.md §10a). A ``str`` enum: a member equals its name in the rows'
+    ``status`` column (``Status.OK == "ok"``); ``code`` is its int32 code in the scan's carry."""
+
+    OK = "ok"
+    NONFINITE = "nonfinite"
+    SINGULAR_ATTITUDE = "singular_attitude"
+    BELOW_GROUND = "below_ground"
+    MASS_PAST_STROKE = "mass_past_stroke"
+    TRIGGER_NOT_REACHED = "trigger_not_reached"
+    NOT_SETTLED = "not_settled"
+    DIVERGED = "diverged"
+
+    @property
+    def code(self) -> int:
+        """The status's int32 code in the scan (its position in the declaration)."""
+        return STATUS_NAMES.index(self.value)
+
+    @classmethod
+    def from_code(cls, code: int) -> "Status":
+        """The status of a scan's int32 code."""
+        return cls(STATUS_NAMES[int(code)])
+
+    @property
+    def fatal(self) -> bool:
+        """Terminal failures freeze the run at its last good state and override a non-terminal
+        status recorded before them (a mass past its stroke that goes on to lose roll control is
+        diverged)."""
+        return self in (Status.NONFINITE, Status.SINGULAR_ATTITUDE, Status.BELOW_GROUND,
+                        Status.DIVERGED)
+
+
+STATUS_NAMES = tuple(s.value for s in Status)  # the codes' order
+STATUS = {name: i for i, name in enumerate(STATUS_NAMES)}  # name → code
+FATAL = tuple(s.value for s in Status if s.fatal)
 ONSET_CAUSES = ("none", "tracking", "rate_limit")
 # capture: the onset fell in the hand-over window [0, capture_end_s) (docs/model.md §10a)
 ONSET_PHASES = ("none", "capture", "before_command", "after_command")

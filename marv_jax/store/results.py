@@ -11,7 +11,7 @@ Layout of ``DIR``::
                                   'worst'), t_s and the columns of io.trajectory_frame
 
 :func:`verify_results` lists what is wrong with a directory (an empty list: nothing);
-:func:`load` reads it into a :class:`Results`. Errors are :class:`ResultsError` (a
+:func:`load` reads it into a :class:`ResultsFolder`. Errors are :class:`ResultsError` (a
 ``ConfigError``: the command line maps it to exit code 2) and name the file and the key.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.numerics.columns import METRIC_COLUMNS, Status
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store.layout import HASH_KEY, part_hash
 
@@ -36,7 +36,7 @@ HISTORIES = "histories.parquet"
 PART_GLOB = "part-*.parquet"
 ID_COLUMN = "sample_id"
 STATUS_COLUMN = "status"
-OK = "ok"
+OK = Status.OK.value
 DGSM_DIR = "dgsm"  # DIR/dgsm/: a DGSM study of the campaign (``marv dgsm``)
 DGSM_INDICES = "indices.csv"  # one row per input (studies.dgsm.DGSM_COLUMNS)
 DGSM_META = "dgsm.json"  # metric, points, seed, τ, notes, timings, the campaign's config hash
@@ -238,8 +238,8 @@ def verify_results(path: str | Path) -> list[str]:
 
 
 @dataclass
-class Results:
-    """A loaded results directory."""
+class ResultsFolder:
+    """A loaded results directory (``marv_jax.api.Results`` adds the report and the gate)."""
 
     path: Path
     manifest: dict[str, Any]
@@ -259,7 +259,7 @@ class Results:
         return str(self.manifest.get(HASH_KEY, "?"))
 
 
-def load(path: str | Path, *, strict: bool = False) -> Results:
+def load(path: str | Path, *, strict: bool = False) -> ResultsFolder:
     """Read a results directory. ``problems`` holds :func:`verify_results`; with ``strict``
     any problem raises :class:`ResultsError`."""
     path = resolve_dir(path)
@@ -268,12 +268,12 @@ def load(path: str | Path, *, strict: bool = False) -> Results:
         raise ResultsError("results directory fails verification:\n  " + "\n  ".join(problems))
     manifest = load_manifest(path)
     runs = load_runs(path)
-    return Results(path=path, manifest=manifest, runs=runs, histories=load_histories(path),
+    return ResultsFolder(path=path, manifest=manifest, runs=runs, histories=load_histories(path),
                    inputs=input_columns(runs, manifest), metrics=metric_columns(runs),
                    problems=problems)
 
 
-__all__ = ["ResultsError", "Results", "load", "load_manifest", "load_runs", "load_histories",
+__all__ = ["ResultsError", "ResultsFolder", "load", "load_manifest", "load_runs", "load_histories",
            "verify_results", "part_files", "input_columns", "metric_columns", "failed_mask",
            "resolve_dir"]
 

@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from marv_jax.analysis import stats
+from marv_jax.numerics.columns import Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout
@@ -214,7 +215,8 @@ def comparison_table(rows: dict, metrics: Sequence[str] = METRICS,
 def status_table(rows: dict) -> pd.DataFrame:
     """Runs per status (rows) and variant (columns)."""
     counts = {v: r["status"].astype(str).value_counts() for v, r in rows.items()}
-    statuses = sorted({s for c in counts.values() for s in c.index}, key=lambda s: (s != "ok", s))
+    statuses = sorted({s for c in counts.values() for s in c.index},
+                      key=lambda s: (s != Status.OK, s))
     return pd.DataFrame({v: [int(c.get(s, 0)) for s in statuses] for v, c in counts.items()},
                         index=pd.Index(statuses, name="status"))
 

@@ -46,6 +46,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from marv_jax.engine import sampling
 from marv_jax.engine.kernel import Plant, compute_rows
@@ -445,7 +446,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
         worse than any finite metric, so once one fails no further ascent changes the answer."""
         values = np.concatenate([box.values(best_u, held0), failed])
         checked["values"], checked["exact"] = values, search.exact(values)
-        return any(r["status"] != "ok" for r in checked["exact"])
+        return bool(failed_mask(pd.DataFrame(checked["exact"])).any())
 
     best_u, best_f, trace = _adam(search, u0, held0, iterations, lr, patience, rtol,
                                   stop=settled if stop_at_failure else None,
@@ -458,7 +459,8 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     else:
         exact = search.exact(values)
     # a run that fails is worse than any finite metric (as in marv check and marv report)
-    exact_values = np.array([r[metric] if r["status"] == "ok" else np.inf for r in exact])
+    exact_failed = failed_mask(pd.DataFrame(exact), metric)
+    exact_values = np.where(exact_failed, np.inf, [r[metric] for r in exact])
     mc_values = np.where(ok, mc_rows[metric], np.inf)
     i = int(np.argmax(exact_values))
     on = np.asarray(box.coord) >= 0
@@ -480,7 +482,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
         "surrogate_metric": float(best_f[i]),
         "surrogate_error": float(best_f[i] - exact_values[i]),
         "inside_box": inside,
-        "found_failure": bool(exact[i]["status"] != "ok"),
+        "found_failure": bool(exact_failed[i]),
         "mc_worst": float(np.max(mc_values)) if len(mc_values) else math.nan,
         "mc_failures": int(np.sum(failed_mask(mc_rows))),
         "mc_samples": int(len(mc_rows)),
@@ -488,7 +490,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
                     "surrogate": float(best_f[k])} for k in range(len(exact_values))],
         "iterations": int(len(trace)),
         "stopped_at_failure": bool(stop_at_failure and len(trace) < iterations
-                                   and any(r["status"] != "ok" for r in exact)),
+                                   and bool(exact_failed.any())),
         "trace": trace.tolist(),
     }
 

@@ -1,0 +1,63 @@
+"""The Python API (marv_jax.api): a campaign run from Python gives the command line's rows
+bitwise, and its Results reads, reports and gates the folder without starting JAX."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import yaml
+from support import REPO, assert_rows_equal, marv, read_rows, tiny, write_yaml
+
+import marv_jax
+from marv_jax.numerics.columns import STATUS_NAMES, Status
+
+
+def test_status_is_an_enum_equal_to_the_rows_strings():
+    """Status members compare equal to the rows' strings and map to the scan's codes in
+    declaration order (the codes the Parquet rows were written with)."""
+    assert [s.value for s in Status] == list(STATUS_NAMES)
+    assert Status.OK == "ok" and Status.from_code(7) is Status.DIVERGED
+    assert [s.code for s in Status] == list(range(len(STATUS_NAMES)))
+    assert {s.value for s in Status if s.fatal} == {"nonfinite", "singular_attitude",
+                                                      "below_ground", "diverged"}
+
+
+def test_run_from_python_equals_the_command_line_and_reports(tmp_path):
+    """marv_jax.run on the tiny campaign gives marv run's rows bitwise; Results has the rows,
+    Status per run, the failure flags, a report and the gate (a bound that must fail fails)."""
+    cfg = write_yaml(tmp_path / "c.yaml", tiny(samples=8))
+    res = marv_jax.run(cfg, tmp_path / "api", sets=["sim.duration_s=0.4"])
+    cli = marv("run", str(cfg), "--out", str(tmp_path / "cli"), "--set", "sim.duration_s=0.4",
+               "--quiet")
+    assert cli.returncode == 0, cli.stderr
+    assert_rows_equal(read_rows(tmp_path / "api"), read_rows(tmp_path / "cli"))
+    assert isinstance(res, marv_jax.Results) and not res.problems
+    assert len(res.runs) == 8 and set(res.status) <= set(Status)
+    assert int(res.failed.sum()) == int((res.runs["status"].astype(str) != "ok").sum())
+    assert res.report().name == "summary.md"
+    tight = write_yaml(tmp_path / "b.yaml", {"bounds": [
+        {"metric": "peak_mass_offset_m", "statistic": "max", "limit": 0.0}]})
+    loose = write_yaml(tmp_path / "l.yaml", {"bounds": [
+        {"metric": "peak_mass_offset_m", "statistic": "max", "limit": 1.0}]})
+    assert not res.check(tight).passed and res.check(loose).passed
+
+
+def test_reading_reporting_and_checking_do_not_start_jax(tmp_path):
+    """open_results, .report() and .check() on a folder answer without importing JAX (the
+    store and the analysis are JAX-free)."""
+    from support import make_results
+
+    folder = tmp_path / "r"
+    make_results(folder, n=40)
+    bounds = tmp_path / "b.yaml"
+    bounds.write_text(yaml.safe_dump({"bounds": [{"metric": "overshoot_pct", "limit": 1e9,
+                                                  "statistic": "max"}]}))
+    code = ("import sys, marv_jax\n"
+            f"r = marv_jax.open_results({str(folder)!r})\n"
+            "r.report(); ok = r.check(sys.argv[1]).passed\n"
+            "print(ok, 'jax' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(bounds)], cwd=REPO,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "False"]
