@@ -15,8 +15,8 @@ def _simulate(args) -> int:
 
     from marv_jax.analysis import run_plots
     from marv_jax.model import simulate
+    from marv_jax.numerics.columns import STATUS_NAMES
     from marv_jax.numerics.integrate import history_times
-    from marv_jax.numerics.metrics import STATUS_NAMES
     from marv_jax.scenario import config
     from marv_jax.store import io
 

@@ -73,7 +73,7 @@ def _known_metric(name: str, allow_status: bool) -> str:
 class _Bound(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str | None = Field(None, description="label shown in the table")
-    metric: str = Field(description="a column of metrics.METRIC_COLUMNS")
+    metric: str = Field(description="a column of columns.METRIC_COLUMNS")
     limit: float = Field(allow_inf_nan=False)
 
     @pydantic.field_validator("metric")

@@ -209,7 +209,7 @@ def worst_runs(runs: pd.DataFrame, metric: str = OVERSHOOT, n: int = 10,
 ONSET_PHASE, ONSET_CAUSE = "onset_phase", "onset_cause"
 BEFORE_COMMAND = "before_command"
 CAPTURE = "capture"
-# metrics.ONSET_PHASES, this order
+# columns.ONSET_PHASES, this order
 _PHASE_ORDER = ("capture", "before_command", "after_command", "none")
 _CAUSE_ORDER = ("tracking", "rate_limit", "none")
 FAILURE_MODES_FILE = "failure_modes.csv"

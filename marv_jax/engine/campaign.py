@@ -71,7 +71,6 @@ from marv_jax.store.layout import (
     resolved_campaign,
 )
 from marv_jax.store.results import failed_mask
-from marv_jax.store.results import verify as verify  # the store's check, JAX-free
 
 # --- output folder: preflight, manifest, parts ---------------------------------------------------
 
@@ -168,7 +167,7 @@ def _independent_inputs(c) -> list[str]:
 
 
 def air_inputs(c) -> list[str]:
-    """The summaries of the air a run met (``metrics.AIR_COLUMNS``) when the campaign has any
+    """The summaries of the air a run met (``columns.AIR_COLUMNS``) when the campaign has any
     wind, gust or turbulence: inputs of the sensitivity ranking beside the dispersed ones."""
     p = config.to_params(c)
     windy = p.env.wind and (c.wind.scale != 0.0 or "wind.scale" in Sampler(c).paths
@@ -519,7 +518,7 @@ def write_histories(c, out_dir: str | Path) -> bool:
     return True
 
 
-# --- merge and verify -----------------------------------------------------------------------------
+# --- merge ---------------------------------------------------------------------------------------
 
 def merge(sources: list[str | Path], out_dir: str | Path, force: bool = False) -> dict:
     """Combine shard outputs of one campaign: copy their part files into ``out_dir`` and write
@@ -581,4 +580,4 @@ def merge(sources: list[str | Path], out_dir: str | Path, force: bool = False) -
 
 __all__ = ["run_campaign", "RunResult", "build_manifest", "prepare_folder", "chunk_frame",
            "part_metadata", "write_part", "valid_part", "select_histories", "histories_wanted",
-           "write_histories", "merge", "verify"]
+           "write_histories", "merge"]

@@ -48,17 +48,16 @@ from jax.sharding import PartitionSpec as P
 
 from marv_jax.engine import cache
 from marv_jax.engine.sampling import Sampler
-from marv_jax.model import simulate
+from marv_jax.model import simulate, types
 from marv_jax.numerics import metrics as metrics_mod
+from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.numerics.integrate import history_times
-from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError, Precision
 from marv_jax.store import io
 from marv_jax.store.layout import (
     resolve,
 )
-from marv_jax.store.results import verify as verify  # the store's check, JAX-free
 
 LANES = 8  # per-device batch granularity (see the module docstring)
 
@@ -114,7 +113,7 @@ class Plant:
             out.append(sample_keys(self.campaign.seed, ids))
         return out
 
-    def params(self, leaves, nominal=None) -> simulate.Params:
+    def params(self, leaves, nominal=None) -> types.Params:
         """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``.
 
         Without the key leaf (the gradient studies: ``worst_case``, DGSM) a random air is held
@@ -146,7 +145,7 @@ def sample_keys(seed: int, ids) -> np.ndarray:
     return np.asarray(_sample_keys_jit(int(seed), jnp.asarray(ids)), dtype=np.uint32)
 
 
-def batched_run(p: simulate.Params, in_axes, save_every: int, dtype, early_exit: bool = False):
+def batched_run(p: types.Params, in_axes, save_every: int, dtype, early_exit: bool = False):
     """``simulate.run`` over a batch of plants (the one vmap of the model). ``early_exit``
     (static; ignored with a history): the batch stops stepping once every run in it has a
     terminal status (``sim.early_exit``)."""
@@ -171,7 +170,7 @@ class Kernel:
     export: str = "off"  # the exported program: 'hit' (loaded, not traced), 'miss' (traced and
     #                     stored), 'off' (the cache is off), 'fallback: why' (traced, not exported)
 
-    def put(self, plant: Plant, leaves) -> simulate.Params:
+    def put(self, plant: Plant, leaves) -> types.Params:
         arrays = [jax.device_put(leaf, self.batch_sharding) for leaf in leaves]
         return plant.params(arrays, self.nominal_on_device)
 

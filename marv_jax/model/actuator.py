@@ -7,9 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from marv_jax.model.types import RK4_REAL_STABILITY_LIMIT as RK4_REAL_STABILITY_LIMIT
-from marv_jax.model.types import friction_stiffness_problem as friction_stiffness_problem
-from marv_jax.model.vehicle import Actuator
+from marv_jax.model.types import Actuator
 
 _SOFT_CORNER = 0.01  # soft clip: corner width as a fraction of the limit
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from marv_jax.model.vehicle import Aero, Vehicle
+from marv_jax.model.types import Aero, Vehicle
 from marv_jax.numerics import trig
 
 _MIN_SPEED_MPS = 1e-6  # guards ω̄ = ωL/V and α̇, β̇ at rest (no aerodynamics then anyway)

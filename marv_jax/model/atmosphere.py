@@ -10,9 +10,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import Atmosphere as Atmosphere
-from marv_jax.model.types import DensityModel as DensityModel
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import Atmosphere
 
 G0_MPS2 = 9.80665
 EARTH_RADIUS_M = 6_371_000.0  # gravity model radius R_E (docs/model.md §3)

@@ -10,12 +10,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.model.types import PROFILES as PROFILES
-from marv_jax.model.types import TRIGGERS as TRIGGERS
-
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import Command as Command
-from marv_jax.model.types import CommandProfile, CommandTrigger
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import Command, CommandProfile, CommandTrigger
 
 
 def final_value_rad(cmd: Command):

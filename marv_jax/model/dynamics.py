@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from marv_jax.model.vehicle import Vehicle, mass_ratio, reduced_mass_kg
+from marv_jax.model.types import Vehicle
+from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg
 from marv_jax.numerics.tree import pytree_dataclass
 
 

@@ -29,17 +29,19 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax.model import wind
-from marv_jax.model.types import CHANNELS as CHANNELS
-from marv_jax.model.types import N_CHANNELS as N_CHANNELS
 
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import AltitudeSensor as AltitudeSensor
-from marv_jax.model.types import AngleSensor as AngleSensor
-from marv_jax.model.types import Ins as Ins
-from marv_jax.model.types import RateSensor as RateSensor
-from marv_jax.model.types import SensorModel as SensorModel
-from marv_jax.model.types import Sensors as Sensors
-from marv_jax.model.types import VelocitySensor as VelocitySensor
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import (
+    CHANNELS,
+    N_CHANNELS,
+    AltitudeSensor,
+    AngleSensor,
+    Ins,
+    RateSensor,
+    SensorModel,
+    Sensors,
+    VelocitySensor,
+)
 from marv_jax.numerics import trig
 
 

@@ -15,9 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax.model import actuator as act
-from marv_jax.model import aero, atmosphere, dynamics, sensors, tlc, wind
+from marv_jax.model import aero, atmosphere, dynamics, sensors, tlc, types, wind
 from marv_jax.model import flight_computer as fcomp
-from marv_jax.model.atmosphere import DensityModel
 from marv_jax.model.command import (
     final_value_rad,
     initial_command_time_s,
@@ -30,27 +29,29 @@ from marv_jax.model.command import (
 from marv_jax.model.dynamics import State
 from marv_jax.model.kinematics import attitude_for_trim, dcm_ground_to_body, euler_rates
 from marv_jax.model.sensors import Measurement
-from marv_jax.model.tlc import Controller, Reference
+from marv_jax.model.tlc import Reference
+
+# The parameter types live in marv_jax.model.types.
 from marv_jax.model.types import (
     Bandwidth,
     Capture,
     CommandTrigger,
+    Controller,
     ControllerKind,
+    DensityModel,
+    GustOnset,
+    GustShape,
     Handover,
+    Initial,
     LoopClosure,
+    MassAxisCommand,
+    MassCommand,
+    Params,
     ReferenceSource,
+    TrimTo,
 )
-
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import Environment as Environment
-from marv_jax.model.types import Initial as Initial
-from marv_jax.model.types import MassAxisCommand as MassAxisCommand
-from marv_jax.model.types import MassCommand as MassCommand
-from marv_jax.model.types import Params as Params
-from marv_jax.model.types import TrimTo as TrimTo
 from marv_jax.model.vehicle import trim_alpha_rad
-from marv_jax.model.wind import GustOnset, GustShape
-from marv_jax.numerics import metrics, trig
+from marv_jax.numerics import columns, metrics, trig
 from marv_jax.numerics.integrate import integrate
 from marv_jax.numerics.tree import pytree_dataclass
 
@@ -61,7 +62,7 @@ _SINGULAR_COS = 1e-2  # |cos ϑ| below this (ϑ within 0.57° of ±90°): attitu
 def random_environment(p: Params) -> bool:
     """Whether a run draws from its key (layered profiles or turbulence): static."""
     return (p.atmosphere.model == DensityModel.LAYERED
-            or (p.env.wind and (p.wind.model == wind.WindModel.LAYERED
+            or (p.env.wind and (p.wind.model == types.WindModel.LAYERED
                                 or wind.turbulence_on(p.turbulence))))
 
 
@@ -372,7 +373,7 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         turb_noise=(wind.turbulence_noise(p.key, 0, dtype) if turbulence_on(p)
                     else jnp.zeros((0,), dtype)),
         alive=jnp.asarray(True),
-        status=jnp.asarray(metrics.STATUS["ok"], jnp.int32),
+        status=jnp.asarray(columns.STATUS["ok"], jnp.int32),
         status_t_s=jnp.asarray(jnp.nan, dtype),
         running=metrics.init_running(dtype),
         sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
@@ -880,7 +881,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     stroke = jnp.abs(x_next.mass_pos_m[1]) > p.actuator.r_stop_m
     if p.actuator.ideal:
         stroke = jnp.asarray(False)
-    S = metrics.STATUS
+    S = columns.STATUS
     code = jnp.where(nonfinite, S["nonfinite"],
                      jnp.where(singular, S["singular_attitude"],
                                jnp.where(ground, S["below_ground"],
@@ -888,7 +889,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
                                                    jnp.where(stroke, S["mass_past_stroke"],
                                                              S["ok"])))))
     fatal = nonfinite | singular | ground | diverged
-    was_fatal = functools.reduce(jnp.logical_or, [d.status == S[n] for n in metrics.FATAL])
+    was_fatal = functools.reduce(jnp.logical_or, [d.status == S[n] for n in columns.FATAL])
     first = (((d.status == S["ok"]) | (fatal & ~was_fatal)) & (code != S["ok"]) & d.alive)
     status = jnp.where(first, code, d.status).astype(jnp.int32)
     status_t = jnp.where(first, t_next, d.status_t_s)

@@ -20,14 +20,14 @@ import jax.numpy as jnp
 from marv_jax.model import aero, dynamics
 from marv_jax.model.kinematics import euler_rates
 
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import BANDWIDTHS as BANDWIDTHS
-from marv_jax.model.types import KINDS as KINDS
-from marv_jax.model.types import REFERENCES as REFERENCES
-from marv_jax.model.types import Bandwidth
-from marv_jax.model.types import Controller as Controller
-from marv_jax.model.types import NominalModel as NominalModel
-from marv_jax.model.vehicle import Vehicle, mass_ratio, trim_alpha_rad
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import (
+    Bandwidth,
+    Controller,
+    NominalModel,
+    Vehicle,
+)
+from marv_jax.model.vehicle import mass_ratio, trim_alpha_rad
 from marv_jax.numerics import trig
 
 _MIN_GF = 1e-6  # rad/s² per m: |g_f| floor (no lift, no roll authority) — avoids 1/0

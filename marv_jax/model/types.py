@@ -102,7 +102,7 @@ class Actuator:
     Under ``smooth`` the dead zone uses the same soft clip and the quantiser passes the gradient
     straight through (docs/model.md §6a); friction is smooth (tanh) in both modes.
     Stability of the friction term under RK4: dt·(2ζ_aω_a + friction/friction_speed) < 2.78
-    (``actuator.friction_stiffness_problem``). The drive's force and power limits (§6b) clip the
+    (``types.friction_stiffness_problem``). The drive's force and power limits (§6b) clip the
     servo's acceleration before the friction; under ``smooth`` by the soft clip, and not at all
     with ``ideal``.
     """

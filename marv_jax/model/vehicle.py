@@ -33,10 +33,8 @@ stability limit for these, for the 50 rad/s loop and for the 300 rad/s servo.
 
 from __future__ import annotations
 
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import Actuator as Actuator
-from marv_jax.model.types import Aero as Aero
-from marv_jax.model.types import Vehicle as Vehicle
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import Aero, Vehicle
 
 
 def reduced_mass_kg(v: Vehicle):

@@ -25,25 +25,22 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from marv_jax.model.atmosphere import (
+from marv_jax.model.atmosphere import _interval, _select, wind_speed_envelope_mps
+
+# The parameter types live in marv_jax.model.types.
+from marv_jax.model.types import (
+    FT_M,
     Atmosphere,
     DensityModel,
-    _interval,
-    _select,
-    wind_speed_envelope_mps,
+    Draws,
+    Gust,
+    GustOnset,
+    GustShape,
+    Turbulence,
+    TurbulenceIntensity,
+    Wind,
+    WindModel,
 )
-from marv_jax.model.types import FT_M as FT_M
-
-# The parameter types live in marv_jax.model.types (re-exported here under their old names).
-from marv_jax.model.types import Draws as Draws
-from marv_jax.model.types import Gust as Gust
-from marv_jax.model.types import GustOnset as GustOnset
-from marv_jax.model.types import GustShape as GustShape
-from marv_jax.model.types import Turbulence as Turbulence
-from marv_jax.model.types import TurbulenceIntensity as TurbulenceIntensity
-from marv_jax.model.types import Wind as Wind
-from marv_jax.model.types import WindModel as WindModel
-from marv_jax.model.types import spacing_problem as spacing_problem
 from marv_jax.numerics import trig
 
 # Stream ids folded into a sample's key, one per random effect. The ``mc`` sampler folds the

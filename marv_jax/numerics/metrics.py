@@ -21,16 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax.numerics import trig
-from marv_jax.numerics.columns import AIR_COLUMNS as AIR_COLUMNS
-from marv_jax.numerics.columns import FATAL as FATAL
-from marv_jax.numerics.columns import LABEL_COLUMNS as LABEL_COLUMNS
-from marv_jax.numerics.columns import METRIC_COLUMNS as METRIC_COLUMNS
-from marv_jax.numerics.columns import ONSET_CAUSES as ONSET_CAUSES
-from marv_jax.numerics.columns import ONSET_PHASES as ONSET_PHASES
-from marv_jax.numerics.columns import STATUS as STATUS
-
-# The row schema (statuses, columns) lives in marv_jax.numerics.columns (re-exported here).
-from marv_jax.numerics.columns import STATUS_NAMES as STATUS_NAMES
+from marv_jax.numerics.columns import (
+    ONSET_CAUSES,
+    STATUS,
+)
 from marv_jax.numerics.tree import pytree_dataclass
 
 SETTLING_BAND = 0.02  # of |Δγ|

@@ -6,7 +6,7 @@ Layout of ``DIR``::
                                    "samples": int, ...}
     DIR/runs/part-NNNNN.parquet   one row per sample: sample_id, status, every dispersed input
                                   (its YAML path as column name) and every metric of
-                                  metrics.METRIC_COLUMNS; schema metadata key ``config_hash``
+                                  columns.METRIC_COLUMNS; schema metadata key ``config_hash``
     DIR/histories.parquet         optional, long format: sample_id, selection ('first' or
                                   'worst'), t_s and the columns of io.trajectory_frame
 
@@ -120,7 +120,7 @@ NOT_STATISTICS = ("status_time_s", "onset_s")
 
 
 def metric_columns(runs: pd.DataFrame) -> list[str]:
-    """The metrics of ``metrics.METRIC_COLUMNS`` present in ``runs``, in that order (without
+    """The metrics of ``columns.METRIC_COLUMNS`` present in ``runs``, in that order (without
     ``status_time_s``, the time of a run's failure)."""
     return [c for c in METRIC_COLUMNS if c in runs.columns and c not in NOT_STATISTICS]
 

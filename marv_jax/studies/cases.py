@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from marv_jax.model import simulate
+from marv_jax.model import simulate, types
 from marv_jax.model.types import ControllerKind
 from marv_jax.numerics import metrics
+from marv_jax.numerics.columns import STATUS_NAMES
 from marv_jax.numerics.integrate import history_times, integrate
-from marv_jax.numerics.metrics import STATUS_NAMES
 from marv_jax.scenario import config
 
 _run = jax.jit(simulate.run, static_argnames=("save_every", "dtype"))
@@ -47,7 +47,7 @@ def run_scenario(sc, nominal=None, save_every: int | None = None):
     return row, df
 
 
-def _design_model_field(p: simulate.Params, x, t, g_f):
+def _design_model_field(p: types.Params, x, t, g_f):
     """Paper eq. (19) with f_f ≡ 0 and an ideal actuator: γ̈ = g_f r_c, g_f frozen."""
     from marv_jax.model import tlc
     from marv_jax.model.command import raw_command_rad
@@ -65,7 +65,7 @@ def _design_model_field(p: simulate.Params, x, t, g_f):
 
 
 @jax.jit
-def _design_model(p: simulate.Params):
+def _design_model(p: types.Params):
     from marv_jax.model import atmosphere, tlc
     from marv_jax.model.dynamics import lift_to_3, mass_position_body
     from marv_jax.model.kinematics import dcm_ground_to_body

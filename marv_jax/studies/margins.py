@@ -94,10 +94,9 @@ from marv_jax.model import atmosphere, dynamics, simulate, tlc
 from marv_jax.model import flight_computer as fcomp
 from marv_jax.model.command import raw_command_rad
 from marv_jax.model.kinematics import dcm_ground_to_body
-from marv_jax.model.simulate import Params
 from marv_jax.model.tlc import Reference
-from marv_jax.model.types import ControllerKind
-from marv_jax.numerics import metrics
+from marv_jax.model.types import ControllerKind, Params
+from marv_jax.numerics import columns
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 
@@ -198,11 +197,11 @@ def condition_index(tr: Trajectory, at_time=None, at_q=None) -> int:
 
 
 def _status_note(tr: Trajectory) -> str:
-    if tr.status == metrics.STATUS["ok"]:
+    if tr.status == columns.STATUS["ok"]:
         return ""
-    i = np.nonzero(tr.carry.status != metrics.STATUS["ok"])[0]
+    i = np.nonzero(tr.carry.status != columns.STATUS["ok"])[0]
     when = f" at t = {tr.t_s[i[0]]:g} s" if i.size else ""
-    return f"; the run's status is {metrics.STATUS_NAMES[tr.status]}{when}"
+    return f"; the run's status is {columns.STATUS_NAMES[tr.status]}{when}"
 
 
 def _at(tree, i):

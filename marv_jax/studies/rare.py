@@ -85,6 +85,7 @@ import numpy as np
 import pandas as pd
 from scipy import special, stats
 
+from marv_jax.model import types
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import layout
 
@@ -733,7 +734,7 @@ class CampaignProblem:
                  air: bool = True):
         from marv_jax.engine import kernel
         from marv_jax.model import wind
-        from marv_jax.numerics.metrics import METRIC_COLUMNS
+        from marv_jax.numerics.columns import METRIC_COLUMNS
 
         if metric not in METRIC_COLUMNS:
             raise ConfigError(f"--metric: '{metric}' is not a metric (one of "
@@ -752,9 +753,10 @@ class CampaignProblem:
         self.names = [d.group_column or d.paths[0] for d in self.coords]
         nominal = self.plant.nominal
         n = wind.n_knots(nominal.wind)
-        self.n_wind = n if self.plant.random and nominal.wind.model == wind.WindModel.LAYERED else 0
+        layered = self.plant.random and nominal.wind.model == types.WindModel.LAYERED
+        self.n_wind = n if layered else 0
         self.n_density = (n if self.plant.random
-                          and nominal.atmosphere.model == wind.DensityModel.LAYERED else 0)
+                          and nominal.atmosphere.model == types.DensityModel.LAYERED else 0)
         self.air = bool(air and (self.n_wind or self.n_density))
         if not self.air:
             self.n_wind = self.n_density = 0

@@ -50,9 +50,9 @@ import pandas as pd
 
 from marv_jax.engine import sampling
 from marv_jax.engine.kernel import Plant, compute_rows
-from marv_jax.model import simulate
+from marv_jax.model import simulate, types
 from marv_jax.model.command import final_value_rad
-from marv_jax.numerics import metrics
+from marv_jax.numerics import columns
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 from marv_jax.store.layout import resolve
@@ -175,7 +175,7 @@ def build_box(plant: Plant) -> Box:
 
 # --- the smooth surrogate -------------------------------------------------------------------------
 
-def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = True):
+def _surrogate_run(p: types.Params, metric: str, temperature, remat: bool = True):
     """Smooth surrogate of ``metric`` for one vehicle (differentiable in every leaf of ``p``)."""
     p = simulate.with_draws(p)
     x0 = simulate.initial_state(p)
@@ -230,7 +230,7 @@ def _surrogate_run(p: simulate.Params, metric: str, temperature, remat: bool = T
     return soft_max
 
 
-def smooth_params(p: simulate.Params) -> simulate.Params:
+def smooth_params(p: types.Params) -> types.Params:
     return dataclasses.replace(p, actuator=dataclasses.replace(p.actuator, smooth=True))
 
 
@@ -328,7 +328,7 @@ class Search:
             m, status = jax.device_get(kern.compiled(kern.put(plant, leaves)))
             for i in range(len(part)):
                 row = {k: float(np.asarray(x)[i]) for k, x in m.items()}
-                row["status"] = metrics.STATUS_NAMES[int(status[i])]
+                row["status"] = columns.STATUS_NAMES[int(status[i])]
                 rows.append(row)
         return rows
 

@@ -34,7 +34,7 @@ from support import TINY, assert_rows_equal, read_rows, write_yaml
 from marv_jax import cli
 from marv_jax.engine import campaign
 from marv_jax.scenario import config
-from marv_jax.store import io
+from marv_jax.store import io, results
 
 REPO = Path(__file__).resolve().parents[2]
 CAMPAIGN = {**copy.deepcopy(TINY), "name": "tiny64", "samples": 64}
@@ -106,7 +106,7 @@ def test_two_workers_give_the_local_rows_manifest_and_histories(base, client):
     assert m["devices"] == {"count": 1, "per": "worker", "workers": m["devices"]["workers"]}
     assert 1 <= len(m["devices"]["workers"]) <= 2 and m["kernel"]["batch"] == 8
     assert m["timings"]["samples_per_s"] > 0
-    assert campaign.verify(out)[0]
+    assert results.verify(out)[0]
     # run again: every chunk is there, nothing is submitted
     again = cluster.run_campaign_dask(base["campaign"], out, client=client, quiet=True)
     assert again.complete and again.chunks_run == 0

@@ -27,7 +27,7 @@ import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
 from marv_jax.model import actuator as act
 from marv_jax.model import simulate
-from marv_jax.model.vehicle import Actuator
+from marv_jax.model.types import Actuator
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -33,9 +33,9 @@ from scipy.linalg import solve_discrete_lyapunov
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
 from marv_jax.engine import kernel, sampling
-from marv_jax.model import aero, atmosphere, kinematics, simulate, wind
+from marv_jax.model import aero, atmosphere, kinematics, simulate, types, wind
 from marv_jax.model.vehicle import trim_alpha_rad
-from marv_jax.numerics import metrics
+from marv_jax.numerics import columns, metrics
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -171,7 +171,7 @@ def _params(path, *overrides, nominal=None):
 
 def _flight(p, save_every=1):
     values, status, history = jax.device_get(_run(p, save_every=save_every))
-    return {k: float(v) for k, v in values.items()}, metrics.STATUS_NAMES[int(status)], history
+    return {k: float(v) for k, v in values.items()}, columns.STATUS_NAMES[int(status)], history
 
 
 def _angles(v_b):
@@ -210,7 +210,7 @@ def _check_trimmed_to_air(p):
 
 def test_trim_to_air_in_steady_crosswind():
     p = _params(TRIM, "wind.scale=1", "wind.azimuth_deg=90", *_ROLLED)
-    assert p.initial.trim_to == simulate.TrimTo.AIR
+    assert p.initial.trim_to == types.TrimTo.AIR
     euler, v_g, w, _ = _check_trimmed_to_air(p)
     np.testing.assert_allclose(w, [0.0, 0.0, 120.0], rtol=0, atol=_WIND_EXACT_MPS)
     # against the ground velocity the same attitude has a sideslip of ≈ W/V = 1°
@@ -451,7 +451,7 @@ def _gust_closed_form(amplitude, length, s, shape):
 @pytest.mark.parametrize("shape", ["pulse", "ramp"])
 def test_gust_speed_is_the_one_minus_cosine(shape):
     amplitude, length = 30.0, 500.0
-    g = wind.Gust(amplitude_mps=amplitude, length_m=length, shape=wind.GustShape(shape))
+    g = types.Gust(amplitude_mps=amplitude, length_m=length, shape=types.GustShape(shape))
     s = np.concatenate([np.linspace(-200.0, 3.0 * length, 1301), [0.0, length, 2.0 * length,
                                                                   2.0 * length + 1e-9]])
     got = np.asarray(_gust_speed(g, jnp.asarray(s)))
@@ -539,7 +539,7 @@ def turbulence():
     batched = jax.jit(jax.vmap(functools.partial(simulate.run, save_every=_TURB_SAVE_EVERY),
                                in_axes=(axes,)))
     _, status, (_, sig) = jax.device_get(batched(dataclasses.replace(p, key=jnp.asarray(keys))))
-    assert [metrics.STATUS_NAMES[s] for s in status] == ["ok"] * _N_TURB
+    assert [columns.STATUS_NAMES[s] for s in status] == ["ok"] * _N_TURB
     series = {c: np.asarray(sig[f"turb_{c}_mps"]) for c in _COMPONENTS}
     return p, keys, series, sig
 

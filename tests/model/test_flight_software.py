@@ -15,7 +15,7 @@ import scipy.stats
 
 from marv_jax import cli
 from marv_jax.model import flight_computer as fcomp
-from marv_jax.model import sensors, simulate
+from marv_jax.model import sensors, simulate, types
 from marv_jax.model.tlc import Reference
 from marv_jax.numerics import integrate
 from marv_jax.scenario import config
@@ -161,9 +161,9 @@ def test_default_flight_software_is_the_continuous_law_bitwise():
 
 # === sensors ======================================================================================
 def test_sensor_channels_land_where_they_are_named():
-    s = sensors.Sensors(roll=sensors.AngleSensor(bias_rad=1.0), rate_x=sensors.RateSensor(
-        bias_radps=2.0), velocity=sensors.VelocitySensor(bias_mps=3.0),
-        altitude=sensors.AltitudeSensor(bias_m=4.0), pitch=sensors.AngleSensor(noise_rad=5.0))
+    s = types.Sensors(roll=types.AngleSensor(bias_rad=1.0), rate_x=types.RateSensor(
+        bias_radps=2.0), velocity=types.VelocitySensor(bias_mps=3.0),
+        altitude=types.AltitudeSensor(bias_m=4.0), pitch=types.AngleSensor(noise_rad=5.0))
     y = jnp.concatenate([jnp.zeros(6), jnp.array([3.0, 4.0, 0.0]), jnp.array([10.0])])
     n = jnp.ones(10)
     m = sensors.measure(s, y, y, n)
@@ -176,7 +176,7 @@ def test_sensor_channels_land_where_they_are_named():
 def test_sensor_lag_is_a_first_order_lag():
     """The lag states integrated by the package's RK4 follow 1 − e^{−t/τ} for a unit step."""
     tau = 0.02
-    s = sensors.Sensors(roll=sensors.AngleSensor(lag_s=tau))
+    s = types.Sensors(roll=types.AngleSensor(lag_s=tau))
     y = jnp.zeros(10).at[2].set(1.0)
     f = lambda p, x, t, c: (sensors.lag_rates(s, y, x), None)  # noqa: E731
     x, *_ = integrate.integrate(f, None, None, jnp.zeros(10), None, dt=1e-3, n_steps=100)

@@ -29,8 +29,9 @@ from scipy.integrate import solve_ivp
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax.model import actuator as act
 from marv_jax.model import dynamics, kinematics, simulate
-from marv_jax.model.vehicle import Actuator, Vehicle, mass_ratio, reduced_mass_kg
-from marv_jax.numerics import metrics
+from marv_jax.model.types import Actuator, Vehicle
+from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg
+from marv_jax.numerics import columns
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -163,7 +164,7 @@ def test_free_flight_products_of_inertia_invariants():
     assert np.min(np.abs(J[np.triu_indices(3, 1)])) >= 25.0  # a genuinely full tensor
     assert np.all(np.linalg.eigvalsh(J) > 0)
     _, status, history = _simulate(p, save_every=1)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     assert np.ptp(history[0].mass_pos_m, axis=0).min() > 0.25  # the mass really moves
     t, H, r_C, v_C, _ = _series(p, history)
     assert np.max(np.linalg.norm(H - H[0], axis=1)) / np.linalg.norm(H[0]) < _H_RTOL
@@ -175,7 +176,7 @@ def test_free_flight_products_of_inertia_invariants():
                 f"initial.mass_z_m={r0}", f"mass_command.y.offset_m={q0}",
                 f"mass_command.z.offset_m={r0}")
     _, status, history = _simulate(p, save_every=1)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     assert np.all(np.asarray(history[0].mass_pos_m) == np.array([q0, r0]))
     _, H, _, _, E = _series(p, history)
     assert np.max(np.abs(E - E[0])) / E[0] < _ENERGY_RTOL
@@ -188,7 +189,7 @@ def test_torque_free_full_tensor_matches_dop853():
     p = _params(FREE_FLIGHT, *_PRODUCTS, "mass_command.y.amplitude_m=0",
                 "mass_command.z.amplitude_m=0")
     _, status, history = _simulate(p, save_every=1)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     assert np.all(np.asarray(history[0].mass_pos_m) == 0.0)  # P = 0 exactly throughout
     omega = np.asarray(history[0].omega_radps)
     t = np.arange(omega.shape[0]) * p.dt_s
@@ -260,7 +261,7 @@ def nominal_runs():
     def run(*sets):
         p = _params(NOMINAL, *sets)
         _, status, history = _simulate(p, save_every=100)
-        assert metrics.STATUS_NAMES[status] == "ok"
+        assert columns.STATUS_NAMES[status] == "ok"
         return p, np.asarray(history[0].mass_pos_m[:, 1])
     return run(), run("vehicle.cm_z_m=0.002")
 
@@ -390,7 +391,7 @@ def test_friction_decelerates_a_coasting_mass():
 
 def test_friction_stiffness_rule_is_rk4_real_axis_limit():
     """Near ṙ = 0 friction is a damper f_c/v_s; RK4 at dt damps it only for
-    dt·(2ζ_aω_a + f_c/v_s) < 2.785 (``actuator.friction_stiffness_problem``)."""
+    dt·(2ζ_aω_a + f_c/v_s) < 2.785 (``types.friction_stiffness_problem``)."""
     dt, v_s = 1e-3, 0.005
     a_off = Actuator(omega_a=1e-6)  # 2ζ_aω_a ≈ 1.4e-6 /s: the friction alone sets the stiffness
     finals = {}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from marv_jax import cli
-from marv_jax.model import sensors, simulate
+from marv_jax.model import sensors, simulate, types
 from marv_jax.numerics import integrate
 from marv_jax.scenario import config
 
@@ -27,8 +27,8 @@ RTS = DEG / 60.0  # 1 °/√h in rad/√s
 DPH = DEG / 3600.0  # 1 °/h in rad/s
 
 
-def _ins(**kw) -> sensors.Ins:
-    return dataclasses.replace(sensors.Ins(), **kw)
+def _ins(**kw) -> types.Ins:
+    return dataclasses.replace(types.Ins(), **kw)
 
 
 @functools.partial(jax.jit, static_argnames=("n", "tick_s"))

@@ -30,9 +30,9 @@ from scipy.integrate import cumulative_simpson, solve_ivp
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
-from marv_jax.model import aero, atmosphere, dynamics, kinematics, simulate, wind
+from marv_jax.model import aero, atmosphere, dynamics, kinematics, simulate, types, wind
 from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg, trim_alpha_rad
-from marv_jax.numerics import integrate, metrics
+from marv_jax.numerics import columns, integrate
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -82,7 +82,7 @@ _CLI_TIMEOUT_S = 600  # a `marv simulate` subprocess (≈ 10–20 s on 2 loaded 
 
 # --- Compiled once per session --------------------------------------------------------------------
 _run = jax.jit(simulate.run, static_argnames=("save_every",))
-_, _unravel_state = ravel_pytree(simulate.initial_state(simulate.Params()))
+_, _unravel_state = ravel_pytree(simulate.initial_state(types.Params()))
 
 
 @jax.jit
@@ -113,7 +113,7 @@ def _rk4_block(p, x, d, dt):
 _us76 = jax.jit(atmosphere.us76)
 _gravity = jax.jit(atmosphere.gravity_mps2)
 _wind_envelope = jax.jit(atmosphere.wind_speed_envelope_mps)
-_wind_ground = jax.jit(lambda w, h: wind.profile_wind_g(w, wind.Draws(), h))
+_wind_ground = jax.jit(lambda w, h: wind.profile_wind_g(w, types.Draws(), h))
 _dcm = jax.jit(jax.vmap(kinematics.dcm_ground_to_body))
 _dcm_dot = jax.jit(jax.vmap(lambda e, ed: jax.jacfwd(kinematics.dcm_ground_to_body)(e) @ ed))
 _body_rates = jax.jit(jax.vmap(kinematics.body_rates_from_euler_rates))
@@ -184,7 +184,7 @@ def _invariant_series(p, history, save_every=1):
 # === 1. Invariants (model.md §5) ==================================================================
 def test_free_flight_angular_momentum_and_cm_line(free_flight):
     p, _, status, history = free_flight
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     _, H, _, _, _ = _invariant_series(p, history)
     # the mass really moves on both axes and the vehicle rotates about all three
     assert np.ptp(history[0].mass_pos_m, axis=0).min() > 0.25
@@ -193,7 +193,7 @@ def test_free_flight_angular_momentum_and_cm_line(free_flight):
     # the system CM moves on the straight line r_C(0) + v_C(0) t (flown at 1 km: _CM_ATOL_M)
     p = _params(FREE_FLIGHT, _CM_ALT)
     _, status, history = _simulate(p, save_every=1)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     t, _, r_C, v_C, _ = _invariant_series(p, history)
     assert np.max(np.abs(r_C - (r_C[0] + v_C[0] * t[:, None]))) < _CM_ATOL_M
     # v_C from the state formula is the constant CM velocity at every sample
@@ -216,7 +216,7 @@ def test_free_flight_with_gravity_cm_falls_freely():
     p = dataclasses.replace(p, atmosphere=dataclasses.replace(
         p.atmosphere, density_factor=jnp.zeros_like(p.atmosphere.density_factor)))
     _, status, history = _simulate(p, save_every=10)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     assert np.all(np.asarray(history[1]["q_pa"]) == 0.0)
     t, H, r_C, v_C, _ = _invariant_series(p, history, save_every=10)
     # gravity is uniform across the two bodies at each instant: H_C is still conserved
@@ -239,7 +239,7 @@ def test_free_flight_locked_mass_energy_and_momentum():
                 "mass_command.z.amplitude_m=0", f"initial.mass_y_m={q0}", f"initial.mass_z_m={r0}",
                 f"mass_command.y.offset_m={q0}", f"mass_command.z.offset_m={r0}")
     _, status, history = _simulate(p, save_every=1)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     mass = np.asarray(history[0].mass_pos_m)
     assert np.all(mass == np.array([q0, r0]))  # locked: command = position, rate 0
     assert np.all(np.asarray(history[0].mass_vel_mps) == 0.0)
@@ -304,7 +304,7 @@ def test_rk4_matches_dop853_with_aero_gravity_wind():
                 "mass_command.z.phase_deg=90", f"initial.mass_z_m={amp}")
     assert p.env.aerodynamics and p.env.gravity and p.env.wind
     values, status, history = _simulate(p, save_every=10)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     assert values["rate_limit_time_s"] == 0.0 and values["saturation_time_s"] == 0.0
     t_eval = np.arange(201) * 10 * p.dt_s  # 0 … 2 s, the saved samples
     rk4 = _history_flat(history[0])[: t_eval.size]
@@ -371,7 +371,7 @@ def test_wind_envelope_table1():
     # azimuth rotates the vector in the x–z plane, magnitude scale·W(h); W(12 km) = 92 m/s
     for chi_deg, scale in [(0.0, 1.0), (30.0, 1.0), (90.0, 0.5), (-135.0, 2.0)]:
         chi = math.radians(chi_deg)
-        w = wind.Wind(np.float64(scale), np.float64(chi))
+        w = types.Wind(np.float64(scale), np.float64(chi))
         wg = np.asarray(_wind_ground(w, np.float64(12_000.0)))
         np.testing.assert_allclose(wg, scale * 92.0 * np.array([math.cos(chi), 0.0,
                                                                  math.sin(chi)]), atol=_EXACT)
@@ -380,7 +380,7 @@ def test_wind_envelope_table1():
 # === 5. Trim, short period, roll control authority ================================================
 def test_trimmed_alpha_holds(trim_run):
     p, _, status, history = trim_run
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     alpha_deg = np.rad2deg(np.asarray(history[1]["alpha_rad"]))
     assert alpha_deg.size == p.n_steps // 10 + 1  # the whole 10 s
     assert np.max(np.abs(alpha_deg - 5.0)) < _TRIM_ALPHA_TOL_DEG
@@ -394,7 +394,7 @@ def test_short_period_frequency():
     ω(q(0)) and each half period against ω(q) at its middle."""
     p = _params(TRIM, "initial.alpha_offset_deg=2")
     _, status, history = _simulate(p, save_every=10)
-    assert metrics.STATUS_NAMES[status] == "ok"
+    assert columns.STATUS_NAMES[status] == "ok"
     dt_save = 10 * p.dt_s
     alpha_trim = float(trim_alpha_rad(p.aero))
     a = np.rad2deg(np.asarray(history[1]["alpha_rad"]) - alpha_trim)
@@ -442,10 +442,10 @@ def test_mass_offset_roll_acceleration():
 
 # === 6. Failure is a status =======================================================================
 def _assert_failed_run(values, status, history, name):
-    assert metrics.STATUS_NAMES[status] == name
-    assert status != metrics.STATUS["ok"]
+    assert columns.STATUS_NAMES[status] == name
+    assert status != columns.STATUS["ok"]
     # every metric, the air summaries and the onset cause code (the kernel's whole row)
-    assert set(values) == {*metrics.METRIC_COLUMNS, *metrics.AIR_COLUMNS, "onset_cause_code"}
+    assert set(values) == {*columns.METRIC_COLUMNS, *columns.AIR_COLUMNS, "onset_cause_code"}
     assert math.isfinite(values["status_time_s"])
     for leaf in jax.tree_util.tree_leaves(history):
         assert np.all(np.isfinite(np.asarray(leaf)))

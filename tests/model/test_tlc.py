@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from marv_jax.model import command as cmd_mod
-from marv_jax.model import simulate, tlc
+from marv_jax.model import simulate, tlc, types
 from marv_jax.numerics import tree
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
@@ -40,7 +40,7 @@ def test_linearisation_autodiff_matches_hand_derived(seed):
 
 
 def test_pd_spectrum_of_time_varying_bandwidth():
-    ctrl = tlc.Controller(omega_n=20.0, omega_n_final=60.0, omega_n_tau_s=0.5,
+    ctrl = types.Controller(omega_n=20.0, omega_n_final=60.0, omega_n_tau_s=0.5,
                           bandwidth="exponential")
     t = 0.3
     wn = 60.0 + (20.0 - 60.0) * np.exp(-t / 0.5)
@@ -53,7 +53,7 @@ def test_pd_spectrum_of_time_varying_bandwidth():
 
 @tree.pytree_dataclass
 class _RollChannel:
-    ctrl: tlc.Controller
+    ctrl: types.Controller
     cmd: cmd_mod.Command
     coupling: tlc.Coupling
     g_f: float
@@ -97,7 +97,7 @@ def _analytic_error(t, e0, zeta, wn_fn, big_omega_fn):
 
 def _channel(bandwidth="constant", coupling=None, **ctrl):
     return _RollChannel(
-        ctrl=tlc.Controller(bandwidth=bandwidth, **ctrl),
+        ctrl=types.Controller(bandwidth=bandwidth, **ctrl),
         cmd=cmd_mod.Command(profile="step", final_rad=np.deg2rad(40.0), shaped=True,
                             shaping_omega=8.0),
         coupling=coupling if coupling is not None else _coupling(0, 0, 0, 0, 0, 0),
@@ -177,7 +177,7 @@ def test_loop_stability_against_servo_bandwidth(small_step_run, factor, stable):
 
 def test_disturbance_observer_converges_to_a_constant_disturbance():
     """γ̈ = g_f r + d with r = 0: d̂ → d with both observer poles at −ω_o."""
-    ctrl = tlc.Controller(kind="tlc_dob", dob_omega=20.0)
+    ctrl = types.Controller(kind="tlc_dob", dob_omega=20.0)
     d, g_f = 3.0, 50.0
     zero = jnp.zeros(())
     coupling = tlc.Coupling(zero, zero, zero, zero, zero, zero)
@@ -193,7 +193,7 @@ def test_disturbance_observer_converges_to_a_constant_disturbance():
 
 
 def test_dynamic_pressure_bandwidth_schedule():
-    ctrl = tlc.Controller(bandwidth="dynamic_pressure", omega_n=50.0, omega_n_min=10.0,
+    ctrl = types.Controller(bandwidth="dynamic_pressure", omega_n=50.0, omega_n_min=10.0,
                           tvb_q_ref_pa=4e5)
     wn, wn_dot = tlc.bandwidth_schedule(ctrl, 0.0, 1e5, 2e4)
     assert float(wn) == pytest.approx(25.0)  # 50 √(1/4)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from marv_jax.model import simulate
+from marv_jax.model import simulate, types
 from marv_jax.numerics import trig
 
 _F64_ULP = 2.0  # fdlibm kernels after a 3-part Cody–Waite reduction: 1 ulp measured (2 at 1e5)
@@ -89,7 +89,7 @@ def test_gradients_are_the_derivatives():
 def test_vector_field_calls_no_libm_trigonometry():
     """The reason the module exists: the compiled vector field has no sine/cosine/tan/atan2
     instruction left (each is a scalar libm call per element on XLA:CPU)."""
-    p = simulate.Params()
+    p = types.Params()
     x = simulate.initial_state(p)
     d = simulate.initial_discrete(p)
     field = jax.jit(jax.vmap(lambda x_: simulate.vector_field(p, x_, 0.5, d)[0]))

@@ -14,12 +14,11 @@ import pandas as pd
 import pytest
 
 from marv_jax import cli
-from marv_jax.engine import campaign
 from marv_jax.engine.sampling import Sampler
-from marv_jax.numerics.metrics import METRIC_COLUMNS
+from marv_jax.numerics.columns import METRIC_COLUMNS
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
-from marv_jax.store import io
+from marv_jax.store import io, results
 from marv_jax.studies import compare
 
 REPO = Path(__file__).resolve().parents[2]
@@ -92,7 +91,7 @@ def test_same_sample_ids_and_inputs_for_every_controller(compared):
 def test_each_controller_is_a_results_directory(compared):
     _, out = compared
     for v in CONTROLLERS:
-        ok, lines = campaign.verify(out / v)
+        ok, lines = results.verify(out / v)
         assert ok, lines
 
 

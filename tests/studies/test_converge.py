@@ -17,7 +17,7 @@ import pytest
 
 from marv_jax import cli
 from marv_jax.model import simulate
-from marv_jax.numerics import metrics
+from marv_jax.numerics import columns, metrics
 from marv_jax.scenario import config
 from marv_jax.studies import converge
 
@@ -49,7 +49,7 @@ def nominal_by_dt():
         sc = config.load_scenario(ROOT / "campaigns/paper_nominal.yaml",
                                   [f"sim.dt_s={dt}", "sim.duration_s=15"])
         m, status, _ = jax.jit(lambda p: simulate.run(p))(config.to_params(sc))
-        assert int(status) == metrics.STATUS["ok"]
+        assert int(status) == columns.STATUS["ok"]
         out[dt] = {k: float(v) for k, v in m.items()}
     return out
 

@@ -13,7 +13,7 @@ import pytest
 from marv_jax import cli
 from marv_jax.model import simulate
 from marv_jax.model.command import final_value_rad
-from marv_jax.numerics import metrics
+from marv_jax.numerics import columns, metrics
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
 from marv_jax.studies import cases
@@ -38,7 +38,7 @@ def nominal():
 
 def test_online_metrics_equal_history_metrics(nominal):
     sc, p, m, status, t, sig = nominal
-    assert status == metrics.STATUS["ok"]
+    assert status == columns.STATUS["ok"]
     h = metrics.from_history(t, sig["roll_rad"], sig["roll_ref_rad"], t_cmd_s=m["command_time_s"],
                              roll0_rad=0.0, roll_final_rad=float(final_value_rad(p.command)),
                              t_end_s=p.n_steps * p.dt_s)
