@@ -1,4 +1,4 @@
-"""The house rules of the package's imports (issue 18), read from the source with ``ast``.
+"""The house rules of the package's imports, read from the source with ``ast``.
 
 The packages are floors, each importing only the floors below it (the data flow
 scenario → engine → store → analysis, with the model and the numerics underneath and the

@@ -1,4 +1,4 @@
-"""What the user waits for (issue 16): a command line that answers before JAX starts, the
+"""What the user waits for: a command line that answers before JAX starts, the
 persistent compilation cache, histories without a second compile after the sweep, and the
 early exit of a chunk whose runs have all failed.
 

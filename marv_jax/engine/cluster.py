@@ -1,4 +1,4 @@
-"""Campaigns on a Dask cluster (issue 19): ``marv run --scheduler ADDRESS | --dask-workers N``.
+"""Campaigns on a Dask cluster: ``marv run --scheduler ADDRESS | --dask-workers N``.
 
 The lead process (the *client*) does what ``campaign.run_campaign`` does around its sweep —
 ``preflight`` (everything that can refuse a run, before anything is created), the manifest

@@ -2,7 +2,7 @@
 
 XLA:CPU lowers ``jnp.sin``/``jnp.cos``/``jnp.arctan2`` to scalar calls into libm, one element at
 a time: in the campaign kernel they took 44–46 % of the CPU time (``perf record`` on the
-benchmark scenario, issue 6). The same functions written as a range reduction plus a polynomial
+benchmark scenario). The same functions written as a range reduction plus a polynomial
 are plain multiply–add chains, which the loop vectoriser turns into AVX-512/AVX2 code like the
 rest of a fusion. β = asin(v_z/|v|) is computed as atan2(v_z, |v_xy|), the same angle.
 

@@ -781,7 +781,7 @@ __all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_di
            "read_yaml", "SimConfig", "EnvironmentConfig", "MassAxisCommand", "MassCommand"]
 
 
-# --- campaigns (issue 4): a scenario + seed, samples, sampler, dispersions, outputs -------------
+# --- campaigns: a scenario + seed, samples, sampler, dispersions, outputs -------------
 #
 # A dispersion names a parameter by its YAML path (``aero.cy_alpha``) and a distribution; values
 # are in YAML units (degrees). ``paths`` with an optional ``group`` name makes several parameters

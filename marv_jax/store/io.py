@@ -117,7 +117,7 @@ def trajectory_frame(history: tuple, t_s: np.ndarray) -> pd.DataFrame:
     })
 
 
-# --- campaign output folders (issue 4) -----------------------------------------------------------
+# --- campaign output folders -----------------------------------------------------------
 
 def writable_dir_problem(path: str | Path) -> str | None:
     """Why ``path`` cannot serve as an output folder (None if it can). Nothing is created: the

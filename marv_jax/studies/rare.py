@@ -275,7 +275,7 @@ class Proposal(enum.StrEnum):
 
 PROPOSALS = tuple(Proposal)
 START_SPREAD = {Proposal.MMA: 1.0, Proposal.ACS: 0.6}  # σ (mma) or λ (acs) at level 1
-# The defaults (2026-12-17, issue 17): the settings that gave the smallest actual CoV at
+# The defaults (2026-12-17): the settings that gave the smallest actual CoV at
 # P = 1e-4 in 5 000 runs on the exact analogue (benchmarks/rare_analogue.py; docs/findings.md §5)
 DEFAULT_P0 = 0.1
 DEFAULT_N = 1250

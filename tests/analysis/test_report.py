@@ -407,7 +407,7 @@ def test_report_with_onset_columns(tmp_path):
     assert "| sample_id | status | onset_phase | onset_cause | onset_s | overshoot_pct |" in worst
 
 
-# --- readable figures (issue 18) -----------------------------------------------------------------
+# --- readable figures -----------------------------------------------------------------
 
 def _legend(ax) -> list[str]:
     leg = ax.get_legend()

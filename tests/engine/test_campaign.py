@@ -1,4 +1,4 @@
-"""Dispersion campaigns (issue 4): sampling, the batched runner, resume, shards, bad input.
+"""Dispersion campaigns: sampling, the batched runner, resume, shards, bad input.
 
 Kept fast on 2 CPU cores: one tiny campaign (0.3 s of flight, a few dozen samples) whose
 compiled kernels are shared by every test (the runner caches them per process; subprocesses

@@ -1,4 +1,4 @@
-"""Campaigns on a Dask cluster (issue 19) and the job-array path of the README.
+"""Campaigns on a Dask cluster and the job-array path of the README.
 
 One 2-process LocalCluster (one thread, one JAX device per worker) serves the Dask tests; its
 workers and this process share the persistent compilation cache (``marv_jax.engine.cache``) in a

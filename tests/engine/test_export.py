@@ -1,5 +1,5 @@
-"""The exported programs of the campaign kernels (``marv_jax.engine.cache``'s export layer,
-issue 16): a kernel stored by one run is loaded by the next without a trace, runs bitwise like
+"""The exported programs of the campaign kernels (``marv_jax.engine.cache``'s export layer):
+a kernel stored by one run is loaded by the next without a trace, runs bitwise like
 the traced kernel, and is never used once the package source or JAX differs.
 
 In process, on a tiny campaign (one kernel of batch 8 on one device), with a cache folder of

@@ -137,7 +137,7 @@ def test_gain_factor_multiplies_the_command_exactly():
 # === defaults: the continuous law, bitwise ========================================================
 # Metrics of campaigns/paper_nominal.yaml at commit 90ab077 (before the flight software): the
 # default settings must reproduce them bit for bit (rate 0, no sensors, gain 1). Update only
-# for a change meant to move the nominal trajectory. Moved on 2026-12-16 (issue 16): the
+# for a change meant to move the nominal trajectory. Moved on 2026-12-16: the
 # command starts at the interpolated trigger time 12.383236 s instead of the step boundary
 # 12.385 s (docs/model.md §10): overshoot +2.9e-6°, final error +4.2e-5°, mass +1.6e-5 m,
 # min altitude −0.083 m, max q +5.8 Pa.

@@ -1,4 +1,4 @@
-"""Model tests (issue 2, float64): invariants of the two-body dynamics, RK4 order, an independent
+"""Model tests (float64): invariants of the two-body dynamics, RK4 order, an independent
 ODE reference, the atmosphere and the wind, trim and the short period, failure statuses,
 attitude kinematics and the ``marv simulate`` command line (docs/model.md §1–6, §9).
 
@@ -670,7 +670,7 @@ def test_duration_shorter_than_step_is_rejected():
 
 
 
-# === Speed rewrites (issue 6): the same model, to round-off ======================================
+# === Speed rewrites: the same model, to round-off ======================================
 _UNROLL_RTOL = 1e-12  # unrolled vs scanned RK4 stages: same formulas, 2e-14 measured
 _PAPER_NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
 

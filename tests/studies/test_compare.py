@@ -1,4 +1,4 @@
-"""Controller comparison (issue 7, ``marv compare``): four autopilots on the same samples.
+"""Controller comparison (``marv compare``): four autopilots on the same samples.
 
 One short run of campaigns/quickstart.yaml (8 samples, the command at t = 0.1 s, 2.2 s of flight
 at 35.5 km) per controller, shared by the tests of this module: the four kernels are compiled

@@ -1,6 +1,6 @@
-"""Derivative-based global sensitivity measures (issue 7, ``marv dgsm``): the index
+"""Derivative-based global sensitivity measures (``marv dgsm``): the index
 formula against the Ishigami function's closed-form DGSM and a linear function, normal inputs in
-the sampler's coordinates u against their closed forms (issue 18), the dropping of non-finite
+the sampler's coordinates u against their closed forms, the dropping of non-finite
 points, and one tiny engine run (4 dispersions, 4 points of a 1.2 s flight, one
 compile, about 30 s of the module's time, shared by the CLI report and the finite-difference
 check)."""

@@ -1,4 +1,4 @@
-"""Sobol' indices (issue 7, ``marv sobol``): the analysis path against the Ishigami function's
+"""Sobol' indices (``marv sobol``): the analysis path against the Ishigami function's
 analytic indices, the design mapped through the campaign's inverse CDFs, and one tiny engine run
 (3 dispersions, 4 base samples = 20 runs of 2.2 s, one compile)."""
 

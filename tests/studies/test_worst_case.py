@@ -1,4 +1,4 @@
-"""Gradient worst-case search (issue 7): the box in the sampler's coordinates (issue 18: its
+"""Gradient worst-case search: the box in the sampler's coordinates (its
 points the sampler's draws, its slope and chain rule against central differences), gradients
 through the scan, and beating Monte Carlo."""
 
