@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 import yaml
 from support import REPO, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
@@ -23,6 +24,7 @@ def test_status_is_an_enum_equal_to_the_rows_strings():
                                                       "below_ground", "diverged"}
 
 
+@pytest.mark.slow
 def test_run_from_python_equals_the_command_line_and_reports(tmp_path):
     """marv_jax.run on the tiny campaign gives marv run's rows bitwise; Results has the rows,
     Status per run, the failure flags, a report and the gate (a bound that must fail fails)."""

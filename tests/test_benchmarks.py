@@ -62,6 +62,7 @@ def _check(run, engine):
         np.testing.assert_allclose(got[ok], ref[ok], rtol=TOL, atol=1e-12, err_msg=k)
 
 
+@pytest.mark.slow
 def test_numpy_baseline_matches_engine(engine):
     _check(baselines_numpy.run, engine)
 
@@ -125,6 +126,7 @@ def test_throughput_rewrites_only_its_generated_head():
     assert throughput.keep_rest("# first run\n", "") == "# first run\n"
 
 
+@pytest.mark.slow
 def test_component_form_prototype_matches_engine(engine):
     """benchmarks.baselines_jax_soa: the same equations in JAX with marv_jax.numerics.trig (one
     compile,
@@ -174,6 +176,7 @@ runpy.run_path({script!r}, run_name='__main__')
 """
 
 
+@pytest.mark.slow
 def test_gpu_bench_quick_mode_runs_without_pydantic(tmp_path):
     """benchmarks/gpu.sh's helper in its CPU dry run (one float64 kernel of 8 samples × 10 steps,
     one compile, ≈ 5–10 s): the plant prepared here, the run in a process that cannot import

@@ -59,6 +59,7 @@ def test_help_and_validation_errors_do_not_start_jax(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_store_commands_do_not_start_jax(tmp_path):
     """``marv check``, ``marv verify`` and ``marv report`` read the store only."""
     res = make_results(tmp_path / "res", 120, histories=True)
@@ -108,6 +109,7 @@ def two_runs(tmp_path_factory):
     return tmp, outs
 
 
+@pytest.mark.slow
 def test_a_second_run_loads_its_kernels_from_the_cache(two_runs):
     tmp, (first, second) = two_runs
     t1 = json.loads((first / "manifest.json").read_text())["timings"]
@@ -128,6 +130,7 @@ def test_a_second_run_loads_its_kernels_from_the_cache(two_runs):
     pd.testing.assert_frame_equal(ha, hb, check_exact=True)
 
 
+@pytest.mark.slow
 def test_no_cache_leaves_the_cache_off(tmp_path):
     out = tmp_path / "nc"
     sets = sum((["--set", s] for s in _TINY[:3]), [])

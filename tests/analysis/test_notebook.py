@@ -78,6 +78,7 @@ def test_notebook_is_stored_clean_with_a_parameters_cell():
         assert forbidden not in body, forbidden
 
 
+@pytest.mark.slow
 def test_notebook_executes(executed):
     kind, out, nb, _ = executed
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
@@ -93,6 +94,7 @@ def test_notebook_executes(executed):
         assert "not_settled" in text
 
 
+@pytest.mark.slow
 def test_notebook_ran_on_a_real_campaign(executed):
     kind, out, _, seconds = executed
     if kind != "real":

@@ -185,6 +185,7 @@ def test_config_hash_covers_results_not_operations():
 
 # --- the runner ----------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_reference_run_files_and_compile_once(ref):
     out, rows, res = ref["out"], ref["rows"], ref["result"]
     assert res.complete and not res.interrupted and res.chunks_done == [0, 1, 2]
@@ -226,6 +227,7 @@ def test_reference_run_files_and_compile_once(ref):
     assert again.chunks_run == 0 and again.complete and kernel.TRACE_COUNT == before
 
 
+@pytest.mark.slow
 def test_bitwise_equal_for_chunk_sizes_1_7_64(ref, work):
     c = ref["campaign"]
     for size in (1, 64):
@@ -239,6 +241,7 @@ def test_bitwise_equal_for_chunk_sizes_1_7_64(ref, work):
     assert_rows_equal(read_rows(out), ref["rows"])
 
 
+@pytest.mark.slow
 def test_bitwise_equal_on_two_devices(ref, work):
     out = work["root"] / "two_devices"
     env = dict(work["env"], XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -292,6 +295,7 @@ def test_diverging_sample_is_a_row_and_spares_its_chunk(ref, work):
     assert_rows_equal(df[~bad], ref["rows"][~bad])
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_gives_the_uninterrupted_rows(ref, work):
     c = config.load_campaign(ref["yaml"], ["samples=400"])
     expect = kernel.compute_rows(c, np.arange(400), chunk_size=64)
@@ -600,6 +604,7 @@ def test_shipped_campaigns_validate():
         assert getattr(twin, section) == getattr(paper, section), section
 
 
+@pytest.mark.slow
 def test_float32_precision_runs_close_to_float64(ref):
     c32 = config.campaign_from_dict(tiny(precision="float32"))
     rows = kernel.compute_rows(c32, np.arange(24))
@@ -665,6 +670,7 @@ def flown(request):
     return c, kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=16), extra
 
 
+@pytest.mark.slow
 def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
     """Two XLA host devices, 16 lanes each (a different per-device batch, so a different
     compiled loop): bitwise the rows of one device. The sin/cos of α, β from the velocity
@@ -680,6 +686,7 @@ def test_bitwise_equal_on_two_devices_on_a_flown_manoeuvre(flown, tmp_path):
     pd.testing.assert_frame_equal(pd.read_parquet(out), a, check_exact=True)
 
 
+@pytest.mark.slow
 def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
     """The tiny campaign above ends before the command; the flown manoeuvre exercises every
     metric. Chunks of 16 and 8, a chunk that starts elsewhere (samples 5…12 alone, as a resumed

@@ -88,6 +88,7 @@ def _pids(cl) -> dict:
     return cl.run(lambda dask_worker: (dask_worker.state.executing_count, os.getpid()))
 
 
+@pytest.mark.slow
 def test_two_workers_give_the_local_rows_manifest_and_histories(base, client):
     from marv_jax.engine import cluster
 
@@ -112,6 +113,7 @@ def test_two_workers_give_the_local_rows_manifest_and_histories(base, client):
     assert again.complete and again.chunks_run == 0
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_chunk_loses_and_duplicates_nothing(base, client, capsys):
     """Chunks of 16 (a kernel the workers have not compiled: their first task takes seconds),
     one worker SIGKILLed while it executes a task: the scheduler re-runs it elsewhere (the
@@ -183,6 +185,7 @@ def test_a_chunk_whose_valid_part_exists_is_not_recomputed(base):
         cluster.run_chunk({**spec, "config_hash": "0" * 64}, str(out), 3)
 
 
+@pytest.mark.slow
 def test_cli_dask_workers_runs_and_resumes(base, capsys):
     """`marv run --dask-workers 1` into the folder of a 32-sample run grows it to 64 (an mc
     campaign grows in place) and prints samples/s and the dashboard address."""
@@ -201,6 +204,7 @@ def test_cli_dask_workers_runs_and_resumes(base, capsys):
     assert cli.main(["verify", str(out)]) == 0
 
 
+@pytest.mark.slow
 def test_cli_scheduler_address_of_a_running_cluster(base, client, capsys):
     """`marv run --scheduler tcp://…` (the address of the running LocalCluster: its workers
     hold the kernel already) and its JSON file form."""
@@ -271,6 +275,7 @@ def _readme_job_array() -> list[str]:
             if line.strip() and not line.startswith("#")]
 
 
+@pytest.mark.slow
 def test_readme_job_array_sequence(base, tmp_path, monkeypatch, capsys):
     """The README's Slurm-array commands, run as written (the array's tasks one after the
     other, 2 instead of 8, this campaign instead of the paper's): the merged folder verifies,

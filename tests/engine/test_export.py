@@ -85,6 +85,7 @@ def runs(tmp_path_factory):
         cache._reset()
 
 
+@pytest.mark.slow
 def test_an_exported_kernel_round_trips_bitwise(runs):
     """Traced (cache off), exported and stored (a miss), loaded (a hit: no trace): the same
     metrics and statuses, bitwise."""
@@ -98,6 +99,7 @@ def test_an_exported_kernel_round_trips_bitwise(runs):
     assert _max_diff(runs["ref"], _outputs(runs["loaded"], plant)) <= _EXACT
 
 
+@pytest.mark.slow
 def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
     """An edited package (another source hash), another JAX, or an entry whose recorded key
     is not the one asked for: a miss, the kernel traced again."""
@@ -127,6 +129,7 @@ def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
     assert kernel.export_key(plant, kernel.LANES, devs, save_every=10) != key
 
 
+@pytest.mark.slow
 def test_a_kernel_that_cannot_be_exported_is_traced(runs, monkeypatch):
     """jax.export refusing a program: the kernel is traced as before (here a hit in JAX's cache:
     the reference's executable) and the manifest's field says why."""
@@ -195,6 +198,7 @@ def test_max_bytes_reads_marv_cache_max_mb(monkeypatch):
     assert cache.max_bytes() == cache.DEFAULT_MAX_MB * 2**20
 
 
+@pytest.mark.slow
 def test_a_loaded_entry_counts_as_used(runs):
     """Loading an exported program touches it, so the eviction keeps the programs in use."""
     import os

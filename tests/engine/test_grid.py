@@ -217,6 +217,7 @@ def flown(tmp_path_factory):
             "manifest": manifest}
 
 
+@pytest.mark.slow
 def test_grid_campaign_runs_through_marv_run(flown):
     # Fails if `marv run` cannot fly a grid campaign, or if the rows do not carry each sample's
     # grid values as its parameter columns, cell i mod 4 in row-major order.
@@ -239,6 +240,7 @@ def test_grid_campaign_grows_in_place_bitwise(flown):
     assert_rows_equal(read_rows(flown["grown"]).iloc[:8], flown["first"])
 
 
+@pytest.mark.slow
 def test_report_of_a_flown_grid_campaign(flown):
     # Fails if `marv report` of a real grid campaign draws no map, or if map.csv disagrees with
     # the rows (the map reads the store only).
@@ -325,6 +327,7 @@ def _expected(runs: pd.DataFrame, by: list[str], quantile: float) -> pd.DataFram
     return want
 
 
+@pytest.mark.slow
 def test_map_csv_equals_an_independent_groupby(grid_results, tmp_path):
     # Fails if a cell's runs, failures, p̂ or metric statistic differ from a plain pandas groupby
     # over the axis columns (pooling over the third axis and the repeats), or if a failed or
@@ -352,6 +355,7 @@ def test_map_csv_equals_an_independent_groupby(grid_results, tmp_path):
     assert (out / "map_failure.png").stat().st_size > 0 and (out / "map_metric.png").exists()
 
 
+@pytest.mark.slow
 def test_map_over_chosen_axes_and_its_cp_bound_is_the_beta_quantile(grid_results, tmp_path):
     # Fails if --map does not choose (and order) the axes by path or group name, or if the bound
     # is not exactly the one-sided 95 % Clopper–Pearson upper bound beta.ppf(0.95, k+1, n−k)
@@ -409,6 +413,7 @@ def test_map_with_an_unknown_axis_exits_2_naming_it(grid_results, tmp_path, caps
     assert not (out).exists() and not (mc / "report").exists()
 
 
+@pytest.mark.slow
 def test_one_axis_grid_draws_a_line_of_p_failure(tmp_path):
     # Fails if a one-axis grid gets no map (or a broken one): its cells, the line plot, the
     # section with its table.

@@ -175,6 +175,7 @@ def test_smooth_surrogate_with_drive_limits_is_differentiable():
 _run = jax.jit(simulate.run, static_argnames=("save_every",))
 
 
+@pytest.mark.slow
 def test_closed_loop_run_respects_the_drive_and_reports_it():
     """The paper's nominal case with a 2 kN, 2 kW drive: the rows' peak force and power stay
     within the limits (to round-off: they are the sampled |m a_d|, |m a_d ṙ|), the drive spends

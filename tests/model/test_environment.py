@@ -272,6 +272,7 @@ def nominal_air():
     return p, *_flight(p)
 
 
+@pytest.mark.slow
 def test_air_trim_keeps_the_mass_rate_off_its_limit(nominal_air):
     p, values, _, history = nominal_air
     rate_max = float(p.actuator.rate_max_mps)
@@ -588,6 +589,7 @@ def test_dryden_psd_is_the_documented_spectrum():
         assert abs(total - sigma**2) < _QUAD_TOL * sigma**2
 
 
+@pytest.mark.slow
 def test_turbulence_variance(turbulence):
     p, _, series, sig = turbulence
     sigma, length, speed, tick = _turbulence_constants(p)
@@ -648,6 +650,7 @@ def test_turbulence_components_are_uncorrelated_and_in_flight_path_axes(turbulen
     np.testing.assert_allclose(sig["wind_y_mps"], -series["w"], rtol=0, atol=_AXES_TOL_MPS)
 
 
+@pytest.mark.slow
 def test_turbulence_realisation_does_not_depend_on_dt(turbulence):
     """Sample 0 of the batch (seed 0: the scenario's own key) against the same scenario at
     dt = 2 ms over its first second; then another top-level seed."""
@@ -667,6 +670,7 @@ def test_turbulence_realisation_does_not_depend_on_dt(turbulence):
 
 
 # === 6. Failures explain themselves (§10a) ========================================================
+@pytest.mark.slow
 def test_literal_case_diverges_and_its_rate_unlimited_twin_settles():
     """The file's 10 s (the literal case loses control at ≈ 9.3 s: a shorter run ends
     not_settled, so it is not shortened). Both cases share one compilation."""

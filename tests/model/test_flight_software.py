@@ -45,6 +45,7 @@ def _run(p):
 @pytest.mark.parametrize("sets", [(), ("command.shaped=false",),
                                   ("controller.reference=prefilter",)],
                          ids=["shaped+differentiator", "raw+differentiator", "prefilter"])
+@pytest.mark.slow
 def test_zoh_of_the_reference_filters_matches_scipy(sets):
     """Φ, Γ of the exact ZOH equal scipy.signal.cont2discrete's (a different algorithm: scipy
     takes expm of the same block matrix, but through its own code), and the jacfwd (A, B, C, D)
@@ -95,6 +96,7 @@ def sampled_history():
     return p, xs, {k: np.asarray(v) for k, v in sig.items()}
 
 
+@pytest.mark.slow
 def test_sampled_command_is_held_over_each_period_and_delayed_by_whole_steps(sampled_history):
     p, _, sig = sampled_history
     law, applied = sig["law_output_m"], sig["mass_cmd_z_m"]
@@ -146,6 +148,7 @@ _PARENT_NOMINAL = {"overshoot_deg": 0.006750086945632108, "final_error_deg": -0.
                    "max_q_pa": 462673.00931807765}
 
 
+@pytest.mark.slow
 def test_default_flight_software_is_the_continuous_law_bitwise():
     sc = config.load_scenario(NOMINAL)
     explicit = config.load_scenario(NOMINAL, [
@@ -201,6 +204,7 @@ def test_sensor_noise_is_standard_normal_white_and_its_own_stream():
     assert not np.any(np.isin(turb, n[5]))  # another stream than the turbulence's
 
 
+@pytest.mark.slow
 def test_roll_bias_offsets_the_final_roll_by_the_bias():
     """The loop holds the *measured* roll on the command: the true roll settles short by the
     bias (and the start is bumpless: the filters start on the first reading)."""

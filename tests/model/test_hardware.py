@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax.model import actuator as act
-from marv_jax.model import dynamics, kinematics, simulate
+from marv_jax.model import dynamics, kinematics, simulate, types
 from marv_jax.model.types import Actuator, Vehicle
 from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg
 from marv_jax.numerics import columns
@@ -154,6 +154,7 @@ def test_shell_inertia_default_products_bitwise():
                                       _bits(wrap(_old_shell_inertia)(v)))  # +0 off the diagonal
 
 
+@pytest.mark.slow
 def test_free_flight_products_of_inertia_invariants():
     """The §5 invariants with all three products of inertia and the mass moving on both axes:
     H_C constant in ground axes, the system CM on a straight line; with the mass locked off
@@ -266,6 +267,7 @@ def nominal_runs():
     return run(), run("vehicle.cm_z_m=0.002")
 
 
+@pytest.mark.slow
 def test_cm_offset_closed_loop_trims_with_mass_at_minus_cz_over_eps(nominal_runs):
     """Holding the roll before the command (t < 12.4 s), the autopilot cancels the trim torque
     c_z F_y with the mass: ε r F_y + c_z F_y = 0, so r = −c_z/ε (−20 mm for c_z = 2 mm): the
@@ -402,8 +404,8 @@ def test_friction_stiffness_rule_is_rk4_real_axis_limit():
     assert finals[2.70] < 0.01  # 0.879 per step (the RK4 polynomial at −2.70)
     assert finals[2.87] > 10.0  # 1.14 per step: a coasting mass never comes to rest
     # the rule as a configuration check: the default servo at 1 ms allows f_c < 11.83 m/s²
-    assert act.friction_stiffness_problem(300.0, 0.7, 11.8, v_s, dt) is None
-    problem = act.friction_stiffness_problem(300.0, 0.7, 11.9, v_s, dt)
+    assert types.friction_stiffness_problem(300.0, 0.7, 11.8, v_s, dt) is None
+    problem = types.friction_stiffness_problem(300.0, 0.7, 11.9, v_s, dt)
     assert problem is not None and "friction_speed_mps" in problem
 
 

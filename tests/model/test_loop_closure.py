@@ -120,6 +120,7 @@ def _metrics(p):
     return simulate.run(p)[:2]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(_F2E564B))
 def test_zero_rate_is_bitwise_the_engine_before_the_closure(case):
     sets, pinned = _F2E564B[case]

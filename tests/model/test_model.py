@@ -604,6 +604,7 @@ def _check_outputs(out: Path, n_rows: int):
     return df, resolved
 
 
+@pytest.mark.slow
 def test_cli_free_flight(cli_runs, free_flight):
     cli_runs.get("free")
     df, resolved = _check_outputs(cli_runs.tmp / "free", n_rows=5001)
@@ -615,6 +616,7 @@ def test_cli_free_flight(cli_runs, free_flight):
     np.testing.assert_allclose(df["t_s"].to_numpy(), np.arange(5001) * p.dt_s, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_cli_trim_set_and_resolved_rerun(cli_runs):
     cli_runs.get("trim")
     cli_runs.get("rerun")
@@ -626,6 +628,7 @@ def test_cli_trim_set_and_resolved_rerun(cli_runs):
     pd.testing.assert_frame_equal(df, df2, check_exact=True)
 
 
+@pytest.mark.slow
 def test_cli_bad_input_process_exit_code(cli_runs):
     res = cli_runs.get("bad")
     assert "unknown_key.yaml" in res.stderr and "sim.bogus" in res.stderr
@@ -690,6 +693,7 @@ def test_compare_all_lookups_equal_interp_and_the_layer_formula():
     np.testing.assert_allclose(np.asarray(_us76(h_geo)[1]), t_ref, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_unrolled_rk4_stages_match_the_stage_scan():
     p = _params(_PAPER_NOMINAL, "initial.alt_m=36000", "sim.duration_s=3.0")
     run = jax.jit(simulate.run, static_argnames=("stage_unroll",))

@@ -54,7 +54,7 @@ def test_pd_spectrum_of_time_varying_bandwidth():
 @tree.pytree_dataclass
 class _RollChannel:
     ctrl: types.Controller
-    cmd: cmd_mod.Command
+    cmd: types.Command
     coupling: tlc.Coupling
     g_f: float
 
@@ -98,7 +98,7 @@ def _analytic_error(t, e0, zeta, wn_fn, big_omega_fn):
 def _channel(bandwidth="constant", coupling=None, **ctrl):
     return _RollChannel(
         ctrl=types.Controller(bandwidth=bandwidth, **ctrl),
-        cmd=cmd_mod.Command(profile="step", final_rad=np.deg2rad(40.0), shaped=True,
+        cmd=types.Command(profile="step", final_rad=np.deg2rad(40.0), shaped=True,
                             shaping_omega=8.0),
         coupling=coupling if coupling is not None else _coupling(0, 0, 0, 0, 0, 0),
         g_f=60.0)
@@ -124,6 +124,7 @@ def test_error_dynamics_time_varying_bandwidth_exact():
     assert np.all(np.abs(e) <= envelope + _ANALYTIC_TOL)
 
 
+@pytest.mark.slow
 def test_error_dynamics_with_coupling_is_second_order_in_error():
     """With f_f ≠ 0 the loop is ë + λ2ė + λ1e = O(e²): halving e0 quarters the deviation."""
     c = _coupling(theta=0.6, theta_dot=4.0, wy=3.0, wz=-2.0, wy_dot=60.0, wz_dot=-40.0)
@@ -203,6 +204,7 @@ def test_dynamic_pressure_bandwidth_schedule():
     assert (float(wn_hi), float(wn_dot_hi)) == (50.0, 0.0)  # clipped above: constant
 
 
+@pytest.mark.slow
 def test_scheduled_bandwidth_flies_the_shaped_step_that_the_paper_gains_do_not():
     """A 40° step through a 3 rad/s prefilter at 200 kPa: with the paper's ω_n = 50 rad/s the
     mass hits its rate limit and the loop diverges (status ``diverged``: lost roll control, its

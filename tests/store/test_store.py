@@ -87,6 +87,7 @@ def test_load_dgsm_none_stale_and_unreadable(tmp_path):
         results.load_dgsm(path, manifest)
 
 
+@pytest.mark.slow
 def test_the_store_is_jax_free():
     code = ("import sys\nfrom marv_jax.store import io, layout, results\n"
             "print('jax' in sys.modules)\n")

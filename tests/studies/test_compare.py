@@ -48,6 +48,7 @@ def _rows(folder: Path) -> pd.DataFrame:
     return pd.read_parquet(folder / "runs").sort_values("sample_id").reset_index(drop=True)
 
 
+@pytest.mark.slow
 def test_compare_writes_its_outputs(compared):
     rc, out = compared
     assert rc == 0
@@ -66,6 +67,7 @@ def test_compare_writes_its_outputs(compared):
     assert "n/a (n_ok < 230)" in md
 
 
+@pytest.mark.slow
 def test_same_sample_ids_and_inputs_for_every_controller(compared):
     _, out = compared
     c = config.load_campaign(QUICKSTART, [f"samples={N}", *SHORT])
@@ -88,6 +90,7 @@ def test_same_sample_ids_and_inputs_for_every_controller(compared):
     assert set(METRIC_COLUMNS) <= set(rows["tlc"].columns)
 
 
+@pytest.mark.slow
 def test_each_controller_is_a_results_directory(compared):
     _, out = compared
     for v in CONTROLLERS:
@@ -95,6 +98,7 @@ def test_each_controller_is_a_results_directory(compared):
         assert ok, lines
 
 
+@pytest.mark.slow
 def test_rerun_resumes_without_running(compared, capsys):
     _, out = compared
     res = compare.run_compare(QUICKSTART, CONTROLLERS, out=out, samples=N, overrides=SHORT,

@@ -54,6 +54,7 @@ def nominal_by_dt():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["rise_time_s", "settling_time_s", "command_time_s"])
 def test_nominal_crossing_times_converge_smoothly_with_the_step(nominal_by_dt, key):
     """The crossing times move by microseconds between 1, 2 and 4 ms, less at 2 than at 4 ms:
@@ -112,6 +113,7 @@ def test_compare_rows_counts_differences_over_healthy_runs_and_status_changes():
                                             ("ok", "ok", "ok")), lenient)["broken"] == []
 
 
+@pytest.mark.slow
 def test_default_step_agrees_with_half_of_it_on_the_realistic_world(tmp_path, capsys):
     """The CI gate of the step: 16 quickstart samples (layered wind and density, a gust,
     severe Dryden turbulence on its 4 ms tick, dispersed entry) at the campaigns' 1 ms and at

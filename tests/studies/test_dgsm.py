@@ -285,6 +285,7 @@ def reported(tmp_path_factory):
     return rc, path, c
 
 
+@pytest.mark.slow
 def test_report_dgsm_cli(reported):
     rc, path, _ = reported
     assert rc == 0
@@ -313,6 +314,7 @@ def test_report_dgsm_cli(reported):
                                rtol=1e-12)  # the report shows the stored numbers (CSV round trip)
 
 
+@pytest.mark.slow
 def test_report_refuses_a_dgsm_study_of_another_campaign(reported, tmp_path, capsys):
     """A DGSM study left in a folder whose campaign changed is never shown as this one's."""
     import shutil
@@ -329,6 +331,7 @@ def test_report_refuses_a_dgsm_study_of_another_campaign(reported, tmp_path, cap
     assert not (tmp_path / "rep").exists()
 
 
+@pytest.mark.slow
 def test_dgsm_gradient_matches_central_differences(reported):
     """The gradients the indices use (``surrogate_value_and_grad`` through the report's
     compiled search) equal central differences of the same surrogate, at the report's first

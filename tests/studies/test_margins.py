@@ -148,6 +148,7 @@ TOL = {"command": {"gm_db": 0.8, "pm_deg": 1.0, "w_gc_radps": 0.01, "dm_s": 0.01
 
 @pytest.mark.parametrize("where", CONDITIONS, ids=lambda w: "_".join(f"{k}{v:g}"
                                                                         for k, v in w.items()))
+@pytest.mark.slow
 def test_model_margins_match_linear_loop(paper, where):
     i = margins.condition_index(paper, **where)
     c = margins.flight_condition(paper, i)
@@ -227,6 +228,7 @@ def test_model_delay_margin_against_pade(paper):
 
 # --- the linearisation itself ---------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_both_breaks_close_to_the_simulators_closed_loop(paper):
     """Closing either break gives A + B C = the Jacobian of the simulator's own closed-loop
     vector field (continuous law, reference held: the filter states' columns dropped)."""
@@ -244,6 +246,7 @@ def test_both_breaks_close_to_the_simulators_closed_loop(paper):
         np.testing.assert_allclose(A_cl, J, rtol=1e-9, atol=1e-9 * np.abs(J).max())
 
 
+@pytest.mark.slow
 def test_disturbance_observer_is_in_the_loop(paper):
     """tlc_dob: the observer's two states are kept and its rates assembled into both breaks
     (closing either gives the simulator's closed-loop Jacobian, observer rows included). With
@@ -286,6 +289,7 @@ def test_condition_selection(paper):
             margins.condition_index(paper, **bad)
 
 
+@pytest.mark.slow
 def test_sampled_and_sensed_scenarios_linearise():
     """A trajectory flown by a 500 Hz flight computer with a 2 ms roll-gyro lag: the continuous
     law is linearised (the computer's T_c/2 + τ_d is reported, not added); the lag is in the loop
@@ -309,6 +313,7 @@ def test_margins_along(paper):
             assert r[f"{b}_pm_deg"] > 40 and r[f"{b}_gm_db"] > 10 and r[f"{b}_dm_s"] > 0.005
 
 
+@pytest.mark.slow
 def test_main_writes_json_and_refuses_bad_input(tmp_path, capsys):
     out = tmp_path / "m.json"
     assert cli.main(["margins", "campaigns/margins.yaml", "--at-q", "200000", "--delay", "0.002",

@@ -36,6 +36,7 @@ def nominal():
     return sc, p, m, int(status), t, sig
 
 
+@pytest.mark.slow
 def test_online_metrics_equal_history_metrics(nominal):
     sc, p, m, status, t, sig = nominal
     assert status == columns.STATUS["ok"]
@@ -91,6 +92,7 @@ def test_nominal_case_matches_readme(nominal):
     assert abs(m["final_error_deg"]) < 0.01  # settled within 0.01° of the 40° command
 
 
+@pytest.mark.slow
 def test_literal_case_saturates():
     """The paper's raw 40° step at 50 km: the mass is at its limit most of the run (model.md §8)."""
     (name, sc, nominal), *_ = config.load_cases(ROOT / "campaigns/paper_literal.yaml")

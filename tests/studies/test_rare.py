@@ -396,6 +396,7 @@ def test_air_coordinates_have_the_campaigns_law(problem):
                 assert (pv > KS_ALPHA) == ok, (shift, k, pv)
 
 
+@pytest.mark.slow
 def test_campaign_adapter_matches_the_campaign_kernel(problem):
     """The one engine test: a point of the adapter (coordinates → Φ → the sampler's inverse
     CDFs → the kernel; the air's coordinates → the profiles) gives bitwise the row of

@@ -114,6 +114,7 @@ def engine(tmp_path_factory):
     return cli.main(argv), out
 
 
+@pytest.mark.slow
 def test_engine_sobol_cli(engine):
     rc, out = engine
     assert rc == 0

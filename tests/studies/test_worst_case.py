@@ -201,6 +201,7 @@ _STARTS = 2  # MC starts; with the two corners the compiled batch is 4 lanes
 
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences(search):
     """∂f/∂u of the real surrogate (its chain rule through the inverse CDFs): rows u ± h e_k
     for two parameters, one batch of 4, the shape the search compiles."""
@@ -224,6 +225,7 @@ def test_gradient_matches_central_differences(search):
         assert grad == pytest.approx(fd, rel=_GRAD_RTOL), name
 
 
+@pytest.mark.slow
 def test_worst_case_beats_monte_carlo(short_campaign, search, tmp_path):
     """From the worst of the first 32 samples, the ascent reaches at least the maximum of all
     2 000 Monte-Carlo samples of the same box."""
