@@ -233,17 +233,23 @@ def _print_metrics(row: dict) -> None:
 
 
 def _parse_tolerance(text: str) -> tuple[float, float]:
-    """'99/90' (percent coverage/confidence) → (0.99, 0.90)."""
+    """'99/90' (percent, as summary.md writes it) or '0.99/0.90' (fractions, as a bounds file
+    writes ``q`` and ``confidence``) → (0.99, 0.90). Each form is unambiguous: both numbers in
+    (1, 100) are percent, both in (0, 1) are fractions; a mixture, a 1 (100 % or 1 %?) or a
+    number outside (0, 100) is refused (exit 2)."""
     from marv_jax.scenario.config import ConfigError
 
+    usage = "COVERAGE/CONFIDENCE in percent (99/90) or as fractions (0.99/0.90)"
     try:
-        cov, conf = (float(v) / 100.0 for v in text.split("/"))
+        cov, conf = (float(v) for v in text.split("/"))
     except ValueError:
-        raise ConfigError(f"--tolerance: {text!r} is not COVERAGE/CONFIDENCE in percent, "
-                          "e.g. 99/90") from None
-    if not (0.0 < cov < 1.0 and 0.0 < conf < 1.0):
-        raise ConfigError(f"--tolerance: {text!r}: both percentages must be in (0, 100)")
-    return cov, conf
+        raise ConfigError(f"--tolerance: {text!r} is not {usage}") from None
+    if all(0.0 < v < 1.0 for v in (cov, conf)):
+        return cov, conf
+    if all(1.0 < v < 100.0 for v in (cov, conf)):
+        return cov / 100.0, conf / 100.0
+    raise ConfigError(f"--tolerance: {text!r} is not {usage}: both numbers must be percent in "
+                      "(1, 100) or both fractions in (0, 1)")
 
 
 def _report(args) -> int:
@@ -428,7 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("results_dir", help="results directory written by `marv run`")
     rep.add_argument("--out", default=None, help="report directory (default RESULTS_DIR/report)")
     rep.add_argument("--tolerance", action="append", default=[], metavar="COV/CONF",
-                     help="Wilks upper tolerance bound in percent, e.g. 99/90 (repeatable; "
+                     help="Wilks upper tolerance bound, in percent (99/90) or as fractions "
+                          "(0.99/0.90) (repeatable; "
                           "default 95/95 and 99/90)")
     rep.add_argument("--dgsm", type=int, default=0, metavar="N",
                      help="first run `marv dgsm RESULTS_DIR --points N` (the report shows a "

@@ -10,12 +10,14 @@ is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/of
 
 from __future__ import annotations
 
+import codecs
 import dataclasses
+import difflib
 import enum
 import math
 import typing
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pydantic
@@ -485,9 +487,100 @@ def yaml_line(text: str | None, loc: tuple) -> int | None:
     return line
 
 
+def _step(tp: Any, part: Any) -> Any:
+    """The type one step down pydantic's error location ``part`` (a field name, a list index or
+    a union's tag) from the model or annotation ``tp``; None where it cannot tell."""
+    while typing.get_origin(tp) is Annotated:
+        tp = typing.get_args(tp)[0]
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        field = tp.model_fields.get(str(part))
+        return None if field is None else field.annotation
+    args = typing.get_args(tp)
+    if isinstance(part, int):
+        return args[0] if typing.get_origin(tp) is list and args else None
+    members = [typing.get_args(a)[0] if typing.get_origin(a) is Annotated else a for a in args]
+    models = [m for m in members if isinstance(m, type) and issubclass(m, BaseModel)]
+    for m in models:  # a discriminated union's tag (a dispersion's dist)
+        tag = m.model_fields.get("dist")
+        if tag is not None and typing.get_args(tag.annotation) == (part,):
+            return m
+    for m in models:  # Model | None
+        if str(part) in m.model_fields:
+            return m.model_fields[str(part)].annotation
+    return None
+
+
+def known_keys(model: type[BaseModel], loc: typing.Sequence) -> list[str] | None:
+    """The keys the mapping at pydantic's error location ``loc`` accepts (None: not a
+    mapping of known keys)."""
+    tp: Any = model
+    for part in loc:
+        tp = _step(tp, part)
+        if tp is None:
+            return None
+    while typing.get_origin(tp) is Annotated:
+        tp = typing.get_args(tp)[0]
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return list(tp.model_fields)
+    models = [a for a in typing.get_args(tp) if isinstance(a, type) and issubclass(a, BaseModel)]
+    return list(models[0].model_fields) if len(models) == 1 else None
+
+
+# YAML's angle units (yaml_name): a parameter's SI suffix → its YAML suffix
+_ANGLE_TWINS = (("_radps", "_dps"), ("_rad", "_deg"))
+
+
+def did_you_mean(key: str, known: typing.Iterable[str]) -> str:
+    """The hint for an unknown ``key`` among ``known`` ('' when none is close): its degree twin
+    for a ``*_rad`` / ``*_radps`` key (YAML angles are degrees), else the known keys a few
+    edits away (difflib)."""
+    known = list(known)
+    for si, yaml_suffix in _ANGLE_TWINS:
+        if key.endswith(si) and (twin := key[: -len(si)] + yaml_suffix) in known:
+            return (f"; did you mean '{twin}'? (angles are degrees in YAML, "
+                    f"converted to radians once)")
+    close = difflib.get_close_matches(key, known, n=3, cutoff=0.75)
+    if close:
+        return "; did you mean " + " or ".join(f"'{c}'" for c in close) + "?"
+    return ""
+
+
+# Enum values a user may write for a combination of keys: the value → the hint
+_ENUM_HINTS = {
+    ("controller", "kind"): {
+        "tlc_tvb": "TVB (the time-varying bandwidth) is kind: tlc with bandwidth: "
+                   "dynamic_pressure (ω_n scheduled on q: tvb_q_ref_pa, omega_n_min)",
+        "tvb": "TVB (the time-varying bandwidth) is kind: tlc with bandwidth: "
+               "dynamic_pressure (ω_n scheduled on q: tvb_q_ref_pa, omega_n_min)",
+        "dob": "the disturbance observer is kind: tlc_dob (its bandwidth: dob_omega)",
+    },
+}
+
+
+def _error_message(model: type[BaseModel], e: dict, loc: tuple) -> str:
+    """pydantic's message of the error ``e`` (at the cleaned ``loc``) with a hint: the keys an
+    unknown key is close to, the right spelling of a known alias of an enum value."""
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden" and e["loc"]:
+        known = known_keys(model, e["loc"][:-1])
+        if known is not None:
+            key = str(e["loc"][-1])
+            where = f"'{'.'.join(str(x) for x in loc[:-1])}'" if loc[:-1] else "the top level"
+            msg += f": {where} has no key '{key}'" + did_you_mean(key, known)
+    elif e["type"] == "enum" and isinstance(e.get("input"), str):
+        hint = _ENUM_HINTS.get(tuple(str(x) for x in loc[-2:]), {}).get(e["input"])
+        if hint:
+            msg += f" ({hint})"
+    return msg
+
+
 def format_validation_error(err: pydantic.ValidationError, source: str, text: str | None,
-                            overrides: typing.Sequence[str] = ()) -> str:
-    problems = [(tuple(str(x) for x in e["loc"]), e["msg"]) for e in err.errors()]
+                            overrides: typing.Sequence[str] = (),
+                            model: type[BaseModel] | None = None) -> str:
+    problems = []
+    for e in err.errors():
+        loc = tuple(str(x) for x in e["loc"])
+        problems.append((loc, e["msg"] if model is None else _error_message(model, e, loc)))
     return str(config_error(problems, source, text, overrides))
 
 
@@ -508,14 +601,34 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+def decode_utf8(raw: bytes, source: str) -> str:
+    """A file's bytes as UTF-8 text (a leading byte-order mark dropped); any other encoding is a
+    ConfigError naming the file, the byte offset of the first byte that is not UTF-8, its line
+    and the bytes there (a file saved as cp1252 or Latin-1: re-save it as UTF-8)."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(f"{source}: a UTF-16 file (byte-order mark at byte 0): save it as "
+                          "UTF-8")
+    bom = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
+    try:
+        return raw[bom:].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        at = bom + exc.start  # the offset in the file, byte-order mark included
+        line = raw.count(b"\n", 0, at) + 1
+        bad = raw[at:at + 4].hex(" ")
+        raise ConfigError(f"{source}: not UTF-8 at byte offset {at} (line {line}, bytes "
+                          f"{bad}): save the file as UTF-8 (it looks like another encoding, "
+                          "e.g. cp1252 or Latin-1)") from None
+
+
 def read_yaml(path: str | Path) -> tuple[dict, str]:
     """Read a YAML mapping (safe loading, duplicate keys refused); ConfigError names the file on
     failure."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read file ({exc.strerror or exc})") from exc
+    text = decode_utf8(raw, str(path))
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
@@ -528,7 +641,10 @@ def read_yaml(path: str | Path) -> tuple[dict, str]:
 
 
 def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> dict:
-    """Apply ``PATH=VALUE`` overrides (VALUE parsed as YAML) to a raw config mapping."""
+    """Apply ``PATH=VALUE`` overrides (VALUE parsed as YAML) to a raw config mapping (copied:
+    ``data`` is left as it was). A number in PATH indexes a list (``dispersions.0.pct=50``);
+    one past the end of the list, or a name where the file has a list, is a ConfigError
+    naming the ``--set`` item."""
     data = dict(data)
     for item in overrides or []:
         if "=" not in item:
@@ -539,13 +655,28 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> 
             value = yaml.safe_load(raw)
         except yaml.YAMLError as exc:
             raise ConfigError(f"{source}: key '{path}': bad value {raw!r}") from exc
-        node = data
-        for k in keys[:-1]:
-            child = node.get(k)
-            child = dict(child) if isinstance(child, dict) else {}
+        node: Any = data
+        for depth, k in enumerate(keys):
+            last = depth == len(keys) - 1
+            if isinstance(node, list):
+                where = ".".join(keys[:depth])
+                if not k.isdigit():
+                    raise ConfigError(f"{source} {item} (command line): '{where}' is a list: "
+                                      f"give an entry's index (e.g. {where}.0.{keys[-1]})")
+                if int(k) >= len(node):
+                    raise ConfigError(f"{source} {item} (command line): '{where}' has "
+                                      f"{len(node)} entries (0 … {len(node) - 1}): no entry {k}")
+                k = int(k)
+                child = None if last else node[k]
+            else:
+                child = None if last else node.get(k)
+            if last:
+                node[k] = value
+                break
+            child = (dict(child) if isinstance(child, dict) else list(child)
+                     if isinstance(child, list) else {})
             node[k] = child
             node = child
-        node[keys[-1]] = value
     return data
 
 
@@ -556,7 +687,8 @@ def validate(model: type[BaseModel], data: dict, source: str, text: str | None =
     try:
         out = model.model_validate(data)
     except pydantic.ValidationError as err:
-        raise ConfigError(format_validation_error(err, source, text, overrides)) from None
+        raise ConfigError(format_validation_error(err, source, text, overrides,
+                                                  model)) from None
     if isinstance(out, Scenario) and (problems := scenario_problems(out)):
         raise config_error(problems, source, text, overrides)
     return out
@@ -812,8 +944,6 @@ __all__ = ["ConfigError", "Scenario", "load_scenario", "to_params", "resolved_di
 # exactly ±pct, like the uniform shape. Cross-field checks that need the scenario (nominal values,
 # positivity) run in ``check_campaign`` with the error located at the offending key.
 
-from typing import Annotated  # noqa: E402
-
 from marv_jax.numerics import columns as _metrics  # noqa: E402
 
 
@@ -841,6 +971,11 @@ DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed", "grid")
 _FINITE = {"allow_inf_nan": False}
 
 
+def _unknown_path(path: str) -> str:
+    return (f"unknown parameter path '{path}' (a YAML path such as 'aero.cy_alpha'; every one "
+            "is listed by config.scalar_paths())" + did_you_mean(path, scalar_paths()))
+
+
 class _DispersionBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
     path: str | None = Field(None, description="YAML path of one parameter (aero.cy_alpha)")
@@ -853,8 +988,7 @@ class _DispersionBase(BaseModel):
     @classmethod
     def _known_path(cls, v):
         if v is not None and v not in scalar_paths():
-            raise ValueError(f"unknown parameter path '{v}' (a YAML path such as "
-                             "'aero.cy_alpha'; every one is listed by config.scalar_paths())")
+            raise ValueError(_unknown_path(v))
         return v
 
     @pydantic.field_validator("paths")
@@ -865,8 +999,7 @@ class _DispersionBase(BaseModel):
         known = scalar_paths()
         for p in v:
             if p not in known:
-                raise ValueError(f"unknown parameter path '{p}' (a YAML path such as "
-                                 "'aero.cy_alpha'; every one is listed by config.scalar_paths())")
+                raise ValueError(_unknown_path(p))
         if len(set(v)) != len(v):
             raise ValueError("a path appears twice in the group")
         return v
@@ -1026,6 +1159,14 @@ def _override_for(key: str, overrides: typing.Sequence[str]) -> str | None:
     return None
 
 
+def _override_under(key: str, overrides: typing.Sequence[str]) -> str | None:
+    """The last ``--set PATH=VALUE`` item whose PATH lies under ``key`` (it wrote the key)."""
+    for item in reversed(list(overrides)):
+        if item.split("=", 1)[0].strip().startswith(key + "."):
+            return item
+    return None
+
+
 def config_error(problems: list[tuple[tuple, str]], source: str, text: str | None,
                  overrides: typing.Sequence[str] = (), prefix: tuple = ()) -> ConfigError:
     """ConfigError naming, for each problem, the file, the key path and (when the YAML has it)
@@ -1037,10 +1178,12 @@ def config_error(problems: list[tuple[tuple, str]], source: str, text: str | Non
     for loc, msg in problems:
         key = ".".join(str(x) for x in prefix + tuple(loc)) if (loc or prefix) else "(top level)"
         item = _override_for(key, overrides) if loc else None
+        line = yaml_line(text, loc) if loc else None
+        if item is None and loc and line is None:  # a key only the command line wrote into
+            item = _override_under(key, overrides)
         if item is not None:
             lines.append(f"--set {item}: key '{key}' (command line): {msg}")
             continue
-        line = yaml_line(text, loc) if loc else None
         where = f" (line {line})" if line is not None else ""
         lines.append(f"{source}: key '{key}'{where}: {msg}")
     return ConfigError("\n".join(lines))
@@ -1211,7 +1354,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
                        f"{', '.join(DISTRIBUTIONS)})" if e["type"] == "union_tag_invalid"
                        else f"missing 'dist' (one of {', '.join(DISTRIBUTIONS)})")
             else:
-                msg = e["msg"]
+                msg = _error_message(Campaign, e, loc)
             problems.append((loc, msg))
         raise config_error(problems, source, text, overrides) from None
     problems = scenario_problems(c) + check_campaign(c) + grid_problems(c)
