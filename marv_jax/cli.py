@@ -113,6 +113,8 @@ def _run(args) -> int:
     if args.chunk_size is not None:
         overrides.append(f"chunk_size={args.chunk_size}")
     c = config.load_campaign(args.campaign, overrides)  # validated before JAX starts
+    for line in config.campaign_warning_lines(c, args.campaign, overrides):
+        print(f"marv: warning: {line}", file=sys.stderr)
     from marv_jax.store import layout
 
     shard = layout.parse_shard(args.shard) if args.shard else None
@@ -131,7 +133,19 @@ def _run(args) -> int:
         print("marv: interrupted: finished chunks are kept; run the same command again to "
               "resume", file=sys.stderr)
         return 130
+    _warn_common_failure(out)
     return 0
+
+
+def _warn_common_failure(out: Path) -> None:
+    """Warn when every run of the folder ended with the same failure (usually a wrong input)."""
+    from marv_jax.store import results
+
+    runs = results.load_runs(out)
+    if status := results.common_failure(runs):
+        print(f"marv: warning: all {len(runs)} runs in {out} ended '{status}': check the inputs "
+              "(a unit? angles are degrees in YAML) before reading the statistics",
+              file=sys.stderr)
 
 
 def _run_dask(args, c, out: Path, shard) -> int:

@@ -14,6 +14,7 @@ import codecs
 import dataclasses
 import difflib
 import enum
+import functools
 import math
 import typing
 from pathlib import Path
@@ -39,6 +40,7 @@ from marv_jax.model.types import (
     Draws,
     Environment,
     Gust,
+    GustOnset,
     GustShape,
     Handover,
     Initial,
@@ -265,6 +267,11 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                              f"a {g.shape} gust of length {g.length_m:g} m spans {extent:g} m, "
                              f"longer than the flight (≈ {flown:g} m: initial.speed_mps × "
                              "sim.duration_s)"))
+    if (g.shape != GustShape.OFF and g.onset == GustOnset.TIME
+            and g.onset_time_s >= sc.sim.duration_s):
+        problems.append((("gust", "onset_time_s"),
+                         f"the gust starts at t = {g.onset_time_s:g} s, not before the flight "
+                         f"ends (sim.duration_s = {sc.sim.duration_s:g} s): it is never met"))
     steps = sc.turbulence.tick_s / sc.sim.dt_s
     if sc.turbulence.intensity != TurbulenceIntensity.OFF and (
             sc.turbulence.tick_s <= 0 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps)
@@ -864,7 +871,12 @@ def resolved_dict(sc) -> dict:
 
 
 def scalar_paths() -> dict[str, float]:
-    """Every dispersable YAML path → its factor from SI to YAML units."""
+    """Every dispersable YAML path → its factor from SI to YAML units (a fresh copy)."""
+    return dict(_scalar_paths())
+
+
+@functools.cache
+def _scalar_paths() -> dict[str, float]:
     out: dict[str, float] = {}
 
     def walk(cls, prefix):
@@ -1338,6 +1350,146 @@ def _timed_dispersion_problems(c, d, i: int, path: str, field: str) -> list:
     return out
 
 
+def _range_field(d, pick: int = 0) -> str:
+    """The key of a dispersion entry that sets its smallest (``pick`` 0) or largest (1) value,
+    where an error about that value points."""
+    if d.dist == "normal":
+        return "truncate" if d.std > 0 and d.truncate is not None else "mean"
+    return {"relative": "pct", "uniform": ("low", "high")[pick], "choice": "values",
+            "grid": "values", "fixed": "value"}[d.dist]
+
+
+def _set_path(data: dict, path: str, value: float) -> None:
+    node = data
+    for key in path.split(".")[:-1]:
+        child = node.get(key)
+        node[key] = child = dict(child) if isinstance(child, dict) else {}
+        node = child
+    node[path.split(".")[-1]] = value
+
+
+def support_problems(data: dict, c) -> list[tuple[tuple, str]]:
+    """A dispersion's values are validated as a fixed value is (docs/yaml.md): the campaign
+    with an entry's smallest values, then its largest (``dispersion_range``; a group's paths
+    together, as they are drawn), written as the base values of its paths — and the entry
+    a ``fixed`` one at them — must pass every check of the scenario and the campaign (the
+    other entries as they are). Each problem is located at the entry's range key."""
+    problems: list[tuple[tuple, str]] = []
+    for i, d in enumerate(c.dispersions):
+        for end, pick in (("smallest", 0), ("largest", 1)):
+            values = {p: dispersion_range(d, nominal_value(c, p))[pick] for p in d.targets}
+            if not all(math.isfinite(v) for v in values.values()):
+                continue  # an untruncated normal: no end to check
+            sub = {k: v for k, v in data.items()}
+            for path, value in values.items():
+                _set_path(sub, path, value)
+            entries = list(sub["dispersions"])
+            entries[i:i + 1] = [{"path": p, "dist": "fixed", "value": v} for p, v in
+                                values.items()]
+            sub["dispersions"] = entries
+            try:
+                c_end = Campaign.model_validate(sub)
+            except pydantic.ValidationError as err:
+                found = [(_clean_loc(tuple(e["loc"])), e["msg"]) for e in err.errors()]
+            else:
+                found = scenario_problems(c_end) + check_campaign(c_end)
+            at = ", ".join(f"{p} = {v:g}" for p, v in values.items())
+            for loc, msg in found:
+                where = ".".join(str(x) for x in loc)
+                problem = (("dispersions", i, _range_field(d, pick)),
+                           f"its {end} value ({at}) is refused as a fixed value: key "
+                           f"'{where}': {msg}")
+                if problem not in problems:
+                    problems.append(problem)
+    return problems
+
+
+@dataclasses.dataclass(frozen=True)
+class UnitSlip:
+    """A unit a YAML value is easily written in instead of its key's: a key ending in
+    ``suffix`` (degrees, deg/s, metres) holds ``factor`` × the value in the ``other`` unit
+    (radians, rad/s, km). ``telltales`` are values in the other unit that give it away (±π/2,
+    ±π, ±2π for an angle)."""
+
+    suffix: str
+    other: str
+    factor: float
+    telltales: tuple[float, ...] = ()
+
+
+_PI_TELLTALES = tuple(k * math.pi / 2 for k in (1, 2, 3, 4))
+# The one table of implausible ranges (issue 28): a dispersion's range is implausible for its
+# key's unit when it excludes the base value but the range × factor covers it (the value was
+# written in the other unit), or when one of its ends is a tell-tale of the other unit.
+UNIT_SLIPS = (UnitSlip("_deg", "radians", _DEG, _PI_TELLTALES),
+              UnitSlip("_dps", "rad/s", _DEG, _PI_TELLTALES),
+              UnitSlip("_m", "km", 1e3))
+_TELLTALE_RTOL = 1e-3  # an end within 0.1 % of ±π/2, ±π, … is taken for one
+
+
+def unit_slip(path: str, lo: float, hi: float, nominal: float) -> str | None:
+    """Why the range [lo, hi] (YAML units) of a dispersion of ``path`` looks written in another
+    unit (``UNIT_SLIPS``), or None."""
+    slip = next((u for u in UNIT_SLIPS if path.endswith(u.suffix)), None)
+    if slip is None or not (math.isfinite(lo) and math.isfinite(hi)):
+        return None
+    unit = slip.suffix.removeprefix("_")
+    if nominal != 0 and not lo <= nominal <= hi:
+        margin = 0.5 * abs(nominal)
+        if lo * slip.factor - margin <= nominal <= hi * slip.factor + margin:
+            return (f"its range [{lo:g}, {hi:g}] excludes the base value {nominal:g} {unit}, "
+                    f"which the range × {slip.factor:.4g} covers: is it written in "
+                    f"{slip.other}? (the key is in {unit})")
+    for end in (lo, hi):
+        for t in slip.telltales:
+            if end != 0 and math.isclose(abs(end), t, rel_tol=_TELLTALE_RTOL):
+                return (f"its end {end:g} is ±{t:.4g} ({t / math.pi:g} π): is it written in "
+                        f"{slip.other}? (the key is in {unit}: write {end * slip.factor:.4g})")
+    return None
+
+
+# the paths the controller's nominal model takes from the base (to_params' NominalModel)
+_NOMINAL_MODEL = ("vehicle.", "aero.", "atmosphere.density_factor")
+
+
+def campaign_warnings(c) -> list[tuple[tuple, str]]:
+    """What a campaign probably did not mean (warned, not refused; located like a problem): a
+    dispersion's range implausible for its unit (``unit_slip``), and a base value written in
+    the file outside the range of the dispersion that replaces it in every run (``relative``
+    scales the base value instead)."""
+    out: list[tuple[tuple, str]] = []
+    for i, d in enumerate(c.dispersions):
+        for path in d.targets:
+            nominal = nominal_value(c, path)
+            lo, hi = dispersion_range(d, nominal)
+            if d.dist != "relative" and (why := unit_slip(path, lo, hi, nominal)):
+                out.append((("dispersions", i, _range_field(d)), f"'{path}': {why}"))
+            section = c
+            for part in path.split(".")[:-1]:
+                section = getattr(section, part)
+            written = path.split(".")[-1] in section.model_fields_set
+            if d.dist != "relative" and written and not lo <= nominal <= hi:
+                keeps = ("; the controller's nominal model keeps it"
+                         if path.startswith(_NOMINAL_MODEL) else "")
+                out.append((tuple(path.split(".")),
+                            f"the base value {nominal:g} is outside the range [{lo:g}, {hi:g}] "
+                            f"of dispersions.{i}, which replaces it in every run{keeps}"))
+    return out
+
+
+def campaign_warning_lines(c, source: str, overrides: typing.Sequence[str] = ()) -> list[str]:
+    """``campaign_warnings`` as lines naming the file, the key and its line (or the ``--set``
+    item); ``source`` is the campaign file."""
+    warnings = campaign_warnings(c)
+    if not warnings:
+        return []
+    try:
+        _, text = read_yaml(source)
+    except ConfigError:
+        text = None
+    return str(config_error(warnings, source, text, overrides)).splitlines()
+
+
 def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None = None,
                        overrides: typing.Sequence[str] = ()):
     """Validate a raw campaign mapping → ``Campaign`` (ConfigError names file/key/line, or the
@@ -1358,6 +1510,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
             problems.append((loc, msg))
         raise config_error(problems, source, text, overrides) from None
     problems = scenario_problems(c) + check_campaign(c) + grid_problems(c)
+    problems = problems or support_problems(data, c)
     if problems:
         raise config_error(problems, source, text, overrides)
     return c

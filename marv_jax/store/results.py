@@ -151,6 +151,16 @@ def failed_mask(runs: pd.DataFrame, metric: str | None = None) -> np.ndarray:
     return bad
 
 
+def common_failure(runs: pd.DataFrame) -> str | None:
+    """The failure status every one of (at least two) runs ended with, or None: a campaign
+    whose runs all fail alike has usually a wrong input (a unit: radians in a ``_deg`` key),
+    not a finding."""
+    status = runs[STATUS_COLUMN].astype(str)
+    if len(status) < 2 or status.nunique() != 1 or status.iloc[0] == OK:
+        return None
+    return str(status.iloc[0])
+
+
 def _id_ranges(ids: np.ndarray, limit: int = 10) -> str:
     """[0, 1, 2, 7, 9, 10] → '0-2, 7, 9-10' (at most ``limit`` ranges, then '…')."""
     ids = np.unique(ids)

@@ -117,3 +117,121 @@ def test_a_list_index_set_applies_to_that_entry_only():
 def test_a_list_index_set_into_a_scenario_is_blamed_on_the_set_item():
     msg = _error(config.load_scenario, NOMINAL, ["dispersions.0.pct=50"])
     assert msg.startswith("--set dispersions.0.pct=50") and str(NOMINAL) not in msg
+
+
+# --- a dispersion's values validated as a fixed value is (item 5) ----------------------------
+
+_TIME_GUST = ["gust.onset=time", "gust.onset_time_s=5"]
+
+
+def test_a_fixed_gust_onset_after_the_flight_is_refused():
+    msg = _error(config.load_campaign, QUICKSTART, _TIME_GUST[:1] + ["gust.onset_time_s=18"])
+    assert "key 'gust.onset_time_s'" in msg and "never met" in msg
+
+
+@pytest.mark.parametrize(("entry", "words"), [
+    ("15={path: gust.onset_time_s, dist: uniform, low: 0, high: 30}",
+     ["key 'dispersions.15.high'", "largest value (gust.onset_time_s = 30)", "never met"]),
+    ("15={path: gust.onset_time_s, dist: choice, values: [1, 20]}",
+     ["key 'dispersions.15.values'", "gust.onset_time_s = 20"]),
+    ("15={path: gust.onset_time_s, dist: normal, mean: 10, std: 4, truncate: 3}",
+     ["key 'dispersions.15.truncate'", "gust.onset_time_s = 22"]),
+    ("16={path: gust.length_m, dist: uniform, low: 150, high: 70000}",
+     ["largest value (gust.length_m = 70000)", "longer than the flight"]),
+], ids=["uniform", "choice", "normal", "gust-length"])
+def test_a_dispersion_is_refused_where_its_value_would_be_as_fixed(entry, words):
+    sets = _TIME_GUST + [f"dispersions.{entry}"]
+    msg = _error(config.load_campaign, QUICKSTART, sets)
+    for w in words:
+        assert w in msg
+
+
+def test_a_dispersion_inside_the_flight_is_accepted():
+    sets = _TIME_GUST + ["dispersions.15={path: gust.onset_time_s, dist: uniform, low: 0, "
+                         "high: 17}"]
+    assert config.load_campaign(QUICKSTART, sets).dispersions[15].high == 17.0
+
+
+def test_a_group_is_checked_at_its_joint_ends():
+    """A group draws one factor: its paths reach their ends together, and are named so."""
+    sets = ["sim.duration_s=1.0", "gust.length_m=3000",  # flown ≈ 7000 m, the pulse 6000 m
+            "dispersions.16={group: air, paths: [gust.length_m, actuator.omega_a], "
+            "dist: relative, pct: 50}"]
+    msg = _error(config.load_campaign, QUICKSTART, sets)
+    assert "largest value (gust.length_m = 4500, actuator.omega_a = 450)" in msg
+    assert "key 'dispersions.16.pct'" in msg and "smallest" not in msg
+
+
+def test_a_base_value_outside_the_dispersion_that_replaces_it_is_warned_about():
+    c = config.load_campaign(QUICKSTART, ["gust.amplitude_mps=50"])
+    lines = config.campaign_warning_lines(c, str(QUICKSTART), ["gust.amplitude_mps=50"])
+    assert len(lines) == 1 and lines[0].startswith("--set gust.amplitude_mps=50")
+    assert "outside the range [0, 30] of dispersions.15" in lines[0]
+    inside = config.load_campaign(QUICKSTART, ["gust.amplitude_mps=20"])
+    assert config.campaign_warnings(inside) == []
+
+
+# --- a range implausible for its unit (item 4) ----------------------------------------------
+
+@pytest.mark.parametrize(("entry", "words"), [
+    ("22={path: initial.flight_path_deg, dist: normal, mean: -0.1745, std: 0.002, truncate: 3}",
+     ["'initial.flight_path_deg'", "excludes the base value -10 deg", "radians"]),
+    ("13={path: wind.azimuth_deg, dist: uniform, low: 0, high: 6.2832}",
+     ["'wind.azimuth_deg'", "2 π", "write 360"]),
+    ("26={path: initial.alpha_rate_dps, dist: uniform, low: -3.1416, high: 3.1416}",
+     ["rad/s"]),
+    ("20={path: initial.alt_m, dist: uniform, low: 49, high: 51}",
+     ["excludes the base value 50000 m", "km"]),
+], ids=["deg-in-rad", "azimuth-2pi", "dps-pi", "m-in-km"])
+def test_a_range_in_another_unit_is_warned_about(entry, words):
+    sets = [f"dispersions.{entry}"]
+    lines = config.campaign_warning_lines(config.load_campaign(QUICKSTART, sets),
+                                          str(QUICKSTART), sets)
+    assert lines and lines[0].startswith(f"--set dispersions.{entry}")
+    for w in words:
+        assert w in lines[0]
+
+
+def test_no_shipped_campaign_is_warned_about():
+    for path in sorted((ROOT / "campaigns").glob("*.yaml")):
+        if config.is_campaign_file(path):
+            assert config.campaign_warnings(config.load_campaign(path)) == [], path
+
+
+def test_marv_run_warns_of_the_unit_and_of_runs_that_all_fail_alike(tmp_path, capsys,
+                                                                     monkeypatch):
+    """``marv run`` prints the campaign's warnings before it starts, and after it a warning when
+    every run ended with the same failure (the sweep is replaced by a synthetic folder)."""
+    import types
+
+    import support
+
+    from marv_jax.engine import campaign
+
+    def fake_run(c, out, **kw):
+        support.make_results(Path(out), n=8, failures={"trigger_not_reached": 8},
+                             histories=False)
+        return types.SimpleNamespace(status="complete", chunks_done=[0], chunks_total=1,
+                                     chunks_run=1, samples_run=8, interrupted=False,
+                                     timings={"compile_s": 0.0})
+
+    monkeypatch.setattr(campaign, "run_campaign", fake_run)
+    path = support.write_yaml(tmp_path / "c.yaml", support.tiny(dispersions=[
+        {"path": "initial.flight_path_deg", "dist": "uniform", "low": -0.2, "high": -0.15}]))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"marv: warning: {path}: key 'dispersions.0.low'" in err and "radians" in err
+    assert "all 8 runs" in err and "'trigger_not_reached'" in err
+
+
+def test_common_failure_needs_every_run_alike(tmp_path):
+    import support
+
+    from marv_jax.store import results
+
+    same = results.load_runs(support.make_results(tmp_path / "a", n=8, histories=False,
+                                                  failures={"diverged": 8}))
+    mixed = results.load_runs(support.make_results(tmp_path / "b", n=8, histories=False,
+                                                   failures={"diverged": 7}))
+    assert results.common_failure(same) == "diverged"
+    assert results.common_failure(mixed) is None and results.common_failure(same[:1]) is None
