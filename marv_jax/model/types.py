@@ -697,6 +697,9 @@ class MassAxisCommand:
 
 @pytree_dataclass
 class MassCommand:
+    """The open-loop mass command (``MassAxisCommand`` per axis): the y axis's (q_c) always,
+    the z axis's (r_c) with ``controller.kind: open_loop`` in place of the roll law."""
+
     y: MassAxisCommand = MassAxisCommand()
     z: MassAxisCommand = MassAxisCommand()
 
