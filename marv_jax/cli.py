@@ -141,7 +141,10 @@ def _warn_common_failure(out: Path) -> None:
     """Warn when every run of the folder ended with the same failure (usually a wrong input)."""
     from marv_jax.store import results
 
-    runs = results.load_runs(out)
+    try:
+        runs = results.load_runs(out)
+    except results.ResultsError:  # no rows here (a shard without chunks): nothing to say
+        return
     if status := results.common_failure(runs):
         print(f"marv: warning: all {len(runs)} runs in {out} ended '{status}': check the inputs "
               "(a unit? angles are degrees in YAML) before reading the statistics",
@@ -169,6 +172,7 @@ def _run_dask(args, c, out: Path, shard) -> int:
         print("marv: interrupted: finished chunks are kept; run the same command again to "
               "resume", file=sys.stderr)
         return 130
+    _warn_common_failure(out)
     return 0
 
 

@@ -32,6 +32,7 @@ from marv_jax.model.types import (
     Actuator,
     Aero,
     Atmosphere,
+    Bandwidth,
     Command,
     CommandProfile,
     Controller,
@@ -552,15 +553,16 @@ def did_you_mean(key: str, known: typing.Iterable[str]) -> str:
     return ""
 
 
-# Enum values a user may write for a combination of keys: the value → the hint
+# Values a user may write for a switch that it does not have: (section, key) → value → hint
+_TVB = (f"TVB (the time-varying bandwidth) is kind: {ControllerKind.TLC.value} with bandwidth: "
+        f"{Bandwidth.DYNAMIC_PRESSURE.value} (ω_n scheduled on q: tvb_q_ref_pa, omega_n_min); "
+        "tlc_tvb is only `marv compare --controllers`'s name for it")
 _ENUM_HINTS = {
     ("controller", "kind"): {
-        "tlc_tvb": "TVB (the time-varying bandwidth) is kind: tlc with bandwidth: "
-                   "dynamic_pressure (ω_n scheduled on q: tvb_q_ref_pa, omega_n_min)",
-        "tvb": "TVB (the time-varying bandwidth) is kind: tlc with bandwidth: "
-               "dynamic_pressure (ω_n scheduled on q: tvb_q_ref_pa, omega_n_min)",
-        "dob": "the disturbance observer is kind: tlc_dob (its bandwidth: dob_omega)",
-    },
+        "tlc_tvb": _TVB, "tvb": _TVB,
+        "dob": f"the disturbance observer is kind: {ControllerKind.TLC_DOB.value} (its "
+               "bandwidth: dob_omega)"},
+    ("controller", "bandwidth"): {"tvb": _TVB, "tlc_tvb": _TVB},
 }
 
 
