@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax.analysis import stats
 from marv_jax.numerics.columns import METRIC_COLUMNS
-from marv_jax.scenario.config import config_error, read_yaml
+from marv_jax.scenario.config import config_error, error_message, read_yaml
 from marv_jax.store import results as results_mod
 from marv_jax.store.results import ResultsError
 
@@ -170,6 +170,8 @@ def _messages(err: pydantic.ValidationError, source: str, text: str | None,
                    f"(known: {', '.join(STATISTICS)})")
         elif e["type"] == "union_tag_not_found":
             msg = f"missing 'statistic' (one of: {', '.join(STATISTICS)})"
+        else:  # with the known keys an unknown one is close to
+            msg = error_message(BoundsFile, e, _clean_loc(e))
         problems.append((_clean_loc(e), msg))
     return str(config_error(problems, source, text, prefix=prefix))
 

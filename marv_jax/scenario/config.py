@@ -508,9 +508,9 @@ def _step(tp: Any, part: Any) -> Any:
         return args[0] if typing.get_origin(tp) is list and args else None
     members = [typing.get_args(a)[0] if typing.get_origin(a) is Annotated else a for a in args]
     models = [m for m in members if isinstance(m, type) and issubclass(m, BaseModel)]
-    for m in models:  # a discriminated union's tag (a dispersion's dist)
-        tag = m.model_fields.get("dist")
-        if tag is not None and typing.get_args(tag.annotation) == (part,):
+    for m in models:  # a discriminated union's tag (a dispersion's dist, a bound's statistic)
+        if any(typing.get_origin(f.annotation) is Literal
+               and typing.get_args(f.annotation) == (part,) for f in m.model_fields.values()):
             return m
     for m in models:  # Model | None
         if str(part) in m.model_fields:
@@ -566,7 +566,7 @@ _ENUM_HINTS = {
 }
 
 
-def _error_message(model: type[BaseModel], e: dict, loc: tuple) -> str:
+def error_message(model: type[BaseModel], e: dict, loc: tuple) -> str:
     """pydantic's message of the error ``e`` (at the cleaned ``loc``) with a hint: the keys an
     unknown key is close to, the right spelling of a known alias of an enum value."""
     msg = e["msg"]
@@ -589,7 +589,7 @@ def format_validation_error(err: pydantic.ValidationError, source: str, text: st
     problems = []
     for e in err.errors():
         loc = tuple(str(x) for x in e["loc"])
-        problems.append((loc, e["msg"] if model is None else _error_message(model, e, loc)))
+        problems.append((loc, e["msg"] if model is None else error_message(model, e, loc)))
     return str(config_error(problems, source, text, overrides))
 
 
@@ -1508,7 +1508,7 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
                        f"{', '.join(DISTRIBUTIONS)})" if e["type"] == "union_tag_invalid"
                        else f"missing 'dist' (one of {', '.join(DISTRIBUTIONS)})")
             else:
-                msg = _error_message(Campaign, e, loc)
+                msg = error_message(Campaign, e, loc)
             problems.append((loc, msg))
         raise config_error(problems, source, text, overrides) from None
     problems = scenario_problems(c) + check_campaign(c) + grid_problems(c)

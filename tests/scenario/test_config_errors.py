@@ -235,3 +235,16 @@ def test_common_failure_needs_every_run_alike(tmp_path):
                                                    failures={"diverged": 7}))
     assert results.common_failure(same) == "diverged"
     assert results.common_failure(mixed) is None and results.common_failure(same[:1]) is None
+
+
+def test_a_bounds_file_typo_says_what_was_meant(tmp_path):
+    from marv_jax.analysis import check
+    from marv_jax.store.results import ResultsError
+
+    path = tmp_path / "bounds.yaml"
+    path.write_text("bounds:\n  - {metric: overshoot_pct, statistic: quantile, q: 0.99,\n"
+                    "     confidnce: 0.9, limit: 2.25}\n")
+    with pytest.raises(ResultsError) as info:
+        check.load_bounds(path)
+    assert "key 'bounds.0.confidnce' (line 3)" in str(info.value)
+    assert "did you mean 'confidence'?" in str(info.value)
