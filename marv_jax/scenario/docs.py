@@ -195,9 +195,16 @@ def _first_paragraph(cls: type) -> str:
     return _cell((cls.__doc__ or "").strip().split("\n\n")[0])
 
 
+def _docstring(cls: type) -> str:
+    """A class's docstring as Markdown paragraphs (each reflowed to one line)."""
+    text = re.sub(r":\w+:`", "`", (cls.__doc__ or "").strip())  # :class:`X` → `X`
+    paragraphs = re.split(r"\n\s*\n", text)
+    return "\n\n".join(re.sub(r"\s+", " ", p).strip() for p in paragraphs if p.strip())
+
+
 def scenario_reference() -> str:
     """Every key of a scenario file (``config.Scenario``), one table per section (headed by
-    the first paragraph of its parameter class's docstring), and its ``cases:`` list."""
+    its parameter class's docstring), and its ``cases:`` list."""
     top, parts = [], []
     for name, field in config.Scenario.model_fields.items():
         sub = _submodel(field.annotation)
@@ -206,7 +213,7 @@ def scenario_reference() -> str:
                                                    if k != name])
             continue
         cls = config.SECTIONS.get(name, sub)
-        parts.append(f"### `{name}`\n\n{_first_paragraph(cls)}\n\n"
+        parts.append(f"### `{name}`\n\n{_docstring(cls)}\n\n"
                      + table(key_rows(config.Scenario,
                                       skip=[k for k in config.Scenario.model_fields
                                             if k != name])))
