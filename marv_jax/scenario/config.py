@@ -1429,9 +1429,10 @@ UNIT_SLIPS = (UnitSlip("_deg", "radians", _DEG, _PI_TELLTALES),
 _TELLTALE_RTOL = 1e-3  # an end within 0.1 % of ±π/2, ±π, … is taken for one
 
 
-def unit_slip(path: str, lo: float, hi: float, nominal: float) -> str | None:
+def unit_slip(path: str, lo: float, hi: float, nominal: float) -> tuple[int, str] | None:
     """Why the range [lo, hi] (YAML units) of a dispersion of ``path`` looks written in another
-    unit (``UNIT_SLIPS``), or None."""
+    unit (``UNIT_SLIPS``) — with the end it is about (0: lo or the whole range, 1: hi) — or
+    None."""
     slip = next((u for u in UNIT_SLIPS if path.endswith(u.suffix)), None)
     if slip is None or not (math.isfinite(lo) and math.isfinite(hi)):
         return None
@@ -1439,14 +1440,15 @@ def unit_slip(path: str, lo: float, hi: float, nominal: float) -> str | None:
     if nominal != 0 and not lo <= nominal <= hi:
         margin = 0.5 * abs(nominal)
         if lo * slip.factor - margin <= nominal <= hi * slip.factor + margin:
-            return (f"its range [{lo:g}, {hi:g}] excludes the base value {nominal:g} {unit}, "
-                    f"which the range × {slip.factor:.4g} covers: is it written in "
-                    f"{slip.other}? (the key is in {unit})")
-    for end in (lo, hi):
+            return 0, (f"its range [{lo:g}, {hi:g}] excludes the base value {nominal:g} "
+                       f"{unit}, which the range × {slip.factor:.4g} covers: is it written in "
+                       f"{slip.other}? (the key is in {unit})")
+    for pick, end in enumerate((lo, hi)):
         for t in slip.telltales:
             if end != 0 and math.isclose(abs(end), t, rel_tol=_TELLTALE_RTOL):
-                return (f"its end {end:g} is ±{t:.4g} ({t / math.pi:g} π): is it written in "
-                        f"{slip.other}? (the key is in {unit}: write {end * slip.factor:.4g})")
+                return pick, (f"its end {end:g} is ±{t:.4g} ({t / math.pi:g} π): is it written "
+                              f"in {slip.other}? (the key is in {unit}: write "
+                              f"{end * slip.factor:.4g})")
     return None
 
 
@@ -1464,8 +1466,8 @@ def campaign_warnings(c) -> list[tuple[tuple, str]]:
         for path in d.targets:
             nominal = nominal_value(c, path)
             lo, hi = dispersion_range(d, nominal)
-            if d.dist != "relative" and (why := unit_slip(path, lo, hi, nominal)):
-                out.append((("dispersions", i, _range_field(d)), f"'{path}': {why}"))
+            if d.dist != "relative" and (slip := unit_slip(path, lo, hi, nominal)):
+                out.append((("dispersions", i, _range_field(d, slip[0])), f"'{path}': {slip[1]}"))
             section = c
             for part in path.split(".")[:-1]:
                 section = getattr(section, part)

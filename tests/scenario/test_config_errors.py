@@ -177,7 +177,7 @@ def test_a_base_value_outside_the_dispersion_that_replaces_it_is_warned_about():
     ("22={path: initial.flight_path_deg, dist: normal, mean: -0.1745, std: 0.002, truncate: 3}",
      ["'initial.flight_path_deg'", "excludes the base value -10 deg", "radians"]),
     ("13={path: wind.azimuth_deg, dist: uniform, low: 0, high: 6.2832}",
-     ["'wind.azimuth_deg'", "2 π", "write 360"]),
+     ["key 'dispersions.13.high'", "'wind.azimuth_deg'", "2 π", "write 360"]),
     ("26={path: initial.alpha_rate_dps, dist: uniform, low: -3.1416, high: 3.1416}",
      ["rad/s"]),
     ("20={path: initial.alt_m, dist: uniform, low: 49, high: 51}",
