@@ -3,6 +3,7 @@ message that names the file (or the ``--set`` item), the key and what to write i
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -216,6 +217,7 @@ def test_marv_run_warns_of_the_unit_and_of_runs_that_all_fail_alike(tmp_path, ca
                                      timings={"compile_s": 0.0})
 
     monkeypatch.setattr(campaign, "run_campaign", fake_run)
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))  # `marv run` sets it
     path = support.write_yaml(tmp_path / "c.yaml", support.tiny(dispersions=[
         {"path": "initial.flight_path_deg", "dist": "uniform", "low": -0.2, "high": -0.15}]))
     assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
