@@ -16,6 +16,12 @@ NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
 QUICKSTART = ROOT / "campaigns" / "quickstart.yaml"
 
 
+@pytest.fixture(autouse=True)
+def _keep_xla_flags(monkeypatch):
+    """``cli.main`` sets the host device count in XLA_FLAGS in-process: restored after."""
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+
+
 def _error(fn, *args) -> str:
     with pytest.raises(config.ConfigError) as info:
         fn(*args)
@@ -217,7 +223,6 @@ def test_marv_run_warns_of_the_unit_and_of_runs_that_all_fail_alike(tmp_path, ca
                                      timings={"compile_s": 0.0})
 
     monkeypatch.setattr(campaign, "run_campaign", fake_run)
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))  # `marv run` sets it
     path = support.write_yaml(tmp_path / "c.yaml", support.tiny(dispersions=[
         {"path": "initial.flight_path_deg", "dist": "uniform", "low": -0.2, "high": -0.15}]))
     assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
