@@ -1,9 +1,10 @@
 """Helpers shared by the tests of several packages (importable because pytest puts this folder
 on ``sys.path`` for its ``conftest.py``).
 
-- ``make_results`` / ``write_part`` / ``write_histories``: synthetic results directories in the
-  runner's format (runs/part-NNNNN.parquet, histories.parquet, manifest.json), written with
-  pandas, for the analysis tests;
+- ``make_results`` / ``make_grid_store`` / ``write_part`` / ``write_histories``: synthetic
+  results directories in the runner's format (runs/part-NNNNN.parquet, histories.parquet,
+  manifest.json), written with pandas, for the analysis tests (``make_grid_store``: a grid
+  campaign, one cell per combination of the axes' values);
 - ``TINY`` / ``tiny`` / ``write_yaml`` / ``read_rows`` / ``assert_rows_equal`` / ``marv``: one
   tiny campaign (0.3 s of flight) and its comparisons, for the engine and study tests.
 """
@@ -14,6 +15,7 @@ import copy
 import math
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +126,55 @@ def write_histories(path: Path, runs: pd.DataFrame, first: int = 8, worst: int =
         df.insert(0, "sample_id", np.int64(sid))
         frames.append(df)
     io.write_parquet(Path(path) / "histories.parquet", pd.concat(frames, ignore_index=True))
+
+
+def make_grid_store(path: Path, axes: dict[str, Sequence[float]], repeats: int, *,
+                    fail: dict[int, int] | None = None, overshoot: dict[int, float] | None = None,
+                    seed: int = 0, bounds: list | None = None, histories: bool = False) -> Path:
+    """A synthetic grid campaign's results in the runner's format: one ``dist: grid`` axis per
+    entry of ``axes`` (path → values) and ``aero.cy_alpha`` drawn, sample i in cell
+    i mod n_cells (row-major, the last axis fastest), ``repeats`` runs a cell.
+
+    ``fail``: cell → how many of its runs (its first repeats) are 'diverged' (finite metrics,
+    overshoot 500 %); ``overshoot``: cell → a shift added to that cell's overshoot_pct."""
+    path = Path(path)
+    rng = np.random.default_rng(seed)
+    shape = tuple(len(v) for v in axes.values())
+    n_cells = math.prod(shape)
+    n = repeats * n_cells
+    ids = np.arange(n)
+    cell = ids % n_cells
+    at = np.unravel_index(cell, shape)
+    cols = {p: np.asarray(v, dtype=float)[at[a]] for a, (p, v) in enumerate(axes.items())}
+    inp = pd.DataFrame({"aero.cy_alpha": 1.94 * rng.uniform(0.7, 1.3, n),
+                        "atmosphere.density_factor": rng.uniform(0.9, 1.1, n)})
+    met = _metrics(inp, rng)
+    for c, shift in (overshoot or {}).items():
+        met.loc[cell == c, "overshoot_pct"] += shift
+    status = np.array(["ok"] * n, dtype=object)
+    for c, count in (fail or {}).items():
+        hit = ids[cell == c][:count]
+        status[hit] = "diverged"
+        met.loc[hit, "overshoot_pct"] = 500.0
+    runs = pd.concat([pd.DataFrame({"sample_id": ids.astype(np.int64),
+                                    "status": status.astype(str)}),
+                      pd.DataFrame(cols), inp, met], axis=1)
+    for k, lo in enumerate(range(0, n, 100)):
+        write_part(path, k, runs.iloc[lo:lo + 100])
+    if histories:
+        write_histories(path, runs)
+    dispersions = [{"path": p, "dist": "grid", "values": list(map(float, v))}
+                   for p, v in axes.items()]
+    dispersions += [{"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
+                    {"path": "atmosphere.density_factor", "dist": "relative", "pct": 10}]
+    campaign = {"name": "synthetic_grid", "sampler": "grid", "samples": n,
+                "dispersions": dispersions}
+    if bounds is not None:
+        campaign["bounds"] = bounds
+    io.write_json(path / "manifest.json", {
+        "campaign": campaign, "config_hash": HASH, "sampler": "grid", "samples": n,
+        "dispersed": [*axes, "aero.cy_alpha", "atmosphere.density_factor"]})
+    return path
 
 
 TINY = {

@@ -17,6 +17,7 @@ if "ipykernel" not in sys.modules:  # files from the command line; a notebook ke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import PercentFormatter  # noqa: E402
 
 from marv_jax.analysis import stats  # noqa: E402
 from marv_jax.analysis.markdown import failed_text, format_number, pct_text  # noqa: E402
@@ -320,8 +321,13 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
     return finish_figure(fig, path)
 
 
-def cell_text(k: int, n: int, upper: float) -> str:
-    return f"{k}/{n}\n≤ {pct_text(upper)}" if n else "no runs"
+def cell_text(k: int, n: int, confidence: float = CONFIDENCE) -> str:
+    """A P(failure) map cell: 'failures/runs' and the two-sided Clopper–Pearson interval at
+    ``confidence`` (``stats.clopper_pearson``), in percent."""
+    if not n:
+        return "no runs"
+    lo, hi = stats.clopper_pearson(int(k), int(n), confidence, two_sided=True)
+    return f"{k}/{n}\n{pct_text(lo).removesuffix(' %')}–{pct_text(hi)}"
 
 
 def _grid_image(table: pd.DataFrame, x: GridAxis, y: GridAxis, column: str) -> np.ndarray:
@@ -336,7 +342,9 @@ def _grid_image(table: pd.DataFrame, x: GridAxis, y: GridAxis, column: str) -> n
 
 def _heat_map(table, x: GridAxis, y: GridAxis, column: str, texts: np.ndarray, *, cmap: str,
               vmin: float | None, vmax: float | None, cbar: str, title: str, path,
-              dark_high: bool = True):
+              dark_high: bool = True, percent: bool = False):
+    """``table[column]`` over two axes, each cell written ``texts``; ``percent``: a fraction,
+    its colour bar in percent."""
     z = _grid_image(table, x, y, column)
     fig, ax = plt.subplots(figsize=(max(5.5, 1.05 * len(x.values) + 2.5),
                                     max(4.0, 0.8 * len(y.values) + 2.0)))
@@ -354,7 +362,9 @@ def _heat_map(table, x: GridAxis, y: GridAxis, column: str, texts: np.ndarray, *
     ax.set_yticks(range(len(y.values)), [format_number(v) for v in y.values])
     ax.set_xlabel(x.label)
     ax.set_ylabel(y.label)
-    fig.colorbar(im, ax=ax, label=cbar)
+    bar = fig.colorbar(im, ax=ax, label=cbar)
+    if percent:
+        bar.ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0, decimals=0))
     ax.set_title(title, fontsize=9)
     return finish_figure(fig, path)
 
@@ -371,18 +381,19 @@ def _texts(table, x: GridAxis, y: GridAxis, fmt) -> np.ndarray:
 def plot_failure_map(table: pd.DataFrame, axes: Sequence[GridAxis], path=None, *,
                      confidence: float = CONFIDENCE):
     """P(failure) per cell of :func:`map_table`: a heat map over two axes (x = ``axes[0]``,
-    y = ``axes[1]``), each cell annotated 'failures/runs' and '≤ upper' (the one-sided
-    Clopper–Pearson bound); over one axis, p̂ against the axis values with bars up to the
-    bound. Returns the figure (saved and closed when ``path``)."""
+    y = ``axes[1]``) of p̂ on a fixed 0–100 % colour scale (one failure in 20 is a pale
+    5 %, never the darkest red), each cell annotated 'failures/runs' and its two-sided
+    Clopper–Pearson interval at ``confidence`` (:func:`cell_text`); over one axis, p̂ against
+    the axis values with bars up to the one-sided bound (``cp_upper``), in percent. Returns the
+    figure (saved and closed when ``path``)."""
     conf = f"{confidence * 100:g} %"
     if len(axes) == 2:
         x, y = axes
-        texts = _texts(table, x, y, lambda r: cell_text(r["failures"], r["n"], r["cp_upper"]))
-        peak = float(np.nanmax(table["p_hat"])) if table["n"].gt(0).any() else 0.0
-        return _heat_map(table, x, y, "p_hat", texts, cmap="Reds", vmin=0.0,
-                         vmax=peak if peak > 0 else 1.0, cbar="P(failure) estimate p̂",
-                         title=f"P(failure) per cell: failures/runs and ≤ the one-sided\n"
-                               f"{conf} Clopper–Pearson upper bound", path=path)
+        texts = _texts(table, x, y, lambda r: cell_text(r["failures"], r["n"], confidence))
+        return _heat_map(table, x, y, "p_hat", texts, cmap="Reds", vmin=0.0, vmax=1.0,
+                         cbar="P(failure) estimate p̂ (fixed 0–100 % scale)", percent=True,
+                         title=f"P(failure) per cell: failures/runs and the two-sided\n"
+                               f"{conf} Clopper–Pearson interval", path=path)
     (x,) = axes
     t = table.sort_values(x.column, kind="mergesort")
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -396,6 +407,7 @@ def plot_failure_map(table: pd.DataFrame, axes: Sequence[GridAxis], path=None, *
                         xytext=(5, -12), fontsize=7)
     ax.set_ylim(0.0, min(1.0, max(float(np.nanmax(up)) if np.isfinite(up).any() else 1.0,
                                   1e-3) * 1.15))
+    ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
     ax.set_xlabel(x.label)
     ax.set_ylabel("P(failure)")
     ax.grid(alpha=0.3)

@@ -222,7 +222,10 @@ def _map_markdown(runs: pd.DataFrame, all_axes: Sequence[GridAxis], axes: Sequen
           + " × ".join(f"`{a.label}`" for a in axes)
           + (", pooled over " + ", ".join(f"`{a.label}`" for a in others) if others else "")
           + f" and every repeat: failures/runs (a failure: status other than 'ok') and the "
-          f"one-sided {pct} Clopper–Pearson upper bound. The cells are `{MAP_FILE}`.", ""]
+          f"one-sided {pct} Clopper–Pearson upper bound. The cells are `{MAP_FILE}`."
+          + (f" The map `{MAP_FAILURE_PNG}` colours p̂ on a fixed 0–100 % scale and writes in "
+             f"each cell its failures/runs and the two-sided {pct} Clopper–Pearson interval."
+             if len(axes) == 2 else ""), ""]
     outside = len(runs) - int(table["n"].sum())
     if outside:
         md += [f"- **{outside} runs hold axis values outside the manifest's grid** and are in "
