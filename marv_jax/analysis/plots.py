@@ -1,7 +1,8 @@
 """The campaign report's figures (matplotlib, headless): the overshoot histogram and ECDF,
 zoomed on the healthy runs, with both Wilks bounds labelled; the roll envelope of the saved
-histories; the inputs scatter; the P(failure) and metric maps of a grid campaign. Failed runs
-never set an axis: they are counted in the legend (or drawn on their own panel)."""
+histories; the inputs scatter (the healthy runs, and P(failure) against each input in a
+second row); the P(failure) map of a grid campaign (a fixed 0–100 % scale) and its metric map.
+Failed runs never set an axis: they are counted in the legend (or drawn on their own panel)."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from marv_jax.analysis.tables import (  # noqa: E402
     OVERSHOOT,
     PAPER_OVERSHOOT_LIMITS_PCT,
     GridAxis,
+    binned_failures,
     sensitivity_ranking,
 )
 from marv_jax.numerics.columns import METRIC_LABELS  # noqa: E402
@@ -291,11 +293,25 @@ def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None
     return finish_figure(fig, path)
 
 
+def _healthy_ylim(ax, y: np.ndarray) -> None:
+    """y range from the healthy values ``y`` only (a failed run's 500 % sets no axis)."""
+    y = y[np.isfinite(y)]
+    if y.size:
+        lo, hi = float(y.min()), float(y.max())
+        pad = 0.06 * ((hi - lo) or abs(hi) or 1.0)
+        ax.set_ylim(lo - pad, hi + pad)
+
+
 def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=None, *,
                              metric: str = OVERSHOOT, k: int = 3,
-                             ranking: pd.DataFrame | None = None):
-    """``metric`` against the ``k`` most influential inputs (by |PRCC|); failed runs with a
-    finite value are marked ×. None when there are no inputs."""
+                             ranking: pd.DataFrame | None = None,
+                             confidence: float = CONFIDENCE):
+    """``metric`` against the ``k`` most influential inputs (by |PRCC|), top row: the healthy
+    runs only, on their own scale. When some run failed (``failed_mask(runs, metric)``), a
+    second row: P(failure) against each of the same inputs, the runs binned
+    (:func:`tables.binned_failures`: equal counts, or one bin per value of a grid axis), p̂ with
+    its two-sided Clopper–Pearson interval at ``confidence``, in percent. The failed runs set no
+    axis of the top row. None when there are no inputs."""
     if not inputs:
         return None
     ranking = sensitivity_ranking(runs, inputs, metric) if ranking is None else ranking
@@ -304,20 +320,45 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
         top = ranking.head(k)
     bad = failed_mask(runs, metric)
     y = runs[metric].to_numpy(dtype=float)
-    fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 4), squeeze=False)
-    for ax, (_, row) in zip(axes[0], top.iterrows(), strict=True):
+    rows = 2 if bad.any() else 1
+    fig, axes = plt.subplots(rows, len(top), figsize=(4.2 * len(top), 4 * rows), squeeze=False)
+    conf = f"{confidence * 100:g} %"
+    for j, (_, row) in enumerate(top.iterrows()):
+        ax = axes[0][j]
         x = runs[row["input"]].to_numpy(dtype=float)
-        ax.scatter(x[~bad], y[~bad], s=8, alpha=0.6, color="C0", label="healthy")
-        fin = bad & np.isfinite(y)
-        if fin.any():
-            ax.scatter(x[fin], y[fin], s=20, marker="x", color="C3", label="failed")
+        ax.scatter(x[~bad], y[~bad], s=8, alpha=0.6, color="C0",
+                   label=f"healthy runs (n = {int((~bad).sum())})")
+        _healthy_ylim(ax, y[~bad])
         ax.set_xlabel(row["input"])
         ax.set_title(f"ρ = {format_number(row['spearman'])}, PRCC = "
-                     f"{format_number(row['prcc'])}", fontsize=9)
+                     f"{format_number(row['prcc'])} (healthy runs)", fontsize=9)
         ax.grid(alpha=0.3)
+        if rows == 1:
+            continue
+        ax2 = axes[1][j]
+        b = binned_failures(runs, row["input"], metric, confidence)
+        p = b["p_hat"].to_numpy(float)
+        ax2.errorbar(b["x_mid"], p, yerr=[p - b["cp_low"].to_numpy(float),
+                                          b["cp_high"].to_numpy(float) - p],
+                     xerr=[b["x_mid"] - b["x_lo"], b["x_hi"] - b["x_mid"]], fmt="o", ms=4,
+                     color="C3", ecolor="C3", elinewidth=1.0, capsize=3,
+                     label=f"p̂ per bin, two-sided {conf} CP interval")
+        for r in b.itertuples():
+            ax2.annotate(f"{r.failures}/{r.n}", (r.x_mid, r.p_hat), textcoords="offset points",
+                         xytext=(4, 4), fontsize=7)
+        top_y = float(b["cp_high"].max()) if len(b) else 1.0
+        ax2.set_ylim(0.0, min(1.0, max(top_y, 1e-3) * 1.12))
+        ax2.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
+        ax2.set_xlim(ax.get_xlim())
+        ax2.set_xlabel(row["input"])
+        ax2.grid(alpha=0.3)
     axes[0][0].set_ylabel(metric_label(metric))
     if bad.any():
-        axes[0][0].legend(fontsize=8)
+        axes[0][0].plot([], [], ls="none", marker="x", color="C3",
+                        label=f"{int(bad.sum())} failed runs: not drawn, P(failure) below")
+        axes[1][0].set_ylabel(f"P(failure) [{int(bad.sum())} of {len(runs)} runs]")
+        axes[1][0].legend(fontsize=8, loc="upper left")
+    axes[0][0].legend(fontsize=8)
     return finish_figure(fig, path)
 
 

@@ -508,9 +508,15 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
         md += ["![overshoot histogram](overshoot_hist.png)", "",
                "![overshoot ECDF](overshoot_ecdf.png)", ""]
         if inputs and plot_sensitivity_scatter(runs, inputs, out / "overshoot_vs_inputs.png",
-                                               ranking=ranking) is not None:
+                                               ranking=ranking,
+                                               confidence=confidence) is not None:
             md += ["![overshoot against the most influential inputs](overshoot_vs_inputs.png)",
                    ""]
+            if n_failed:
+                md += [f"The scatter's top row holds the {n - n_failed} healthy runs on their "
+                       f"own scale; its second row is P(failure) against the same inputs, the "
+                       f"runs binned, with the two-sided {pct} Clopper–Pearson interval of each "
+                       "bin.", ""]
     if res.histories is not None and len(res.histories):
         plot_roll_envelope(res.histories, runs, out / "roll_envelope.png")
         md += ["![roll envelope](roll_envelope.png)", ""]

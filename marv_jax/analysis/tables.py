@@ -392,3 +392,41 @@ def map_table(runs: pd.DataFrame, axes: Sequence[GridAxis], metric: str | None =
             row["n_excluded"] = s["failed"]
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+FAILURE_BINS = 8  # bins of an input for P(failure) against it (fewer distinct values: one each)
+
+
+def binned_failures(runs: pd.DataFrame, column: str, metric: str | None = None,
+                    confidence: float = CONFIDENCE, bins: int = FAILURE_BINS) -> pd.DataFrame:
+    """P(failure) against one input: the runs in ``bins`` bins of equal count of
+    ``runs[column]`` (one bin per value when it takes at most ``bins`` distinct values), a
+    failure by ``results.failed_mask(runs, metric)`` (status not 'ok', or a non-finite
+    ``metric``). One row per bin: ``x_lo``, ``x_hi`` (the bin's smallest and largest input),
+    ``x_mid`` (their mean), ``n``, ``failures``, ``p_hat`` and the two-sided Clopper–Pearson
+    interval ``cp_low``, ``cp_high`` at ``confidence``."""
+    x = runs[column].to_numpy(dtype=float)
+    bad = failed_mask(runs, metric)
+    finite = np.isfinite(x)
+    x, bad = x[finite], bad[finite]
+    distinct = np.unique(x)
+    if distinct.size <= bins:
+        which = np.searchsorted(distinct, x)
+        groups = range(distinct.size)
+    else:
+        order = np.argsort(x, kind="mergesort")
+        which = np.empty(x.size, dtype=np.int64)
+        which[order] = np.arange(x.size) * bins // x.size  # equal counts (± 1)
+        groups = range(bins)
+    rows = []
+    for g in groups:
+        sel = which == g
+        n, k = int(sel.sum()), int(bad[sel].sum())
+        if n == 0:
+            continue
+        lo, hi = stats.clopper_pearson(k, n, confidence, two_sided=True)
+        x_lo, x_hi = float(x[sel].min()), float(x[sel].max())
+        rows.append({"x_lo": x_lo, "x_hi": x_hi, "x_mid": 0.5 * (x_lo + x_hi), "n": n,
+                     "failures": k, "p_hat": k / n, "cp_low": lo, "cp_high": hi})
+    return pd.DataFrame(rows, columns=["x_lo", "x_hi", "x_mid", "n", "failures", "p_hat",
+                                       "cp_low", "cp_high"])

@@ -6,11 +6,14 @@ scatter's scale. Synthetic results folders only (``support.make_grid_store``,
 from __future__ import annotations
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
-from support import make_grid_store
+from support import INPUTS, make_grid_store, make_results
 
 from marv_jax.analysis import markdown, plots, stats, tables
 from marv_jax.store import results
+
+_PAD = 0.1  # of the healthy runs' range: more than the 6 % margin the scatter adds either side
 
 AXES_9 = {"initial.wx_dps": [0.5, 1.5, 3.0], "initial.wy_dps": [0.0, 1.5, 3.0]}
 
@@ -56,3 +59,45 @@ def test_failure_map_has_a_fixed_0_to_100_pct_scale_and_cp_bounds_in_its_cells(t
     fig.canvas.draw()
     ticks = [t.get_text() for t in bar.get_yticklabels() if t.get_text()]
     assert ticks[0] == "0%" and ticks[-1] == "100%", ticks
+
+
+# --- item 13: the inputs scatter ------------------------------------------------------------------
+
+def test_scatter_scales_the_healthy_runs_and_shows_p_failure_against_each_input(tmp_path):
+    # Fails if the failed runs (a finite 500 %) set the scatter's y axis, or if the failures are
+    # not shown as P(failure) against each input: binned, each bin's k/n and its two-sided
+    # Clopper–Pearson interval (stats.clopper_pearson).
+    over = np.r_[np.linspace(1.0, 2.0, 288), np.full(12, 500.0)]
+    path = make_results(tmp_path / "r", 300, failures={"diverged": 12}, histories=False,
+                        overshoot=over)
+    runs = results.load_runs(path)
+    bad = results.failed_mask(runs, "overshoot_pct")
+    assert bad.sum() == 12 and np.isfinite(runs["overshoot_pct"]).all()
+    fig = plots.plot_sensitivity_scatter(runs, list(INPUTS), k=3)
+    healthy = runs.loc[~bad, "overshoot_pct"]
+    span = healthy.max() - healthy.min()
+    top = fig.axes[:3]
+    for ax in top:
+        lo, hi = ax.get_ylim()
+        assert healthy.min() - _PAD * span <= lo <= healthy.min()
+        assert healthy.max() <= hi <= healthy.max() + _PAD * span
+    assert len(fig.axes) == 6  # a second row of three: P(failure)
+    for ax in fig.axes[3:]:
+        name = ax.get_xlabel()
+        b = tables.binned_failures(runs, name, "overshoot_pct", 0.95)
+        assert b["n"].sum() == 300 and b["failures"].sum() == 12
+        assert len(b) == tables.FAILURE_BINS
+        for r in b.itertuples():
+            assert (r.cp_low, r.cp_high) == stats.clopper_pearson(r.failures, r.n, 0.95,
+                                                                   two_sided=True)
+        assert {t.get_text() for t in ax.texts} == {f"{r.failures}/{r.n}"
+                                                    for r in b.itertuples()}
+        assert ax.get_ylim()[0] == 0.0 and ax.get_ylim()[1] <= 1.0
+    # no failed run: one row, and a grid axis is binned one bin per value
+    clean = results.load_runs(make_results(tmp_path / "c", 100, histories=False))
+    assert len(plots.plot_sensitivity_scatter(clean, list(INPUTS), k=2).axes) == 2
+    res, _ = _store(tmp_path / "g", AXES_9, 5, fail={2: 5})
+    b = tables.binned_failures(res.runs, "initial.wx_dps", "overshoot_pct")
+    assert b["x_mid"].tolist() == AXES_9["initial.wx_dps"] and (b["n"] == 15).all()
+    assert b["failures"].tolist() == [5, 0, 0]  # cell 2 is wx 0.5, wy 3
+    assert b["cp_high"].iloc[0] == stats.clopper_pearson(5, 15, 0.95, two_sided=True)[1]
