@@ -18,7 +18,7 @@ if "ipykernel" not in sys.modules:  # files from the command line; a notebook ke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from matplotlib.ticker import PercentFormatter  # noqa: E402
+from matplotlib.ticker import MaxNLocator, PercentFormatter  # noqa: E402
 
 from marv_jax.analysis import stats  # noqa: E402
 from marv_jax.analysis.markdown import failed_text, format_number, pct_text  # noqa: E402
@@ -26,7 +26,9 @@ from marv_jax.analysis.tables import (  # noqa: E402
     CONFIDENCE,
     OVERSHOOT,
     PAPER_OVERSHOOT_LIMITS_PCT,
+    PER_CELL_MAX,
     GridAxis,
+    GridCells,
     binned_failures,
     sensitivity_ranking,
 )
@@ -115,13 +117,31 @@ def _draw_bounds(ax, bounds, labels, any_failed: bool) -> list[float]:
     return marks
 
 
+def _pooled_note(cells: GridCells | None) -> str:
+    """A pooled figure's title line for a grid campaign of more cells than are drawn."""
+    if cells is None or len(cells) <= PER_CELL_MAX:
+        return ""
+    return (f"\npooled over all {len(cells)} grid cells (more than {PER_CELL_MAX} to draw one by "
+            "one): per cell, see the map")
+
+
+def _per_cell(cells: GridCells | None) -> bool:
+    return cells is not None and 1 < len(cells) <= PER_CELL_MAX
+
+
 def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
                              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
-                             tolerance: tuple[float, float] = (0.99, 0.90)):
+                             tolerance: tuple[float, float] = (0.99, 0.90),
+                             cells: GridCells | None = None):
     """Histogram of the healthy runs, zoomed on them, with the Wilks bound over the healthy runs
     and with the failed runs at +∞ (both labelled, the numbers of summary.md), the paper's
     limits as lines when in range or as a note when far off-scale; the failed runs are counted
-    in the legend and never set an axis. Returns the figure (saved and closed when ``path``)."""
+    in the legend and never set an axis. A grid campaign's ``cells`` (:func:`tables.grid_cells`)
+    up to :data:`tables.PER_CELL_MAX`: one panel per cell (:func:`plot_histogram_per_cell`);
+    more: the pooled histogram, its title saying so. Returns the figure (saved and closed when
+    ``path``)."""
+    if _per_cell(cells):
+        return plot_histogram_per_cell(runs, cells, path, metric=metric, limits=limits)
     bad = failed_mask(runs, metric)
     ok = runs[metric].to_numpy(dtype=float)[~bad]
     tb, tb_all, text, text_all = _bound_labels(runs, metric, tolerance)
@@ -138,19 +158,72 @@ def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVE
     _zoom(ax, ok, marks, limits, metric, show_limits=True)
     ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("runs")
-    ax.set_title(f"{metric}: {len(runs)} runs, {int(bad.sum())} failed", fontsize=10)
+    ax.set_title(f"{metric}: {len(runs)} runs, {int(bad.sum())} failed" + _pooled_note(cells),
+                 fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
+    return finish_figure(fig, path)
+
+
+def plot_histogram_per_cell(runs: pd.DataFrame, cells: GridCells, path=None, *,
+                            metric: str = OVERSHOOT,
+                            limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
+    """Small multiples: one histogram of the healthy runs per grid cell, on one shared x range
+    (the healthy runs of every cell, :func:`_zoom`), the paper's limits as lines when in range;
+    each panel's title names its cell and counts its runs and failed runs (never drawn)."""
+    bad = failed_mask(runs, metric)
+    x = runs[metric].to_numpy(dtype=float)
+    ncols = min(4, len(cells))
+    nrows = -(-len(cells) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols, 2.5 * nrows + 0.6),
+                             sharex=True, squeeze=False)
+    healthy = x[~bad & (cells.index >= 0)]
+    edges = (np.histogram_bin_edges(healthy, bins=min(30, max(8, int(np.sqrt(healthy.size)))))
+             if healthy.size else 10)
+    for i, ax in enumerate(axes.ravel()):
+        if i >= len(cells):
+            ax.set_visible(False)
+            continue
+        sel = cells.index == i
+        ok = x[sel & ~bad]
+        if ok.size:
+            ax.hist(ok, bins=edges, color="C0", alpha=0.8, edgecolor="white")
+        ax.set_title(f"{cells.labels[i]}\n{int(sel.sum())} runs, {int((sel & bad).sum())} failed"
+                     " (not drawn)", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+    first = axes[0][0]
+    _zoom(first, healthy, [], limits, metric, show_limits=False)
+    lo, hi = first.get_xlim()
+    for ax in axes.ravel()[:len(cells)]:
+        for limit, style in zip(limits, ("--", "-"), strict=False):
+            if lo <= limit <= hi:
+                ax.axvline(limit, color="k", ls=style, lw=1.0)
+    for ax in axes[-1]:
+        ax.set_xlabel(metric_label(metric), fontsize=8)
+    for row in axes:
+        row[0].set_ylabel("runs", fontsize=8)
+    shown = [f"{v:g}{_unit(metric)}" for v in limits if lo <= v <= hi]
+    fig.suptitle(f"{metric} per grid cell: {len(runs)} runs in {len(cells)} cells, "
+                 f"{int(bad.sum())} failed" + (f"; paper limits {', '.join(shown)} (black)"
+                                               if shown else ""), fontsize=10)
     return finish_figure(fig, path)
 
 
 def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
               confidence: float = CONFIDENCE,
               limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
-              tolerance: tuple[float, float] = (0.99, 0.90)):
+              tolerance: tuple[float, float] = (0.99, 0.90),
+              cells: GridCells | None = None):
     """Empirical CDF over *all* runs, failed runs at +∞ (the curve ends at 1 − failed/n, a
     labelled line), with the simultaneous DKW band at ``confidence``; zoomed on the healthy
-    runs and the cov/conf bounds, the paper's limits as lines or an off-scale note."""
+    runs and the cov/conf bounds, the paper's limits as lines or an off-scale note. A grid
+    campaign's ``cells`` up to :data:`tables.PER_CELL_MAX`: one curve per cell
+    (:func:`plot_ecdf_per_cell`); more: the pooled curve, its title saying so."""
+    if _per_cell(cells):
+        return plot_ecdf_per_cell(runs, cells, path, metric=metric, confidence=confidence,
+                                  limits=limits)
     x = runs[metric].to_numpy(dtype=float).copy()
     bad = failed_mask(runs, metric)
     x[bad] = np.inf
@@ -175,8 +248,50 @@ def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("fraction of runs ≤ x")
-    ax.set_title(f"{metric}: empirical CDF", fontsize=10)
+    ax.set_title(f"{metric}: empirical CDF" + _pooled_note(cells), fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return finish_figure(fig, path)
+
+
+def plot_ecdf_per_cell(runs: pd.DataFrame, cells: GridCells, path=None, *,
+                       metric: str = OVERSHOOT, confidence: float = CONFIDENCE,
+                       limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
+    """One empirical CDF per grid cell over all its runs, its failed runs at +∞ (each curve ends
+    at 1 − failed/n of its cell, said in its legend entry); zoomed on the healthy runs, the
+    paper's limits as lines or an off-scale note. No DKW band is drawn: the title gives its
+    half-width at the smallest cell's n."""
+    x = runs[metric].to_numpy(dtype=float).copy()
+    bad = failed_mask(runs, metric)
+    x[bad] = np.inf
+    fig, ax = plt.subplots(figsize=(8.5, 5.2))
+    colors = matplotlib.colormaps["tab20" if len(cells) > 10 else "tab10"]
+    counts = cells.counts()
+    for i, label in enumerate(cells.labels):
+        sel = cells.index == i
+        if not sel.any():
+            ax.plot([], [], color="0.6", label=f"{label}: no runs")
+            continue
+        xs, F = stats.ecdf(x[sel])
+        fin = np.isfinite(xs)
+        k = int((sel & bad).sum())
+        text = f"{label}: {k}/{int(sel.sum())} failed"
+        if fin.any():
+            ax.step(np.r_[min(xs[fin][0], 0.0), xs[fin]], np.r_[0.0, F[fin]], where="post",
+                    color=colors(i % colors.N), lw=1.2, label=text)
+        else:
+            ax.plot([], [], color=colors(i % colors.N), label=text + " (every run)")
+    _zoom(ax, x[~bad & (cells.index >= 0)], [], limits, metric,
+          show_limits=metric == OVERSHOOT)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(metric_label(metric))
+    ax.set_ylabel("fraction of the cell's runs ≤ x")
+    small = int(counts[counts > 0].min()) if (counts > 0).any() else 0
+    band = (f"; {confidence * 100:g} % DKW half-width at the smallest cell's n = {small}: "
+            f"±{stats.ecdf_band(small, confidence):.2f}") if small else ""
+    ax.set_title(f"{metric}: empirical CDF per grid cell ({len(cells)} cells, failed runs at "
+                 f"+∞){band}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7, ncol=2 if len(cells) > 6 else 1)
     ax.grid(alpha=0.3)
     return finish_figure(fig, path)
 

@@ -10,7 +10,9 @@ them as exceedances; empirical CDFs put them at ``+inf`` (the curve ends below 1
 
 A grid campaign (``sampler: grid``) also gets a "Map" section: P(failure) per cell of two grid
 axes with its one-sided Clopper–Pearson upper bound (``map.csv``, ``map_failure.png``; a line
-plot for one axis), and optionally a metric's statistic per cell (``map_metric.png``).
+plot for one axis), and optionally a metric's statistic per cell (``map_metric.png``). Its
+overshoot histogram and ECDF are drawn cell by cell up to ``tables.PER_CELL_MAX`` cells of the
+full factorial; above, they pool every cell, and their titles and summary.md say so.
 """
 
 from __future__ import annotations
@@ -45,12 +47,15 @@ from marv_jax.analysis.tables import (
     ONSET_PHASE,
     OVERSHOOT,
     PAPER_OVERSHOOT_LIMITS_PCT,
+    PER_CELL_MAX,
     QUANTILES,
     GridAxis,
+    GridCells,
     exceedance_table,
     failure_mode_counts,
     failure_modes_table,
     grid_axes,
+    grid_cells,
     manifest_sampler,
     map_table,
     metric_summaries,
@@ -255,6 +260,22 @@ def _map_markdown(runs: pd.DataFrame, all_axes: Sequence[GridAxis], axes: Sequen
             md += [md_table(cols, rows), ""]
     md += [f"![{alt}]({name})" + "\n" for alt, name in figures]
     return md
+
+
+def _per_cell_note(cells: GridCells | None) -> list[str]:
+    """What the histogram and the ECDF of a grid campaign show: its cells one by one (up to
+    :data:`PER_CELL_MAX`), or all of them pooled."""
+    if cells is None:
+        return []
+    if len(cells) <= 1:
+        return [f"A grid campaign of {len(cells)} cell: the figures below are its runs.", ""]
+    if len(cells) <= PER_CELL_MAX:
+        return [f"A grid campaign of {len(cells)} cells: the histogram has one panel per cell "
+                "and the ECDF one curve per cell (each cell's failed runs at +∞).", ""]
+    return [f"**The histogram and the ECDF below pool all {len(cells)} cells of the grid** "
+            f"(more than {PER_CELL_MAX} to draw one by one): they mix the cells' distributions. "
+            "Compare the cells in the Map section (`map_failure.png`, `map.csv`; "
+            "`--map-metric` for a metric per cell).", ""]
 
 
 # --- Sobol' indices from `marv sobol` (marv report --sobol) ---------------------------------------
@@ -503,8 +524,11 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
 
     md += ["## Plots", ""]
     if OVERSHOOT in metrics:
-        plot_overshoot_histogram(runs, out / "overshoot_hist.png")
-        plot_ecdf(runs, out / "overshoot_ecdf.png", confidence=confidence)
+        cells = (grid_cells(runs, all_axes) if all_axes and all(
+            a.column in runs.columns for a in all_axes) else None)
+        plot_overshoot_histogram(runs, out / "overshoot_hist.png", cells=cells)
+        plot_ecdf(runs, out / "overshoot_ecdf.png", confidence=confidence, cells=cells)
+        md += _per_cell_note(cells)
         md += ["![overshoot histogram](overshoot_hist.png)", "",
                "![overshoot ECDF](overshoot_ecdf.png)", ""]
         if inputs and plot_sensitivity_scatter(runs, inputs, out / "overshoot_vs_inputs.png",

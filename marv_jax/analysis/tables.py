@@ -394,6 +394,60 @@ def map_table(runs: pd.DataFrame, axes: Sequence[GridAxis], metric: str | None =
     return pd.DataFrame(rows)
 
 
+PER_CELL_MAX = 12  # grid cells up to which the histogram and the ECDF are drawn cell by cell
+
+
+@dataclass(frozen=True)
+class GridCells:
+    """The cells of a grid campaign's full factorial (every axis), row-major over the axes'
+    values in list order, the last axis fastest (the order of :func:`map_table`)."""
+
+    index: np.ndarray  # (n_runs,) each run's cell, -1 for a run whose values are in no cell
+    labels: tuple[str, ...]  # one per cell: 'name value, name value, …'
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def outside(self) -> int:
+        """Runs whose axis values are in no cell of the manifest's grid."""
+        return int((self.index < 0).sum())
+
+    def counts(self) -> np.ndarray:
+        """Runs per cell."""
+        return np.bincount(self.index[self.index >= 0], minlength=len(self.labels))
+
+
+def _short_names(axes: Sequence[GridAxis]) -> list[str]:
+    """An axis's name in a cell label: the last part of its path (``wx_dps``), a group's name;
+    the full column where two axes would share a short name."""
+    short = [a.column.removeprefix("group.") if a.column.startswith("group.")
+             else a.column.rsplit(".", 1)[-1] for a in axes]
+    if len(set(short)) < len(short):
+        return [a.column for a in axes]
+    return short
+
+
+def grid_cells(runs: pd.DataFrame, axes: Sequence[GridAxis]) -> GridCells:
+    """Each run's cell of the grid ``axes`` (:func:`grid_axes`: all of them for the full
+    factorial) by its axis columns, and the cells' labels."""
+    shape = tuple(len(a.values) for a in axes)
+    index = np.zeros(len(runs), dtype=np.int64)
+    inside = np.ones(len(runs), dtype=bool)
+    for a, size in zip(axes, shape, strict=True):
+        pos = {v: i for i, v in enumerate(a.values)}
+        at = np.array([pos.get(v, -1) for v in runs[a.column].to_numpy(dtype=float)],
+                      dtype=np.int64)
+        inside &= at >= 0
+        index = index * size + np.maximum(at, 0)
+    index[~inside] = -1
+    names = _short_names(axes)
+    labels = tuple(", ".join(f"{name} {format_number(v)}" for name, v in
+                             zip(names, combo, strict=True))
+                   for combo in itertools.product(*[a.values for a in axes]))
+    return GridCells(index, labels)
+
+
 FAILURE_BINS = 8  # bins of an input for P(failure) against it (fewer distinct values: one each)
 
 

@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 from support import INPUTS, make_grid_store, make_results
 
-from marv_jax.analysis import markdown, plots, stats, tables
+from marv_jax.analysis import markdown, plots, report, stats, tables
 from marv_jax.store import results
 
 _PAD = 0.1  # of the healthy runs' range: more than the 6 % margin the scatter adds either side
 
 AXES_9 = {"initial.wx_dps": [0.5, 1.5, 3.0], "initial.wy_dps": [0.0, 1.5, 3.0]}
+AXES_72 = {**AXES_9, "initial.wz_dps": [0.0, 3.0], "aero.mz0": [0.0047649, 0.0088491],
+           "actuator.rate_max_mps": [1.0, 2.0]}
 
 
 @pytest.fixture(autouse=True)
@@ -59,6 +61,60 @@ def test_failure_map_has_a_fixed_0_to_100_pct_scale_and_cp_bounds_in_its_cells(t
     fig.canvas.draw()
     ticks = [t.get_text() for t in bar.get_yticklabels() if t.get_text()]
     assert ticks[0] == "0%" and ticks[-1] == "100%", ticks
+
+
+# --- item 11: histogram and ECDF of a grid campaign -----------------------------------------------
+
+def test_grid_histogram_and_ecdf_are_drawn_per_cell_up_to_12_cells(tmp_path):
+    # Fails if a grid campaign's histogram or ECDF pools its cells when there are few enough to
+    # draw one by one, if a cell's panel or curve holds another cell's runs, or if a curve does
+    # not end at 1 − failed/n of its own cell.
+    res, axes = _store(tmp_path / "r", AXES_9, 8, fail={8: 3, 5: 1})
+    cells = tables.grid_cells(res.runs, axes)
+    assert len(cells) == 9 and cells.outside == 0 and (cells.counts() == 8).all()
+    fig = plots.plot_overshoot_histogram(res.runs, cells=cells)
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == 9
+    for i, ax in enumerate(panels):
+        assert ax.get_title().startswith(cells.labels[i] + "\n")
+        k = int(results.failed_mask(res.runs, "overshoot_pct")[cells.index == i].sum())
+        assert f"8 runs, {k} failed" in ax.get_title()
+        assert sum(p.get_height() for p in ax.patches) == 8 - k  # its own healthy runs
+    assert panels[0].get_title().startswith("wx_dps 0.5, wy_dps 0\n")
+    assert len({ax.get_xlim() for ax in panels}) == 1  # one shared x range
+    assert panels[0].get_xlim()[1] < 10.0  # the failed runs' 500 % sets no axis
+    fig = plots.plot_ecdf(res.runs, cells=cells)
+    ax = fig.axes[0]
+    curves = [ln for ln in ax.get_lines() if ln.get_label().split(":")[0] in cells.labels]
+    assert len(curves) == 9
+    for i, ln in enumerate(curves):
+        k = int(results.failed_mask(res.runs, "overshoot_pct")[cells.index == i].sum())
+        assert ln.get_label() == f"{cells.labels[i]}: {k}/8 failed"
+        assert ln.get_ydata()[-1] == pytest.approx(1 - k / 8, abs=1e-12)
+
+
+def test_grid_of_more_than_12_cells_pools_and_says_so_in_the_figure_and_summary(tmp_path):
+    # Fails if a 72-cell grid's histogram or ECDF pools its cells without saying so in the
+    # figure's title and in summary.md (with a pointer to the map), or if a 9-cell grid's
+    # summary.md does not say its figures are per cell.
+    res, axes = _store(tmp_path / "r72", AXES_72, 2, fail={7: 1})
+    cells = tables.grid_cells(res.runs, axes)
+    assert len(cells) == 72 and (cells.counts() == 2).all()
+    for plot in (plots.plot_overshoot_histogram, plots.plot_ecdf):
+        fig = plot(res.runs, cells=cells)
+        assert len(fig.axes) == 1, plot.__name__
+        assert "pooled over all 72 grid cells" in fig.axes[0].get_title()
+        assert "see the map" in fig.axes[0].get_title()
+    md = report.write_report(res.path).read_text()
+    plots_section = md.split("## Plots", 1)[1]
+    assert "**The histogram and the ECDF below pool all 72 cells of the grid**" in plots_section
+    assert "Map section (`map_failure.png`" in plots_section
+    small = make_grid_store(tmp_path / "r9", AXES_9, 4)
+    md = report.write_report(small).read_text()
+    assert "A grid campaign of 9 cells: the histogram has one panel per cell" in md
+    mc = plots.plot_overshoot_histogram(results.load_runs(make_results(
+        tmp_path / "mc", 60, histories=False)))
+    assert "pooled" not in mc.axes[0].get_title()  # not a grid: no note
 
 
 # --- item 13: the inputs scatter ------------------------------------------------------------------
