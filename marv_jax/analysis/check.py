@@ -27,6 +27,13 @@ statistic computes over the ``n`` runs of the campaign, and when it holds:
 ``failure_probability`` of ``metric: status`` (no threshold)
     the same bound on ``P(run failed)``.
 
+``per_cell: true`` on any bound (a grid campaign, ``sampler: grid``, only) evaluates it over
+each cell of the grid's full factorial (every ``dist: grid`` axis; a cell's runs are its
+repeats) by the rules above: it holds when it holds in every cell, and the table shows the
+worst cell (a failing one first; its value, runs and detail) and how many cells fail. A cell
+without runs, or with too few for a quantile, fails. The pooled runs may meet a bound that one
+cell breaks.
+
 Failed runs (status other than ``'ok'``, or a non-finite value of the metric) are never left
 out. For ``max`` and ``quantile`` a failed run counts as ``+inf``: it can only make the bound
 fail (a failed run among the top ``r`` makes the statistic ``+inf``), never pass. For
@@ -51,6 +58,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax.analysis import stats
+from marv_jax.analysis.tables import GridCells, grid_axes, grid_cells, manifest_sampler
 from marv_jax.numerics.columns import METRIC_COLUMNS
 from marv_jax.scenario.config import config_error, read_yaml
 from marv_jax.store import results as results_mod
@@ -75,6 +83,8 @@ class _Bound(BaseModel):
     name: str | None = Field(None, description="label shown in the table")
     metric: str = Field(description="a column of metrics.METRIC_COLUMNS")
     limit: float = Field(allow_inf_nan=False)
+    per_cell: bool = Field(False, description="a grid campaign: hold in every cell (the worst "
+                                              "cell reported), not over the pooled runs")
 
     @pydantic.field_validator("metric")
     @classmethod
@@ -215,7 +225,7 @@ class BoundResult:
 
     @property
     def label(self) -> str:
-        return self.bound.name or self.bound.label
+        return _label(self.bound)
 
 
 def _values_failed_as_inf(runs: pd.DataFrame, metric: str) -> tuple[np.ndarray, int]:
@@ -229,8 +239,50 @@ def _failed_note(k: int) -> str:
     return f"; {k} failed run(s) count as +inf" if k else ""
 
 
-def evaluate(bound, runs: pd.DataFrame, source: str = "results") -> BoundResult:
-    """Evaluate one bound over all runs (see the module docstring for the rules)."""
+def evaluate(bound, runs: pd.DataFrame, source: str = "results",
+             cells: GridCells | None = None) -> BoundResult:
+    """Evaluate one bound over all runs, or (``per_cell``) over each of the grid ``cells``
+    (:func:`tables.grid_cells`) and report the worst (see the module docstring for the
+    rules)."""
+    if getattr(bound, "per_cell", False):
+        if cells is None:
+            raise ResultsError(f"{source}: bound {_label(bound)!r} has per_cell: true, but these "
+                               "results are not a grid campaign (sampler: grid)")
+        return _evaluate_per_cell(bound, runs, source, cells)
+    return _evaluate_pooled(bound, runs, source)
+
+
+def _label(bound) -> str:
+    return bound.name or (bound.label + (" per cell" if bound.per_cell else ""))
+
+
+def _worst_key(outcome: BoundResult) -> tuple:
+    """Sort key, the worst cell first: a failing cell before a passing one; among them the
+    largest value, a cell without a value (no or too few runs) after the failing values."""
+    v = outcome.value
+    return (outcome.passed, math.isnan(v), -v if not math.isnan(v) else 0.0)
+
+
+def _evaluate_per_cell(bound, runs: pd.DataFrame, source: str,
+                       cells: GridCells) -> BoundResult:
+    if cells.outside:
+        raise ResultsError(f"{source}: {cells.outside} runs hold grid-axis values outside the "
+                           f"manifest's grid: bound {_label(bound)!r} (per_cell) cannot place "
+                           "them in a cell")
+    outcomes = []
+    for i, label in enumerate(cells.labels):
+        sel = cells.index == i
+        outcome = (_evaluate_pooled(bound, runs.loc[sel], source) if sel.any() else
+                   BoundResult(bound, math.nan, False, 0, "no runs in this cell"))
+        outcomes.append((label, outcome))
+    label, worst = min(outcomes, key=lambda lo: _worst_key(lo[1]))
+    failing = sum(not o.passed for _, o in outcomes)
+    return BoundResult(bound, worst.value, failing == 0, worst.runs_used,
+                       f"worst of {len(cells)} cells: {label}: {worst.detail}; {failing} of "
+                       f"{len(cells)} cells fail")
+
+
+def _evaluate_pooled(bound, runs: pd.DataFrame, source: str) -> BoundResult:
     n = len(runs)
     if n == 0:
         raise ResultsError(f"{source}: no runs")
@@ -301,7 +353,18 @@ def run_check(results_dir: str | Path, bounds_path: str | Path | None = None) ->
             raise ResultsError(f"{results_dir / results_mod.MANIFEST}: key 'campaign.bounds' "
                                "is absent and no --bounds file was given: nothing to check")
     runs = results_mod.load_runs(results_dir)
-    outcomes = [evaluate(b, runs, str(results_dir)) for b in bounds]
+    cells = None
+    if any(b.per_cell for b in bounds):
+        axes = grid_axes(manifest)
+        if not axes:
+            raise ResultsError(f"{source}: a bound has per_cell: true, but {results_dir} is not "
+                               f"a grid campaign (sampler {manifest_sampler(manifest) or '?'})")
+        missing = [a.column for a in axes if a.column not in runs.columns]
+        if missing:
+            raise ResultsError(f"{results_dir}: the runs have no column for the grid axis "
+                               f"{', '.join(missing)}")
+        cells = grid_cells(runs, axes)
+    outcomes = [evaluate(b, runs, str(results_dir), cells) for b in bounds]
     return CheckReport(results_dir, source, str(manifest.get("config_hash", "?")), len(runs),
                        outcomes)
 

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from support import make_results, write_part
+from support import make_grid_store, make_results, write_part
 
 from marv_jax import cli
-from marv_jax.analysis import check, stats
+from marv_jax.analysis import check, stats, tables
 from marv_jax.store import results
 
 _EXACT = 1e-12  # the same order statistic / beta quantile computed twice: rounding only
@@ -220,3 +220,67 @@ def test_marv_script_exit_codes(clean, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "FAIL: 1 of 2 bounds hold" in proc.stdout
+
+
+# --- per_cell: a bound in every cell of a grid campaign (issue 28, item 11) ---------------------
+
+GRID_AXES = {"initial.wx_dps": [0.5, 1.5, 3.0], "initial.wy_dps": [0.0, 1.5, 3.0]}
+# 6 of cell 4's 20 runs fail (180 runs pooled): the one-sided 95 % Clopper–Pearson bound is
+# 6.5 % pooled, 0.139 for a cell's 0/20 and 0.52 for 6/20: a 20 % limit holds pooled and in 8
+# cells, and cell 4 (wx 1.5, wy 1.5) breaks it.
+GRID_STATUS = dict(STATUS, limit=0.20)
+
+
+def test_a_per_cell_bound_fails_on_the_cell_that_breaks_it(tmp_path, capsys):
+    # Fails if `per_cell: true` is refused, if it is evaluated over the pooled runs (which meet
+    # the limit), or if the table does not show the worst cell, its value and how many fail.
+    path = make_grid_store(tmp_path / "g", GRID_AXES, 20, fail={4: 6})
+    pooled = _bounds(tmp_path, GRID_STATUS, name="pooled.yaml")
+    assert cli.main(["check", str(path), "--bounds", str(pooled)]) == 0
+    capsys.readouterr()
+    per_cell = _bounds(tmp_path, dict(GRID_STATUS, per_cell=True), name="per_cell.yaml")
+    assert cli.main(["check", str(path), "--bounds", str(per_cell)]) == 1
+    out = capsys.readouterr().out
+    row = next(ln for ln in out.splitlines() if ln.startswith("P(failed) @0.95 per cell"))
+    assert " FAIL " in row and " 20 " in row  # the worst cell's runs
+    assert "worst of 9 cells: wx_dps 1.5, wy_dps 1.5: 6 of 20 runs failed" in row
+    assert row.endswith("; 1 of 9 cells fail")
+    runs = results.load_runs(path)
+    cells = tables.grid_cells(runs, tables.grid_axes(results.load_manifest(path)))
+    bound = check.parse_bounds({"bounds": [dict(GRID_STATUS, per_cell=True)]}, "test")[0]
+    res = check.evaluate(bound, runs, cells=cells)
+    assert res.value == stats.clopper_pearson(6, 20, 0.95)[1] and not res.passed
+    # every cell holds (2/20: 0.28 ≤ 0.30): the worst passing cell is shown; from the
+    # campaign's own bounds too
+    both = make_grid_store(tmp_path / "ok", GRID_AXES, 20, fail={4: 1, 7: 2}, bounds=[
+        dict(GRID_STATUS, limit=0.30, per_cell=True, name="per cell")])
+    assert cli.main(["check", str(both)]) == 0
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("per cell"))
+    assert " PASS " in row and "wx_dps 3, wy_dps 1.5: 2 of 20 runs failed" in row
+    assert row.endswith("; 0 of 9 cells fail")
+
+
+def test_per_cell_max_and_quantile_and_where_it_cannot_be_evaluated(tmp_path, capsys):
+    # Fails if a per-cell max or quantile is not the worst cell's, if a cell with too few runs
+    # for a quantile passes, or if per_cell on a campaign that is no grid is not bad input.
+    path = make_grid_store(tmp_path / "g", GRID_AXES, 30, overshoot={2: 5.0})
+    runs = results.load_runs(path)
+    cells = tables.grid_cells(runs, tables.grid_axes(results.load_manifest(path)))
+    mx, q = check.parse_bounds({"bounds": [dict(MAX, limit=3.0, per_cell=True),
+                                           dict(Q99, q=0.9, confidence=0.9, limit=10.0,
+                                                per_cell=True)]}, "test")
+    res = check.evaluate(mx, runs, cells=cells)
+    assert res.value == runs.loc[cells.index == 2, "overshoot_pct"].max() and not res.passed
+    assert "worst of 9 cells: wx_dps 0.5, wy_dps 3: largest of 30 runs" in res.detail
+    res = check.evaluate(q, runs, cells=cells)  # 90/90 needs 22 runs a cell: it has 30
+    assert res.passed and "wx_dps 0.5, wy_dps 3" in res.detail
+    (q99,) = check.parse_bounds({"bounds": [dict(Q99, per_cell=True, limit=10.0)]}, "test")
+    few = check.evaluate(q99, runs, cells=cells)  # 99/90 needs 230 runs: no cell has them
+    assert not few.passed and "not enough runs: needs 230 (have 30)" in few.detail
+    assert few.detail.endswith("; 9 of 9 cells fail")
+    mc = make_results(tmp_path / "mc", 60, histories=False)
+    assert cli.main(["check", str(mc), "--bounds",
+                     str(_bounds(tmp_path, dict(MAX, per_cell=True)))]) == 2
+    assert "per_cell: true, but" in capsys.readouterr().err
+    with pytest.raises(results.ResultsError, match="not a grid campaign"):
+        check.evaluate(mx, results.load_runs(mc))
