@@ -1,7 +1,8 @@
 """The campaign report's figures (matplotlib, headless): the overshoot histogram and ECDF,
 zoomed on the healthy runs, with both Wilks bounds labelled; the roll envelope of the saved
-histories; the inputs scatter; the P(failure) and metric maps of a grid campaign. Failed runs
-never set an axis: they are counted in the legend (or drawn on their own panel)."""
+histories; the inputs scatter (the healthy runs, and P(failure) against each input in a
+second row); the P(failure) map of a grid campaign (a fixed 0–100 % scale) and its metric map.
+Failed runs never set an axis: they are counted in the legend (or drawn on their own panel)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ if "ipykernel" not in sys.modules:  # files from the command line; a notebook ke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import MaxNLocator, PercentFormatter  # noqa: E402
 
 from marv_jax.analysis import stats  # noqa: E402
 from marv_jax.analysis.markdown import failed_text, format_number, pct_text  # noqa: E402
@@ -24,7 +26,10 @@ from marv_jax.analysis.tables import (  # noqa: E402
     CONFIDENCE,
     OVERSHOOT,
     PAPER_OVERSHOOT_LIMITS_PCT,
+    PER_CELL_MAX,
     GridAxis,
+    GridCells,
+    binned_failures,
     sensitivity_ranking,
 )
 from marv_jax.numerics.columns import METRIC_LABELS  # noqa: E402
@@ -112,13 +117,31 @@ def _draw_bounds(ax, bounds, labels, any_failed: bool) -> list[float]:
     return marks
 
 
+def _pooled_note(cells: GridCells | None) -> str:
+    """A pooled figure's title line for a grid campaign of more cells than are drawn."""
+    if cells is None or len(cells) <= PER_CELL_MAX:
+        return ""
+    return (f"\npooled over all {len(cells)} grid cells (more than {PER_CELL_MAX} to draw one by "
+            "one): per cell, see the map")
+
+
+def _per_cell(cells: GridCells | None) -> bool:
+    return cells is not None and 1 < len(cells) <= PER_CELL_MAX
+
+
 def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
                              limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
-                             tolerance: tuple[float, float] = (0.99, 0.90)):
+                             tolerance: tuple[float, float] = (0.99, 0.90),
+                             cells: GridCells | None = None):
     """Histogram of the healthy runs, zoomed on them, with the Wilks bound over the healthy runs
     and with the failed runs at +∞ (both labelled, the numbers of summary.md), the paper's
     limits as lines when in range or as a note when far off-scale; the failed runs are counted
-    in the legend and never set an axis. Returns the figure (saved and closed when ``path``)."""
+    in the legend and never set an axis. A grid campaign's ``cells`` (:func:`tables.grid_cells`)
+    up to :data:`tables.PER_CELL_MAX`: one panel per cell (:func:`plot_histogram_per_cell`);
+    more: the pooled histogram, its title saying so. Returns the figure (saved and closed when
+    ``path``)."""
+    if _per_cell(cells):
+        return plot_histogram_per_cell(runs, cells, path, metric=metric, limits=limits)
     bad = failed_mask(runs, metric)
     ok = runs[metric].to_numpy(dtype=float)[~bad]
     tb, tb_all, text, text_all = _bound_labels(runs, metric, tolerance)
@@ -135,19 +158,72 @@ def plot_overshoot_histogram(runs: pd.DataFrame, path=None, *, metric: str = OVE
     _zoom(ax, ok, marks, limits, metric, show_limits=True)
     ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("runs")
-    ax.set_title(f"{metric}: {len(runs)} runs, {int(bad.sum())} failed", fontsize=10)
+    ax.set_title(f"{metric}: {len(runs)} runs, {int(bad.sum())} failed" + _pooled_note(cells),
+                 fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
+    return finish_figure(fig, path)
+
+
+def plot_histogram_per_cell(runs: pd.DataFrame, cells: GridCells, path=None, *,
+                            metric: str = OVERSHOOT,
+                            limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
+    """Small multiples: one histogram of the healthy runs per grid cell, on one shared x range
+    (the healthy runs of every cell, :func:`_zoom`), the paper's limits as lines when in range;
+    each panel's title names its cell and counts its runs and failed runs (never drawn)."""
+    bad = failed_mask(runs, metric)
+    x = runs[metric].to_numpy(dtype=float)
+    ncols = min(4, len(cells))
+    nrows = -(-len(cells) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols, 2.5 * nrows + 0.6),
+                             sharex=True, squeeze=False)
+    healthy = x[~bad & (cells.index >= 0)]
+    edges = (np.histogram_bin_edges(healthy, bins=min(30, max(8, int(np.sqrt(healthy.size)))))
+             if healthy.size else 10)
+    for i, ax in enumerate(axes.ravel()):
+        if i >= len(cells):
+            ax.set_visible(False)
+            continue
+        sel = cells.index == i
+        ok = x[sel & ~bad]
+        if ok.size:
+            ax.hist(ok, bins=edges, color="C0", alpha=0.8, edgecolor="white")
+        ax.set_title(f"{cells.labels[i]}\n{int(sel.sum())} runs, {int((sel & bad).sum())} failed"
+                     " (not drawn)", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+    first = axes[0][0]
+    _zoom(first, healthy, [], limits, metric, show_limits=False)
+    lo, hi = first.get_xlim()
+    for ax in axes.ravel()[:len(cells)]:
+        for limit, style in zip(limits, ("--", "-"), strict=False):
+            if lo <= limit <= hi:
+                ax.axvline(limit, color="k", ls=style, lw=1.0)
+    for ax in axes[-1]:
+        ax.set_xlabel(metric_label(metric), fontsize=8)
+    for row in axes:
+        row[0].set_ylabel("runs", fontsize=8)
+    shown = [f"{v:g}{_unit(metric)}" for v in limits if lo <= v <= hi]
+    fig.suptitle(f"{metric} per grid cell: {len(runs)} runs in {len(cells)} cells, "
+                 f"{int(bad.sum())} failed" + (f"; paper limits {', '.join(shown)} (black)"
+                                               if shown else ""), fontsize=10)
     return finish_figure(fig, path)
 
 
 def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
               confidence: float = CONFIDENCE,
               limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT,
-              tolerance: tuple[float, float] = (0.99, 0.90)):
+              tolerance: tuple[float, float] = (0.99, 0.90),
+              cells: GridCells | None = None):
     """Empirical CDF over *all* runs, failed runs at +∞ (the curve ends at 1 − failed/n, a
     labelled line), with the simultaneous DKW band at ``confidence``; zoomed on the healthy
-    runs and the cov/conf bounds, the paper's limits as lines or an off-scale note."""
+    runs and the cov/conf bounds, the paper's limits as lines or an off-scale note. A grid
+    campaign's ``cells`` up to :data:`tables.PER_CELL_MAX`: one curve per cell
+    (:func:`plot_ecdf_per_cell`); more: the pooled curve, its title saying so."""
+    if _per_cell(cells):
+        return plot_ecdf_per_cell(runs, cells, path, metric=metric, confidence=confidence,
+                                  limits=limits)
     x = runs[metric].to_numpy(dtype=float).copy()
     bad = failed_mask(runs, metric)
     x[bad] = np.inf
@@ -172,8 +248,50 @@ def plot_ecdf(runs: pd.DataFrame, path=None, *, metric: str = OVERSHOOT,
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(metric_label(metric))
     ax.set_ylabel("fraction of runs ≤ x")
-    ax.set_title(f"{metric}: empirical CDF", fontsize=10)
+    ax.set_title(f"{metric}: empirical CDF" + _pooled_note(cells), fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return finish_figure(fig, path)
+
+
+def plot_ecdf_per_cell(runs: pd.DataFrame, cells: GridCells, path=None, *,
+                       metric: str = OVERSHOOT, confidence: float = CONFIDENCE,
+                       limits: Sequence[float] = PAPER_OVERSHOOT_LIMITS_PCT):
+    """One empirical CDF per grid cell over all its runs, its failed runs at +∞ (each curve ends
+    at 1 − failed/n of its cell, said in its legend entry); zoomed on the healthy runs, the
+    paper's limits as lines or an off-scale note. No DKW band is drawn: the title gives its
+    half-width at the smallest cell's n."""
+    x = runs[metric].to_numpy(dtype=float).copy()
+    bad = failed_mask(runs, metric)
+    x[bad] = np.inf
+    fig, ax = plt.subplots(figsize=(8.5, 5.2))
+    colors = matplotlib.colormaps["tab20" if len(cells) > 10 else "tab10"]
+    counts = cells.counts()
+    for i, label in enumerate(cells.labels):
+        sel = cells.index == i
+        if not sel.any():
+            ax.plot([], [], color="0.6", label=f"{label}: no runs")
+            continue
+        xs, F = stats.ecdf(x[sel])
+        fin = np.isfinite(xs)
+        k = int((sel & bad).sum())
+        text = f"{label}: {k}/{int(sel.sum())} failed"
+        if fin.any():
+            ax.step(np.r_[min(xs[fin][0], 0.0), xs[fin]], np.r_[0.0, F[fin]], where="post",
+                    color=colors(i % colors.N), lw=1.2, label=text)
+        else:
+            ax.plot([], [], color=colors(i % colors.N), label=text + " (every run)")
+    _zoom(ax, x[~bad & (cells.index >= 0)], [], limits, metric,
+          show_limits=metric == OVERSHOOT)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(metric_label(metric))
+    ax.set_ylabel("fraction of the cell's runs ≤ x")
+    small = int(counts[counts > 0].min()) if (counts > 0).any() else 0
+    band = (f"; {confidence * 100:g} % DKW half-width at the smallest cell's n = {small}: "
+            f"±{stats.ecdf_band(small, confidence):.2f}") if small else ""
+    ax.set_title(f"{metric}: empirical CDF per grid cell ({len(cells)} cells, failed runs at "
+                 f"+∞){band}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7, ncol=2 if len(cells) > 6 else 1)
     ax.grid(alpha=0.3)
     return finish_figure(fig, path)
 
@@ -290,11 +408,25 @@ def plot_roll_envelope(histories: pd.DataFrame | None, runs: pd.DataFrame | None
     return finish_figure(fig, path)
 
 
+def _healthy_ylim(ax, y: np.ndarray) -> None:
+    """y range from the healthy values ``y`` only (a failed run's 500 % sets no axis)."""
+    y = y[np.isfinite(y)]
+    if y.size:
+        lo, hi = float(y.min()), float(y.max())
+        pad = 0.06 * ((hi - lo) or abs(hi) or 1.0)
+        ax.set_ylim(lo - pad, hi + pad)
+
+
 def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=None, *,
                              metric: str = OVERSHOOT, k: int = 3,
-                             ranking: pd.DataFrame | None = None):
-    """``metric`` against the ``k`` most influential inputs (by |PRCC|); failed runs with a
-    finite value are marked ×. None when there are no inputs."""
+                             ranking: pd.DataFrame | None = None,
+                             confidence: float = CONFIDENCE):
+    """``metric`` against the ``k`` most influential inputs (by |PRCC|), top row: the healthy
+    runs only, on their own scale. When some run failed (``failed_mask(runs, metric)``), a
+    second row: P(failure) against each of the same inputs, the runs binned
+    (:func:`tables.binned_failures`: equal counts, or one bin per value of a grid axis), p̂ with
+    its two-sided Clopper–Pearson interval at ``confidence``, in percent. The failed runs set no
+    axis of the top row. None when there are no inputs."""
     if not inputs:
         return None
     ranking = sensitivity_ranking(runs, inputs, metric) if ranking is None else ranking
@@ -303,25 +435,55 @@ def plot_sensitivity_scatter(runs: pd.DataFrame, inputs: Sequence[str], path=Non
         top = ranking.head(k)
     bad = failed_mask(runs, metric)
     y = runs[metric].to_numpy(dtype=float)
-    fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 4), squeeze=False)
-    for ax, (_, row) in zip(axes[0], top.iterrows(), strict=True):
+    rows = 2 if bad.any() else 1
+    fig, axes = plt.subplots(rows, len(top), figsize=(4.2 * len(top), 4 * rows), squeeze=False)
+    conf = f"{confidence * 100:g} %"
+    for j, (_, row) in enumerate(top.iterrows()):
+        ax = axes[0][j]
         x = runs[row["input"]].to_numpy(dtype=float)
-        ax.scatter(x[~bad], y[~bad], s=8, alpha=0.6, color="C0", label="healthy")
-        fin = bad & np.isfinite(y)
-        if fin.any():
-            ax.scatter(x[fin], y[fin], s=20, marker="x", color="C3", label="failed")
+        ax.scatter(x[~bad], y[~bad], s=8, alpha=0.6, color="C0",
+                   label=f"healthy runs (n = {int((~bad).sum())})")
+        _healthy_ylim(ax, y[~bad])
         ax.set_xlabel(row["input"])
         ax.set_title(f"ρ = {format_number(row['spearman'])}, PRCC = "
-                     f"{format_number(row['prcc'])}", fontsize=9)
+                     f"{format_number(row['prcc'])} (healthy runs)", fontsize=9)
         ax.grid(alpha=0.3)
+        if rows == 1:
+            continue
+        ax2 = axes[1][j]
+        b = binned_failures(runs, row["input"], metric, confidence)
+        p = b["p_hat"].to_numpy(float)
+        ax2.errorbar(b["x_mid"], p, yerr=[p - b["cp_low"].to_numpy(float),
+                                          b["cp_high"].to_numpy(float) - p],
+                     xerr=[b["x_mid"] - b["x_lo"], b["x_hi"] - b["x_mid"]], fmt="o", ms=4,
+                     color="C3", ecolor="C3", elinewidth=1.0, capsize=3,
+                     label=f"p̂ per bin, two-sided {conf} CP interval")
+        for r in b.itertuples():
+            ax2.annotate(f"{r.failures}/{r.n}", (r.x_mid, r.p_hat), textcoords="offset points",
+                         xytext=(4, 4), fontsize=7)
+        top_y = float(b["cp_high"].max()) if len(b) else 1.0
+        ax2.set_ylim(0.0, min(1.0, max(top_y, 1e-3) * 1.12))
+        ax2.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
+        ax2.set_xlim(ax.get_xlim())
+        ax2.set_xlabel(row["input"])
+        ax2.grid(alpha=0.3)
     axes[0][0].set_ylabel(metric_label(metric))
     if bad.any():
-        axes[0][0].legend(fontsize=8)
+        axes[0][0].plot([], [], ls="none", marker="x", color="C3",
+                        label=f"{int(bad.sum())} failed runs: not drawn, P(failure) below")
+        axes[1][0].set_ylabel(f"P(failure) [{int(bad.sum())} of {len(runs)} runs]")
+        axes[1][0].legend(fontsize=8, loc="upper left")
+    axes[0][0].legend(fontsize=8)
     return finish_figure(fig, path)
 
 
-def cell_text(k: int, n: int, upper: float) -> str:
-    return f"{k}/{n}\n≤ {pct_text(upper)}" if n else "no runs"
+def cell_text(k: int, n: int, confidence: float = CONFIDENCE) -> str:
+    """A P(failure) map cell: 'failures/runs' and the two-sided Clopper–Pearson interval at
+    ``confidence`` (``stats.clopper_pearson``), in percent."""
+    if not n:
+        return "no runs"
+    lo, hi = stats.clopper_pearson(int(k), int(n), confidence, two_sided=True)
+    return f"{k}/{n}\n{pct_text(lo).removesuffix(' %')}–{pct_text(hi)}"
 
 
 def _grid_image(table: pd.DataFrame, x: GridAxis, y: GridAxis, column: str) -> np.ndarray:
@@ -336,7 +498,9 @@ def _grid_image(table: pd.DataFrame, x: GridAxis, y: GridAxis, column: str) -> n
 
 def _heat_map(table, x: GridAxis, y: GridAxis, column: str, texts: np.ndarray, *, cmap: str,
               vmin: float | None, vmax: float | None, cbar: str, title: str, path,
-              dark_high: bool = True):
+              dark_high: bool = True, percent: bool = False):
+    """``table[column]`` over two axes, each cell written ``texts``; ``percent``: a fraction,
+    its colour bar in percent."""
     z = _grid_image(table, x, y, column)
     fig, ax = plt.subplots(figsize=(max(5.5, 1.05 * len(x.values) + 2.5),
                                     max(4.0, 0.8 * len(y.values) + 2.0)))
@@ -354,7 +518,9 @@ def _heat_map(table, x: GridAxis, y: GridAxis, column: str, texts: np.ndarray, *
     ax.set_yticks(range(len(y.values)), [format_number(v) for v in y.values])
     ax.set_xlabel(x.label)
     ax.set_ylabel(y.label)
-    fig.colorbar(im, ax=ax, label=cbar)
+    bar = fig.colorbar(im, ax=ax, label=cbar)
+    if percent:
+        bar.ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0, decimals=0))
     ax.set_title(title, fontsize=9)
     return finish_figure(fig, path)
 
@@ -371,18 +537,19 @@ def _texts(table, x: GridAxis, y: GridAxis, fmt) -> np.ndarray:
 def plot_failure_map(table: pd.DataFrame, axes: Sequence[GridAxis], path=None, *,
                      confidence: float = CONFIDENCE):
     """P(failure) per cell of :func:`map_table`: a heat map over two axes (x = ``axes[0]``,
-    y = ``axes[1]``), each cell annotated 'failures/runs' and '≤ upper' (the one-sided
-    Clopper–Pearson bound); over one axis, p̂ against the axis values with bars up to the
-    bound. Returns the figure (saved and closed when ``path``)."""
+    y = ``axes[1]``) of p̂ on a fixed 0–100 % colour scale (one failure in 20 is a pale
+    5 %, never the darkest red), each cell annotated 'failures/runs' and its two-sided
+    Clopper–Pearson interval at ``confidence`` (:func:`cell_text`); over one axis, p̂ against
+    the axis values with bars up to the one-sided bound (``cp_upper``), in percent. Returns the
+    figure (saved and closed when ``path``)."""
     conf = f"{confidence * 100:g} %"
     if len(axes) == 2:
         x, y = axes
-        texts = _texts(table, x, y, lambda r: cell_text(r["failures"], r["n"], r["cp_upper"]))
-        peak = float(np.nanmax(table["p_hat"])) if table["n"].gt(0).any() else 0.0
-        return _heat_map(table, x, y, "p_hat", texts, cmap="Reds", vmin=0.0,
-                         vmax=peak if peak > 0 else 1.0, cbar="P(failure) estimate p̂",
-                         title=f"P(failure) per cell: failures/runs and ≤ the one-sided\n"
-                               f"{conf} Clopper–Pearson upper bound", path=path)
+        texts = _texts(table, x, y, lambda r: cell_text(r["failures"], r["n"], confidence))
+        return _heat_map(table, x, y, "p_hat", texts, cmap="Reds", vmin=0.0, vmax=1.0,
+                         cbar="P(failure) estimate p̂ (fixed 0–100 % scale)", percent=True,
+                         title=f"P(failure) per cell: failures/runs and the two-sided\n"
+                               f"{conf} Clopper–Pearson interval", path=path)
     (x,) = axes
     t = table.sort_values(x.column, kind="mergesort")
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -396,6 +563,7 @@ def plot_failure_map(table: pd.DataFrame, axes: Sequence[GridAxis], path=None, *
                         xytext=(5, -12), fontsize=7)
     ax.set_ylim(0.0, min(1.0, max(float(np.nanmax(up)) if np.isfinite(up).any() else 1.0,
                                   1e-3) * 1.15))
+    ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0))
     ax.set_xlabel(x.label)
     ax.set_ylabel("P(failure)")
     ax.grid(alpha=0.3)

@@ -394,3 +394,95 @@ def map_table(runs: pd.DataFrame, axes: Sequence[GridAxis], metric: str | None =
             row["n_excluded"] = s["failed"]
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+PER_CELL_MAX = 12  # grid cells up to which the histogram and the ECDF are drawn cell by cell
+
+
+@dataclass(frozen=True)
+class GridCells:
+    """The cells of a grid campaign's full factorial (every axis), row-major over the axes'
+    values in list order, the last axis fastest (the order of :func:`map_table`)."""
+
+    index: np.ndarray  # (n_runs,) each run's cell, -1 for a run whose values are in no cell
+    labels: tuple[str, ...]  # one per cell: 'name value, name value, …'
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def outside(self) -> int:
+        """Runs whose axis values are in no cell of the manifest's grid."""
+        return int((self.index < 0).sum())
+
+    def counts(self) -> np.ndarray:
+        """Runs per cell."""
+        return np.bincount(self.index[self.index >= 0], minlength=len(self.labels))
+
+
+def _short_names(axes: Sequence[GridAxis]) -> list[str]:
+    """An axis's name in a cell label: the last part of its path (``wx_dps``), a group's name;
+    the full column where two axes would share a short name."""
+    short = [a.column.removeprefix("group.") if a.column.startswith("group.")
+             else a.column.rsplit(".", 1)[-1] for a in axes]
+    if len(set(short)) < len(short):
+        return [a.column for a in axes]
+    return short
+
+
+def grid_cells(runs: pd.DataFrame, axes: Sequence[GridAxis]) -> GridCells:
+    """Each run's cell of the grid ``axes`` (:func:`grid_axes`: all of them for the full
+    factorial) by its axis columns, and the cells' labels."""
+    shape = tuple(len(a.values) for a in axes)
+    index = np.zeros(len(runs), dtype=np.int64)
+    inside = np.ones(len(runs), dtype=bool)
+    for a, size in zip(axes, shape, strict=True):
+        pos = {v: i for i, v in enumerate(a.values)}
+        at = np.array([pos.get(v, -1) for v in runs[a.column].to_numpy(dtype=float)],
+                      dtype=np.int64)
+        inside &= at >= 0
+        index = index * size + np.maximum(at, 0)
+    index[~inside] = -1
+    names = _short_names(axes)
+    labels = tuple(", ".join(f"{name} {format_number(v)}" for name, v in
+                             zip(names, combo, strict=True))
+                   for combo in itertools.product(*[a.values for a in axes]))
+    return GridCells(index, labels)
+
+
+FAILURE_BINS = 8  # bins of an input for P(failure) against it (fewer distinct values: one each)
+
+
+def binned_failures(runs: pd.DataFrame, column: str, metric: str | None = None,
+                    confidence: float = CONFIDENCE, bins: int = FAILURE_BINS) -> pd.DataFrame:
+    """P(failure) against one input: the runs in ``bins`` bins of equal count of
+    ``runs[column]`` (one bin per value when it takes at most ``bins`` distinct values), a
+    failure by ``results.failed_mask(runs, metric)`` (status not 'ok', or a non-finite
+    ``metric``). One row per bin: ``x_lo``, ``x_hi`` (the bin's smallest and largest input),
+    ``x_mid`` (their mean), ``n``, ``failures``, ``p_hat`` and the two-sided Clopper–Pearson
+    interval ``cp_low``, ``cp_high`` at ``confidence``."""
+    x = runs[column].to_numpy(dtype=float)
+    bad = failed_mask(runs, metric)
+    finite = np.isfinite(x)
+    x, bad = x[finite], bad[finite]
+    distinct = np.unique(x)
+    if distinct.size <= bins:
+        which = np.searchsorted(distinct, x)
+        groups = range(distinct.size)
+    else:
+        order = np.argsort(x, kind="mergesort")
+        which = np.empty(x.size, dtype=np.int64)
+        which[order] = np.arange(x.size) * bins // x.size  # equal counts (± 1)
+        groups = range(bins)
+    rows = []
+    for g in groups:
+        sel = which == g
+        n, k = int(sel.sum()), int(bad[sel].sum())
+        if n == 0:
+            continue
+        lo, hi = stats.clopper_pearson(k, n, confidence, two_sided=True)
+        x_lo, x_hi = float(x[sel].min()), float(x[sel].max())
+        rows.append({"x_lo": x_lo, "x_hi": x_hi, "x_mid": 0.5 * (x_lo + x_hi), "n": n,
+                     "failures": k, "p_hat": k / n, "cp_low": lo, "cp_high": hi})
+    return pd.DataFrame(rows, columns=["x_lo", "x_hi", "x_mid", "n", "failures", "p_hat",
+                                       "cp_low", "cp_high"])
