@@ -386,10 +386,10 @@ def _rare(args) -> int:
         lo, hi = s["interval_95"]
         print(f"{s['event']}: p = {s['p']:.4g} (CoV {s['cov']:.3g}, 95 % [{lo:.3g}, {hi:.3g}]) "
               f"with {s['runs']} model runs ({s['method']})")
-        if s.get("interval_95_upper") is not None:
-            ul, uh = s["interval_95_upper"]
-            print(f"  bound for fully correlated levels: CoV ≤ {s['cov_upper']:.3g}, "
-                  f"[{ul:.3g}, {uh:.3g}]")
+        if s.get("cov_au_beck") is not None:
+            print(f"  CoV by the levels' genealogy ({s['cov_method']}); Au & Beck's "
+                  f"(independent levels) {s['cov_au_beck']:.3g}, their bound Σδ_i "
+                  f"{s['cov_upper']:.3g}")
     print(f"wrote {out}/rare.json, rare.md, samples.parquet"
           + (", failures.yaml" if s.get("cases_file") else ""))
     return 0

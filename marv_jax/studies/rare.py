@@ -17,18 +17,22 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
   2026-12-17, its spread adapted after every step) — or the modified (component-wise)
   Metropolis algorithm (MMA) of Au & Beck — started from the N·p0 seeds above b_i, each chain
   1/p0 long (the seed counted). Each Markov step of all chains of a level is one batched call
-  of ``limit_state``. Coefficient of
-  variation δ² = Σ_i δ_i², δ_1² = (1 − p_1)/(N p_1), δ_i² = (1 − p_i)/(N p_i)(1 + γ_i) with
-  the chain correlation factor γ_i = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ_i(k) (Au & Beck 2001, eqs.
-  27–29; Papaioannou et al. 2015, eq. 10). The sum ignores the correlation *between* levels
-  (the seeds of level i + 1 are samples of level i), so δ is an under-estimate; the estimator
-  also has an O(1/N) bias. The 95 % interval p̂·exp(±1.96 √ln(1 + δ²)) (log-normal, so it
-  stays positive) therefore has an expected coverage below 95 %: measured 85.5–96.5 % on
-  exact problems at the defaults, 91–94.5 % on the campaign's analogue at P = 1e-4, and 76 %
-  where half of the event's variance is the per-run noise (docs/findings.md §5; the tests
-  require ≥ 85 % and, for that noise problem, ≥ 65 %). The result also gives
-  ``cov_upper`` = Σ_i δ_i, Au & Beck's bound for fully correlated levels, and its interval,
-  which covered in ≥ 96 % of the same repetitions: a conservative interval.
+  of ``limit_state``. **The CoV** (since 2026-12-24, issue 31) is that of clusters of common
+  descent (:func:`genealogy_variance`): every sample of every level descends from one of the
+  N level-0 samples, its *root*, and the N subtrees are independent, so a delete-one-root
+  jackknife of ln p̂ sees the chains' dependence within a level (chains that share an ancestor,
+  the adaptation included) and the covariance between levels (a deep subtree counts above the
+  threshold at every level), which Au & Beck's δ² = Σ_i δ_i² (δ_1² = (1 − p_1)/(N p_1),
+  δ_i² = (1 − p_i)/(N p_i)(1 + γ_i), γ_i = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ_i(k); Au & Beck 2001,
+  eqs. 27–29) ignores. The 95 % interval is p̂·exp(±1.96 σ), σ² the jackknife's variance of
+  ln p̂ (a log-normal interval: it stays positive); measured coverage on the exact problems
+  (benchmarks/RESULTS.md, 2026-12-24): in 266 dimensions 95.4 % at P = 10⁻⁴ (N = 1 250,
+  1 000 seeds) and 96.3 % at 10⁻⁶ (N = 2 700, 15 000 runs, 300 seeds), against 93.6 % and
+  92.3 % for Au & Beck's δ; where half of the event's variance is the per-run noise it is lower
+  (benchmarks/RESULTS.md). The result also gives Au & Beck's ``cov_au_beck`` (its interval
+  under-covers) and their bound for fully correlated levels ``cov_upper`` = Σ_i δ_i (a
+  number: its interval covered 99.5–100 %, twice as wide as needed, so no interval of it is
+  given). The estimator has an O(1/N) bias (measured mean p̂/P 1.00–1.03).
 * :func:`form_search` + :func:`importance_sampling` — the most probable point u* of a smooth
   surrogate's limit state (HL-RF iteration, the FORM search: Hasofer–Lind, Rackwitz–Fiessler)
   then n points from N(u*, I), weights w = φ(u)/φ(u − u*); p̂ = mean(w·1_F), its CoV and the
@@ -183,17 +187,20 @@ class SubsetResult:
     p0: float
     n_per_level: int
     note: str = ""
-    cov_upper: float = math.nan  # Σ δ_i: the bound for fully correlated levels
+    cov_upper: float = math.nan  # Σ δ_i: Au & Beck's bound for fully correlated levels
+    cov_au_beck: float = math.nan  # √(Σ δ_i²): Au & Beck's CoV for independent levels
+    cov_method: str = "jackknife"  # how ``cov`` was estimated (genealogy_variance)
 
     @property
-    def interval_upper(self) -> tuple[float, float]:
-        """The 95 % interval of ``cov_upper`` (p̂·exp(±1.96 √ln(1 + δ_up²)))."""
-        return lognormal_interval(self.p, self.cov_upper)
+    def interval_au_beck(self) -> tuple[float, float]:
+        """The interval of Au & Beck's CoV, p̂·exp(±1.96 √ln(1 + δ²)) (it under-covers)."""
+        return lognormal_interval(self.p, self.cov_au_beck)
 
     def summary(self) -> dict:
-        return {"method": "subset", "p": self.p, "cov": self.cov,
-                "interval_95": list(self.interval), "cov_upper": self.cov_upper,
-                "interval_95_upper": list(self.interval_upper), "runs": self.runs,
+        return {"method": "subset", "p": self.p, "cov": self.cov, "cov_method": self.cov_method,
+                "interval_95": list(self.interval), "cov_au_beck": self.cov_au_beck,
+                "interval_95_au_beck": list(self.interval_au_beck),
+                "cov_upper": self.cov_upper, "runs": self.runs,
                 "reached": self.reached,
                 "threshold": self.threshold, "p0": self.p0, "n_per_level": self.n_per_level,
                 "levels": self.levels, "note": self.note}
@@ -259,6 +266,74 @@ def _load_level(state_dir: Path, index: int, fingerprint: str) -> Level | None:
                  **arrays)
 
 
+def _seed_order(y: np.ndarray, b: float) -> np.ndarray:
+    """The indices of the samples y (N,) above b, largest first (ties in index order): the seeds
+    of the next level, chain j starting from sample ``order[j]``."""
+    seeds = np.flatnonzero(y > b)
+    return seeds[np.argsort(-y[seeds], kind="stable")]
+
+
+def level_roots(levels: list[Level]) -> list[np.ndarray]:
+    """Each sample's level-0 ancestor (its *root*), per level: (N_i,) int arrays into level 0's
+    samples. Level i's chain j starts from ``_seed_order(level i−1's y, b_{i−1})[j]``, so the
+    genealogy is a function of the levels alone (nothing more is stored, and a resumed run has
+    it too)."""
+    roots = [np.arange(levels[0].n)]
+    for prev, lev in zip(levels[:-1], levels[1:], strict=True):
+        parent = _seed_order(prev.y, lev.conditioned_on)[lev.chain]
+        roots.append(roots[-1][parent])
+    return roots
+
+
+@dataclasses.dataclass
+class Genealogy:
+    """The variance of ln p̂ by clusters of common descent (:func:`genealogy_variance`)."""
+
+    var_jackknife: float  # delete-one-root jackknife of ln p̂ (∞ where it is undefined)
+    var_sandwich: float  # the linearised cluster (sandwich) estimate
+    roots: list[int]  # per level: how many level-0 samples have a descendant in it
+
+
+def genealogy_variance(levels: list[Level], thresholds: list[float]) -> Genealogy:
+    """The variance of ln p̂, p̂ = ∏_i P̂_i with P̂_i the fraction of level i's N_i samples above
+    ``thresholds[i]``, by clusters of common descent. Every sample descends from one of the N
+    level-0 samples (its root, :func:`level_roots`), and the N subtrees are independent given
+    the thresholds and the proposal's spread. With n_ir of level i's samples descending from
+    root r and A_ir of them above the threshold (A_i, N_i the level's totals):
+
+    * the **jackknife** over roots: θ_(r) = Σ_i ln((A_i − A_ir)/(N_i − n_ir)) (p̂ without root r
+      and its subtree), Var = (N − 1)/N Σ_r (θ_(r) − mean θ)²; undefined (∞) where one root
+      carries every sample above some level's threshold;
+    * the **sandwich**, its linearisation: Z_r = Σ_i (A_ir − P̂_i n_ir)/(N_i P̂_i),
+      Var = N/(N − 1) Σ_r Z_r² (lower: it ignores how far p̂ moves when a big subtree goes).
+
+    Both see what Au & Beck's δ² = Σ δ_i² misses: the chains of a level that share an ancestor
+    (beyond a chain's own autocorrelation γ_i) and the covariance between levels (a root whose
+    subtree lies deep counts above the threshold at every level). ``levels`` (m,) with their
+    samples, ``thresholds`` (m,) the event of each level's conditional probability."""
+    n0 = levels[0].n
+    z = np.zeros(n0)
+    theta = np.zeros(n0)
+    roots = []
+    for lev, r, t in zip(levels, level_roots(levels), thresholds, strict=True):
+        ind = lev.y > t
+        k = int(ind.sum())
+        if k == 0:
+            return Genealogy(math.inf, math.inf, roots + [len(np.unique(r))])
+        a_r = np.bincount(r, weights=ind, minlength=n0)
+        n_r = np.bincount(r, minlength=n0)
+        z += (a_r - k / lev.n * n_r) / k
+        with np.errstate(divide="ignore", invalid="ignore"):
+            theta += np.log((k - a_r) / (lev.n - n_r))
+        roots.append(int(np.count_nonzero(n_r)))
+    var_sw = n0 / (n0 - 1) * float(np.sum(z * z))
+    if np.all(np.isfinite(theta)):
+        var_jk = (n0 - 1) / n0 * float(np.sum((theta - theta.mean()) ** 2))
+    else:
+        var_jk = math.inf
+    return Genealogy(var_jk, var_sw, roots)
+
+
 def _take_rows(rows: pd.DataFrame | None, idx: np.ndarray) -> pd.DataFrame | None:
     return None if rows is None else rows.iloc[np.asarray(idx)].reset_index(drop=True)
 
@@ -274,6 +349,11 @@ class Proposal(enum.StrEnum):
 
 PROPOSALS = tuple(Proposal)
 START_SPREAD = {Proposal.MMA: 1.0, Proposal.ACS: 0.6}  # σ (mma) or λ (acs) at level 1
+# the measured coverage of subset_simulation's stated 95 % interval, quoted in rare.md
+# (benchmarks/rare_validation.py and rare_analogue.py; benchmarks/RESULTS.md, 2026-12-24)
+COVERAGE_TEXT = ("95.4 % at P = 1e-4 and 96.3 % at 1e-6 (266 dimensions; Au & Beck's "
+                 "interval 93.6 % and 92.3 %), 91 % where half of the event's variance is "
+                 "the per-run noise (Au & Beck's 76 %)")
 # The defaults (2026-12-17, issue 17): the settings that gave the smallest actual CoV at
 # P = 1e-4 in 5 000 runs on the exact analogue (benchmarks/rare_analogue.py; docs/findings.md §5)
 DEFAULT_P0 = 0.1
@@ -304,8 +384,7 @@ def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: f
     σ ← σ·exp((a_k − a*)/√k) with a_k that step's acceptance rate (Papaioannou et al. 2015's
     rule, applied per batched step rather than per group of chains: each step's kernel is
     reversible for the target given σ, and σ depends on the chains' past only)."""
-    seeds = np.flatnonzero(prev.y > b)
-    order = seeds[np.argsort(-prev.y[seeds], kind="stable")]
+    order = _seed_order(prev.y, b)
     nc = len(order)
     length = max(1, math.ceil(n / nc))
     u, y, nz = prev.u[order].copy(), prev.y[order].copy(), prev.noise[order].copy()
@@ -404,9 +483,13 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     with that conditional probability below p0 (the final level's estimator, stopped by the
     budget: the level's ``budget_final``, and ``note`` says so); if none, ``reached`` is false
     and p̂ is the probability of the last level's threshold, which the result says.
-    The CoV is Au & Beck's δ = √(Σ δ_i²) (no correlation between levels: an under-estimate);
-    ``cov_upper`` = Σ δ_i is the bound for fully correlated levels (Au & Beck 2001; to
-    first order δ² = Σ_ij ρ_ij δ_i δ_j with |ρ_ij| ≤ 1), and the result gives both intervals.
+    The CoV ``cov`` and the interval are the jackknife over the levels' genealogy
+    (:func:`genealogy_variance`: the dependence of the chains within a level and the
+    covariance between levels, from the run itself; where that jackknife is undefined, the
+    cluster sandwich estimate, ``cov_method`` says which); ``cov_au_beck`` is Au & Beck's
+    δ = √(Σ δ_i²) (no correlation between levels: an under-estimate) and ``cov_upper`` = Σ δ_i
+    their bound for fully correlated levels (to first order δ² = Σ_ij ρ_ij δ_i δ_j with
+    |ρ_ij| ≤ 1).
     With ``noise`` a fraction ``noise_refresh`` q of the proposals (default 0.5; 1: all) get a
     fresh noise seed (see the module docstring) and the others keep the state's seed: a
     mixture of two valid kernels, for an event that depends strongly on the noise, where fresh
@@ -525,9 +608,22 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     p = p_prod
     cov = math.sqrt(cov2)
     cov_upper = float(sum(lv["cov"] for lv in info))
-    return SubsetResult(p, cov, lognormal_interval(p, cov), runs, info, levels[-1],
+    gen = genealogy_variance(levels, [float(lv["threshold"]) for lv in info])
+    for lv, nr in zip(info, gen.roots, strict=False):
+        lv["roots"] = nr
+    if math.isfinite(gen.var_jackknife) or not math.isfinite(gen.var_sandwich):
+        var = gen.var_jackknife
+        cov_method = "jackknife"
+    else:
+        var = gen.var_sandwich
+        cov_method = "sandwich"
+        note += ("; one level-0 sample's descendants are all the samples above some level's "
+                 "threshold, so the jackknife over roots is undefined: the CoV is the cluster "
+                 "sandwich estimate (it under-states)")
+    cov_g = math.sqrt(math.expm1(var)) if math.isfinite(var) else math.inf
+    return SubsetResult(p, cov_g, lognormal_interval(p, cov_g), runs, info, levels[-1],
                         float(threshold) if reached else float(info[-1]["threshold"]), reached,
-                        p0, n_per_level, note.lstrip("; "), cov_upper)
+                        p0, n_per_level, note.lstrip("; "), cov_upper, cov, cov_method)
 
 
 # --- FORM and importance sampling ----------------------------------------------------------------
@@ -1198,25 +1294,34 @@ def markdown(s: dict) -> str:
         lo, hi = s["interval_95"]
         lines += ["| p̂ | CoV | 95 % interval | model runs |", "|---|---|---|---|",
                   f"| {s['p']:.4g} | {s['cov']:.3g} | [{lo:.3g}, {hi:.3g}] | {s['runs']} |", ""]
-        if s.get("interval_95_upper") is not None:
-            ul, uh = s["interval_95_upper"]
-            lines += [f"Bound for fully correlated levels (Au & Beck 2001): CoV ≤ "
-                      f"{float(s['cov_upper']):.3g} (Σ δ_i), interval [{float(ul):.3g}, "
-                      f"{float(uh):.3g}] (conservative).", ""]
+        if s.get("cov_au_beck") is not None:
+            al, ah = s["interval_95_au_beck"]
+            lines += ["Au & Beck's CoV (levels taken as independent): "
+                      f"{float(s['cov_au_beck']):.3g}, interval [{float(al):.3g}, "
+                      f"{float(ah):.3g}] (it under-covers); their "
+                      f"bound for fully correlated levels Σ δ_i = {float(s['cov_upper']):.3g} "
+                      "(a bound on the CoV, not a 95 % interval).", ""]
     if s.get("levels"):
-        lines += ["| level | threshold b_i | p_i | chains | acceptance | γ_i | δ_i | runs |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["| level | threshold b_i | p_i | chains | roots | acceptance | γ_i | δ_i "
+                  "| runs |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for lv in s["levels"]:
             b = ("failure" if float(lv["threshold"]) >= FAIL_ONLY_THRESHOLD
                  else f"{float(lv['threshold']):.6g}")
             lines.append(f"| {lv['level']} | {b} | {lv['p_conditional']:.4g} "
-                         f"| {lv['chains']} | {float(lv['acceptance_rate']):.3f} "
+                         f"| {lv['chains']} | {lv.get('roots', '–')} "
+                         f"| {float(lv['acceptance_rate']):.3f} "
                          f"| {float(lv['gamma']):.2f} | {float(lv['cov']):.3f} | {lv['runs']} |")
-        lines += ["", "CoV: Au & Beck (2001), with the chain correlation factor γ_i and without "
-                  "the correlation between levels (an under-estimate); the interval is "
-                  "p̂·exp(±1.96 √ln(1 + δ²)), expected coverage below 95 % (85.5–96.5 % "
-                  "measured on exact problems, 76 % where half of the event's variance is "
-                  "the per-run noise; the Σ δ_i interval ≥ 96 %: docs/findings.md §5).", ""]
+        how = ("the jackknife over the level-0 ancestors (roots) of the levels' samples"
+               if s.get("cov_method", "jackknife") == "jackknife" else
+               "the cluster sandwich estimate over the level-0 ancestors (the jackknife is "
+               "undefined here: an under-estimate)")
+        lines += ["", f"CoV: {how} (`genealogy_variance`): it counts the chains' dependence "
+                  "within a level and the covariance between levels; the interval is "
+                  "p̂·exp(±1.96 σ), σ² its variance of ln p̂. Measured coverage of the stated "
+                  f"95 % interval on exact problems: {COVERAGE_TEXT}. \"roots\": the level-0 "
+                  "samples with a descendant in the level; δ_i: Au & Beck's per-level CoV.",
+                  ""]
     if s.get("ess") is not None:
         lines += [f"Importance sampling: {s['failures']} failed points, Kish ESS of their "
                   f"weights {s['ess']:.1f} (of all weights {s['ess_all']:.1f}).", ""]

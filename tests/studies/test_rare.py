@@ -4,11 +4,11 @@ check of the campaign adapter.
 
 Tolerances. A single seeded estimate is required to lie within 3 of its own stated standard
 deviations of the exact value, on the log scale (|ln(p̂/p)| ≤ 3 √ln(1 + δ²)): the seeds are fixed,
-so these are deterministic checks, and 3σ leaves room for the known under-statement of δ (Au &
-Beck's CoV ignores the correlation between levels). The coverage test repeats a problem over
-many seeds and requires the stated 95 % interval to cover the exact value in ≥ 85 % of them
-(the interval is approximate: see the module docstring; 85 % is 4 binomial standard deviations
-below 95 % at 200 repetitions, and what we want to catch is an interval that is badly wrong).
+so these are deterministic checks, and 3σ leaves room for an estimate of δ that is itself
+noisy. The coverage tests repeat a problem over many seeds and require the stated 95 % interval
+(since 2026-12-24 the jackknife over the levels' genealogy) to cover the exact value in ≥ 90 %
+of them (3.3 binomial standard deviations below 95 % at 200 repetitions), ≥ 83 % where half of
+the event's variance is the per-run noise (its own measured 91 %, less 4 sd).
 
 Unless a test names them, the estimator's settings are the defaults (since 2026-12-17: aCS with
 the spread adapted after every step, p0 = 0.1, N = 1250, noise refresh 0.5).
@@ -42,7 +42,7 @@ def test_linear_limit_state(beta):
     p = stats.norm.sf(beta)
     assert res.reached
     assert _within(res.p, res.cov, p), (res.p, p, res.cov)
-    assert res.cov < res.cov_upper  # Σ δ_i ≥ √(Σ δ_i²) for two levels or more
+    assert res.cov_au_beck < res.cov_upper  # Σ δ_i ≥ √(Σ δ_i²) for two levels or more
     n_levels = len(res.levels)
     n = rare.DEFAULT_N
     # 0.9 N new runs a level, a few more where tied (repeated) chain states put > 0.1 N seeds
@@ -132,7 +132,9 @@ def _noise_fast(seeds):
 
 
 _NOISE_SEEDS = 200
-_NOISE_COVERAGE_MIN = 0.65  # measured 76 % at the defaults (67 % with the old MMA, q = 1)
+# measured 91 % at the defaults with the genealogy's CoV (Au & Beck's interval: 76 %); 0.83 is
+# 4 binomial sd (2 %) below 91 % at 200 seeds
+_NOISE_COVERAGE_MIN = 0.83
 
 
 def test_noise_held_as_independent_input():
@@ -163,8 +165,9 @@ def test_noise_held_as_independent_input():
 
 def test_coverage_of_the_stated_interval():
     """β = 3 in 10 dimensions, N = 500, 200 seeds: the 95 % interval's empirical coverage
-    (≥ 0.85, see the module docstring) and the stated CoV against the spread of the estimates
-    (within a factor 2)."""
+    (≥ 0.90, see the module docstring; measured 93.5 %, Au & Beck's interval 90.5 %) and the
+    mean stated CoV against the spread of the estimates (within a factor 1.5; measured 0.36
+    against 0.38)."""
     f, _ = linear(3.0, 10)
     p = stats.norm.sf(3.0)
     hits, ests, covs = 0, [], []
@@ -176,48 +179,51 @@ def test_coverage_of_the_stated_interval():
         covs.append(res.cov)
     coverage = hits / 200
     empirical_cov = np.std(ests) / p
-    assert coverage >= 0.85, coverage
-    assert 0.5 < empirical_cov / np.mean(covs) < 2.0, (empirical_cov, np.mean(covs))
+    assert coverage >= 0.90, coverage
+    assert 1 / 1.5 < empirical_cov / np.mean(covs) < 1.5, (empirical_cov, np.mean(covs))
 
 
 # The target setting on the exact analogue (docs/findings.md §5, 2026-12-17): P = 1e-4, a
 # linear limit state in 30 dimensions, the defaults with max_runs = 5000, 200 seeds. Measured
-# on these seeds: mean p̂/P 1.01, actual CoV 0.26, mean stated 0.25, mean Σδ_i 0.49, coverage
-# 96.5 % (Σδ_i: 100 %), 4 638 runs on average (≤ 4 706). In 266 dimensions (the campaign's),
-# 400 seeds a set, the actual CoV was 0.28–0.31 (benchmarks/rare_analogue.py).
+# on these seeds (2026-12-24, the genealogy's CoV): mean p̂/P 1.01, actual CoV 0.26, mean
+# stated 0.287 (Au & Beck's 0.25), coverage 98 % (Au & Beck's interval 96.5 %), 4 638 runs on
+# average (≤ 4 706). In 266 dimensions (the campaign's), 1 000 seeds: benchmarks/RESULTS.md.
 _TARGET_RUNS = 5000
 _ACTUAL_COV_MAX = 0.36  # the issue's 0.3, plus 3 sd of a 200-seed spread (≈ 0.02)
-_COVERAGE_MIN = 0.85  # 4 binomial sd (1.5 %) below 95 % at 200 seeds, as above
-_UPPER_COVERAGE_MIN = 0.95  # the Σδ_i interval is conservative (measured 98–100 %)
+_COVERAGE_MIN = 0.90  # 3.3 binomial sd (1.5 %) below 95 % at 200 seeds
+# the stated CoV's mean against the actual CoV: not an under-statement (Au & Beck's was 0.8×
+# at depth) and not wastefully wide; a 200-seed actual CoV has a relative sd of ≈ 8 %, so
+# 0.8–1.3 is ≈ 3 sd either side of the measured 1.10
+_STATED_OVER_ACTUAL = (0.8, 1.3)
 
 
 def test_target_setting_on_the_exact_analogue():
     """The defaults at P = 1e-4 with max_runs = 5000 over 200 seeds: every run ends at the
     target within the budget, without bias (mean p̂/P within 3 standard errors of 1), its
     actual CoV (the spread of p̂/P) ≤ ``_ACTUAL_COV_MAX``, the stated interval covers ≥
-    ``_COVERAGE_MIN`` and the interval of the bound for fully correlated levels ≥
-    ``_UPPER_COVERAGE_MIN``, and the bound's mean is above the actual CoV."""
+    ``_COVERAGE_MIN``, the mean stated CoV over the actual within ``_STATED_OVER_ACTUAL``, and
+    Au & Beck's bound Σ δ_i above the actual CoV."""
     d = 30
     f, _ = linear(0.0, d)
     beta = float(stats.norm.isf(1e-4))
     p = 1e-4
-    ratio, stated, upper, hit, hit_up = [], [], [], 0, 0
+    ratio, stated, upper, hit = [], [], [], 0
     for seed in range(200):
         res = rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False,
                                      max_runs=_TARGET_RUNS)
         assert res.reached and res.runs <= _TARGET_RUNS, (seed, res.runs, res.note)
+        assert res.cov_method == "jackknife", (seed, res.note)
         ratio.append(res.p / p)
         stated.append(res.cov)
         upper.append(res.cov_upper)
         hit += res.interval[0] <= p <= res.interval[1]
-        lo, hi = res.interval_upper
-        hit_up += lo <= p <= hi
     r = np.array(ratio)
     actual = float(np.std(r, ddof=1))
     assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
     assert actual <= _ACTUAL_COV_MAX, actual
     assert hit / 200 >= _COVERAGE_MIN, hit / 200
-    assert hit_up / 200 >= _UPPER_COVERAGE_MIN, hit_up / 200
+    lo, hi = _STATED_OVER_ACTUAL
+    assert lo <= np.mean(stated) / actual <= hi, (np.mean(stated), actual)
     assert actual < np.mean(upper), (np.mean(stated), actual, np.mean(upper))
 
 
@@ -234,7 +240,7 @@ def test_budget_ends_the_levels():
     assert res.levels[-1].get("budget_final") and res.levels[-1]["p_conditional"] < 0.1
     assert "budget ended the levels" in res.note
     assert _within(res.p, res.cov, p), (res.p, p, res.cov)
-    assert res.cov < res.cov_upper
+    assert res.cov_au_beck < res.cov_upper
     short = rare.subset_simulation(f, 20, seed=7, n_per_level=1000, threshold=4.0,
                                    noise=False, max_runs=2000)
     assert not short.reached and short.runs <= 2000 and short.p > p, (short.runs, short.note)
@@ -460,3 +466,66 @@ def c_nominal(c, path):
     from marv_jax.scenario import config
 
     return config.nominal_value(c, path)
+
+
+def test_genealogy_follows_the_seeds():
+    """``level_roots``: every chain of level i starts from its seed in level i − 1 (the same
+    point), so a sample's root is a level-0 sample, and each chain has one root."""
+    f, _ = linear(3.0, 2)
+    rng = np.random.default_rng(0)
+    lev0 = rare.Level(0, -math.inf, rng.standard_normal((40, 2)), np.zeros(40),
+                      np.zeros(40, np.int64), np.full(40, -1), np.zeros(40, int),
+                      np.zeros(40, bool), 40, 1.0)
+    lev0.y = lev0.u[:, 0]
+    b, _ = rare._level_threshold(lev0.y, 0.1)
+    lev1 = rare._mma_level(f, lev0, b, 1, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    b1, _ = rare._level_threshold(lev1.y, 0.1)
+    lev2 = rare._mma_level(f, lev1, b1, 2, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    res_levels = [lev0, lev1, lev2]
+    roots = rare.level_roots(res_levels)
+    for prev, lev, r_prev, r in zip(res_levels[:-1], res_levels[1:], roots[:-1], roots[1:],
+                                    strict=True):
+        first = lev.step == 0
+        parent = rare._seed_order(prev.y, lev.conditioned_on)[lev.chain[first]]
+        np.testing.assert_array_equal(lev.u[first], prev.u[parent])
+        np.testing.assert_array_equal(r[first], r_prev[parent])
+        for j in range(int(lev.chain.max()) + 1):  # one root per chain
+            assert len(np.unique(r[lev.chain == j])) == 1
+
+
+def test_genealogy_variance_limits():
+    """One level (plain Monte Carlo, every root its own sample): the sandwich is exactly
+    (1 − p̂)/((N − 1) p̂) and the jackknife agrees with the binomial (1 − p̂)/(N p̂) to 1 %;
+    chains that never move (every state its seed's) count as one sample each: the variance
+    of level 1's P̂ is that of its n_c seeds' indicators, L times the independent-sample value
+    (to 5 %: the jackknife's own O(1/n_c)). A root that carries every hit makes the jackknife
+    undefined (∞)."""
+    rng = np.random.default_rng(1)
+    n = 20000
+    u = rng.standard_normal((n, 1))
+    lev0 = rare.Level(0, -math.inf, u, u[:, 0].copy(), np.zeros(n, np.int64), np.full(n, -1),
+                      np.zeros(n, int), np.zeros(n, bool), n, 1.0)
+    g = rare.genealogy_variance([lev0], [1.5])
+    p = float(np.mean(u[:, 0] > 1.5))
+    assert g.var_sandwich == pytest.approx((1 - p) / ((n - 1) * p), rel=1e-9)
+    assert g.var_jackknife == pytest.approx((1 - p) / (n * p), rel=0.01)
+    # frozen chains: level 1 = each of the n·p0 seeds repeated L times
+    b, _ = rare._level_threshold(lev0.y, 0.1)
+    order = rare._seed_order(lev0.y, b)
+    nc, length = len(order), 10
+    y1 = np.repeat(lev0.y[order], length)
+    lev1 = rare.Level(1, b, np.repeat(u[order], length, axis=0), y1,
+                      np.zeros(nc * length, np.int64), np.repeat(np.arange(nc), length),
+                      np.tile(np.arange(length), nc), np.zeros(nc * length, bool),
+                      nc * (length - 1), 1.0)
+    t1 = float(np.quantile(lev0.y[order], 0.7))
+    g1 = rare.genealogy_variance([lev0, lev1], [b, t1])
+    q = float(np.mean(y1 > t1))
+    # level 0's term plus level 1's (seeds' indicators, n_c of them) and their covariance
+    # (zero: given b, which seeds lie above t1 does not change the count above b)
+    expect = (1 - 0.1) / (n * 0.1) + (1 - q) / (nc * q)
+    assert g1.var_jackknife == pytest.approx(expect, rel=0.05), (g1.var_jackknife, expect)
+    assert g1.var_jackknife > 5 * ((1 - q) / (nc * length * q))  # not the independent value
+    hit_one = rare.Level(1, b, lev1.u, np.where(lev1.chain == 0, 10.0, 0.0), lev1.noise,
+                         lev1.chain, lev1.step, lev1.accepted, lev1.runs, 1.0)
+    assert rare.genealogy_variance([lev0, hit_one], [b, 5.0]).var_jackknife == math.inf
