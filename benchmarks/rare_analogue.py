@@ -10,7 +10,8 @@ for every c.
 For each setting and each of ``--seeds`` estimator seeds, one ``rare.subset_simulation`` run at
 ``--max-runs``; per setting: the mean stated CoV (Au & Beck), the actual CoV (the standard
 deviation of p̂/P over the seeds), the mean of p̂/P, the coverage of the stated 95 % interval
-(and of the interval from the fully-correlated bound, ``cov_upper``), the mean model runs and
+(since 2026-12-24 the genealogy's jackknife; and of Au & Beck's, ``cov_au_beck``; the bound for
+fully correlated levels Σδ_i, ``cov_upper``, as a number), the mean model runs and
 the fraction of runs that reached the target threshold (a run stopped by ``max_runs`` reports
 the probability of its last level and is counted as it is).
 
@@ -62,6 +63,10 @@ SETTINGS = {
     "acs_within_p0.2_N1000": _acs(0.2, 1000),
     "acs_within_p0.25_N900": _acs(0.25, 900),
     "acs_within_p0.3_N840": _acs(0.3, 840),
+    # depth (issue 31): P = 1e-6 in ≤ 15 000 runs (--p 1e-6 --max-runs 15000)
+    "depth_p0.1_N2700": _acs(0.1, 2700),
+    "depth_p0.2_N2000": _acs(0.2, 2000),
+    "depth_p0.15_N2300": _acs(0.15, 2300),
 }
 
 
@@ -84,6 +89,7 @@ def measure(kw: dict, seeds: int, dim: int, beta: float, c: float, max_runs: int
     p = float(stats.norm.sf(beta))
     f = analogue(dim, c)
     ratio, covs, ups, hits, hits_up, runs, reached, gam = [], [], [], [], [], [], [], []
+    abs_ = []
     for s in range(seed0, seed0 + seeds):
         res = rare.subset_simulation(f, dim, seed=s, threshold=beta, noise=c != 0,
                                      noise_refresh=refresh if c else 1.0,
@@ -91,18 +97,19 @@ def measure(kw: dict, seeds: int, dim: int, beta: float, c: float, max_runs: int
         ratio.append(res.p / p)
         covs.append(res.cov)
         ups.append(res.cov_upper)  # Σ δ_i: the bound for fully correlated levels
+        abs_.append(res.cov_au_beck)
         hits.append(bool(res.interval[0] <= p <= res.interval[1]))
-        hits_up.append(bool(res.interval_upper[0] <= p <= res.interval_upper[1]))
+        hits_up.append(bool(res.interval_au_beck[0] <= p <= res.interval_au_beck[1]))
         runs.append(res.runs)
         reached.append(bool(res.reached))
         gam.append([lv["gamma"] for lv in res.levels[1:]])
     r = np.array(ratio)
     ok = np.array(reached)
     return {"P": p, "seeds": seeds, "stated_cov": float(np.mean(covs)),
-            "upper_cov": float(np.mean(ups)),
+            "upper_cov": float(np.mean(ups)), "au_beck_cov": float(np.mean(abs_)),
             "actual_cov": float(np.std(r, ddof=1)), "mean_ratio": float(np.mean(r)),
             "median_ratio": float(np.median(r)), "coverage": float(np.mean(hits)),
-            "coverage_upper": float(np.mean(hits_up)), "runs_mean": float(np.mean(runs)),
+            "coverage_au_beck": float(np.mean(hits_up)), "runs_mean": float(np.mean(runs)),
             "runs_max": int(np.max(runs)), "reached": float(np.mean(ok)),
             # the same over the runs that reached the threshold within max_runs
             "actual_cov_reached": float(np.std(r[ok], ddof=1)) if ok.sum() > 1 else math.nan,
@@ -135,19 +142,20 @@ def main(argv=None) -> None:
     print(f"P = {stats.norm.sf(a.beta):.4g} (β = {a.beta:.4f}), d = {a.dim}, c = {a.c}, "
           f"refresh {a.refresh if a.c else 1.0}, max_runs {a.max_runs}, seeds {a.seed0}.."
           f"{a.seed0 + a.seeds - 1}")
-    print("| setting | stated CoV | Σδ_i | actual CoV | mean p̂/P | coverage | coverage (Σδ_i) "
+    print("| setting | stated CoV | Au & Beck's | Σδ_i | actual CoV | mean p̂/P | coverage "
+          "| coverage (Au & Beck) "
           "| runs (mean, max) | reached | mean γ_i | reached only: stated, actual CoV, mean p̂/P, "
           "coverage |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in names:
         t0 = time.perf_counter()
         m = measure(SETTINGS[n], a.seeds, a.dim, a.beta, a.c, a.max_runs, a.refresh, a.seed0)
         m["seconds"] = round(time.perf_counter() - t0, 1)
         out[n] = m
-        print(f"| {n} | {m['stated_cov']:.3f} | {m['upper_cov']:.3f} "
+        print(f"| {n} | {m['stated_cov']:.3f} | {m['au_beck_cov']:.3f} | {m['upper_cov']:.3f} "
               f"| {m['actual_cov']:.3f} ± {m['actual_cov_se']:.3f}"
               f" | {m['mean_ratio']:.3f} | {100 * m['coverage']:.1f} % "
-              f"| {100 * m['coverage_upper']:.1f} % | {m['runs_mean']:.0f}, {m['runs_max']} "
+              f"| {100 * m['coverage_au_beck']:.1f} % | {m['runs_mean']:.0f}, {m['runs_max']} "
               f"| {100 * m['reached']:.1f} % | {m['gamma_mean']:.2f} "
               f"| {m['stated_cov_reached']:.3f}, {m['actual_cov_reached']:.3f}, "
               f"{m['mean_ratio_reached']:.3f}, {100 * m['coverage_reached']:.1f} % |", flush=True)

@@ -529,3 +529,21 @@ def test_genealogy_variance_limits():
     hit_one = rare.Level(1, b, lev1.u, np.where(lev1.chain == 0, 10.0, 0.0), lev1.noise,
                          lev1.chain, lev1.step, lev1.accepted, lev1.runs, 1.0)
     assert rare.genealogy_variance([lev0, hit_one], [b, 5.0]).var_jackknife == math.inf
+
+
+def test_rare_md_states_the_interval_and_its_coverage():
+    """``rare.md`` of a subset result: the genealogy's CoV and interval in the table, Au & Beck's
+    CoV and Σ δ_i labelled as what they are (no Σ δ_i interval), the measured coverage
+    (``rare.COVERAGE_TEXT``) and each level's roots; the summary is JSON-able."""
+    import json
+
+    f, _ = linear(3.0, 5)
+    res = rare.subset_simulation(f, 5, seed=1, n_per_level=500, threshold=3.0, noise=False)
+    s = rare._jsonable(res.summary())
+    json.dumps(s)
+    md = rare.markdown(s)
+    lo, hi = res.interval
+    assert f"[{lo:.3g}, {hi:.3g}]" in md and f"| {res.cov:.3g} |" in md
+    assert rare.COVERAGE_TEXT in md and "jackknife" in md
+    assert "not a 95 % interval" in md and "interval_95_upper" not in s
+    assert all(lv["roots"] >= 1 for lv in s["levels"]) and s["levels"][0]["roots"] == 500
