@@ -31,7 +31,7 @@ from tests.studies.test_rare import (
     series_system_reference,
 )
 
-DEPTH_N = {1e-4: (rare.DEFAULT_N, 5000), 1e-6: (2700, 15000)}  # P → (N, max_runs)
+DEPTH_N = {1e-4: (rare.DEFAULT_N, 5000), 1e-6: (rare.DEPTH_N, rare.DEPTH_MAX_RUNS)}  # P → N, cap
 
 
 def single_runs() -> list[dict]:

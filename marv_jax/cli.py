@@ -611,7 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="subset: conditional probability of each level (default 0.1)")
     rar.add_argument("--per-level", type=int, default=1250, metavar="N",
                      help="subset: samples per level (default 1250: with --max-runs 5000, four "
-                          "levels and the last one's estimate, P down to ≈ 1e-4)")
+                          "levels and the last one's estimate, P down to ≈ 1e-4; for P ≈ 1e-6 "
+                          "measured: --per-level 2700 --max-runs 15000)")
     rar.add_argument("--max-levels", type=int, default=12)
     rar.add_argument("--max-runs", type=int, default=None, metavar="N",
                      help="subset: stop before a level that would exceed N model runs (the "

@@ -26,10 +26,11 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
   δ_i² = (1 − p_i)/(N p_i)(1 + γ_i), γ_i = 2 Σ_{k=1}^{L−1} (1 − k/L) ρ_i(k); Au & Beck 2001,
   eqs. 27–29) ignores. The 95 % interval is p̂·exp(±1.96 σ), σ² the jackknife's variance of
   ln p̂ (a log-normal interval: it stays positive); measured coverage on the exact problems
-  (benchmarks/RESULTS.md, 2026-12-24): in 266 dimensions 95.4 % at P = 10⁻⁴ (N = 1 250,
-  1 000 seeds) and 96.3 % at 10⁻⁶ (N = 2 700, 15 000 runs, 300 seeds), against 93.6 % and
-  92.3 % for Au & Beck's δ; where half of the event's variance is the per-run noise it is lower
-  (benchmarks/RESULTS.md). The result also gives Au & Beck's ``cov_au_beck`` (its interval
+  (benchmarks/RESULTS.md, 2026-12-24, 1 000 seeds a row): in 266 dimensions 96.0 % at
+  P = 10⁻⁴ (N = 1 250, ≤ 5 000 runs) and 95.7 % at 10⁻⁶ (N = 2 700, ≤ 15 000 runs), 96.1 % and
+  94.4 % with held noise (the campaign's analogue), against 93.6 %, 91.2 %, 92.6 % and 85.5 % for
+  Au & Beck's δ; 91–97.5 % on the smaller exact problems, 91 % where half of the event's
+  variance is the per-run noise (Au & Beck's 76 %). The result also gives Au & Beck's ``cov_au_beck`` (its interval
   under-covers) and their bound for fully correlated levels ``cov_upper`` = Σ_i δ_i (a
   number: its interval covered 99.5–100 %, twice as wide as needed, so no interval of it is
   given). The estimator has an O(1/N) bias (measured mean p̂/P 1.00–1.03).
@@ -56,8 +57,9 @@ reversible for p(u) p(ω) 1_F(u, ω). So p̂ estimates the **same P(F) as plain 
 the whole distribution (coordinates and noise), for every q; only the coordinates are explored
 locally. A small q raises the acceptance where F depends on ω, but ω then changes rarely along
 a chain (≈ q(L − 1) times in a chain of L states), so the states of a level share their
-seeds' turbulence: that correlation is within chains (γ_i sees it) and between levels (the
-stated CoV does not), so read the CoV of a small q with more caution. For importance sampling
+seeds' turbulence: that correlation is within chains and between levels, and the stated CoV
+(the genealogy's jackknife: a held seed travels down its root's subtree) sees both, where Au &
+Beck's δ saw only the first. For importance sampling
 the noise is drawn from its prior (weight 1), so p̂ is unbiased whatever the design point; the
 design point itself is a property of the surrogate with the turbulence held at one noise seed.
 
@@ -65,6 +67,11 @@ design point itself is a property of the surrogate with the turbulence held at o
 level function is piecewise constant along that coordinate, which the MCMC handles and the
 gradient cannot see: FORM holds it). ``fixed`` entries are not coordinates. ``grid`` campaigns
 are refused (a grid is a design, not a distribution).
+
+The genealogy's variance is the subset-simulation form of the variance estimators of
+interacting particle systems by common ancestry (H. P. Chan, T. L. Lai, Ann. Statist. 41 (2013)
+2877–2904; A. Lee, N. Whiteley, Biometrika 105 (2018) 609–625), here by a delete-one-ancestor
+jackknife.
 
 References: S.-K. Au, J. L. Beck, "Estimation of small failure probabilities in high
 dimensions by subset simulation", Probab. Eng. Mech. 16 (2001) 263–277; I. Papaioannou,
@@ -351,9 +358,10 @@ PROPOSALS = tuple(Proposal)
 START_SPREAD = {Proposal.MMA: 1.0, Proposal.ACS: 0.6}  # σ (mma) or λ (acs) at level 1
 # the measured coverage of subset_simulation's stated 95 % interval, quoted in rare.md
 # (benchmarks/rare_validation.py and rare_analogue.py; benchmarks/RESULTS.md, 2026-12-24)
-COVERAGE_TEXT = ("95.4 % at P = 1e-4 and 96.3 % at 1e-6 (266 dimensions; Au & Beck's "
-                 "interval 93.6 % and 92.3 %), 91 % where half of the event's variance is "
-                 "the per-run noise (Au & Beck's 76 %)")
+COVERAGE_TEXT = ("in 266 dimensions 96.0 % at P = 1e-4 (N = 1250, ≤ 5 000 runs) and 95.7 % at "
+                 "1e-6 (N = 2700, ≤ 15 000 runs), 96.1 % and 94.4 % where the event depends "
+                 "on the held per-run noise (Au & Beck's interval: 93.6 %, 91.2 %, 92.6 %, "
+                 "85.5 %); 91–97.5 % on the smaller exact problems")
 # The defaults (2026-12-17, issue 17): the settings that gave the smallest actual CoV at
 # P = 1e-4 in 5 000 runs on the exact analogue (benchmarks/rare_analogue.py; docs/findings.md §5)
 DEFAULT_P0 = 0.1
@@ -361,6 +369,10 @@ DEFAULT_N = 1250
 DEFAULT_PROPOSAL = Proposal.ACS
 DEFAULT_ADAPT_WITHIN = True
 DEFAULT_NOISE_REFRESH = 0.5
+# depth (2026-12-24, issue 31): P ≈ 1e-6 in ≤ 15 000 runs: six levels of 2 700 (14 850 runs);
+# measured on the 266-dimension problems (benchmarks/rare_validation.py; benchmarks/RESULTS.md)
+DEPTH_N = 2700
+DEPTH_MAX_RUNS = 15000
 
 
 def _mma_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: float,
@@ -1129,8 +1141,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     with ``method`` mc or is is refused: their runs all draw fresh noise), ``proposal``
     (subset): "acs" (λ = 0.6 at level 1, Papaioannou et al.'s start; the default) or "mma"
     (σ = 1 at level 1), ``adapt_within`` (subset, default true): the spread adapted after every
-    Markov step (:func:`subset_simulation`; the defaults' measured coverage: docs/findings.md
-    §5)."""
+    Markov step (:func:`subset_simulation`; the defaults' measured actual CoV and coverage:
+    benchmarks/RESULTS.md, 2026-12-24, and docs/findings.md §5)."""
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):

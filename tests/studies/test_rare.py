@@ -227,6 +227,38 @@ def test_target_setting_on_the_exact_analogue():
     assert actual < np.mean(upper), (np.mean(stated), actual, np.mean(upper))
 
 
+# Depth (issue 31): P = 1e-6 at the depth setting (rare.DEPTH_N = 2 700 a level, ≤ 15 000
+# runs), a linear limit state in 30 dimensions, 200 seeds: measured on these seeds actual CoV
+# 0.241, median stated 0.257, coverage 97.0 %, ≤ 14 994 runs. In 266 dimensions, 1 000 seeds:
+# actual CoV 0.252, stated 0.264, coverage 95.7 % (benchmarks/RESULTS.md, 2026-12-24).
+_DEPTH_ACTUAL_COV_MAX = 0.36  # the issue's 0.3 plus 3 sd of a 200-seed spread (≈ 0.02)
+
+
+def test_depth_setting_reaches_1e_6():
+    """P = 1e-6 with ``DEPTH_N`` and ``DEPTH_MAX_RUNS`` over 200 seeds: every run ends at the
+    target within the budget, without bias (3 standard errors), actual CoV ≤
+    ``_DEPTH_ACTUAL_COV_MAX``, coverage ≥ ``_COVERAGE_MIN``, the mean stated CoV over the actual
+    within ``_STATED_OVER_ACTUAL``."""
+    d, p = 30, 1e-6
+    f, _ = linear(0.0, d)
+    beta = float(stats.norm.isf(p))
+    ratio, stated, hit = [], [], 0
+    for seed in range(200):
+        res = rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False,
+                                     n_per_level=rare.DEPTH_N, max_runs=rare.DEPTH_MAX_RUNS)
+        assert res.reached and res.runs <= rare.DEPTH_MAX_RUNS, (seed, res.runs, res.note)
+        ratio.append(res.p / p)
+        stated.append(res.cov)
+        hit += res.interval[0] <= p <= res.interval[1]
+    r = np.array(ratio)
+    actual = float(np.std(r, ddof=1))
+    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
+    assert actual <= _DEPTH_ACTUAL_COV_MAX, actual
+    assert hit / 200 >= _COVERAGE_MIN, hit / 200
+    lo, hi = _STATED_OVER_ACTUAL
+    assert lo <= np.mean(stated) / actual <= hi, (np.mean(stated), actual)
+
+
 def test_budget_ends_the_levels():
     """``max_runs``: a true cap on the model runs; where it leaves no room for another level
     and the last level sees the event, P(F | F_m) < p0 is estimated from that level (reached,
