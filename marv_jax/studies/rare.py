@@ -30,10 +30,11 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
   P = 10⁻⁴ (N = 1 250, ≤ 5 000 runs) and 95.7 % at 10⁻⁶ (N = 2 700, ≤ 15 000 runs), 96.1 % and
   94.4 % with held noise (the campaign's analogue), against 93.6 %, 91.2 %, 92.6 % and 85.5 % for
   Au & Beck's δ; 91–97.5 % on the smaller exact problems, 91 % where half of the event's
-  variance is the per-run noise (Au & Beck's 76 %). The result also gives Au & Beck's ``cov_au_beck`` (its interval
-  under-covers) and their bound for fully correlated levels ``cov_upper`` = Σ_i δ_i (a
-  number: its interval covered 99.5–100 %, twice as wide as needed, so no interval of it is
-  given). The estimator has an O(1/N) bias (measured mean p̂/P 1.00–1.03).
+  variance is the per-run noise (Au & Beck's 76 %); in 10 dimensions at 10⁻⁶ 94.9 % (N = 1 250,
+  ≤ 7 000 runs; Au & Beck's 89.7 %) and 94.5 % (N = 2 700; 91.2 %). The result also gives Au &
+  Beck's ``cov_au_beck`` (its interval under-covers) and their bound for fully correlated levels
+  ``cov_upper`` = Σ_i δ_i (a number: its interval covered 99.5–100 %, twice as wide as needed,
+  so no interval of it is given). The estimator has an O(1/N) bias (measured mean p̂/P 1.00–1.03).
 * :func:`form_search` + :func:`importance_sampling` — the most probable point u* of a smooth
   surrogate's limit state (HL-RF iteration, the FORM search: Hasofer–Lind, Rackwitz–Fiessler)
   then n points from N(u*, I), weights w = φ(u)/φ(u − u*); p̂ = mean(w·1_F), its CoV and the
