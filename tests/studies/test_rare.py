@@ -579,3 +579,16 @@ def test_rare_md_states_the_interval_and_its_coverage():
     assert rare.COVERAGE_TEXT in md and "jackknife" in md
     assert "not a 95 % interval" in md and "interval_95_upper" not in s
     assert all(lv["roots"] >= 1 for lv in s["levels"]) and s["levels"][0]["roots"] == 500
+
+
+def test_openturns_reference_is_optional(monkeypatch):
+    """benchmarks/rare_validation.py's OpenTURNS rows are an optional reference (the ``bench``
+    extra): without the package they are empty, nothing is raised."""
+    import sys
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2]))  # the benchmarks
+    monkeypatch.setitem(sys.modules, "openturns", None)  # import openturns → ImportError
+    from benchmarks import rare_validation
+
+    assert rare_validation.openturns_rows(2) == []
