@@ -410,10 +410,10 @@ def _rare(args) -> int:
         lo, hi = s["interval_95"]
         print(f"{s['event']}: p = {s['p']:.4g} (CoV {s['cov']:.3g}, 95 % [{lo:.3g}, {hi:.3g}]) "
               f"with {s['runs']} model runs ({s['method']})")
-        if s.get("interval_95_upper") is not None:
-            ul, uh = s["interval_95_upper"]
-            print(f"  bound for fully correlated levels: CoV ≤ {s['cov_upper']:.3g}, "
-                  f"[{ul:.3g}, {uh:.3g}]")
+        if s.get("cov_au_beck") is not None:
+            print(f"  CoV by the levels' genealogy ({s['cov_method']}); Au & Beck's "
+                  f"(independent levels) {s['cov_au_beck']:.3g}, their bound Σδ_i "
+                  f"{s['cov_upper']:.3g}")
     print(f"wrote {out}/rare.json, rare.md, samples.parquet"
           + (", failures.yaml" if s.get("cases_file") else ""))
     return 0
@@ -636,7 +636,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="subset: conditional probability of each level (default 0.1)")
     rar.add_argument("--per-level", type=int, default=1250, metavar="N",
                      help="subset: samples per level (default 1250: with --max-runs 5000, four "
-                          "levels and the last one's estimate, P down to ≈ 1e-4)")
+                          "levels and the last one's estimate, P down to ≈ 1e-4; for P ≈ 1e-6 "
+                          "measured: --per-level 2700 --max-runs 15000)")
     rar.add_argument("--max-levels", type=int, default=12)
     rar.add_argument("--max-runs", type=int, default=None, metavar="N",
                      help="subset: stop before a level that would exceed N model runs (the "
