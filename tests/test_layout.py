@@ -150,3 +150,14 @@ def test_the_package_exports_resolve():
 
     for name in marv_jax.__all__:
         assert getattr(marv_jax, name) is not None, name
+
+
+def test_the_source_explains_rather_than_narrates():
+    """Comments and docstrings say what the code is, not which issue brought it: no 'issue N'
+    in the package (the history is in git, CHANGELOG.md and docs/findings.md)."""
+    import re
+
+    hits = [f"{p.relative_to(ROOT)}:{i}" for p in sorted(PKG.rglob("*.py"))
+            for i, line in enumerate(p.read_text().splitlines(), 1)
+            if re.search(r"\bissues? \d+", line, re.IGNORECASE)]
+    assert not hits, f"issue numbers in the source: {hits}"

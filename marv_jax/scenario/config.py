@@ -1420,7 +1420,7 @@ class UnitSlip:
 
 
 _PI_TELLTALES = tuple(k * math.pi / 2 for k in (1, 2, 3, 4))
-# The one table of implausible ranges (issue 28): a dispersion's range is implausible for its
+# The one table of implausible ranges: a dispersion's range is implausible for its
 # key's unit when it excludes the base value but the range × factor covers it (the value was
 # written in the other unit), or when one of its ends is a tell-tale of the other unit.
 UNIT_SLIPS = (UnitSlip("_deg", "radians", _DEG, _PI_TELLTALES),

@@ -1,4 +1,4 @@
-"""The key reference of docs/yaml.md, generated from the pydantic schema (issue 28 item 9).
+"""The key reference of docs/yaml.md, generated from the pydantic schema.
 
 Every key a file may hold is a field of a model (``config.Scenario``, ``config.Campaign``, a
 dispersion entry, ``config.CaseConfig``, a bound of ``analysis.check``), so the reference is

@@ -17,7 +17,7 @@ u (N, d) float64 and noise (N,) int64 and know nothing of the vehicle)
   2026-12-17, its spread adapted after every step) — or the modified (component-wise)
   Metropolis algorithm (MMA) of Au & Beck — started from the N·p0 seeds above b_i, each chain
   1/p0 long (the seed counted). Each Markov step of all chains of a level is one batched call
-  of ``limit_state``. **The CoV** (since 2026-12-24, issue 31) is that of clusters of common
+  of ``limit_state``. **The CoV** (since 2026-12-24) is that of clusters of common
   descent (:func:`genealogy_variance`): every sample of every level descends from one of the
   N level-0 samples, its *root*, and the N subtrees are independent, so a delete-one-root
   jackknife of ln p̂ sees the chains' dependence within a level (chains that share an ancestor,

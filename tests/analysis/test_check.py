@@ -222,7 +222,7 @@ def test_marv_script_exit_codes(clean, tmp_path):
     assert "FAIL: 1 of 2 bounds hold" in proc.stdout
 
 
-# --- per_cell: a bound in every cell of a grid campaign (issue 28, item 11) ---------------------
+# --- per_cell: a bound in every cell of a grid campaign ---------------------
 
 GRID_AXES = {"initial.wx_dps": [0.5, 1.5, 3.0], "initial.wy_dps": [0.0, 1.5, 3.0]}
 # 6 of cell 4's 20 runs fail (180 runs pooled): the one-sided 95 % Clopper–Pearson bound is

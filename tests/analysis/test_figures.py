@@ -1,4 +1,4 @@
-"""Tests of the report's figures that mislead when read at a glance (issue 28, items 11 and 13):
+"""Tests of the report's figures that mislead when read at a glance:
 the P(failure) map's colour scale, the histogram and ECDF of a grid campaign, the inputs
 scatter's scale. Synthetic results folders only (``support.make_grid_store``,
 ``support.make_results``): the figures read the store and never run the engine."""

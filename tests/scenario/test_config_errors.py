@@ -1,4 +1,4 @@
-"""Bad input a new user writes (issue 28): each is answered before JAX starts, with exit 2 and a
+"""Bad input a new user writes: each is answered before JAX starts, with exit 2 and a
 message that names the file (or the ``--set`` item), the key and what to write instead."""
 
 from __future__ import annotations

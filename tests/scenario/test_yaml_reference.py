@@ -1,4 +1,4 @@
-"""docs/yaml.md lists every key (issue 28 item 9): its reference tables are generated from the
+"""docs/yaml.md lists every key: its reference tables are generated from the
 schema by tools/yaml_reference.py, and this test fails when the file is not current."""
 
 from __future__ import annotations

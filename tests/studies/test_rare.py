@@ -227,7 +227,7 @@ def test_target_setting_on_the_exact_analogue():
     assert actual < np.mean(upper), (np.mean(stated), actual, np.mean(upper))
 
 
-# Depth (issue 31): P = 1e-6 at the depth setting (rare.DEPTH_N = 2 700 a level, ≤ 15 000
+# Depth: P = 1e-6 at the depth setting (rare.DEPTH_N = 2 700 a level, ≤ 15 000
 # runs), a linear limit state in 30 dimensions, 200 seeds: measured on these seeds actual CoV
 # 0.241, median stated 0.257, coverage 97.0 %, ≤ 14 994 runs. In 266 dimensions, 1 000 seeds:
 # actual CoV 0.252, stated 0.264, coverage 95.7 % (benchmarks/RESULTS.md, 2026-12-24).
