@@ -20,6 +20,7 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import json
 import math
@@ -52,7 +53,7 @@ from marv_jax.engine.kernel import (
 )
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
-from marv_jax.numerics.metrics import AIR_COLUMNS, METRIC_COLUMNS
+from marv_jax.numerics.metrics import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
@@ -67,8 +68,10 @@ from marv_jax.store.layout import (
     part_hash,
     part_matches,
     preflight,
+    read_part_metadata,
     resolve,
     resolved_campaign,
+    same_rows,
 )
 from marv_jax.store.results import failed_mask
 from marv_jax.store.results import verify as verify  # the store's check, JAX-free
@@ -305,15 +308,16 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 if warm:
                     hist_kernel = hist_pool.submit(_timed_history_kernel, c, plant)
                 cache.remember(shape)
-                samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
+                carried = state.get("carried") or {}
+                samples_todo = sum(len(missing_ids(c, k, carried.get(k))) for k in todo)
                 bar = _progress(samples_todo, quiet, c.name)
                 t0 = time.perf_counter()
                 try:
-                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written)
+                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written, carried)
                 finally:
                     bar.close()
                     run_s = time.perf_counter() - t0
-                    n_run = sum(len(chunk_ids(c, k)) for k in written)
+                    n_run = sum(len(missing_ids(c, k, carried.get(k))) for k in written)
                     timings.update(run_s=round(run_s, 3), samples_run=n_run,
                                    samples_per_s=round(n_run / run_s, 3) if run_s > 0 else None)
             interrupted = stop.requested
@@ -365,8 +369,64 @@ def prepare_folder(c, out: Path, state: dict, shard: tuple[int, int] | None,
     io.remove_temp_files(out)
     done = {k for k, p in state["parts"].items()
             if k < total and part_matches(p, h, chunk_ids(c, k))}
+    state["carried"] = recut_parts(c, runs, state["parts"], done)
     mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
     return done, [k for k in mine if k not in done]
+
+
+def _row_columns(c) -> list[str]:
+    """The columns of a row (``kernel.rows_frame``), in order."""
+    return ["sample_id", "status", *Sampler(c).columns, *METRIC_COLUMNS, *AIR_COLUMNS,
+            *LABEL_COLUMNS]
+
+
+def recut_parts(c, runs: Path, parts: dict[int, Path], done: set[int]) -> dict[int, pd.DataFrame]:
+    """Growing or re-cutting a folder by sample id (issue 28): the part files of this campaign
+    that are not chunks of its current cutting — written with another chunk size, or the old
+    last, partial chunk of a campaign that grew (:func:`layout.same_rows`) — are read, and
+    their rows, bitwise as they are (a row does not depend on the chunking), re-cut: a chunk
+    they cover whole is written now and added to ``done``; the rows of a chunk they cover in
+    part are returned ({chunk: rows}), so that the sweep runs only its missing ids. The old
+    files not overwritten are then deleted (a folder holds one cutting: ``marv verify``).
+    Rows of ids beyond ``samples`` (a campaign that shrank) are dropped with their files."""
+    old = {}
+    for k, path in parts.items():
+        if k in done:
+            continue
+        meta = read_part_metadata(path)
+        if same_rows(c, meta.get(HASH_KEY), meta.get("chunk_size")):
+            old[k] = path
+    if not old:
+        return {}
+    columns = _row_columns(c)
+    frames = []
+    for path in old.values():
+        try:
+            frame = pd.read_parquet(path)
+        except Exception:  # noqa: BLE001 — an unreadable part is re-run
+            continue
+        if list(frame.columns) == columns:  # another version's columns: re-run its samples
+            frames.append(frame)
+    h = config_hash(c)
+    carried: dict[int, pd.DataFrame] = {}
+    rewritten: set[int] = set()
+    if frames:
+        rows = pd.concat(frames, ignore_index=True).drop_duplicates("sample_id")
+        rows = rows[rows["sample_id"] < c.samples].sort_values("sample_id", kind="mergesort")
+        chunk_of = rows["sample_id"].to_numpy() // c.chunk_size
+        for k in sorted(set(chunk_of.tolist()) - done):
+            have = rows[chunk_of == k].reset_index(drop=True)
+            if len(have) == len(chunk_ids(c, k)):
+                write_part(runs, k, have, c, h)
+                done.add(k)
+                rewritten.add(k)
+            else:
+                carried[k] = have
+    for k, path in old.items():
+        if k not in rewritten:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    return carried
 
 
 def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
@@ -375,17 +435,33 @@ def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
     return kern, kern.compile_s
 
 
+def missing_ids(c, k: int, have: pd.DataFrame | None = None) -> np.ndarray:
+    """The sample ids of chunk ``k`` still to run: all of them, less those of ``have`` (rows
+    kept from another cutting, :func:`recut_parts`)."""
+    ids = chunk_ids(c, k)
+    if have is None or not len(have):
+        return ids
+    return np.setdiff1d(ids, have["sample_id"].to_numpy(np.int64)).astype(np.int64)
+
+
 def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
-           written: list[int]) -> None:
-    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files."""
+           written: list[int], carried: dict[int, pd.DataFrame] | None = None) -> None:
+    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files.
+    A chunk in ``carried`` runs only its missing ids and is written with the kept rows."""
+
+    carried = carried or {}
 
     def dispatch(k):
-        ids = chunk_ids(c, k)
+        ids = missing_ids(c, k, carried.get(k))
         padded = pad_ids(ids, kern.batch)
         values = plant.sampler.values(padded)
         return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values, padded)))
 
     def write(k, frame):
+        have = carried.get(k)
+        if have is not None:  # the chunk's rows kept from another cutting, and the new ones
+            frame = pd.concat([have.astype(frame.dtypes.to_dict()), frame], ignore_index=True)
+            frame = frame.sort_values("sample_id", kind="mergesort").reset_index(drop=True)
         write_part(runs, k, frame, c, h)
         return k
 

@@ -69,6 +69,75 @@ def config_hash(c) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def rechunked(c, chunk_size: int):
+    """``c`` cut into chunks of ``chunk_size`` samples. An mc or grid campaign's sample count
+    is raised to ``chunk_size`` when smaller (it is not hashed), so that the cap of
+    :func:`resolve` does not bind: the campaign whose config hash a folder cut into
+    ``chunk_size`` chunks carries."""
+    update = {"chunk_size": int(chunk_size)}
+    if c.sampler in GROWING_SAMPLERS and int(chunk_size) > c.samples:
+        update["samples"] = int(chunk_size)
+    return c.model_copy(update=update)
+
+
+def same_rows(c, h: str | None, chunk_size) -> bool:
+    """Whether a part file or manifest with config hash ``h``, written with ``chunk_size``
+    (its metadata), holds rows of this campaign — whatever its sample count (mc, grid) and
+    chunk size: a sample's row depends on (the hashed fields, its id) only, bitwise, never on
+    how the samples were cut into chunks (docs/model.md §10a). ``chunk_size`` is in the config
+    hash only so that a resume cuts the same part files; rows cut otherwise are re-cut."""
+    if h is None:
+        return False
+    if h == config_hash(c):
+        return True
+    try:
+        size = int(chunk_size)
+    except (TypeError, ValueError):
+        return False
+    return size >= 1 and config_hash(rechunked(c, size)) == h
+
+
+def _flat(data, prefix: str = "") -> dict[str, object]:
+    if isinstance(data, dict):
+        out: dict[str, object] = {}
+        for key, value in data.items():
+            out.update(_flat(value, f"{prefix}{key}."))
+        return out
+    if isinstance(data, list):
+        out = {}
+        for i, value in enumerate(data):
+            out.update(_flat(value, f"{prefix}{i}."))
+        return out or {prefix[:-1]: []}
+    return {prefix[:-1]: data}
+
+
+def differing_fields(c, manifest: dict, limit: int = 6) -> list[str]:
+    """The hashed fields (dotted paths, ``dispersions.0.pct``) in which a folder's manifest
+    campaign and ``c`` differ, as "path: THEIRS there, OURS here" — chunk size and (mc, grid)
+    sample count left out (:func:`same_rows`). Empty when the manifest has no readable
+    campaign; at most ``limit`` entries and a count of the rest."""
+    theirs = manifest.get("campaign")
+    if not isinstance(theirs, dict):
+        return []
+    try:
+        other = config.campaign_from_dict(theirs, "manifest.json")
+        a = hashed_fields(rechunked(other, 1))
+    except (ConfigError, ValueError, TypeError, AttributeError):
+        a = {k: v for k, v in theirs.items() if k not in NOT_HASHED}
+    b = hashed_fields(rechunked(c, 1))
+    for d in (a, b):
+        d.pop("chunk_size", None)
+    fa, fb = _flat(a), _flat(b)
+    diffs = [f"{k}: {fa.get(k, '(absent)')!r} there, {fb.get(k, '(absent)')!r} here"
+             for k in sorted(set(fa) | set(fb)) if fa.get(k, _MISSING) != fb.get(k, _MISSING)]
+    if len(diffs) > limit:
+        diffs = diffs[:limit] + [f"… and {len(diffs) - limit} more"]
+    return diffs
+
+
+_MISSING = object()
+
+
 def n_chunks(c) -> int:
     c = resolve(c)
     return math.ceil(c.samples / c.chunk_size)
@@ -101,6 +170,14 @@ def part_hash(path: Path) -> str | None:
         return None
 
 
+def read_part_metadata(path: Path) -> dict:
+    """A part file's schema metadata ({} when unreadable: a corrupt file is re-run)."""
+    try:
+        return dict(io.parquet_metadata(path))
+    except Exception:  # noqa: BLE001
+        return {}
+
+
 def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
     """Everything that can refuse a run, before anything is created. Returns what the output
     folder holds: {'manifest': dict|None, 'parts': {index: path}}."""
@@ -117,25 +194,29 @@ def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
         except (OSError, ValueError):
             manifest = {}
         theirs = manifest.get(HASH_KEY)
-        if theirs != h and not force:
+        if not force and not same_rows(c, theirs, manifest.get("chunk_size")):
             why = ""
             if (manifest.get("samples") != c.samples and c.sampler not in GROWING_SAMPLERS
                     and manifest.get("sampler") == c.sampler):
                 why = (f" — a {c.sampler} design depends on the number of samples "
                        f"({manifest.get('samples')} there, {c.samples} here), so every sample "
                        "would change; only an mc or grid campaign grows in place")
+            elif fields := differing_fields(c, manifest):
+                why = " — it differs in " + "; ".join(fields)
             raise ConfigError(
                 f"{out}: holds another campaign ('{manifest.get('name', '?')}', config "
-                f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to replace its "
-                "results, or choose another --out")
+                f"{str(theirs)[:12]}; this one is {h[:12]}){why}: use --force to delete its "
+                "results and run this one, or choose another --out")
     parts = io.list_parts(out / "runs")
     if not force:
         for path in parts.values():
-            theirs = part_hash(path)
-            if theirs is not None and theirs != h:
+            meta = read_part_metadata(path)
+            theirs = meta.get(HASH_KEY)
+            if theirs is not None and not same_rows(c, theirs, meta.get("chunk_size")):
                 raise ConfigError(
                     f"{out}: {path.name} belongs to another campaign (config {theirs[:12]}; this "
-                    f"one is {h[:12]}): use --force to replace its results, or another --out")
+                    f"one is {h[:12]}): use --force to delete its results and run this one, or "
+                    "another --out")
     return {"manifest": manifest, "parts": parts}
 
 

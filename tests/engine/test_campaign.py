@@ -700,3 +700,72 @@ def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
             assert np.ptp(traj["turb_u_mps"]) > 1.0 and np.ptp(traj["wind_y_mps"]) > 0.0
     if extra:  # and it moves the results: not the envelope world's rows
         assert a["max_wind_mps"].nunique() == len(a)
+
+
+# --- growing and re-cutting a folder by sample id (issue 28, item 2) -----------------------------
+
+NO_HISTORIES = ["--set", "outputs.histories.first=0", "--set", "outputs.histories.worst=0"]
+
+
+def _part_ids(out: Path) -> list[list[int]]:
+    return [pd.read_parquet(p)["sample_id"].tolist()
+            for _, p in sorted(io.list_parts(out / "runs").items())]
+
+
+@pytest.mark.parametrize("how", ["--samples", "samples:"])
+def test_a_folder_grows_by_its_missing_ids_whatever_the_chunk_size(ref, work, capsys, how):
+    """16 → 24 samples with the default chunk size (capped at the sample count, so the config
+    hash of the folder's cutting differs): only ids 16–23 run, the first 16 rows stay bitwise
+    the ones on disk, and the 24 rows are the reference run's (chunk size 8) bitwise. Then
+    another --chunk-size re-cuts the folder without running anything."""
+    out = work["root"] / f"grow_{how.strip('-:')}"
+    y16 = write_yaml(work["root"] / f"grow16_{how.strip('-:')}.yaml",
+                     tiny(samples=16, chunk_size=1024))
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    rows16 = read_rows(out)
+    if how == "--samples":
+        args = ["run", str(y16), "--samples", "24"]
+    else:
+        args = ["run", str(write_yaml(work["root"] / "grow24.yaml",
+                                      tiny(samples=24, chunk_size=1024)))]
+    capsys.readouterr()
+    assert cli.main([*args, "--out", str(out), "--quiet", *NO_HISTORIES]) == 0, \
+        capsys.readouterr().err
+    assert "ran 1 chunk(s), 8 samples" in capsys.readouterr().out  # only the missing ids
+    assert_rows_equal(read_rows(out).iloc[:16], rows16)
+    assert_rows_equal(read_rows(out), ref["rows"])
+    assert _part_ids(out) == [list(range(24))]
+    assert campaign.verify(out)[0]
+    # another chunk size: the folder is re-cut from its rows, nothing runs, the rows stay
+    assert cli.main([*args, "--out", str(out), "--quiet", "--chunk-size", "10",
+                     *NO_HISTORIES]) == 0
+    assert "ran 0 chunk(s), 0 samples" in capsys.readouterr().out
+    assert _part_ids(out) == [list(range(10)), list(range(10, 20)), list(range(20, 24))]
+    assert_rows_equal(read_rows(out), ref["rows"])
+    ok, lines = campaign.verify(out)
+    assert ok, lines
+    assert io.read_json(out / "manifest.json")["chunk_size"] == 10
+
+
+def test_a_grown_chunk_runs_only_its_new_ids(ref, work):
+    """20 → 24 samples with chunk size 8: the old last chunk (ids 16–19) is kept and only ids
+    20–23 run (before: the whole chunk re-ran); rows bitwise the reference's."""
+    out = work["root"] / "grow_partial"
+    campaign.run_campaign(config.campaign_from_dict(tiny(samples=20)), out, quiet=True,
+                          histories=False)
+    grown = campaign.run_campaign(ref["campaign"], out, quiet=True, histories=False)
+    assert grown.complete and grown.samples_run == 4
+    assert_rows_equal(read_rows(out), ref["rows"])
+    assert campaign.verify(out)[0]
+
+
+def test_a_really_different_campaign_is_refused_naming_the_field(ref, work, capsys):
+    out = work["root"] / "refuse_field"
+    assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    capsys.readouterr()
+    assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--quiet", "--chunk-size", "5",
+                     "--set", "seed=12", "--set", "initial.alt_m=25001", *NO_HISTORIES]) == 2
+    err = capsys.readouterr().err
+    assert "another campaign" in err and "seed: 11 there, 12 here" in err, err
+    assert "initial.alt_m: 25000.0 there, 25001.0 here" in err and "chunk_size" not in err, err
+    assert_rows_equal(read_rows(out), ref["rows"])  # nothing touched
