@@ -25,11 +25,16 @@ is also kept as its exported program (``jax.export``: the lowered StableHLO, ser
 later run deserialises it and compiles it — a hit in JAX's cache — without tracing the model.
 An entry is keyed by :func:`export_key`: the kernel's whole static description (the plant's
 tree structure, the dispersed leaves, the abstract inputs, batch, devices, dtype, JAX's flags)
-*and* :func:`source_hash`, a hash of every source file of this package, and the jax/jaxlib
-versions — so an edited model, another JAX or another campaign shape never loads a stale
-program. The entry repeats its key's text and is used only if that matches too. Off with the
-cache (``MARV_CACHE_DIR=off``, ``--no-cache``). Serialisation needs the ``flatbuffers``
-package (a dependency); without it the kernels are traced as before.
+*and* :func:`source_hash`, a hash of every source file of this package, :func:`code_hash`, a
+hash of the code the trace reaches *as it is in memory* (so a law patched in from outside the
+package — a monkeypatched function in a notebook, a plug-in — is another key, issue 28), and
+the jax/jaxlib versions — so an edited model, a patched law, another JAX or another campaign
+shape never loads a stale program. (Hashing the traced program itself, its jaxpr or
+StableHLO text, would see everything but needs the trace, ≈ 2–4 s a kernel, that the export
+exists to skip; :func:`code_hash` costs ≈ 20 ms. What it cannot see is listed there; with
+such code, switch the cache off.) The entry repeats its key's text and is used only if that
+matches too. Off with the cache (``MARV_CACHE_DIR=off``, ``--no-cache``). Serialisation needs
+the ``flatbuffers`` package (a dependency); without it the kernels are traced as before.
 
 JAX is imported inside the functions: importing this module costs nothing.
 """
@@ -37,11 +42,14 @@ JAX is imported inside the functions: importing this module costs nothing.
 from __future__ import annotations
 
 import contextlib
+import enum
 import functools
 import hashlib
 import os
 import pickle
+import sys
 import threading
+import types
 from pathlib import Path
 
 OFF = ("off", "0", "none", "false", "no")
@@ -245,15 +253,178 @@ def source_hash() -> str:
     return tree_hash(Path(marv_jax.__file__).resolve().parent)
 
 
-def export_key(description) -> str:
+# Modules whose code is not walked by :func:`code_hash`: the standard library and the
+# libraries the trace calls into (their versions are in the key, or they do not trace).
+LIBRARY_ROOTS = frozenset(sys.stdlib_module_names) | {
+    "builtins", "jax", "jaxlib", "numpy", "scipy", "ml_dtypes", "opt_einsum", "pandas",
+    "pydantic", "pydantic_core", "typing_extensions", "yaml", "pyarrow"}
+_WRAPPED = ("__wrapped__", "fun", "jvp", "fwd", "bwd")  # jit / custom_jvp / custom_vjp wrappers
+
+
+def _library(module: str | None) -> bool:
+    return (module or "").split(".")[0] in LIBRARY_ROOTS
+
+
+def _code_names(code) -> set[str]:
+    """Every global or attribute name a code object and the code nested in it refer to."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names |= _code_names(const)
+    return names
+
+
+class _CodeHasher:
+    """sha256 over the code a function can reach by name (see :func:`code_hash`)."""
+
+    MAX_DEPTH = 60
+
+    def __init__(self):
+        self.h = hashlib.sha256()
+        self.seen: dict[int, int] = {}
+        self.keep: list = []  # objects hashed: alive, so that their ids stay unique
+
+    def put(self, *parts) -> None:
+        for part in parts:
+            self.h.update(str(part).encode() + b"\0")
+
+    def feed(self, obj, depth: int = 0) -> None:  # noqa: C901, PLR0912 — one case per kind
+        if depth > self.MAX_DEPTH:
+            self.put("deep", type(obj).__qualname__)
+            return
+        if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+            self.put(type(obj).__name__, repr(obj))
+            return
+        if isinstance(obj, enum.Enum):
+            self.put("enum", type(obj).__qualname__, obj.name, repr(obj.value))
+            return
+        if id(obj) in self.seen:
+            self.put("seen", self.seen[id(obj)])
+            return
+        self.seen[id(obj)] = len(self.seen)
+        self.keep.append(obj)
+        d = depth + 1
+        if isinstance(obj, (tuple, list)):
+            self.put(type(obj).__name__, len(obj))
+            for item in obj:
+                self.feed(item, d)
+        elif isinstance(obj, (set, frozenset)):
+            self.put("set", sorted(repr(x) for x in obj))
+        elif isinstance(obj, dict):
+            self.put("dict", len(obj))
+            for key in sorted(obj, key=repr):
+                self.feed(key, d)
+                self.feed(obj[key], d)
+        elif isinstance(obj, types.ModuleType):
+            self.put("module", obj.__name__)
+        elif isinstance(obj, types.FunctionType):
+            self.function(obj, d)
+        elif isinstance(obj, types.CodeType):
+            self.code(obj, d)
+        elif isinstance(obj, types.MethodType):
+            self.put("method", type(obj.__self__).__qualname__)
+            self.feed(obj.__func__, d)
+        elif isinstance(obj, functools.partial):
+            self.put("partial")
+            self.feed(obj.func, d)
+            self.feed(obj.args, d)
+            self.feed(obj.keywords, d)
+        elif isinstance(obj, (staticmethod, classmethod)):
+            self.feed(obj.__func__, d)
+        elif isinstance(obj, property):
+            self.put("property")
+            for f in (obj.fget, obj.fset):
+                self.feed(f, d)
+        elif isinstance(obj, type):
+            self.put("class", obj.__module__, obj.__qualname__)
+            if not _library(obj.__module__):
+                for key, value in sorted(vars(obj).items()):
+                    if key not in ("__dict__", "__weakref__", "__doc__", "__module__"):
+                        self.put(key)
+                        self.feed(value, d)
+        elif type(obj).__module__ == "numpy" or hasattr(obj, "__array_interface__"):
+            import numpy as np
+
+            a = np.asarray(obj)
+            self.put("array", a.dtype.str, a.shape)
+            self.h.update(a.tobytes() if a.dtype != object else repr(a.tolist()).encode())
+        else:
+            self.put("object", type(obj).__module__, type(obj).__qualname__)
+            for attr in _WRAPPED:  # jax.jit, custom_jvp, functools.wraps: the Python inside
+                inner = getattr(obj, attr, None)
+                if callable(inner):
+                    self.feed(inner, d)
+            if not _library(type(obj).__module__):
+                fields = getattr(obj, "__dict__", None)
+                if isinstance(fields, dict):
+                    self.feed(fields, d)
+
+    def code(self, code, depth: int) -> None:
+        self.put("code", code.co_name, code.co_argcount, code.co_kwonlyargcount,
+                 code.co_names, code.co_varnames, code.co_freevars)
+        self.h.update(code.co_code)
+        for const in code.co_consts:
+            self.feed(const, depth)
+
+    def function(self, fn, depth: int) -> None:
+        self.put("function", fn.__module__, fn.__qualname__)
+        if _library(fn.__module__):
+            return
+        self.code(fn.__code__, depth)
+        self.feed(fn.__defaults__, depth)
+        self.feed(fn.__kwdefaults__, depth)
+        for cell in fn.__closure__ or ():
+            try:
+                self.feed(cell.cell_contents, depth)
+            except ValueError:  # an empty cell
+                self.put("empty cell")
+        names = sorted(_code_names(fn.__code__))
+        g = fn.__globals__
+        for name in names:
+            if name not in g:
+                continue
+            value = g[name]
+            self.put("global", name)
+            self.feed(value, depth)
+            if isinstance(value, types.ModuleType) and not _library(value.__name__):
+                for attr in names:  # module.attr: the attributes this code may read
+                    if attr in vars(value):
+                        self.put("attr", value.__name__, attr)
+                        self.feed(vars(value)[attr], depth)
+
+
+def code_hash(*roots) -> str:
+    """sha256 (hex) of the Python code the functions ``roots`` can reach by name: each
+    function's bytecode, constants, defaults and closure, and — recursively — every global it
+    names (a function, a class and its methods, a constant, an array's bytes) and every
+    attribute it names on a module it names (``tlc.tlc_command_m``), as they are *now* in
+    memory, not on disk. So a law patched in from outside the package (a monkeypatched
+    function in a notebook, a plug-in, an edited constant) changes the hash, and a kernel
+    traced before it is neither loaded from the export cache nor reused in the process.
+    The standard library and the libraries in :data:`LIBRARY_ROOTS` are not walked (JAX's
+    version is in the key). ≈ 10–30 ms for the model (measured in tests/engine/test_export.py).
+
+    Not seen: code reached only through an object's attribute at run time (``obj.method``
+    where neither the object's class nor the method is named), code found with ``getattr``
+    by a computed name, and patches inside the libraries. Why not the traced program itself
+    (its jaxpr or StableHLO text): that needs the trace, ≈ 2–4 s a kernel, which is what the
+    export cache exists to skip."""
+    hasher = _CodeHasher()
+    for root in roots:
+        hasher.feed(root)
+    return hasher.h.hexdigest()
+
+
+def export_key(description, code: str = "") -> str:
     """The key text of an exported program: ``repr`` of (format, :func:`source_hash`, jax and
-    jaxlib versions, ``description``). ``description`` (plain data whose ``repr`` is exact: str,
-    int, float, tuples) is everything else that determines the traced program — the caller's."""
+    jaxlib versions, ``description``, ``code``). ``description`` (plain data whose ``repr`` is
+    exact: str, int, float, tuples) is everything else static that determines the traced
+    program, ``code`` the :func:`code_hash` of the traced functions — the caller's."""
     import jax
     import jaxlib
 
     return repr((EXPORT_FORMAT, source_hash(), jax.__version__, jaxlib.__version__,
-                 description))
+                 description, code))
 
 
 def _export_path(key: str) -> Path | None:

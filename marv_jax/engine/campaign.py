@@ -9,7 +9,9 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
   precision, chunk_size). Not hashed: ``name``, ``description``, ``outputs`` (histories are
   re-made from the rows), ``bounds`` (read by ``marv check``) and ``sim.save_every`` (only `marv
   simulate` histories). ``chunk_size`` *is* hashed, so a resume cuts the samples into the same
-  part files;
+  part files; a folder cut otherwise — another chunk size, or an mc/grid campaign grown or
+  shrunk — holds the same rows (``layout.same_rows``) and is re-cut by sample id
+  (:func:`recut_parts`): only the missing ids run;
 * builds the plant and compiles its kernel once per campaign (``engine.kernel``);
 * sweeps the chunks: chunk k+1 is dispatched (asynchronously) before chunk k is fetched, and the
   Parquet file of chunk k is written by a writer thread while k+1 computes;

@@ -179,7 +179,10 @@ class Kernel:
 def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel:
     """The compiled kernel for this plant structure, batch and devices (cached per process)."""
     devices = tuple(devices)
-    key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every)
+    # the code the trace reaches, as it is in memory now (a law patched from outside the
+    # package is another kernel: cache.code_hash)
+    key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every,
+           traced_code_hash())
     if key in _KERNELS:
         kern = _KERNELS[key]
         return dataclasses.replace(kern, compile_s=0.0, cache="process", export="process",
@@ -229,9 +232,17 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     return dataclasses.replace(kern, nominal_on_device=_replicate(plant, repl))
 
 
+def traced_code_hash() -> str:
+    """``cache.code_hash`` of :func:`batched_run`: the Python code a kernel's trace can reach
+    (``simulate.run`` and everything it names), as it is in memory now."""
+    return cache.code_hash(batched_run)
+
+
 def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
     """The key of a kernel's exported program (``cache.export_key``): the package source and
-    JAX versions, and everything static the trace depends on — kind and ``save_every``, batch
+    JAX versions, the code the trace reaches as it is in memory (:func:`traced_code_hash`: a
+    patched law is another key), and everything static the trace depends on — kind and
+    ``save_every``, batch
     (samples), the device count, platform and kind, the plant's structure (tree, static fields,
     dispersed leaves, dtype, early exit), which leaves are batched, every leaf's shape and
     dtype, and the JAX flags that change a trace (64-bit types as in ``get_kernel``: off for a
@@ -249,7 +260,7 @@ def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
                    bool(jax.config.jax_threefry_partitionable),
                    str(jax.config.jax_default_matmul_precision),
                    str(jax.config.jax_numpy_dtype_promotion))
-    return cache.export_key(description)
+    return cache.export_key(description, traced_code_hash())
 
 
 def export_ready(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:

@@ -11,10 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from marv_jax.engine import cache, kernel
+from marv_jax.engine import cache, campaign, kernel
+from marv_jax.model import tlc
+from marv_jax.numerics.metrics import METRIC_COLUMNS
 from marv_jax.scenario import config
 
 _EXACT = 0.0  # the same program on the same inputs: bitwise (largest |a − b| allowed)
@@ -125,6 +128,65 @@ def test_a_stale_entry_is_never_loaded(runs, monkeypatch):
     # The key covers the batch and the kind of kernel.
     assert kernel.export_key(plant, 2 * kernel.LANES, devs) != key
     assert kernel.export_key(plant, kernel.LANES, devs, save_every=10) != key
+
+
+def test_a_law_patched_from_outside_the_package_is_another_program(runs, tmp_path,
+                                                                   monkeypatch):
+    """Issue 28 item 1: a law edited between two runs (here monkeypatched, as a notebook or a
+    plug-in would, to command zero) is traced anew — neither the process's kernel nor the
+    exported program of the stock law is reused — so the rows and the saved histories change;
+    the stock law back, its stored program is loaded again and gives the stock rows bitwise."""
+    import pandas as pd
+
+    monkeypatch.setitem(cache._STATE, "dir", runs["dir"])
+    c = config.campaign_from_dict({**TINY, "outputs": {"histories": {
+        "first": 2, "worst": 0, "metric": "overshoot_pct", "save_every": 10}}})
+
+    def run(name):
+        res = campaign.run_campaign(c, tmp_path / name, quiet=True)
+        assert res.complete and res.histories_written
+        return (pd.read_parquet(tmp_path / name / "runs").sort_values("sample_id"),
+                pd.read_parquet(tmp_path / name / "histories.parquet"),
+                campaign.io.read_json(tmp_path / name / "manifest.json")["timings"]["cache"])
+
+    kernel._KERNELS.clear()
+    stock_rows, stock_hist, _ = run("stock")
+    with monkeypatch.context() as m:
+        m.setattr(tlc, "tlc_command_m",
+                  lambda ctrl, cpl, g_f, ref, gamma, *a, **k: jnp.zeros_like(gamma))
+        zero_rows, zero_hist, zero_cache = run("zero")  # the process's kernels not cleared
+    assert zero_cache["export"] == {"sweep": "miss", "history": "miss"}  # traced anew
+    moved = [m for m in METRIC_COLUMNS if not np.array_equal(
+        zero_rows[m].to_numpy(), stock_rows[m].to_numpy(), equal_nan=True)]
+    assert "peak_mass_offset_m" in moved, moved  # no command: the masses stay put
+    assert not zero_hist.equals(stock_hist)
+    kernel._KERNELS.clear()
+    again_rows, again_hist, again_cache = run("again")
+    assert again_cache["export"] == {"sweep": "hit", "history": "hit"}
+    assert again_rows.equals(stock_rows) and again_hist.equals(stock_hist)
+
+
+def test_the_code_hash_sees_a_patched_function_and_a_patched_constant(monkeypatch):
+    """cache.code_hash follows names: a function named by a function it reaches, an attribute
+    of a module it names, a module constant (its bytes); deterministic, and cheap (< 0.5 s
+    bound: ≈ 20 ms measured on 2 cores)."""
+    import time
+
+    t0 = time.perf_counter()
+    h = kernel.traced_code_hash()
+    assert time.perf_counter() - t0 < 0.5
+    assert kernel.traced_code_hash() == h
+    with monkeypatch.context() as m:
+        m.setattr(tlc, "safe_gain", lambda g_f: g_f)  # named inside tlc.tlc_command_m
+        assert kernel.traced_code_hash() != h
+    from marv_jax.model import atmosphere
+
+    tables = [k for k, v in vars(atmosphere).items() if isinstance(v, np.ndarray)]
+    if tables:
+        with monkeypatch.context() as m:
+            m.setattr(atmosphere, tables[0], getattr(atmosphere, tables[0]) * 1.01)
+            assert kernel.traced_code_hash() != h
+    assert kernel.traced_code_hash() == h
 
 
 def test_a_kernel_that_cannot_be_exported_is_traced(runs, monkeypatch):
