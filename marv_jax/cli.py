@@ -96,7 +96,9 @@ def _simulate_sample(args) -> int:
     io.write_yaml(out / "resolved.yaml", layout.resolved_campaign(c))
     row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
     row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
-    io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c)})
+    io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c),
+                                         "chunk_size": layout.resolve(c).chunk_size})
+    (out / layout.STALE_NOTE).unlink(missing_ok=True)  # made now: not stale (layout.mark_stale)
     run_plots.plot_trajectory(df, out / "trajectory.png",
                            title=f"{c.name} sample {args.sample}: {row['status']}")
     _print_metrics(row)
@@ -121,7 +123,8 @@ def _run(args) -> int:
     if args.scheduler is not None or args.dask_workers is not None:
         return _run_dask(args, c, out, shard)
     result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
-                                   devices=args.devices)
+                                   devices=args.devices, overrides=overrides,
+                                   source=args.campaign)
     t = result.timings
     rate = f", {t['samples_per_s']:.1f} samples/s" if t.get("samples_per_s") else ""
     print(f"{c.name}: {result.status}: {len(result.chunks_done)}/{result.chunks_total} chunks "
@@ -255,7 +258,13 @@ def _report(args) -> int:
         _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
                                sobol=args.sobol, map_axes=args.map,
-                               map_metric=args.map_metric, map_stat=args.map_stat)
+                               map_metric=args.map_metric, map_stat=args.map_stat,
+                               partial=args.partial)
+    if args.partial:
+        from marv_jax.store import results
+
+        for problem in results.verify_results(results.resolve_dir(args.results_dir)):
+            print(f"marv report: warning: {problem}", file=sys.stderr)
     print(f"wrote {path} and its plots in {path.parent}"
           + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
     return 0
@@ -445,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="grid campaigns: also map this metric over each cell's healthy runs")
     rep.add_argument("--map-stat", default="mean", choices=("mean", "p50", "p90", "p99", "max"),
                      help="statistic of --map-metric per cell (default mean)")
+    rep.add_argument("--partial", action="store_true",
+                     help="report a folder that fails verification (missing sample ids: a run "
+                          "still going or stopped) with a warning, instead of exit 2")
     rep.set_defaults(func=_report)
     dgs = sub.add_parser("dgsm", help="derivative-based sensitivity indices (jax.grad of the "
                          "smooth surrogate) of the campaign a results directory ran, stored in "

@@ -64,6 +64,8 @@ from marv_jax.analysis.tables import (
     tolerance_table,
     worst_runs,
 )
+from marv_jax.store.io import write_json
+from marv_jax.store.layout import REPORT_META, STALE_NOTE
 from marv_jax.store.results import failed_mask
 
 KEY_METRICS = ("overshoot_pct", "settling_time_s", "rise_time_s", "steady_state_error_deg",
@@ -314,7 +316,7 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
                  tolerance: Sequence[tuple[float, float]] = DEFAULT_TOLERANCE,
                  confidence: float = CONFIDENCE, sobol: str | Path | None = None,
                  map_axes: str | Sequence[str] | None = None, map_metric: str | None = None,
-                 map_stat: str = "mean") -> Path:
+                 map_stat: str = "mean", partial: bool = False) -> Path:
     """Write ``summary.md``, the PNGs and the CSVs of a campaign into ``out``
     (default ``RESULTS_DIR/report``); returns the path of summary.md. A DGSM study stored
     in the folder (``marv dgsm``: ``DIR/dgsm/``) adds its indices beside the Monte-Carlo ranking
@@ -326,12 +328,23 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     two grid axes (``map_axes`` 'X,Y' by YAML path, default the first two; one name, or a
     one-axis grid, gives a line plot) in ``map.csv`` and ``map_failure.png``; ``map_metric``
     adds that metric's ``map_stat`` (one of :data:`MAP_STATS`) over each cell's healthy runs
-    (``map_metric.png``)."""
+    (``map_metric.png``).
+
+    A folder that fails verification (``results.verify_results``: missing sample ids, part
+    files of another campaign, …) is refused with its problems — ResultsError, exit 2 — unless
+    ``partial``: then the report is written with a warning on top. ``DIR/report/report.json``
+    (:func:`report_meta`) records which rows the report was made from, so that a later run
+    that changes them marks it stale (``store.layout.mark_stale``)."""
     from marv_jax import __version__
     from marv_jax.store import results as results_mod
     from marv_jax.store.io import write_text
 
     res = results_mod.load(results_dir)
+    if res.problems and not partial:
+        raise results_mod.ResultsError(
+            f"{res.path}: not a complete results directory:\n  " + "\n  ".join(res.problems)
+            + "\n(a run still going or stopped: finish it with `marv run`; `marv report "
+            "--partial` reports the rows there anyway)")
     dgsm_in = results_mod.load_dgsm(res.path, res.manifest)  # bad input fails before writing
     sobol_in = read_sobol(sobol, res.inputs) if sobol is not None else None
     all_axes = grid_axes(res.manifest)
@@ -374,7 +387,11 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     md += [f"- results: `{res.path}`", f"- config hash: `{res.config_hash}`",
            f"- runs: {n} (manifest samples: {res.manifest.get('samples', '?')}); "
            f"healthy: {n - n_failed}; failed: {n_failed}",
-           f"- dispersed inputs: {len(inputs)}", f"- marv_jax {__version__}", ""]
+           f"- dispersed inputs: {len(inputs)}", f"- marv_jax {__version__}"]
+    meta = report_meta(res)
+    md += [f"- made from: {meta['rows']} rows, sample ids sha256 `{meta['ids_sha256'][:16]}…`, "
+           f"manifest updated {meta['manifest_updated_utc'] or '?'} (`{REPORT_META}`)", ""]
+    md += what_ran_markdown(res.manifest)
     if res.problems:
         md += ["> **WARNING: this results directory fails verification; the numbers below may "
                "not describe the whole campaign.**", ">"]
@@ -515,4 +532,50 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
         md += [f"no `{results_mod.HISTORIES}`: the time-history envelope is skipped", ""]
     path = out / "summary.md"
     write_text(path, "\n".join(md))
+    write_json(out / REPORT_META, {**meta, "out": str(out)})
+    (out / STALE_NOTE).unlink(missing_ok=True)
     return path
+
+
+def report_meta(res) -> dict:
+    """Which rows a report is made from (``report.json``): the config hash and chunk size of
+    the manifest, the row count and the digest of the sample ids (``layout.ids_digest``),
+    the manifest's update time, and whether the folder verified."""
+    from marv_jax.store.layout import HASH_KEY, ids_digest
+
+    return {HASH_KEY: res.manifest.get(HASH_KEY), "chunk_size": res.manifest.get("chunk_size"),
+            "rows": int(len(res.runs)), "ids_sha256": ids_digest(res.runs["sample_id"]),
+            "manifest_updated_utc": res.manifest.get("updated_utc"),
+            "complete": not res.problems, "problems": list(res.problems)}
+
+
+def what_ran_markdown(manifest: dict) -> list[str]:
+    """The "What ran" section: the campaign file, every command-line override, the design,
+    the controller as resolved (from the manifest; "not recorded" for a folder written before
+    they were)."""
+    campaign = manifest.get("campaign") or {}
+    sim = campaign.get("sim") or {}
+    overrides = manifest.get("overrides")
+    if overrides is None:
+        over = ["- overrides: not recorded (a run from Python, or written before marv recorded "
+                "them)"]
+    elif not overrides:
+        over = ["- overrides: none"]
+    else:
+        over = ["- overrides (`--set`, `--samples`, `--chunk-size`, in order): "
+                + ", ".join(f"`{o}`" for o in overrides)]
+    md = ["## What ran", "",
+          f"- campaign file: `{manifest.get('campaign_file') or 'not recorded'}`", *over,
+          f"- design: {campaign.get('sampler', '?')}, seed {campaign.get('seed', '?')}, "
+          f"{manifest.get('samples', '?')} samples, {campaign.get('precision', '?')}; "
+          f"dt {sim.get('dt_s', '?')} s, duration {sim.get('duration_s', '?')} s", ""]
+    ctrl = manifest.get("controller") or campaign.get("controller")
+    if isinstance(ctrl, dict) and ctrl:
+        head = ", ".join(f"{k} `{ctrl[k]}`" for k in ("kind", "loop_closure", "bandwidth",
+                                                       "reference", "capture") if k in ctrl)
+        md += [f"Controller: {head}.", "",
+               md_table(["controller key", "value"],
+                        [(k, str(v)) for k, v in ctrl.items()]), ""]
+    else:
+        md += ["Controller: not recorded in the manifest.", ""]
+    return md

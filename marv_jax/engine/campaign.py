@@ -66,6 +66,7 @@ from marv_jax.store.layout import (
     chunks_on_disk,
     config_hash,
     hashed_fields,
+    mark_stale,
     n_chunks,
     part_hash,
     part_matches,
@@ -166,6 +167,17 @@ def build_manifest(c, *, chunks_done, devices=None, shard=None, timings=None, st
     return m
 
 
+def provenance(c, overrides=None, source=None) -> dict:
+    """What ran, for the manifest and the report (issue 28): the campaign file, every
+    override of the command line in order (``--set PATH=VALUE``; ``--samples N`` and
+    ``--chunk-size K`` as ``samples=N``, ``chunk_size=K``; None: not given, e.g. a run from
+    Python), and the controller as resolved (kind, loop closure, bandwidth, gains …, YAML
+    units)."""
+    return {"campaign_file": None if source is None else str(source),
+            "overrides": None if overrides is None else [str(o) for o in overrides],
+            "controller": resolved_campaign(c).get("controller")}
+
+
 def _independent_inputs(c) -> list[str]:
     """One input column per draw: the path of a single dispersion, the group column of a group
     (whose path columns are all functions of that one draw)."""
@@ -258,14 +270,21 @@ def _say(quiet: bool, text: str) -> None:
 
 def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None,
                  force: bool = False, quiet: bool = False, devices: int | None = None,
-                 histories: bool = True) -> RunResult:
+                 histories: bool = True, overrides: list[str] | tuple[str, ...] | None = None,
+                 source: str | Path | None = None) -> RunResult:
     """Run (or resume) a campaign into ``out_dir``; see the module docstring.
 
     Raises ConfigError (nothing created) if the folder is not writable or holds another
     campaign (unless ``force``, which deletes its runs/, manifest and histories first).
     Ctrl-C stops after the chunks in flight: the result has ``interrupted`` set.
+    ``overrides`` (the ``--set PATH=VALUE`` of the command, ``samples=``/``chunk_size=`` of
+    ``--samples``/``--chunk-size`` included) and ``source`` (the campaign file) go into the
+    manifest (:func:`provenance`), which ``marv report`` shows. At the end the outputs made
+    from other rows (the report, ``marv simulate --sample`` folders inside) are marked stale
+    (``layout.mark_stale``).
     """
     c = resolve(c)
+    what_ran = provenance(c, overrides, source)
     out = Path(out_dir)
     h = config_hash(c)
     state = preflight(c, out, force)
@@ -278,7 +297,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     done, todo = prepare_folder(c, out, state, shard, force)
     io.write_json(out / "manifest.json",
                   build_manifest(c, chunks_done=done, devices=devs, shard=shard,
-                                 status="running"))
+                                 status="running", extra=what_ran))
     batch = kernel_batch(c.chunk_size, len(devs))
     timings: dict[str, Any] = {"compile_s": 0.0, "run_s": 0.0, "samples_run": 0,
                                "samples_per_s": None, "histories_s": 0.0,
@@ -331,7 +350,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                       "complete" if len(done_now) == total else "partial")
             io.write_json(out / "manifest.json",
                           build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
-                                         timings=timings, status=status))
+                                         timings=timings, status=status, extra=what_ran))
+            with contextlib.suppress(OSError, ValueError):  # a mark never fails a run
+                mark_stale(c, out)
     complete = len(done_now) == total
     result = RunResult(out, h, total, done_now, len(written),
                        timings["samples_run"], complete, interrupted, timings)
@@ -351,7 +372,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
             timings["histories_s"] = round(time.perf_counter() - t0, 3)
             io.write_json(out / "manifest.json",
                           build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
-                                         timings=timings, status="complete"))
+                                         timings=timings, status="complete", extra=what_ran))
     finally:
         hist_pool.shutdown(wait=True)
     return result

@@ -249,3 +249,92 @@ def campaign_from_manifest(manifest: dict, source: str | Path = "manifest.json")
         raise ConfigError(f"{source}: its 'campaign' does not match its '{HASH_KEY}' "
                           f"{str(want)[:12]} (edited, or written by another version)")
     return c
+
+
+# --- outputs derived from the rows: the report and single-sample re-runs --------------------------
+
+REPORT_DIR = "report"  # DIR/report: `marv report`'s default output
+REPORT_META = "report.json"  # which rows a report was made from
+STALE_NOTE = "STALE.md"  # written beside an output that no longer describes the rows
+STALE_MARK = "<!-- marv: stale -->"  # the first line of summary.md's stale banner
+
+
+def ids_digest(ids) -> str:
+    """sha256 (hex) of the sorted sample ids as int64 bytes: which rows an output describes."""
+    arr = np.sort(np.asarray(ids, dtype=np.int64))
+    return hashlib.sha256(arr.tobytes()).hexdigest()
+
+
+def rows_identity(out_dir: str | Path) -> dict:
+    """{'rows': count, 'ids_sha256': :func:`ids_digest`} of the part files in ``DIR/runs``
+    (their ``sample_id`` columns only)."""
+    ids = []
+    for path in io.list_parts(Path(out_dir) / "runs").values():
+        try:
+            ids.append(io.read_parquet_columns(path, ["sample_id"])["sample_id"].to_numpy())
+        except Exception:  # noqa: BLE001 — an unreadable part describes no row
+            continue
+    arr = np.concatenate(ids) if ids else np.zeros(0, np.int64)
+    return {"rows": int(arr.size), "ids_sha256": ids_digest(arr)}
+
+
+def stale_outputs(c, out_dir: str | Path) -> list[tuple[Path, str]]:
+    """The outputs in a campaign folder that no longer describe its rows, with why:
+    ``report/`` when the rows it records (``report.json``: config hash, chunk size, the ids'
+    digest) are not the folder's now (another campaign after ``--force``, a grown folder), and
+    every sub-folder with a ``metrics.json`` of ``marv simulate --sample`` whose config hash is
+    not this campaign's rows (:func:`same_rows`)."""
+    out = Path(out_dir)
+    found: list[tuple[Path, str]] = []
+    summary = out / REPORT_DIR / "summary.md"
+    if summary.exists():
+        try:
+            meta = io.read_json(out / REPORT_DIR / REPORT_META)
+        except (OSError, ValueError):
+            meta = {}
+        now = rows_identity(out)
+        same = (same_rows(c, meta.get(HASH_KEY), meta.get("chunk_size"))
+                and meta.get("ids_sha256") == now["ids_sha256"])
+        if not same:
+            made = (f"{meta['rows']} rows of config {str(meta.get(HASH_KEY))[:12]}"
+                    if "rows" in meta else "rows it did not record (an older report)")
+            found.append((out / REPORT_DIR, f"this report was made from {made}; the folder "
+                          f"now holds {now['rows']} rows of config {config_hash(c)[:12]}: "
+                          f"run `marv report {out}` again"))
+    for sub in sorted(p for p in out.iterdir() if p.is_dir()) if out.is_dir() else []:
+        if sub.name in ("runs", REPORT_DIR) or not (sub / "metrics.json").is_file():
+            continue
+        try:
+            meta = io.read_json(sub / "metrics.json")
+        except (OSError, ValueError):
+            continue
+        theirs = meta.get(HASH_KEY) if isinstance(meta, dict) else None
+        if theirs is not None and not same_rows(c, theirs, meta.get("chunk_size")):
+            found.append((sub, f"a re-run of sample {meta.get('sample_id', '?')} of another "
+                          f"campaign (config {str(theirs)[:12]}; the folder now holds config "
+                          f"{config_hash(c)[:12]}): re-run it with `marv simulate CAMPAIGN "
+                          f"--sample ID --out {sub}`"))
+    return found
+
+
+def mark_stale(c, out_dir: str | Path) -> list[Path]:
+    """Mark every :func:`stale_outputs` of the folder: a ``STALE.md`` beside it saying why, and
+    for the report a banner on top of ``summary.md`` and ``"stale"`` in ``report.json``.
+    Returns the outputs marked. A later ``marv report`` (or ``marv simulate --sample``)
+    replaces them and the mark."""
+    marked = []
+    for path, reason in stale_outputs(c, out_dir):
+        io.write_text(path / STALE_NOTE, f"# Stale\n\n{reason}.\n")
+        if path.name == REPORT_DIR and (path / "summary.md").exists():
+            text = (path / "summary.md").read_text()
+            if text.startswith(STALE_MARK):  # an earlier banner: replaced
+                text = text.split("\n\n", 1)[1] if "\n\n" in text else ""
+            io.write_text(path / "summary.md",
+                          f"{STALE_MARK}\n> **STALE: {reason}.**\n\n{text}")
+            try:
+                meta = io.read_json(path / REPORT_META)
+            except (OSError, ValueError):
+                meta = {}
+            io.write_json(path / REPORT_META, {**meta, "stale": reason})
+        marked.append(path)
+    return marked

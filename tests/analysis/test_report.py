@@ -6,6 +6,7 @@ pandas).
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -148,13 +149,47 @@ def test_small_campaign_without_histories(tmp_path):
     assert "not enough runs: needs 230 (have 39)" in text
 
 
-def test_report_flags_a_directory_that_fails_verification(tmp_path):
+def test_report_flags_a_directory_that_fails_verification(tmp_path, capsys):
+    """Issue 28 item 7: a half-written folder is refused (exit 2) with the missing ids on the
+    terminal, and nothing written; ``--partial`` reports it, warning on the terminal and in
+    summary.md."""
     path = make_results(tmp_path / "r", 60, histories=False)
     (path / "runs" / "part-00000.parquet").unlink()  # ids 0..59 were in one part
     write_part(path, 1, results.load_runs(make_results(tmp_path / "s", 30, histories=False)))
-    assert cli.main(["report", str(path)]) == 0
+    assert cli.main(["report", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "missing 'sample_id' 30-59 (30 of 60)" in err and "--partial" in err, err
+    assert not (path / "report" / "summary.md").exists()
+    assert cli.main(["report", str(path), "--partial"]) == 0
+    assert "warning" in (err := capsys.readouterr().err) and "30-59" in err, err
     text = _summary(path)
     assert "fails verification" in text and "missing 'sample_id' 30-59" in text
+    meta = json.loads((path / "report" / "report.json").read_text())
+    assert meta["rows"] == 30 and meta["complete"] is False
+
+
+def test_report_records_its_rows_and_what_ran(tmp_path):
+    """Issue 28 items 3 and 8: report.json and summary.md say which rows the report was made
+    from (count, digest of the ids) and what ran (file, overrides, controller); a folder
+    written before these were recorded says so."""
+    from marv_jax.store import io, layout
+
+    path = make_results(tmp_path / "r", 40, histories=False)
+    m = io.read_json(path / "manifest.json")
+    io.write_json(path / "manifest.json", {
+        **m, "campaign_file": "campaigns/x.yaml", "overrides": ["seed=3", "samples=40"],
+        "controller": {"kind": "pd", "loop_closure": "zero_rate", "zeta": 0.7}})
+    assert cli.main(["report", str(path)]) == 0
+    text = _summary(path)
+    meta = json.loads((path / "report" / "report.json").read_text())
+    assert meta["rows"] == 40 and meta["ids_sha256"] == layout.ids_digest(range(40))
+    assert f"made from: 40 rows, sample ids sha256 `{meta['ids_sha256'][:16]}" in text
+    assert "## What ran" in text and "`campaigns/x.yaml`" in text
+    assert "`seed=3`, `samples=40`" in text
+    assert "kind `pd`, loop_closure `zero_rate`" in text and "| zeta" in text
+    io.write_json(path / "manifest.json", m)  # an older folder: nothing recorded
+    assert cli.main(["report", str(path)]) == 0
+    assert "overrides: not recorded" in _summary(path)
 
 
 def test_report_rejects_a_missing_directory(tmp_path, capsys):

@@ -769,3 +769,45 @@ def test_a_really_different_campaign_is_refused_naming_the_field(ref, work, caps
     assert "another campaign" in err and "seed: 11 there, 12 here" in err, err
     assert "initial.alt_m: 25000.0 there, 25001.0 here" in err and "chunk_size" not in err, err
     assert_rows_equal(read_rows(out), ref["rows"])  # nothing touched
+
+
+# --- outputs made from other rows, and what ran (issue 28, items 3 and 8) ------------------------
+
+def test_a_run_marks_the_outputs_of_other_rows_stale_and_records_what_ran(ref, work, capsys):
+    """A report made from 16 rows is marked stale once the folder grew to 24 (banner in
+    summary.md, STALE.md, report.json); a `marv simulate --sample` folder inside stays valid
+    while the rows are the same, and is marked once --force put another campaign there; a new
+    report clears the mark. The manifest and summary.md say what ran: the campaign file, every
+    override, the controller."""
+    out = work["root"] / "stale"
+    y16 = write_yaml(work["root"] / "stale16.yaml", tiny(samples=16))
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    assert cli.main(["report", str(out)]) == 0
+    report_dir = out / "report"
+    assert not (report_dir / "STALE.md").exists()
+    assert cli.main(["simulate", str(y16), "--sample", "3", "--out", str(out / "sample3")]) == 0
+    capsys.readouterr()
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--samples", "24",
+                     "--set", "controller.loop_closure=zero_rate", *NO_HISTORIES]) == 2  # hashed
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--samples", "24",
+                     "--set", "outputs.histories.metric=settling_time_s", *NO_HISTORIES]) == 0
+    summary = (report_dir / "summary.md").read_text()
+    assert summary.startswith(layout.STALE_MARK) and "made from 16 rows" in summary
+    assert "now holds 24 rows" in (report_dir / "STALE.md").read_text()
+    assert "24 rows" in io.read_json(report_dir / "report.json")["stale"]
+    assert not (out / "sample3" / "STALE.md").exists()  # sample 3's row did not change
+    m = io.read_json(out / "manifest.json")
+    assert m["campaign_file"] == str(y16)
+    assert m["overrides"] == ["outputs.histories.metric=settling_time_s",
+                              "outputs.histories.first=0", "outputs.histories.worst=0",
+                              "samples=24"]  # every --set in order, then --samples
+    assert m["controller"]["kind"] == "tlc" and m["controller"]["loop_closure"] == "bumpless"
+    assert cli.main(["report", str(out)]) == 0
+    summary = (report_dir / "summary.md").read_text()
+    assert not summary.startswith(layout.STALE_MARK) and not (report_dir / "STALE.md").exists()
+    assert "made from: 24 rows" in summary and "## What ran" in summary
+    assert "`samples=24`" in summary and "kind `tlc`, loop_closure `bumpless`" in summary
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--force", "--set",
+                     "seed=12", *NO_HISTORIES]) == 0
+    assert "another campaign" in (out / "sample3" / "STALE.md").read_text()
+    assert (report_dir / "summary.md").read_text().startswith(layout.STALE_MARK)
