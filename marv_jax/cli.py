@@ -11,14 +11,9 @@ from pathlib import Path
 
 
 def _simulate(args) -> int:
-    import jax
-
-    from marv_jax.analysis import run_plots
-    from marv_jax.model import simulate
-    from marv_jax.numerics.integrate import history_times
-    from marv_jax.numerics.metrics import STATUS_NAMES
+    """``marv simulate SCENARIO``: one run with its history. The file is validated before JAX
+    is imported (a typo answers in ≈ 0.2 s, like ``marv run``)."""
     from marv_jax.scenario import config
-    from marv_jax.store import io
 
     if getattr(args, "sample", None) is not None:
         return _simulate_sample(args)
@@ -29,6 +24,14 @@ def _simulate(args) -> int:
         return _simulate_cases(args)
     sc = config.load_scenario(args.scenario, args.set)
     p = config.to_params(sc)
+    import jax  # validated: JAX starts now
+
+    from marv_jax.analysis import run_plots
+    from marv_jax.model import simulate
+    from marv_jax.numerics.integrate import history_times
+    from marv_jax.numerics.metrics import STATUS_NAMES
+    from marv_jax.store import io
+
     k = sc.sim.save_every
     metrics, status, history = jax.jit(lambda p: simulate.run(p, save_every=k))(p)
     t = history_times(p.n_steps, p.dt_s, k)
@@ -48,14 +51,15 @@ def _simulate(args) -> int:
 def _simulate_cases(args) -> int:
     """A scenario file with ``cases:``: every case into ``OUT/<case>/`` (the files of a single
     run, its resolved.yaml reproducing it), plus ``OUT/cases.csv`` and ``OUT/overlay.png``."""
+    from marv_jax.scenario import config
+
+    loaded = config.load_cases(args.scenario, args.set)  # validated before JAX starts
     import pandas as pd
 
     from marv_jax.analysis import run_plots
-    from marv_jax.scenario import config
     from marv_jax.store import io
     from marv_jax.studies import cases
 
-    loaded = config.load_cases(args.scenario, args.set)
     out = Path(args.out)
     rows, trajectories = [], {}
     for name, sc, nominal in loaded:
@@ -80,16 +84,20 @@ def _simulate_cases(args) -> int:
 def _simulate_sample(args) -> int:
     """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
     (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
-    from marv_jax.analysis import run_plots
-    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import io, layout
 
-    c = config.load_campaign(args.scenario, args.set)
-    row, df = kernel.rerun_sample(c, args.sample)
+    c = config.load_campaign(args.scenario, args.set)  # validated before JAX starts
+    if not 0 <= args.sample < c.samples:
+        raise config.ConfigError(f"--sample: {args.sample} is not a sample id of '{c.name}' "
+                                 f"(0 … {c.samples - 1})")
     out = Path(args.out)
     if problem := io.writable_dir_problem(out):
         raise config.ConfigError(f"{out}: output directory not writable: {problem}")
+    from marv_jax.analysis import run_plots
+    from marv_jax.engine import kernel
+
+    row, df = kernel.rerun_sample(c, args.sample)
     io.write_parquet(out / "trajectory.parquet", df,
                      metadata={layout.HASH_KEY: layout.config_hash(c),
                                "sample_id": str(args.sample)})

@@ -183,3 +183,16 @@ def test_early_exit_stops_a_batch_once_every_run_is_done():
     y1, _, steps1 = _integrate(mixed, done)
     assert np.max(np.abs(np.asarray(y0) - np.asarray(y1))) <= _EXACT
     assert int(np.max(np.asarray(steps1))) == 1000
+
+
+def test_simulate_validates_before_jax_starts(tmp_path):
+    """Issue 28 item 12: `marv simulate` refuses a bad scenario, a bad sample id of a campaign
+    and an unwritable --out before importing JAX (like `marv run`)."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((ROOT / "campaigns" / "paper_nominal.yaml").read_text() + "\nbogus: 1\n")
+    rc, imported, err = _jax_free(["simulate", str(bad), "--out", str(tmp_path / "o")])
+    assert rc == 2 and not imported and "bogus" in err, err
+    rc, imported, err = _jax_free(["simulate", str(ROOT / "campaigns" / "quickstart.yaml"),
+                                   "--sample", "99999", "--out", str(tmp_path / "o")])
+    assert rc == 2 and not imported and "99999" in err, err
+    assert not (tmp_path / "o").exists()

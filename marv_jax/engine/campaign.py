@@ -24,6 +24,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import platform
@@ -48,6 +49,7 @@ from marv_jax.engine.kernel import (
     get_kernel,
     history_kernel,
     kernel_batch,
+    kernel_cached,
     pad_ids,
     rerun_samples,
     rows_frame,
@@ -220,6 +222,23 @@ class _StopFlag:
 
 
 PROGRESS_EVERY_S = 10.0  # a progress line this often when stderr is not a terminal
+LONG_RUN_S = 3600.0  # a campaign projected to run longer than this gets a warning
+
+
+def human_duration(seconds: float) -> str:
+    """A duration in s as a person reads it: '42 s', '12 min', '3.4 h', '33 days' ('unknown'
+    for an infinite or undefined one)."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "unknown"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 48 * 3600:
+        return f"{seconds / 3600:.1f} h"
+    if seconds < 2 * 365.25 * 86400:
+        return f"{seconds / 86400:.0f} days"
+    return f"{seconds / (365.25 * 86400):.0f} years"
 
 
 class _LineProgress:
@@ -234,7 +253,7 @@ class _LineProgress:
         dt = time.perf_counter() - self.t0
         rate = self.done / dt if dt > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        tail = f"done in {dt:.0f} s" if final else f"ETA {eta:.0f} s"
+        tail = f"done in {human_duration(dt)}" if final else f"ETA {human_duration(eta)}"
         print(f"{self.desc}: {self.done}/{self.total} samples, {rate:.1f} samples/s, {tail}",
               file=sys.stderr, flush=True)
 
@@ -321,8 +340,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     with _StopFlag(quiet) as stop:
         try:
             if todo:
-                _say(quiet, f"{c.name}: compiling the kernel (batch {batch} on {len(devs)} "
-                     "device(s))…")
+                loading = ("loading the compiled kernel from the cache"
+                           if kernel_cached(plant, batch, devs) else "compiling the kernel")
+                _say(quiet, f"{c.name}: {loading} (batch {batch} on {len(devs)} device(s))…")
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
                 timings["cache"] = {"sweep": kern.cache, "export": {"sweep": kern.export}}
@@ -334,7 +354,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 bar = _progress(samples_todo, quiet, c.name)
                 t0 = time.perf_counter()
                 try:
-                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written, carried)
+                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written, carried,
+                           warn=None if quiet else
+                           functools.partial(_warn_long_run, c.name, samples_todo))
                 finally:
                     bar.close()
                     run_s = time.perf_counter() - t0
@@ -367,7 +389,10 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 cache_t = timings.setdefault("cache", {})
                 cache_t["history"] = kern_h.cache
                 cache_t.setdefault("export", {})["history"] = kern_h.export
-            _say(quiet, f"{c.name}: re-running the saved histories…")
+            if histories_wanted(c, out):
+                n_hist = c.outputs.histories.first + c.outputs.histories.worst
+                _say(quiet, f"{c.name}: re-running the saved histories (up to {n_hist} "
+                     "samples)…")
             result.histories_written = write_histories(c, out)
             timings["histories_s"] = round(time.perf_counter() - t0, 3)
             io.write_json(out / "manifest.json",
@@ -467,12 +492,27 @@ def missing_ids(c, k: int, have: pd.DataFrame | None = None) -> np.ndarray:
     return np.setdiff1d(ids, have["sample_id"].to_numpy(np.int64)).astype(np.int64)
 
 
-def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
-           written: list[int], carried: dict[int, pd.DataFrame] | None = None) -> None:
-    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files.
-    A chunk in ``carried`` runs only its missing ids and is written with the kept rows."""
+def _warn_long_run(name: str, total: int, done: int, elapsed_s: float) -> None:
+    """After the first chunk: a campaign projected past :data:`LONG_RUN_S` at the rate just
+    measured says how long, in human units, and how to stop it (``--samples 100000000``)."""
+    if done <= 0 or elapsed_s <= 0:
+        return
+    eta_s = (total - done) * elapsed_s / done
+    if eta_s > LONG_RUN_S:
+        print(f"marv: warning: {name}: {total} samples at the {done / elapsed_s:.1f} samples/s "
+              f"of the first chunk take ≈ {human_duration(eta_s)} more; Ctrl-C stops after "
+              "the chunk in flight and keeps the finished chunks (or run fewer --samples)",
+              file=sys.stderr, flush=True)
 
+
+def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
+           written: list[int], carried: dict[int, pd.DataFrame] | None = None,
+           warn=None) -> None:
+    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files.
+    A chunk in ``carried`` runs only its missing ids and is written with the kept rows.
+    ``warn(done, elapsed_s)`` is called once, after the first chunk (:func:`_warn_long_run`)."""
     carried = carried or {}
+    t0 = time.perf_counter()
 
     def dispatch(k):
         ids = missing_ids(c, k, carried.get(k))
@@ -502,6 +542,9 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
                     written.append(pending_write.result())
                 pending_write = writer.submit(write, k, frame)
                 bar.update(len(ids))
+                if warn is not None:
+                    warn(len(ids), time.perf_counter() - t0)
+                    warn = None
                 in_flight = nxt
         finally:
             if pending_write is not None:
@@ -544,6 +587,15 @@ def valid_part(path: str | Path, c, k: int) -> bool:
 def _same(a, b) -> bool:
     a, b = float(a), float(b)
     return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _difference(metric: str, row_value, rerun_value) -> str:
+    """'metric: row R, re-run Q (Δ D, relative E)' for the history re-run warning."""
+    a, b = float(row_value), float(rerun_value)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return f"{metric}: row {a!r}, re-run {b!r}"
+    rel = abs(b - a) / abs(a) if a != 0 else math.inf
+    return f"{metric}: row {a!r}, re-run {b!r} (Δ {b - a:.3g}, relative {rel:.3g})"
 
 
 def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str):
@@ -605,7 +657,9 @@ def write_histories(c, out_dir: str | Path) -> bool:
         if c.sim.early_exit and str(full.loc[sid, "status"]) != "ok":
             bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:
-            warnings.warn(f"history re-run of sample {sid} differs from its row in {bad}",
+            warnings.warn(f"history re-run of sample {sid} differs from its row in "
+                          f"{len(bad)} metric(s): " + "; ".join(
+                              _difference(m, full.loc[sid, m], row[m]) for m in bad),
                           RuntimeWarning, stacklevel=2)
     frames = []
     for sid, selection in picks:

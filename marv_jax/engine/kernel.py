@@ -263,6 +263,16 @@ def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
     return cache.export_key(description, traced_code_hash())
 
 
+def kernel_cached(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:
+    """Whether :func:`get_kernel` will load this kernel rather than compile it: in this
+    process's kernels, or its exported program stored (its executable then mostly a hit in
+    JAX's cache). A hint for the messages, never for correctness."""
+    devices = tuple(devices)
+    key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every,
+           traced_code_hash())
+    return key in _KERNELS or export_ready(plant, batch, devices, save_every)
+
+
 def export_ready(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:
     """Whether :func:`get_kernel` would load this kernel's exported program (no trace)."""
     return cache.export_available() is None and cache.has_export(
@@ -473,4 +483,5 @@ def history_kernel(c, plant: Plant | None = None) -> Kernel:
 __all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batch",
            "select_devices", "sample_keys", "pad_ids", "rows_frame", "compute_rows",
            "compute_rows_from_values", "rerun_samples", "rerun_sample", "history_kernel",
-           "export_key", "export_ready", "TRACE_COUNT", "LOAD_COUNT"]
+           "export_key", "export_ready", "kernel_cached", "traced_code_hash", "TRACE_COUNT",
+           "LOAD_COUNT"]

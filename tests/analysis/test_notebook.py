@@ -101,3 +101,16 @@ def test_notebook_ran_on_a_real_campaign(executed):
                     "synthetic results directory instead")
     assert (out / "manifest.json").is_file()
     assert seconds < _KERNEL_TIMEOUT_S
+
+
+def test_a_missing_default_folder_names_marv_results_dir_and_the_command(tmp_path, monkeypatch):
+    """Issue 28 item 12: the notebook's first cells, run where its default folder does not
+    exist, say which variable to set and which command makes the folder."""
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    code = [c.source for c in nb.cells if c.cell_type == "code"][:2]
+    monkeypatch.delenv("MARV_RESULTS_DIR", raising=False)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError) as err:
+        exec(compile("\n".join(code), "notebook", "exec"), {})  # noqa: S102 — our notebook
+    text = str(err.value)
+    assert "MARV_RESULTS_DIR" in text and "marv run campaigns/" in text, text

@@ -811,3 +811,49 @@ def test_a_run_marks_the_outputs_of_other_rows_stale_and_records_what_ran(ref, w
                      "seed=12", *NO_HISTORIES]) == 0
     assert "another campaign" in (out / "sample3" / "STALE.md").read_text()
     assert (report_dir / "summary.md").read_text().startswith(layout.STALE_MARK)
+
+
+# --- small ones (issue 28, item 12) ---------------------------------------------------------------
+
+def test_durations_read_in_human_units_and_a_long_run_warns(ref, work, monkeypatch, capsys):
+    """`--samples 100000000` at the tiny campaign's rate: the ETA is in days, not 2 851 020 s;
+    a run projected past LONG_RUN_S warns after its first chunk with the rate measured."""
+    assert campaign.human_duration(2_851_020.0) == "33 days"
+    assert [campaign.human_duration(s) for s in (42.0, 720.0, 12_240.0, 1e9, math.inf)] == [
+        "42 s", "12 min", "3.4 h", "32 years", "unknown"]
+    campaign._warn_long_run("big", 100_000_000, 8, 0.228)
+    assert "100000000 samples at the 35.1 samples/s" in (err := capsys.readouterr().err)
+    assert "≈ 33 days more" in err and "Ctrl-C" in err
+    campaign._warn_long_run("small", 24, 8, 0.228)  # under an hour: nothing
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(campaign, "LONG_RUN_S", 0.0)
+    campaign.run_campaign(ref["campaign"], work["root"] / "long", histories=False)
+    assert "tiny: 24 samples at the" in capsys.readouterr().err
+
+
+def test_the_messages_say_what_happens(ref, work, capsys):
+    """A kernel in this process (or stored) is 'loaded', not 'compiling'; a complete folder
+    with up-to-date histories re-runs nothing and says nothing about histories."""
+    campaign.run_campaign(ref["campaign"], work["root"] / "messages", histories=False)
+    err = capsys.readouterr().err
+    assert "loading the compiled kernel from the cache" in err and "compiling" not in err, err
+    campaign.run_campaign(ref["campaign"], ref["out"])  # all done, histories up to date
+    err = capsys.readouterr().err
+    assert "re-running" not in err and "compiling" not in err, err
+
+
+def test_a_history_rerun_that_differs_says_by_how_much(ref, work, monkeypatch):
+    import shutil
+
+    out = work["root"] / "hist_differs"
+    shutil.copytree(ref["out"] / "runs", out / "runs")
+    real = campaign.rerun_samples
+
+    def nudged(c, ids, save_every):
+        for sid, row, traj in real(c, ids, save_every):
+            yield sid, {**row, "overshoot_pct": row["overshoot_pct"] + 1e-9}, traj
+
+    monkeypatch.setattr(campaign, "rerun_samples", nudged)
+    with pytest.warns(RuntimeWarning, match=r"in 1 metric\(s\): overshoot_pct: row [-0-9.e]+, "
+                      r"re-run [-0-9.e]+ \(Δ 1e-09, relative"):
+        campaign.write_histories(ref["campaign"], out)
