@@ -437,12 +437,15 @@ def recut_parts(c, runs: Path, parts: dict[int, Path], done: set[int]) -> dict[i
     part are returned ({chunk: rows}), so that the sweep runs only its missing ids. The old
     files not overwritten are then deleted (a folder holds one cutting: ``marv verify``).
     Rows of ids beyond ``samples`` (a campaign that shrank) are dropped with their files."""
-    old = {}
+    old, known = {}, {}
     for k, path in parts.items():
         if k in done:
             continue
         meta = read_part_metadata(path)
-        if same_rows(c, meta.get(HASH_KEY), meta.get("chunk_size")):
+        tag = (meta.get(HASH_KEY), meta.get("chunk_size"))
+        if tag not in known:  # one hash per cutting, not per file
+            known[tag] = same_rows(c, *tag)
+        if known[tag]:
             old[k] = path
     if not old:
         return {}

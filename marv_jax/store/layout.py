@@ -194,7 +194,7 @@ def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
         except (OSError, ValueError):
             manifest = {}
         theirs = manifest.get(HASH_KEY)
-        if not force and not same_rows(c, theirs, manifest.get("chunk_size")):
+        if not force and theirs != h and not same_rows(c, theirs, manifest.get("chunk_size")):
             why = ""
             if (manifest.get("samples") != c.samples and c.sampler not in GROWING_SAMPLERS
                     and manifest.get("sampler") == c.sampler):
@@ -212,7 +212,8 @@ def preflight(c, out_dir: str | Path, force: bool = False) -> dict:
         for path in parts.values():
             meta = read_part_metadata(path)
             theirs = meta.get(HASH_KEY)
-            if theirs is not None and not same_rows(c, theirs, meta.get("chunk_size")):
+            if (theirs is not None and theirs != h
+                    and not same_rows(c, theirs, meta.get("chunk_size"))):
                 raise ConfigError(
                     f"{out}: {path.name} belongs to another campaign (config {theirs[:12]}; this "
                     f"one is {h[:12]}): use --force to delete its results and run this one, or "
