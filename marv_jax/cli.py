@@ -129,7 +129,7 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / c.name
     from marv_jax.engine import campaign
     if args.scheduler is not None or args.dask_workers is not None:
-        return _run_dask(args, c, out, shard)
+        return _run_dask(args, c, out, shard, overrides)
     result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
                                    devices=args.devices, overrides=overrides,
                                    source=args.campaign)
@@ -145,7 +145,7 @@ def _run(args) -> int:
     return 0
 
 
-def _run_dask(args, c, out: Path, shard) -> int:
+def _run_dask(args, c, out: Path, shard, overrides=None) -> int:
     """``marv run --scheduler ADDRESS | --dask-workers N``: the chunks as Dask tasks
     (marv_jax.engine.cluster; dask is imported only here)."""
     from marv_jax.engine import cluster
@@ -157,7 +157,8 @@ def _run_dask(args, c, out: Path, shard) -> int:
         result = cluster.run_campaign_dask(
             c, out, scheduler=args.scheduler, workers=args.dask_workers, shard=shard,
             force=args.force, quiet=args.quiet, devices=args.devices,
-            retries=args.retries, timeout_s=args.scheduler_timeout)
+            retries=args.retries, timeout_s=args.scheduler_timeout, overrides=overrides,
+            source=args.campaign)
     except cluster.ClusterError as exc:
         print(f"marv: error: {exc}", file=sys.stderr)
         return 1

@@ -248,14 +248,16 @@ def run_campaign_dask(c, out_dir: str | Path, *, scheduler: str | None = None,
                       shard: tuple[int, int] | None = None, force: bool = False,
                       quiet: bool = False, histories: bool = True,
                       retries: int = DEFAULT_RETRIES, devices: int | None = None,
-                      timeout_s: float = CONNECT_TIMEOUT_S):
+                      timeout_s: float = CONNECT_TIMEOUT_S, overrides=None, source=None):
     """``campaign.run_campaign`` with the chunks computed on a Dask cluster: at ``scheduler``,
     on a new LocalCluster of ``workers`` processes, or through an existing ``client`` (e.g. of
     a ``dask_jobqueue.SLURMCluster``). The same folder layout, manifest, resume and rows.
 
     Raises ConfigError (nothing created) for what ``preflight`` refuses and for an unreachable
     scheduler; ClusterError (finished parts and the manifest kept) when a chunk failed after
-    its retries. Returns ``campaign.RunResult``.
+    its retries. Returns ``campaign.RunResult``. ``overrides`` and ``source`` go into the
+    manifest as in ``campaign.run_campaign`` (``campaign.provenance``), and the outputs made
+    from other rows are marked stale at the end (``layout.mark_stale``).
     """
 
     if retries < 0:
@@ -263,23 +265,28 @@ def run_campaign_dask(c, out_dir: str | Path, *, scheduler: str | None = None,
     c = layout.resolve(c)
     out = Path(out_dir)
     state = layout.preflight(c, out, force)  # before connecting: a refusal costs nothing
+    from marv_jax.engine import campaign
+
+    what_ran = campaign.provenance(c, overrides, source)
     if client is not None:
         return _run_on(client, c, out, state, shard, force, quiet, histories, retries,
-                       devices, f"client {client.scheduler.address}")
+                       devices, f"client {client.scheduler.address}", what_ran)
     _require_distributed()
     with connect(scheduler, workers, timeout_s=timeout_s, quiet=quiet, devices=devices) as cl:
         where = f"scheduler {scheduler}" if scheduler else f"LocalCluster of {workers}"
         return _run_on(cl, c, out, state, shard, force, quiet, histories, retries, devices,
-                       where)
+                       where, what_ran)
 
 
 def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
-            histories: bool, retries: int, devices: int | None, where: str):
+            histories: bool, retries: int, devices: int | None, where: str,
+            what_ran: dict | None = None):
     from distributed import as_completed
 
     from marv_jax.engine import campaign
     from marv_jax.store import io
 
+    what_ran = what_ran or {}
     h = layout.config_hash(c)
     total = layout.n_chunks(c)
     # -- nothing was created before this point --
@@ -289,7 +296,7 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
                 "workers_at_start": len(client.scheduler_info().get("workers", {}))}
     io.write_json(out / "manifest.json",
                   campaign.build_manifest(c, chunks_done=done, shard=shard, status="running",
-                                          extra={"executor": executor}))
+                                          extra={"executor": executor, **what_ran}))
     spec = campaign_spec(c)
     timings: dict[str, Any] = {"compile_s": 0.0, "run_s": 0.0, "samples_run": 0,
                                "samples_per_s": None, "histories_s": 0.0}
@@ -334,10 +341,12 @@ def _run_on(client, c, out: Path, state: dict, shard, force: bool, quiet: bool,
     complete = len(done_now) == total
     status = "interrupted" if interrupted else "complete" if complete else "partial"
     executor["tasks"] = sorted(results, key=lambda r: r["chunk"])
-    extra = {"executor": executor, **_device_fields(c, results)}
+    extra = {"executor": executor, **_device_fields(c, results), **what_ran}
     io.write_json(out / "manifest.json",
                   campaign.build_manifest(c, chunks_done=done_now, shard=shard, timings=timings,
                                           status=status, extra=extra))
+    with contextlib.suppress(OSError, ValueError):  # a mark never fails a run
+        layout.mark_stale(c, out)
     ran = [r for r in results if not r["skipped"]]
     result = campaign.RunResult(out, h, total, done_now, len(ran), timings["samples_run"],
                                 complete, interrupted, timings)

@@ -199,6 +199,9 @@ def test_cli_dask_workers_runs_and_resumes(base, capsys):
                      cap.out), cap.out
     assert_rows_equal(read_rows(out), base["rows"])
     assert cli.main(["verify", str(out)]) == 0
+    m = io.read_json(out / "manifest.json")  # what ran (issue 28 item 8), as `marv run` says
+    assert m["overrides"] == ["outputs.histories.first=0", "outputs.histories.worst=0"]
+    assert m["campaign_file"] == str(base["yaml"]) and m["controller"]["kind"] == "tlc"
 
 
 def test_cli_scheduler_address_of_a_running_cluster(base, client, capsys):
