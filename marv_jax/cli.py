@@ -11,14 +11,9 @@ from pathlib import Path
 
 
 def _simulate(args) -> int:
-    import jax
-
-    from marv_jax.analysis import run_plots
-    from marv_jax.model import simulate
-    from marv_jax.numerics.columns import STATUS_NAMES
-    from marv_jax.numerics.integrate import history_times
+    """``marv simulate SCENARIO``: one run with its history. The file is validated before JAX
+    is imported (a typo answers in ≈ 0.2 s, like ``marv run``)."""
     from marv_jax.scenario import config
-    from marv_jax.store import io
 
     if getattr(args, "sample", None) is not None:
         return _simulate_sample(args)
@@ -29,6 +24,14 @@ def _simulate(args) -> int:
         return _simulate_cases(args)
     sc = config.load_scenario(args.scenario, args.set)
     p = config.to_params(sc)
+    import jax  # validated: JAX starts now
+
+    from marv_jax.analysis import run_plots
+    from marv_jax.model import simulate
+    from marv_jax.numerics.columns import STATUS_NAMES
+    from marv_jax.numerics.integrate import history_times
+    from marv_jax.store import io
+
     k = sc.sim.save_every
     metrics, status, history = jax.jit(lambda p: simulate.run(p, save_every=k))(p)
     t = history_times(p.n_steps, p.dt_s, k)
@@ -48,14 +51,15 @@ def _simulate(args) -> int:
 def _simulate_cases(args) -> int:
     """A scenario file with ``cases:``: every case into ``OUT/<case>/`` (the files of a single
     run, its resolved.yaml reproducing it), plus ``OUT/cases.csv`` and ``OUT/overlay.png``."""
+    from marv_jax.scenario import config
+
+    loaded = config.load_cases(args.scenario, args.set)  # validated before JAX starts
     import pandas as pd
 
     from marv_jax.analysis import run_plots
-    from marv_jax.scenario import config
     from marv_jax.store import io
     from marv_jax.studies import cases
 
-    loaded = config.load_cases(args.scenario, args.set)
     out = Path(args.out)
     rows, trajectories = [], {}
     for name, sc, nominal in loaded:
@@ -80,23 +84,29 @@ def _simulate_cases(args) -> int:
 def _simulate_sample(args) -> int:
     """``marv simulate CAMPAIGN.yaml --sample ID``: one sample re-run with its full history
     (through the campaign's batched kernel, so its metrics equal the sample's row bitwise)."""
-    from marv_jax.analysis import run_plots
-    from marv_jax.engine import kernel
     from marv_jax.scenario import config
     from marv_jax.store import io, layout
 
-    c = config.load_campaign(args.scenario, args.set)
-    row, df = kernel.rerun_sample(c, args.sample)
+    c = config.load_campaign(args.scenario, args.set)  # validated before JAX starts
+    if not 0 <= args.sample < c.samples:
+        raise config.ConfigError(f"--sample: {args.sample} is not a sample id of '{c.name}' "
+                                 f"(0 … {c.samples - 1})")
     out = Path(args.out)
     if problem := io.writable_dir_problem(out):
         raise config.ConfigError(f"{out}: output directory not writable: {problem}")
+    from marv_jax.analysis import run_plots
+    from marv_jax.engine import kernel
+
+    row, df = kernel.rerun_sample(c, args.sample)
     io.write_parquet(out / "trajectory.parquet", df,
                      metadata={layout.HASH_KEY: layout.config_hash(c),
                                "sample_id": str(args.sample)})
     io.write_yaml(out / "resolved.yaml", layout.resolved_campaign(c))
     row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
     row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
-    io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c)})
+    io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c),
+                                         "chunk_size": layout.resolve(c).chunk_size})
+    (out / layout.STALE_NOTE).unlink(missing_ok=True)  # made now: not stale (layout.mark_stale)
     run_plots.plot_trajectory(df, out / "trajectory.png",
                            title=f"{c.name} sample {args.sample}: {row['status']}")
     _print_metrics(row)
@@ -121,9 +131,10 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / c.name
     from marv_jax.engine import campaign
     if args.scheduler is not None or args.dask_workers is not None:
-        return _run_dask(args, c, out, shard)
+        return _run_dask(args, c, out, shard, overrides)
     result = campaign.run_campaign(c, out, shard=shard, force=args.force, quiet=args.quiet,
-                                   devices=args.devices)
+                                   devices=args.devices, overrides=overrides,
+                                   source=args.campaign)
     t = result.timings
     rate = f", {t['samples_per_s']:.1f} samples/s" if t.get("samples_per_s") else ""
     print(f"{c.name}: {result.status}: {len(result.chunks_done)}/{result.chunks_total} chunks "
@@ -151,7 +162,7 @@ def _warn_common_failure(out: Path) -> None:
               file=sys.stderr)
 
 
-def _run_dask(args, c, out: Path, shard) -> int:
+def _run_dask(args, c, out: Path, shard, overrides=None) -> int:
     """``marv run --scheduler ADDRESS | --dask-workers N``: the chunks as Dask tasks
     (marv_jax.engine.cluster; dask is imported only here)."""
     from marv_jax.engine import cluster
@@ -163,7 +174,8 @@ def _run_dask(args, c, out: Path, shard) -> int:
         result = cluster.run_campaign_dask(
             c, out, scheduler=args.scheduler, workers=args.dask_workers, shard=shard,
             force=args.force, quiet=args.quiet, devices=args.devices,
-            retries=args.retries, timeout_s=args.scheduler_timeout)
+            retries=args.retries, timeout_s=args.scheduler_timeout, overrides=overrides,
+            source=args.campaign)
     except cluster.ClusterError as exc:
         print(f"marv: error: {exc}", file=sys.stderr)
         return 1
@@ -279,7 +291,13 @@ def _report(args) -> int:
         _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
                                sobol=args.sobol, map_axes=args.map,
-                               map_metric=args.map_metric, map_stat=args.map_stat)
+                               map_metric=args.map_metric, map_stat=args.map_stat,
+                               partial=args.partial)
+    if args.partial:
+        from marv_jax.store import results
+
+        for problem in results.verify_results(results.resolve_dir(args.results_dir)):
+            print(f"marv report: warning: {problem}", file=sys.stderr)
     print(f"wrote {path} and its plots in {path.parent}"
           + (f" (and {report.DGSM_FILE})" if args.dgsm else ""))
     return 0
@@ -470,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="grid campaigns: also map this metric over each cell's healthy runs")
     rep.add_argument("--map-stat", default="mean", choices=("mean", "p50", "p90", "p99", "max"),
                      help="statistic of --map-metric per cell (default mean)")
+    rep.add_argument("--partial", action="store_true",
+                     help="report a folder that fails verification (missing sample ids: a run "
+                          "still going or stopped) with a warning, instead of exit 2")
     rep.set_defaults(func=_report)
     dgs = sub.add_parser("dgsm", help="derivative-based sensitivity indices (jax.grad of the "
                          "smooth surrogate) of the campaign a results directory ran, stored in "

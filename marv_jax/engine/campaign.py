@@ -9,7 +9,9 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
   precision, chunk_size). Not hashed: ``name``, ``description``, ``outputs`` (histories are
   re-made from the rows), ``bounds`` (read by ``marv check``) and ``sim.save_every`` (only `marv
   simulate` histories). ``chunk_size`` *is* hashed, so a resume cuts the samples into the same
-  part files;
+  part files; a folder cut otherwise — another chunk size, or an mc/grid campaign grown or
+  shrunk — holds the same rows (``layout.same_rows``) and is re-cut by sample id
+  (:func:`recut_parts`): only the missing ids run;
 * builds the plant and compiles its kernel once per campaign (``engine.kernel``);
 * sweeps the chunks: chunk k+1 is dispatched (asynchronously) before chunk k is fetched, and the
   Parquet file of chunk k is written by a writer thread while k+1 computes;
@@ -20,7 +22,9 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
+import functools
 import json
 import math
 import platform
@@ -45,6 +49,7 @@ from marv_jax.engine.kernel import (
     get_kernel,
     history_kernel,
     kernel_batch,
+    kernel_cached,
     pad_ids,
     rerun_samples,
     rows_frame,
@@ -52,7 +57,7 @@ from marv_jax.engine.kernel import (
 )
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
-from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, Status
+from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
@@ -63,12 +68,15 @@ from marv_jax.store.layout import (
     chunks_on_disk,
     config_hash,
     hashed_fields,
+    mark_stale,
     n_chunks,
     part_hash,
     part_matches,
     preflight,
+    read_part_metadata,
     resolve,
     resolved_campaign,
+    same_rows,
 )
 from marv_jax.store.results import failed_mask
 
@@ -160,6 +168,17 @@ def build_manifest(c, *, chunks_done, devices=None, shard=None, timings=None, st
     return m
 
 
+def provenance(c, overrides=None, source=None) -> dict:
+    """What ran, for the manifest and the report: the campaign file, every
+    override of the command line in order (``--set PATH=VALUE``; ``--samples N`` and
+    ``--chunk-size K`` as ``samples=N``, ``chunk_size=K``; None: not given, e.g. a run from
+    Python), and the controller as resolved (kind, loop closure, bandwidth, gains …, YAML
+    units)."""
+    return {"campaign_file": None if source is None else str(source),
+            "overrides": None if overrides is None else [str(o) for o in overrides],
+            "controller": resolved_campaign(c).get("controller")}
+
+
 def _independent_inputs(c) -> list[str]:
     """One input column per draw: the path of a single dispersion, the group column of a group
     (whose path columns are all functions of that one draw)."""
@@ -202,6 +221,23 @@ class _StopFlag:
 
 
 PROGRESS_EVERY_S = 10.0  # a progress line this often when stderr is not a terminal
+LONG_RUN_S = 3600.0  # a campaign projected to run longer than this gets a warning
+
+
+def human_duration(seconds: float) -> str:
+    """A duration in s as a person reads it: '42 s', '12 min', '3.4 h', '33 days' ('unknown'
+    for an infinite or undefined one)."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "unknown"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 48 * 3600:
+        return f"{seconds / 3600:.1f} h"
+    if seconds < 2 * 365.25 * 86400:
+        return f"{seconds / 86400:.0f} days"
+    return f"{seconds / (365.25 * 86400):.0f} years"
 
 
 class _LineProgress:
@@ -216,7 +252,7 @@ class _LineProgress:
         dt = time.perf_counter() - self.t0
         rate = self.done / dt if dt > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        tail = f"done in {dt:.0f} s" if final else f"ETA {eta:.0f} s"
+        tail = f"done in {human_duration(dt)}" if final else f"ETA {human_duration(eta)}"
         print(f"{self.desc}: {self.done}/{self.total} samples, {rate:.1f} samples/s, {tail}",
               file=sys.stderr, flush=True)
 
@@ -252,14 +288,21 @@ def _say(quiet: bool, text: str) -> None:
 
 def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None,
                  force: bool = False, quiet: bool = False, devices: int | None = None,
-                 histories: bool = True) -> RunResult:
+                 histories: bool = True, overrides: list[str] | tuple[str, ...] | None = None,
+                 source: str | Path | None = None) -> RunResult:
     """Run (or resume) a campaign into ``out_dir``; see the module docstring.
 
     Raises ConfigError (nothing created) if the folder is not writable or holds another
     campaign (unless ``force``, which deletes its runs/, manifest and histories first).
     Ctrl-C stops after the chunks in flight: the result has ``interrupted`` set.
+    ``overrides`` (the ``--set PATH=VALUE`` of the command, ``samples=``/``chunk_size=`` of
+    ``--samples``/``--chunk-size`` included) and ``source`` (the campaign file) go into the
+    manifest (:func:`provenance`), which ``marv report`` shows. At the end the outputs made
+    from other rows (the report, ``marv simulate --sample`` folders inside) are marked stale
+    (``layout.mark_stale``).
     """
     c = resolve(c)
+    what_ran = provenance(c, overrides, source)
     out = Path(out_dir)
     h = config_hash(c)
     state = preflight(c, out, force)
@@ -272,7 +315,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     done, todo = prepare_folder(c, out, state, shard, force)
     io.write_json(out / "manifest.json",
                   build_manifest(c, chunks_done=done, devices=devs, shard=shard,
-                                 status="running"))
+                                 status="running", extra=what_ran))
     batch = kernel_batch(c.chunk_size, len(devs))
     timings: dict[str, Any] = {"compile_s": 0.0, "run_s": 0.0, "samples_run": 0,
                                "samples_per_s": None, "histories_s": 0.0,
@@ -296,23 +339,27 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     with _StopFlag(quiet) as stop:
         try:
             if todo:
-                _say(quiet, f"{c.name}: compiling the kernel (batch {batch} on {len(devs)} "
-                     "device(s))…")
+                loading = ("loading the compiled kernel from the cache"
+                           if kernel_cached(plant, batch, devs) else "compiling the kernel")
+                _say(quiet, f"{c.name}: {loading} (batch {batch} on {len(devs)} device(s))…")
                 kern = get_kernel(plant, batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
                 timings["cache"] = {"sweep": kern.cache, "export": {"sweep": kern.export}}
                 if warm:
                     hist_kernel = hist_pool.submit(_timed_history_kernel, c, plant)
                 cache.remember(shape)
-                samples_todo = sum(len(chunk_ids(c, k)) for k in todo)
+                carried = state.get("carried") or {}
+                samples_todo = sum(len(missing_ids(c, k, carried.get(k))) for k in todo)
                 bar = _progress(samples_todo, quiet, c.name)
                 t0 = time.perf_counter()
                 try:
-                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written)
+                    _sweep(c, plant, kern, todo, runs, h, stop, bar, written, carried,
+                           warn=None if quiet else
+                           functools.partial(_warn_long_run, c.name, samples_todo))
                 finally:
                     bar.close()
                     run_s = time.perf_counter() - t0
-                    n_run = sum(len(chunk_ids(c, k)) for k in written)
+                    n_run = sum(len(missing_ids(c, k, carried.get(k))) for k in written)
                     timings.update(run_s=round(run_s, 3), samples_run=n_run,
                                    samples_per_s=round(n_run / run_s, 3) if run_s > 0 else None)
             interrupted = stop.requested
@@ -324,7 +371,9 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                       "complete" if len(done_now) == total else "partial")
             io.write_json(out / "manifest.json",
                           build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
-                                         timings=timings, status=status))
+                                         timings=timings, status=status, extra=what_ran))
+            with contextlib.suppress(OSError, ValueError):  # a mark never fails a run
+                mark_stale(c, out)
     complete = len(done_now) == total
     result = RunResult(out, h, total, done_now, len(written),
                        timings["samples_run"], complete, interrupted, timings)
@@ -339,12 +388,15 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 cache_t = timings.setdefault("cache", {})
                 cache_t["history"] = kern_h.cache
                 cache_t.setdefault("export", {})["history"] = kern_h.export
-            _say(quiet, f"{c.name}: re-running the saved histories…")
+            if histories_wanted(c, out):
+                n_hist = c.outputs.histories.first + c.outputs.histories.worst
+                _say(quiet, f"{c.name}: re-running the saved histories (up to {n_hist} "
+                     "samples)…")
             result.histories_written = write_histories(c, out)
             timings["histories_s"] = round(time.perf_counter() - t0, 3)
             io.write_json(out / "manifest.json",
                           build_manifest(c, chunks_done=done_now, devices=devs, shard=shard,
-                                         timings=timings, status="complete"))
+                                         timings=timings, status="complete", extra=what_ran))
     finally:
         hist_pool.shutdown(wait=True)
     return result
@@ -364,8 +416,67 @@ def prepare_folder(c, out: Path, state: dict, shard: tuple[int, int] | None,
     io.remove_temp_files(out)
     done = {k for k, p in state["parts"].items()
             if k < total and part_matches(p, h, chunk_ids(c, k))}
+    state["carried"] = recut_parts(c, runs, state["parts"], done)
     mine = [k for k in range(total) if shard is None or k % shard[1] == shard[0]]
     return done, [k for k in mine if k not in done]
+
+
+def _row_columns(c) -> list[str]:
+    """The columns of a row (``kernel.rows_frame``), in order."""
+    return ["sample_id", "status", *Sampler(c).columns, *METRIC_COLUMNS, *AIR_COLUMNS,
+            *LABEL_COLUMNS]
+
+
+def recut_parts(c, runs: Path, parts: dict[int, Path], done: set[int]) -> dict[int, pd.DataFrame]:
+    """Growing or re-cutting a folder by sample id: the part files of this campaign
+    that are not chunks of its current cutting — written with another chunk size, or the old
+    last, partial chunk of a campaign that grew (:func:`layout.same_rows`) — are read, and
+    their rows, bitwise as they are (a row does not depend on the chunking), re-cut: a chunk
+    they cover whole is written now and added to ``done``; the rows of a chunk they cover in
+    part are returned ({chunk: rows}), so that the sweep runs only its missing ids. The old
+    files not overwritten are then deleted (a folder holds one cutting: ``marv verify``).
+    Rows of ids beyond ``samples`` (a campaign that shrank) are dropped with their files."""
+    old, known = {}, {}
+    for k, path in parts.items():
+        if k in done:
+            continue
+        meta = read_part_metadata(path)
+        tag = (meta.get(HASH_KEY), meta.get("chunk_size"))
+        if tag not in known:  # one hash per cutting, not per file
+            known[tag] = same_rows(c, *tag)
+        if known[tag]:
+            old[k] = path
+    if not old:
+        return {}
+    columns = _row_columns(c)
+    frames = []
+    for path in old.values():
+        try:
+            frame = pd.read_parquet(path)
+        except Exception:  # noqa: BLE001 — an unreadable part is re-run
+            continue
+        if list(frame.columns) == columns:  # another version's columns: re-run its samples
+            frames.append(frame)
+    h = config_hash(c)
+    carried: dict[int, pd.DataFrame] = {}
+    rewritten: set[int] = set()
+    if frames:
+        rows = pd.concat(frames, ignore_index=True).drop_duplicates("sample_id")
+        rows = rows[rows["sample_id"] < c.samples].sort_values("sample_id", kind="mergesort")
+        chunk_of = rows["sample_id"].to_numpy() // c.chunk_size
+        for k in sorted(set(chunk_of.tolist()) - done):
+            have = rows[chunk_of == k].reset_index(drop=True)
+            if len(have) == len(chunk_ids(c, k)):
+                write_part(runs, k, have, c, h)
+                done.add(k)
+                rewritten.add(k)
+            else:
+                carried[k] = have
+    for k, path in old.items():
+        if k not in rewritten:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    return carried
 
 
 def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
@@ -374,17 +485,48 @@ def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
     return kern, kern.compile_s
 
 
+def missing_ids(c, k: int, have: pd.DataFrame | None = None) -> np.ndarray:
+    """The sample ids of chunk ``k`` still to run: all of them, less those of ``have`` (rows
+    kept from another cutting, :func:`recut_parts`)."""
+    ids = chunk_ids(c, k)
+    if have is None or not len(have):
+        return ids
+    return np.setdiff1d(ids, have["sample_id"].to_numpy(np.int64)).astype(np.int64)
+
+
+def _warn_long_run(name: str, total: int, done: int, elapsed_s: float) -> None:
+    """After the first chunk: a campaign projected past :data:`LONG_RUN_S` at the rate just
+    measured says how long, in human units, and how to stop it (``--samples 100000000``)."""
+    if done <= 0 or elapsed_s <= 0:
+        return
+    eta_s = (total - done) * elapsed_s / done
+    if eta_s > LONG_RUN_S:
+        print(f"marv: warning: {name}: {total} samples at the {done / elapsed_s:.1f} samples/s "
+              f"of the first chunk take ≈ {human_duration(eta_s)} more; Ctrl-C stops after "
+              "the chunk in flight and keeps the finished chunks (or run fewer --samples)",
+              file=sys.stderr, flush=True)
+
+
 def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
-           written: list[int]) -> None:
-    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files."""
+           written: list[int], carried: dict[int, pd.DataFrame] | None = None,
+           warn=None) -> None:
+    """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files.
+    A chunk in ``carried`` runs only its missing ids and is written with the kept rows.
+    ``warn(done, elapsed_s)`` is called once, after the first chunk (:func:`_warn_long_run`)."""
+    carried = carried or {}
+    t0 = time.perf_counter()
 
     def dispatch(k):
-        ids = chunk_ids(c, k)
+        ids = missing_ids(c, k, carried.get(k))
         padded = pad_ids(ids, kern.batch)
         values = plant.sampler.values(padded)
         return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values, padded)))
 
     def write(k, frame):
+        have = carried.get(k)
+        if have is not None:  # the chunk's rows kept from another cutting, and the new ones
+            frame = pd.concat([have.astype(frame.dtypes.to_dict()), frame], ignore_index=True)
+            frame = frame.sort_values("sample_id", kind="mergesort").reset_index(drop=True)
         write_part(runs, k, frame, c, h)
         return k
 
@@ -402,6 +544,9 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
                     written.append(pending_write.result())
                 pending_write = writer.submit(write, k, frame)
                 bar.update(len(ids))
+                if warn is not None:
+                    warn(len(ids), time.perf_counter() - t0)
+                    warn = None
                 in_flight = nxt
         finally:
             if pending_write is not None:
@@ -444,6 +589,15 @@ def valid_part(path: str | Path, c, k: int) -> bool:
 def _same(a, b) -> bool:
     a, b = float(a), float(b)
     return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _difference(metric: str, row_value, rerun_value) -> str:
+    """'metric: row R, re-run Q (Δ D, relative E)' for the history re-run warning."""
+    a, b = float(row_value), float(rerun_value)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return f"{metric}: row {a!r}, re-run {b!r}"
+    rel = abs(b - a) / abs(a) if a != 0 else math.inf
+    return f"{metric}: row {a!r}, re-run {b!r} (Δ {b - a:.3g}, relative {rel:.3g})"
 
 
 def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str):
@@ -505,7 +659,9 @@ def write_histories(c, out_dir: str | Path) -> bool:
         if c.sim.early_exit and full.loc[sid, "status"] != Status.OK:
             bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:
-            warnings.warn(f"history re-run of sample {sid} differs from its row in {bad}",
+            warnings.warn(f"history re-run of sample {sid} differs from its row in "
+                          f"{len(bad)} metric(s): " + "; ".join(
+                              _difference(m, full.loc[sid, m], row[m]) for m in bad),
                           RuntimeWarning, stacklevel=2)
     frames = []
     for sid, selection in picks:

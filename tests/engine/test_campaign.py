@@ -30,7 +30,7 @@ from marv_jax.engine import campaign, kernel, sampling
 from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
-from marv_jax.store import io, layout
+from marv_jax.store import io, layout, results
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -707,3 +707,160 @@ def test_bitwise_equal_across_batches_and_history_on_a_flown_manoeuvre(flown):
             assert np.ptp(traj["turb_u_mps"]) > 1.0 and np.ptp(traj["wind_y_mps"]) > 0.0
     if extra:  # and it moves the results: not the envelope world's rows
         assert a["max_wind_mps"].nunique() == len(a)
+
+
+# --- growing and re-cutting a folder by sample id (issue 28, item 2) -----------------------------
+
+NO_HISTORIES = ["--set", "outputs.histories.first=0", "--set", "outputs.histories.worst=0"]
+
+
+def _part_ids(out: Path) -> list[list[int]]:
+    return [pd.read_parquet(p)["sample_id"].tolist()
+            for _, p in sorted(io.list_parts(out / "runs").items())]
+
+
+@pytest.mark.parametrize("how", ["--samples", "samples:"])
+def test_a_folder_grows_by_its_missing_ids_whatever_the_chunk_size(ref, work, capsys, how):
+    """16 → 24 samples with the default chunk size (capped at the sample count, so the config
+    hash of the folder's cutting differs): only ids 16–23 run, the first 16 rows stay bitwise
+    the ones on disk, and the 24 rows are the reference run's (chunk size 8) bitwise. Then
+    another --chunk-size re-cuts the folder without running anything."""
+    out = work["root"] / f"grow_{how.strip('-:')}"
+    y16 = write_yaml(work["root"] / f"grow16_{how.strip('-:')}.yaml",
+                     tiny(samples=16, chunk_size=1024))
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    rows16 = read_rows(out)
+    if how == "--samples":
+        args = ["run", str(y16), "--samples", "24"]
+    else:
+        args = ["run", str(write_yaml(work["root"] / "grow24.yaml",
+                                      tiny(samples=24, chunk_size=1024)))]
+    capsys.readouterr()
+    assert cli.main([*args, "--out", str(out), "--quiet", *NO_HISTORIES]) == 0, \
+        capsys.readouterr().err
+    assert "ran 1 chunk(s), 8 samples" in capsys.readouterr().out  # only the missing ids
+    assert_rows_equal(read_rows(out).iloc[:16], rows16)
+    assert_rows_equal(read_rows(out), ref["rows"])
+    assert _part_ids(out) == [list(range(24))]
+    assert results.verify(out)[0]
+    # another chunk size: the folder is re-cut from its rows, nothing runs, the rows stay
+    assert cli.main([*args, "--out", str(out), "--quiet", "--chunk-size", "10",
+                     *NO_HISTORIES]) == 0
+    assert "ran 0 chunk(s), 0 samples" in capsys.readouterr().out
+    assert _part_ids(out) == [list(range(10)), list(range(10, 20)), list(range(20, 24))]
+    assert_rows_equal(read_rows(out), ref["rows"])
+    ok, lines = results.verify(out)
+    assert ok, lines
+    assert io.read_json(out / "manifest.json")["chunk_size"] == 10
+
+
+def test_a_grown_chunk_runs_only_its_new_ids(ref, work):
+    """20 → 24 samples with chunk size 8: the old last chunk (ids 16–19) is kept and only ids
+    20–23 run (before: the whole chunk re-ran); rows bitwise the reference's."""
+    out = work["root"] / "grow_partial"
+    campaign.run_campaign(config.campaign_from_dict(tiny(samples=20)), out, quiet=True,
+                          histories=False)
+    grown = campaign.run_campaign(ref["campaign"], out, quiet=True, histories=False)
+    assert grown.complete and grown.samples_run == 4
+    assert_rows_equal(read_rows(out), ref["rows"])
+    assert results.verify(out)[0]
+
+
+def test_a_really_different_campaign_is_refused_naming_the_field(ref, work, capsys):
+    out = work["root"] / "refuse_field"
+    assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    capsys.readouterr()
+    assert cli.main(["run", str(ref["yaml"]), "--out", str(out), "--quiet", "--chunk-size", "5",
+                     "--set", "seed=12", "--set", "initial.alt_m=25001", *NO_HISTORIES]) == 2
+    err = capsys.readouterr().err
+    assert "another campaign" in err and "seed: 11 there, 12 here" in err, err
+    assert "initial.alt_m: 25000.0 there, 25001.0 here" in err and "chunk_size" not in err, err
+    assert_rows_equal(read_rows(out), ref["rows"])  # nothing touched
+
+
+# --- outputs made from other rows, and what ran (issue 28, items 3 and 8) ------------------------
+
+def test_a_run_marks_the_outputs_of_other_rows_stale_and_records_what_ran(ref, work, capsys):
+    """A report made from 16 rows is marked stale once the folder grew to 24 (banner in
+    summary.md, STALE.md, report.json); a `marv simulate --sample` folder inside stays valid
+    while the rows are the same, and is marked once --force put another campaign there; a new
+    report clears the mark. The manifest and summary.md say what ran: the campaign file, every
+    override, the controller."""
+    out = work["root"] / "stale"
+    y16 = write_yaml(work["root"] / "stale16.yaml", tiny(samples=16))
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", *NO_HISTORIES]) == 0
+    assert cli.main(["report", str(out)]) == 0
+    report_dir = out / "report"
+    assert not (report_dir / "STALE.md").exists()
+    assert cli.main(["simulate", str(y16), "--sample", "3", "--out", str(out / "sample3")]) == 0
+    capsys.readouterr()
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--samples", "24",
+                     "--set", "controller.loop_closure=zero_rate", *NO_HISTORIES]) == 2  # hashed
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--samples", "24",
+                     "--set", "outputs.histories.metric=settling_time_s", *NO_HISTORIES]) == 0
+    summary = (report_dir / "summary.md").read_text()
+    assert summary.startswith(layout.STALE_MARK) and "made from 16 rows" in summary
+    assert "now holds 24 rows" in (report_dir / "STALE.md").read_text()
+    assert "24 rows" in io.read_json(report_dir / "report.json")["stale"]
+    assert not (out / "sample3" / "STALE.md").exists()  # sample 3's row did not change
+    m = io.read_json(out / "manifest.json")
+    assert m["campaign_file"] == str(y16)
+    assert m["overrides"] == ["outputs.histories.metric=settling_time_s",
+                              "outputs.histories.first=0", "outputs.histories.worst=0",
+                              "samples=24"]  # every --set in order, then --samples
+    assert m["controller"]["kind"] == "tlc" and m["controller"]["loop_closure"] == "bumpless"
+    assert cli.main(["report", str(out)]) == 0
+    summary = (report_dir / "summary.md").read_text()
+    assert not summary.startswith(layout.STALE_MARK) and not (report_dir / "STALE.md").exists()
+    assert "made from: 24 rows" in summary and "## What ran" in summary
+    assert "`samples=24`" in summary and "kind `tlc`, loop_closure `bumpless`" in summary
+    assert cli.main(["run", str(y16), "--out", str(out), "--quiet", "--force", "--set",
+                     "seed=12", *NO_HISTORIES]) == 0
+    assert "another campaign" in (out / "sample3" / "STALE.md").read_text()
+    assert (report_dir / "summary.md").read_text().startswith(layout.STALE_MARK)
+
+
+# --- small ones (issue 28, item 12) ---------------------------------------------------------------
+
+def test_durations_read_in_human_units_and_a_long_run_warns(ref, work, monkeypatch, capsys):
+    """`--samples 100000000` at the tiny campaign's rate: the ETA is in days, not 2 851 020 s;
+    a run projected past LONG_RUN_S warns after its first chunk with the rate measured."""
+    assert campaign.human_duration(2_851_020.0) == "33 days"
+    assert [campaign.human_duration(s) for s in (42.0, 720.0, 12_240.0, 1e9, math.inf)] == [
+        "42 s", "12 min", "3.4 h", "32 years", "unknown"]
+    campaign._warn_long_run("big", 100_000_000, 8, 0.228)
+    assert "100000000 samples at the 35.1 samples/s" in (err := capsys.readouterr().err)
+    assert "≈ 33 days more" in err and "Ctrl-C" in err
+    campaign._warn_long_run("small", 24, 8, 0.228)  # under an hour: nothing
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(campaign, "LONG_RUN_S", 0.0)
+    campaign.run_campaign(ref["campaign"], work["root"] / "long", histories=False)
+    assert "tiny: 24 samples at the" in capsys.readouterr().err
+
+
+def test_the_messages_say_what_happens(ref, work, capsys):
+    """A kernel in this process (or stored) is 'loaded', not 'compiling'; a complete folder
+    with up-to-date histories re-runs nothing and says nothing about histories."""
+    campaign.run_campaign(ref["campaign"], work["root"] / "messages", histories=False)
+    err = capsys.readouterr().err
+    assert "loading the compiled kernel from the cache" in err and "compiling" not in err, err
+    campaign.run_campaign(ref["campaign"], ref["out"])  # all done, histories up to date
+    err = capsys.readouterr().err
+    assert "re-running" not in err and "compiling" not in err, err
+
+
+def test_a_history_rerun_that_differs_says_by_how_much(ref, work, monkeypatch):
+    import shutil
+
+    out = work["root"] / "hist_differs"
+    shutil.copytree(ref["out"] / "runs", out / "runs")
+    real = campaign.rerun_samples
+
+    def nudged(c, ids, save_every):
+        for sid, row, traj in real(c, ids, save_every):
+            yield sid, {**row, "overshoot_pct": row["overshoot_pct"] + 1e-9}, traj
+
+    monkeypatch.setattr(campaign, "rerun_samples", nudged)
+    with pytest.warns(RuntimeWarning, match=r"in 1 metric\(s\): overshoot_pct: row [-0-9.e]+, "
+                      r"re-run [-0-9.e]+ \(Δ 1e-09, relative"):
+        campaign.write_histories(ref["campaign"], out)
