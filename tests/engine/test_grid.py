@@ -443,5 +443,5 @@ def test_shipped_grid_example_validates():
     assert c.sampler == "grid" and s.grid_shape == (3, 3)
     assert [d.paths for d in s.axes] == [("controller.omega_n",), ("actuator.rate_max_mps",)]
     assert c.samples == 4 * s.n_cells and c.sim.duration_s <= 5.0
-    assert yaml.safe_load((Path(config.__file__).parents[2] / "campaigns" / "checks"
+    assert yaml.safe_load((Path(__file__).resolve().parents[2] / "campaigns" / "checks"
                            / "grid_example.yaml").read_text())["name"] == c.name

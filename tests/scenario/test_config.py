@@ -26,3 +26,48 @@ PINNED_HASHES = {
 @pytest.mark.parametrize("path", sorted(PINNED_HASHES))
 def test_config_hash_is_unchanged(path):
     assert layout.config_hash(config.load_campaign(ROOT / path)) == PINNED_HASHES[path]
+
+
+def _uses_of_config() -> dict[str, set[str]]:
+    """Every name the project (the package, its tests, tools and benchmarks) takes from the
+    config package: ``config.X`` where ``config`` is bound to it, and ``from … config import X``
+    → the files that do."""
+    import ast
+
+    uses: dict[str, set[str]] = {}
+    package = ROOT / "marv_jax" / "scenario" / "config"
+    for folder in ("marv_jax", "tests", "tools", "benchmarks"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            if path.is_relative_to(package):
+                continue  # the package itself
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+            aliases = set()
+            for node in ast.walk(tree):
+                if isinstance(node, ast.ImportFrom) and node.module == "marv_jax.scenario":
+                    aliases |= {a.asname or a.name for a in node.names if a.name == "config"}
+                elif isinstance(node, ast.ImportFrom) and node.module == "marv_jax.scenario.config":
+                    for a in node.names:
+                        uses.setdefault(a.name, set()).add(str(path.relative_to(ROOT)))
+                elif isinstance(node, ast.Import):
+                    aliases |= {a.asname for a in node.names
+                                if a.name == "marv_jax.scenario.config" and a.asname}
+            for node in ast.walk(tree):
+                if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                        and node.value.id in aliases and not node.attr.startswith("__")):
+                    uses.setdefault(node.attr, set()).add(str(path.relative_to(ROOT)))
+    return uses
+
+
+def test_every_name_the_project_takes_from_config_is_public():
+    """Each ``config.X`` of the project is a name of the package's public face (``__all__``),
+    none a private one."""
+    uses = _uses_of_config()
+    assert {"ConfigError", "load_campaign", "to_params", "Scenario"} <= set(uses)  # it looks
+    missing = {name: sorted(files) for name, files in uses.items() if name not in config.__all__}
+    assert not missing, f"names taken from config that are not in config.__all__: {missing}"
+
+
+def test_the_public_names_resolve():
+    for name in config.__all__:
+        assert getattr(config, name) is not None, name
+    assert len(set(config.__all__)) == len(config.__all__)

@@ -1,0 +1,162 @@
+"""Scenario configuration: the YAML boundary (model.md §8 of the guidelines: parse once,
+validate, convert to parameters).
+
+The schema is generated from the parameter dataclasses, so every scalar the model has is a YAML
+key under the same section and name, with two unit rules at the boundary: a parameter ``*_rad``
+is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/off) become
+``Literal``/``bool`` fields. Unknown keys are errors. ``sim.duration_s`` and ``sim.dt_s`` set the
+(static) step count. JAX-free at import (``to_params`` and ``sample_key_data`` import it).
+
+One concept a module. Each imports only the modules above it in this list, never this package
+(``tests/test_layout.py`` fails on a circle)::
+
+    units            paths and units: SECTIONS, yaml_name, scalar_paths, nominal_value,
+                     UNIT_SLIPS and unit_slip
+    errors           ConfigError, config_error (file, key, line or --set item), the hints
+                     (did_you_mean, known_keys, error_message)              ← units
+    yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set) ← errors
+    schema           the scenario's pydantic models (Scenario), the domains (POSITIVE, …),
+                     resolved_dict                                          ← units
+    dispersions      a campaign's dispersion entries, dispersion_range     ← units, errors
+    checks           the scenario's checks of several keys (scenario_problems, …)
+                                                                            ← units, dispersions
+    campaign         the campaign's schema (Campaign, SamplerKind, Precision, grid_cells)
+                                                                            ← schema, dispersions
+    campaign_checks  a campaign against its scenario (check_campaign, grid_problems,
+                     support_problems) and its warnings                     ← all of the above
+    load             a file → a validated Scenario or Campaign (validate, load_scenario,
+                     load_campaign)      ← yamlio, errors, schema, checks, campaign(_checks)
+    cases            a scenario file's ``cases:`` (load_cases)              ← load, schema, yamlio
+    params           validated scenario → Params: YAML → SI in exactly one place (to_params,
+                     param_attr_path)                        ← units, schema, dispersions
+
+The circle a split by the old file's sections makes is avoided so: the dispersion's range,
+which the scenario's checks need, sits below them (``dispersions``), not in the campaign; the key
+location of an error message (``yaml_line``) is the errors', so reading YAML (``yamlio``)
+imports the errors and not the reverse; and loading (``load``) is above both the schema and
+every check, so the checks never import a loader.
+
+This package's names below are the public API (``config.X``, ``from … config import X``).
+"""
+
+from __future__ import annotations
+
+from marv_jax.model.types import MassAxisCommand, MassCommand
+from marv_jax.scenario.config.campaign import (
+    PRECISIONS,
+    SAMPLERS,
+    Campaign,
+    HistoriesConfig,
+    OutputsConfig,
+    Precision,
+    SamplerKind,
+    grid_cells,
+)
+from marv_jax.scenario.config.campaign_checks import (
+    campaign_warning_lines,
+    campaign_warnings,
+    check_campaign,
+    grid_problems,
+    support_problems,
+)
+from marv_jax.scenario.config.cases import CaseConfig, case_difference, has_cases, load_cases
+from marv_jax.scenario.config.checks import (
+    GRID_TIMED,
+    flight_computer_problems,
+    handover_problems,
+    hardware_problems,
+    ins_problems,
+    scenario_problems,
+    timing_problem,
+)
+from marv_jax.scenario.config.dispersions import (
+    DISTRIBUTIONS,
+    ChoiceDispersion,
+    Dispersion,
+    FixedDispersion,
+    GridDispersion,
+    NormalDispersion,
+    RelativeDispersion,
+    UniformDispersion,
+    dispersion_range,
+)
+from marv_jax.scenario.config.errors import (
+    ConfigError,
+    config_error,
+    did_you_mean,
+    error_message,
+    format_validation_error,
+    known_keys,
+    yaml_line,
+)
+from marv_jax.scenario.config.load import (
+    campaign_from_dict,
+    is_campaign_file,
+    load_campaign,
+    load_scenario,
+    validate,
+)
+from marv_jax.scenario.config.params import (
+    drive_limits_needed,
+    max_delay_steps,
+    param_attr_path,
+    sample_key_data,
+    sensors_on,
+    to_params,
+    unsteady_aero_needed,
+    with_leaf,
+)
+from marv_jax.scenario.config.schema import (
+    DRIVE_LIMIT_PATHS,
+    MAY_BE_INFINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    AirNormalsConfig,
+    EnvironmentConfig,
+    Scenario,
+    SimConfig,
+    resolved_dict,
+)
+from marv_jax.scenario.config.units import (
+    SECTIONS,
+    UNIT_SLIPS,
+    UnitSlip,
+    nominal_value,
+    scalar_paths,
+    unit_slip,
+    yaml_name,
+)
+from marv_jax.scenario.config.yamlio import apply_overrides, decode_utf8, read_yaml
+
+__all__ = [
+    # paths and units
+    "SECTIONS", "yaml_name", "scalar_paths", "nominal_value", "UnitSlip", "UNIT_SLIPS",
+    "unit_slip",
+    # errors
+    "ConfigError", "config_error", "yaml_line", "known_keys", "did_you_mean", "error_message",
+    "format_validation_error",
+    # reading YAML
+    "decode_utf8", "read_yaml", "apply_overrides",
+    # the scenario's schema
+    "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
+    "MassCommand", "POSITIVE", "NON_NEGATIVE", "MAY_BE_INFINITE", "DRIVE_LIMIT_PATHS",
+    "resolved_dict",
+    # dispersions
+    "Dispersion", "UniformDispersion", "NormalDispersion", "RelativeDispersion",
+    "ChoiceDispersion", "GridDispersion", "FixedDispersion", "DISTRIBUTIONS",
+    "dispersion_range",
+    # the scenario's checks
+    "GRID_TIMED", "scenario_problems", "handover_problems", "hardware_problems",
+    "timing_problem", "flight_computer_problems", "ins_problems",
+    # the campaign
+    "Campaign", "HistoriesConfig", "OutputsConfig", "SamplerKind", "Precision", "SAMPLERS",
+    "PRECISIONS", "grid_cells", "check_campaign", "grid_problems", "support_problems",
+    "campaign_warnings", "campaign_warning_lines",
+    # loading
+    "validate", "load_scenario", "campaign_from_dict", "load_campaign", "is_campaign_file",
+    # cases
+    "CaseConfig", "has_cases", "case_difference", "load_cases",
+    # parameters
+    "to_params", "sample_key_data", "param_attr_path", "with_leaf", "sensors_on",
+    "max_delay_steps", "unsteady_aero_needed", "drive_limits_needed",
+]
