@@ -428,7 +428,7 @@ def test_smooth_surrogate_gradients_with_hardware_terms():
 
 
 def test_hardware_keys_are_dispersible_yaml_paths():
-    """Every new field is a scalar YAML path (the config package generates them from the dataclasses)."""
+    """Every new field is a scalar YAML path (config generates them from the dataclasses)."""
     paths = config.scalar_paths()
     for path in ("vehicle.inertia_xy_kgm2", "vehicle.inertia_xz_kgm2", "vehicle.inertia_yz_kgm2",
                  "vehicle.cm_y_m", "vehicle.cm_z_m", "actuator.friction_mps2",
