@@ -9,14 +9,16 @@ studies, which drive the engine, on top)::
     analysis    stats, report, check, worlds          — reads the store, never the engine/model
     engine      sampling, campaign, cache, cluster
     store       io, results
-    scenario    config
+    scenario    config (a package: units, errors, yamlio, schema, …, params), docs
     model       types, vehicle, aero, dynamics, …, simulate
     numerics    tree, trig, integrate, metrics, columns
 
 Checked: no circle among module-level imports; no import (module level or inside a function)
 from a floor to a higher one; the analysis imports neither the engine, the model nor the
 studies, anywhere; the store, the analysis, the schema, the parameter types and the command
-line stay JAX-free at import; the tests mirror the packages.
+line stay JAX-free at import; the tests mirror the packages; the config package is modules of
+one concept (none over ``MAX_CONFIG_LINES`` lines), with no circle among them, function-level
+imports included.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
 JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli",
                     "api"}
 NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
+CONFIG = "scenario.config"  # a package of one concept a module (its __init__: the public face)
+MAX_CONFIG_LINES = 500
 
 
 def _name(path: Path) -> str:
@@ -49,6 +53,15 @@ def _floor(mod: str) -> int | None:
     return FLOORS.get(mod.split(".")[0])
 
 
+def _absolute(path: Path, module: str | None, level: int) -> str:
+    """The absolute name of ``from <level dots><module> import …`` written in ``path``."""
+    if level == 0:
+        return module or ""
+    package = ["marv_jax", *path.relative_to(PKG).parent.parts]  # the package ``path`` is in
+    base = package[: len(package) - (level - 1)]
+    return ".".join(base + ([module] if module else []))
+
+
 def _imports(path: Path, module_level: bool) -> set[str]:
     """What ``path`` imports: 'jax' for any JAX import, the package's modules by their names."""
     tree = ast.parse(path.read_text())
@@ -59,8 +72,9 @@ def _imports(path: Path, module_level: bool) -> set[str]:
             continue
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            module = _absolute(path, node.module, node.level)
+            names = [module] + [f"{module}.{a.name}" for a in node.names]
         else:
             continue
         for name in names:
@@ -82,8 +96,7 @@ def test_every_module_lives_on_a_floor():
     assert not loose, f"modules outside the packages: {loose}"
 
 
-def test_no_import_circles():
-    graph = _graph(module_level=True)
+def _assert_no_circle(graph: dict[str, set[str]]) -> None:
     state: dict[str, int] = {}
 
     def visit(node, stack):
@@ -98,6 +111,25 @@ def test_no_import_circles():
     for node in sorted(graph):
         if node not in state:
             visit(node, [])
+
+
+def test_no_import_circles():
+    _assert_no_circle(_graph(module_level=True))
+
+
+def test_the_config_package_is_short_modules_without_a_circle():
+    """``scenario/config/`` holds one concept a module: none longer than ``MAX_CONFIG_LINES``;
+    its modules import one another, never the package (whose ``__init__`` imports them all), and
+    form no circle, an import inside a function included."""
+    modules = {m: p for m, p in MODULES.items() if m.startswith(CONFIG + ".")}
+    assert len(modules) >= 8, f"{CONFIG} is not split into modules: {sorted(modules)}"
+    long = {m: n for m, p in modules.items()
+            if (n := len(p.read_text().splitlines())) > MAX_CONFIG_LINES}
+    assert not long, f"modules of {CONFIG} over {MAX_CONFIG_LINES} lines: {long}"
+    graph = {m: deps for m, deps in _graph(module_level=False).items() if m in modules}
+    through = sorted(m for m, deps in graph.items() if CONFIG in deps)
+    assert not through, f"modules of {CONFIG} that import the package itself: {through}"
+    _assert_no_circle({m: deps & set(modules) for m, deps in graph.items()})
 
 
 def test_no_upward_imports():
