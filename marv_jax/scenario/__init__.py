@@ -1,3 +1,4 @@
-"""What the user writes: the YAML schema (``config``), validated with pydantic and converted to
-SI in exactly one place (``config.to_params``). JAX-free at import; imports ``model.types`` and
-``numerics.columns``."""
+"""What the user writes: the YAML schema (``config``, a package of one concept a module),
+validated with pydantic and converted to SI in exactly one place (``config.params.to_params``),
+and docs/yaml.md's key reference generated from it (``docs``). JAX-free at import; imports
+``model.types`` and ``numerics.columns``."""

@@ -71,3 +71,12 @@ def test_the_public_names_resolve():
     for name in config.__all__:
         assert getattr(config, name) is not None, name
     assert len(set(config.__all__)) == len(config.__all__)
+
+
+def test_the_architecture_names_every_module_of_the_package():
+    """docs/architecture.md's scenario row says what each module of the package holds."""
+    row = next(line for line in (ROOT / "docs" / "architecture.md").read_text().splitlines()
+               if line.startswith("| 2 | `scenario/`"))
+    modules = sorted(p.stem for p in (ROOT / "marv_jax" / "scenario" / "config").glob("*.py")
+                     if p.stem != "__init__")
+    assert [m for m in modules if f"`{m}`" not in row] == []
