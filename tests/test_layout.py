@@ -24,6 +24,7 @@ imports included.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -130,6 +131,12 @@ def test_the_config_package_is_short_modules_without_a_circle():
     through = sorted(m for m, deps in graph.items() if CONFIG in deps)
     assert not through, f"modules of {CONFIG} that import the package itself: {through}"
     _assert_no_circle({m: deps & set(modules) for m, deps in graph.items()})
+    # the order its __init__'s docstring gives: each module imports only those before it
+    doc = ast.get_docstring(ast.parse(MODULES[CONFIG].read_text())) or ""
+    order = [f"{CONFIG}.{m}" for m in re.findall(r"^    ([a-z_]+) {2,}", doc, re.MULTILINE)]
+    assert sorted(order) == sorted(modules), f"{CONFIG}'s docstring lists {order}"
+    later = {m: dep for i, m in enumerate(order) for dep in graph[m] & set(order[i:])}
+    assert not later, f"modules of {CONFIG} importing one listed after them: {later}"
 
 
 def test_no_upward_imports():
@@ -187,8 +194,6 @@ def test_the_package_exports_resolve():
 def test_the_source_explains_rather_than_narrates():
     """Comments and docstrings say what the code is, not which issue brought it: no 'issue N'
     in the package (the history is in git, CHANGELOG.md and docs/findings.md)."""
-    import re
-
     hits = [f"{p.relative_to(ROOT)}:{i}" for p in sorted(PKG.rglob("*.py"))
             for i, line in enumerate(p.read_text().splitlines(), 1)
             if re.search(r"\bissues? \d+", line, re.IGNORECASE)]

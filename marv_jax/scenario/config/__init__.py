@@ -7,8 +7,8 @@ is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/of
 ``Literal``/``bool`` fields. Unknown keys are errors. ``sim.duration_s`` and ``sim.dt_s`` set the
 (static) step count. JAX-free at import (``to_params`` and ``sample_key_data`` import it).
 
-One concept a module. Each imports only the modules above it in this list, never this package
-(``tests/test_layout.py`` fails on a circle)::
+One concept a module. Each imports only modules above it in this list, never this package
+(``tests/test_layout.py`` checks this order and fails on a circle)::
 
     units            paths and units: SECTIONS, yaml_name, scalar_paths, nominal_value,
                      UNIT_SLIPS and unit_slip
@@ -25,8 +25,9 @@ One concept a module. Each imports only the modules above it in this list, never
     campaign_checks  a campaign against its scenario (check_campaign, grid_problems,
                      support_problems) and its warnings                     ← all of the above
     load             a file → a validated Scenario or Campaign (validate, load_scenario,
-                     load_campaign)      ← yamlio, errors, schema, checks, campaign(_checks)
-    cases            a scenario file's ``cases:`` (load_cases)              ← load, schema, yamlio
+                     load_campaign)                                         ← all but units
+    cases            a scenario file's ``cases:`` (load_cases)
+                                                         ← errors, yamlio, schema, load
     params           validated scenario → Params: YAML → SI in exactly one place (to_params,
                      param_attr_path)                        ← units, schema, dispersions
 
