@@ -593,3 +593,113 @@ def test_openturns_reference_is_optional(monkeypatch):
     from benchmarks import rare_validation
 
     assert rare_validation.openturns_rows(2) == []
+
+
+# --- pinned values: bitwise what the single module gave ------------------------------------------
+
+# Computed from /work/main (commit 6cb7bc5, marv_jax/studies/rare.py as one module) before it
+# became the package marv_jax/studies/rare/: the estimate, its jackknife CoV, Au & Beck's CoV,
+# the model runs and the interval of fixed seeds on the exact problems. The split moved code,
+# so these stay equal bit for bit (repr of a float64 round-trips exactly).
+_PINNED_SUBSET = {
+    "linear_3_20_seed7": (0.0011920000000000001, 0.20803080259850787, 0.19994061728215556, 3500,
+                          (0.0007962918950908163, 0.0017843506994855852)),
+    "series_7_seed3": (0.00204, 0.2099676794297725, 0.1977906813948621, 3509,
+                       (0.0013577802923122283, 0.0030650025070794147)),
+    "noise_3.5_seed5": (0.0006624000000000002, 1.3111676561804329, 0.292892723765404, 4625,
+                        (9.327842862291992e-05, 0.004703914575724176)),
+    "mma_4_20_seed7": (3.1400000000000004e-05, 0.42679210026101083, 0.31384856742153344, 4636,
+                       (1.4084158545168057e-05, 7.000489215156271e-05)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_PINNED_SUBSET))
+def test_subset_simulation_is_bitwise_the_pinned(name):
+    """Subset simulation on the exact problems, fixed seeds: p̂, the jackknife CoV, Au & Beck's
+    CoV, the runs and the interval equal the values pinned from the single module."""
+    if name == "linear_3_20_seed7":
+        res = rare.subset_simulation(linear(3.0, 20)[0], 20, seed=7, threshold=3.0, noise=False)
+    elif name == "series_7_seed3":
+        res = rare.subset_simulation(series_system(7.0), 2, seed=3, threshold=0.0, noise=False)
+    elif name == "noise_3.5_seed5":
+        res = rare.subset_simulation(lambda u, nz: u[:, 0] + _noise_fast(nz), 2, seed=5,
+                                     threshold=3.5 * math.sqrt(2), noise=True)
+    else:
+        res = rare.subset_simulation(linear(4.0, 20)[0], 20, seed=7, threshold=4.0,
+                                     noise=False, proposal="mma", adapt_within=False,
+                                     n_per_level=1000)
+    assert (res.p, res.cov, res.cov_au_beck, res.runs, res.interval) == _PINNED_SUBSET[name]
+    assert res.cov_method == "jackknife"
+
+
+def test_monte_carlo_and_importance_sampling_are_bitwise_the_pinned():
+    """Plain Monte Carlo (its two-sided Clopper–Pearson interval) and importance sampling around
+    the design point of the linear β = 3 problem in 5 dimensions, seed 1: the values pinned from
+    the single module."""
+    f, a = linear(3.0, 5)
+    mc = rare.monte_carlo(f, 5, 20000, seed=1, threshold=3.0)
+    assert (mc.p, mc.cov, mc.runs, mc.interval) == (
+        0.0012, 0.2040016339803843, 20000, (0.0007690092283363044, 0.0017849821228609092))
+    imp = rare.importance_sampling(f, 3.0 * a, 2000, seed=1, threshold=3.0)
+    assert (imp.p, imp.cov, imp.runs, imp.interval) == (
+        0.0013344062624208437, 0.04201420872751441, 2000,
+        (0.0012245227960485897, 0.0014442897287930978))
+
+
+def test_campaign_subset_is_bitwise_the_pinned(problem):
+    """Subset simulation through the campaign adapter (the tiny campaign, 40 a level, seed 1,
+    the held noise, the air's coordinates): the values pinned from the single module."""
+    _, prob = problem
+    x = 7.450624924814705  # the 97 % quantile of 16 points of the adapter, as pinned
+    res = rare.subset_simulation(prob, prob.dim, seed=1, p0=0.1, n_per_level=40, threshold=x,
+                                 noise=True, max_levels=3)
+    assert (res.p, res.cov, res.cov_au_beck, res.runs, res.interval) == (
+        0.03, 0.7923415500534547, 0.5676462121975467, 76,
+        (0.0076377451300674686, 0.1178358251909945))
+
+
+# The surrogate's value and gradient in the dispersions' 29 coordinates (and the norm of its
+# gradient in the air's 240) at u = 0 and at a standard-normal point (default_rng(3)), the
+# tiny campaign closed-loop, 0.5 s: pinned from the single module, whose surrogate mapped u
+# through its own jnp copy of the inverse CDFs; now the sampler's (values and analytic slopes),
+# equal to rounding.
+_PINNED_SURROGATE = {
+    0: (0.0018673275818004266, 0.0014268662398265052, [
+        -2.1106964040364042e-05, -1.8445588351727843e-06, -1.438972960935307e-10,
+        -0.0004434692950389223, -2.3249417223250483e-07, 0.00039786197906771715,
+        3.1944810962465495e-09, 3.929572359427158e-05, -2.4574327893892174e-08,
+        -0.0005199557114237164, 0.0005200550037296963, -1.306775794985212e-11,
+        -9.805951310191634e-06, 0.0003123094251790883, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        3.9209116907642e-06, -5.975698516765979e-06, -5.227309232015918e-06,
+        1.0843473853349846e-06, -4.0549213514282705e-05, -0.003877167077591744,
+        -4.7052391962569555e-05, -0.00411613423466609, 0.0007852412833169778]),
+    3: (0.0072120638996647736, 0.0012011888109022936, [
+        -9.957787358873112e-07, -3.886866491511375e-08, -3.253192149990682e-10,
+        -0.0001367883579452125, 2.36186484470791e-08, 0.0002846007345204139,
+        -2.7477488179986827e-08, 3.9060328220747675e-05, -2.5613844943815355e-08,
+        -1.153867291635313e-05, 0.0034679966643724365, -8.096966169541816e-10,
+        5.345333694244279e-05, 0.0016886143039027649, -0.00011461895831999399, 0.0, 0.0, 0.0,
+        0.0, 0.0, -0.00012877676096322675, -2.918059861351602e-05, -0.0001302112848802758,
+        7.323152259769593e-06, -0.00038051505052724737, 0.002640882529268576,
+        -7.49278591966148e-06, -0.013715351749485873, -0.2006115652223872]),
+}
+
+
+@pytest.mark.slow
+def test_campaign_surrogate_matches_the_pinned():
+    """``CampaignSurrogate.value_and_grad`` (FORM's smooth peak mass offset) on the tiny
+    campaign, closed loop: the values and gradients pinned from the single module, to 1e-8
+    relative (the inverse CDFs are now the sampler's, rounded apart by ulps)."""
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_continuous.yaml",
+                             ["sim.duration_s=0.5", "samples=8", "chunk_size=8"])
+    prob = rare.CampaignProblem(c, "max_alpha_deg", batch=8, devices=1)
+    surr = rare.CampaignSurrogate(prob, 0, np.zeros(prob.dim))
+    n = len(prob.coords)
+    for s, (value, air_norm, grad) in _PINNED_SURROGATE.items():
+        u = np.random.default_rng(s).standard_normal(prob.dim) * (s > 0)
+        v, g = surr.value_and_grad(u)
+        assert v == pytest.approx(value, rel=1e-8)
+        np.testing.assert_allclose(g[:n], grad, rtol=1e-8, atol=1e-12)
+        assert float(np.linalg.norm(g[n:])) == pytest.approx(air_norm, rel=1e-8)
