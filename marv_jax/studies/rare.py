@@ -1045,7 +1045,7 @@ class CampaignSurrogate:
                 z = Draws(jnp.stack([u[a:a + nw], u[a + nw:a + 2 * nw]], -1),
                           u[a + 2 * nw:a + 2 * nw + nd], normals=True)
                 p = dataclasses.replace(p, draws=z)
-            return worst_case._surrogate_run(p, FORM_SURROGATE, temperature,
+            return worst_case.surrogate_run(p, FORM_SURROGATE, temperature,
                                              problem.campaign.sim.n_steps > 5000)
 
         self._vg = jax.jit(jax.value_and_grad(surrogate))

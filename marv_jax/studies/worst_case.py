@@ -175,7 +175,7 @@ def build_box(plant: Plant) -> Box:
 
 # --- the smooth surrogate -------------------------------------------------------------------------
 
-def _surrogate_run(p: types.Params, metric: str, temperature, remat: bool = True):
+def surrogate_run(p: types.Params, metric: str, temperature, remat: bool = True):
     """Smooth surrogate of ``metric`` for one vehicle (differentiable in every leaf of ``p``)."""
     p = simulate.with_draws(p)
     x0 = simulate.initial_state(p)
@@ -292,7 +292,7 @@ class Search:
             """The surrogate at path values ``x`` (paths,), YAML units."""
             leaves = [x[j] / factors[j] for j in range(len(factors))]
             p = self.plant.params(leaves, smooth_nominal)
-            return _surrogate_run(p, metric, self.temperature, remat)
+            return surrogate_run(p, metric, self.temperature, remat)
 
         self._value_and_grad = jax.jit(jax.vmap(chain_rule(surrogate, mode), in_axes=(0, 0)))
 
