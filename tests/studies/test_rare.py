@@ -470,7 +470,7 @@ def test_cases_file_reproduces_its_failures(problem, tmp_path):
     u = np.random.default_rng(4).standard_normal((8, prob.dim))
     y, rows = prob(u, np.random.default_rng(5).integers(0, rare.NOISE_SEEDS, 8))
     x = float(np.median(y))
-    picks = rare._most_probable(rows, u, y > x, 3)
+    picks = rare.most_probable(rows, u, y > x, 3)
     doc = rare.cases_file(c, prob, rows, picks, u)
     assert all(len(case["set"]["air_normals"]["wind_speed"]) == 80 for case in doc["cases"])
     io.write_yaml(tmp_path / "failures.yaml", doc)
@@ -510,16 +510,16 @@ def test_genealogy_follows_the_seeds():
                       np.zeros(40, np.int64), np.full(40, -1), np.zeros(40, int),
                       np.zeros(40, bool), 40, 1.0)
     lev0.y = lev0.u[:, 0]
-    b, _ = rare._level_threshold(lev0.y, 0.1)
-    lev1 = rare._mma_level(f, lev0, b, 1, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
-    b1, _ = rare._level_threshold(lev1.y, 0.1)
-    lev2 = rare._mma_level(f, lev1, b1, 2, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    b, _ = rare.level_threshold(lev0.y, 0.1)
+    lev1 = rare.markov_level(f, lev0, b, 1, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    b1, _ = rare.level_threshold(lev1.y, 0.1)
+    lev2 = rare.markov_level(f, lev1, b1, 2, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
     res_levels = [lev0, lev1, lev2]
     roots = rare.level_roots(res_levels)
     for prev, lev, r_prev, r in zip(res_levels[:-1], res_levels[1:], roots[:-1], roots[1:],
                                     strict=True):
         first = lev.step == 0
-        parent = rare._seed_order(prev.y, lev.conditioned_on)[lev.chain[first]]
+        parent = rare.seed_order(prev.y, lev.conditioned_on)[lev.chain[first]]
         np.testing.assert_array_equal(lev.u[first], prev.u[parent])
         np.testing.assert_array_equal(r[first], r_prev[parent])
         for j in range(int(lev.chain.max()) + 1):  # one root per chain
@@ -543,8 +543,8 @@ def test_genealogy_variance_limits():
     assert g.var_sandwich == pytest.approx((1 - p) / ((n - 1) * p), rel=1e-9)
     assert g.var_jackknife == pytest.approx((1 - p) / (n * p), rel=0.01)
     # frozen chains: level 1 = each of the n·p0 seeds repeated L times
-    b, _ = rare._level_threshold(lev0.y, 0.1)
-    order = rare._seed_order(lev0.y, b)
+    b, _ = rare.level_threshold(lev0.y, 0.1)
+    order = rare.seed_order(lev0.y, b)
     nc, length = len(order), 10
     y1 = np.repeat(lev0.y[order], length)
     lev1 = rare.Level(1, b, np.repeat(u[order], length, axis=0), y1,
@@ -572,7 +572,7 @@ def test_rare_md_states_the_interval_and_its_coverage():
 
     f, _ = linear(3.0, 5)
     res = rare.subset_simulation(f, 5, seed=1, n_per_level=500, threshold=3.0, noise=False)
-    s = rare._jsonable(res.summary())
+    s = rare.jsonable(res.summary())
     json.dumps(s)
     md = rare.markdown(s)
     lo, hi = res.interval
