@@ -635,11 +635,14 @@ def test_subset_simulation_is_bitwise_the_pinned(name):
 def test_monte_carlo_and_importance_sampling_are_bitwise_the_pinned():
     """Plain Monte Carlo (its two-sided Clopper–Pearson interval) and importance sampling around
     the design point of the linear β = 3 problem in 5 dimensions, seed 1: the values pinned from
-    the single module."""
+    the single module; the interval is ``analysis.stats``' (its one home)."""
+    from marv_jax.analysis import stats as analysis_stats
+
     f, a = linear(3.0, 5)
     mc = rare.monte_carlo(f, 5, 20000, seed=1, threshold=3.0)
     assert (mc.p, mc.cov, mc.runs, mc.interval) == (
         0.0012, 0.2040016339803843, 20000, (0.0007690092283363044, 0.0017849821228609092))
+    assert mc.interval == analysis_stats.clopper_pearson(mc.failures, mc.runs, two_sided=True)
     imp = rare.importance_sampling(f, 3.0 * a, 2000, seed=1, threshold=3.0)
     assert (imp.p, imp.cov, imp.runs, imp.interval) == (
         0.0013344062624208437, 0.04201420872751441, 2000,

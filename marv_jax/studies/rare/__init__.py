@@ -55,7 +55,6 @@ from marv_jax.studies.rare.proposals import PROPOSALS, START_SPREAD, Proposal, m
 from marv_jax.studies.rare.report import jsonable, markdown
 from marv_jax.studies.rare.statistics import (
     Z95,
-    clopper_pearson,
     correlation_factor,
     lognormal_interval,
 )
@@ -84,7 +83,7 @@ __all__ = [
     "DEPTH_MAX_RUNS", "COVERAGE_TEXT", "Level", "level_threshold", "seed_order", "markov_level",
     "level_roots", "Genealogy", "genealogy_variance",
     # statistics
-    "Z95", "lognormal_interval", "correlation_factor", "clopper_pearson",
+    "Z95", "lognormal_interval", "correlation_factor",
     # the limit state
     "LimitState", "NOISE_SEEDS", "FAIL_ONLY_THRESHOLD",
     # the campaign

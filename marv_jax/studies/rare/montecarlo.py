@@ -12,8 +12,9 @@ import math
 import numpy as np
 import pandas as pd
 
+from marv_jax.analysis.stats import clopper_pearson
 from marv_jax.studies.rare.limit_state import NOISE_SEEDS, LimitState, to_y
-from marv_jax.studies.rare.statistics import Z95, clopper_pearson
+from marv_jax.studies.rare.statistics import Z95
 
 
 @dataclasses.dataclass
@@ -79,7 +80,8 @@ def importance_sampling(limit_state: LimitState, center: np.ndarray, n: int, see
 
 def monte_carlo(limit_state: LimitState, dim: int, n: int, seed: int = 0,
                 threshold: float = 0.0, *, batch: int = 1024) -> SamplingResult:
-    """Plain Monte Carlo: p̂ = k/n, CoV √((1 − p̂)/(n p̂)), the Clopper–Pearson 95 % interval."""
+    """Plain Monte Carlo: p̂ = k/n, CoV √((1 − p̂)/(n p̂)), the two-sided Clopper–Pearson 95 %
+    interval (``analysis.stats.clopper_pearson``)."""
     rng = np.random.default_rng([int(seed), 2_000_003])
     u = rng.standard_normal((n, dim))
     nz = rng.integers(0, NOISE_SEEDS, n)
@@ -88,5 +90,5 @@ def monte_carlo(limit_state: LimitState, dim: int, n: int, seed: int = 0,
     k = int(f.sum())
     p = k / n
     cov = math.sqrt((1 - p) / (n * p)) if k else math.inf
-    return SamplingResult("mc", p, cov, clopper_pearson(k, n), n, k, u=u, y=y, noise=nz,
-                          rows=rows, threshold=float(threshold))
+    return SamplingResult("mc", p, cov, clopper_pearson(k, n, two_sided=True), n, k, u=u, y=y,
+                          noise=nz, rows=rows, threshold=float(threshold))

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
 
 Z95 = 1.959963984540054
 
@@ -20,14 +19,6 @@ def lognormal_interval(p: float, cov: float, z: float = Z95) -> tuple[float, flo
         return (0.0, math.nan) if p == 0 else (math.nan, math.nan)
     s = math.sqrt(math.log1p(cov * cov))
     return p * math.exp(-z * s), p * math.exp(z * s)
-
-
-def clopper_pearson(k: int, n: int, conf: float = 0.95) -> tuple[float, float]:
-    """Two-sided exact binomial interval for k successes in n trials."""
-    a = (1 - conf) / 2
-    lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a, k + 1, n - k))
-    return lo, hi
 
 
 def correlation_factor(indicator: np.ndarray) -> float:
