@@ -31,6 +31,7 @@ from scipy import special
 from marv_jax.model import types
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import layout
+from marv_jax.store.results import failed_mask
 
 
 def _air_plant(c, n_wind: int, n_density: int):
@@ -190,9 +191,9 @@ class CampaignProblem:
         return df
 
     def level_values(self, rows: pd.DataFrame) -> np.ndarray:
+        """The metric of each row, +∞ for a failed run (``store.results.failed_mask``)."""
         y = rows[self.metric].to_numpy(dtype=np.float64)
-        failed = (rows["status"].astype(str).to_numpy() != "ok") | ~np.isfinite(y)
-        return np.where(failed, np.inf, y)
+        return np.where(failed_mask(rows, self.metric), np.inf, y)
 
     def __call__(self, u, noise):
         rows = self.rows(u, noise)

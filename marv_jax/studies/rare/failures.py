@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from marv_jax.store.results import failed_mask
 from marv_jax.studies.rare.campaign import CampaignProblem
 
 
@@ -72,10 +73,10 @@ def verify_cases(path: Path, metric: str, threshold: float, expected: list[float
     from marv_jax.studies import cases as cases_mod
 
     df, _ = cases_mod.run_cases(path)
+    failed = failed_mask(df, metric)
     out = []
-    for (_, r), e in zip(df.iterrows(), expected, strict=True):
-        v = float(r[metric])
-        lv = math.inf if str(r["status"]) != "ok" or not math.isfinite(v) else v
+    for (_, r), e, bad in zip(df.iterrows(), expected, failed, strict=True):
+        lv = math.inf if bad else float(r[metric])
         out.append({"case": str(r["case"]), "status": str(r["status"]), "level_value": lv,
                     "expected_level_value": float(e), "reproduced": bool(lv > threshold)})
     return out
