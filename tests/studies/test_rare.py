@@ -691,8 +691,9 @@ _PINNED_SURROGATE = {
 @pytest.mark.slow
 def test_campaign_surrogate_matches_the_pinned():
     """``CampaignSurrogate.value_and_grad`` (FORM's smooth peak mass offset) on the tiny
-    campaign, closed loop: the values and gradients pinned from the single module, to 1e-8
-    relative (the inverse CDFs are now the sampler's, rounded apart by ulps)."""
+    campaign, closed loop: the values and gradients pinned from the single module, to 1e-10
+    relative (the inverse CDFs are now the sampler's, rounded apart by ulps: measured 2e-14 on
+    the values, 7e-12 on the gradients)."""
     from marv_jax.scenario import config
 
     c = config.load_campaign("campaigns/paper_continuous.yaml",
@@ -703,6 +704,6 @@ def test_campaign_surrogate_matches_the_pinned():
     for s, (value, air_norm, grad) in _PINNED_SURROGATE.items():
         u = np.random.default_rng(s).standard_normal(prob.dim) * (s > 0)
         v, g = surr.value_and_grad(u)
-        assert v == pytest.approx(value, rel=1e-8)
-        np.testing.assert_allclose(g[:n], grad, rtol=1e-8, atol=1e-12)
-        assert float(np.linalg.norm(g[n:])) == pytest.approx(air_norm, rel=1e-8)
+        assert v == pytest.approx(value, rel=1e-10)
+        np.testing.assert_allclose(g[:n], grad, rtol=1e-10, atol=0)
+        assert float(np.linalg.norm(g[n:])) == pytest.approx(air_norm, rel=1e-10)

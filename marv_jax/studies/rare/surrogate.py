@@ -7,6 +7,7 @@ turbulence held at one noise seed.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy import special
@@ -22,13 +23,18 @@ class CampaignSurrogate:
     the peak mass offset |r| (m) over the whole flight, as a function of the coordinates u (the
     air's among them, where the problem has them), the rest of the air (the turbulence) held at
     the noise seed ``noise_seed``; ``value_and_grad(u (d,))`` by ``jax.grad``.
-    ``choice`` coordinates are held at the values of ``u_hold`` (their gradient is 0)."""
+
+    u maps to the path values as the exact runs map it (:meth:`CampaignProblem.values`: Φ, then
+    the sampler's inverse CDFs), on the host; the gradient is ∂s/∂u = Σ_paths ∂s/∂x · dx/du with
+    dx/du = ``sampling.inverse_cdf_slope``(Φ(u)) · φ(u) (0 where Φ(u) is clipped), contracted
+    with ∂s/∂x inside the compiled function (``worst_case.chain_rule``); the air's ε enter the
+    profiles as they are (dε/du = 1). ``choice`` coordinates are held at the values of
+    ``u_hold`` (their gradient is 0)."""
 
     def __init__(self, problem: CampaignProblem, noise_seed: int, u_hold: np.ndarray,
                  temperature: float = 1e-4):
         import jax
         import jax.numpy as jnp
-        import jax.scipy.special as jsp
 
         from marv_jax.model.types import Draws
         from marv_jax.studies import worst_case
@@ -38,62 +44,56 @@ class CampaignSurrogate:
         if plant.nominal.env.sampled:
             raise ConfigError(f"{problem.campaign.name}: key 'controller.rate_hz': the gradient "
                               "search runs the continuous law only")
-        held_vals = problem.values(np.asarray(u_hold)[None])
+        self.u_hold = np.asarray(u_hold, dtype=np.float64)
+        self.held = np.array([d.entry.dist == "choice" for d in problem.coords], dtype=bool)
+        self.column = {path: j for j, path in enumerate(plant.paths)}
         smooth = worst_case.smooth_params(plant.nominal)
         key = noise_keys([noise_seed])[0] if plant.random else None
-        eps = 2.0**-53
-        col = {d.index: j for j, d in enumerate(problem.coords)}
+        factors = [f for _, f in plant.attrs]
+        n_x, remat = len(factors), problem.campaign.sim.n_steps > 5000
 
-        def mapped(entry, uj, nominal, held):
-            dist = entry.dist
-            phi = jnp.clip(jsp.ndtr(uj), eps, 1 - eps)
-            if dist == "uniform":
-                return entry.low + phi * (entry.high - entry.low)
-            if dist == "normal":
-                if entry.std == 0.0:
-                    return jnp.asarray(entry.mean)
-                if entry.truncate is None:
-                    return entry.mean + entry.std * uj
-                if isinstance(entry.truncate, tuple):
-                    lo, hi = ((t - entry.mean) / entry.std for t in entry.truncate)
-                else:
-                    lo, hi = -entry.truncate, entry.truncate
-                pa, pb = float(special.ndtr(lo)), float(special.ndtr(hi))
-                return entry.mean + entry.std * jnp.clip(jsp.ndtri(pa + phi * (pb - pa)), lo, hi)
-            if dist == "relative":
-                if entry.shape == "uniform":
-                    s = 2.0 * phi - 1.0
-                else:
-                    pa, pb = float(special.ndtr(-3.0)), float(special.ndtr(3.0))
-                    s = jnp.clip(jsp.ndtri(pa + phi * (pb - pa)), -3.0, 3.0) / 3.0
-                return nominal * (1.0 + s * (entry.pct / 100.0))
-            return jnp.asarray(held)  # choice: held
-
-        def surrogate(u):
-            leaves = []
-            for d in problem.dims:
-                for path, nominal in zip(d.paths, d.nominal, strict=True):
-                    held = float(held_vals[path][0])
-                    v = (mapped(d.entry, u[col[d.index]], nominal, held)
-                         if d.index in col else jnp.asarray(held))
-                    leaves.append((path, v))
-            by_path = dict(leaves)
-            out = [by_path[p] / f for p, (_, f) in zip(plant.paths, plant.attrs, strict=True)]
+        def surrogate(xz):
+            """The surrogate at the path values (YAML units) and the air's ε, ``xz`` (paths +
+            air,)."""
+            leaves = [xz[j] / factors[j] for j in range(n_x)]
             if key is not None:
-                out.append(jnp.asarray(key))
-            p = plant.params(out, smooth)
+                leaves.append(jnp.asarray(key))
+            p = plant.params(leaves, smooth)
             if problem.air:  # the profiles from the air's coordinates (differentiable)
-                a, nw, nd = len(problem.coords), problem.n_wind, problem.n_density
-                z = Draws(jnp.stack([u[a:a + nw], u[a + nw:a + 2 * nw]], -1),
-                          u[a + 2 * nw:a + 2 * nw + nd], normals=True)
-                p = dataclasses.replace(p, draws=z)
-            return worst_case.surrogate_run(p, FORM_SURROGATE, temperature,
-                                             problem.campaign.sim.n_steps > 5000)
+                z, nw, nd = xz[n_x:], problem.n_wind, problem.n_density
+                draws = Draws(jnp.stack([z[:nw], z[nw:2 * nw]], -1), z[2 * nw:2 * nw + nd],
+                              normals=True)
+                p = dataclasses.replace(p, draws=draws)
+            return worst_case.surrogate_run(p, FORM_SURROGATE, temperature, remat)
 
-        self._vg = jax.jit(jax.value_and_grad(surrogate))
+        self._vg = jax.jit(worst_case.chain_rule(surrogate))
+
+    def point(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """The surrogate's input at u (d,): the path values and the air's ε (paths + air,), and
+        its Jacobian ∂(x, ε)/∂u (d, paths + air)."""
+        from marv_jax.engine import sampling
+
+        prob = self.problem
+        n_c, n_x = len(prob.coords), len(self.column)
+        u = np.array(u, dtype=np.float64)
+        u[:n_c] = np.where(self.held, self.u_hold[:n_c], u[:n_c])
+        vals = prob.values(u[None])
+        phi = prob.uniforms(u[None])[0]
+        density = np.exp(-0.5 * u[:n_c] ** 2) / math.sqrt(2.0 * math.pi)  # dΦ/du
+        clipped = (special.ndtr(u[:n_c]) != phi[[d.index for d in prob.coords]])
+        density = np.where(self.held | clipped, 0.0, density)
+        jac = np.zeros((len(u), n_x + len(u) - n_c))
+        for j, d in enumerate(prob.coords):
+            for path, nominal in zip(d.paths, d.nominal, strict=True):
+                jac[j, self.column[path]] = density[j] * float(
+                    sampling.inverse_cdf_slope(d.entry, phi[d.index], nominal))
+        jac[n_c:, n_x:] = np.eye(len(u) - n_c)
+        x = np.array([float(vals[path][0]) for path in self.column])
+        return np.concatenate([x, u[n_c:]]), jac
 
     def value_and_grad(self, u):
         import jax
 
-        v, g = jax.device_get(self._vg(np.asarray(u, dtype=np.float64)))
+        xz, jac = self.point(u)
+        v, g = jax.device_get(self._vg(xz, jac))
         return float(v), np.asarray(g)
