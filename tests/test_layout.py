@@ -16,7 +16,8 @@ studies, which drive the engine, on top)::
 Checked: no circle among module-level imports; no import (module level or inside a function)
 from a floor to a higher one; the analysis imports neither the engine, the model nor the
 studies, anywhere; the store, the analysis, the schema, the parameter types and the command
-line stay JAX-free at import; the tests mirror the packages.
+line stay JAX-free at import; the tests mirror the packages; the rare-event package's modules
+follow the import order its docstring gives and stay under ``RARE_MAX_LINES`` lines each.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ FLOORS = {"numerics": 0, "model": 1, "scenario": 2, "store": 3, "engine": 4, "an
 # validates, reads or reports answers without starting JAX).
 JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
 JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli",
-                    "api"}
+                    "api", "studies.rare"}  # rare: marv rare checks its arguments before JAX starts
 NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
 
 
@@ -161,3 +162,37 @@ def test_the_source_explains_rather_than_narrates():
             for i, line in enumerate(p.read_text().splitlines(), 1)
             if re.search(r"\bissues? \d+", line, re.IGNORECASE)]
     assert not hits, f"issue numbers in the source: {hits}"
+
+
+RARE = PKG / "studies" / "rare"
+RARE_MAX_LINES = 500  # one concept a module
+
+
+def _rare_order() -> list[str]:
+    """The modules of ``studies/rare/`` in the import order its ``__init__`` docstring lists
+    (the indented block after "in import order"; a line's first word is the module)."""
+    doc = ast.get_docstring(ast.parse((RARE / "__init__.py").read_text()))
+    block = doc.split("in import order", 1)[1].split("::", 1)[1].strip("\n").split("\n\n")[0]
+    return [line.split()[0] for line in block.splitlines() if line.strip()]
+
+
+def test_rare_modules_are_small():
+    long = {p.name: n for p in sorted(RARE.glob("*.py"))
+            if (n := len(p.read_text().splitlines())) > RARE_MAX_LINES}
+    assert not long, f"studies/rare/ modules over {RARE_MAX_LINES} lines: {long}"
+
+
+def test_rare_follows_its_import_order():
+    """Every module of ``studies/rare/`` is in the docstring's order once, and imports (at
+    module level or inside a function) only the modules above it, never the package itself: so
+    there is no circle inside the package, whatever the ``__init__`` imports first."""
+    order = _rare_order()
+    found = sorted(p.stem for p in RARE.glob("*.py") if p.stem != "__init__")
+    assert sorted(order) == found, (order, found)
+    graph = _graph(module_level=False)
+    for i, mod in enumerate(order):
+        inside = {d.removeprefix("studies.rare.") for d in graph[f"studies.rare.{mod}"]
+                  if d == "studies.rare" or d.startswith("studies.rare.")}
+        assert "studies.rare" not in inside, f"rare.{mod} imports the package rare"
+        later = sorted(inside - set(order[:i]))
+        assert not later, f"rare.{mod} imports {later}, not above it in the order"
