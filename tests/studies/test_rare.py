@@ -707,3 +707,21 @@ def test_campaign_surrogate_matches_the_pinned():
         assert v == pytest.approx(value, rel=1e-10)
         np.testing.assert_allclose(g[:n], grad, rtol=1e-10, atol=0)
         assert float(np.linalg.norm(g[n:])) == pytest.approx(air_norm, rel=1e-10)
+
+
+@pytest.mark.slow
+def test_marv_rare_is_bitwise_the_pinned(tmp_path):
+    """``run_rare`` (``marv rare``) end to end on the tiny campaign, subset simulation, 40 a
+    level, seed 1: p̂, its jackknife CoV, Au & Beck's, the runs and the interval pinned from the
+    single module (its rare.md and samples were equal too), and the files it writes."""
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_continuous.yaml", SHORT)
+    s = rare.run_rare(c, "max_alpha_deg", 7.0, tmp_path, n_per_level=40, max_levels=3,
+                      verify=False, seed=1, devices=1, quiet=True)
+    assert (s["p"], s["cov"], s["cov_au_beck"], s["runs"], tuple(s["interval_95"])) == (
+        0.05, 0.7565806452706495, 0.5385164807134504, 76,
+        (0.013375553054577076, 0.1869081592214617))
+    assert s["reached"] and s["cov_method"] == "jackknife"
+    assert {p.name for p in tmp_path.iterdir()} == {"failures.yaml", "levels", "rare.json",
+                                                    "rare.md", "samples.parquet"}
