@@ -198,6 +198,8 @@ class CampaignProblem:
     def __call__(self, u, noise):
         rows = self.rows(u, noise)
         return self.level_values(rows), rows
+
+
 _NOISE_KEYS: dict = {}
 
 

@@ -27,14 +27,16 @@ class Proposal(enum.StrEnum):
 
     MMA = "mma"
     ACS = "acs"
+
+
 PROPOSALS = tuple(Proposal)
 START_SPREAD = {Proposal.MMA: 1.0, Proposal.ACS: 0.6}  # σ (mma) or λ (acs) at level 1
 
 
 def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: float,
-               n: int, sigma: float, rng: np.random.Generator, noise: bool,
-               refresh: float = 1.0, proposal: Proposal = Proposal.MMA,
-               step_target: float | None = None) -> Level:
+                 n: int, sigma: float, rng: np.random.Generator, noise: bool,
+                 refresh: float = 1.0, proposal: Proposal = Proposal.MMA,
+                 step_target: float | None = None) -> Level:
     """Level ``index``: Markov chains from the samples of ``prev`` above b, ⌈n / n_seeds⌉
     states each (the seed counted), all chains one batched call per step.
 

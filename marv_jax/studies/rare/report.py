@@ -1,5 +1,4 @@
-"""``rare.md`` from a ``rare.json`` summary, and the summary made JSON-able.
-"""
+"""``rare.md`` from a ``rare.json`` summary, and the summary made JSON-able."""
 
 from __future__ import annotations
 
@@ -12,6 +11,8 @@ from marv_jax.studies.rare.subset import COVERAGE_TEXT
 
 
 def jsonable(x):
+    """``x`` with numpy scalars as Python ones and non-finite floats as text ("inf", "nan"),
+    keys as strings: what ``rare.json`` holds."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

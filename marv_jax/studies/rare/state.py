@@ -18,6 +18,7 @@ STATE_FORMAT = "marv_jax.rare/1"  # a file format name: it stays as first writte
 
 
 def settings_hash(settings: dict) -> str:
+    """The fingerprint a level is saved under: 16 hex digits of the settings' sorted JSON."""
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

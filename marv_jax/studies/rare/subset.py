@@ -171,12 +171,12 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
         proposal_std = START_SPREAD[proposal]
     say = progress or (lambda _msg: None)
     fp = settings_hash({"seed": int(seed), "p0": p0, "n": int(n_per_level), "dim": int(dim),
-                         "threshold": float(threshold), "sigma": float(proposal_std),
-                         "adapt": bool(adapt), "target": float(target_acceptance),
-                         "noise": bool(noise), **(settings or {}),
-                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {}),
-                         **({"proposal": proposal.value} if proposal != Proposal.MMA else {}),
-                         **({"adapt_within": True} if adapt_within else {})})
+                        "threshold": float(threshold), "sigma": float(proposal_std),
+                        "adapt": bool(adapt), "target": float(target_acceptance),
+                        "noise": bool(noise), **(settings or {}),
+                        **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {}),
+                        **({"proposal": proposal.value} if proposal != Proposal.MMA else {}),
+                        **({"adapt_within": True} if adapt_within else {})})
     sdir = Path(state_dir) if state_dir is not None else None
     levels: list[Level] = []
     info: list[dict] = []
@@ -201,8 +201,8 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                             n_per_level, sigma, rows)
             else:
                 lev = markov_level(limit_state, levels[-1], b, i, p0, n_per_level, sigma, rng,
-                                 noise, noise_refresh, proposal,
-                                 target_acceptance if adapt and adapt_within else None)
+                                   noise, noise_refresh, proposal,
+                                   target_acceptance if adapt and adapt_within else None)
             lev.seconds = time.perf_counter() - t0
             if sdir is not None:
                 save_level(sdir, lev, fp)
