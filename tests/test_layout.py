@@ -16,9 +16,10 @@ studies, which drive the engine, on top)::
 Checked: no circle among module-level imports; no import (module level or inside a function)
 from a floor to a higher one; the analysis imports neither the engine, the model nor the
 studies, anywhere; the store, the analysis, the schema, the parameter types and the command
-line stay JAX-free at import; the tests mirror the packages; the config package is modules of
-one concept (none over ``MAX_CONFIG_LINES`` lines), with no circle among them, function-level
-imports included.
+line stay JAX-free at import; the tests mirror the packages; a package split by concept
+(``scenario.config``, ``studies.rare``) is modules that follow the import order its docstring
+gives, none over ``MAX_MODULE_LINES`` lines, with no circle among them, function-level imports
+included.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from __future__ import annotations
 import ast
 import re
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "marv_jax"
@@ -35,10 +38,11 @@ FLOORS = {"numerics": 0, "model": 1, "scenario": 2, "store": 3, "engine": 4, "an
 # validates, reads or reports answers without starting JAX).
 JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
 JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli",
-                    "api"}
+                    "api", "studies.rare"}  # rare: marv rare checks its arguments before JAX starts
 NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
-CONFIG = "scenario.config"  # a package of one concept a module (its __init__: the public face)
-MAX_CONFIG_LINES = 500
+# Packages of one concept a module (each __init__: the package's public face and import order).
+SPLIT_PACKAGES = ("scenario.config", "studies.rare")
+MAX_MODULE_LINES = 500
 
 
 def _name(path: Path) -> str:
@@ -118,25 +122,27 @@ def test_no_import_circles():
     _assert_no_circle(_graph(module_level=True))
 
 
-def test_the_config_package_is_short_modules_without_a_circle():
-    """``scenario/config/`` holds one concept a module: none longer than ``MAX_CONFIG_LINES``;
-    its modules import one another, never the package (whose ``__init__`` imports them all), and
-    form no circle, an import inside a function included."""
-    modules = {m: p for m, p in MODULES.items() if m.startswith(CONFIG + ".")}
-    assert len(modules) >= 8, f"{CONFIG} is not split into modules: {sorted(modules)}"
+@pytest.mark.parametrize("package", SPLIT_PACKAGES)
+def test_a_split_package_is_short_modules_in_its_stated_order(package):
+    """A package split by concept (``scenario/config/``, ``studies/rare/``) holds one concept a
+    module: none longer than ``MAX_MODULE_LINES``; its modules import one another, never the
+    package (whose ``__init__`` imports them all), form no circle (an import inside a function
+    included), and follow the order its ``__init__``'s docstring lists (each module imports only
+    those listed before it)."""
+    modules = {m: p for m, p in MODULES.items() if m.startswith(package + ".")}
+    assert len(modules) >= 8, f"{package} is not split into modules: {sorted(modules)}"
     long = {m: n for m, p in modules.items()
-            if (n := len(p.read_text().splitlines())) > MAX_CONFIG_LINES}
-    assert not long, f"modules of {CONFIG} over {MAX_CONFIG_LINES} lines: {long}"
+            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, f"modules of {package} over {MAX_MODULE_LINES} lines: {long}"
     graph = {m: deps for m, deps in _graph(module_level=False).items() if m in modules}
-    through = sorted(m for m, deps in graph.items() if CONFIG in deps)
-    assert not through, f"modules of {CONFIG} that import the package itself: {through}"
+    through = sorted(m for m, deps in graph.items() if package in deps)
+    assert not through, f"modules of {package} that import the package itself: {through}"
     _assert_no_circle({m: deps & set(modules) for m, deps in graph.items()})
-    # the order its __init__'s docstring gives: each module imports only those before it
-    doc = ast.get_docstring(ast.parse(MODULES[CONFIG].read_text())) or ""
-    order = [f"{CONFIG}.{m}" for m in re.findall(r"^    ([a-z_]+) {2,}", doc, re.MULTILINE)]
-    assert sorted(order) == sorted(modules), f"{CONFIG}'s docstring lists {order}"
+    doc = ast.get_docstring(ast.parse(MODULES[package].read_text())) or ""
+    order = [f"{package}.{m}" for m in re.findall(r"^    ([a-z_]+) {2,}", doc, re.MULTILINE)]
+    assert sorted(order) == sorted(modules), f"{package}'s docstring lists {order}"
     later = {m: dep for i, m in enumerate(order) for dep in graph[m] & set(order[i:])}
-    assert not later, f"modules of {CONFIG} importing one listed after them: {later}"
+    assert not later, f"modules of {package} importing one listed after them: {later}"
 
 
 def test_no_upward_imports():

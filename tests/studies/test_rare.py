@@ -470,7 +470,7 @@ def test_cases_file_reproduces_its_failures(problem, tmp_path):
     u = np.random.default_rng(4).standard_normal((8, prob.dim))
     y, rows = prob(u, np.random.default_rng(5).integers(0, rare.NOISE_SEEDS, 8))
     x = float(np.median(y))
-    picks = rare._most_probable(rows, u, y > x, 3)
+    picks = rare.most_probable(rows, u, y > x, 3)
     doc = rare.cases_file(c, prob, rows, picks, u)
     assert all(len(case["set"]["air_normals"]["wind_speed"]) == 80 for case in doc["cases"])
     io.write_yaml(tmp_path / "failures.yaml", doc)
@@ -510,16 +510,16 @@ def test_genealogy_follows_the_seeds():
                       np.zeros(40, np.int64), np.full(40, -1), np.zeros(40, int),
                       np.zeros(40, bool), 40, 1.0)
     lev0.y = lev0.u[:, 0]
-    b, _ = rare._level_threshold(lev0.y, 0.1)
-    lev1 = rare._mma_level(f, lev0, b, 1, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
-    b1, _ = rare._level_threshold(lev1.y, 0.1)
-    lev2 = rare._mma_level(f, lev1, b1, 2, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    b, _ = rare.level_threshold(lev0.y, 0.1)
+    lev1 = rare.markov_level(f, lev0, b, 1, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
+    b1, _ = rare.level_threshold(lev1.y, 0.1)
+    lev2 = rare.markov_level(f, lev1, b1, 2, 0.1, 40, 0.6, rng, False, 1.0, rare.Proposal.ACS)
     res_levels = [lev0, lev1, lev2]
     roots = rare.level_roots(res_levels)
     for prev, lev, r_prev, r in zip(res_levels[:-1], res_levels[1:], roots[:-1], roots[1:],
                                     strict=True):
         first = lev.step == 0
-        parent = rare._seed_order(prev.y, lev.conditioned_on)[lev.chain[first]]
+        parent = rare.seed_order(prev.y, lev.conditioned_on)[lev.chain[first]]
         np.testing.assert_array_equal(lev.u[first], prev.u[parent])
         np.testing.assert_array_equal(r[first], r_prev[parent])
         for j in range(int(lev.chain.max()) + 1):  # one root per chain
@@ -543,8 +543,8 @@ def test_genealogy_variance_limits():
     assert g.var_sandwich == pytest.approx((1 - p) / ((n - 1) * p), rel=1e-9)
     assert g.var_jackknife == pytest.approx((1 - p) / (n * p), rel=0.01)
     # frozen chains: level 1 = each of the n·p0 seeds repeated L times
-    b, _ = rare._level_threshold(lev0.y, 0.1)
-    order = rare._seed_order(lev0.y, b)
+    b, _ = rare.level_threshold(lev0.y, 0.1)
+    order = rare.seed_order(lev0.y, b)
     nc, length = len(order), 10
     y1 = np.repeat(lev0.y[order], length)
     lev1 = rare.Level(1, b, np.repeat(u[order], length, axis=0), y1,
@@ -572,7 +572,7 @@ def test_rare_md_states_the_interval_and_its_coverage():
 
     f, _ = linear(3.0, 5)
     res = rare.subset_simulation(f, 5, seed=1, n_per_level=500, threshold=3.0, noise=False)
-    s = rare._jsonable(res.summary())
+    s = rare.jsonable(res.summary())
     json.dumps(s)
     md = rare.markdown(s)
     lo, hi = res.interval
@@ -593,3 +593,135 @@ def test_openturns_reference_is_optional(monkeypatch):
     from benchmarks import rare_validation
 
     assert rare_validation.openturns_rows(2) == []
+
+
+# --- pinned values: bitwise what the single module gave ------------------------------------------
+
+# Computed from /work/main (commit 6cb7bc5, marv_jax/studies/rare.py as one module) before it
+# became the package marv_jax/studies/rare/: the estimate, its jackknife CoV, Au & Beck's CoV,
+# the model runs and the interval of fixed seeds on the exact problems. The split moved code,
+# so these stay equal bit for bit (repr of a float64 round-trips exactly).
+_PINNED_SUBSET = {
+    "linear_3_20_seed7": (0.0011920000000000001, 0.20803080259850787, 0.19994061728215556, 3500,
+                          (0.0007962918950908163, 0.0017843506994855852)),
+    "series_7_seed3": (0.00204, 0.2099676794297725, 0.1977906813948621, 3509,
+                       (0.0013577802923122283, 0.0030650025070794147)),
+    "noise_3.5_seed5": (0.0006624000000000002, 1.3111676561804329, 0.292892723765404, 4625,
+                        (9.327842862291992e-05, 0.004703914575724176)),
+    "mma_4_20_seed7": (3.1400000000000004e-05, 0.42679210026101083, 0.31384856742153344, 4636,
+                       (1.4084158545168057e-05, 7.000489215156271e-05)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_PINNED_SUBSET))
+def test_subset_simulation_is_bitwise_the_pinned(name):
+    """Subset simulation on the exact problems, fixed seeds: p̂, the jackknife CoV, Au & Beck's
+    CoV, the runs and the interval equal the values pinned from the single module."""
+    if name == "linear_3_20_seed7":
+        res = rare.subset_simulation(linear(3.0, 20)[0], 20, seed=7, threshold=3.0, noise=False)
+    elif name == "series_7_seed3":
+        res = rare.subset_simulation(series_system(7.0), 2, seed=3, threshold=0.0, noise=False)
+    elif name == "noise_3.5_seed5":
+        res = rare.subset_simulation(lambda u, nz: u[:, 0] + _noise_fast(nz), 2, seed=5,
+                                     threshold=3.5 * math.sqrt(2), noise=True)
+    else:
+        res = rare.subset_simulation(linear(4.0, 20)[0], 20, seed=7, threshold=4.0,
+                                     noise=False, proposal="mma", adapt_within=False,
+                                     n_per_level=1000)
+    assert (res.p, res.cov, res.cov_au_beck, res.runs, res.interval) == _PINNED_SUBSET[name]
+    assert res.cov_method == "jackknife"
+
+
+def test_monte_carlo_and_importance_sampling_are_bitwise_the_pinned():
+    """Plain Monte Carlo (its two-sided Clopper–Pearson interval) and importance sampling around
+    the design point of the linear β = 3 problem in 5 dimensions, seed 1: the values pinned from
+    the single module; the interval is ``analysis.stats``' (its one home)."""
+    from marv_jax.analysis import stats as analysis_stats
+
+    f, a = linear(3.0, 5)
+    mc = rare.monte_carlo(f, 5, 20000, seed=1, threshold=3.0)
+    assert (mc.p, mc.cov, mc.runs, mc.interval) == (
+        0.0012, 0.2040016339803843, 20000, (0.0007690092283363044, 0.0017849821228609092))
+    assert mc.interval == analysis_stats.clopper_pearson(mc.failures, mc.runs, two_sided=True)
+    imp = rare.importance_sampling(f, 3.0 * a, 2000, seed=1, threshold=3.0)
+    assert (imp.p, imp.cov, imp.runs, imp.interval) == (
+        0.0013344062624208437, 0.04201420872751441, 2000,
+        (0.0012245227960485897, 0.0014442897287930978))
+
+
+def test_campaign_subset_is_bitwise_the_pinned(problem):
+    """Subset simulation through the campaign adapter (the tiny campaign, 40 a level, seed 1,
+    the held noise, the air's coordinates): the values pinned from the single module."""
+    _, prob = problem
+    x = 7.450624924814705  # the 97 % quantile of 16 points of the adapter, as pinned
+    res = rare.subset_simulation(prob, prob.dim, seed=1, p0=0.1, n_per_level=40, threshold=x,
+                                 noise=True, max_levels=3)
+    assert (res.p, res.cov, res.cov_au_beck, res.runs, res.interval) == (
+        0.03, 0.7923415500534547, 0.5676462121975467, 76,
+        (0.0076377451300674686, 0.1178358251909945))
+
+
+# The surrogate's value and gradient in the dispersions' 29 coordinates (and the norm of its
+# gradient in the air's 240) at u = 0 and at a standard-normal point (default_rng(3)), the
+# tiny campaign closed-loop, 0.5 s: pinned from the single module, whose surrogate mapped u
+# through its own jnp copy of the inverse CDFs; now the sampler's (values and analytic slopes),
+# equal to rounding.
+_PINNED_SURROGATE = {
+    0: (0.0018673275818004266, 0.0014268662398265052, [
+        -2.1106964040364042e-05, -1.8445588351727843e-06, -1.438972960935307e-10,
+        -0.0004434692950389223, -2.3249417223250483e-07, 0.00039786197906771715,
+        3.1944810962465495e-09, 3.929572359427158e-05, -2.4574327893892174e-08,
+        -0.0005199557114237164, 0.0005200550037296963, -1.306775794985212e-11,
+        -9.805951310191634e-06, 0.0003123094251790883, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        3.9209116907642e-06, -5.975698516765979e-06, -5.227309232015918e-06,
+        1.0843473853349846e-06, -4.0549213514282705e-05, -0.003877167077591744,
+        -4.7052391962569555e-05, -0.00411613423466609, 0.0007852412833169778]),
+    3: (0.0072120638996647736, 0.0012011888109022936, [
+        -9.957787358873112e-07, -3.886866491511375e-08, -3.253192149990682e-10,
+        -0.0001367883579452125, 2.36186484470791e-08, 0.0002846007345204139,
+        -2.7477488179986827e-08, 3.9060328220747675e-05, -2.5613844943815355e-08,
+        -1.153867291635313e-05, 0.0034679966643724365, -8.096966169541816e-10,
+        5.345333694244279e-05, 0.0016886143039027649, -0.00011461895831999399, 0.0, 0.0, 0.0,
+        0.0, 0.0, -0.00012877676096322675, -2.918059861351602e-05, -0.0001302112848802758,
+        7.323152259769593e-06, -0.00038051505052724737, 0.002640882529268576,
+        -7.49278591966148e-06, -0.013715351749485873, -0.2006115652223872]),
+}
+
+
+@pytest.mark.slow
+def test_campaign_surrogate_matches_the_pinned():
+    """``CampaignSurrogate.value_and_grad`` (FORM's smooth peak mass offset) on the tiny
+    campaign, closed loop: the values and gradients pinned from the single module, to 1e-10
+    relative (the inverse CDFs are now the sampler's, rounded apart by ulps: measured 2e-14 on
+    the values, 7e-12 on the gradients)."""
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_continuous.yaml",
+                             ["sim.duration_s=0.5", "samples=8", "chunk_size=8"])
+    prob = rare.CampaignProblem(c, "max_alpha_deg", batch=8, devices=1)
+    surr = rare.CampaignSurrogate(prob, 0, np.zeros(prob.dim))
+    n = len(prob.coords)
+    for s, (value, air_norm, grad) in _PINNED_SURROGATE.items():
+        u = np.random.default_rng(s).standard_normal(prob.dim) * (s > 0)
+        v, g = surr.value_and_grad(u)
+        assert v == pytest.approx(value, rel=1e-10)
+        np.testing.assert_allclose(g[:n], grad, rtol=1e-10, atol=0)
+        assert float(np.linalg.norm(g[n:])) == pytest.approx(air_norm, rel=1e-10)
+
+
+@pytest.mark.slow
+def test_marv_rare_is_bitwise_the_pinned(tmp_path):
+    """``run_rare`` (``marv rare``) end to end on the tiny campaign, subset simulation, 40 a
+    level, seed 1: p̂, its jackknife CoV, Au & Beck's, the runs and the interval pinned from the
+    single module (its rare.md and samples were equal too), and the files it writes."""
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_continuous.yaml", SHORT)
+    s = rare.run_rare(c, "max_alpha_deg", 7.0, tmp_path, n_per_level=40, max_levels=3,
+                      verify=False, seed=1, devices=1, quiet=True)
+    assert (s["p"], s["cov"], s["cov_au_beck"], s["runs"], tuple(s["interval_95"])) == (
+        0.05, 0.7565806452706495, 0.5385164807134504, 76,
+        (0.013375553054577076, 0.1869081592214617))
+    assert s["reached"] and s["cov_method"] == "jackknife"
+    assert {p.name for p in tmp_path.iterdir()} == {"failures.yaml", "levels", "rare.json",
+                                                    "rare.md", "samples.parquet"}
