@@ -204,3 +204,13 @@ def test_the_source_explains_rather_than_narrates():
             for i, line in enumerate(p.read_text().splitlines(), 1)
             if re.search(r"\bissues? \d+", line, re.IGNORECASE)]
     assert not hits, f"issue numbers in the source: {hits}"
+
+
+def test_a_status_is_compared_through_its_enum():
+    """A run's status has one home (``numerics.columns.Status``) and a failed run one predicate
+    (``store.results.failed_mask``): no module compares a status with a literal ``"ok"``."""
+    hits = [f"{p.relative_to(ROOT)}:{i}" for p in sorted(PKG.rglob("*.py"))
+            for i, line in enumerate(p.read_text().splitlines(), 1)
+            if re.search(r"""[!=]=\s*["']ok["']|["']ok["']\s*[!=]=""", line)
+            and not line.lstrip().startswith(("#", '"""', "``"))]
+    assert not hits, f"statuses compared with 'ok' by hand: {hits}"
