@@ -377,7 +377,7 @@ def rk4_step(x, t, dt, prm, d, xs, k, acc, sig, sig_stage):
 
 
 def crossing(t0, y0, t1, y1, level):
-    """marv_jax.numerics.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at
+    """marv_jax.model.metrics.crossing_time_s: the line through (t0, y0), (t1, y1) at
     ``level``."""
     dy = y1 - y0
     ok = logical_not(isinf(t0)) & (dy != 0.0)
@@ -387,7 +387,7 @@ def crossing(t0, y0, t1, y1, level):
 
 
 def update_running(d, sig, t, prm, t_ss):
-    """Fold the signals at t into the running metrics (marv_jax.numerics.metrics.update_running)."""
+    """Fold the signals at t into the running metrics (marv_jax.model.metrics.update_running)."""
     active = d[D_ALIVE] != 0.0
     roll0, final = prm[P_ROLL0], prm[P_FINAL]
     delta = final - roll0
@@ -502,7 +502,7 @@ def initial_discrete(n):
 
 
 def finalize(d, prm_rows, dt, t_end):
-    """marv_jax.numerics.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics,
+    """marv_jax.model.metrics.finalize (closed loop) on the final carry, (ND, N) → (metrics,
     status)."""
     roll0, final = prm_rows[P_ROLL0], prm_rows[P_FINAL]
     delta = np.abs(final - roll0)

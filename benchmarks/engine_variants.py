@@ -28,11 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax.model import actuator as act
-from marv_jax.model import aero, atmosphere, dynamics, simulate, tlc
+from marv_jax.model import aero, atmosphere, dynamics, metrics, simulate, tlc
 from marv_jax.model.command import final_value_rad, raw_command_rad
 from marv_jax.model.kinematics import dcm_ground_to_body, euler_rates
 from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg
-from marv_jax.numerics import integrate, metrics
+from marv_jax.numerics import integrate
 
 _LAYER_BASE = np.asarray(atmosphere._LAYER_BASE_M)
 _LAYER_LAPSE = np.asarray(atmosphere._LAYER_LAPSE_KPM)

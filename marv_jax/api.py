@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from marv_jax.numerics.columns import Status
+from marv_jax.model.columns import Status
 from marv_jax.store import results as _store
 
 

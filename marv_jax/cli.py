@@ -28,7 +28,7 @@ def _simulate(args) -> int:
 
     from marv_jax.analysis import run_plots
     from marv_jax.model import simulate
-    from marv_jax.numerics.columns import STATUS_NAMES
+    from marv_jax.model.columns import STATUS_NAMES
     from marv_jax.numerics.integrate import history_times
     from marv_jax.store import io
 

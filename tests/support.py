@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.store import io
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,7 +11,7 @@ import yaml
 from support import REPO, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
 import marv_jax
-from marv_jax.numerics.columns import STATUS_NAMES, Status
+from marv_jax.model.columns import STATUS_NAMES, Status
 
 
 def test_status_is_an_enum_equal_to_the_rows_strings():

@@ -19,7 +19,7 @@ import jax
 import marv_jax  # noqa: F401  (float64)
 from benchmarks import _equations as eq
 from benchmarks import baselines_numpy, engine_variants, scenario
-from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS
+from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS
 
 N = 4  # the campaign pads to its 8 lanes; the engine check uses the first 4 of them
 STEPS = 200  # 0.2 s: the servo, TLC, wind and the density model are all active

@@ -6,16 +6,17 @@ studies, which drive the engine, on top)::
 
     cli, api    the command line and the Python API
     studies     compare, sensitivity (Sobol'), dgsm, worst_case, rare, converge, margins, cases
-    analysis    stats, report, check, worlds          — reads the store, never the engine/model
+    analysis    stats, report, check, worlds          — reads the store (and the row schema
+                                                        model.columns), never the engine/model
     engine      sampling, campaign, cache, cluster
     store       io, results
     scenario    config (a package: units, errors, yamlio, schema, …, params), docs
-    model       types, vehicle, aero, dynamics, …, simulate
-    numerics    tree, trig, integrate, metrics, columns
+    model       types, vehicle, aero, dynamics, …, simulate, metrics, columns
+    numerics    tree, trig, integrate                 — no vehicle in them
 
 Checked: no circle among module-level imports; no import (module level or inside a function)
-from a floor to a higher one; the analysis imports neither the engine, the model nor the
-studies, anywhere; the store, the analysis, the schema, the parameter types and the command
+from a floor to a higher one; the analysis imports neither the engine, the model (but its row
+schema) nor the studies, anywhere; the store, the analysis, the schema, the parameter types and the command
 line stay JAX-free at import; the tests mirror the packages; a package split by concept
 (``scenario.config``, ``studies.rare``) is modules that follow the import order its docstring
 gives, none over ``MAX_MODULE_LINES`` lines, with no circle among them, function-level imports
@@ -37,9 +38,13 @@ FLOORS = {"numerics": 0, "model": 1, "scenario": 2, "store": 3, "engine": 4, "an
 # Modules that must not reach JAX through their module-level imports (a command that only
 # validates, reads or reports answers without starting JAX).
 JAX_FREE_PACKAGES = {"scenario", "store", "analysis"}
-JAX_FREE_MODULES = {"numerics.tree", "numerics.columns", "model.types", "engine.cache", "cli",
+JAX_FREE_MODULES = {"numerics.tree", "model.columns", "model.types", "engine.cache", "cli",
                     "api", "studies.rare"}  # rare: marv rare checks its arguments before JAX starts
 NOT_FOR_ANALYSIS = {"engine", "model", "studies"}
+# The one model module the store and the analysis read: the rows' schema (statuses, metric
+# columns, their labels), JAX-free — the contract between the engine that writes rows and the
+# analysis that reads them.
+ROW_SCHEMA = "model.columns"
 # Packages of one concept a module (each __init__: the package's public face and import order).
 SPLIT_PACKAGES = ("scenario.config", "studies.rare")
 MAX_MODULE_LINES = 500
@@ -155,7 +160,8 @@ def test_no_upward_imports():
 def test_analysis_reads_only_the_store():
     for mod, deps in _graph(module_level=False).items():
         if mod.startswith("analysis"):
-            bad = sorted(d for d in deps if d.split(".")[0] in NOT_FOR_ANALYSIS)
+            bad = sorted(d for d in deps
+                         if d.split(".")[0] in NOT_FOR_ANALYSIS and d != ROW_SCHEMA)
             assert not bad, f"{mod} imports {bad}: the analysis reads the store only"
 
 
@@ -207,7 +213,7 @@ def test_the_source_explains_rather_than_narrates():
 
 
 def test_a_status_is_compared_through_its_enum():
-    """A run's status has one home (``numerics.columns.Status``) and a failed run one predicate
+    """A run's status has one home (``model.columns.Status``) and a failed run one predicate
     (``store.results.failed_mask``): no module compares a status with a literal ``"ok"``."""
     hits = [f"{p.relative_to(ROOT)}:{i}" for p in sorted(PKG.rglob("*.py"))
             for i, line in enumerate(p.read_text().splitlines(), 1)

@@ -75,7 +75,7 @@ def test_store_commands_do_not_start_jax(tmp_path):
 
 def test_the_model_types_and_the_schema_are_jax_free():
     r = _python("import sys\nimport marv_jax, marv_jax.model.types, marv_jax.scenario.config\n"
-                "import marv_jax.numerics.columns\n"
+                "import marv_jax.model.columns\n"
                 "from marv_jax.scenario import config\n"
                 "config.load_campaign('campaigns/quickstart.yaml')\n"
                 "print('jax' in sys.modules)\n"

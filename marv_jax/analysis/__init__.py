@@ -1,3 +1,3 @@
 """Reading the store, never running the engine: statistics (``stats``), the report
 (``report``), the envelope gate (``check``) and the worlds table (``worlds``). Imports the store,
-the scenario schema and ``numerics.columns`` only (tests/test_layout.py checks it)."""
+the scenario schema and ``model.columns`` only (tests/test_layout.py checks it)."""

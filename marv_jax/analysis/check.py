@@ -59,7 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax.analysis import stats
 from marv_jax.analysis.tables import GridCells, grid_axes, grid_cells, manifest_sampler
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.scenario.config import config_error, error_message, read_yaml
 from marv_jax.store import results as results_mod
 from marv_jax.store.results import ResultsError

@@ -32,7 +32,7 @@ from marv_jax.analysis.tables import (  # noqa: E402
     binned_failures,
     sensitivity_ranking,
 )
-from marv_jax.numerics.columns import METRIC_LABELS  # noqa: E402
+from marv_jax.model.columns import METRIC_LABELS  # noqa: E402
 from marv_jax.store.results import failed_mask  # noqa: E402
 
 # --- plots ----------------------------------------------------------------------------------------

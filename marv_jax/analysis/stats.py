@@ -50,7 +50,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
-from marv_jax.numerics.columns import Status
+from marv_jax.model.columns import Status
 
 __all__ = [
     "ToleranceBound",

@@ -17,7 +17,7 @@ import pandas as pd
 
 from marv_jax.analysis import stats
 from marv_jax.analysis.markdown import bound_label, failed_text, format_number
-from marv_jax.numerics.columns import UPPER_BOUNDED, Status
+from marv_jax.model.columns import UPPER_BOUNDED, Status
 from marv_jax.store.results import failed_mask
 
 PAPER_OVERSHOOT_LIMITS_PCT = (1.75, 2.25)  # the paper's nominal/wind and dispersed peaks (§5)

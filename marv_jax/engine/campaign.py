@@ -57,7 +57,7 @@ from marv_jax.engine.kernel import (
 )
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
-from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
+from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io

@@ -48,9 +48,9 @@ from jax.sharding import PartitionSpec as P
 
 from marv_jax.engine import cache
 from marv_jax.engine.sampling import Sampler
+from marv_jax.model import metrics as metrics_mod
 from marv_jax.model import simulate, types
-from marv_jax.numerics import metrics as metrics_mod
-from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
+from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError, Precision

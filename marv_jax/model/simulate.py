@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax.model import actuator as act
-from marv_jax.model import aero, atmosphere, dynamics, sensors, tlc, types, wind
+from marv_jax.model import aero, atmosphere, columns, dynamics, metrics, sensors, tlc, types, wind
 from marv_jax.model import flight_computer as fcomp
 from marv_jax.model.command import (
     final_value_rad,
@@ -51,7 +51,7 @@ from marv_jax.model.types import (
     TrimTo,
 )
 from marv_jax.model.vehicle import trim_alpha_rad
-from marv_jax.numerics import columns, metrics, trig
+from marv_jax.numerics import trig
 from marv_jax.numerics.integrate import integrate
 from marv_jax.numerics.tree import pytree_dataclass
 

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from marv_jax.numerics.columns import METRIC_COLUMNS, Status
+from marv_jax.model.columns import METRIC_COLUMNS, Status
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store.layout import HASH_KEY, part_hash
 

@@ -20,10 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from marv_jax.model import simulate, types
+from marv_jax.model import metrics, simulate, types
+from marv_jax.model.columns import STATUS_NAMES
 from marv_jax.model.types import ControllerKind
-from marv_jax.numerics import metrics
-from marv_jax.numerics.columns import STATUS_NAMES
 from marv_jax.numerics.integrate import history_times, integrate
 from marv_jax.scenario import config
 

@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from marv_jax.analysis import stats
-from marv_jax.numerics.columns import Status
+from marv_jax.model.columns import Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout

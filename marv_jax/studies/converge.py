@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS
+from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store.results import failed_mask
 

@@ -90,13 +90,12 @@ import scipy.signal
 from jax.flatten_util import ravel_pytree
 
 from marv_jax.model import actuator as act
-from marv_jax.model import atmosphere, dynamics, simulate, tlc
+from marv_jax.model import atmosphere, columns, dynamics, simulate, tlc
 from marv_jax.model import flight_computer as fcomp
 from marv_jax.model.command import raw_command_rad
 from marv_jax.model.kinematics import dcm_ground_to_body
 from marv_jax.model.tlc import Reference
 from marv_jax.model.types import ControllerKind, Params
-from marv_jax.numerics import columns
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 

@@ -204,7 +204,7 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     sampler, sample ids 0 … mc_samples − 1, what ``marv run --samples`` computes) through the
     same kernel, and adds its Spearman ρ as ``spearman_mc``."""
     from marv_jax.engine import kernel
-    from marv_jax.numerics.columns import METRIC_COLUMNS
+    from marv_jax.model.columns import METRIC_COLUMNS
     from marv_jax.store import layout
 
     metrics = list(metrics)

@@ -50,9 +50,8 @@ import pandas as pd
 
 from marv_jax.engine import sampling
 from marv_jax.engine.kernel import Plant, compute_rows
-from marv_jax.model import simulate, types
+from marv_jax.model import columns, simulate, types
 from marv_jax.model.command import final_value_rad
-from marv_jax.numerics import columns
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 from marv_jax.store.layout import resolve

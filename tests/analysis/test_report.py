@@ -17,7 +17,7 @@ from support import INPUTS, make_results, write_part
 
 from marv_jax import cli
 from marv_jax.analysis import markdown, plots, report, run_plots, stats, tables
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.store import results
 
 _EXACT = 1e-12  # CSV round trip of float64 and the same numpy computation: rounding only

@@ -27,7 +27,7 @@ from support import TINY, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
 from marv_jax import cli
 from marv_jax.engine import campaign, kernel, sampling
-from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
+from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
 from marv_jax.store import io, layout, results

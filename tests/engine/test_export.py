@@ -17,7 +17,7 @@ import pytest
 
 from marv_jax.engine import cache, campaign, kernel
 from marv_jax.model import tlc
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.scenario import config
 
 _EXACT = 0.0  # the same program on the same inputs: bitwise (largest |a − b| allowed)

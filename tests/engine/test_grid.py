@@ -25,7 +25,7 @@ from support import TINY, assert_rows_equal, read_rows, write_part, write_yaml
 from marv_jax import cli
 from marv_jax.analysis import markdown, plots, tables
 from marv_jax.engine import sampling
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.scenario import config
 from marv_jax.store import io, layout
 

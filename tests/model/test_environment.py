@@ -33,9 +33,8 @@ from scipy.linalg import solve_discrete_lyapunov
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
 from marv_jax.engine import kernel, sampling
-from marv_jax.model import aero, atmosphere, kinematics, simulate, types, wind
+from marv_jax.model import aero, atmosphere, columns, kinematics, metrics, simulate, types, wind
 from marv_jax.model.vehicle import trim_alpha_rad
-from marv_jax.numerics import columns, metrics
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]

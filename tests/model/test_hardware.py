@@ -28,10 +28,9 @@ from scipy.integrate import solve_ivp
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax.model import actuator as act
-from marv_jax.model import dynamics, kinematics, simulate, types
+from marv_jax.model import columns, dynamics, kinematics, simulate, types
 from marv_jax.model.types import Actuator, Vehicle
 from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg
-from marv_jax.numerics import columns
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -195,7 +195,7 @@ def test_a_3_dps_entry_roll_rate_at_50km(closure, captured):
 def test_onset_phase_labels_the_capture_window():
     """An onset before ``capture_end_s`` is a failure to capture; after it and before the
     command, ``before_command``; after the command, ``after_command`` (docs/model.md §10a)."""
-    from marv_jax.numerics import metrics
+    from marv_jax.model import metrics
 
     nan = float("nan")
     labels = metrics.labels({"onset_s": np.array([0.1, 2.0, 5.0, nan, 0.5]),

@@ -30,9 +30,9 @@ from scipy.integrate import cumulative_simpson, solve_ivp
 
 import marv_jax  # noqa: F401  (enables float64)
 from marv_jax import cli
-from marv_jax.model import aero, atmosphere, dynamics, kinematics, simulate, types, wind
+from marv_jax.model import aero, atmosphere, columns, dynamics, kinematics, simulate, types, wind
 from marv_jax.model.vehicle import mass_ratio, reduced_mass_kg, trim_alpha_rad
-from marv_jax.numerics import columns, integrate
+from marv_jax.numerics import integrate
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[2]

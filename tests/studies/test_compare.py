@@ -15,7 +15,7 @@ import pytest
 
 from marv_jax import cli
 from marv_jax.engine.sampling import Sampler
-from marv_jax.numerics.columns import METRIC_COLUMNS
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, results

@@ -16,8 +16,7 @@ import pandas as pd
 import pytest
 
 from marv_jax import cli
-from marv_jax.model import simulate
-from marv_jax.numerics import columns, metrics
+from marv_jax.model import columns, metrics, simulate
 from marv_jax.scenario import config
 from marv_jax.studies import converge
 

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from marv_jax import cli
-from marv_jax.model import simulate
+from marv_jax.model import columns, metrics, simulate
 from marv_jax.model.command import final_value_rad
-from marv_jax.numerics import columns, metrics
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
 from marv_jax.studies import cases

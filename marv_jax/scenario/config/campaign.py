@@ -22,7 +22,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from marv_jax.numerics import columns as _metrics
+from marv_jax.model import columns as _metrics
 from marv_jax.scenario.config.dispersions import Dispersion
 from marv_jax.scenario.config.schema import Scenario
 

@@ -90,7 +90,7 @@ class CampaignProblem:
                  air: bool = True):
         from marv_jax.engine import kernel
         from marv_jax.model import wind
-        from marv_jax.numerics.columns import METRIC_COLUMNS
+        from marv_jax.model.columns import METRIC_COLUMNS
 
         if metric not in METRIC_COLUMNS:
             raise ConfigError(f"--metric: '{metric}' is not a metric (one of "

@@ -20,11 +20,11 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.numerics import trig
-from marv_jax.numerics.columns import (
+from marv_jax.model.columns import (
     ONSET_CAUSES,
     STATUS,
 )
+from marv_jax.numerics import trig
 from marv_jax.numerics.tree import pytree_dataclass
 
 SETTLING_BAND = 0.02  # of |Δγ|
