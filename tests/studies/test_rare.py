@@ -197,34 +197,38 @@ _COVERAGE_MIN = 0.90  # 3.3 binomial sd (1.5 %) below 95 % at 200 seeds
 _STATED_OVER_ACTUAL = (0.8, 1.3)
 
 
-def test_target_setting_on_the_exact_analogue():
-    """The defaults at P = 1e-4 with max_runs = 5000 over 200 seeds: every run ends at the
-    target within the budget, without bias (mean p̂/P within 3 standard errors of 1), its
-    actual CoV (the spread of p̂/P) ≤ ``_ACTUAL_COV_MAX``, the stated interval covers ≥
-    ``_COVERAGE_MIN``, the mean stated CoV over the actual within ``_STATED_OVER_ACTUAL``, and
-    Au & Beck's bound Σ δ_i above the actual CoV."""
+def _check_over_seeds(p: float, max_cov: float, seeds: int = 200, **settings) -> list:
+    """Subset simulation of P = ``p`` (a linear limit state in 30 dimensions) over ``seeds``
+    seeds with ``settings``: every run ends at the target within its budget, without bias (mean
+    p̂/P within 3 standard errors of 1), its actual CoV (the spread of p̂/P) ≤ ``max_cov``, the
+    stated interval covers ≥ ``_COVERAGE_MIN``, the mean stated CoV over the actual within
+    ``_STATED_OVER_ACTUAL``. Returns the results."""
     d = 30
     f, _ = linear(0.0, d)
-    beta = float(stats.norm.isf(1e-4))
-    p = 1e-4
-    ratio, stated, upper, hit = [], [], [], 0
-    for seed in range(200):
-        res = rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False,
-                                     max_runs=_TARGET_RUNS)
-        assert res.reached and res.runs <= _TARGET_RUNS, (seed, res.runs, res.note)
+    beta = float(stats.norm.isf(p))
+    results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False, **settings)
+               for seed in range(seeds)]
+    for seed, res in enumerate(results):
+        assert res.reached and res.runs <= settings["max_runs"], (seed, res.runs, res.note)
         assert res.cov_method == "jackknife", (seed, res.note)
-        ratio.append(res.p / p)
-        stated.append(res.cov)
-        upper.append(res.cov_upper)
-        hit += res.interval[0] <= p <= res.interval[1]
-    r = np.array(ratio)
+    r = np.array([res.p / p for res in results])
     actual = float(np.std(r, ddof=1))
     assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
-    assert actual <= _ACTUAL_COV_MAX, actual
-    assert hit / 200 >= _COVERAGE_MIN, hit / 200
+    assert actual <= max_cov, actual
+    hit = sum(res.interval[0] <= p <= res.interval[1] for res in results)
+    assert hit / seeds >= _COVERAGE_MIN, hit / seeds
+    stated = np.mean([res.cov for res in results])
     lo, hi = _STATED_OVER_ACTUAL
-    assert lo <= np.mean(stated) / actual <= hi, (np.mean(stated), actual)
-    assert actual < np.mean(upper), (np.mean(stated), actual, np.mean(upper))
+    assert lo <= stated / actual <= hi, (stated, actual)
+    return results
+
+
+def test_target_setting_on_the_exact_analogue():
+    """The defaults at P = 1e-4 with max_runs = 5000 over 200 seeds (``_check_over_seeds``), and
+    Au & Beck's bound Σ δ_i above the actual CoV."""
+    results = _check_over_seeds(1e-4, _ACTUAL_COV_MAX, max_runs=_TARGET_RUNS)
+    actual = float(np.std([res.p / 1e-4 for res in results], ddof=1))
+    assert actual < np.mean([res.cov_upper for res in results])
 
 
 # Depth: P = 1e-6 at the depth setting (rare.DEPTH_N = 2 700 a level, ≤ 15 000
@@ -235,28 +239,10 @@ _DEPTH_ACTUAL_COV_MAX = 0.36  # the issue's 0.3 plus 3 sd of a 200-seed spread (
 
 
 def test_depth_setting_reaches_1e_6():
-    """P = 1e-6 with ``DEPTH_N`` and ``DEPTH_MAX_RUNS`` over 200 seeds: every run ends at the
-    target within the budget, without bias (3 standard errors), actual CoV ≤
-    ``_DEPTH_ACTUAL_COV_MAX``, coverage ≥ ``_COVERAGE_MIN``, the mean stated CoV over the actual
-    within ``_STATED_OVER_ACTUAL``."""
-    d, p = 30, 1e-6
-    f, _ = linear(0.0, d)
-    beta = float(stats.norm.isf(p))
-    ratio, stated, hit = [], [], 0
-    for seed in range(200):
-        res = rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False,
-                                     n_per_level=rare.DEPTH_N, max_runs=rare.DEPTH_MAX_RUNS)
-        assert res.reached and res.runs <= rare.DEPTH_MAX_RUNS, (seed, res.runs, res.note)
-        ratio.append(res.p / p)
-        stated.append(res.cov)
-        hit += res.interval[0] <= p <= res.interval[1]
-    r = np.array(ratio)
-    actual = float(np.std(r, ddof=1))
-    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
-    assert actual <= _DEPTH_ACTUAL_COV_MAX, actual
-    assert hit / 200 >= _COVERAGE_MIN, hit / 200
-    lo, hi = _STATED_OVER_ACTUAL
-    assert lo <= np.mean(stated) / actual <= hi, (np.mean(stated), actual)
+    """P = 1e-6 with ``DEPTH_N`` and ``DEPTH_MAX_RUNS`` over 200 seeds (``_check_over_seeds``,
+    actual CoV ≤ ``_DEPTH_ACTUAL_COV_MAX``)."""
+    _check_over_seeds(1e-6, _DEPTH_ACTUAL_COV_MAX, n_per_level=rare.DEPTH_N,
+                      max_runs=rare.DEPTH_MAX_RUNS)
 
 
 def test_budget_ends_the_levels():
