@@ -95,9 +95,9 @@ def _simulate_sample(args) -> int:
     if problem := io.writable_dir_problem(out):
         raise config.ConfigError(f"{out}: output directory not writable: {problem}")
     from marv_jax.analysis import run_plots
-    from marv_jax.engine import kernel
+    from marv_jax.engine import problem
 
-    row, df = kernel.rerun_sample(c, args.sample)
+    row, df = problem.rerun_sample(c, args.sample)
     io.write_parquet(out / "trajectory.parquet", df,
                      metadata={layout.HASH_KEY: layout.config_hash(c),
                                "sample_id": str(args.sample)})

@@ -12,7 +12,8 @@ A campaign (``config.Campaign``) is a scenario plus a sample design (``sampling`
   part files; a folder cut otherwise — another chunk size, or an mc/grid campaign grown or
   shrunk — holds the same rows (``layout.same_rows``) and is re-cut by sample id
   (:func:`recut_parts`): only the missing ids run;
-* builds the plant and compiles its kernel once per campaign (``engine.kernel``);
+* builds its ``engine.problem.Problem`` (sampler, plant, YAML → SI) and compiles its kernel
+  once per campaign (``engine.kernel``);
 * sweeps the chunks: chunk k+1 is dispatched (asynchronously) before chunk k is fetched, and the
   Parquet file of chunk k is written by a writer thread while k+1 computes;
 * re-runs the saved histories' samples, writes the manifest, and merges shard folders.
@@ -44,17 +45,12 @@ from marv_jax.engine import cache
 from marv_jax.engine.kernel import (
     LANES,
     Kernel,
-    Plant,
     export_ready,
-    get_kernel,
-    history_kernel,
     kernel_batch,
     kernel_cached,
-    pad_ids,
-    rerun_samples,
-    rows_frame,
     select_devices,
 )
+from marv_jax.engine.problem import Problem, rerun_samples
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
 from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
@@ -308,7 +304,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
     state = preflight(c, out, force)
     devs = select_devices(devices)
     cache_dir = cache.ensure_configured()  # before the plant's first small programs compile
-    plant = Plant(c)
+    plant = Problem(c)
     total = n_chunks(c)
     runs = out / "runs"
     # -- nothing was created before this point --
@@ -342,7 +338,7 @@ def run_campaign(c, out_dir: str | Path, *, shard: tuple[int, int] | None = None
                 loading = ("loading the compiled kernel from the cache"
                            if kernel_cached(plant, batch, devs) else "compiling the kernel")
                 _say(quiet, f"{c.name}: {loading} (batch {batch} on {len(devs)} device(s))…")
-                kern = get_kernel(plant, batch, devs)
+                kern = plant.kernel(batch, devs)
                 timings["compile_s"] = round(kern.compile_s, 3)
                 timings["cache"] = {"sweep": kern.cache, "export": {"sweep": kern.export}}
                 if warm:
@@ -479,9 +475,9 @@ def recut_parts(c, runs: Path, parts: dict[int, Path], done: set[int]) -> dict[i
     return carried
 
 
-def _timed_history_kernel(c, plant: Plant) -> tuple[Kernel, float]:
+def _timed_history_kernel(c, plant: Problem) -> tuple[Kernel, float]:
     """(history kernel, its compile time in s on its own thread)."""
-    kern = history_kernel(c, plant)
+    kern = plant.history_kernel(c.outputs.histories.save_every)
     return kern, kern.compile_s
 
 
@@ -507,7 +503,7 @@ def _warn_long_run(name: str, total: int, done: int, elapsed_s: float) -> None:
               file=sys.stderr, flush=True)
 
 
-def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
+def _sweep(c, plant: Problem, kern: Kernel, todo: list[int], runs: Path, h: str, stop, bar,
            written: list[int], carried: dict[int, pd.DataFrame] | None = None,
            warn=None) -> None:
     """Dispatch chunk k+1 before fetching chunk k; a writer thread writes the Parquet files.
@@ -517,10 +513,7 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
     t0 = time.perf_counter()
 
     def dispatch(k):
-        ids = missing_ids(c, k, carried.get(k))
-        padded = pad_ids(ids, kern.batch)
-        values = plant.sampler.values(padded)
-        return k, ids, values, kern.compiled(kern.put(plant, plant.leaves(values, padded)))
+        return k, plant.submit(kern, missing_ids(c, k, carried.get(k)))
 
     def write(k, frame):
         have = carried.get(k)
@@ -537,15 +530,14 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
         try:
             while in_flight is not None:
                 nxt = dispatch(queue.pop(0)) if queue and not stop.requested else None
-                k, ids, values, out = in_flight
-                metrics, status = jax.device_get(out)
-                frame = rows_frame(plant.sampler, ids, values, metrics, status)
+                k, batch = in_flight
+                frame = plant.frame(batch)
                 if pending_write is not None:
                     written.append(pending_write.result())
                 pending_write = writer.submit(write, k, frame)
-                bar.update(len(ids))
+                bar.update(len(batch.ids))
                 if warn is not None:
-                    warn(len(ids), time.perf_counter() - t0)
+                    warn(len(batch.ids), time.perf_counter() - t0)
                     warn = None
                 in_flight = nxt
         finally:
@@ -553,16 +545,11 @@ def _sweep(c, plant: Plant, kern: Kernel, todo: list[int], runs: Path, h: str, s
                 written.append(pending_write.result())
 
 
-def chunk_frame(c, plant: Plant, kern: Kernel, k: int) -> pd.DataFrame:
-    """The rows of chunk ``k`` through ``kern``: what ``_sweep`` does for one chunk (pad to the
-    kernel's batch, sample, run, fetch, ``rows_frame``), in one blocking call. Used by the
-    cluster tasks (``marv_jax.engine.cluster``)."""
-    ids = chunk_ids(c, k)
-    padded = pad_ids(ids, kern.batch)
-    values = plant.sampler.values(padded)
-    metrics, status = jax.device_get(
-        kern.compiled(kern.put(plant, plant.leaves(values, padded))))
-    return rows_frame(plant.sampler, ids, values, metrics, status)
+def chunk_frame(c, plant: Problem, kern: Kernel, k: int) -> pd.DataFrame:
+    """The rows of chunk ``k`` through ``kern``: what ``_sweep`` does for one chunk
+    (``Problem.submit`` then ``Problem.frame``), in one blocking call. Used by the cluster
+    tasks (``marv_jax.engine.cluster``)."""
+    return plant.frame(plant.submit(kern, chunk_ids(c, k)))
 
 
 def part_metadata(c, k: int, h: str | None = None) -> dict[str, str]:

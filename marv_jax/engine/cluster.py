@@ -7,9 +7,10 @@ hands every chunk to the cluster as one task, :func:`run_chunk`. A task
 
 * rebuilds the campaign from its resolved dict (``layout.resolved_campaign``) and checks that
   its config hash is the client's (a worker with another marv_jax version refuses to run);
-* builds the ``Plant`` and the compiled kernel once per worker process (cached here, keyed by
-  a digest of the resolved campaign and the device count; JAX's persistent compilation cache
-  makes a restarted worker load the kernel instead of compiling it);
+* builds the campaign's ``engine.problem.Problem`` and its compiled kernel once per worker
+  process (cached here, keyed by a digest of the resolved campaign and the device count; JAX's
+  persistent compilation cache makes a restarted worker load the kernel instead of compiling
+  it);
 * computes the chunk's rows with ``campaign.chunk_frame`` — the code path of the local sweep:
   the same padding to a multiple of ``LANES``, the same kernel — so a sample's row is bitwise
   the same whatever ran it (``tests/engine/test_cluster.py`` compares with a local run);
@@ -124,8 +125,8 @@ def _campaign_of(spec: dict):
 
 
 def _kernel_of(spec: dict, devices: int | None):
-    """(campaign, plant, kernel, devices, setup seconds: 0 when cached) for this process."""
-    from marv_jax.engine import kernel
+    """(campaign, problem, kernel, devices, setup seconds: 0 when cached) for this process."""
+    from marv_jax.engine import kernel, problem
     key = ("kernel", spec["key"], devices)
     with _LOCK:
         if key in _STATE:
@@ -133,10 +134,10 @@ def _kernel_of(spec: dict, devices: int | None):
         t0 = time.perf_counter()
         c = _campaign_of(spec)
         devs = kernel.select_devices(devices)
-        plant = kernel.Plant(c)
-        kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
-        _STATE[key] = (c, plant, kern, devs)
-        return (c, plant, kern, devs, time.perf_counter() - t0)
+        prob = problem.Problem(c)
+        kern = prob.sweep_kernel(c.chunk_size, devs)
+        _STATE[key] = (c, prob, kern, devs)
+        return (c, prob, kern, devs, time.perf_counter() - t0)
 
 
 def _worker_address() -> str | None:
@@ -162,9 +163,9 @@ def run_chunk(spec: dict, out_dir: str, k: int, devices: int | None = None) -> d
     info = {"chunk": int(k), "samples": n, "worker": _worker_address(), "pid": os.getpid()}
     if path.exists() and campaign.valid_part(path, c, k):
         return {**info, "skipped": True, "setup_s": 0.0, "compute_s": 0.0}
-    c, plant, kern, devs, setup_s = _kernel_of(spec, devices)
+    c, prob, kern, devs, setup_s = _kernel_of(spec, devices)
     t1 = time.perf_counter()
-    frame = campaign.chunk_frame(c, plant, kern, k)
+    frame = campaign.chunk_frame(c, prob, kern, k)
     campaign.write_part(runs, k, frame, c, spec["config_hash"])
     return {**info, "skipped": False, "setup_s": round(setup_s, 3),
             "compute_s": round(time.perf_counter() - t1, 4),

@@ -1,15 +1,18 @@
 """The one vmap and its kernels: a campaign's plant, the compiled, batched, sharded
 ``simulate.run``, and rows from it (docs/model.md §10a).
 
-* ``Plant``: the nominal ``Params`` of a campaign and how sampled values (YAML units) become its
-  dispersed leaves (SI, through ``config.param_attr_path``: the one conversion), with an
+* ``Plant``: the nominal ``Params`` of a campaign, each dispersed path's attribute and factor
+  (``config.param_attr_path``), ``params(leaves)`` setting the dispersed leaves, and an
   ``in_axes`` pytree (0 dispersed, None elsewhere) for ``jax.vmap(simulate.run)`` — the only
   vmap of the model (``batched_run``). The dispersed leaves belong to the plant only:
-  ``Params.model``, the controller's nominal model, keeps the nominal values.
+  ``Params.model``, the controller's nominal model, keeps the nominal values. The values
+  (YAML units) become leaves (SI) in ``engine.problem.Problem``, a ``Plant`` with the sampler
+  and the chain to rows: the one conversion.
 * ``get_kernel``: that vmap compiled once per plant structure, batch and devices (ahead of time:
   ``jit(...).lower(...).compile()``), sharded over a 1-D mesh of the local devices
   (``NamedSharding``, axis "batch").
-* ``compute_rows``: rows of sample ids through it; ``rerun_samples``: the same with histories.
+* ``rows_frame``: the rows of a batch; ``compute_rows``, ``compute_rows_from_values``,
+  ``rerun_samples``: shorthands for ``Problem(c).rows`` / ``.histories``.
 
 Bitwise reproducibility. XLA:CPU vectorises the batch loop 4 (float64) or 8 (float32) lanes wide
 and computes the lanes of a partial vector with scalar code whose last bits differ (measured:
@@ -50,11 +53,9 @@ from marv_jax.engine import cache
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate, types
 from marv_jax.numerics import metrics as metrics_mod
-from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, STATUS_NAMES
-from marv_jax.numerics.integrate import history_times
+from marv_jax.numerics.columns import AIR_COLUMNS, METRIC_COLUMNS, Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError, Precision
-from marv_jax.store import io
 from marv_jax.store.layout import (
     resolve,
 )
@@ -76,7 +77,9 @@ def _dtype(c):
 
 
 class Plant:
-    """Nominal ``Params`` of a campaign and how sampled values (YAML units) become leaves.
+    """Nominal ``Params`` of a campaign, its dispersed leaves' attributes and factors (``attrs``:
+    (attribute path, factor SI → YAML) per dispersed path) and the vmap's ``in_axes``; the
+    leaves themselves (YAML → SI) come from ``engine.problem.Problem.leaves``.
 
     A campaign whose air is random (layered profiles, turbulence: ``simulate.random_environment``)
     also batches ``Params.key``, each sample's key ``fold_in(key(seed), sample_id)``
@@ -100,18 +103,6 @@ class Plant:
         if self.random:
             axes = config.with_leaf(axes, ("key",), 0)
         self.in_axes = axes
-
-    def leaves(self, values: dict[str, np.ndarray], ids=None) -> list[np.ndarray]:
-        """SI arrays of the dispersed leaves (the unit conversion of ``config.to_params``), and
-        the samples' keys (uint32 (n, 2)) when the air is random: ``ids`` are then the sample
-        ids (for points that are not the campaign's samples, their index)."""
-        out = [(np.asarray(values[p], dtype=np.float64) / factor).astype(self.np_dtype)
-               for p, (_, factor) in zip(self.paths, self.attrs, strict=True)]
-        if self.random:
-            if ids is None:
-                raise ValueError("a campaign with a random environment needs the sample ids")
-            out.append(sample_keys(self.campaign.seed, ids))
-        return out
 
     def params(self, leaves, nominal=None) -> types.Params:
         """``nominal`` (default: the host nominal) with the dispersed leaves set to ``leaves``.
@@ -368,7 +359,7 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
     n = len(ids)
     status = np.asarray(status)[:n]
     cols: dict[str, Any] = {"sample_id": np.asarray(ids, dtype=np.int64),
-                            "status": pd.array([STATUS_NAMES[int(s)] for s in status],
+                            "status": pd.array([Status.from_code(s).value for s in status],
                                                dtype="string")}
     for col in sampler.columns:
         cols[col] = np.asarray(values[col][:n], dtype=np.float64)
@@ -383,104 +374,33 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
 
 
 def compute_rows(c, ids, *, devices=None, chunk_size: int | None = None) -> pd.DataFrame:
-    """Rows of the sample ids ``ids`` computed in memory (no files), in chunks of
-    ``chunk_size`` (default: the campaign's): the library form of a campaign sweep."""
-    c = resolve(c)
-    plant = Plant(c)
-    devs = select_devices(None if devices is None else devices)
-    cs = chunk_size or c.chunk_size
-    kern = get_kernel(plant, kernel_batch(cs, len(devs)), devs)
-    ids = np.asarray(ids, dtype=np.int64)
-    frames = []
-    for start in range(0, len(ids), cs):
-        part = ids[start:start + cs]
-        padded = pad_ids(part, kern.batch)
-        values = plant.sampler.values(padded)
-        metrics, status = jax.device_get(
-            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
-        frames.append(rows_frame(plant.sampler, part, values, metrics, status))
-    return pd.concat(frames, ignore_index=True)
+    """Rows of the sample ids ``ids`` in memory: ``engine.problem.Problem(c).rows(ids)``."""
+    from marv_jax.engine import problem
+
+    return problem.compute_rows(c, ids, devices=devices, chunk_size=chunk_size)
 
 
 def compute_rows_from_values(c, values: dict, *, devices=None,
                              chunk_size: int | None = None) -> pd.DataFrame:
-    """Rows of arbitrary input points (not the campaign's sampler: e.g. a Saltelli design)
-    computed in memory through the same kernel. ``values`` maps every input column of the
-    campaign (``Sampler.columns``: each dispersed path, then the group columns; YAML units) to
-    an array with one entry per point; a row's ``sample_id`` is its point's index. Chunks of
-    ``chunk_size`` points (default the campaign's ``chunk_size``, not capped at ``samples``)."""
-    cs = chunk_size or c.chunk_size
-    c = resolve(c)
-    plant = Plant(c)
-    cols = plant.sampler.columns
-    missing = [k for k in cols if k not in values]
-    if missing:
-        raise ValueError(f"compute_rows_from_values: no values for {missing}")
-    arrays = {k: np.asarray(values[k], dtype=np.float64).ravel() for k in cols}
-    n = len(arrays[cols[0]])
-    if n == 0 or any(len(a) != n for a in arrays.values()):
-        raise ValueError("compute_rows_from_values: every column needs the same number (≥ 1) "
-                         "of points")
-    devs = select_devices(devices)
-    kern = get_kernel(plant, kernel_batch(cs, len(devs)), devs)
-    frames = []
-    for start in range(0, n, cs):
-        part = np.arange(start, min(start + cs, n), dtype=np.int64)
-        padded = pad_ids(part, kern.batch)
-        vals = {k: a[padded] for k, a in arrays.items()}
-        metrics, status = jax.device_get(
-            kern.compiled(kern.put(plant, plant.leaves(vals, padded))))
-        frames.append(rows_frame(plant.sampler, part, vals, metrics, status))
-    return pd.concat(frames, ignore_index=True)
+    """Rows of arbitrary points (``sample_id`` = index):
+    ``engine.problem.Problem(c).rows(values=values)``."""
+    from marv_jax.engine import problem
+
+    return problem.compute_rows_from_values(c, values, devices=devices, chunk_size=chunk_size)
 
 
 # --- single-sample re-runs and the history kernel ------------------------------------------------
 
 def rerun_samples(c, ids, save_every: int):
-    """Re-run samples one lane each through the batched kernel with history (batch LANES, one
-    device). Yields (sample_id, row dict, trajectory DataFrame)."""
-    c = resolve(c)
-    plant = Plant(c)
-    dev = select_devices(None)[:1]
-    kern = get_kernel(plant, LANES, dev, save_every=save_every)
-    t = history_times(c.sim.n_steps, float(c.sim.dt_s), save_every)
-    ids = np.asarray(ids, dtype=np.int64)
-    for start in range(0, len(ids), LANES):
-        part = ids[start:start + LANES]
-        padded = pad_ids(part, LANES)
-        values = plant.sampler.values(padded)
-        metrics, status, history = jax.device_get(
-            kern.compiled(kern.put(plant, plant.leaves(values, padded))))
-        frame = rows_frame(plant.sampler, part, values, metrics, status)
-        for lane, sid in enumerate(part):
-            lane_hist = jax.tree_util.tree_map(lambda a, j=lane: np.asarray(a)[j], history)
-            yield int(sid), frame.iloc[lane].to_dict(), io.trajectory_frame(lane_hist, t)
+    """Single-sample re-runs with histories: ``engine.problem.Problem(c).histories(ids,
+    save_every)``. Yields (sample_id, row dict, trajectory DataFrame)."""
+    from marv_jax.engine import problem
 
-
-def rerun_sample(c, sample_id: int, save_every: int | None = None):
-    """One sample's row (dict) and full history (DataFrame); its metrics equal the sample's
-    campaign row bitwise."""
-    c = resolve(c)
-    if not 0 <= sample_id < c.samples:
-        raise ConfigError(f"--sample: {sample_id} is not a sample id of '{c.name}' "
-                          f"(0 … {c.samples - 1})")
-    save_every = save_every or c.sim.save_every
-    _, row, traj = next(rerun_samples(c, [sample_id], save_every))
-    return row, traj
-
-
-def history_kernel(c, plant: Plant | None = None) -> Kernel:
-    """The compiled history kernel of :func:`rerun_samples` (batch ``LANES`` on the first
-    device, ``save_every`` of the campaign's histories): compiled once per process, and loaded
-    from the persistent cache when a run of the same shape compiled it before. ``plant``: the
-    campaign's, when the caller has built it."""
-    c = resolve(c)
-    return get_kernel(plant or Plant(c), LANES, select_devices(None)[:1],
-                      save_every=c.outputs.histories.save_every)
+    return problem.rerun_samples(c, ids, save_every)
 
 
 __all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batch",
            "select_devices", "sample_keys", "pad_ids", "rows_frame", "compute_rows",
-           "compute_rows_from_values", "rerun_samples", "rerun_sample", "history_kernel",
+           "compute_rows_from_values", "rerun_samples",
            "export_key", "export_ready", "kernel_cached", "traced_code_hash", "TRACE_COUNT",
            "LOAD_COUNT"]

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from marv_jax.engine import cache, campaign, kernel
+from marv_jax.engine.problem import Problem
 from marv_jax.model import tlc
 from marv_jax.numerics.columns import METRIC_COLUMNS
 from marv_jax.scenario import config
@@ -38,7 +39,7 @@ TINY = {
 
 
 def _plant():
-    return kernel.Plant(config.campaign_from_dict(TINY))
+    return Problem(config.campaign_from_dict(TINY))
 
 
 def _outputs(kern, plant):
