@@ -128,15 +128,14 @@ def precompile(camps: dict, devices: int | None = None) -> dict:
     to n compiles overlap (the CPU time is the same; on busy cores nothing is gained). The
     kernels land in the runner's cache, where ``run_campaign`` finds them. Returns variant →
     compile seconds (overlapping wall times)."""
-    from marv_jax.engine import kernel
+    from marv_jax.engine.kernel import select_devices
+    from marv_jax.engine.problem import Problem
     if not camps:
         return {}
-    devs = kernel.select_devices(devices)
+    devs = select_devices(devices)
 
     def one(c):
-        c = layout.resolve(c)
-        batch = kernel.kernel_batch(c.chunk_size, len(devs))
-        return kernel.get_kernel(kernel.Plant(c), batch, devs).compile_s
+        return Problem(c).sweep_kernel(None, devs).compile_s
 
     workers = max(1, min(len(camps), os.cpu_count() or 1))
     with cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="marv-compile") as ex:
@@ -176,9 +175,9 @@ def run_compare(path: str | Path, controllers: Sequence[str] | str = DEFAULT_CON
         if v in compile_s:
             timings[v]["compile_s"] = round(compile_s[v], 3)
         rows[v] = _read_rows(out / v)
-    from marv_jax.engine.sampling import Sampler
+    from marv_jax.engine.problem import Problem
 
-    columns = Sampler(base).columns
+    columns = Problem(base).columns
     check_same_inputs(rows, columns)
     result = CompareResult(out, base.name, camps, rows, timings, columns)
     write_compare(result, path)

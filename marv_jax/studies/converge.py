@@ -3,7 +3,7 @@
 Every variant is the campaign loaded with ``sim.dt_s`` overridden (``config.load_campaign``:
 a step that does not divide the duration, the turbulence or sensor tick or the flight
 computer's period into whole steps is refused there, exit 2), run over the same sample ids
-(0 … N−1) through the campaign's kernel (``kernel.compute_rows``, rows in memory). The
+(0 … N−1) through the campaign's kernel (``engine.problem.Problem.rows``, in memory). The
 sample's dispersed inputs depend on (seed, id) only and its random air is drawn on the fixed
 grid of ``tick_s``, so the rows differ by the integration error and nothing else. Each metric
 is compared with the finest step over the samples healthy (``ok``) in both; the statuses are
@@ -173,9 +173,8 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
     campaign refuses, before anything runs."""
     import sys
 
-    from marv_jax.engine import kernel
+    from marv_jax.engine.problem import Problem
     from marv_jax.scenario import config
-    from marv_jax.store import layout
 
     if samples < 1:
         raise ConfigError(f"--samples {samples}: need at least one sample")
@@ -192,14 +191,13 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
     ids = np.arange(samples, dtype=np.int64)
     rows, timing = {}, {}
     for dt, c in variants.items():
-        c = layout.resolve(c)
-        devs = kernel.select_devices(devices)
-        plant = kernel.Plant(c)
+        problem = Problem(c)
+        c = problem.campaign
         t0 = time.perf_counter()
-        kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
+        kern = problem.sweep_kernel(c.chunk_size, devices)
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rows[dt] = kernel.compute_rows(c, ids, devices=devices)
+        rows[dt] = problem.rows(ids, devices=devices)
         sweep_s = time.perf_counter() - t0
         timing[dt] = {"compile_s": round(max(compile_s, kern.compile_s), 3),
                       "sweep_s": round(sweep_s, 3),

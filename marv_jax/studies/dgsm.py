@@ -3,7 +3,7 @@
 :func:`run_dgsm` samples N points of the campaign's dispersion box in the sampler's own
 coordinates (``worst_case.build_box``: one coordinate u_i per searched entry of the design —
 one path, or a whole group sharing one draw — the sampler's uniform for it, mapped to the
-values by the campaign's own inverse CDFs, ``Sampler.values_at``), takes ∂f/∂u of the smooth
+values by the campaign's own inverse CDFs, ``Problem.values_at``), takes ∂f/∂u of the smooth
 surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the RK4 scan, vmapped
 over points, times the inverse CDF's slope dx/du) and reduces them (:func:`dgsm_indices`,
 Sobol' & Kucherenko 2009; Kucherenko et al. 2009) to ν_i = E[(∂f/∂u_i)²], the Poincaré bound
@@ -46,6 +46,7 @@ import pandas as pd
 from scipy.stats import qmc
 
 from marv_jax.engine import sampling
+from marv_jax.engine.problem import Problem
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout
 from marv_jax.store import results as results_mod
@@ -241,7 +242,7 @@ def _held_values(search, n: int) -> np.ndarray:
     if all(k >= 0 for k in box.coord):
         return held
     c = search.campaign.model_copy(update={"samples": max(n, search.campaign.samples)})
-    values = sampling.Sampler(c).values(np.arange(n))
+    values = Problem(c).values(np.arange(n))
     for j, path in enumerate(box.paths):
         held[:, j] = values[path]
     return held

@@ -106,13 +106,11 @@ def input_names(c) -> list[str]:
 
 
 def design_values(c, u: np.ndarray) -> dict[str, np.ndarray]:
-    """Input columns (``Sampler.columns``, YAML units) of the points ``u`` (n, D) in [0, 1):
-    ``Sampler.values`` with these uniforms."""
-    sampler = sampling.Sampler(c)
-    u = np.asarray(u, dtype=np.float64)
-    if u.ndim != 2 or u.shape[1] != sampler.n_dims:
-        raise ValueError(f"design_values: u must be (n, {sampler.n_dims}), got {u.shape}")
-    return sampler.values_at(u)
+    """Input columns (``Problem.columns``, YAML units) of the points ``u`` (n, D) in [0, 1):
+    ``Problem.values_at`` (the sampler's inverse CDFs at these uniforms)."""
+    from marv_jax.engine.problem import Problem
+
+    return Problem(c).values_at(u)
 
 
 # --- the analysis --------------------------------------------------------------------------------
@@ -203,9 +201,8 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     ``mc_samples`` > 0 also runs the campaign itself with ``samples = mc_samples`` (its own
     sampler, sample ids 0 … mc_samples − 1, what ``marv run --samples`` computes) through the
     same kernel, and adds its Spearman ρ as ``spearman_mc``."""
-    from marv_jax.engine import kernel
+    from marv_jax.engine.problem import Problem
     from marv_jax.numerics.columns import METRIC_COLUMNS
-    from marv_jax.store import layout
 
     metrics = list(metrics)
     bad = [m for m in metrics if m not in METRIC_COLUMNS]
@@ -220,18 +217,16 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     d = len(names)
     u = saltelli_design(d, n, seed)
     cs = min(chunk_size or c.chunk_size, len(u))  # one kernel for the design and the MC run
-    devs = kernel.select_devices(devices)
-    kern = kernel.get_kernel(kernel.Plant(layout.resolve(c)),
-                               kernel.kernel_batch(cs, len(devs)), devs)  # (cached) compile
+    problem = Problem(c)
+    kern = problem.sweep_kernel(cs, devices)  # (cached) compile, not timed as the run
     t0 = time.perf_counter()
-    rows = kernel.compute_rows_from_values(c, design_values(c, u), devices=devices,
-                                             chunk_size=cs)
+    rows = problem.rows(values=problem.values_at(u), devices=devices, chunk_size=cs)
     run_s = time.perf_counter() - t0
     mc_rows, mc_s = None, 0.0
     if mc_samples:
         t0 = time.perf_counter()
-        mc_rows = kernel.compute_rows(c.model_copy(update={"samples": int(mc_samples)}),
-                                        np.arange(mc_samples), devices=devices, chunk_size=cs)
+        mc_rows = Problem(c.model_copy(update={"samples": int(mc_samples)})).rows(
+            np.arange(mc_samples), devices=devices, chunk_size=cs)
         mc_s = time.perf_counter() - t0
     status = rows["status"].astype(str).to_numpy()
     base = base_rows(d, n)

@@ -49,10 +49,10 @@ import numpy as np
 import pandas as pd
 
 from marv_jax.engine import sampling
-from marv_jax.engine.kernel import Plant, compute_rows
+from marv_jax.engine.problem import Problem
 from marv_jax.model import simulate, types
 from marv_jax.model.command import final_value_rad
-from marv_jax.numerics import columns
+from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.numerics.integrate import integrate
 from marv_jax.scenario import config
 from marv_jax.store.layout import resolve
@@ -145,11 +145,11 @@ class Box:
         return np.clip(u[:, [d.index for d in self.dims]], self.u_lo, self.u_hi)
 
 
-def build_box(plant: Plant) -> Box:
-    """The box of a campaign's design: a dimension is searched when its values move with u
-    (uniform, normal, relative entries of nonzero width), held otherwise (choice, grid, fixed,
-    and degenerate entries)."""
-    sampler = plant.sampler
+def build_box(problem: Problem) -> Box:
+    """The box of a campaign's design (its ``engine.problem.Problem``): a dimension is searched
+    when its values move with u (uniform, normal, relative entries of nonzero width), held
+    otherwise (choice, grid, fixed, and degenerate entries)."""
+    sampler = problem.sampler
     dims, u_lo, u_hi, names = [], [], [], []
     for d in sampler.dims:
         a, b = u_range(d.entry)
@@ -268,30 +268,29 @@ class Search:
         self.campaign = resolve(c)
         self.metric = metric
         self.mode = mode
-        self.plant = Plant(self.campaign)
-        if self.plant.nominal.env.sampled:
+        self.problem = Problem(self.campaign)
+        if self.problem.nominal.env.sampled:
             raise config.ConfigError(
                 f"{self.campaign.name}: key 'controller.rate_hz': the gradient search runs the "
                 "continuous law only (a sampled flight computer's hold and frames are not in "
                 "its smooth surrogate); use rate_hz: 0, or the grid sampler to map the rate")
-        self.box = build_box(self.plant)
+        self.box = build_box(self.problem)
         if self.box.n_coords == 0:
             raise config.ConfigError(f"{self.campaign.name}: no bounded dispersion to search")
         # τ: 0.01 % of the roll command for roll metrics, 0.1 mm for the mass offset
         default_tau = (1e-4 if metric == "peak_mass_offset_m"
-                       else 1e-4 * abs(float(final_value_rad(self.plant.nominal.command))
-                                        - float(self.plant.nominal.initial.roll_rad)))
+                       else 1e-4 * abs(float(final_value_rad(self.problem.nominal.command))
+                                        - float(self.problem.nominal.initial.roll_rad)))
         self.temperature = float(temperature or default_tau)
-        smooth_nominal = smooth_params(self.plant.nominal)
+        smooth_nominal = smooth_params(self.problem.nominal)
         # reverse mode: recompute steps in the backward pass only for long runs (memory ∝ steps
         # otherwise); forward mode stores nothing per step
         remat = self.campaign.sim.n_steps > 5000 if remat is None else remat
-        factors = np.array([f for _, f in self.plant.attrs])
+        problem = self.problem
 
         def surrogate(x, remat=remat):
             """The surrogate at path values ``x`` (paths,), YAML units."""
-            leaves = [x[j] / factors[j] for j in range(len(factors))]
-            p = self.plant.params(leaves, smooth_nominal)
+            p = problem.params(problem.leaves_jnp(x), smooth_nominal)
             return _surrogate_run(p, metric, self.temperature, remat)
 
         self._value_and_grad = jax.jit(jax.vmap(chain_rule(surrogate, mode), in_axes=(0, 0)))
@@ -310,27 +309,15 @@ class Search:
 
     def exact(self, values: np.ndarray) -> list[dict]:
         """Exact (non-smooth) metrics of path-value rows ``values`` (n, paths): the campaign's
-        own compiled sweep kernel (``kernel.get_kernel``, the batch of its chunk size, shared
-        with the Monte-Carlo start rows), every row with sample 0's random air (the air the
-        surrogate holds)."""
-        from marv_jax.engine import kernel
+        rows (``Problem.rows``: its own compiled sweep kernel, the batch of its chunk size,
+        shared with the Monte-Carlo start rows), every row with sample 0's random air (the air
+        the surrogate holds). One dict a row: status, metrics, air summaries, labels."""
         values = np.atleast_2d(np.asarray(values, dtype=np.float64))
-        plant = self.plant
-        devs = kernel.select_devices(None)
-        kern = kernel.get_kernel(plant, kernel.kernel_batch(self.campaign.chunk_size,
-                                                                len(devs)), devs)
-        rows = []
-        for start in range(0, len(values), kern.batch):
-            part = values[start:start + kern.batch]
-            padded = np.concatenate([part, np.repeat(part[-1:], kern.batch - len(part), 0)])
-            cols = {path: padded[:, j] for j, path in enumerate(plant.paths)}
-            leaves = plant.leaves(cols, np.zeros(kern.batch, dtype=np.int64))
-            m, status = jax.device_get(kern.compiled(kern.put(plant, leaves)))
-            for i in range(len(part)):
-                row = {k: float(np.asarray(x)[i]) for k, x in m.items()}
-                row["status"] = columns.STATUS_NAMES[int(status[i])]
-                rows.append(row)
-        return rows
+        cols = {path: values[:, j] for j, path in enumerate(self.problem.paths)}
+        rows = self.problem.rows(np.zeros(len(values), dtype=np.int64), values=cols)
+        keep = ["status", *METRIC_COLUMNS, *AIR_COLUMNS, *LABEL_COLUMNS]
+        return [{k: (str(v) if k == "status" or k in LABEL_COLUMNS else float(v))
+                 for k, v in row.items()} for row in rows[keep].to_dict("records")]
 
 
 PATIENCE = 3  # iterations without progress before the ascent stops
@@ -416,8 +403,7 @@ def search_worst_case(c, metric: str = "overshoot_pct", *, mc_samples: int = 64,
     search = search or Search(c, metric, mode=Derivative.FORWARD)
     box = search.box
     if mc_rows is None:
-        mc_rows = compute_rows(search.campaign, np.arange(min(mc_samples,
-                                                               search.campaign.samples)))
+        mc_rows = search.problem.rows(np.arange(min(mc_samples, search.campaign.samples)))
     ok = ~failed_mask(mc_rows, metric)
     ranked = mc_rows.assign(_v=np.where(ok, mc_rows[metric], np.inf))
     ranked = ranked.sort_values("_v", ascending=False, kind="mergesort")

@@ -17,6 +17,7 @@ import pytest
 from support import make_results
 
 from marv_jax import cli
+from marv_jax.engine.problem import Problem
 from marv_jax.scenario import config
 from marv_jax.store import layout
 from marv_jax.studies import dgsm
@@ -182,7 +183,7 @@ def test_dgsm_of_normal_inputs_in_u():
     from marv_jax.studies import worst_case
 
     c = config.load_campaign(QUICKSTART, [_NORMALS])
-    box = worst_case.build_box(worst_case.Plant(c))
+    box = worst_case.build_box(Problem(c))
     names, lo, hi, span, notes = dgsm.dgsm_inputs(worst_case.Search(c))
     assert names == ["initial.alt_m", "initial.speed_mps", "wind.scale"]
     np.testing.assert_allclose(lo, [50000 - 4 * 300, 7000 - 2 * 20, 0.0], rtol=1e-12)
@@ -224,7 +225,7 @@ def test_gaussian_poincare_constant_for_normal_inputs():
     from marv_jax.studies import worst_case
 
     c = config.load_campaign(QUICKSTART, [_NORMALS])
-    box = worst_case.build_box(worst_case.Plant(c))
+    box = worst_case.build_box(Problem(c))
     names, lo, hi, span, _ = dgsm.dgsm_inputs(worst_case.Search(c))
     coef = np.array([1e-3, 0.05, 2.0])
     u = dgsm.dgsm_points(box, _NORMAL_N, seed=5)

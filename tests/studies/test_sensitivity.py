@@ -160,14 +160,3 @@ def test_sobol_bad_input_is_exit_2(tmp_path, capsys, extra):
     assert cli.main(argv) == 2
     assert "marv: error:" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
-
-
-def test_rows_from_values_equal_the_campaign_rows(engine):
-    """The Sobol' path is the campaign's engine: the sampler's own values through
-    ``compute_rows_from_values`` give bitwise the rows of ``compute_rows`` (same cached kernel)."""
-    from marv_jax.engine import kernel
-    c = config.load_campaign(QUICKSTART, [DISPERSIONS, *SHORT, "samples=8"])
-    ids = np.arange(8)
-    ref = kernel.compute_rows(c, ids, chunk_size=20)
-    got = kernel.compute_rows_from_values(c, Sampler(c).values(ids), chunk_size=20)
-    pd.testing.assert_frame_equal(got, ref)

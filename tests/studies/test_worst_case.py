@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from marv_jax.engine import kernel
+from marv_jax.engine.problem import Problem
 from marv_jax.scenario import config
 from marv_jax.studies import worst_case
 
@@ -42,7 +42,7 @@ def search(short_campaign):
 
 def test_box_covers_the_dispersions(search):
     box = search.box
-    assert box.n_coords == len(search.plant.sampler.dims)  # every entry here is bounded
+    assert box.n_coords == len(search.problem.dims)  # every entry here is bounded
     i = box.paths.index("aero.cy_alpha")
     assert (box.lo[i], box.hi[i]) == pytest.approx((1.94 * 0.7, 1.94 * 1.3))
     j = box.paths.index("wind.azimuth_deg")
@@ -74,7 +74,7 @@ _SLOPE_H, _SLOPE_RTOL = 1e-5, 1e-5
 @pytest.fixture(scope="module")
 def mixed_box():
     c = config.load_campaign(ROOT / "campaigns/paper_dispersion_grouped.yaml", [_MIXED])
-    return c, worst_case.build_box(worst_case.Plant(c))
+    return c, worst_case.build_box(Problem(c))
 
 
 def _rows(box, n, seed=0, lo=0.0, hi=1.0):
@@ -229,12 +229,12 @@ def test_gradient_matches_central_differences(search):
 def test_worst_case_beats_monte_carlo(short_campaign, search, tmp_path):
     """From the worst of the first 32 samples, the ascent reaches at least the maximum of all
     2 000 Monte-Carlo samples of the same box."""
-    mc = kernel.compute_rows(short_campaign, np.arange(2000))
+    mc = Problem(short_campaign).rows(np.arange(2000))
     mc_max = float(np.where(mc["status"] == "ok", mc["overshoot_pct"], np.inf).max())
     res = worst_case.search_worst_case(short_campaign, "overshoot_pct", mc_rows=mc.head(32),
                                        starts=_STARTS, iterations=3, search=search)
     assert res["inside_box"]
-    box = worst_case.build_box(worst_case.Plant(short_campaign))
+    box = worst_case.build_box(Problem(short_campaign))
     for j, path in enumerate(box.paths):
         assert box.lo[j] - 1e-12 <= res["parameters"][path] <= box.hi[j] + 1e-12, path
     # the answer is a point the sampler draws: its values are the sampler's at its u
