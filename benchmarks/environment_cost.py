@@ -53,6 +53,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from marv_jax.engine import kernel
+    from marv_jax.engine.problem import Problem
     from marv_jax.scenario import config
     from marv_jax.store import layout
 
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     kernels, compile_s, inputs = {}, {}, {}
     for name, path in campaigns.items():
         c = layout.resolve(config.load_campaign(ROOT / path, sets))
-        plant = kernel.Plant(c)
+        plant = Problem(c)
         devs = kernel.select_devices(None)
         kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
         compile_s[name] = kern.compile_s

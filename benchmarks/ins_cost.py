@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from marv_jax.engine import campaign, kernel
+from marv_jax.engine.problem import Problem
 from marv_jax.scenario import config
 
 DUR = sys.argv[1] if len(sys.argv) > 1 else "3.0"
@@ -26,7 +27,7 @@ setup = {}
 for name, sets in variants.items():
     c = config.load_campaign("campaigns/quickstart.yaml", sets)
     devs = kernel.select_devices(None)
-    plant = kernel.Plant(c)
+    plant = Problem(c)
     t0 = time.perf_counter()
     kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
     frame = campaign.chunk_frame(c, plant, kern, 0)  # warm

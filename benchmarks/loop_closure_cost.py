@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main(argv=None) -> None:
     from marv_jax.engine import campaign, kernel
+    from marv_jax.engine.problem import Problem
     from marv_jax.scenario import config
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -44,7 +45,7 @@ def main(argv=None) -> None:
     for name, sets in variants.items():
         c = config.load_campaign(ROOT / "campaigns" / "paper_continuous.yaml", sets)
         devs = kernel.select_devices(None)
-        plant = kernel.Plant(c)
+        plant = Problem(c)
         t0 = time.perf_counter()
         kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
         frame = campaign.chunk_frame(c, plant, kern, 0)

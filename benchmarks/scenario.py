@@ -28,6 +28,7 @@ import numpy as np
 
 import marv_jax  # noqa: F401  (float64 on)
 from marv_jax.engine import kernel
+from marv_jax.engine.problem import Problem
 from marv_jax.scenario import config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,21 +62,21 @@ def campaign_config(*, precision: str = "float64", steps: int = FULL_STEPS,
     return c
 
 
-def plant(**kw) -> kernel.Plant:
-    return kernel.Plant(campaign_config(**kw))
+def plant(**kw) -> Problem:
+    return Problem(campaign_config(**kw))
 
 
-def host_params(pl: kernel.Plant, n: int, start: int = 0):
+def host_params(pl: Problem, n: int, start: int = 0):
     """Params of samples start … start+n−1 with NumPy leaves (for the baselines and checks)."""
     ids = np.arange(start, start + n, dtype=np.int64)
     return pl.params(pl.leaves(pl.sampler.values(ids)))
 
 
-def values(pl: kernel.Plant, n: int, start: int = 0):
+def values(pl: Problem, n: int, start: int = 0):
     return pl.sampler.values(np.arange(start, start + n, dtype=np.int64))
 
 
-def engine_final(pl: kernel.Plant, n: int):
+def engine_final(pl: Problem, n: int):
     """The engine on the first ``n`` samples, as ``marv run`` computes them (the campaign's
     batched ``simulate.run``, with a one-block history to read the final state) →
     (final state (n, 20) in State ravel order, final t_cmd (n,), metrics, status)."""
@@ -91,14 +92,14 @@ def engine_final(pl: kernel.Plant, n: int):
     return flat, metrics, status
 
 
-def sweep_kernel(pl: kernel.Plant, batch: int, devices=None):
+def sweep_kernel(pl: Problem, batch: int, devices=None):
     """The compiled campaign kernel (``marv run``'s) for this plant and batch, on every local
     device by default (as ``marv run``)."""
     devs = list(devices) if devices is not None else kernel.select_devices()
     return kernel.get_kernel(pl, kernel.kernel_batch(batch, len(devs)), devs)
 
 
-def sweep(pl: kernel.Plant, kern, n: int, chunk: int):
+def sweep(pl: Problem, kern, n: int, chunk: int):
     """``marv run``'s sweep of ``n`` samples in chunks (chunk k+1 dispatched before chunk k is
     fetched), no files → (metrics dict of arrays (n,), status (n,))."""
     starts = list(range(0, n, chunk))

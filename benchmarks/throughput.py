@@ -5,7 +5,7 @@
 Runs the scenario of ``benchmarks/scenario.py`` (paper_nominal closed loop, trimmed start at
 36 km, 200 kPa trigger, 3 s = 3000 RK4 steps of 1 ms, four dispersed parameters) through
 
-1. the engine as ``marv run`` uses it: ``marv_jax.engine.campaign``'s compiled kernel (``Plant``,
+1. the engine as ``marv run`` uses it: ``marv_jax.engine.campaign``'s compiled kernel (``Problem``,
    ``get_kernel``) on one XLA host device per core, swept over the samples in chunks of
    ``CHUNK`` (the campaign default, 1024;
    chunk k+1 dispatched before k is fetched), float64 and float32;

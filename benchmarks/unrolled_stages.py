@@ -8,7 +8,7 @@ unrolled (4) it ran ≈ 1.3× faster but XLA:CPU then compiled the step differen
 batch sizes, so a sample's metrics changed in the last bits with the chunk size — against the
 bitwise promise — and its compile took 11–19 s. With the persistent cache the compile is paid
 once per campaign shape, so this measures, on one device and the campaign's own plant
-(``engine.kernel.Plant``, the same vmap as ``batched_run``):
+(``engine.problem.Problem``, the same vmap as ``batched_run``):
 
 1. the compile of each variant with an empty cache folder (miss) and again from it (hit);
 2. the sweep's time per sample-step at ``--samples`` (one batch), alternating the variants
@@ -78,13 +78,13 @@ def main(argv=None) -> int:
     import numpy as np
 
     from marv_jax.engine import cache
-    from marv_jax.engine.kernel import Plant
+    from marv_jax.engine.problem import Problem
     from marv_jax.scenario import config
 
     cache.ensure_configured()
     c = config.load_campaign(args.campaign, [f"sim.duration_s={args.duration}",
                                              f"samples={max(args.samples, 64)}"])
-    plant = Plant(c)
+    plant = Problem(c)
     n_steps = c.sim.n_steps
     load0 = os.getloadavg()
     out = {"date": time.strftime("%Y-%m-%dT%H:%M:%S"), "campaign": c.name,
