@@ -50,7 +50,7 @@ from marv_jax.engine.kernel import (
     kernel_cached,
     select_devices,
 )
-from marv_jax.engine.problem import Problem, rerun_samples
+from marv_jax.engine.problem import Problem
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
 from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
@@ -640,7 +640,7 @@ def write_histories(c, out_dir: str | Path) -> bool:
     unique = sorted({sid for sid, _ in picks})
     by_id = {}
     full = pd.read_parquet(out / "runs").set_index("sample_id")
-    for sid, row, traj in rerun_samples(c, unique, hcfg.save_every):
+    for sid, row, traj in Problem(c).histories(unique, hcfg.save_every):
         by_id[sid] = traj
         bad = [m for m in METRIC_COLUMNS if not _same(row[m], full.loc[sid, m])]
         if c.sim.early_exit and full.loc[sid, "status"] != Status.OK:

@@ -375,18 +375,18 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
 
 def compute_rows(c, ids, *, devices=None, chunk_size: int | None = None) -> pd.DataFrame:
     """Rows of the sample ids ``ids`` in memory: ``engine.problem.Problem(c).rows(ids)``."""
-    from marv_jax.engine import problem
+    from marv_jax.engine.problem import Problem
 
-    return problem.compute_rows(c, ids, devices=devices, chunk_size=chunk_size)
+    return Problem(c).rows(ids, devices=devices, chunk_size=chunk_size)
 
 
 def compute_rows_from_values(c, values: dict, *, devices=None,
                              chunk_size: int | None = None) -> pd.DataFrame:
     """Rows of arbitrary points (``sample_id`` = index):
     ``engine.problem.Problem(c).rows(values=values)``."""
-    from marv_jax.engine import problem
+    from marv_jax.engine.problem import Problem
 
-    return problem.compute_rows_from_values(c, values, devices=devices, chunk_size=chunk_size)
+    return Problem(c).rows(values=values, devices=devices, chunk_size=chunk_size)
 
 
 # --- single-sample re-runs and the history kernel ------------------------------------------------
@@ -394,9 +394,9 @@ def compute_rows_from_values(c, values: dict, *, devices=None,
 def rerun_samples(c, ids, save_every: int):
     """Single-sample re-runs with histories: ``engine.problem.Problem(c).histories(ids,
     save_every)``. Yields (sample_id, row dict, trajectory DataFrame)."""
-    from marv_jax.engine import problem
+    from marv_jax.engine.problem import Problem
 
-    return problem.rerun_samples(c, ids, save_every)
+    return Problem(c).histories(ids, save_every)
 
 
 __all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batch",

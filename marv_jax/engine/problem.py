@@ -240,24 +240,6 @@ class Problem(Plant):
                 yield int(sid), frame.iloc[lane].to_dict(), io.trajectory_frame(lane_hist, t)
 
 
-# the library's shorthands (``kernel.compute_rows`` & co. call these)
-
-def compute_rows(c, ids, *, devices=None, chunk_size: int | None = None) -> pd.DataFrame:
-    """``Problem(c).rows(ids)``: rows of the sample ids ``ids`` in memory."""
-    return Problem(c).rows(ids, devices=devices, chunk_size=chunk_size)
-
-
-def compute_rows_from_values(c, values: dict, *, devices=None,
-                             chunk_size: int | None = None) -> pd.DataFrame:
-    """``Problem(c).rows(values=values)``: rows of arbitrary points (sample_id = index)."""
-    return Problem(c).rows(values=values, devices=devices, chunk_size=chunk_size)
-
-
-def rerun_samples(c, ids, save_every: int):
-    """``Problem(c).histories(ids, save_every)``."""
-    return Problem(c).histories(ids, save_every)
-
-
 def rerun_sample(c, sample_id: int, save_every: int | None = None):
     """One sample's row (dict) and full history (DataFrame), a history every ``save_every``
     steps (default ``sim.save_every``); its metrics equal the sample's campaign row bitwise."""
@@ -270,5 +252,4 @@ def rerun_sample(c, sample_id: int, save_every: int | None = None):
     return row, traj
 
 
-__all__ = ["Problem", "Batch", "compute_rows", "compute_rows_from_values", "rerun_samples",
-           "rerun_sample"]
+__all__ = ["Problem", "Batch", "rerun_sample"]

@@ -26,6 +26,7 @@ from support import TINY, assert_rows_equal, marv, read_rows, tiny, write_yaml
 
 from marv_jax import cli
 from marv_jax.engine import campaign, kernel, sampling
+from marv_jax.engine.problem import Problem
 from marv_jax.numerics.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
@@ -767,13 +768,13 @@ def test_a_history_rerun_that_differs_says_by_how_much(ref, work, monkeypatch):
 
     out = work["root"] / "hist_differs"
     shutil.copytree(ref["out"] / "runs", out / "runs")
-    real = campaign.rerun_samples
+    real = Problem.histories
 
-    def nudged(c, ids, save_every):
-        for sid, row, traj in real(c, ids, save_every):
+    def nudged(self, ids, save_every=None):
+        for sid, row, traj in real(self, ids, save_every):
             yield sid, {**row, "overshoot_pct": row["overshoot_pct"] + 1e-9}, traj
 
-    monkeypatch.setattr(campaign, "rerun_samples", nudged)
+    monkeypatch.setattr(Problem, "histories", nudged)
     with pytest.warns(RuntimeWarning, match=r"in 1 metric\(s\): overshoot_pct: row [-0-9.e]+, "
                       r"re-run [-0-9.e]+ \(Δ 1e-09, relative"):
         campaign.write_histories(ref["campaign"], out)
