@@ -107,18 +107,23 @@ class Problem(Plant):
 
     # --- YAML → SI: the dispersed leaves ------------------------------------------------------
 
-    def leaves(self, values: dict[str, np.ndarray], ids=None) -> list[np.ndarray]:
+    def leaves(self, values: dict[str, np.ndarray], ids=None, *, keys=None
+               ) -> list[np.ndarray]:
         """The dispersed leaves of points ``values`` (path → (n,) YAML units): SI arrays of the
         plant's dtype, path values divided by their factor (``config.param_attr_path``; the
-        only place the engine converts), then, when the air is random, the samples' keys
-        (uint32 (n, 2): fold_in(key(seed), id)) of the ids ``ids`` (for points that are not the
+        only place the engine converts), then, when the air is random, the points' keys
+        (uint32 (n, 2)): ``keys`` when given (another air than the samples': e.g. a noise
+        seed's), else fold_in(key(seed), id) of the ids ``ids`` (for points that are not the
         campaign's samples, their index)."""
         out = [(np.asarray(values[p], dtype=np.float64) / factor).astype(self.np_dtype)
                for p, factor in zip(self.paths, self.factors, strict=True)]
         if self.random:
-            if ids is None:
+            if keys is not None:
+                out.append(np.asarray(keys, dtype=np.uint32))
+            elif ids is None:
                 raise ValueError("a campaign with a random environment needs the sample ids")
-            out.append(sample_keys(self.campaign.seed, ids))
+            else:
+                out.append(sample_keys(self.campaign.seed, ids))
         return out
 
     def leaves_jnp(self, x) -> list[jax.Array]:

@@ -105,6 +105,23 @@ def test_leaves_are_the_values_in_si_and_params_set_them(problem):
         assert float(got) == values[path][2] / factor, path
 
 
+def test_a_random_air_takes_the_ids_keys_or_the_keys_given():
+    # With turbulence the air is random: the last leaf is each point's key, fold_in(key(seed),
+    # id) of its id by default, or the keys given (a noise seed's air); no ids, no keys: refused.
+    p = Problem(config.campaign_from_dict(tiny(turbulence={"intensity": "light"})))
+    assert p.random
+    ids = np.array([4, 0, 9])
+    values = p.values(ids)
+    got = p.leaves(values, ids)
+    assert len(got) == len(p.paths) + 1
+    np.testing.assert_array_equal(got[-1], np.stack([config.sample_key_data(p.campaign.seed, i)
+                                                     for i in ids]))
+    keys = np.arange(6, dtype=np.uint32).reshape(3, 2)
+    np.testing.assert_array_equal(p.leaves(values, keys=keys)[-1], keys)
+    with pytest.raises(ValueError, match="sample ids"):
+        p.leaves(values)
+
+
 def test_points_need_every_path(problem):
     values = problem.values(np.arange(3))
     with pytest.raises(ValueError, match="no values for"):
