@@ -16,11 +16,11 @@ studies, which drive the engine, on top)::
 
 Checked: no circle among module-level imports; no import (module level or inside a function)
 from a floor to a higher one; the analysis imports neither the engine, the model (but its row
-schema) nor the studies, anywhere; the store, the analysis, the schema, the parameter types and the command
-line stay JAX-free at import; the tests mirror the packages; a package split by concept
-(``scenario.config``, ``studies.rare``) is modules that follow the import order its docstring
-gives, none over ``MAX_MODULE_LINES`` lines, with no circle among them, function-level imports
-included.
+schema) nor the studies, anywhere; the store, the analysis, the schema, the parameter types
+and the command line stay JAX-free at import; the tests mirror the packages; a package split
+by concept (``scenario.config``, ``studies.rare``) is modules that follow the import order its
+docstring gives, none over ``MAX_MODULE_LINES`` lines, with no circle among them,
+function-level imports included.
 """
 
 from __future__ import annotations
