@@ -35,16 +35,17 @@ from marv_jax.store.results import failed_mask
 
 
 def _air_plant(c, n_wind: int, n_density: int):
-    """The campaign's ``Plant`` whose runs take their layered profiles' standard normals as
-    batched leaves (``Draws`` with ``normals`` set: (n_wind, 2) and (n_density,) per run, after
-    the dispersed leaves and the key) instead of drawing them from the key."""
+    """The campaign's ``engine.problem.Problem`` whose runs take their layered profiles'
+    standard normals as batched leaves (``Draws`` with ``normals`` set: (n_wind, 2) and
+    (n_density,) per run, after the dispersed leaves and the key) instead of drawing them from
+    the key."""
     import jax
 
-    from marv_jax.engine import kernel
+    from marv_jax.engine.problem import Problem
     from marv_jax.model.types import Draws
     from marv_jax.scenario import config
 
-    class AirPlant(kernel.Plant):
+    class AirPlant(Problem):
         def __init__(self, c):
             super().__init__(c)
             z = Draws(np.zeros((n_wind, 2), self.np_dtype), np.zeros((n_density,), self.np_dtype),
@@ -69,8 +70,9 @@ class CampaignProblem:
 
     Coordinates: one per dispersion entry that is not ``fixed`` (a group is one coordinate), in
     list order (``names``). A point u (N, d) → uniforms Φ(u) (clipped to [2⁻⁵³, 1 − 2⁻⁵³]) →
-    ``sampling.inverse_cdf`` → the input columns of ``kernel.rows_frame`` → the campaign's own
-    compiled kernel (``kernel.get_kernel``, one program for every call, batches padded to it).
+    ``sampling.inverse_cdf`` → the input columns → the leaves (``Problem.leaves``: YAML → SI,
+    the noise seeds' keys) → the campaign's own compiled kernel (``Problem.kernel``, one
+    program for every call, batches padded to it) → its rows (``kernel.rows_frame``).
 
     **The air's coordinates** (``air``, where the wind or the density is layered): then the
     standard normals ε of the layered profiles (the innovations of their Gauss–Markov sequences,
@@ -89,6 +91,7 @@ class CampaignProblem:
     def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None,
                  air: bool = True):
         from marv_jax.engine import kernel
+        from marv_jax.engine.problem import Problem
         from marv_jax.model import wind
         from marv_jax.model.columns import METRIC_COLUMNS
 
@@ -101,8 +104,8 @@ class CampaignProblem:
                               "distribution; rare events need mc (lhs/sobol: their marginals)")
         self.campaign = c
         self.metric = metric
-        self.plant = kernel.Plant(c)
-        self.dims = self.plant.sampler.dims
+        self.plant = Problem(c)
+        self.dims = self.plant.dims
         self.coords = [d for d in self.dims if d.entry.dist != "fixed"]
         if not self.coords:
             raise ConfigError(f"{c.name}: no dispersed input: nothing to sample")
@@ -123,7 +126,7 @@ class CampaignProblem:
         self.batch = kernel.kernel_batch(batch, len(self.devs))
         self.run_plant = (_air_plant(c, self.n_wind, self.n_density) if self.air
                           else self.plant)
-        self.kern = kernel.get_kernel(self.run_plant, self.batch, self.devs)
+        self.kern = self.run_plant.kernel(self.batch, self.devs)
         self.runs = 0
         self.seconds = 0.0
 
@@ -154,7 +157,7 @@ class CampaignProblem:
 
     def values(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Input columns (``Sampler.columns``, YAML units) of the points u (N, d)."""
-        return self.plant.sampler.values_at(self.uniforms(u))
+        return self.plant.values_at(self.uniforms(u))
 
     def rows(self, u: np.ndarray, noise: np.ndarray) -> pd.DataFrame:
         """The campaign rows of the points (``sample_id`` = index in the call) with
@@ -170,10 +173,8 @@ class CampaignProblem:
             part = np.arange(a, min(a + self.batch, len(u)))
             padded = kernel.pad_ids(part, self.batch)
             vals = self.values(u[padded])
-            leaves = [(np.asarray(vals[p], dtype=np.float64) / f).astype(self.plant.np_dtype)
-                      for p, (_, f) in zip(self.plant.paths, self.plant.attrs, strict=True)]
-            if self.plant.random:
-                leaves.append(noise_keys(noise[padded]))
+            keys = noise_keys(noise[padded]) if self.plant.random else None
+            leaves = self.plant.leaves(vals, keys=keys)
             if self.air:
                 leaves.extend(z.astype(self.plant.np_dtype) for z in self.air_normals(u[padded]))
             metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.run_plant,

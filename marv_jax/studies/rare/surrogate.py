@@ -49,13 +49,12 @@ class CampaignSurrogate:
         self.column = {path: j for j, path in enumerate(plant.paths)}
         smooth = worst_case.smooth_params(plant.nominal)
         key = noise_keys([noise_seed])[0] if plant.random else None
-        factors = [f for _, f in plant.attrs]
-        n_x, remat = len(factors), problem.campaign.sim.n_steps > 5000
+        n_x, remat = len(plant.paths), problem.campaign.sim.n_steps > 5000
 
         def surrogate(xz):
             """The surrogate at the path values (YAML units) and the air's ε, ``xz`` (paths +
             air,)."""
-            leaves = [xz[j] / factors[j] for j in range(n_x)]
+            leaves = plant.leaves_jnp(xz[:n_x])
             if key is not None:
                 leaves.append(jnp.asarray(key))
             p = plant.params(leaves, smooth)
