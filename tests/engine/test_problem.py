@@ -197,3 +197,42 @@ def test_a_grid_problem_runs_its_cells(tmp_path):
     out = tmp_path / "grid"
     assert campaign.run_campaign(c, out, quiet=True, histories=False).complete
     assert_rows_equal(rows, read_rows(out))
+
+
+# The digests of the quickstart's first 8 rows (its full flights) and sample 3's history (every
+# 50th step), computed on 2026-12-24 at 6b412f7 — before the Problem seam, the config and rare
+# packages and the moved modules — with the same code as below: they are pinned so that a
+# refactor that moves a row or a history by one bit fails here.
+_QUICKSTART_ROWS = "a3a7757100e766e06e01f3a753bef8fd5ef4d1bf32dbca6dcf1999aeea3b3fc9"
+_QUICKSTART_HISTORY = "4341308723a401c225708344b54fd56333d3e3aa483b4295888b402e663b4816"
+_QUICKSTART_HASH = "1d3fc1c4318468769f0d340c63e97ff2aabadbcd4c2093087995f91376df5390"
+
+
+def _digest(df: pd.DataFrame) -> str:
+    """sha256 of a frame's columns (sorted by name): numbers as float64/int64 bytes, the rest as
+    text."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for col in sorted(df.columns):
+        h.update(col.encode())
+        v = df[col].to_numpy()
+        if v.dtype.kind in "fiub":
+            v = v.astype(np.float64 if v.dtype.kind == "f" else np.int64)
+            h.update(np.ascontiguousarray(v).tobytes())
+        else:
+            h.update("\x00".join(map(str, v)).encode())
+    return h.hexdigest()
+
+
+@pytest.mark.slow
+def test_the_quickstart_rows_and_history_are_those_before_the_refactor():
+    from marv_jax.engine import kernel, problem
+    from marv_jax.store import layout
+
+    c = config.load_campaign("campaigns/quickstart.yaml", ["samples=8", "chunk_size=8"])
+    assert layout.config_hash(c) == _QUICKSTART_HASH
+    rows = kernel.compute_rows(c, np.arange(8), devices=1)
+    assert _digest(rows.sort_values("sample_id").reset_index(drop=True)) == _QUICKSTART_ROWS
+    _, traj = problem.rerun_sample(c, 3, 50)
+    assert _digest(traj.reset_index(drop=True)) == _QUICKSTART_HISTORY
