@@ -28,8 +28,9 @@ One concept a module. Each imports only modules above it in this list, never thi
                      load_campaign)                                         ← all but units
     cases            a scenario file's ``cases:`` (load_cases)
                                                          ← errors, yamlio, schema, load
-    params           validated scenario → Params: YAML → SI in exactly one place (to_params,
-                     param_attr_path)                        ← units, schema, dispersions
+    params           validated scenario → Params: YAML → SI of a scenario (to_params) and
+                     each dispersed path's factor (param_attr_path, applied to a batch by
+                     engine.problem.Problem.leaves)          ← units, schema, dispersions
 
 The circle a split by the old file's sections makes is avoided so: the dispersion's range,
 which the scenario's checks need, sits below them (``dispersions``), not in the campaign; the key
