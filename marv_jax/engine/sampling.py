@@ -25,14 +25,15 @@ u[i, d] ∈ [0, 1) per dimension and each distribution maps it through its inver
   draws of the other dispersions, and sample i depends on (seed, i) only: a grid campaign grows
   in place by whole repeats, like an mc one.
 
-Inverse CDFs (values in YAML units): uniform low + u (high − low); normal mean + std Φ⁻¹(u),
+Inverse CDFs (values in YAML units; each dispersion class's ``inverse_cdf``,
+``scenario.config.dispersions``): uniform low + u (high − low); normal mean + std Φ⁻¹(u),
 truncated ones by Φ⁻¹(Φ(a) + u (Φ(b) − Φ(a))) with u kept inside [2⁻⁵³, 1 − 2⁻⁵³]; relative
 nominal · (1 + s · pct/100) with s = 2u − 1 (shape uniform) or s = z/3, z a standard normal
 truncated to ±3 (shape normal: 1σ = pct/3, so the range is ±pct for both shapes); choice
 and grid values[⌊u · n⌋]; fixed its value. All mapping is elementwise float64 numpy, so a
 sample's values do not depend on which other samples are computed with it. ``values_at(u)`` is
 the one map from uniforms to values (the gradient studies search and differentiate in u
-through it); ``inverse_cdf_slope`` is its analytic derivative dx/du.
+through it); the entry's ``inverse_cdf_slope`` is its analytic derivative dx/du.
 """
 
 from __future__ import annotations
@@ -48,8 +49,6 @@ import numpy as np
 
 from marv_jax.scenario import config
 from marv_jax.scenario.config import SamplerKind
-
-_U_EPS = 2.0**-53
 
 
 @dataclass(frozen=True)
@@ -133,96 +132,6 @@ def qmc_design(sampler: str, seed: int, samples: int, n_dims: int) -> np.ndarray
     return design
 
 
-def _z_bounds(entry) -> tuple[float, float]:
-    """A ``normal`` entry's truncation in standard units: (−∞, ∞) untruncated, ±k for
-    ``truncate: k``, ((lo − mean)/std, (hi − mean)/std) for ``truncate: [lo, hi]``."""
-    if entry.truncate is None:
-        return -np.inf, np.inf
-    if isinstance(entry.truncate, tuple):
-        lo, hi = entry.truncate
-        return (lo - entry.mean) / entry.std, (hi - entry.mean) / entry.std
-    return -entry.truncate, entry.truncate
-
-
-def _normal(u, lo_z=-np.inf, hi_z=np.inf):
-    from scipy import special
-
-    u = np.clip(u, _U_EPS, 1.0 - _U_EPS)
-    if np.isinf(lo_z) and np.isinf(hi_z):
-        return special.ndtri(u)
-    pa, pb = special.ndtr(lo_z), special.ndtr(hi_z)
-    return np.clip(special.ndtri(pa + u * (pb - pa)), lo_z, hi_z)
-
-
-def inverse_cdf(entry, u: np.ndarray, nominal: float) -> np.ndarray:
-    """Map uniforms ``u`` through the inverse CDF of one dispersion → values in YAML units."""
-    u = np.asarray(u, dtype=np.float64)
-    dist = entry.dist
-    if dist == "uniform":
-        return entry.low + u * (entry.high - entry.low)
-    if dist == "normal":
-        if entry.std == 0.0:
-            return np.full_like(u, entry.mean)
-        value = entry.mean + entry.std * _normal(u, *_z_bounds(entry))
-        if isinstance(entry.truncate, tuple):
-            value = np.clip(value, *entry.truncate)
-        return value
-    if dist == "relative":
-        s = 2.0 * u - 1.0 if entry.shape == "uniform" else _normal(u, -3.0, 3.0) / 3.0
-        return nominal * (1.0 + s * (entry.pct / 100.0))
-    if dist in ("choice", "grid"):
-        values = np.asarray(entry.values, dtype=np.float64)
-        idx = np.minimum((u * len(values)).astype(np.int64), len(values) - 1)
-        return values[idx]
-    if dist == "fixed":
-        return np.full_like(u, entry.value)
-    raise ValueError(f"unknown distribution {dist!r}")
-
-
-def _normal_slope(u, lo_z=-np.inf, hi_z=np.inf):
-    """dz/du of :func:`_normal` (the map inside its clip of u): 1/φ(z), times Φ(b) − Φ(a) when
-    truncated to [a, b]."""
-    from scipy import special
-
-    u = np.clip(u, _U_EPS, 1.0 - _U_EPS)
-    if np.isinf(lo_z) and np.isinf(hi_z):
-        z, mass = special.ndtri(u), 1.0
-    else:
-        pa, pb = special.ndtr(lo_z), special.ndtr(hi_z)
-        z, mass = np.clip(special.ndtri(pa + u * (pb - pa)), lo_z, hi_z), pb - pa
-    return mass * math.sqrt(2.0 * math.pi) * np.exp(0.5 * z * z)
-
-
-def inverse_cdf_slope(entry, u: np.ndarray, nominal: float) -> np.ndarray:
-    """d/du of :func:`inverse_cdf` (YAML units per unit u), analytic, at the same ``u``: the
-    span of a uniform, σ/φ(z) for a normal (× Φ(b) − Φ(a) when truncated), the relative
-    factor's nominal · pct/100 · ds/du; 0 for choice, grid and fixed entries (steps, no
-    slope). The gradient search's chain rule (``studies.worst_case``) multiplies by it."""
-    u = np.asarray(u, dtype=np.float64)
-    dist = entry.dist
-    if dist == "uniform":
-        return np.full_like(u, entry.high - entry.low)
-    if dist == "normal":
-        if entry.std == 0.0:
-            return np.zeros_like(u)
-        return entry.std * _normal_slope(u, *_z_bounds(entry))
-    if dist == "relative":
-        ds = np.full_like(u, 2.0) if entry.shape == "uniform" else _normal_slope(u, -3.0,
-                                                                                  3.0) / 3.0
-        return nominal * (entry.pct / 100.0) * ds
-    if dist in ("choice", "grid", "fixed"):
-        return np.zeros_like(u)
-    raise ValueError(f"unknown distribution {dist!r}")
-
-
-def group_factor(entry, u: np.ndarray) -> np.ndarray:
-    """The value a group's column holds: the shared factor (1 + s·pct/100) of a relative group,
-    the shared value otherwise."""
-    if entry.dist == "relative":
-        return inverse_cdf(entry, u, 1.0)
-    return inverse_cdf(entry, u, 0.0)
-
-
 def grid_axes(dims: list[Dimension]) -> list[Dimension]:
     """The axes of a grid design: the ``dist: grid`` dimensions, in list order."""
     return [d for d in dims if d.entry.dist == "grid"]
@@ -289,12 +198,12 @@ class Sampler:
         groups: dict[str, np.ndarray] = {}
         for d in self.dims:
             for path, nominal in zip(d.paths, d.nominal, strict=True):
-                out[path] = inverse_cdf(d.entry, u[:, d.index], nominal)
+                out[path] = d.entry.inverse_cdf(u[:, d.index], nominal)
             if d.group_column:
-                groups[d.group_column] = group_factor(d.entry, u[:, d.index])
+                groups[d.group_column] = d.entry.group_factor(u[:, d.index])
         out.update(groups)
         return out
 
 
-__all__ = ["Sampler", "Dimension", "dimensions", "mc_uniforms", "qmc_design", "inverse_cdf",
-           "inverse_cdf_slope", "group_factor", "grid_axes", "grid_indices"]
+__all__ = ["Sampler", "Dimension", "dimensions", "mc_uniforms", "qmc_design", "grid_axes",
+           "grid_indices"]

@@ -45,7 +45,6 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from marv_jax.engine import sampling
 from marv_jax.engine.problem import Problem
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout
@@ -189,9 +188,9 @@ def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, 
     for k, d in enumerate(box.dims):
         ends = np.array([box.u_lo[k], box.u_hi[k]])
         if d.group_column:
-            x = sampling.group_factor(d.entry, ends)
+            x = d.entry.group_factor(ends)
         else:
-            x = sampling.inverse_cdf(d.entry, ends, d.nominal[0])
+            x = d.entry.inverse_cdf(ends, d.nominal[0])
         lo[k], hi[k] = float(np.min(x)), float(np.max(x))
         if (box.u_lo[k], box.u_hi[k]) != (0.0, 1.0):
             notes.append(f"{names[k]}: an untruncated normal; its u is uniform on "
@@ -216,7 +215,7 @@ def gaussian_coordinates(box, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For the Gaussian Poincaré constant of :func:`dgsm_indices`: σ (D,) of each coordinate's
     variable — a ``normal`` entry's value (σ = std), a ``relative`` entry of normal shape by its
     factor 1 + s·pct/100 (σ = pct/300: s is N(0, 1/3²) cut at ±1) — NaN for the others; and
-    its slope d(variable)/du (N, D) at the points ``u`` (N, D) (``sampling.inverse_cdf_slope``;
+    its slope d(variable)/du (N, D) at the points ``u`` (N, D) (the entry's ``inverse_cdf_slope``;
     a linear change of variable leaves σ² E[(∂f/∂x)²] unchanged)."""
     u = np.atleast_2d(np.asarray(u, dtype=np.float64))
     sigma = np.full(box.n_coords, np.nan)
@@ -227,10 +226,10 @@ def gaussian_coordinates(box, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             continue
         if e.dist == "normal":
             sigma[k] = e.std
-            slope[:, k] = sampling.inverse_cdf_slope(e, u[:, k], d.nominal[0])
+            slope[:, k] = e.inverse_cdf_slope(u[:, k], d.nominal[0])
         else:
             sigma[k] = e.pct / 300.0
-            slope[:, k] = sampling.inverse_cdf_slope(e, u[:, k], 1.0)
+            slope[:, k] = e.inverse_cdf_slope(u[:, k], 1.0)
     return sigma, slope
 
 

@@ -4,7 +4,7 @@ Design. Every entry of the campaign's ``dispersions`` is one sampling dimension 
 the unit hypercube of the analysis is the sampler's: SALib's Saltelli/Sobol' design
 (``SALib.sample.sobol.sample``, scrambled, ``calc_second_order=False``: N (D + 2) points for N
 base samples and D dimensions, N a power of two) gives u ∈ [0, 1)^D, and column d goes through
-the inverse CDF of dispersion d (``sampling.inverse_cdf``; a group's paths all take the same u,
+the inverse CDF of dispersion d (the entry's ``inverse_cdf``; a group's paths all take the same u,
 as in the sampler) — :func:`design_values` is ``Sampler.values`` with the design's u in place of
 the sampler's. The points run through the campaign's own compiled kernel
 (``kernel.compute_rows_from_values``, in chunks of ``chunk_size``); the campaign's ``seed``

@@ -12,7 +12,7 @@ truncation). An untruncated normal's u stays inside [Φ(−4), Φ(4)] (``U_TAIL`
 values are unbounded at u → 0, 1), so the box holds its mean ± 4σ, 1 − 6.3e-5 of its draws.
 ``choice``, ``grid`` and ``fixed`` entries are held at the value of the start point (the
 campaign's own draws). The gradient is ∂f/∂u = Σ_paths ∂f/∂x · dx/du, dx/du the inverse CDF's
-analytic slope (``sampling.inverse_cdf_slope``) computed on the host beside the values,
+analytic slope (the entry's ``inverse_cdf_slope``) computed on the host beside the values,
 contracted with ∂f/∂x inside the compiled function (:func:`chain_rule`).
 
 The metric is replaced by a smooth surrogate that ``jax.grad`` can differentiate through the
@@ -129,13 +129,13 @@ class Box:
 
     def jacobian(self, u: np.ndarray) -> np.ndarray:
         """∂x_j/∂u_k (…, n_coords, paths) at ``u`` (…, n_coords): the slope of each path's
-        inverse CDF (``sampling.inverse_cdf_slope``) in its own dimension's column, 0 elsewhere."""
+        inverse CDF (the entry's ``inverse_cdf_slope``) in its own dimension's column, 0
+        elsewhere."""
         u = np.asarray(u, dtype=np.float64)
         out = np.zeros(u.shape + (len(self.paths),))
         for k, d in enumerate(self.dims):
             for path, nominal in zip(d.paths, d.nominal, strict=True):
-                out[..., k, self.paths.index(path)] = sampling.inverse_cdf_slope(
-                    d.entry, u[..., k], nominal)
+                out[..., k, self.paths.index(path)] = d.entry.inverse_cdf_slope(u[..., k], nominal)
         return out
 
     def sample_coords(self, ids) -> np.ndarray:
@@ -153,7 +153,7 @@ def build_box(problem: Problem) -> Box:
     dims, u_lo, u_hi, names = [], [], [], []
     for d in sampler.dims:
         a, b = u_range(d.entry)
-        ends = [sampling.inverse_cdf(d.entry, np.array([a, b]), nom) for nom in d.nominal]
+        ends = [d.entry.inverse_cdf(np.array([a, b]), nom) for nom in d.nominal]
         if d.entry.dist in ("uniform", "normal", "relative") and all(e[1] != e[0]
                                                                        for e in ends):
             dims.append(d)

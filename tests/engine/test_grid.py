@@ -134,7 +134,7 @@ def test_grid_config_hash_leaves_the_sample_count_out():
     other["dispersions"][1] = dict(AXES[0], values=[30.0, 50.0, 81.0])
     assert layout.config_hash(config.campaign_from_dict(other)) != h
     d = config.campaign_from_dict(grid_campaign()).dispersions[1]
-    assert config.dispersion_range(d, 50.0) == (30.0, 80.0)
+    assert d.value_range(50.0) == (30.0, 80.0)
 
 
 def _axes_only(*entries) -> list:

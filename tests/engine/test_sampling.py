@@ -91,9 +91,9 @@ def test_group_shares_one_draw_and_distributions_map_as_documented():
     entry = config.campaign_from_dict(tiny(dispersions=[
         {"path": "vehicle.mass_kg", "dist": "normal", "mean": 900, "std": 10,
          "truncate": [890, 905]}])).dispersions[0]
-    x = sampling.inverse_cdf(entry, np.linspace(0, 1, 1001)[:-1], 900.0)
+    x = entry.inverse_cdf(np.linspace(0, 1, 1001)[:-1], 900.0)
     assert x.min() >= 890 and x.max() <= 905 and np.all(np.diff(x) >= 0)
     choice = config.campaign_from_dict(tiny(dispersions=[
         {"path": "wind.scale", "dist": "choice", "values": [0.0, 0.5, 1.0]}])).dispersions[0]
-    np.testing.assert_array_equal(sampling.inverse_cdf(choice, np.array([0, 0.34, 0.99]), 0.0),
+    np.testing.assert_array_equal(choice.inverse_cdf(np.array([0, 0.34, 0.99]), 0.0),
                                   [0.0, 0.5, 1.0])

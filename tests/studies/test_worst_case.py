@@ -138,7 +138,7 @@ def test_box_points_are_the_samplers_draws(mixed_box):
 
 
 def test_box_jacobian_matches_central_differences(mixed_box):
-    """∂x/∂u (``sampling.inverse_cdf_slope``, analytic) against central differences of the
+    """∂x/∂u (the entry's ``inverse_cdf_slope``, analytic) against central differences of the
     sampler's own map, for every kind of entry in the box."""
     _, box = mixed_box
     u = _rows(box, 16, seed=1, lo=0.02, hi=0.98)

@@ -17,7 +17,8 @@ One concept a module. Each imports only modules above it in this list, never thi
     yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set) ← errors
     schema           the scenario's pydantic models (Scenario), the domains (POSITIVE, …),
                      resolved_dict                                          ← units
-    dispersions      a campaign's dispersion entries, dispersion_range     ← units, errors
+    dispersions      a campaign's dispersion entries and their maps (inverse CDF, slope,
+                     range)                                                ← units, errors
     checks           the scenario's checks of several keys (scenario_problems, …)
                                                                             ← units, dispersions
     campaign         the campaign's schema (Campaign, SamplerKind, Precision, grid_cells)
@@ -80,7 +81,6 @@ from marv_jax.scenario.config.dispersions import (
     NormalDispersion,
     RelativeDispersion,
     UniformDispersion,
-    dispersion_range,
 )
 from marv_jax.scenario.config.errors import (
     ConfigError,
@@ -146,7 +146,6 @@ __all__ = [
     # dispersions
     "Dispersion", "UniformDispersion", "NormalDispersion", "RelativeDispersion",
     "ChoiceDispersion", "GridDispersion", "FixedDispersion", "DISTRIBUTIONS",
-    "dispersion_range",
     # the scenario's checks
     "GRID_TIMED", "scenario_problems", "handover_problems", "hardware_problems",
     "timing_problem", "flight_computer_problems", "ins_problems",

@@ -18,7 +18,7 @@ from marv_jax.scenario.config.checks import (
     scenario_problems,
     timing_problem,
 )
-from marv_jax.scenario.config.dispersions import clean_loc, dispersion_range
+from marv_jax.scenario.config.dispersions import clean_loc
 from marv_jax.scenario.config.errors import ConfigError, config_error
 from marv_jax.scenario.config.schema import NON_NEGATIVE, POSITIVE
 from marv_jax.scenario.config.units import nominal_value, unit_slip
@@ -60,7 +60,7 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
                                  f"'{path}' has nominal value 0: a relative dispersion of it "
                                  "does nothing (use uniform or normal)"))
                 continue
-            lo, hi = dispersion_range(d, nominal)
+            lo, hi = d.value_range(nominal)
             if (d.dist == "relative" and d.pct >= 100.0 and not d.allow_sign_change
                     and path not in POSITIVE and path not in NON_NEGATIVE):
                 problems.append((("dispersions", i, "pct"),
@@ -160,14 +160,14 @@ def _set_path(data: dict, path: str, value: float) -> None:
 
 def support_problems(data: dict, c) -> list[tuple[tuple, str]]:
     """A dispersion's values are validated as a fixed value is (docs/yaml.md): the campaign
-    with an entry's smallest values, then its largest (``dispersion_range``; a group's paths
+    with an entry's smallest values, then its largest (``value_range``; a group's paths
     together, as they are drawn), written as the base values of its paths — and the entry
     a ``fixed`` one at them — must pass every check of the scenario and the campaign (the
     other entries as they are). Each problem is located at the entry's range key."""
     problems: list[tuple[tuple, str]] = []
     for i, d in enumerate(c.dispersions):
         for end, pick in (("smallest", 0), ("largest", 1)):
-            values = {p: dispersion_range(d, nominal_value(c, p))[pick] for p in d.targets}
+            values = {p: d.value_range(nominal_value(c, p))[pick] for p in d.targets}
             if not all(math.isfinite(v) for v in values.values()):
                 continue  # an untruncated normal: no end to check
             sub = {k: v for k, v in data.items()}
@@ -207,7 +207,7 @@ def campaign_warnings(c) -> list[tuple[tuple, str]]:
     for i, d in enumerate(c.dispersions):
         for path in d.targets:
             nominal = nominal_value(c, path)
-            lo, hi = dispersion_range(d, nominal)
+            lo, hi = d.value_range(nominal)
             if d.dist != "relative" and (slip := unit_slip(path, lo, hi, nominal)):
                 out.append((("dispersions", i, _range_field(d, slip[0])), f"'{path}': {slip[1]}"))
             section = c

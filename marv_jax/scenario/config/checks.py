@@ -22,7 +22,6 @@ from marv_jax.model.types import (
     friction_stiffness_problem,
     spacing_problem,
 )
-from marv_jax.scenario.config.dispersions import dispersion_range
 from marv_jax.scenario.config.units import nominal_value, scalar_paths
 
 # Flight-computer paths whose values must fit the step grid (docs/model.md §7a).
@@ -101,7 +100,7 @@ def _extreme(sc, path: str, high: bool) -> float:
     value = nominal_value(sc, path)
     for d in getattr(sc, "dispersions", []):
         if path in d.targets:
-            lo, hi = dispersion_range(d, value)
+            lo, hi = d.value_range(value)
             return hi if high else lo
     return value
 

@@ -17,6 +17,12 @@ share ONE draw (``relative`` then scales every one by the same factor 1 + s·pct
 campaign (``campaign``). ``relative`` with ``shape: normal`` has 1σ = pct/3 and is truncated at
 ±3σ, so its range is exactly ±pct, like the uniform shape. Checks that need the scenario (nominal
 values, positivity) are ``campaign_checks``'.
+
+Each distribution owns its maps (the one place the distribution is switched on): ``inverse_cdf(u,
+nominal)`` (uniforms in [0, 1) → values in YAML units), its analytic slope ``inverse_cdf_slope``
+(dx/du, for the gradient studies' chain rule), ``value_range(nominal)`` (the smallest and largest
+value it can give) and ``group_factor(u)`` (what a group's column holds). numpy and scipy only:
+the schema stays JAX-free.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
+import numpy as np
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -32,6 +39,32 @@ from marv_jax.scenario.config.units import scalar_paths
 
 DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed", "grid")
 _FINITE = {"allow_inf_nan": False}
+U_EPS = 2.0**-53  # the uniforms are clipped to [U_EPS, 1 − U_EPS] before a normal's Φ⁻¹
+
+
+def _normal(u, lo_z=-np.inf, hi_z=np.inf):
+    """Φ⁻¹ of the uniforms ``u``, truncated to [lo_z, hi_z] (standard units)."""
+    from scipy import special
+
+    u = np.clip(u, U_EPS, 1.0 - U_EPS)
+    if np.isinf(lo_z) and np.isinf(hi_z):
+        return special.ndtri(u)
+    pa, pb = special.ndtr(lo_z), special.ndtr(hi_z)
+    return np.clip(special.ndtri(pa + u * (pb - pa)), lo_z, hi_z)
+
+
+def _normal_slope(u, lo_z=-np.inf, hi_z=np.inf):
+    """dz/du of :func:`_normal` (the map inside its clip of u): 1/φ(z), times Φ(b) − Φ(a) when
+    truncated to [a, b]."""
+    from scipy import special
+
+    u = np.clip(u, U_EPS, 1.0 - U_EPS)
+    if np.isinf(lo_z) and np.isinf(hi_z):
+        z, mass = special.ndtri(u), 1.0
+    else:
+        pa, pb = special.ndtr(lo_z), special.ndtr(hi_z)
+        z, mass = np.clip(special.ndtri(pa + u * (pb - pa)), lo_z, hi_z), pb - pa
+    return mass * math.sqrt(2.0 * math.pi) * np.exp(0.5 * z * z)
 
 
 def _unknown_path(path: str) -> str:
@@ -79,6 +112,24 @@ class _DispersionBase(BaseModel):
     def targets(self) -> list[str]:
         return [self.path] if self.path is not None else list(self.paths or [])
 
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        """Values (YAML units) of the uniforms ``u`` (n,) in [0, 1); ``nominal``: the
+        parameter's base value (used by ``relative``)."""
+        raise NotImplementedError
+
+    def inverse_cdf_slope(self, u, nominal: float) -> np.ndarray:
+        """d/du of :meth:`inverse_cdf` (YAML units per unit u), analytic, at the same ``u``; 0
+        for the discrete distributions (steps, no slope)."""
+        return np.zeros_like(np.asarray(u, dtype=np.float64))
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        """Smallest and largest value the dispersion can produce (YAML units)."""
+        raise NotImplementedError
+
+    def group_factor(self, u) -> np.ndarray:
+        """The value a group's column holds: the shared value (a relative group: its factor)."""
+        return self.inverse_cdf(u, 0.0)
+
 
 class UniformDispersion(_DispersionBase):
     """Uniform on [low, high) (YAML units)."""
@@ -94,6 +145,16 @@ class UniformDispersion(_DispersionBase):
         if low is not None and low > v:
             raise ValueError(f"low ({low:g}) > high ({v:g})")
         return v
+
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        return self.low + u * (self.high - self.low)
+
+    def inverse_cdf_slope(self, u, nominal: float) -> np.ndarray:
+        return np.full_like(np.asarray(u, dtype=np.float64), self.high - self.low)
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        return self.low, self.high
 
 
 class NormalDispersion(_DispersionBase):
@@ -116,6 +177,40 @@ class NormalDispersion(_DispersionBase):
             raise ValueError(f"truncate k (in σ) must be > 0, got {v:g}")
         return v
 
+    def z_bounds(self) -> tuple[float, float]:
+        """The truncation in standard units: (−∞, ∞) untruncated, ±k for ``truncate: k``,
+        ((lo − mean)/std, (hi − mean)/std) for ``truncate: [lo, hi]``."""
+        if self.truncate is None:
+            return -np.inf, np.inf
+        if isinstance(self.truncate, tuple):
+            lo, hi = self.truncate
+            return (lo - self.mean) / self.std, (hi - self.mean) / self.std
+        return -self.truncate, self.truncate
+
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        if self.std == 0.0:
+            return np.full_like(u, self.mean)
+        value = self.mean + self.std * _normal(u, *self.z_bounds())
+        if isinstance(self.truncate, tuple):
+            value = np.clip(value, *self.truncate)
+        return value
+
+    def inverse_cdf_slope(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        if self.std == 0.0:
+            return np.zeros_like(u)
+        return self.std * _normal_slope(u, *self.z_bounds())
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        if self.std == 0:
+            return self.mean, self.mean
+        if self.truncate is None:
+            return -math.inf, math.inf
+        if isinstance(self.truncate, tuple):
+            return self.truncate
+        return self.mean - self.truncate * self.std, self.mean + self.truncate * self.std
+
 
 class RelativeDispersion(_DispersionBase):
     """nominal · (1 + s · pct/100), s uniform on [−1, 1) or normal (σ = 1/3) truncated to ±1."""
@@ -125,6 +220,24 @@ class RelativeDispersion(_DispersionBase):
     shape: Literal["uniform", "normal"] = "uniform"
     allow_sign_change: bool = Field(False, description="pct ≥ 100 reverses the parameter's sign "
                                     "in some draws: refused unless this says it is meant")
+
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        s = 2.0 * u - 1.0 if self.shape == "uniform" else _normal(u, -3.0, 3.0) / 3.0
+        return nominal * (1.0 + s * (self.pct / 100.0))
+
+    def inverse_cdf_slope(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        ds = (np.full_like(u, 2.0) if self.shape == "uniform"
+              else _normal_slope(u, -3.0, 3.0) / 3.0)
+        return nominal * (self.pct / 100.0) * ds
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        a, b = nominal * (1 - self.pct / 100), nominal * (1 + self.pct / 100)
+        return min(a, b), max(a, b)
+
+    def group_factor(self, u) -> np.ndarray:
+        return self.inverse_cdf(u, 1.0)  # the shared factor 1 + s·pct/100
 
 
 class ChoiceDispersion(_DispersionBase):
@@ -139,6 +252,15 @@ class ChoiceDispersion(_DispersionBase):
         if not all(math.isfinite(x) for x in v):
             raise ValueError("values must be finite numbers")
         return v
+
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        values = np.asarray(self.values, dtype=np.float64)
+        idx = np.minimum((u * len(values)).astype(np.int64), len(values) - 1)
+        return values[idx]
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        return min(self.values), max(self.values)
 
 
 class GridDispersion(ChoiceDispersion):
@@ -161,30 +283,16 @@ class FixedDispersion(_DispersionBase):
     dist: Literal["fixed"]
     value: float = Field(..., **_FINITE)
 
+    def inverse_cdf(self, u, nominal: float) -> np.ndarray:
+        return np.full_like(np.asarray(u, dtype=np.float64), self.value)
+
+    def value_range(self, nominal: float) -> tuple[float, float]:
+        return self.value, self.value
+
 
 Dispersion = Annotated[
     UniformDispersion | NormalDispersion | RelativeDispersion | ChoiceDispersion
     | GridDispersion | FixedDispersion, Field(discriminator="dist")]
-
-
-def dispersion_range(d, nominal: float) -> tuple[float, float]:
-    """Smallest and largest value a dispersion can produce (YAML units)."""
-    if d.dist == "uniform":
-        return d.low, d.high
-    if d.dist == "normal":
-        if d.std == 0:
-            return d.mean, d.mean
-        if d.truncate is None:
-            return -math.inf, math.inf
-        if isinstance(d.truncate, tuple):
-            return d.truncate
-        return d.mean - d.truncate * d.std, d.mean + d.truncate * d.std
-    if d.dist == "relative":
-        a, b = nominal * (1 - d.pct / 100), nominal * (1 + d.pct / 100)
-        return min(a, b), max(a, b)
-    if d.dist in ("choice", "grid"):
-        return min(d.values), max(d.values)
-    return d.value, d.value
 
 
 def clean_loc(loc: tuple) -> tuple:

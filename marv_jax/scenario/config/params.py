@@ -22,7 +22,6 @@ from marv_jax.model.types import (
     SensorModel,
     Vehicle,
 )
-from marv_jax.scenario.config.dispersions import dispersion_range
 from marv_jax.scenario.config.schema import DRIVE_LIMIT_PATHS
 from marv_jax.scenario.config.units import (
     SECTIONS,
@@ -79,7 +78,7 @@ def max_delay_steps(sc) -> int:
     worst = sc.controller.delay_s
     for d in getattr(sc, "dispersions", []):
         if "controller.delay_s" in d.targets:
-            worst = max(worst, dispersion_range(d, sc.controller.delay_s)[1])
+            worst = max(worst, d.value_range(sc.controller.delay_s)[1])
     return int(round(worst / sc.sim.dt_s)) if math.isfinite(worst) else 0
 
 

@@ -1,7 +1,7 @@
 """The campaign adapter: a campaign as a limit state in standard-normal space.
 
 Every dispersed input θ_d is a function of one coordinate u_d ~ N(0, 1) through
-θ_d = F_d⁻¹(Φ(u_d)) (``sampling.inverse_cdf`` applied to the uniform Φ(u_d), so a point has
+θ_d = F_d⁻¹(Φ(u_d)) (the entry's ``inverse_cdf`` applied to the uniform Φ(u_d), so a point has
 exactly the campaign's distribution). ``choice`` inputs: u ↦ values[⌊Φ(u)·n⌋], the campaign's
 own mapping (exact distribution; the level function is piecewise constant along that
 coordinate, which the MCMC handles and the gradient cannot see: FORM holds it). ``fixed``
@@ -70,7 +70,7 @@ class CampaignProblem:
 
     Coordinates: one per dispersion entry that is not ``fixed`` (a group is one coordinate), in
     list order (``names``). A point u (N, d) → uniforms Φ(u) (clipped to [2⁻⁵³, 1 − 2⁻⁵³]) →
-    ``sampling.inverse_cdf`` → the input columns → the leaves (``Problem.leaves``: YAML → SI,
+    the entry's ``inverse_cdf`` → the input columns → the leaves (``Problem.leaves``: YAML → SI,
     the noise seeds' keys) → the campaign's own compiled kernel (``Problem.kernel``, one
     program for every call, batches padded to it) → its rows (``kernel.rows_frame``).
 

@@ -26,7 +26,7 @@ class CampaignSurrogate:
 
     u maps to the path values as the exact runs map it (:meth:`CampaignProblem.values`: Φ, then
     the sampler's inverse CDFs), on the host; the gradient is ∂s/∂u = Σ_paths ∂s/∂x · dx/du with
-    dx/du = ``sampling.inverse_cdf_slope``(Φ(u)) · φ(u) (0 where Φ(u) is clipped), contracted
+    dx/du = the entry's ``inverse_cdf_slope``(Φ(u)) · φ(u) (0 where Φ(u) is clipped), contracted
     with ∂s/∂x inside the compiled function (``worst_case.chain_rule``); the air's ε enter the
     profiles as they are (dε/du = 1). ``choice`` coordinates are held at the values of
     ``u_hold`` (their gradient is 0)."""
@@ -70,7 +70,6 @@ class CampaignSurrogate:
     def point(self, u) -> tuple[np.ndarray, np.ndarray]:
         """The surrogate's input at u (d,): the path values and the air's ε (paths + air,), and
         its Jacobian ∂(x, ε)/∂u (d, paths + air)."""
-        from marv_jax.engine import sampling
 
         prob = self.problem
         n_c, n_x = len(prob.coords), len(self.column)
@@ -85,7 +84,7 @@ class CampaignSurrogate:
         for j, d in enumerate(prob.coords):
             for path, nominal in zip(d.paths, d.nominal, strict=True):
                 jac[j, self.column[path]] = density[j] * float(
-                    sampling.inverse_cdf_slope(d.entry, phi[d.index], nominal))
+                    d.entry.inverse_cdf_slope(phi[d.index], nominal))
         jac[n_c:, n_x:] = np.eye(len(u) - n_c)
         x = np.array([float(vals[path][0]) for path in self.column])
         return np.concatenate([x, u[n_c:]]), jac
