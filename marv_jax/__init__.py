@@ -20,6 +20,7 @@ else:
 # statuses, and the parameter pytree of one vehicle (marv_jax.model.simulate.run flies one).
 _LAZY = {
     "run": "marv_jax.api", "open_results": "marv_jax.api", "Results": "marv_jax.api",
+    "load": "marv_jax.api", "rows": "marv_jax.api", "simulate": "marv_jax.api",
     "Status": "marv_jax.model.columns",
     "Campaign": "marv_jax.scenario.config", "load_campaign": "marv_jax.scenario.config",
     "ConfigError": "marv_jax.scenario.config", "Params": "marv_jax.model.types",

@@ -13,8 +13,13 @@ rows as a DataFrame, the manifest, the histories) with the analysis attached, li
     res.report()                                  # results/q16/report/summary.md and its PNGs
     res.check("campaigns/bounds/ci.yaml").passed
 
+    rows = marv_jax.rows("campaigns/quickstart.yaml", ids=range(8))   # in memory, no folder
+    row, history = marv_jax.simulate("campaigns/quickstart.yaml", sample=3)  # one flight
+    row, history = marv_jax.simulate("campaigns/paper_nominal.yaml")         # a scenario
+
 The rows are those of the command line, bitwise (the same function runs them). JAX starts only
-in :func:`run`: reading, reporting and checking a folder never imports it.
+in :func:`run`, :func:`rows` and :func:`simulate`: reading, reporting and checking a folder
+never imports it.
 """
 
 from __future__ import annotations
@@ -67,14 +72,11 @@ def open_results(path: str | Path, *, strict: bool = False) -> Results:
     return Results(**{f: getattr(folder, f) for f in folder.__dataclass_fields__})
 
 
-def run(campaign: str | Path, out: str | Path | None = None, *, samples: int | None = None,
-        chunk_size: int | None = None, sets: Sequence[str] = (), force: bool = False,
-        quiet: bool = True, devices: int | None = None) -> Results:
-    """Run (or resume) the campaign file ``campaign`` as ``marv run`` does: ``sets`` are its
-    ``--set PATH=VALUE`` overrides, ``samples``/``chunk_size`` its flags; ``out`` defaults to
-    ``results/<name>``. Bad input raises ``ConfigError`` before anything is written; an
-    interrupted run returns the finished chunks (``problems`` names the missing ids)."""
-    from marv_jax.engine import campaign as engine
+def load(campaign, *, samples: int | None = None, chunk_size: int | None = None,
+         sets: Sequence[str] = ()):
+    """A validated ``Campaign``: the file ``campaign`` with its ``--set PATH=VALUE`` overrides
+    ``sets`` and the ``--samples``/``--chunk-size`` flags; a ``Campaign`` is returned as it is
+    (its overrides then refused: give them to the file). Bad input raises ``ConfigError``."""
     from marv_jax.scenario import config
 
     overrides = list(sets)
@@ -82,10 +84,80 @@ def run(campaign: str | Path, out: str | Path | None = None, *, samples: int | N
         overrides.append(f"samples={samples}")
     if chunk_size is not None:
         overrides.append(f"chunk_size={chunk_size}")
-    c = config.load_campaign(campaign, overrides)
+    if isinstance(campaign, config.Campaign):
+        if overrides:
+            raise config.ConfigError("overrides apply to a campaign file, not to a Campaign "
+                                     "object: use campaign.model_copy(update=…)")
+        return campaign
+    return config.load_campaign(campaign, overrides)
+
+
+def rows(campaign, ids=None, *, samples: int | None = None, sets: Sequence[str] = (),
+         devices: int | None = None) -> pd.DataFrame:
+    """The rows of the samples ``ids`` (default: all) of a campaign (file or ``Campaign``), in
+    memory, no folder written: bitwise the rows ``marv run`` writes for those ids
+    (``engine.problem.Problem.rows``)."""
+    import numpy as np
+
+    from marv_jax.engine.problem import Problem
+
+    c = load(campaign, samples=samples, sets=sets)
+    ids = np.arange(c.samples) if ids is None else np.asarray(list(ids), dtype=np.int64)
+    return Problem(c).rows(ids, devices=devices)
+
+
+def fly(scenario, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
+    """One flight of a validated ``Scenario``: its row (the metrics, SI and ``_deg`` as in the
+    rows, and ``status``) and its history (a DataFrame every ``save_every`` steps, default the
+    scenario's ``sim.save_every``; degrees in the angle columns)."""
+    import jax
+
+    from marv_jax.model import simulate as model
+    from marv_jax.model.columns import Status
+    from marv_jax.numerics.integrate import history_times
+    from marv_jax.scenario import config
+    from marv_jax.store import io
+
+    p = config.to_params(scenario)
+    k = scenario.sim.save_every if save_every is None else save_every
+    metrics, status, history = jax.jit(lambda p: model.run(p, save_every=k))(p)
+    df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
+    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
+    row["status"] = Status.from_code(int(status)).value
+    return row, df
+
+
+def simulate(path, *, sample: int | None = None, sets: Sequence[str] = (),
+             save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
+    """One flight with its history, as ``marv simulate`` flies it: a scenario file, or the
+    sample ``sample`` of a campaign file (its row then equals the campaign's row bitwise:
+    ``engine.problem.rerun_sample``). Returns (row, history DataFrame)."""
+    from marv_jax.scenario import config
+
+    if sample is not None or config.is_campaign_file(path):
+        if sample is None:
+            raise config.ConfigError(f"{path}: a campaign file: say which sample to fly "
+                                     "(simulate(path, sample=ID))")
+        from marv_jax.engine import problem
+
+        row, df = problem.rerun_sample(load(path, sets=sets), sample, save_every)
+        return {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}, df
+    return fly(config.load_scenario(path, list(sets)), save_every)
+
+
+def run(campaign, out: str | Path | None = None, *, samples: int | None = None,
+        chunk_size: int | None = None, sets: Sequence[str] = (), force: bool = False,
+        quiet: bool = True, devices: int | None = None) -> Results:
+    """Run (or resume) a campaign (file or ``Campaign``) as ``marv run`` does: ``sets`` are
+    its ``--set PATH=VALUE`` overrides, ``samples``/``chunk_size`` its flags; ``out`` defaults
+    to ``results/<name>``. Bad input raises ``ConfigError`` before anything is written; an
+    interrupted run returns the finished chunks (``problems`` names the missing ids)."""
+    from marv_jax.engine import campaign as engine
+
+    c = load(campaign, samples=samples, chunk_size=chunk_size, sets=sets)
     folder = Path(out) if out is not None else Path("results") / c.name
     engine.run_campaign(c, folder, force=force, quiet=quiet, devices=devices)
     return open_results(folder)
 
 
-__all__ = ["Results", "Status", "open_results", "run"]
+__all__ = ["Results", "Status", "fly", "load", "open_results", "rows", "run", "simulate"]

@@ -23,24 +23,14 @@ def _simulate(args) -> int:
     if config.has_cases(args.scenario):
         return _simulate_cases(args)
     sc = config.load_scenario(args.scenario, args.set)
-    p = config.to_params(sc)
-    import jax  # validated: JAX starts now
-
+    from marv_jax import api  # validated: JAX starts in api.fly
     from marv_jax.analysis import run_plots
-    from marv_jax.model import simulate
-    from marv_jax.model.columns import STATUS_NAMES
-    from marv_jax.numerics.integrate import history_times
     from marv_jax.store import io
 
-    k = sc.sim.save_every
-    metrics, status, history = jax.jit(lambda p: simulate.run(p, save_every=k))(p)
-    t = history_times(p.n_steps, p.dt_s, k)
+    row, df = api.fly(sc)
     out = Path(args.out)
-    df = io.trajectory_frame(jax.device_get(history), t)
     io.write_parquet(out / "trajectory.parquet", df)
     io.write_yaml(out / "resolved.yaml", config.resolved_dict(sc))
-    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
-    row["status"] = STATUS_NAMES[int(status)]
     io.write_json(out / "metrics.json", row)
     run_plots.plot_trajectory(df, out / "trajectory.png", title=f"{sc.name}: {row['status']}")
     _print_metrics(row)

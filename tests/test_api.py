@@ -3,6 +3,7 @@ bitwise, and its Results reads, reports and gates the folder without starting JA
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -43,6 +44,31 @@ def test_run_from_python_equals_the_command_line_and_reports(tmp_path):
     loose = write_yaml(tmp_path / "l.yaml", {"bounds": [
         {"metric": "peak_mass_offset_m", "statistic": "max", "limit": 1.0}]})
     assert not res.check(tight).passed and res.check(loose).passed
+    # in memory: the same rows, no folder (the kernel compiled above serves them)
+    assert_rows_equal(marv_jax.rows(cfg, sets=["sim.duration_s=0.4"]).sort_values("sample_id"),
+                      read_rows(tmp_path / "api"))
+    # one sample flown with its history: its row is the campaign's, bitwise
+    row, history = marv_jax.simulate(cfg, sample=3, sets=["sim.duration_s=0.4"])
+    want = read_rows(tmp_path / "api").iloc[3]
+    for col in res.metrics:
+        assert row[col] == want[col] or (math.isnan(row[col]) and math.isnan(want[col])), col
+    assert row["status"] == want["status"] and len(history) > 0
+
+
+@pytest.mark.slow
+def test_simulate_a_scenario_and_the_overrides_of_a_campaign_object(tmp_path):
+    """A scenario file flies one flight (a row with a Status name, a history on the scenario's
+    save grid); a Campaign object takes no overrides (they belong to the file)."""
+    from marv_jax.scenario import config
+
+    scenario = write_yaml(tmp_path / "s.yaml", {"sim": {"duration_s": 0.2, "dt_s": 0.001,
+                                                         "save_every": 20}})
+    row, history = marv_jax.simulate(scenario)
+    assert row["status"] in set(Status) and len(history) == 11  # t = 0, 0.02, …, 0.2
+    c = marv_jax.load(write_yaml(tmp_path / "c.yaml", tiny(samples=8)))
+    assert marv_jax.load(c) is c
+    with pytest.raises(config.ConfigError, match="overrides apply to a campaign file"):
+        marv_jax.load(c, samples=4)
 
 
 def test_reading_reporting_and_checking_do_not_start_jax(tmp_path):
