@@ -93,7 +93,8 @@ class Discrete:
     ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
     before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``), the
     INS's held driving noise of the current tick ((6,), or (0,) without the INS, either law;
-    docs/model.md §7d), the flight computer's carry (None for the continuous law; §7a) and the
+    docs/model.md §7d) and the block of ticks it is read from ((INS_NOISE_BLOCK, 6), or (0,):
+    :func:`held_ins_noise`), the flight computer's carry (None for the continuous law; §7a) and the
     capture filter's bandwidth ω_cap, rad/s (None without a capture phase; §7c)."""
 
     t_cmd_s: jnp.ndarray
@@ -107,6 +108,7 @@ class Discrete:
     sensor_noise: jnp.ndarray
     hold_rad: jnp.ndarray
     ins_noise: jnp.ndarray
+    ins_noise_block: jnp.ndarray
     fc: fcomp.Carry | None = None
     capture_omega_radps: jnp.ndarray | None = None
 
@@ -193,6 +195,14 @@ def initial_ins_noise(p: Params, dtype):
     if not ins_on(p):
         return jnp.zeros((0,), dtype)
     return sensors.ins_noise(p.key, 0, dtype)
+
+
+def initial_ins_noise_block(p: Params, dtype):
+    """The INS's driving noise of ticks 0 … INS_NOISE_BLOCK − 1 ((INS_NOISE_BLOCK, 6), or (0,)
+    without the INS): :func:`held_ins_noise`'s first block."""
+    if not ins_on(p):
+        return jnp.zeros((0,), dtype)
+    return sensors.ins_noise_block(p.key, 0, sensors.INS_NOISE_BLOCK, dtype)
 
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
@@ -380,6 +390,7 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
                       else jnp.zeros((0,), dtype)),
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
         ins_noise=initial_ins_noise(p, dtype),
+        ins_noise_block=initial_ins_noise_block(p, dtype),
     )
 
 
@@ -814,20 +825,24 @@ def _noise_tick(p: Params, t_s, tick_s: float):
     return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
 
-def held_ins_noise(p: Params, held, t_s):
-    """The INS's driving noise (6,) held over the step from the boundary ``t_s`` (docs/model.md
-    §7d): tick k's normals, drawn only where tick k begins (``lax.cond`` on the step index, the
-    same for every lane, so a batch skips the draw between ticks: under ``vmap`` a draw in
-    ``jnp.where`` or a batched ``cond`` runs every step); ``held`` between ticks. The same
-    numbers as a draw at every step (counter based)."""
-    tick_s = p.sensors.tick_s
-    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
-    tick = _noise_tick(p, t_s, tick_s)
-    if steps_per_tick == 1:
-        return sensors.ins_noise(p.key, tick, held.dtype)
-    starts = jnp.round(t_s / p.dt_s).astype(jnp.int32) % steps_per_tick == 0
-    return jax.lax.cond(starts, lambda: sensors.ins_noise(p.key, tick, held.dtype),
-                        lambda: held)
+def held_ins_noise(p: Params, block, t_s):
+    """The INS's driving noise held over the step from the boundary ``t_s`` (docs/model.md
+    §7d) and the block it is read from: (tick k's normals (6,), the block (K, 6)), K =
+    ``sensors.INS_NOISE_BLOCK``. The block holds ticks K⌊k/K⌋ … K⌊k/K⌋ + K − 1, drawn at once
+    at the step where the first of them begins (``lax.cond`` on the step index, the same for
+    every lane, so a batch skips the draw in between: under ``vmap`` a draw in ``jnp.where``
+    or a batched ``cond`` runs every step); ``block`` in between. The same numbers as a draw of
+    tick k at every step (counter based): one draw's rolled hash loops cost about as much as
+    the rest of the INS's step, K of them in one go cost that once (benchmarks/ins_cost.py)."""
+    n = sensors.INS_NOISE_BLOCK
+    steps_per_tick = max(1, int(round(p.sensors.tick_s / p.dt_s)))
+    tick = _noise_tick(p, t_s, p.sensors.tick_s)
+    step = jnp.round(t_s / p.dt_s).astype(jnp.int32)
+    block = jax.lax.cond(step % (steps_per_tick * n) == 0,
+                         lambda: sensors.ins_noise_block(p.key, tick, n, block.dtype),
+                         lambda: block)
+    row = (tick % jnp.uint32(n)).astype(jnp.int32)
+    return jax.lax.dynamic_index_in_dim(block, row, keepdims=False), block
 
 
 def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
@@ -870,7 +885,9 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     if continuous_sensor_noise(p):
         sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
                                      sensor_noise.dtype)
-    ins_noise = held_ins_noise(p, d.ins_noise, t_next) if ins_on(p) else d.ins_noise
+    ins_noise, ins_block = d.ins_noise, d.ins_noise_block
+    if ins_on(p):
+        ins_noise, ins_block = held_ins_noise(p, ins_block, t_next)
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)
@@ -898,7 +915,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
                                 turb_noise=noise, alive=alive, status=status,
                                 status_t_s=status_t, sensor_noise=sensor_noise,
-                                ins_noise=ins_noise)
+                                ins_noise=ins_noise, ins_noise_block=ins_block)
     if p.env.sampled:
         x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
     return x_out, d_out
