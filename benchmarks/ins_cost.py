@@ -7,8 +7,11 @@ INS to white without sensors and to white with a sensor on (the INS's target: �
 
 Measured on a shared 2-core host: before the per-tick draw and the first-order navigated
 attitude, ins/white_sensors_on 1.29× and ins/white 2×; after (commit 1df8c3d, 1 s, 3 rounds):
-ins/white_sensors_on 1.20× (min) / 1.15× (median), ins/white 1.78× / 1.75× — the 1.10× target
-is not reached yet."""
+ins/white_sensors_on 1.20× (min) / 1.15× (median), ins/white 1.78× / 1.75×. 2026-12-24, side by
+side with that code (6cb7bc5) in one sitting, 1 s, 3 fresh processes × 5 rounds each: 6cb7bc5
+1.20–1.24× (min) / 1.17–1.21× (median); with the noise drawn 64 ticks at a time (66315da)
+1.16–1.18× (min) / 1.15–1.16× (median; one process 1.27×, its white rounds spread 0.37–0.51 s)
+— the 1.10× target is not reached (benchmarks/RESULTS.md, 2026-12-24 INS section)."""
 import sys
 import time
 
