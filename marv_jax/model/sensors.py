@@ -66,12 +66,12 @@ def as_measurement(y) -> Measurement:
 
 
 def _per_channel(s: Sensors, name: str):
-    """(10,) array of one error parameter (``bias``, ``noise`` or ``lag``) in channel order
-    (every sensor class declares its fields in that order)."""
-    i = ("bias", "noise", "lag").index(name)
-
+    """(10,) array of one error parameter (``bias``, ``noise`` or ``lag``) in channel order: each
+    sensor class's field named ``NAME_<unit>`` (``bias_rad``, ``noise_mps``, ``lag_s``), found by
+    its name, whatever order the class declares its fields in."""
     def get(sensor):
-        return jnp.asarray(getattr(sensor, dataclasses.fields(sensor)[i].name))
+        (field,) = [f.name for f in dataclasses.fields(sensor) if f.name.split("_")[0] == name]
+        return jnp.asarray(getattr(sensor, field))
     one = [s.pitch, s.yaw, s.roll, s.rate_x, s.rate_y, s.rate_z]
     return jnp.stack([get(c) for c in one] + [get(s.velocity)] * 3 + [get(s.altitude)])
 
