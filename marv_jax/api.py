@@ -79,17 +79,13 @@ def load(campaign, *, samples: int | None = None, chunk_size: int | None = None,
     (its overrides then refused: give them to the file). Bad input raises ``ConfigError``."""
     from marv_jax.scenario import config
 
-    overrides = list(sets)
-    if samples is not None:
-        overrides.append(f"samples={samples}")
-    if chunk_size is not None:
-        overrides.append(f"chunk_size={chunk_size}")
+    sets = config.run_overrides(sets, samples, chunk_size)
     if isinstance(campaign, config.Campaign):
-        if overrides:
+        if sets:
             raise config.ConfigError("overrides apply to a campaign file, not to a Campaign "
                                      "object: use campaign.model_copy(update=…)")
         return campaign
-    return config.load_campaign(campaign, overrides)
+    return config.load_campaign(campaign, sets)
 
 
 def rows(campaign, ids=None, *, samples: int | None = None, sets: Sequence[str] = (),
@@ -140,8 +136,7 @@ def simulate(path, *, sample: int | None = None, sets: Sequence[str] = (),
                                      "(simulate(path, sample=ID))")
         from marv_jax.engine import problem
 
-        row, df = problem.rerun_sample(load(path, sets=sets), sample, save_every)
-        return {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}, df
+        return problem.rerun_sample(load(path, sets=sets), sample, save_every)
     return fly(config.load_scenario(path, list(sets)), save_every)
 
 
@@ -151,12 +146,19 @@ def run(campaign, out: str | Path | None = None, *, samples: int | None = None,
     """Run (or resume) a campaign (file or ``Campaign``) as ``marv run`` does: ``sets`` are
     its ``--set PATH=VALUE`` overrides, ``samples``/``chunk_size`` its flags; ``out`` defaults
     to ``results/<name>``. Bad input raises ``ConfigError`` before anything is written; an
-    interrupted run returns the finished chunks (``problems`` names the missing ids)."""
+    interrupted run returns the finished chunks (``problems`` names the missing ids). The
+    manifest records the file and its overrides as ``marv run``'s does (a ``Campaign``
+    object: not recorded)."""
     from marv_jax.engine import campaign as engine
+    from marv_jax.scenario import config
 
     c = load(campaign, samples=samples, chunk_size=chunk_size, sets=sets)
+    from_file = not isinstance(campaign, config.Campaign)
     folder = Path(out) if out is not None else Path("results") / c.name
-    engine.run_campaign(c, folder, force=force, quiet=quiet, devices=devices)
+    engine.run_campaign(c, folder, force=force, quiet=quiet, devices=devices,
+                        overrides=(config.run_overrides(sets, samples, chunk_size)
+                                   if from_file else None),
+                        source=campaign if from_file else None)
     return open_results(folder)
 
 

@@ -82,8 +82,8 @@ def _simulate_sample(args) -> int:
         raise config.ConfigError(f"--sample: {args.sample} is not a sample id of '{c.name}' "
                                  f"(0 … {c.samples - 1})")
     out = Path(args.out)
-    if problem := io.writable_dir_problem(out):
-        raise config.ConfigError(f"{out}: output directory not writable: {problem}")
+    if why := io.writable_dir_problem(out):
+        raise config.ConfigError(f"{out}: output directory not writable: {why}")
     from marv_jax.analysis import run_plots
     from marv_jax.engine import problem
 
@@ -92,8 +92,6 @@ def _simulate_sample(args) -> int:
                      metadata={layout.HASH_KEY: layout.config_hash(c),
                                "sample_id": str(args.sample)})
     io.write_yaml(out / "resolved.yaml", layout.resolved_campaign(c))
-    row = {k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
-    row = {k: (str(v) if k == "status" else v) for k, v in row.items()}
     io.write_json(out / "metrics.json", {**row, layout.HASH_KEY: layout.config_hash(c),
                                          "chunk_size": layout.resolve(c).chunk_size})
     (out / layout.STALE_NOTE).unlink(missing_ok=True)  # made now: not stale (layout.mark_stale)
@@ -107,11 +105,7 @@ def _simulate_sample(args) -> int:
 def _run(args) -> int:
     from marv_jax.scenario import config
 
-    overrides = list(args.set)
-    if args.samples is not None:
-        overrides.append(f"samples={args.samples}")
-    if args.chunk_size is not None:
-        overrides.append(f"chunk_size={args.chunk_size}")
+    overrides = config.run_overrides(args.set, args.samples, args.chunk_size)
     c = config.load_campaign(args.campaign, overrides)  # validated before JAX starts
     for line in config.campaign_warning_lines(c, args.campaign, overrides):
         print(f"marv: warning: {line}", file=sys.stderr)
@@ -330,10 +324,7 @@ def _sobol(args) -> int:
     from marv_jax.scenario import config
     from marv_jax.studies import sensitivity
 
-    overrides = list(args.set)
-    if args.chunk_size is not None:
-        overrides.append(f"chunk_size={args.chunk_size}")
-    c = config.load_campaign(args.campaign, overrides)
+    c = config.load_campaign(args.campaign, config.run_overrides(args.set, None, args.chunk_size))
     res = sensitivity.run_sobol(c, args.base_samples, args.metric or ["overshoot_pct"],
                                 devices=args.devices, mc_samples=args.mc_samples)
     out = Path(args.out) if args.out else Path("results") / f"{c.name}-sobol"

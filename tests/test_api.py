@@ -36,6 +36,9 @@ def test_run_from_python_equals_the_command_line_and_reports(tmp_path):
     assert cli.returncode == 0, cli.stderr
     assert_rows_equal(read_rows(tmp_path / "api"), read_rows(tmp_path / "cli"))
     assert isinstance(res, marv_jax.Results) and not res.problems
+    cli_manifest = marv_jax.open_results(tmp_path / "cli").manifest
+    for key in ("campaign_file", "overrides", "controller"):  # what ran: as marv run records it
+        assert res.manifest[key] == cli_manifest[key], key
     assert len(res.runs) == 8 and set(res.status) <= set(Status)
     assert int(res.failed.sum()) == int((res.runs["status"].astype(str) != "ok").sum())
     assert res.report().name == "summary.md"

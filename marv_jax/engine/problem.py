@@ -246,14 +246,17 @@ class Problem(Plant):
 
 
 def rerun_sample(c, sample_id: int, save_every: int | None = None):
-    """One sample's row (dict) and full history (DataFrame), a history every ``save_every``
-    steps (default ``sim.save_every``); its metrics equal the sample's campaign row bitwise."""
+    """One sample's row (dict of Python scalars, ``status`` its name) and full history
+    (DataFrame), a history every ``save_every`` steps (default ``sim.save_every``); its metrics
+    equal the sample's campaign row bitwise."""
     problem = Problem(c)
     c = problem.campaign
     if not 0 <= sample_id < c.samples:
         raise ConfigError(f"--sample: {sample_id} is not a sample id of '{c.name}' "
                           f"(0 … {c.samples - 1})")
     _, row, traj = next(problem.histories([sample_id], save_every or c.sim.save_every))
+    row = {k: str(v) if k == "status" else (v.item() if hasattr(v, "item") else v)
+           for k, v in row.items()}
     return row, traj
 
 

@@ -14,7 +14,8 @@ One concept a module. Each imports only modules above it in this list, never thi
                      UNIT_SLIPS and unit_slip
     errors           ConfigError, config_error (file, key, line or --set item), the hints
                      (did_you_mean, known_keys, error_message)              ← units
-    yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set) ← errors
+    yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set),
+                     run_overrides (--samples, --chunk-size as overrides)  ← errors
     schema           the scenario's pydantic models (Scenario), the domains (POSITIVE, …),
                      resolved_dict                                          ← units
     dispersions      a campaign's dispersion entries and their maps (inverse CDF, slope,
@@ -128,7 +129,7 @@ from marv_jax.scenario.config.units import (
     unit_slip,
     yaml_name,
 )
-from marv_jax.scenario.config.yamlio import apply_overrides, decode_utf8, read_yaml
+from marv_jax.scenario.config.yamlio import apply_overrides, decode_utf8, read_yaml, run_overrides
 
 __all__ = [
     # paths and units
@@ -138,7 +139,7 @@ __all__ = [
     "ConfigError", "config_error", "yaml_line", "known_keys", "did_you_mean", "error_message",
     "format_validation_error",
     # reading YAML
-    "decode_utf8", "read_yaml", "apply_overrides",
+    "decode_utf8", "read_yaml", "apply_overrides", "run_overrides",
     # the scenario's schema
     "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
     "MassCommand", "POSITIVE", "NON_NEGATIVE", "MAY_BE_INFINITE", "DRIVE_LIMIT_PATHS",

@@ -106,3 +106,14 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "--set") -> 
             node[k] = child
             node = child
     return data
+
+
+def run_overrides(sets=(), samples: int | None = None, chunk_size: int | None = None) -> list:
+    """The ``--set PATH=VALUE`` overrides of a run: ``sets``, then ``--samples`` and
+    ``--chunk-size`` as the overrides they are (``samples=N``, ``chunk_size=K``)."""
+    out = [str(s) for s in sets]
+    if samples is not None:
+        out.append(f"samples={samples}")
+    if chunk_size is not None:
+        out.append(f"chunk_size={chunk_size}")
+    return out
