@@ -56,6 +56,9 @@ METRIC_COLUMNS = (
 )
 # Summaries of the air a run met (inputs for the sensitivity ranking, not statistics).
 AIR_COLUMNS = ("max_wind_mps", "wind_at_command_mps", "wind_dir_at_command_deg")
+# The user requirements' values (docs/model.md §10b) in a run's metrics dict: name → value,
+# each a row column of its own after these (the campaign's ``requirements:`` names them).
+REQUIREMENTS_KEY = "requirements"
 # Per-run labels derived on the host from ``onset_cause_code`` and the times (string columns).
 LABEL_COLUMNS = ("onset_phase", "onset_cause")
 

@@ -22,7 +22,14 @@ import numpy as np
 
 from marv_jax.model.columns import (
     ONSET_CAUSES,
+    REQUIREMENTS_KEY,
     STATUS,
+)
+from marv_jax.model.types import (
+    SIGNAL_UNITS,
+    Requirement,
+    RequirementReduce,
+    RequirementWindow,
 )
 from marv_jax.numerics import trig
 from marv_jax.numerics.tree import pytree_dataclass
@@ -92,10 +99,14 @@ class Running:
     peak_force_n: jnp.ndarray
     peak_power_w: jnp.ndarray
     drive_count: jnp.ndarray
+    # the user requirements' reductions (docs/model.md §10b): one (value, samples) pair per
+    # requirement (:func:`init_requirements`); () without requirements, so no leaf is added
+    user: tuple = ()
 
 
-def init_running(dtype) -> Running:
-    """Initial reductions (−∞ maxima, +∞ first-crossing times)."""
+def init_running(dtype, requirements: tuple[Requirement, ...] = ()) -> Running:
+    """Initial reductions (−∞ maxima, +∞ first-crossing times); ``requirements`` (static
+    kinds): their pairs (:func:`init_requirements`)."""
     z = jnp.zeros((), dtype)
     inf = jnp.asarray(jnp.inf, dtype)
     nan = jnp.asarray(jnp.nan, dtype)
@@ -107,7 +118,7 @@ def init_running(dtype) -> Running:
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
                    prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
                    peak_force_n=z, peak_power_w=z, drive_count=z, handover_q_pa=nan,
-                   handover_roll_rate_radps=nan)
+                   handover_roll_rate_radps=nan, user=init_requirements(requirements, dtype))
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
@@ -242,7 +253,93 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         peak_force_n=upd(jnp.maximum(m.peak_force_n, sig["mass_force_n"]), m.peak_force_n),
         peak_power_w=upd(jnp.maximum(m.peak_power_w, sig["mass_power_w"]), m.peak_power_w),
         drive_count=upd(m.drive_count + sig["at_drive_limit"], m.drive_count),
+        user=m.user,
     )
+
+
+# --- user requirements (docs/model.md §10b) -------------------------------------------------------
+
+_EXTREMA = (RequirementReduce.MAX_ABS, RequirementReduce.MAX, RequirementReduce.MIN)
+
+
+def init_requirements(requirements: tuple[Requirement, ...], dtype) -> tuple:
+    """One (value, samples) pair of scalars per requirement: value −∞ for a maximum, +∞ for a
+    minimum, 0 for a sum (mean, integral, time above); samples 0."""
+    out = []
+    for r in requirements:
+        init = {RequirementReduce.MAX_ABS: -jnp.inf, RequirementReduce.MAX: -jnp.inf,
+                RequirementReduce.MIN: jnp.inf}.get(r.reduce, 0.0)
+        out.append((jnp.asarray(init, dtype), jnp.zeros((), dtype)))
+    return tuple(out)
+
+
+def requirement_signal(r: Requirement, sig: dict):
+    """The signal ``r`` reduces at one sample, SI (scalar): γ − γ̄ for the tracking error, else
+    the scan's signal of ``types.SIGNAL_UNITS``."""
+    key = SIGNAL_UNITS[r.signal][0]
+    return sig["roll_rad"] - sig["roll_ref_rad"] if key is None else sig[key]
+
+
+def in_window(r: Requirement, t_s, t_cmd_s):
+    """Whether the sample at ``t_s`` (s) lies in ``r``'s window (bool scalar): always (whole),
+    t < t_c (before_command), t ≥ t_c (after_command), from_s ≤ t < to_s (span). ``t_cmd_s``
+    is +∞ until the command fires; at the sample where a trigger fires it is already the
+    interpolated t_c ≤ t, so that sample is after the command, as the row's command_time_s
+    says (docs/model.md §10b)."""
+    if r.window == RequirementWindow.WHOLE:
+        return jnp.asarray(True)
+    if r.window == RequirementWindow.BEFORE_COMMAND:
+        return t_s < t_cmd_s
+    if r.window == RequirementWindow.AFTER_COMMAND:
+        return t_s >= t_cmd_s
+    return (t_s >= r.from_s) & (t_s < r.to_s)
+
+
+def update_requirements(requirements: tuple[Requirement, ...], acc: tuple, sig: dict, t_s,
+                        t_cmd_s, active, starts_step: bool = True) -> tuple:
+    """Fold the sample at ``t_s`` into each requirement's pair (docs/model.md §10b), while
+    ``active`` (the run alive) and in its window. The extrema fold every sample, the final one
+    at t_end included; the sums (mean, integral, time above: rectangles of the steps) fold the
+    samples that start a step (``starts_step``, static: False for the final sample)."""
+    out = []
+    for r, (value, n) in zip(requirements, acc, strict=True):
+        y = requirement_signal(r, sig)
+        take = active & in_window(r, t_s, t_cmd_s)
+        if r.reduce in _EXTREMA:
+            if r.reduce == RequirementReduce.MAX_ABS:
+                new = jnp.maximum(value, jnp.abs(y))
+            elif r.reduce == RequirementReduce.MAX:
+                new = jnp.maximum(value, y)
+            else:
+                new = jnp.minimum(value, y)
+        elif not starts_step:
+            out.append((value, n))
+            continue
+        elif r.reduce == RequirementReduce.TIME_ABOVE:
+            new = value + (y > r.threshold_si).astype(value.dtype)
+        else:  # mean, integral: the sum of the samples (× dt, ÷ n at the end)
+            new = value + y
+        out.append((jnp.where(take, new, value), jnp.where(take, n + 1.0, n)))
+    return tuple(out)
+
+
+def finalize_requirements(requirements: tuple[Requirement, ...], acc: tuple, dt_s) -> dict:
+    """The requirements' row values in their columns' units (``types.requirement_unit``):
+    degrees for an angle, SI otherwise. An extremum or mean of a window with no sample is NaN;
+    an integral or time above of one is 0 (scalars)."""
+    out = {}
+    for r, (value, n) in zip(requirements, acc, strict=True):
+        factor = SIGNAL_UNITS[r.signal][2]
+        if r.reduce in _EXTREMA:
+            v = jnp.where(n > 0, value, jnp.nan) * factor
+        elif r.reduce == RequirementReduce.MEAN:
+            v = jnp.where(n > 0, value / jnp.where(n > 0, n, 1.0), jnp.nan) * factor
+        elif r.reduce == RequirementReduce.INTEGRAL:
+            v = value * dt_s * factor
+        else:
+            v = value * dt_s
+        out[r.name] = v
+    return out
 
 
 def capture_end_s(t_cmd_s, capture_omega_radps=None):
@@ -256,8 +353,12 @@ def capture_end_s(t_cmd_s, capture_omega_radps=None):
 
 
 def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, status_t_s,
-             t_end_s, closed_loop: bool = True, capture_omega_radps=None):
+             t_end_s, closed_loop: bool = True, capture_omega_radps=None,
+             requirements: tuple[Requirement, ...] = ()):
     """Metrics dict of scalars and the final status code (docs/model.md §10).
+
+    ``requirements`` (static kinds): their values (:func:`finalize_requirements`) under the
+    key ``columns.REQUIREMENTS_KEY`` (a dict name → scalar; absent without requirements).
 
     ``closed_loop`` (static): the roll-tracking statuses (trigger never reached, never settled)
     only apply when an autopilot flies the command. ``capture_omega_radps``: the run's capture
@@ -312,6 +413,8 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "wind_dir_at_command_deg": jnp.mod(
             jnp.arctan2(m.wind_cmd_z_mps, m.wind_cmd_x_mps) * deg, 360.0),
     }
+    if requirements:
+        metrics[REQUIREMENTS_KEY] = finalize_requirements(requirements, m.user, dt_s)
     return metrics, status
 
 

@@ -385,7 +385,7 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         alive=jnp.asarray(True),
         status=jnp.asarray(columns.STATUS["ok"], jnp.int32),
         status_t_s=jnp.asarray(jnp.nan, dtype),
-        running=metrics.init_running(dtype),
+        running=metrics.init_running(dtype, p.requirements),
         sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
                       else jnp.zeros((0,), dtype)),
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
@@ -816,6 +816,14 @@ def update_running(p: Params, d: Discrete, sig: dict, t_s) -> Discrete:
     return dataclasses.replace(d, running=running)
 
 
+def _update_requirements(p: Params, d: Discrete, sig: dict, t_s, t_cmd_s,
+                         starts_step: bool) -> Discrete:
+    """Fold the signals at t into the user requirements' reductions (docs/model.md §10b)."""
+    user = metrics.update_requirements(p.requirements, d.running.user, sig, t_s, t_cmd_s,
+                                       d.alive, starts_step)
+    return dataclasses.replace(d, running=dataclasses.replace(d.running, user=user))
+
+
 def _noise_tick(p: Params, t_s, tick_s: float):
     """Index of the noise tick (period ``tick_s``, static) holding time ``t_s`` (a step
     boundary), uint32: the step index round(t/dt) divided by the steps per tick (tick_s is a
@@ -872,6 +880,8 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     fired = trigger_fired(p.command, sig["q_pa"], sig["alt_m"])
     t_cmd = jnp.where(jnp.isinf(d.t_cmd_s) & fired & d.alive,
                       trigger_time_s(p, prev, sig, t_s), d.t_cmd_s)
+    if p.requirements:  # after the latch: the sample where a trigger fires is after t_c
+        d = _update_requirements(p, d, sig, t_s, t_cmd, starts_step=True)
     t_gust = d.t_gust_s
     if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
         reached = sig["alt_m"] <= p.gust.onset_alt_m
@@ -956,9 +966,12 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
                                          done=_finished if early_exit else None)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
+    if p.requirements:
+        d_f = _update_requirements(p, d_f, out_f, jnp.asarray(t_end, dtype), d_f.t_cmd_s,
+                                   starts_step=False)
     values, status = metrics.finalize(
         d_f.running, dt_s=p.dt_s, t_cmd_s=d_f.t_cmd_s, roll0_rad=p.initial.roll_rad,
         roll_final_rad=final_value_rad(p.command), status=d_f.status, status_t_s=d_f.status_t_s,
         t_end_s=t_end, closed_loop=p.controller.kind != ControllerKind.OPEN_LOOP,
-        capture_omega_radps=d_f.capture_omega_radps)
+        capture_omega_radps=d_f.capture_omega_radps, requirements=p.requirements)
     return values, status, history

@@ -725,6 +725,106 @@ class Environment:
     drive_limits: bool = static_field(False)
 
 
+# --- user requirements: a reduction of a signal over a window (docs/model.md §10b) ----------------
+
+class RequirementSignal(enum.StrEnum):
+    """A signal a requirement reduces (docs/model.md §10b): its YAML name. ``SIGNAL_UNITS``
+    gives the scan's signal it is read from, its unit in a row column's name and the factor
+    SI → that unit."""
+
+    TRACKING_ERROR = "tracking_error"  # γ − γ̄, the roll against the reference
+    ROLL = "roll"
+    ROLL_RATE = "roll_rate"
+    ROLL_COMMAND = "roll_command"
+    ROLL_REFERENCE = "roll_reference"
+    MASS_POSITION = "mass_position"
+    MASS_RATE = "mass_rate"
+    MASS_COMMAND = "mass_command"
+    ACTUATOR_FORCE = "actuator_force"
+    ACTUATOR_POWER = "actuator_power"
+    ALPHA = "alpha"
+    BETA = "beta"
+    DYNAMIC_PRESSURE = "dynamic_pressure"
+    ALTITUDE = "altitude"
+    SPEED = "speed"
+    MACH = "mach"
+
+
+_DEG = 180.0 / math.pi
+# signal → (the scan's signal, ``None`` for γ − γ̄ (derived); its unit in a column name ('' for
+# a number); the factor SI → that unit, also YAML's unit of a threshold)
+SIGNAL_UNITS: dict[RequirementSignal, tuple[str | None, str, float]] = {
+    RequirementSignal.TRACKING_ERROR: (None, "deg", _DEG),
+    RequirementSignal.ROLL: ("roll_rad", "deg", _DEG),
+    RequirementSignal.ROLL_RATE: ("roll_rate_radps", "dps", _DEG),
+    RequirementSignal.ROLL_COMMAND: ("roll_cmd_rad", "deg", _DEG),
+    RequirementSignal.ROLL_REFERENCE: ("roll_ref_rad", "deg", _DEG),
+    RequirementSignal.MASS_POSITION: ("mass_z_m", "m", 1.0),
+    RequirementSignal.MASS_RATE: ("mass_vz_mps", "mps", 1.0),
+    RequirementSignal.MASS_COMMAND: ("mass_cmd_z_m", "m", 1.0),
+    RequirementSignal.ACTUATOR_FORCE: ("mass_force_n", "n", 1.0),
+    RequirementSignal.ACTUATOR_POWER: ("mass_power_w", "w", 1.0),
+    RequirementSignal.ALPHA: ("alpha_rad", "deg", _DEG),
+    RequirementSignal.BETA: ("beta_rad", "deg", _DEG),
+    RequirementSignal.DYNAMIC_PRESSURE: ("q_pa", "pa", 1.0),
+    RequirementSignal.ALTITUDE: ("alt_m", "m", 1.0),
+    RequirementSignal.SPEED: ("speed_mps", "mps", 1.0),
+    RequirementSignal.MACH: ("mach", "", 1.0),
+}
+
+
+class RequirementReduce(enum.StrEnum):
+    """How a requirement reduces its signal over the window's samples (docs/model.md §10b)."""
+
+    MAX_ABS = "max_abs"
+    MAX = "max"
+    MIN = "min"
+    MEAN = "mean"
+    INTEGRAL = "integral"  # Σ y·dt over the steps that start in the window (signal unit × s)
+    TIME_ABOVE = "time_above"  # Σ dt over those steps with y > threshold, s
+
+    @property
+    def upper_bounded(self) -> bool:
+        """Whether the natural requirement on it is an upper bound (``min`` is bounded below)."""
+        return self is not RequirementReduce.MIN
+
+
+class RequirementWindow(enum.StrEnum):
+    """Which samples a requirement reduces (docs/model.md §10b): the whole flight, before the
+    command (t < t_c), after it (t ≥ t_c), or a time span (from_s ≤ t < to_s)."""
+
+    WHOLE = "whole"
+    BEFORE_COMMAND = "before_command"
+    AFTER_COMMAND = "after_command"
+    SPAN = "span"
+
+
+def requirement_unit(signal: RequirementSignal, reduce: RequirementReduce) -> str:
+    """The unit of a requirement's row column, as it ends the column's name ('' for a number):
+    the signal's for an extremum or mean, its unit·s for an integral, s for a time above."""
+    unit = SIGNAL_UNITS[signal][1]
+    if reduce == RequirementReduce.TIME_ABOVE:
+        return "s"
+    if reduce == RequirementReduce.INTEGRAL:
+        return f"{unit}_s" if unit else "s"
+    return unit
+
+
+@pytree_dataclass
+class Requirement:
+    """A user metric (docs/model.md §10b): ``reduce`` of ``signal`` over ``window``, a row
+    column named ``name``. The kinds are static; the span's times (s) and the threshold (the
+    signal's SI unit; ``time_above`` only) are scalar leaves."""
+
+    name: str = static_field("requirement")
+    signal: RequirementSignal = static_field(RequirementSignal.TRACKING_ERROR)
+    reduce: RequirementReduce = static_field(RequirementReduce.MAX_ABS)
+    window: RequirementWindow = static_field(RequirementWindow.WHOLE)
+    from_s: jnp.ndarray = 0.0
+    to_s: jnp.ndarray = math.inf
+    threshold_si: jnp.ndarray = 0.0
+
+
 @pytree_dataclass
 class Params:
     """Everything one run depends on. Array leaves can be dispersed; static fields cannot."""
@@ -747,3 +847,4 @@ class Params:
     draws: Draws = Draws()
     dt_s: float = static_field(1e-3)
     n_steps: int = static_field(10_000)
+    requirements: tuple[Requirement, ...] = ()  # user metrics (docs/model.md §10b)

@@ -16,12 +16,14 @@ One concept a module. Each imports only modules above it in this list, never thi
                      (did_you_mean, known_keys, error_message)              ← units
     yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set),
                      run_overrides (--samples, --chunk-size as overrides)  ← errors
+    requirements     the user metrics' entries (RequirementConfig), their list's checks
+                     (requirement_problems), requirement_columns          ← errors
     schema           the scenario's pydantic models (Scenario), the domains (POSITIVE, …),
-                     resolved_dict                                          ← units
+                     resolved_dict                                 ← units, requirements
     dispersions      a campaign's dispersion entries and their maps (inverse CDF, slope,
                      range)                                                ← units, errors
     checks           the scenario's checks of several keys (scenario_problems, …)
-                                                                            ← units, dispersions
+                                                      ← units, dispersions, requirements
     campaign         the campaign's schema (Campaign, SamplerKind, Precision, grid_cells)
                                                                             ← schema, dispersions
     campaign_checks  a campaign against its scenario (check_campaign, grid_problems,
@@ -109,6 +111,13 @@ from marv_jax.scenario.config.params import (
     unsteady_aero_needed,
     with_leaf,
 )
+from marv_jax.scenario.config.requirements import (
+    RESERVED_COLUMNS,
+    RequirementConfig,
+    SpanWindow,
+    requirement_columns,
+    requirement_problems,
+)
 from marv_jax.scenario.config.schema import (
     DRIVE_LIMIT_PATHS,
     MAY_BE_INFINITE,
@@ -140,6 +149,9 @@ __all__ = [
     "format_validation_error",
     # reading YAML
     "decode_utf8", "read_yaml", "apply_overrides", "run_overrides",
+    # requirements (user metrics)
+    "RequirementConfig", "SpanWindow", "RESERVED_COLUMNS", "requirement_columns",
+    "requirement_problems",
     # the scenario's schema
     "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
     "MassCommand", "POSITIVE", "NON_NEGATIVE", "MAY_BE_INFINITE", "DRIVE_LIMIT_PATHS",

@@ -22,6 +22,7 @@ from marv_jax.model.types import (
     friction_stiffness_problem,
     spacing_problem,
 )
+from marv_jax.scenario.config.requirements import requirement_problems
 from marv_jax.scenario.config.units import nominal_value, scalar_paths
 
 # Flight-computer paths whose values must fit the step grid (docs/model.md §7a).
@@ -68,7 +69,7 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                                  f"{got} values; the {key.split('_')[0]} profile needs {size} "
                                  f"(one per knot{' of its layered grid' if size else ''})"))
     return (problems + flight_computer_problems(sc) + hardware_problems(sc)
-            + handover_problems(sc))
+            + handover_problems(sc) + requirement_problems(sc))
 
 
 # the keys of each way of giving the hand-over state's rates (docs/model.md §3e)

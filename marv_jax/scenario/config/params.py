@@ -14,11 +14,13 @@ import numpy as np
 from pydantic import BaseModel
 
 from marv_jax.model.types import (
+    SIGNAL_UNITS,
     Aero,
     Draws,
     Environment,
     NominalModel,
     Params,
+    Requirement,
     SensorModel,
     Vehicle,
 )
@@ -108,7 +110,25 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
         draws = Draws(np.stack([ws, wd], -1).reshape(len(ws), 2),
                       np.asarray(a.density, dtype=np.dtype(dtype)), normals=True)
     return Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
-                  draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps)
+                  draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps,
+                  requirements=requirements(sc, dtype))
+
+
+def requirements(sc, dtype=np.float64) -> tuple[Requirement, ...]:
+    """A scenario's ``requirements:`` → ``Requirement`` pytrees (docs/model.md §10b): the kinds
+    static, the span's times (s) and the threshold (YAML unit → SI: degrees → radians for an
+    angle) arrays of ``dtype``; () without requirements."""
+    import jax.numpy as jnp
+
+    out = []
+    for r in getattr(sc, "requirements", None) or ():
+        lo, hi = r.span_s
+        threshold = 0.0 if r.threshold is None else r.threshold / SIGNAL_UNITS[r.signal][2]
+        out.append(Requirement(name=r.name, signal=r.signal, reduce=r.reduce,
+                               window=r.window_kind, from_s=jnp.asarray(lo, dtype),
+                               to_s=jnp.asarray(hi, dtype),
+                               threshold_si=jnp.asarray(threshold, dtype)))
+    return tuple(out)
 
 
 def sample_key_data(seed: int, sample_id: int) -> np.ndarray:

@@ -20,6 +20,7 @@ from marv_jax.model.types import (
     ReferenceSource,
     SensorModel,
 )
+from marv_jax.scenario.config.requirements import RequirementConfig
 from marv_jax.scenario.config.units import SECTIONS, field_default, is_array_field, yaml_name
 
 # Parameters that must stay positive (a relative dispersion may not cross zero for these).
@@ -147,6 +148,9 @@ class _ScenarioBase(BaseModel):
     air_normals: AirNormalsConfig | None = Field(None, description=(
         "the layered profiles' standard normals in place of the key's (written by `marv rare`;"
         " absent: drawn from `seed`)"))
+    requirements: list[RequirementConfig] = Field(default_factory=list, description=(
+        "user metrics: a reduction of a signal over a window, each a row column "
+        "(docs/model.md §10b; keys below, `requirements[].…`)"))
 
     @pydantic.model_validator(mode="after")
     def _consistent(self):
@@ -180,9 +184,12 @@ Scenario = create_model(
 
 def resolved_dict(sc) -> dict:
     """The full resolved scenario as plain data (every number included): reproduces the run.
-    ``air_normals`` appears only where it is set, and the drive's limits only where finite (so
-    the dict, and every hash of it, is what it was before the keys existed)."""
+    ``air_normals`` appears only where it is set, the drive's limits only where finite and
+    ``requirements`` only where there are some (so the dict, and every hash of it, is what it
+    was before the keys existed)."""
     d = sc.model_dump(mode="json")
+    if not d.get("requirements", 0):
+        d.pop("requirements", None)
     if d.get("air_normals", 0) is None:
         d.pop("air_normals")
     for path in DRIVE_LIMIT_PATHS:  # +∞ (no limit, the default: docs/model.md §6b) is left out,
