@@ -48,6 +48,7 @@ metric or statistic, ``q`` outside (0, 1), missing file, a results directory tha
 from __future__ import annotations
 
 import math
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -60,7 +61,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from marv_jax.analysis import stats
 from marv_jax.analysis.tables import GridCells, grid_axes, grid_cells, manifest_sampler
 from marv_jax.model.columns import METRIC_COLUMNS
-from marv_jax.scenario.config import config_error, error_message, read_yaml
+from marv_jax.scenario.config import config_error, did_you_mean, error_message, read_yaml
 from marv_jax.store import results as results_mod
 from marv_jax.store.results import ResultsError
 
@@ -68,14 +69,20 @@ STATUS_METRIC = "status"
 STATISTICS = ("max", "quantile", "failure_probability")
 
 
-def _known_metric(name: str, allow_status: bool) -> str:
+def _known_metric(name: str, allow_status: bool, info: pydantic.ValidationInfo | None = None
+                  ) -> str:
+    """``name`` if it is a metric column, one of the campaign's requirement columns (the
+    validation context's ``requirements``, from its manifest) or (``allow_status``)
+    ``status``; else ValueError with a did-you-mean hint."""
     if name in results_mod.NOT_STATISTICS:
         raise ValueError(f"{name!r} is the time of a run's failure or onset, NaN for every "
                          "healthy run: not a metric to bound (bound 'status' for failures)")
-    if name in METRIC_COLUMNS or (allow_status and name == STATUS_METRIC):
+    extra = tuple((info.context or {}).get("requirements", ())) if info is not None else ()
+    if name in METRIC_COLUMNS or name in extra or (allow_status and name == STATUS_METRIC):
         return name
-    known = ", ".join(METRIC_COLUMNS + ((STATUS_METRIC,) if allow_status else ()))
-    raise ValueError(f"unknown metric {name!r} (known: {known})")
+    names = METRIC_COLUMNS + extra + ((STATUS_METRIC,) if allow_status else ())
+    raise ValueError(f"unknown metric {name!r} (known: {', '.join(names)})"
+                     + did_you_mean(name, names))
 
 
 class _Bound(BaseModel):
@@ -88,8 +95,8 @@ class _Bound(BaseModel):
 
     @pydantic.field_validator("metric")
     @classmethod
-    def _metric(cls, v: str) -> str:
-        return _known_metric(v, allow_status=False)
+    def _metric(cls, v: str, info: pydantic.ValidationInfo) -> str:
+        return _known_metric(v, allow_status=False, info=info)
 
 
 class MaxBound(_Bound):
@@ -125,8 +132,8 @@ class FailureProbabilityBound(_Bound):
 
     @pydantic.field_validator("metric")
     @classmethod
-    def _metric(cls, v: str) -> str:
-        return _known_metric(v, allow_status=True)
+    def _metric(cls, v: str, info: pydantic.ValidationInfo) -> str:
+        return _known_metric(v, allow_status=True, info=info)
 
     @pydantic.model_validator(mode="after")
     def _threshold(self):
@@ -187,20 +194,22 @@ def _messages(err: pydantic.ValidationError, source: str, text: str | None,
 
 
 def parse_bounds(data: Any, source: str, text: str | None = None,
-                 prefix: tuple = ()) -> list:
-    """Validate a ``{'bounds': [...]}`` mapping → list of bound models (ResultsError, exit 2)."""
+                 prefix: tuple = (), requirements: typing.Sequence[str] = ()) -> list:
+    """Validate a ``{'bounds': [...]}`` mapping → list of bound models (ResultsError, exit 2).
+    ``requirements``: the campaign's requirement columns, metrics a bound may name too."""
     if not isinstance(data, dict):
         raise ResultsError(f"{source}: the top level must be a mapping with the key 'bounds'")
     try:
-        return list(BoundsFile.model_validate(data).bounds)
+        return list(BoundsFile.model_validate(
+            data, context={"requirements": tuple(requirements)}).bounds)
     except pydantic.ValidationError as err:
         raise ResultsError(_messages(err, source, text, prefix)) from None
 
 
-def load_bounds(path: str | Path) -> list:
-    """Read and validate a bounds YAML file."""
+def load_bounds(path: str | Path, requirements: typing.Sequence[str] = ()) -> list:
+    """Read and validate a bounds YAML file (``requirements``: as :func:`parse_bounds`)."""
     data, text = read_yaml(path)
-    return parse_bounds(data, str(path), text)
+    return parse_bounds(data, str(path), text, requirements=requirements)
 
 
 def campaign_bounds(results_dir: str | Path, manifest: dict | None = None) -> list | None:
@@ -210,7 +219,8 @@ def campaign_bounds(results_dir: str | Path, manifest: dict | None = None) -> li
     if not isinstance(campaign, dict) or campaign.get("bounds") is None:
         return None
     source = str(Path(results_dir) / results_mod.MANIFEST)
-    return parse_bounds({"bounds": campaign["bounds"]}, source, prefix=("campaign",))
+    return parse_bounds({"bounds": campaign["bounds"]}, source, prefix=("campaign",),
+                        requirements=results_mod.requirement_columns(manifest))
 
 
 # --- evaluating --------------------------------------------------------------------------------
@@ -347,7 +357,8 @@ def run_check(results_dir: str | Path, bounds_path: str | Path | None = None) ->
                            + "\n  ".join(problems))
     manifest = results_mod.load_manifest(results_dir)
     if bounds_path is not None:
-        bounds, source = load_bounds(bounds_path), str(bounds_path)
+        bounds = load_bounds(bounds_path, results_mod.requirement_columns(manifest))
+        source = str(bounds_path)
     else:
         bounds = campaign_bounds(results_dir, manifest)
         source = f"{results_dir / results_mod.MANIFEST} (campaign.bounds)"

@@ -69,6 +69,7 @@ from marv_jax.analysis.tables import (
     tolerance_table,
     worst_runs,
 )
+from marv_jax.model.columns import requirement_label, requirement_upper_bounded
 from marv_jax.store.io import write_json
 from marv_jax.store.layout import REPORT_META, STALE_NOTE
 from marv_jax.store.results import failed_mask
@@ -117,6 +118,25 @@ def _failure_modes_markdown(runs: pd.DataFrame, table: pd.DataFrame | None) -> l
 # --- derivative-based sensitivity (stored by marv dgsm) -------------------------------------------
 
 DGSM_FILE = "dgsm.csv"
+
+
+def _requirements_markdown(reqs: Sequence[dict], ptab: pd.DataFrame) -> list[str]:
+    """The campaign's requirements (user metrics, docs/model.md §10b): each column, what it
+    reduces, and its healthy runs' median and max (their rows of the metrics table)."""
+    if not reqs:
+        return []
+    rows = []
+    for r in reqs:
+        stats_row = ptab.loc[r["name"]] if r["name"] in ptab.index else None
+        med = stats_row["p50"] if stats_row is not None and "p50" in stats_row else float("nan")
+        top = stats_row["max"] if stats_row is not None else float("nan")
+        failed = int(stats_row["failed"]) if stats_row is not None else 0
+        rows.append((f"`{r['name']}`", requirement_label(r), med, top, failed))
+    return ["## Requirements (user metrics)", "",
+            "The campaign's `requirements:`, each a reduction of a signal over a window computed "
+            "in the scan (docs/model.md §10b) and a row column of its own; median and max over "
+            "the healthy runs, as in the metrics table above. `marv check` gates them by name.",
+            "", md_table(["column", "what", "median", "max", "failed"], rows), ""]
 
 
 def dgsm_table(indices: pd.DataFrame, ranking: pd.DataFrame | None) -> pd.DataFrame:
@@ -398,7 +418,9 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     tolerance = tuple(tuple(map(float, t)) for t in tolerance)
     summaries = metric_summaries(runs, metrics, tolerance)
     ptab = percentile_table(runs, metrics, tolerance, summaries)
-    tol_metrics, tol_skipped = tolerance_metrics(runs, metrics)
+    reqs = results_mod.requirements(res.manifest)
+    tol_metrics, tol_skipped = tolerance_metrics(
+        runs, metrics, [r["name"] for r in reqs if requirement_upper_bounded(r)])
     ttab = tolerance_table(runs, tol_metrics, tolerance, confidence, summaries)
     stab = status_table(runs, confidence)
     ptab.to_csv(out / "metrics.csv")
@@ -453,6 +475,8 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     md += [md_table(["metric", "count", "failed", "failed by status", "mean", "std", *qcols, "max"],
                [(m, int(r["count"]), int(r["failed"]), r["failed_by_status"], r["mean"],
                  r["std"], *[r[c] for c in qcols], r["max"]) for m, r in ptab.iterrows()]), ""]
+
+    md += _requirements_markdown(reqs, ptab)
 
     md += ["## Upper tolerance bounds (Wilks, one-sided, distribution-free)", "",
            "A cov/conf bound is the r-th largest healthy value (order r, 1 = the maximum): with "

@@ -110,16 +110,17 @@ def exceedance_table(runs: pd.DataFrame, metric: str, limits: Sequence[float],
     return pd.DataFrame(out)
 
 
-def tolerance_metrics(runs: pd.DataFrame, metrics: Sequence[str]
-                      ) -> tuple[list[str], dict[str, str]]:
+def tolerance_metrics(runs: pd.DataFrame, metrics: Sequence[str],
+                      upper: Sequence[str] = ()) -> tuple[list[str], dict[str, str]]:
     """The metrics whose upper tolerance bound means something, and why each other is left out:
     not bounded above as a requirement (``columns.UPPER_BOUNDED``: ``min_alt_m`` is bounded
     below, ``command_time_s`` is a condition of the run), or the same value in every healthy run
-    (a bound of a constant says nothing: e.g. no run reached the mass-offset limit)."""
+    (a bound of a constant says nothing: e.g. no run reached the mass-offset limit). ``upper``:
+    more upper-bounded metrics (the campaign's requirements but a ``min``)."""
     shown, skipped = [], {}
     for m in metrics:
         ok = runs[m].to_numpy(dtype=float)[~failed_mask(runs, m)]
-        if m not in UPPER_BOUNDED:
+        if m not in UPPER_BOUNDED and m not in upper:
             skipped[m] = "not an upper-bounded requirement"
         elif ok.size and np.all(ok == ok[0]):
             skipped[m] = f"the same value in every healthy run ({format_number(ok[0])})"

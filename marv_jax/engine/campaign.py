@@ -148,7 +148,7 @@ def build_manifest(c, *, chunks_done, devices=None, shard=None, timings=None, st
         "shard": None if shard is None else f"{shard[0]}/{shard[1]}",
         "input_columns": Sampler(c).columns,
         "dispersed": _independent_inputs(c) + air_inputs(c),
-        "metric_columns": list(METRIC_COLUMNS),
+        "metric_columns": [*METRIC_COLUMNS, *config.requirement_columns(c)],
         "campaign": resolved_campaign(c),
         "hashed_fields": sorted(hashed_fields(c)),
         "package": _versions(),
@@ -419,8 +419,8 @@ def prepare_folder(c, out: Path, state: dict, shard: tuple[int, int] | None,
 
 def _row_columns(c) -> list[str]:
     """The columns of a row (``kernel.rows_frame``), in order."""
-    return ["sample_id", "status", *Sampler(c).columns, *METRIC_COLUMNS, *AIR_COLUMNS,
-            *LABEL_COLUMNS]
+    return ["sample_id", "status", *Sampler(c).columns, *METRIC_COLUMNS,
+            *config.requirement_columns(c), *AIR_COLUMNS, *LABEL_COLUMNS]
 
 
 def recut_parts(c, runs: Path, parts: dict[int, Path], done: set[int]) -> dict[int, pd.DataFrame]:
@@ -642,7 +642,8 @@ def write_histories(c, out_dir: str | Path) -> bool:
     full = pd.read_parquet(out / "runs").set_index("sample_id")
     for sid, row, traj in Problem(c).histories(unique, hcfg.save_every):
         by_id[sid] = traj
-        bad = [m for m in METRIC_COLUMNS if not _same(row[m], full.loc[sid, m])]
+        bad = [m for m in [*METRIC_COLUMNS, *config.requirement_columns(c)]
+               if not _same(row[m], full.loc[sid, m])]
         if c.sim.early_exit and full.loc[sid, "status"] != Status.OK:
             bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:

@@ -40,6 +40,7 @@ import contextlib
 import dataclasses
 import functools
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -53,7 +54,7 @@ from marv_jax.engine import cache
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import metrics as metrics_mod
 from marv_jax.model import simulate, types
-from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS, Status
+from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS, REQUIREMENTS_KEY, Status
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError, Precision
 from marv_jax.store.layout import (
@@ -354,8 +355,10 @@ def pad_ids(ids: np.ndarray, batch: int) -> np.ndarray:
 
 
 def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
-               status) -> pd.DataFrame:
-    """The result table of some samples: id, status, inputs (YAML units), metrics."""
+               status, requirements: Sequence[str] = ()) -> pd.DataFrame:
+    """The result table of some samples: id, status, inputs (YAML units), metrics, then the
+    columns ``requirements`` (the campaign's requirement names, ``config.requirement_columns``;
+    docs/model.md §10b), the air summaries and the labels."""
     n = len(ids)
     status = np.asarray(status)[:n]
     cols: dict[str, Any] = {"sample_id": np.asarray(ids, dtype=np.int64),
@@ -363,7 +366,11 @@ def rows_frame(sampler: Sampler, ids: np.ndarray, values: dict, metrics: dict,
                                                dtype="string")}
     for col in sampler.columns:
         cols[col] = np.asarray(values[col][:n], dtype=np.float64)
-    for m in METRIC_COLUMNS + AIR_COLUMNS:
+    for m in METRIC_COLUMNS:
+        cols[m] = np.asarray(metrics[m], dtype=np.float64)[:n]
+    for m in requirements:
+        cols[m] = np.asarray(metrics[REQUIREMENTS_KEY][m], dtype=np.float64)[:n]
+    for m in AIR_COLUMNS:
         cols[m] = np.asarray(metrics[m], dtype=np.float64)[:n]
     for name, labels in metrics_mod.labels(
             {k: np.asarray(metrics[k])[:n] for k in ("onset_s", "command_time_s",

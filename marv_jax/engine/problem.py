@@ -48,6 +48,7 @@ from marv_jax.engine.kernel import (
     select_devices,
 )
 from marv_jax.numerics.integrate import history_times
+from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
 
@@ -191,7 +192,8 @@ class Problem(Plant):
         """The rows of a submitted batch (waits for it): sample_id, status, the input columns
         (YAML units), the metrics and their labels (``kernel.rows_frame``)."""
         metrics, status = jax.device_get(batch.out[:2])
-        return rows_frame(self.sampler, batch.ids, batch.values, metrics, status)
+        return rows_frame(self.sampler, batch.ids, batch.values, metrics, status,
+                          config.requirement_columns(self.campaign))
 
     def rows(self, ids=None, values: dict | None = None, *, devices=None,
              chunk_size: int | None = None) -> pd.DataFrame:

@@ -6,6 +6,14 @@ without starting JAX; ``metrics`` computes the values.
 
 import enum
 
+from marv_jax.model.types import (
+    SIGNAL_UNITS,
+    RequirementReduce,
+    RequirementSignal,
+    RequirementWindow,
+    requirement_unit,
+)
+
 
 class Status(enum.StrEnum):
     """How a run ended (docs/model.md §10a). A ``str`` enum: a member equals its name in the rows'
@@ -96,3 +104,41 @@ METRIC_LABELS = {
     "handover_q_pa": "dynamic pressure at the hand-over (t = 0) [Pa]",
     "handover_roll_rate_dps": "Euler roll rate at the hand-over (t = 0) [deg/s]",
 }
+
+
+# How a requirement's column reads (docs/model.md §10b), from its entry as the manifest records
+# it (name, signal, reduce, window, threshold): the store and the analysis read these.
+_REDUCE_WORDS = {RequirementReduce.MAX_ABS: "largest |{s}|", RequirementReduce.MAX: "largest {s}",
+                 RequirementReduce.MIN: "smallest {s}", RequirementReduce.MEAN: "mean {s}",
+                 RequirementReduce.INTEGRAL: "integral of {s}",
+                 RequirementReduce.TIME_ABOVE: "time with {s} above {t}"}
+_UNIT_WORDS = {"deg": "deg", "dps": "deg/s", "m": "m", "mps": "m/s", "n": "N", "w": "W",
+               "pa": "Pa", "s": "s", "": ""}
+
+
+def requirement_upper_bounded(entry: dict) -> bool:
+    """Whether a requirement's column is bounded above as a requirement (every reduction
+    but ``min``), like ``UPPER_BOUNDED``."""
+    return RequirementReduce(entry["reduce"]).upper_bounded
+
+
+def requirement_label(entry: dict) -> str:
+    """A requirement's column in words, with its window and unit: 'largest |beta| after the
+    command [deg]'."""
+    signal = RequirementSignal(entry["signal"])
+    reduce = RequirementReduce(entry["reduce"])
+    unit = SIGNAL_UNITS[signal][1]
+    threshold = entry.get("threshold")
+    t = f"{threshold:g} {_UNIT_WORDS.get(unit, unit)}".strip() if threshold is not None else ""
+    words = _REDUCE_WORDS[reduce].format(s=signal.value.replace("_", " "), t=t)
+    window = entry.get("window", "whole")
+    if isinstance(window, dict):
+        words += f" from {window.get('from_s', 0):g} s to {window.get('to_s', 0):g} s"
+    else:
+        words += {RequirementWindow.BEFORE_COMMAND: " before the command",
+                  RequirementWindow.AFTER_COMMAND: " after the command"}.get(
+                      RequirementWindow(window), "")
+    out_unit = requirement_unit(signal, reduce)
+    out_unit = {"deg_s": "deg·s", "dps_s": "deg", "m_s": "m·s", "mps_s": "m", "n_s": "N·s",
+                "w_s": "J", "pa_s": "Pa·s"}.get(out_unit, _UNIT_WORDS.get(out_unit, out_unit))
+    return f"{words} [{out_unit}]" if out_unit else words

@@ -119,10 +119,25 @@ def load_histories(path: str | Path) -> pd.DataFrame | None:
 NOT_STATISTICS = ("status_time_s", "onset_s")
 
 
-def metric_columns(runs: pd.DataFrame) -> list[str]:
+def requirements(manifest: dict | None) -> list[dict]:
+    """The campaign's ``requirements:`` entries as the manifest records them (docs/model.md
+    §10b: name, signal, reduce, window, threshold), [] when it has none."""
+    campaign = (manifest or {}).get("campaign") or {}
+    reqs = campaign.get("requirements") if isinstance(campaign, dict) else None
+    return [r for r in reqs or [] if isinstance(r, dict) and isinstance(r.get("name"), str)]
+
+
+def requirement_columns(manifest: dict | None) -> list[str]:
+    """The row columns of the campaign's requirements (user metrics), in their order."""
+    return [r["name"] for r in requirements(manifest)]
+
+
+def metric_columns(runs: pd.DataFrame, manifest: dict | None = None) -> list[str]:
     """The metrics of ``columns.METRIC_COLUMNS`` present in ``runs``, in that order (without
-    ``status_time_s``, the time of a run's failure)."""
-    return [c for c in METRIC_COLUMNS if c in runs.columns and c not in NOT_STATISTICS]
+    ``status_time_s``, the time of a run's failure), then the campaign's requirement columns
+    that ``manifest`` names (:func:`requirement_columns`)."""
+    names = [*METRIC_COLUMNS, *requirement_columns(manifest)]
+    return [c for c in names if c in runs.columns and c not in NOT_STATISTICS]
 
 
 def input_columns(runs: pd.DataFrame, manifest: dict | None = None) -> list[str]:
@@ -132,7 +147,7 @@ def input_columns(runs: pd.DataFrame, manifest: dict | None = None) -> list[str]
     if manifest and isinstance(manifest.get("dispersed"), list):
         names = [c for c in manifest["dispersed"] if c in runs.columns]
     else:
-        skip = {ID_COLUMN, STATUS_COLUMN, *METRIC_COLUMNS}
+        skip = {ID_COLUMN, STATUS_COLUMN, *METRIC_COLUMNS, *requirement_columns(manifest)}
         names = [c for c in runs.columns if c not in skip]
     out = []
     for c in names:
@@ -279,12 +294,13 @@ def load(path: str | Path, *, strict: bool = False) -> ResultsFolder:
     manifest = load_manifest(path)
     runs = load_runs(path)
     return ResultsFolder(path=path, manifest=manifest, runs=runs, histories=load_histories(path),
-                   inputs=input_columns(runs, manifest), metrics=metric_columns(runs),
+                   inputs=input_columns(runs, manifest), metrics=metric_columns(runs, manifest),
                    problems=problems)
 
 
 __all__ = ["ResultsError", "ResultsFolder", "load", "load_manifest", "load_runs", "load_histories",
            "verify_results", "part_files", "input_columns", "metric_columns", "failed_mask",
+           "requirements", "requirement_columns",
            "resolve_dir"]
 
 

@@ -29,6 +29,7 @@ import pandas as pd
 from scipy import special
 
 from marv_jax.model import types
+from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import layout
 from marv_jax.store.results import failed_mask
@@ -43,7 +44,6 @@ def _air_plant(c, n_wind: int, n_density: int):
 
     from marv_jax.engine.problem import Problem
     from marv_jax.model.types import Draws
-    from marv_jax.scenario import config
 
     class AirPlant(Problem):
         def __init__(self, c):
@@ -95,9 +95,10 @@ class CampaignProblem:
         from marv_jax.model import wind
         from marv_jax.model.columns import METRIC_COLUMNS
 
-        if metric not in METRIC_COLUMNS:
+        known = [*METRIC_COLUMNS, *config.requirement_columns(c)]  # its requirements' too
+        if metric not in known:
             raise ConfigError(f"--metric: '{metric}' is not a metric (one of "
-                              f"{', '.join(METRIC_COLUMNS)})")
+                              f"{', '.join(known)}){config.did_you_mean(metric, known)}")
         c = layout.resolve(c)
         if c.sampler == "grid":
             raise ConfigError(f"{c.name}: key 'sampler': a grid campaign is a design, not a "
@@ -181,7 +182,7 @@ class CampaignProblem:
                                                                                leaves)))
             fr = kernel.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
                                                            for k, v in vals.items()},
-                                 metrics, status)
+                                 metrics, status, config.requirement_columns(self.campaign))
             frames.append(fr)
         self.seconds += time.perf_counter() - t0
         self.runs += len(u)
