@@ -108,7 +108,8 @@ METRIC_LABELS = {
 
 # How a requirement's column reads (docs/model.md §10b), from its entry as the manifest records
 # it (name, signal, reduce, window, threshold): the store and the analysis read these.
-_REDUCE_WORDS = {RequirementReduce.MAX_ABS: "largest |{s}|", RequirementReduce.MAX: "largest {s}",
+_REDUCE_WORDS = {RequirementReduce.MAX_ABS: "largest magnitude of {s}",
+                 RequirementReduce.MAX: "largest {s}",
                  RequirementReduce.MIN: "smallest {s}", RequirementReduce.MEAN: "mean {s}",
                  RequirementReduce.INTEGRAL: "integral of {s}",
                  RequirementReduce.TIME_ABOVE: "time with {s} above {t}"}
@@ -123,8 +124,8 @@ def requirement_upper_bounded(entry: dict) -> bool:
 
 
 def requirement_label(entry: dict) -> str:
-    """A requirement's column in words, with its window and unit: 'largest |beta| after the
-    command [deg]'."""
+    """A requirement's column in words, with its window and unit: 'largest magnitude of beta
+    after the command [deg]' (no '|': it is a cell of a Markdown table)."""
     signal = RequirementSignal(entry["signal"])
     reduce = RequirementReduce(entry["reduce"])
     unit = SIGNAL_UNITS[signal][1]
