@@ -88,7 +88,8 @@ def _known_metric(name: str, allow_status: bool, info: pydantic.ValidationInfo |
 class _Bound(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str | None = Field(None, description="label shown in the table")
-    metric: str = Field(description="a column of columns.METRIC_COLUMNS")
+    metric: str = Field(description="a column of columns.METRIC_COLUMNS, or the name of one "
+                                    "of the campaign's requirements (its user metrics)")
     limit: float = Field(allow_inf_nan=False)
     per_cell: bool = Field(False, description="a grid campaign: hold in every cell (the worst "
                                               "cell reported), not over the pooled runs")

@@ -222,8 +222,23 @@ def scenario_reference() -> str:
               "applied (like `--set`)")]
     cases += [(f"cases[].{k}", *rest) for k, *rest in key_rows(config.CaseConfig)]
     return "\n\n".join([f"### The top level\n\n{table(top)}", *parts,
+                         f"### `requirements`\n\n{_first_paragraph(config.RequirementConfig)}"
+                         "\n\n" + table(requirement_rows()),
                          f"### `cases`\n\n{_first_paragraph(config.CaseConfig)}\n\n"
                          + table(cases)])
+
+
+def requirement_rows() -> list[tuple[str, str, str, str, str]]:
+    """The keys of a ``requirements:`` entry, its span window's among them (``window``: a
+    named window or the span's mapping)."""
+    windows = " \\| ".join(f"`{w}`" for w in config.NAMED_WINDOWS)
+    rows = []
+    for key, default, values, unit, desc in key_rows(config.RequirementConfig,
+                                                     "requirements[]."):
+        if key == "requirements[].window":
+            values = f"{windows} or {{from_s, to_s}}"
+        rows.append((key, default, values, unit, desc))
+    return rows
 
 
 def campaign_table() -> str:
@@ -249,4 +264,4 @@ def replace_between(text: str, name: str, body: str) -> str:
 
 
 __all__ = ["UNITS", "unit_of", "key_rows", "table", "union_rows", "union_members",
-           "scenario_reference", "campaign_table", "replace_between"]
+           "scenario_reference", "requirement_rows", "campaign_table", "replace_between"]

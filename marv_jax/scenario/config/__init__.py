@@ -112,6 +112,7 @@ from marv_jax.scenario.config.params import (
     with_leaf,
 )
 from marv_jax.scenario.config.requirements import (
+    NAMED_WINDOWS,
     RESERVED_COLUMNS,
     RequirementConfig,
     SpanWindow,
@@ -150,7 +151,7 @@ __all__ = [
     # reading YAML
     "decode_utf8", "read_yaml", "apply_overrides", "run_overrides",
     # requirements (user metrics)
-    "RequirementConfig", "SpanWindow", "RESERVED_COLUMNS", "requirement_columns",
+    "RequirementConfig", "SpanWindow", "RESERVED_COLUMNS", "NAMED_WINDOWS", "requirement_columns",
     "requirement_problems",
     # the scenario's schema
     "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
