@@ -56,6 +56,7 @@ import pandas as pd
 
 from marv_jax.analysis import stats
 from marv_jax.engine import sampling
+from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
 from marv_jax.store.results import failed_mask
@@ -205,10 +206,10 @@ def run_sobol(c, base_samples: int, metrics: Sequence[str] = ("overshoot_pct",),
     from marv_jax.model.columns import METRIC_COLUMNS
 
     metrics = list(metrics)
-    bad = [m for m in metrics if m not in METRIC_COLUMNS]
+    known = [*METRIC_COLUMNS, *config.requirement_columns(c)]  # the campaign's requirements too
+    bad = [m for m in metrics if m not in known]
     if bad:
-        raise ConfigError(f"--metric: unknown metric(s) {bad} (one of "
-                          f"{', '.join(METRIC_COLUMNS)})")
+        raise ConfigError(f"--metric: unknown metric(s) {bad} (one of {', '.join(known)})")
     n = check_base_samples(base_samples)
     if mc_samples < 0:
         raise ConfigError(f"--mc-samples: {mc_samples} must be ≥ 0")

@@ -315,7 +315,8 @@ class Search:
         values = np.atleast_2d(np.asarray(values, dtype=np.float64))
         cols = {path: values[:, j] for j, path in enumerate(self.problem.paths)}
         rows = self.problem.rows(np.zeros(len(values), dtype=np.int64), values=cols)
-        keep = ["status", *METRIC_COLUMNS, *AIR_COLUMNS, *LABEL_COLUMNS]
+        keep = ["status", *METRIC_COLUMNS, *config.requirement_columns(self.problem.campaign),
+                *AIR_COLUMNS, *LABEL_COLUMNS]
         return [{k: (str(v) if k == "status" or k in LABEL_COLUMNS else float(v))
                  for k, v in row.items()} for row in rows[keep].to_dict("records")]
 

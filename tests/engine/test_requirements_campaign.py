@@ -12,11 +12,11 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from support import tiny, write_yaml
 
 from marv_jax import cli
 from marv_jax.model.columns import AIR_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario import config
-from tests.support import tiny, write_yaml
 
 REQUIREMENTS = [
     {"name": "max_beta_after_cmd_deg", "signal": "beta", "reduce": "max_abs",

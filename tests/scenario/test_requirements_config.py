@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from support import tiny, write_yaml
 
 from marv_jax import cli
 from marv_jax.model import types
 from marv_jax.scenario import config
 from marv_jax.store import layout
-from tests.support import tiny, write_yaml
 
 GOOD = {"name": "max_beta_after_cmd_deg", "signal": "beta", "reduce": "max_abs",
         "window": "after_command"}
