@@ -36,9 +36,10 @@ from marv_jax.model.types import (
 from marv_jax.scenario.config.errors import did_you_mean
 
 # Row columns a requirement may not be named after (the id, the status, the metrics, the air
-# summaries, the onset labels and the scan's internal onset code).
+# summaries, the onset labels, the scan's internal onset code and the noise seed of a ``marv
+# rare`` row; an input column is a dotted YAML path, which no name matches).
 RESERVED_COLUMNS = ("sample_id", "status", *METRIC_COLUMNS, *AIR_COLUMNS, *LABEL_COLUMNS,
-                    "onset_cause_code")
+                    "onset_cause_code", "noise_seed")
 NAMED_WINDOWS = tuple(w.value for w in RequirementWindow if w != RequirementWindow.SPAN)
 
 
