@@ -108,6 +108,7 @@ def fly(scenario, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
     scenario's ``sim.save_every``; degrees in the angle columns)."""
     import jax
 
+    from marv_jax.model import metrics as model_metrics
     from marv_jax.model import simulate as model
     from marv_jax.model.columns import Status
     from marv_jax.numerics.integrate import history_times
@@ -118,7 +119,7 @@ def fly(scenario, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
     k = scenario.sim.save_every if save_every is None else save_every
     metrics, status, history = jax.jit(lambda p: model.run(p, save_every=k))(p)
     df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
-    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
+    row = model_metrics.flat_row(jax.device_get(metrics))
     row["status"] = Status.from_code(int(status)).value
     return row, df
 

@@ -418,6 +418,14 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
     return metrics, status
 
 
+def flat_row(values: dict) -> dict[str, float]:
+    """One run's finalized metrics (host values) as a flat row of floats: the requirements'
+    (under ``columns.REQUIREMENTS_KEY``) each under its own name, after the others."""
+    row = {k: float(v) for k, v in values.items() if k != REQUIREMENTS_KEY}
+    row.update({k: float(v) for k, v in values.get(REQUIREMENTS_KEY, {}).items()})
+    return row
+
+
 def labels(values: dict) -> dict[str, np.ndarray]:
     """The string columns of :data:`LABEL_COLUMNS` from a batch of finalized metrics (numpy):
     ``onset_cause`` (none | tracking | rate_limit) and ``onset_phase`` (none | capture |

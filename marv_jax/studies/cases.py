@@ -39,8 +39,8 @@ def run_scenario(sc, nominal=None, save_every: int | None = None):
 
     k = sc.sim.save_every if save_every is None else save_every
     p = config.to_params(sc, nominal=nominal)
-    metrics, status, history = _run(p, save_every=k)
-    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
+    values, status, history = _run(p, save_every=k)
+    row = metrics.flat_row(jax.device_get(values))
     row["status"] = STATUS_NAMES[int(status)]
     df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
     return row, df

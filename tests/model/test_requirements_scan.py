@@ -171,3 +171,16 @@ def test_an_empty_window_is_nan_for_an_extremum_and_zero_for_a_sum():
     out = {k: float(v) for k, v in metrics.finalize_requirements(reqs, acc, DT_S).items()}
     assert math.isnan(out["a_deg"]) and math.isnan(out["b_deg"])
     assert out["c_deg_s"] == 0.0 and out["d_s"] == 0.0
+
+
+@pytest.mark.slow
+def test_one_flight_rows_carry_the_requirements(flown):
+    """``marv simulate``'s row (``api.fly``): the requirements flat beside the metrics, equal
+    to the scan's values (the same program: save_every 1)."""
+    from marv_jax import api
+
+    sc, _, values, _, _, _ = flown
+    row, _ = api.fly(sc, save_every=1)
+    assert "requirements" not in row
+    for r in REQUIREMENTS:
+        assert row[r["name"]] == float(values["requirements"][r["name"]]), r["name"]
