@@ -10,7 +10,9 @@ given on the command line wins) is a mapping with one key, ``bounds``, a list of
          confidence: 0.95, limit: 0.01}
       - {metric: status, statistic: failure_probability, confidence: 0.95, limit: 0.01}
 
-Every bound may carry a ``name`` (shown in the table). Unknown keys are errors. What each
+Every bound may carry a ``name`` (shown in the table). Unknown keys are errors. A ``metric``
+is a column of ``columns.METRIC_COLUMNS`` or one of the campaign's requirements (its user
+metrics, named in its manifest: docs/model.md §10b). What each
 statistic computes over the ``n`` runs of the campaign, and when it holds:
 
 ``max``

@@ -5,8 +5,10 @@ Layout of ``DIR``::
     DIR/manifest.json             {"campaign": {...}, "config_hash": str, "dispersed": [...],
                                    "samples": int, ...}
     DIR/runs/part-NNNNN.parquet   one row per sample: sample_id, status, every dispersed input
-                                  (its YAML path as column name) and every metric of
-                                  columns.METRIC_COLUMNS; schema metadata key ``config_hash``
+                                  (its YAML path as column name), every metric of
+                                  columns.METRIC_COLUMNS, then the campaign's requirement
+                                  columns (:func:`requirement_columns`, docs/model.md §10b);
+                                  schema metadata key ``config_hash``
     DIR/histories.parquet         optional, long format: sample_id, selection ('first' or
                                   'worst'), t_s and the columns of io.trajectory_frame
 
