@@ -41,6 +41,7 @@ JAX is imported inside the functions: importing this module costs nothing.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import enum
 import functools
@@ -92,6 +93,33 @@ def _jax_max_size() -> int:
     except ImportError:  # pragma: no cover — filelock is a dependency
         return -1
     return max(limit, 1)  # 0 would switch JAX's cache off
+
+
+class Recent(collections.OrderedDict):
+    """A mapping that keeps its ``maxsize`` most recently used entries (``get`` and ``put``
+    count as a use). It holds a process's compiled kernels: each executable keeps its code in
+    memory maps of its own (≈ 500 for a one-flight program, 1 000–2 000 for a campaign's kernel,
+    counted in /proc/PID/maps), and Linux allows 65 530 a process (``vm.max_map_count``). A
+    process that kept every kernel it compiled — a notebook running one campaign after another,
+    the test suite — ran out of them, and XLA then failed to load its next program from the
+    persistent cache and crashed in the C++ unwinder (a segmentation fault). A dropped kernel
+    is only a later load from that cache."""
+
+    def __init__(self, maxsize: int):
+        super().__init__()
+        self.maxsize = maxsize
+
+    def get(self, key, default=None):
+        if key not in self:
+            return default
+        self.move_to_end(key)
+        return self[key]
+
+    def put(self, key, value) -> None:
+        self[key] = value
+        self.move_to_end(key)
+        while len(self) > self.maxsize:
+            self.popitem(last=False)
 
 
 def configure(enabled: bool = True, path: str | Path | None = None) -> Path | None:

@@ -48,6 +48,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from marv_jax.engine import cache
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import layout
 
@@ -88,7 +89,9 @@ def worker_env(devices: int = 1, base: dict | None = None) -> dict[str, str]:
 
 # --- the worker side -----------------------------------------------------------------------------
 
-_STATE: dict[Any, Any] = {}  # per worker process: campaigns by hash, kernels by (hash, devices)
+# per worker process: campaigns by hash, kernels by (hash, devices), the most recently used
+# kept (a long-lived worker serving one campaign after another: cache.Recent says why)
+_STATE = cache.Recent(16)
 _LOCK = threading.Lock()
 
 
@@ -112,10 +115,10 @@ def _campaign_of(spec: dict):
     from marv_jax.scenario import config
 
     key = ("campaign", spec["key"])
-    if key not in _STATE:
+    if _STATE.get(key) is None:
         c = layout.resolve(config.campaign_from_dict(spec["campaign"], "<cluster task>"))
-        _STATE[key] = (c, layout.config_hash(c))
-    c, h = _STATE[key]
+        _STATE.put(key, (c, layout.config_hash(c)))
+    c, h = _STATE.get(key)
     if h != spec["config_hash"]:
         raise RuntimeError(
             f"this worker's marv_jax rebuilds campaign '{c.name}' with config hash {h[:12]}, "
@@ -129,14 +132,14 @@ def _kernel_of(spec: dict, devices: int | None):
     from marv_jax.engine import kernel, problem
     key = ("kernel", spec["key"], devices)
     with _LOCK:
-        if key in _STATE:
-            return (*_STATE[key], 0.0)
+        if _STATE.get(key) is not None:
+            return (*_STATE.get(key), 0.0)
         t0 = time.perf_counter()
         c = _campaign_of(spec)
         devs = kernel.select_devices(devices)
         prob = problem.Problem(c)
         kern = prob.sweep_kernel(c.chunk_size, devs)
-        _STATE[key] = (c, prob, kern, devs)
+        _STATE.put(key, (c, prob, kern, devs))
         return (c, prob, kern, devs, time.perf_counter() - t0)
 
 

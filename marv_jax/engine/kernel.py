@@ -66,7 +66,10 @@ LANES = 8  # per-device batch granularity (see the module docstring)
 # and loaded as an exported program instead (``cache.load_export``: no trace).
 TRACE_COUNT = {"sweep": 0, "history": 0}
 LOAD_COUNT = {"sweep": 0, "history": 0}
-_KERNELS: dict[Any, Any] = {}
+KERNELS_MAX = 8  # compiled kernels a process keeps (the least recently used dropped first)
+
+
+_KERNELS = cache.Recent(KERNELS_MAX)  # cache.Recent says why a bound
 
 
 
@@ -173,8 +176,8 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     # package is another kernel: cache.code_hash)
     key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every,
            traced_code_hash())
-    if key in _KERNELS:
-        kern = _KERNELS[key]
+    kern = _KERNELS.get(key)
+    if kern is not None:
         return dataclasses.replace(kern, compile_s=0.0, cache="process", export="process",
                                    nominal_on_device=_replicate(plant, kern.replicated))
     cache.ensure_configured()
@@ -218,8 +221,14 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     compile_s = time.perf_counter() - t0
     kern = Kernel(compiled, batch, devices, batch_sh, repl, None, compile_s, save_every,
                   cache.describe(counts), export)
-    _KERNELS[key] = kern
+    _KERNELS.put(key, kern)
     return dataclasses.replace(kern, nominal_on_device=_replicate(plant, repl))
+
+
+def clear_kernels() -> None:
+    """Drop this process's compiled kernels (``jax.clear_caches()`` drops JAX's own): their
+    executables are freed once nothing else holds them."""
+    _KERNELS.clear()
 
 
 def traced_code_hash() -> str:

@@ -8,6 +8,8 @@ the test's own; the cache's state of this process is put back afterwards.
 
 from __future__ import annotations
 
+import gc
+import os
 from pathlib import Path
 
 import jax
@@ -290,3 +292,31 @@ def test_configure_bounds_jax_cache(tmp_path, monkeypatch):
         cache._STATE.update(state)
         jax.config.update("jax_compilation_cache_dir", previous)
         cache._reset()
+
+
+def _memory_maps() -> int:
+    return sum(1 for _ in open(f"/proc/{os.getpid()}/maps"))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="Linux's /proc counts the maps")
+def test_a_process_keeps_its_recent_kernels_and_frees_the_others(runs, monkeypatch):
+    """get_kernel keeps the most recently used kernels only (cache.Recent, KERNELS_MAX); a
+    dropped kernel frees its executable's memory maps. Each compiled program holds ≈ 1 000 of
+    the 65 530 Linux allows a process: the full suite, keeping every kernel it compiled, ran
+    out of them and crashed (a segmentation fault loading its next program)."""
+    monkeypatch.setattr(kernel, "_KERNELS", cache.Recent(1))
+    plant, devices = runs["plant"], kernel.select_devices(1)
+    first = kernel.get_kernel(plant, kernel.LANES, devices)
+    assert kernel.get_kernel(plant, kernel.LANES, devices).cache == "process"  # kept
+    before = _memory_maps()
+    second = kernel.get_kernel(plant, 2 * kernel.LANES, devices)  # drops the first
+    grown = _memory_maps()
+    assert list(kernel._KERNELS.values())[0].compiled is second.compiled
+    assert kernel.get_kernel(plant, kernel.LANES, devices).cache != "process"  # compiled again
+    del first
+    gc.collect()
+    kernel._KERNELS.clear()
+    gc.collect()
+    assert grown - before > 100  # a kernel's executable: its own maps (≈ 1 000 measured)
+    assert _memory_maps() < grown - (grown - before) // 2, (before, grown, _memory_maps())

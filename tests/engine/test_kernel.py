@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from support import tiny
 
-from marv_jax.engine import kernel
+from marv_jax.engine import cache, kernel
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 
@@ -54,3 +54,17 @@ def test_more_devices_than_there_are_is_refused_with_the_flag_to_set():
         kernel.select_devices(n + 1)
     with pytest.raises(ConfigError, match="must be ≥ 1"):
         kernel.select_devices(0)
+
+
+def test_a_recent_mapping_keeps_its_most_recently_used_entries():
+    """cache.Recent (the process's kernels): a put beyond maxsize drops the least recently
+    used entry; a get counts as a use."""
+    r = cache.Recent(2)
+    r.put("a", 1)
+    r.put("b", 2)
+    assert r.get("a") == 1  # a is now the most recent
+    r.put("c", 3)
+    assert list(r) == ["a", "c"] and r.get("b") is None
+    r.put("a", 4)
+    assert r.get("a") == 4 and len(r) == 2
+    assert kernel.KERNELS_MAX >= 2 and isinstance(kernel._KERNELS, cache.Recent)
