@@ -106,21 +106,9 @@ def fly(scenario, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
     """One flight of a validated ``Scenario``: its row (the metrics, SI and ``_deg`` as in the
     rows, and ``status``) and its history (a DataFrame every ``save_every`` steps, default the
     scenario's ``sim.save_every``; degrees in the angle columns)."""
-    import jax
+    from marv_jax.engine import problem
 
-    from marv_jax.model import simulate as model
-    from marv_jax.model.columns import Status
-    from marv_jax.numerics.integrate import history_times
-    from marv_jax.scenario import config
-    from marv_jax.store import io
-
-    p = config.to_params(scenario)
-    k = scenario.sim.save_every if save_every is None else save_every
-    metrics, status, history = jax.jit(lambda p: model.run(p, save_every=k))(p)
-    df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
-    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
-    row["status"] = Status.from_code(int(status)).value
-    return row, df
+    return problem.fly_scenario(scenario, save_every=save_every)
 
 
 def simulate(path, *, sample: int | None = None, sets: Sequence[str] = (),

@@ -23,11 +23,11 @@ def _simulate(args) -> int:
     if config.has_cases(args.scenario):
         return _simulate_cases(args)
     sc = config.load_scenario(args.scenario, args.set)
-    from marv_jax import api  # validated: JAX starts in api.fly
     from marv_jax.analysis import run_plots
+    from marv_jax.engine.problem import fly_scenario  # validated: JAX starts here
     from marv_jax.store import io
 
-    row, df = api.fly(sc)
+    row, df = fly_scenario(sc)
     out = Path(args.out)
     io.write_parquet(out / "trajectory.parquet", df)
     io.write_yaml(out / "resolved.yaml", config.resolved_dict(sc))
@@ -47,13 +47,13 @@ def _simulate_cases(args) -> int:
     import pandas as pd
 
     from marv_jax.analysis import run_plots
+    from marv_jax.engine.problem import fly_scenario
     from marv_jax.store import io
-    from marv_jax.studies import cases
 
     out = Path(args.out)
     rows, trajectories = [], {}
     for name, sc, nominal in loaded:
-        row, df = cases.run_scenario(sc, nominal)
+        row, df = fly_scenario(sc, nominal)
         case_dir = out / name
         io.write_parquet(case_dir / "trajectory.parquet", df)
         resolved = config.resolved_dict(nominal)

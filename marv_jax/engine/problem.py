@@ -15,7 +15,9 @@ re-run used to assemble for itself:
 * the **chain** ids → pad → sample → leaves → run → rows: ``submit`` (one padded batch,
   dispatched asynchronously) and ``frame`` (fetch it → rows), ``rows(ids, values)`` (any number
   of samples or points, in chunks) and ``histories(ids, save_every)`` (single-sample re-runs with
-  their trajectories, bitwise the rows).
+  their trajectories, bitwise the rows);
+* **one flight** of a scenario (``fly_scenario``: its row and history), the unbatched run that
+  ``marv simulate``, ``marv_jax.simulate`` and the named cases share.
 
 A row's ``status`` is the name of its ``model.columns.Status`` (a ``str`` enum, so
 ``rows.status == Status.OK`` reads as it says); the failed-run predicate is
@@ -47,7 +49,10 @@ from marv_jax.engine.kernel import (
     sample_keys,
     select_devices,
 )
+from marv_jax.model import simulate
+from marv_jax.model.columns import Status
 from marv_jax.numerics.integrate import history_times
+from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
 
@@ -245,6 +250,25 @@ class Problem(Plant):
                 yield int(sid), frame.iloc[lane].to_dict(), io.trajectory_frame(lane_hist, t)
 
 
+_fly = jax.jit(simulate.run, static_argnames=("save_every", "dtype"))
+
+
+def fly_scenario(sc, nominal=None, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
+    """One flight of a validated scenario ``sc`` (its controller's own model ``nominal``, default
+    the scenario's): its row (dict of Python floats, ``status`` its ``Status`` name) and its
+    history (DataFrame every ``save_every`` steps, default ``sim.save_every``; degrees in the
+    angle columns). One program per scenario structure and ``save_every`` in a process: a
+    scenario differing only in its values does not recompile. ``marv simulate`` on a scenario,
+    ``marv_jax.simulate`` and every named case (``studies.cases``) fly here."""
+    k = sc.sim.save_every if save_every is None else save_every
+    p = config.to_params(sc, nominal=nominal)
+    metrics, status, history = _fly(p, save_every=k)
+    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
+    row["status"] = Status.from_code(int(status)).value
+    df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
+    return row, df
+
+
 def rerun_sample(c, sample_id: int, save_every: int | None = None):
     """One sample's row (dict of Python scalars, ``status`` its name) and full history
     (DataFrame), a history every ``save_every`` steps (default ``sim.save_every``); its metrics
@@ -260,4 +284,4 @@ def rerun_sample(c, sample_id: int, save_every: int | None = None):
     return row, traj
 
 
-__all__ = ["Problem", "Batch", "rerun_sample"]
+__all__ = ["Problem", "Batch", "fly_scenario", "rerun_sample"]

@@ -936,6 +936,16 @@ def _finished(d: Discrete):
     return ~d.alive
 
 
+def start(p: Params, dtype: Any = jnp.float64) -> tuple[State, Discrete]:
+    """A run's t = 0, for ``p`` with its profiles drawn (:func:`with_draws`): the continuous
+    state, the discrete carry, and the flight software's start on them (the loop closure on the
+    first reading, a sampled computer's carry: docs/model.md §7a, §7c). Every closed-loop run
+    starts here — :func:`run`, the margins' trajectory, the worst case's smooth surrogate."""
+    x0 = initial_state(p, dtype)
+    d0 = initial_discrete(p, dtype)
+    return start_flight_software(p, x0, d0)
+
+
 def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
         stage_unroll: int = STAGE_UNROLL, early_exit: bool = False):
     """Simulate one vehicle. Returns (metrics dict, status code, history or None).
@@ -947,9 +957,7 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
     (under ``vmap``: once every run of the batch has; ``integrate``'s ``done``).
     """
     p = with_draws(p, dtype)
-    x0 = initial_state(p, dtype)
-    d0 = initial_discrete(p, dtype)
-    x0, d0 = start_flight_software(p, x0, d0)
+    x0, d0 = start(p, dtype)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
                                          stage_unroll=stage_unroll, pre=pre_step,

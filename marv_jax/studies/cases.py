@@ -1,12 +1,12 @@
 """Named scenario variants (a scenario file's ``cases:``) run one by one with full histories.
 
 This is how the paper's cases are reproduced (``campaigns/paper_*.yaml``): each case is one
-deterministic run; the controller keeps the base scenario's nominal model. One jitted function
-serves every case whose static structure is the same (only leaves differ: no recompile).
+deterministic run (``engine.problem.fly_scenario``); the controller keeps the base scenario's
+nominal model. One jitted function serves every case whose static structure is the same (only
+leaves differ: no recompile).
 
-``python -m marv_jax.studies.cases FILE... [--controllers tlc,pd] [--out DIR]`` prints the metrics
-table
-(Markdown) that the README shows.
+``python -m marv_jax.studies.cases FILE... [--controllers tlc,pd] [--out DIR]`` prints the
+metrics table (Markdown) that the README shows.
 """
 
 from __future__ import annotations
@@ -20,30 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from marv_jax.engine.problem import fly_scenario
 from marv_jax.model import metrics, simulate, types
-from marv_jax.model.columns import STATUS_NAMES
 from marv_jax.model.types import ControllerKind
 from marv_jax.numerics.integrate import history_times, integrate
 from marv_jax.scenario import config
 
-_run = jax.jit(simulate.run, static_argnames=("save_every", "dtype"))
-
 TABLE_COLUMNS = ("overshoot_deg", "overshoot_pct", "rise_time_s", "settling_time_s",
                  "steady_state_error_deg", "peak_mass_offset_m", "peak_mass_rate_mps",
                  "saturation_time_s", "rate_limit_time_s", "command_time_s")
-
-
-def run_scenario(sc, nominal=None, save_every: int | None = None):
-    """One run of a validated scenario → (metrics row dict, trajectory DataFrame)."""
-    from marv_jax.store import io
-
-    k = sc.sim.save_every if save_every is None else save_every
-    p = config.to_params(sc, nominal=nominal)
-    metrics, status, history = _run(p, save_every=k)
-    row = {name: float(v) for name, v in jax.device_get(metrics).items()}
-    row["status"] = STATUS_NAMES[int(status)]
-    df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
-    return row, df
 
 
 def _design_model_field(p: types.Params, x, t, g_f):
@@ -107,7 +92,7 @@ def run_cases(path, overrides=None, controllers=None):
     for ctrl in controllers or [None]:
         extra = [f"controller.kind={ctrl}"] if ctrl else []
         for name, sc, nominal in config.load_cases(path, list(overrides or []) + extra):
-            row, df = run_scenario(sc, nominal)
+            row, df = fly_scenario(sc, nominal)
             label = name if ctrl is None else f"{name}/{ctrl}"
             rows.append({"file": Path(path).stem, "case": name,
                          "controller": sc.controller.kind, **row})

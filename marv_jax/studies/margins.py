@@ -140,9 +140,7 @@ def _post_with_carry(p, x, x_next, out, d, t):
 
 @jax.jit
 def _fly(p: Params):
-    x0 = simulate.initial_state(p)
-    d0 = simulate.initial_discrete(p)
-    x0, d0 = simulate.start_flight_software(p, x0, d0)
+    x0, d0 = simulate.start(p)  # p: drawn by fly
     _, d_f, _, history = integrate(_field_with_carry, _post_with_carry, p, x0, d0, dt=p.dt_s,
                                    n_steps=p.n_steps, save_every=1,
                                    stage_unroll=simulate.STAGE_UNROLL, pre=simulate.pre_step)

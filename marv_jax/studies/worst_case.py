@@ -178,9 +178,7 @@ def build_box(problem: Problem) -> Box:
 def surrogate_run(p: types.Params, metric: str, temperature, remat: bool = True):
     """Smooth surrogate of ``metric`` for one vehicle (differentiable in every leaf of ``p``)."""
     p = simulate.with_draws(p)
-    x0 = simulate.initial_state(p)
-    d0 = simulate.initial_discrete(p)
-    x0, d0 = simulate.start_flight_software(p, x0, d0)  # the loop closure (continuous law only)
+    x0, d0 = simulate.start(p)  # the loop closure (continuous law only)
     roll_final = final_value_rad(p.command)
     delta = roll_final - p.initial.roll_rad
     sgn = jnp.where(delta >= 0, 1.0, -1.0)

@@ -35,9 +35,7 @@ def _params(path, *sets, dtype=jnp.float64):
 def _start(p):
     """(x0, d0, first reading, the law's reference at t = 0) of a run."""
     p = simulate.with_draws(p)
-    x0 = simulate.initial_state(p)
-    d0 = simulate.initial_discrete(p)
-    x0, d0 = simulate.start_flight_software(p, x0, d0)
+    x0, d0 = simulate.start(p)
     x0, d0 = simulate.pre_step(p, x0, d0, jnp.asarray(0.0))
     m = simulate.first_reading(p, x0)
     if p.env.sampled:

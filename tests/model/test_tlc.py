@@ -214,10 +214,10 @@ def test_scheduled_bandwidth_flies_the_shaped_step_that_the_paper_gains_do_not()
     hard = ["command.profile=step", "command.shaping_omega=3"]
     paper = config.load_scenario(path, hard)
     tvb = config.load_scenario(path, hard + ["controller.bandwidth=dynamic_pressure"])
-    from marv_jax.studies import cases
+    from marv_jax.engine.problem import fly_scenario
 
-    row_paper, _ = cases.run_scenario(paper, save_every=1000)
-    row_tvb, _ = cases.run_scenario(tvb, save_every=1000)
+    row_paper, _ = fly_scenario(paper, save_every=1000)
+    row_tvb, _ = fly_scenario(tvb, save_every=1000)
     assert row_paper["status"] == "diverged" and row_paper["overshoot_pct"] > 100.0
     assert row_paper["onset_s"] >= row_paper["command_time_s"]
     assert row_tvb["status"] == "ok" and row_tvb["overshoot_pct"] < 1.0

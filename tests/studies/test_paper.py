@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from marv_jax import cli
+from marv_jax.engine.problem import fly_scenario
 from marv_jax.model import columns, metrics, simulate
 from marv_jax.model.command import final_value_rad
 from marv_jax.numerics.integrate import history_times
@@ -95,7 +96,7 @@ def test_nominal_case_matches_readme(nominal):
 def test_literal_case_saturates():
     """The paper's raw 40° step at 50 km: the mass is at its limit most of the run (model.md §8)."""
     (name, sc, nominal), *_ = config.load_cases(ROOT / "campaigns/paper_literal.yaml")
-    row, df = cases.run_scenario(sc, nominal)
+    row, df = fly_scenario(sc, nominal)
     assert name == "literal"
     assert row["saturation_time_s"] > 0.8 * sc.sim.duration_s
     assert row["rate_limit_time_s"] > 1.0

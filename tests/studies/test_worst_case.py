@@ -249,9 +249,9 @@ def test_worst_case_beats_monte_carlo(short_campaign, search, tmp_path):
     path = tmp_path / "worst_case.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     (name, sc, nominal), = config.load_cases(path)
-    from marv_jax.studies import cases
+    from marv_jax.engine.problem import fly_scenario
 
-    row, _ = cases.run_scenario(sc, nominal)
+    row, _ = fly_scenario(sc, nominal)
     if res["exact"]["status"] == "ok":
         assert row["overshoot_pct"] == pytest.approx(res["exact_metric"], rel=1e-9)
     else:
