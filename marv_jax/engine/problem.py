@@ -176,20 +176,25 @@ class Problem(Plant):
             arrays.setdefault(k, np.full(n, np.nan))
         return arrays
 
-    def submit(self, kern: Kernel, ids, values: dict | None = None) -> Batch:
+    def submit(self, kern: Kernel, ids, values: dict | None = None, *, keys=None,
+               extra=()) -> Batch:
         """Dispatch one batch (asynchronously): the ids ``ids`` (≤ ``kern.batch``; the keys
         of a random air, the rows' ``sample_id``) padded by repeating the last one, their inputs
         — the campaign's own (``values`` None) or ``values`` (column → (len(ids),)) — the leaves
-        and the run. :meth:`frame` fetches it."""
+        and the run. ``keys`` ((len(ids), 2) uint32): the random air's keys in place of the
+        ids' (``Problem.leaves``); ``extra``: further batched leaves, each (len(ids), …), after
+        the dispersed leaves and the key (a subclass's ``params`` reads them: the rare events'
+        layered-air normals). :meth:`frame` fetches it."""
         ids = np.asarray(ids, dtype=np.int64)
         padded = pad_ids(ids, kern.batch)
+        take = np.concatenate([np.arange(len(ids)), np.full(kern.batch - len(ids), len(ids) - 1)])
         if values is None:
             vals = self.values(padded)
         else:
-            take = np.concatenate([np.arange(len(ids)),
-                                   np.full(kern.batch - len(ids), len(ids) - 1)])
             vals = {k: np.asarray(v)[take] for k, v in values.items()}
-        out = kern.compiled(kern.put(self, self.leaves(vals, padded)))
+        leaves = self.leaves(vals, padded, keys=None if keys is None else np.asarray(keys)[take])
+        leaves.extend(np.asarray(e)[take].astype(self.np_dtype) for e in extra)
+        out = kern.compiled(kern.put(self, leaves))
         return Batch(ids, vals, out)
 
     def frame(self, batch: Batch) -> pd.DataFrame:

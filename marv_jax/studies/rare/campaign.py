@@ -162,27 +162,16 @@ class CampaignProblem:
     def rows(self, u: np.ndarray, noise: np.ndarray) -> pd.DataFrame:
         """The campaign rows of the points (``sample_id`` = index in the call) with
         ``noise_seed`` and the coordinates ``u.<name>``."""
-        import jax
-
-        from marv_jax.engine import kernel
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
         noise = np.asarray(noise, dtype=np.int64)
         frames = []
         t0 = time.perf_counter()
         for a in range(0, len(u), self.batch):
             part = np.arange(a, min(a + self.batch, len(u)))
-            padded = kernel.pad_ids(part, self.batch)
-            vals = self.values(u[padded])
-            keys = noise_keys(noise[padded]) if self.plant.random else None
-            leaves = self.plant.leaves(vals, keys=keys)
-            if self.air:
-                leaves.extend(z.astype(self.plant.np_dtype) for z in self.air_normals(u[padded]))
-            metrics, status = jax.device_get(self.kern.compiled(self.kern.put(self.run_plant,
-                                                                               leaves)))
-            fr = kernel.rows_frame(self.plant.sampler, part, {k: v[:len(part)]
-                                                           for k, v in vals.items()},
-                                 metrics, status)
-            frames.append(fr)
+            keys = noise_keys(noise[part]) if self.plant.random else None
+            extra = self.air_normals(u[part]) if self.air else ()
+            frames.append(self.run_plant.frame(self.run_plant.submit(
+                self.kern, part, self.values(u[part]), keys=keys, extra=extra)))
         self.seconds += time.perf_counter() - t0
         self.runs += len(u)
         df = pd.concat(frames, ignore_index=True)
