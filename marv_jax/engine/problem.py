@@ -15,7 +15,9 @@ re-run used to assemble for itself:
 * the **chain** ids → pad → sample → leaves → run → rows: ``submit`` (one padded batch,
   dispatched asynchronously) and ``frame`` (fetch it → rows), ``rows(ids, values)`` (any number
   of samples or points, in chunks) and ``histories(ids, save_every)`` (single-sample re-runs with
-  their trajectories, bitwise the rows).
+  their trajectories, bitwise the rows);
+* **one flight** of a scenario (``fly_scenario``: its row and history), the unbatched run that
+  ``marv simulate``, ``marv_jax.simulate`` and the named cases share.
 
 A row's ``status`` is the name of its ``model.columns.Status`` (a ``str`` enum, so
 ``rows.status == Status.OK`` reads as it says); the failed-run predicate is
@@ -47,6 +49,9 @@ from marv_jax.engine.kernel import (
     sample_keys,
     select_devices,
 )
+from marv_jax.model import metrics as metrics_mod
+from marv_jax.model import simulate
+from marv_jax.model.columns import Status
 from marv_jax.numerics.integrate import history_times
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
@@ -172,20 +177,25 @@ class Problem(Plant):
             arrays.setdefault(k, np.full(n, np.nan))
         return arrays
 
-    def submit(self, kern: Kernel, ids, values: dict | None = None) -> Batch:
+    def submit(self, kern: Kernel, ids, values: dict | None = None, *, keys=None,
+               extra=()) -> Batch:
         """Dispatch one batch (asynchronously): the ids ``ids`` (≤ ``kern.batch``; the keys
         of a random air, the rows' ``sample_id``) padded by repeating the last one, their inputs
         — the campaign's own (``values`` None) or ``values`` (column → (len(ids),)) — the leaves
-        and the run. :meth:`frame` fetches it."""
+        and the run. ``keys`` ((len(ids), 2) uint32): the random air's keys in place of the
+        ids' (``Problem.leaves``); ``extra``: further batched leaves, each (len(ids), …), after
+        the dispersed leaves and the key (a subclass's ``params`` reads them: the rare events'
+        layered-air normals). :meth:`frame` fetches it."""
         ids = np.asarray(ids, dtype=np.int64)
         padded = pad_ids(ids, kern.batch)
+        take = np.concatenate([np.arange(len(ids)), np.full(kern.batch - len(ids), len(ids) - 1)])
         if values is None:
             vals = self.values(padded)
         else:
-            take = np.concatenate([np.arange(len(ids)),
-                                   np.full(kern.batch - len(ids), len(ids) - 1)])
             vals = {k: np.asarray(v)[take] for k, v in values.items()}
-        out = kern.compiled(kern.put(self, self.leaves(vals, padded)))
+        leaves = self.leaves(vals, padded, keys=None if keys is None else np.asarray(keys)[take])
+        leaves.extend(np.asarray(e)[take].astype(self.np_dtype) for e in extra)
+        out = kern.compiled(kern.put(self, leaves))
         return Batch(ids, vals, out)
 
     def frame(self, batch: Batch) -> pd.DataFrame:
@@ -247,6 +257,25 @@ class Problem(Plant):
                 yield int(sid), frame.iloc[lane].to_dict(), io.trajectory_frame(lane_hist, t)
 
 
+_fly = jax.jit(simulate.run, static_argnames=("save_every", "dtype"))
+
+
+def fly_scenario(sc, nominal=None, save_every: int | None = None) -> tuple[dict, pd.DataFrame]:
+    """One flight of a validated scenario ``sc`` (its controller's own model ``nominal``, default
+    the scenario's): its row (dict of Python floats, ``status`` its ``Status`` name) and its
+    history (DataFrame every ``save_every`` steps, default ``sim.save_every``; degrees in the
+    angle columns). One program per scenario structure and ``save_every`` in a process: a
+    scenario differing only in its values does not recompile. ``marv simulate`` on a scenario,
+    ``marv_jax.simulate`` and every named case (``studies.cases``) fly here."""
+    k = sc.sim.save_every if save_every is None else save_every
+    p = config.to_params(sc, nominal=nominal)
+    metrics, status, history = _fly(p, save_every=k)
+    row = metrics_mod.flat_row(jax.device_get(metrics))  # the requirements flat beside them
+    row["status"] = Status.from_code(int(status)).value
+    df = io.trajectory_frame(jax.device_get(history), history_times(p.n_steps, p.dt_s, k))
+    return row, df
+
+
 def rerun_sample(c, sample_id: int, save_every: int | None = None):
     """One sample's row (dict of Python scalars, ``status`` its name) and full history
     (DataFrame), a history every ``save_every`` steps (default ``sim.save_every``); its metrics
@@ -262,4 +291,4 @@ def rerun_sample(c, sample_id: int, save_every: int | None = None):
     return row, traj
 
 
-__all__ = ["Problem", "Batch", "rerun_sample"]
+__all__ = ["Problem", "Batch", "fly_scenario", "rerun_sample"]
