@@ -15,7 +15,18 @@ import jax
 import jax.numpy as jnp
 
 from marv_jax.model import actuator as act
-from marv_jax.model import aero, atmosphere, columns, dynamics, metrics, sensors, tlc, types, wind
+from marv_jax.model import (
+    aero,
+    aero_table,
+    atmosphere,
+    columns,
+    dynamics,
+    metrics,
+    sensors,
+    tlc,
+    types,
+    wind,
+)
 from marv_jax.model import flight_computer as fcomp
 from marv_jax.model.command import (
     final_value_rad,
@@ -33,6 +44,7 @@ from marv_jax.model.tlc import Reference
 
 # The parameter types live in marv_jax.model.types.
 from marv_jax.model.types import (
+    AeroModel,
     Bandwidth,
     Capture,
     CommandTrigger,
@@ -129,6 +141,16 @@ def initial_turbulence(p: Params, dtype):
     return wind.turbulence_initial_states(p.key, dtype)
 
 
+def initial_trim_alpha_rad(p: Params):
+    """α_trim (rad) of the plant's aerodynamics at t = 0: −m_z0/m_z^α (docs/model.md §4), or
+    the table's trim at the initial Mach ``speed_mps``/a(h₀) (§4a)."""
+    if p.aero.model == AeroModel.TABLE:
+        ini = p.initial
+        sound = atmosphere.us76(jnp.asarray(ini.alt_m))[3]
+        return aero_table.trim_alpha_rad(p.aero, ini.speed_mps / sound)
+    return trim_alpha_rad(p.aero)
+
+
 def initial_euler(p: Params, turb0=None):
     """(pitch, yaw, roll) at t = 0, rad (docs/model.md §3a).
 
@@ -140,7 +162,7 @@ def initial_euler(p: Params, turb0=None):
     if not ini.trim:
         return jnp.stack([jnp.asarray(ini.pitch_rad), jnp.asarray(ini.yaw_rad),
                           jnp.asarray(ini.roll_rad)])
-    alpha = trim_alpha_rad(p.aero) + ini.alpha_offset_rad
+    alpha = initial_trim_alpha_rad(p) + ini.alpha_offset_rad
     theta, chi = jnp.asarray(ini.flight_path_rad), jnp.asarray(ini.heading_rad)
     if ini.trim_to == TrimTo.AIR and p.env.wind:
         # Each product is materialised before it is summed: XLA:CPU contracts a·b + c into one
@@ -257,8 +279,9 @@ def capture_omega_radps(p: Params, x0: State, m: Measurement):
     C_gb = dcm_ground_to_body(m.euler_rad)
     P = dynamics.mass_position_body(p.model.vehicle, x0.mass_pos_m)
     P_dot = dynamics.lift_to_3(x0.mass_vel_mps)
+    air = atmosphere.us76(m.alt_m)
     _, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps, C_gb @ m.vel_g_mps,
-                                    atmosphere.us76(m.alt_m)[0], P, P_dot)
+                                    air[0], P, P_dot, sound_mps=air[3])
     accel_max = jnp.abs(g_f) * p.actuator.r_max_m
     rate = jnp.abs(euler_rates(m.euler_rad, m.omega_radps)[2])
     sized = k.capture_authority * accel_max / (2.0 * jnp.maximum(rate, 1e-12))
@@ -569,7 +592,7 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     """Mass command (q_c, r_c), m, and the observer-state rates (empty unless ``tlc_dob``).
 
     The roll autopilot drives r from the reading ``m`` (its mass position and filter states
-    from x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b) of the
+    from x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b, a(h)) of the
     reading, when the caller has them (the truth, without sensors); else computed from ``m``.
     r_c is multiplied by ``controller.gain_factor`` (docs/model.md §7a).
     """
@@ -579,9 +602,10 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     if k.kind == ControllerKind.OPEN_LOOP:
         return open_loop, no_obs
     if derived is None:
-        derived = (euler_rates(m.euler_rad, m.omega_radps)[2], atmosphere.us76(m.alt_m)[0],
-                   dcm_ground_to_body(m.euler_rad))
-    roll_dot, rho_std, C_gb = derived
+        air = atmosphere.us76(m.alt_m)
+        derived = (euler_rates(m.euler_rad, m.omega_radps)[2], air[0],
+                   dcm_ground_to_body(m.euler_rad), air[3])
+    roll_dot, rho_std, C_gb, sound = derived
     gamma = m.euler_rad[2]
     spectrum = scheduled_spectrum(p, m, t_s, rho_std)
     if k.kind == ControllerKind.PD:
@@ -590,7 +614,8 @@ def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_
     P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
     P_dot = dynamics.lift_to_3(x.mass_vel_mps)
     coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps,
-                                           C_gb @ m.vel_g_mps, rho_std, P, P_dot)
+                                           C_gb @ m.vel_g_mps, rho_std, P, P_dot,
+                                           sound_mps=sound)
     r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
     if k.kind != ControllerKind.TLC_DOB:
         return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
@@ -708,7 +733,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)
         m = measurement(p, x, d.sensor_noise, d.ins_noise)
-        derived = None if env.sensors else (euler_dot[2], rho_std, C_gb)
+        derived = None if env.sensors else (euler_dot[2], rho_std, C_gb, sound)
         r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
     d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
              else jnp.zeros((0,), x.vel_g_mps.dtype))
@@ -722,8 +747,10 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
     if env.aerodynamics:
-        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta)
-        M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps)
+        mach = speed / sound
+        F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta, mach)
+        M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps,
+                                    mach=mach)
     else:
         F_b, M_b = zero3, zero3
     # Two-body dynamics (paper eqs. 13 then 10, docs/model.md §5)
@@ -732,7 +759,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
                                                   P_dot, P_ddot, C_bg @ F_b, G_g)
     if env.aerodynamics and env.unsteady_aero:
         vel_dot, omega_dot = _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot,
-                                                  P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g)
+                                                  P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g,
+                                                  (speed / sound, alpha, beta))
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
                ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,
@@ -779,7 +807,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
 
 
 def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddot, M_b, F_b,
-                         G_g, omega_dot0, vel_dot0, w_g):
+                         G_g, omega_dot0, vel_dot0, w_g, condition=(None, None, None)):
     """Add the α̇, β̇ moment terms (docs/model.md §4): α̇, β̇ from v̇_a,b = C_g^b(v̇_g − ẇ_g) − ω × v_a,b
     with v̇_g of eq. (10) evaluated without them (no algebraic loop through ω̇ × P)."""
     alt_rate = x.vel_g_mps[1]
@@ -787,7 +815,8 @@ def _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot, P_ddo
     dw_dh = jax.jacfwd(lambda h: wind.profile_wind_g(p.wind, p.draws, h))(x.pos_g_m[1])
     v_air_dot_b = C_gb @ (vel_dot0 - dw_dh * alt_rate) - jnp.cross(x.omega_radps, v_air_b)
     alpha_dot, beta_dot = aero.air_data_rates(v_air_b, v_air_dot_b)
-    dM = aero.unsteady_moment_body(p.aero, p.vehicle, q_pa, speed, alpha_dot, beta_dot)
+    dM = aero.unsteady_moment_body(p.aero, p.vehicle, q_pa, speed, alpha_dot, beta_dot,
+                                   *condition)
     omega_dot = dynamics.angular_acceleration(p.vehicle, x.omega_radps, P, P_dot, P_ddot,
                                               M_b + dM, F_b)
     vel_dot = dynamics.translational_acceleration(p.vehicle, C_bg, x.omega_radps, omega_dot, P,

@@ -183,17 +183,20 @@ def disturbance_observer_rates(ctrl: Controller, f_f_value, g_f, r_m, gamma_dot,
 
 # --- what the controller computes from its measurements -----------------------------------------
 
-def nominal_roll_model(model: NominalModel, euler, omega, vel_b_inertial, rho_std, P, P_dot):
+def nominal_roll_model(model: NominalModel, euler, omega, vel_b_inertial, rho_std, P, P_dot,
+                       sound_mps=None):
     """The controller's (Coupling, g_f) at the measured condition (docs/model.md §7).
 
     α, β, V from the inertial body velocity ``vel_b_inertial``, density = nominal factor ×
-    ρ_std(h); ω̇_y, ω̇_z from eq. (13) with the nominal aerodynamics and P̈ = 0.
+    ρ_std(h); ω̇_y, ω̇_z from eq. (13) with the nominal aerodynamics and P̈ = 0. The nominal
+    table model (docs/model.md §4a) is read at Mach V/``sound_mps`` (a(h) of the reading, m/s).
     """
     v = model.vehicle
     speed, alpha, beta = aero.air_data(vel_b_inertial)
     q = aero.dynamic_pressure_pa(model.density_factor * rho_std, speed)
-    F_b = aero.aero_force_body(model.aero, v, q, alpha, beta)
-    M_b = aero.aero_moment_body(model.aero, v, q, speed, alpha, beta, omega)
+    mach = None if sound_mps is None else speed / sound_mps
+    F_b = aero.aero_force_body(model.aero, v, q, alpha, beta, mach)
+    M_b = aero.aero_moment_body(model.aero, v, q, speed, alpha, beta, omega, mach=mach)
     omega_dot = dynamics.angular_acceleration(v, omega, P, P_dot, jnp.zeros_like(P), M_b, F_b)
     th_dot = euler_rates(euler, omega)[0]
     c = Coupling(euler[0], th_dot, omega[1], omega[2], omega_dot[1], omega_dot[2])

@@ -67,9 +67,86 @@ class Vehicle:
     cm_z_m: float = 0.0  # c_z: ... body z
 
 
+class AeroModel(enum.StrEnum):
+    """Where the aerodynamic coefficients come from (``Aero.model``, docs/model.md §4a):
+    ``analytic`` — the constants of paper eqs. (11) and (14); ``table`` — each coefficient
+    tabulated over (Mach, α, β) in a file and interpolated multilinearly."""
+
+    ANALYTIC = "analytic"
+    TABLE = "table"
+
+
+# The coefficients of a table (docs/model.md §4a), in the order of ``AeroTable.values``: the
+# static force and moment coefficients and the damping derivatives of eqs. (11) and (14).
+# c_x is the drag (positive, along −x_v), c_y the lift, c_z the side force; m_x, m_y, m_z the
+# static moments about O; the rest multiply ω̄ = ωL/V and ᾱ̇, β̄̇ as in eq. (14).
+TABLE_COEFFICIENTS = ("cx", "cy", "cz", "mx", "my", "mz", "mx_wx", "mx_wy", "my_wy", "mz_wz",
+                      "my_betadot", "mz_alphadot")
+# Columns a table may leave out (then 0 everywhere): the terms the default model has at 0.
+TABLE_OPTIONAL = ("mx_wy", "my_betadot", "mz_alphadot")
+
+
+@pytree_dataclass
+class AeroTable:
+    """Tabulated coefficients (docs/model.md §4a): the axes ``mach`` (n_M,), ``alpha_rad``
+    (n_α,), ``beta_rad`` (n_β,), each strictly increasing with ≥ 2 points, and ``values``
+    (n_c, n_M, n_α, n_β), n_c = len(TABLE_COEFFICIENTS), dimensionless. Empty (0 points) for
+    the analytic model. Array leaves; the grid's sizes are the arrays' (static) shapes."""
+
+    mach: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
+    alpha_rad: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
+    beta_rad: jnp.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,)))
+    values: jnp.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((len(TABLE_COEFFICIENTS), 0, 0, 0)))
+
+
+@pytree_dataclass
+class AeroTableFactors:
+    """Per-coefficient factors k_c of the table model, c = k_c c_table(M, α, β) + δ_c
+    (docs/model.md §4a): dispersible leaves (YAML ``aero.table_factors.cy``), one per name of
+    ``TABLE_COEFFICIENTS``."""
+
+    cx: float = 1.0
+    cy: float = 1.0
+    cz: float = 1.0
+    mx: float = 1.0
+    my: float = 1.0
+    mz: float = 1.0
+    mx_wx: float = 1.0
+    mx_wy: float = 1.0
+    my_wy: float = 1.0
+    mz_wz: float = 1.0
+    my_betadot: float = 1.0
+    mz_alphadot: float = 1.0
+
+
+@pytree_dataclass
+class AeroTableOffsets:
+    """Per-coefficient offsets δ_c of the table model, c = k_c c_table(M, α, β) + δ_c
+    (docs/model.md §4a): dispersible leaves (YAML ``aero.table_offsets.mz``)."""
+
+    cx: float = 0.0
+    cy: float = 0.0
+    cz: float = 0.0
+    mx: float = 0.0
+    my: float = 0.0
+    mz: float = 0.0
+    mx_wx: float = 0.0
+    mx_wy: float = 0.0
+    my_wy: float = 0.0
+    mz_wz: float = 0.0
+    my_betadot: float = 0.0
+    mz_alphadot: float = 0.0
+
+
 @pytree_dataclass
 class Aero:
-    """Aerodynamic coefficients of paper eqs. (11) and (14); angles in rad, rates normalised."""
+    """Aerodynamic coefficients of paper eqs. (11) and (14); angles in rad, rates normalised.
+
+    ``model`` (static, :class:`AeroModel`): ``analytic`` uses the constants below; ``table``
+    uses ``table`` (read from the file of YAML ``aero.table``, never a YAML number) scaled by
+    ``table_factors`` and shifted by ``table_offsets`` (docs/model.md §4a) and ignores them.
+    """
 
     cx0: float = 0.08
     cx_alpha2: float = 0.91  # per rad²
@@ -89,6 +166,10 @@ class Aero:
     mz_alpha: float = -0.078
     mz_wz: float = -0.12
     mz_alphadot: float = 0.0
+    model: AeroModel = static_field(AeroModel.ANALYTIC)
+    table: AeroTable = dataclasses.field(default_factory=AeroTable, metadata={"file": True})
+    table_factors: AeroTableFactors = AeroTableFactors()
+    table_offsets: AeroTableOffsets = AeroTableOffsets()
 
 
 @pytree_dataclass

@@ -47,7 +47,8 @@ def hashed_fields(c) -> dict:
     (seed, i) only (grid: its cell is i mod n_cells, the other draws are mc's), so a campaign
     grown from 64 to 200 samples into the same folder is the same campaign and runs only the
     new chunks (a chunk whose ids changed — the old last, partial one — is re-run). ``lhs`` and
-    ``sobol`` designs depend on the count, which stays in their hash.
+    ``sobol`` designs depend on the count, which stays in their hash. An aerodynamic table
+    (``aero.table``) is hashed by its content's sha256, not its path.
     """
     d = resolved_campaign(c)
     for key in NOT_HASHED:
@@ -58,6 +59,9 @@ def hashed_fields(c) -> dict:
     for key in ("force_max_n", "power_max_w"):  # +∞, no limit (the default, docs/model.md
         if d["actuator"].get(key) == math.inf:  # §6b): the hash of the rows before it existed
             d["actuator"].pop(key)
+    table = d.get("aero", {}).get("table")
+    if isinstance(table, dict):  # a table is its content (sha256), wherever the file lies
+        table.pop("file", None)
     if d.get("sampler") in GROWING_SAMPLERS:
         d.pop("samples", None)
     return d

@@ -70,10 +70,11 @@ def _design_model(p: types.Params):
     from marv_jax.model.kinematics import dcm_ground_to_body
 
     x0 = simulate.initial_state(p)
-    rho_std = atmosphere.us76(x0.pos_g_m[1])[0]
+    air = atmosphere.us76(x0.pos_g_m[1])
     _, g_f = tlc.nominal_roll_model(
         p.model, x0.euler_rad, x0.omega_radps, dcm_ground_to_body(x0.euler_rad) @ x0.vel_g_mps,
-        rho_std, mass_position_body(p.model.vehicle, x0.mass_pos_m), lift_to_3(x0.mass_vel_mps))
+        air[0], mass_position_body(p.model.vehicle, x0.mass_pos_m), lift_to_3(x0.mass_vel_mps),
+        sound_mps=air[3])
     y0 = jnp.concatenate([jnp.stack([x0.euler_rad[2], x0.omega_radps[0]]), x0.ctrl])
     _, _, _, hist = integrate(_design_model_field, None, p, y0, g_f, dt=p.dt_s,
                               n_steps=p.n_steps, save_every=1)

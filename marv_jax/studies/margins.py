@@ -321,12 +321,13 @@ def assemble_loop(J: dict, obs_idx, break_at: str):
 def _condition(p: Params, x, ref, t_s):
     """The controller's view of the flight condition: g_f, a₁, a₂, λ₁, λ₂ (tlc.py)."""
     m = _measure(p, x)
-    rho_std = atmosphere.us76(m.alt_m)[0]
+    air = atmosphere.us76(m.alt_m)
+    rho_std = air[0]
     C_gb = dcm_ground_to_body(m.euler_rad)
     P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
     P_dot = dynamics.lift_to_3(x.mass_vel_mps)
     coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps, C_gb @ m.vel_g_mps,
-                                           rho_std, P, P_dot)
+                                           rho_std, P, P_dot, sound_mps=air[3])
     a1, a2 = tlc.roll_coupling_jacobian(coupling, ref.gamma, ref.gamma_dot)
     spectrum = simulate.scheduled_spectrum(p, m, t_s, rho_std)
     lam1, lam2 = tlc.pd_spectrum(p.controller, t_s) if spectrum is None else spectrum

@@ -16,8 +16,10 @@ One concept a module. Each imports only modules above it in this list, never thi
                      (did_you_mean, known_keys, error_message)              ← units
     yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set),
                      run_overrides (--samples, --chunk-size as overrides)  ← errors
+    aero_tables      the aerodynamic table files: read_table (checked), write_table,
+                     file_sha256, TableFile (the key aero.table), resolve_table_path
     schema           the scenario's pydantic models (Scenario), the domains (POSITIVE, …),
-                     resolved_dict                                          ← units
+                     resolved_dict                                  ← units, aero_tables
     dispersions      a campaign's dispersion entries and their maps (inverse CDF, slope,
                      range)                                                ← units, errors
     checks           the scenario's checks of several keys (scenario_problems, …)
@@ -29,10 +31,11 @@ One concept a module. Each imports only modules above it in this list, never thi
     load             a file → a validated Scenario or Campaign (validate, load_scenario,
                      load_campaign)                                         ← all but units
     cases            a scenario file's ``cases:`` (load_cases)
-                                                         ← errors, yamlio, schema, load
+                                            ← errors, yamlio, aero_tables, schema, load
     params           validated scenario → Params: YAML → SI of a scenario (to_params) and
                      each dispersed path's factor (param_attr_path, applied to a batch by
-                     engine.problem.Problem.leaves)          ← units, schema, dispersions
+                     engine.problem.Problem.leaves)
+                                  ← units, errors, aero_tables, schema, dispersions
 
 The circle a split by the old file's sections makes is avoided so: the dispersion's range,
 which the scenario's checks need, sits below them (``dispersions``), not in the campaign; the key
@@ -46,6 +49,13 @@ This package's names below are the public API (``config.X``, ``from … config i
 from __future__ import annotations
 
 from marv_jax.model.types import MassAxisCommand, MassCommand
+from marv_jax.scenario.config.aero_tables import (
+    TableFile,
+    file_sha256,
+    read_table,
+    resolve_table_path,
+    write_table,
+)
 from marv_jax.scenario.config.campaign import (
     PRECISIONS,
     SAMPLERS,
@@ -140,6 +150,8 @@ __all__ = [
     "format_validation_error",
     # reading YAML
     "decode_utf8", "read_yaml", "apply_overrides", "run_overrides",
+    # aerodynamic tables
+    "TableFile", "read_table", "write_table", "file_sha256", "resolve_table_path",
     # the scenario's schema
     "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
     "MassCommand", "POSITIVE", "NON_NEGATIVE", "MAY_BE_INFINITE", "DRIVE_LIMIT_PATHS",

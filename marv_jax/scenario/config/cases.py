@@ -9,6 +9,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from marv_jax.scenario.config.aero_tables import resolve_table_path
 from marv_jax.scenario.config.errors import ConfigError
 from marv_jax.scenario.config.load import validate
 from marv_jax.scenario.config.schema import Scenario, resolved_dict
@@ -60,8 +61,9 @@ def load_cases(path: str | Path, overrides: list[str] | None = None):
     """
     data, text = read_yaml(path)
     raw_cases = data.pop("cases", None)
-    base = validate(Scenario, apply_overrides(data, overrides or []), str(path), text,
-                    overrides or ())
+    here = Path(path).resolve().parent
+    base = validate(Scenario, resolve_table_path(apply_overrides(data, overrides or []), here),
+                    str(path), text, overrides or ())
     if raw_cases is None:
         return [(base.name, base, base)]
     if not isinstance(raw_cases, list) or not raw_cases:
@@ -73,7 +75,8 @@ def load_cases(path: str | Path, overrides: list[str] | None = None):
                 .strip() for k, v in case.set.items()]
         merged = apply_overrides(data, sets + list(overrides or []),
                                  source=f"{path}: cases[{i}]")
-        sc = validate(Scenario, merged, f"{path} (case '{case.name}')", text)
+        sc = validate(Scenario, resolve_table_path(merged, here), f"{path} (case '{case.name}')",
+                      text)
         sc = sc.model_copy(update={"name": case.name,
                                    "description": case.description or sc.description})
         out.append((case.name, sc, base))

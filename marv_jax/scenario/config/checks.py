@@ -11,6 +11,7 @@ import numpy as np
 
 from marv_jax.model.types import (
     CHANNELS,
+    AeroModel,
     ControllerKind,
     DensityModel,
     GustOnset,
@@ -68,7 +69,43 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                                  f"{got} values; the {key.split('_')[0]} profile needs {size} "
                                  f"(one per knot{' of its layered grid' if size else ''})"))
     return (problems + flight_computer_problems(sc) + hardware_problems(sc)
-            + handover_problems(sc))
+            + handover_problems(sc) + aero_problems(sc))
+
+
+_TABLE_KEYS = ("table_factors", "table_offsets")
+
+
+def aero_problems(sc) -> list[tuple[tuple, str]]:
+    """The aerodynamics' keys against ``aero.model`` (docs/model.md §4a): a table model needs
+    its file (``aero.table``) and no fixed-gain PD (its design point has no Mach); the keys and
+    dispersions of the other model are refused (they would change nothing)."""
+    problems: list[tuple[tuple, str]] = []
+    a = sc.aero
+    table = a.model == AeroModel.TABLE
+    dispersed = [(i, p) for i, d in enumerate(getattr(sc, "dispersions", []))
+                 for p in d.targets if p.startswith("aero.")]
+    if table and a.table is None:
+        problems.append((("aero", "model"), "'table' needs aero.table: the table file (CSV or "
+                         "Parquet, relative to this file)"))
+    if table and sc.controller.kind == ControllerKind.PD:
+        problems.append((("controller", "kind"), "'pd' with aero.model: table is not supported "
+                         "(the fixed gains' design point has no Mach)"))
+    if not table:
+        if a.table is not None:
+            problems.append((("aero", "table"), "is used only with aero.model: table"))
+        for key in _TABLE_KEYS:
+            for name in getattr(a, key).model_fields_set:
+                problems.append((("aero", key, name),
+                                 "is used only with aero.model: table"))
+    for i, path in dispersed:
+        if path.split(".")[1] in _TABLE_KEYS and not table:
+            problems.append((("dispersions", i), f"'{path}' is used only with aero.model: "
+                             "table (this scenario is analytic)"))
+        elif path.split(".")[1] not in _TABLE_KEYS and table:
+            problems.append((("dispersions", i), f"'{path}' is a constant of the analytic "
+                             "model; with aero.model: table disperse aero.table_factors.* or "
+                             "aero.table_offsets.*"))
+    return problems
 
 
 # the keys of each way of giving the hand-over state's rates (docs/model.md §3e)

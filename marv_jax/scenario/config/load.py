@@ -10,6 +10,7 @@ from pathlib import Path
 import pydantic
 from pydantic import BaseModel
 
+from marv_jax.scenario.config.aero_tables import resolve_table_path
 from marv_jax.scenario.config.campaign import Campaign
 from marv_jax.scenario.config.campaign_checks import check_campaign, grid_problems, support_problems
 from marv_jax.scenario.config.checks import scenario_problems
@@ -39,13 +40,15 @@ def validate(model: type[BaseModel], data: dict, source: str, text: str | None =
 
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None):
-    """Read, override and validate a scenario file → ``Scenario``.
+    """Read, override and validate a scenario file → ``Scenario``. A relative ``aero.table``
+    (in the file or a ``--set``) is relative to the file's directory.
 
     A top-level ``cases:`` list (see :func:`load_cases`) is ignored here: this is the base.
     """
     data, text = read_yaml(path)
     data.pop("cases", None)
     data = apply_overrides(data, overrides or [])
+    data = resolve_table_path(data, Path(path).resolve().parent)
     return validate(Scenario, data, str(path), text, overrides or ())
 
 
@@ -79,6 +82,7 @@ def load_campaign(path: str | Path, overrides: list[str] | None = None):
     """Read, override (``--set`` semantics of ``load_scenario``) and validate a campaign file."""
     data, text = read_yaml(path)
     data = apply_overrides(data, overrides or [])
+    data = resolve_table_path(data, Path(path).resolve().parent)
     return campaign_from_dict(data, str(path), text, overrides or ())
 
 

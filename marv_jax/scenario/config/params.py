@@ -14,7 +14,10 @@ import numpy as np
 from pydantic import BaseModel
 
 from marv_jax.model.types import (
+    TABLE_COEFFICIENTS,
     Aero,
+    AeroModel,
+    AeroTable,
     Draws,
     Environment,
     NominalModel,
@@ -22,6 +25,8 @@ from marv_jax.model.types import (
     SensorModel,
     Vehicle,
 )
+from marv_jax.scenario.config.aero_tables import deg_to_rad, file_sha256, read_table
+from marv_jax.scenario.config.errors import ConfigError
 from marv_jax.scenario.config.schema import DRIVE_LIMIT_PATHS
 from marv_jax.scenario.config.units import (
     SECTIONS,
@@ -40,7 +45,9 @@ def _section_params(cls: type, cfg: BaseModel, dtype):
         key, factor = yaml_name(f.name, f.metadata)
         value = getattr(cfg, key)
         default = field_default(f)
-        if dataclasses.is_dataclass(default):
+        if f.metadata.get("file"):
+            kwargs[f.name] = _table_params(value, dtype)
+        elif dataclasses.is_dataclass(default):
             kwargs[f.name] = _section_params(type(default), value, dtype)
         elif f.metadata.get("static"):
             kwargs[f.name] = value
@@ -49,8 +56,37 @@ def _section_params(cls: type, cfg: BaseModel, dtype):
     return cls(**kwargs)
 
 
+def _table_params(table, dtype) -> AeroTable:
+    """The ``AeroTable`` of the file of ``aero.table`` (α, β in rad), or the empty one."""
+    import jax.numpy as jnp
+
+    if table is None:
+        empty = AeroTable()
+        return AeroTable(*(jnp.asarray(getattr(empty, f.name), dtype=dtype)
+                           for f in dataclasses.fields(AeroTable)))
+    (mach, alpha_deg, beta_deg), values = read_table(table.file)
+    if file_sha256(table.file) != table.sha256:
+        raise ConfigError(f"{table.file}: the table changed on disk since the campaign was "
+                          "loaded (its sha256 differs): load it again")
+    return AeroTable(mach=jnp.asarray(mach, dtype=dtype),
+                     alpha_rad=jnp.asarray(deg_to_rad(alpha_deg), dtype=dtype),
+                     beta_rad=jnp.asarray(deg_to_rad(beta_deg), dtype=dtype),
+                     values=jnp.asarray(values, dtype=dtype))
+
+
+_UNSTEADY = ("my_betadot", "mz_alphadot")
+
+
 def unsteady_aero_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
-    """The α̇/β̇ moment terms are evaluated only if a scenario sets or disperses them."""
+    """The α̇/β̇ moment terms are evaluated only if a scenario sets or disperses them: the
+    analytic model's constants, or with a table its columns (non-zero anywhere) or their
+    offsets."""
+    dispersed = tuple(dispersed)
+    if sc.aero.model == AeroModel.TABLE:
+        values = read_table(sc.aero.table.file)[1]
+        return any(np.any(values[TABLE_COEFFICIENTS.index(c)] != 0.0)
+                   or getattr(sc.aero.table_offsets, c) != 0.0
+                   or f"aero.table_offsets.{c}" in dispersed for c in _UNSTEADY)
     return (sc.aero.mz_alphadot != 0.0 or sc.aero.my_betadot != 0.0
             or any(p in ("aero.mz_alphadot", "aero.my_betadot") for p in dispersed))
 

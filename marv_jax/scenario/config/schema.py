@@ -15,11 +15,13 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from marv_jax.model.types import (
     INS_GRADES,
+    AeroModel,
     CommandProfile,
     InsGrade,
     ReferenceSource,
     SensorModel,
 )
+from marv_jax.scenario.config.aero_tables import TableFile
 from marv_jax.scenario.config.units import SECTIONS, field_default, is_array_field, yaml_name
 
 # Parameters that must stay positive (a relative dispersion may not cross zero for these).
@@ -64,6 +66,9 @@ def _section_model(cls: type, path: str) -> type[BaseModel]:
         key, factor = yaml_name(f.name, f.metadata)
         full = f"{path}.{key}"
         default = field_default(f)
+        if f.metadata.get("file"):  # data read from a file the key names (aero.table)
+            fields[key] = (TableFile | None, None)
+            continue
         if dataclasses.is_dataclass(default):
             sub = _section_model(type(default), full)
             fields[key] = (sub, Field(default_factory=sub))
@@ -180,8 +185,10 @@ Scenario = create_model(
 
 def resolved_dict(sc) -> dict:
     """The full resolved scenario as plain data (every number included): reproduces the run.
-    ``air_normals`` appears only where it is set, and the drive's limits only where finite (so
-    the dict, and every hash of it, is what it was before the keys existed)."""
+    ``air_normals`` appears only where it is set, the drive's limits only where finite, the
+    INS only with ``sensors.model: ins`` and the table model's keys only with ``aero.model:
+    table`` or where set (so the dict, and every hash of it, is what it was before the keys
+    existed). ``aero.table`` is {file, sha256}: the file's content is in the hash."""
     d = sc.model_dump(mode="json")
     if d.get("air_normals", 0) is None:
         d.pop("air_normals")
@@ -192,4 +199,12 @@ def resolved_dict(sc) -> dict:
     if d.get("sensors", {}).get("model") == SensorModel.WHITE:  # likewise the INS (§7d)
         d["sensors"].pop("model")
         d["sensors"].pop("ins")
+    aero = d.get("aero", {})
+    if aero.get("model") == AeroModel.ANALYTIC:  # likewise the table model (§4a)
+        aero.pop("model")
+        if aero.get("table", 0) is None:
+            aero.pop("table")
+        for key, default in (("table_factors", 1.0), ("table_offsets", 0.0)):
+            if all(v == default for v in aero.get(key, {}).values()):
+                aero.pop(key, None)
     return d

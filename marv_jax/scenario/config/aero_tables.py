@@ -1,0 +1,231 @@
+"""Aerodynamic table files (docs/model.md §4a): read and checked (CSV or Parquet), their content
+hash, the YAML key ``aero.table`` that names one, and the writer of the format.
+
+The format is long: one row per grid point, the columns ``mach``, ``alpha_deg``, ``beta_deg``
+and one per coefficient of ``types.TABLE_COEFFICIENTS`` (``TABLE_OPTIONAL`` may be left out:
+0). The rows run over the grid in order — Mach slowest, then α, β fastest — each axis strictly
+increasing with at least 2 points, every value finite. A file that breaks a rule is a
+ValueError naming the file and, where it applies, the row (1-based, the header not counted;
+a CSV's line is the row + 1) and the column; the schema turns it into a ConfigError at the key.
+
+JAX-free (numpy and pandas); the arrays in SI (α, β in rad) go to ``params``.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from marv_jax.model.types import TABLE_COEFFICIENTS, TABLE_OPTIONAL
+
+AXES = ("mach", "alpha_deg", "beta_deg")
+MIN_POINTS = 2
+SUFFIXES = (".csv", ".parquet", ".pq")
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _frame(path: Path):
+    import pandas as pd
+
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ValueError(f"{path}: not a table file (want one of {', '.join(SUFFIXES)})")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such table file")
+    try:
+        if suffix == ".csv":
+            return pd.read_csv(path, skipinitialspace=True)
+        return pd.read_parquet(path)
+    except Exception as err:  # noqa: BLE001 — any reader's failure is the file's
+        raise ValueError(f"{path}: cannot be read as a table ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''})") from None
+
+
+def _where(path: Path, row: int, column: str) -> str:
+    line = f", line {row + 1}" if path.suffix.lower() == ".csv" else ""
+    return f"{path}: row {row}{line}, column '{column}'"
+
+
+def _numeric(path: Path, frame, column: str) -> np.ndarray:
+    import pandas as pd
+
+    values = pd.to_numeric(frame[column], errors="coerce").to_numpy(dtype=float)
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raw = frame[column].iloc[bad[0]]
+        raise ValueError(f"{_where(path, int(bad[0]) + 1, column)}: {raw!r} is not a finite "
+                         "number")
+    return values
+
+
+def _axis(path: Path, values: np.ndarray, column: str, stride: int, size: int) -> np.ndarray:
+    """The axis that ``column`` runs over (every ``stride`` rows, ``size`` points), checked
+    strictly increasing and held constant within its stride."""
+    axis = values[::stride][:size]
+    for k in range(1, size):
+        if not axis[k] > axis[k - 1]:
+            raise ValueError(f"{_where(path, k * stride + 1, column)}: {axis[k]:g} after "
+                             f"{axis[k - 1]:g}: the axis must increase strictly (the rows run "
+                             f"over the grid with {', '.join(AXES)} from slowest to fastest)")
+    return axis
+
+
+def _check_grid(path: Path, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The three axes of a long table whose rows run over the grid in C order (β fastest): β's
+    size is the rows before β first fails to increase, α's the β-blocks before α does."""
+    n_rows = cols["mach"].size
+    beta, alpha = cols["beta_deg"], cols["alpha_deg"]
+    back = np.flatnonzero(beta[1:] <= beta[:-1])
+    n_b = int(back[0]) + 1 if back.size else n_rows
+    starts = alpha[::n_b]
+    back = np.flatnonzero(starts[1:] <= starts[:-1])
+    n_a = int(back[0]) + 1 if back.size else starts.size
+    n_m = n_rows // (n_a * n_b)
+    for size, name in zip((n_m, n_a, n_b), AXES, strict=True):
+        if size < MIN_POINTS:
+            raise ValueError(f"{path}: column '{name}' has {size} grid point(s); the grid needs "
+                             f"at least {MIN_POINTS} on each axis")
+    if n_m * n_a * n_b != n_rows:
+        raise ValueError(f"{path}: {n_rows} rows are not a full grid of {n_m} mach × {n_a} "
+                         f"alpha_deg × {n_b} beta_deg points (rows in order, beta_deg "
+                         "fastest, each point once)")
+    axes = (_axis(path, cols["mach"], "mach", n_a * n_b, n_m),
+            _axis(path, alpha, "alpha_deg", n_b, n_a),
+            _axis(path, beta, "beta_deg", 1, n_b))
+    grid = np.meshgrid(*axes, indexing="ij")
+    for name, want in zip(AXES, grid, strict=True):
+        off = np.flatnonzero(cols[name] != want.ravel())
+        if off.size:
+            r = int(off[0])
+            raise ValueError(f"{_where(path, r + 1, name)}: {cols[name][r]:g} where the grid "
+                             f"has {want.ravel()[r]:g} (rows in order, beta_deg fastest, each "
+                             "point once)")
+    return axes
+
+
+@functools.lru_cache(maxsize=16)
+def _read(path_text: str, mtime_ns: int, size: int):
+    path = Path(path_text)
+    frame = _frame(path)
+    frame.columns = [str(c).strip() for c in frame.columns]
+    missing = [c for c in (*AXES, *TABLE_COEFFICIENTS)
+               if c not in frame.columns and c not in TABLE_OPTIONAL]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {', '.join(repr(c) for c in missing)} "
+                         f"(a table has {', '.join(AXES)} and {', '.join(TABLE_COEFFICIENTS)}; "
+                         f"{', '.join(TABLE_OPTIONAL)} may be left out)")
+    known = set(AXES) | set(TABLE_COEFFICIENTS)
+    unknown = [c for c in frame.columns if c not in known]
+    if unknown:
+        raise ValueError(f"{path}: unknown column(s) {', '.join(repr(c) for c in unknown)}")
+    if len(frame) == 0:
+        raise ValueError(f"{path}: no rows")
+    cols = {c: _numeric(path, frame, c) for c in frame.columns}
+    axes = _check_grid(path, cols)
+    shape = tuple(a.size for a in axes)
+    values = np.stack([cols[c].reshape(shape) if c in cols else np.zeros(shape)
+                       for c in TABLE_COEFFICIENTS])
+    for a in (*axes, values):
+        a.setflags(write=False)
+    return axes, values
+
+
+def read_table(path: str | Path) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """A table file → ((mach (n_M,), alpha_deg (n_α,), beta_deg (n_β,)), values (n_c, n_M, n_α,
+    n_β)), checked (module docstring); ValueError naming the file, row and column otherwise.
+    Read once per file version (path, modification time and size)."""
+    p = Path(path).resolve()
+    try:
+        st = os.stat(p)
+    except OSError:
+        raise ValueError(f"{path}: no such table file") from None
+    return _read(str(p), st.st_mtime_ns, st.st_size)
+
+
+def write_table(path: str | Path, mach, alpha_deg, beta_deg,
+                columns: dict[str, np.ndarray]) -> Path:
+    """Write a table in the format of :func:`read_table` (CSV or Parquet by the suffix):
+    ``columns`` maps each name of ``TABLE_COEFFICIENTS`` to its (n_M, n_α, n_β) values."""
+    import pandas as pd
+
+    path = Path(path)
+    grid = np.meshgrid(np.asarray(mach, float), np.asarray(alpha_deg, float),
+                       np.asarray(beta_deg, float), indexing="ij")
+    data = {name: g.ravel() for name, g in zip(AXES, grid, strict=True)}
+    data |= {name: np.asarray(columns[name], float).reshape(grid[0].shape).ravel()
+             for name in TABLE_COEFFICIENTS}
+    frame = pd.DataFrame(data)
+    if path.suffix.lower() == ".csv":
+        frame.to_csv(path, index=False, float_format="%.17g")
+    else:
+        frame.to_parquet(path, index=False)
+    return path
+
+
+class TableFile(BaseModel):
+    """``aero.table``: the table file of ``aero.model: table`` (docs/model.md §4a) — a path
+    (relative to the YAML file that names it), or the mapping {file, sha256} a resolved
+    campaign writes. On validation the file is read and checked, and ``sha256`` set to its
+    content's hash; a given ``sha256`` that the file no longer has is refused (the table changed
+    since the run that recorded it)."""
+
+    model_config = ConfigDict(extra="forbid")
+    file: str = Field(description="the table's path (CSV or Parquet)")
+    sha256: str | None = Field(None, description="its content's sha256 (set on load)")
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _from_path(cls, data):
+        return {"file": data} if isinstance(data, str) else data
+
+    @pydantic.model_validator(mode="after")
+    def _read(self):
+        read_table(self.file)
+        digest = file_sha256(self.file)
+        if self.sha256 is not None and self.sha256 != digest:
+            raise ValueError(f"{self.file}: its content (sha256 {digest[:12]}) is not the one "
+                             f"recorded (sha256 {self.sha256[:12]}): the table changed on disk")
+        self.sha256 = digest
+        return self
+
+
+def resolve_table_path(data: dict, base: Path) -> dict:
+    """``data`` (a raw scenario or campaign mapping) with a relative ``aero.table`` path made
+    absolute against ``base`` (the directory of the YAML file that names it)."""
+    aero = data.get("aero") if isinstance(data, dict) else None
+    if not isinstance(aero, dict) or "table" not in aero:
+        return data
+    table = aero["table"]
+    key = None
+    if isinstance(table, str):
+        key, text = None, table
+    elif isinstance(table, dict) and isinstance(table.get("file"), str):
+        key, text = "file", table["file"]
+    else:
+        return data
+    if os.path.isabs(os.path.expanduser(text)):
+        return data
+    absolute = str((base / text).resolve())
+    aero = dict(aero)
+    aero["table"] = absolute if key is None else {**table, "file": absolute}
+    return {**data, "aero": aero}
+
+
+def deg_to_rad(axis: np.ndarray) -> np.ndarray:
+    """An angle axis in YAML's degrees → SI radians."""
+    return np.asarray(axis, float) * (math.pi / 180.0)
