@@ -9,12 +9,13 @@ sizes are the arrays' shapes (static); the cell a point falls in is found by ``s
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.model.types import TABLE_COEFFICIENTS, Aero, AeroTable
+from marv_jax.model.types import TABLE_COEFFICIENTS, Aero, AeroModel, AeroTable
 
 INDEX = {name: i for i, name in enumerate(TABLE_COEFFICIENTS)}
 
@@ -105,6 +106,7 @@ def sample_analytic(a: Aero, mach, alpha_rad, beta_rad) -> dict[str, np.ndarray]
     c_x is the drag c_x0 + c_x^α α² + c_x^β² β² (eq. 11's −x_v component, negated)."""
     from marv_jax.model import aero
 
+    a = dataclasses.replace(a, model=AeroModel.ANALYTIC)
     M, al, be = np.meshgrid(np.asarray(mach, float), np.asarray(alpha_rad, float),
                             np.asarray(beta_rad, float), indexing="ij")
     al_j, be_j = jnp.asarray(al), jnp.asarray(be)

@@ -73,48 +73,34 @@ def _numeric(path: Path, frame, column: str) -> np.ndarray:
     return values
 
 
-def _axis(path: Path, values: np.ndarray, column: str, stride: int, size: int) -> np.ndarray:
-    """The axis that ``column`` runs over (every ``stride`` rows, ``size`` points), checked
-    strictly increasing and held constant within its stride."""
-    axis = values[::stride][:size]
-    for k in range(1, size):
-        if not axis[k] > axis[k - 1]:
-            raise ValueError(f"{_where(path, k * stride + 1, column)}: {axis[k]:g} after "
-                             f"{axis[k - 1]:g}: the axis must increase strictly (the rows run "
-                             f"over the grid with {', '.join(AXES)} from slowest to fastest)")
-    return axis
-
-
 def _check_grid(path: Path, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
-    """The three axes of a long table whose rows run over the grid in C order (β fastest): β's
-    size is the rows before β first fails to increase, α's the β-blocks before α does."""
-    n_rows = cols["mach"].size
-    beta, alpha = cols["beta_deg"], cols["alpha_deg"]
-    back = np.flatnonzero(beta[1:] <= beta[:-1])
-    n_b = int(back[0]) + 1 if back.size else n_rows
-    starts = alpha[::n_b]
-    back = np.flatnonzero(starts[1:] <= starts[:-1])
-    n_a = int(back[0]) + 1 if back.size else starts.size
-    n_m = n_rows // (n_a * n_b)
-    for size, name in zip((n_m, n_a, n_b), AXES, strict=True):
-        if size < MIN_POINTS:
-            raise ValueError(f"{path}: column '{name}' has {size} grid point(s); the grid needs "
-                             f"at least {MIN_POINTS} on each axis")
-    if n_m * n_a * n_b != n_rows:
-        raise ValueError(f"{path}: {n_rows} rows are not a full grid of {n_m} mach × {n_a} "
-                         f"alpha_deg × {n_b} beta_deg points (rows in order, beta_deg "
-                         "fastest, each point once)")
-    axes = (_axis(path, cols["mach"], "mach", n_a * n_b, n_m),
-            _axis(path, alpha, "alpha_deg", n_b, n_a),
-            _axis(path, beta, "beta_deg", 1, n_b))
-    grid = np.meshgrid(*axes, indexing="ij")
-    for name, want in zip(AXES, grid, strict=True):
-        off = np.flatnonzero(cols[name] != want.ravel())
-        if off.size:
-            r = int(off[0])
-            raise ValueError(f"{_where(path, r + 1, name)}: {cols[name][r]:g} where the grid "
-                             f"has {want.ravel()[r]:g} (rows in order, beta_deg fastest, each "
-                             "point once)")
+    """The three axes of a long table whose rows run over the grid in order (Mach slowest, β
+    fastest): each row's (mach, alpha_deg, beta_deg) strictly after the previous row's in that
+    order (so no point twice and every axis increasing), ≥ 2 distinct values on each axis, and
+    as many rows as the axes' product (so every point present)."""
+    grid = np.stack([cols[name] for name in AXES], axis=1)  # (n_rows, 3)
+    step = np.diff(grid, axis=0)
+    for r in range(step.shape[0]):  # the first column that changes must increase
+        moved = np.flatnonzero(step[r])
+        if moved.size == 0 or step[r, moved[0]] < 0:
+            k = int(moved[0]) if moved.size else len(AXES) - 1
+            raise ValueError(
+                f"{_where(path, r + 2, AXES[k])}: ({', '.join(f'{v:g}' for v in grid[r + 1])})"
+                f" after ({', '.join(f'{v:g}' for v in grid[r])}) in row {r + 1}: the rows must "
+                f"run over the grid in order ({', '.join(AXES)} from slowest to fastest), "
+                "each axis strictly increasing and each point once")
+    axes = tuple(np.unique(cols[name]) for name in AXES)
+    for axis, name in zip(axes, AXES, strict=True):
+        if axis.size < MIN_POINTS:
+            raise ValueError(f"{path}: column '{name}' has {axis.size} grid point(s); the grid "
+                             f"needs at least {MIN_POINTS} on each axis")
+    sizes = [a.size for a in axes]
+    if int(np.prod(sizes)) != grid.shape[0]:
+        listed = "; ".join(f"{name}: {', '.join(f'{v:g}' for v in a)}"
+                           for name, a in zip(AXES, axes, strict=True))
+        raise ValueError(f"{path}: {grid.shape[0]} rows are not a full grid of its axes' "
+                         f"{sizes[0]} × {sizes[1]} × {sizes[2]} values ({listed}): a point is "
+                         "missing")
     return axes
 
 
