@@ -52,6 +52,7 @@ def interpolate(axes, values, point):
     (n_k,), each strictly increasing, n_k ≥ 2) at ``point`` (d scalars), each coordinate clamped
     to its axis's range first (docs/model.md §4a): shape (...). Exact at the nodes and for a
     function linear in each coordinate; its derivative in a clamped coordinate is 0."""
+    values = jnp.asarray(values)
     cells = [_cell(jnp.asarray(ax), x) for ax, x in zip(axes, point, strict=True)]
     d = len(cells)
     out = 0.0
