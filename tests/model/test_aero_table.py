@@ -94,8 +94,10 @@ def test_the_gradient_is_the_cells_slope_and_zero_past_the_edge():
     assert abs(float(gv.sum()) - 1.0) < ROUND_OFF and int((gv != 0).sum()) == 8
 
 
-def _sampled(a: Aero = Aero(), step_deg: float = 1.0, limit_deg: float = 30.0) -> Aero:
-    """``a`` as a table model sampled from itself on Mach {1, 40} × ±limit by step (deg)."""
+def _sampled(a: Aero | None = None, step_deg: float = 1.0, limit_deg: float = 30.0) -> Aero:
+    """``a`` (default: the default model) as a table model sampled from itself on Mach
+    {1, 40} × ±limit by step (deg)."""
+    a = Aero() if a is None else a
     n = int(round(2 * limit_deg / step_deg)) + 1
     mach = np.array([1.0, 40.0])
     ang = np.deg2rad(np.linspace(-limit_deg, limit_deg, n))
