@@ -143,9 +143,9 @@ class AeroTableOffsets:
 class Aero:
     """Aerodynamic coefficients of paper eqs. (11) and (14); angles in rad, rates normalised.
 
-    ``model`` (static, :class:`AeroModel`): ``analytic`` uses the constants below; ``table``
-    uses ``table`` (read from the file of YAML ``aero.table``, never a YAML number) scaled by
-    ``table_factors`` and shifted by ``table_offsets`` (docs/model.md §4a) and ignores them.
+    ``model`` (static, :class:`AeroModel`): ``analytic`` uses the constants above; ``table``
+    uses instead ``table`` (read from the file that YAML ``aero.table`` names) scaled by
+    ``table_factors`` and shifted by ``table_offsets`` (docs/model.md §4a).
     """
 
     cx0: float = 0.08

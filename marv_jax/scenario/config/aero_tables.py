@@ -171,8 +171,11 @@ class TableFile(BaseModel):
     since the run that recorded it)."""
 
     model_config = ConfigDict(extra="forbid")
-    file: str = Field(description="the table's path (CSV or Parquet)")
-    sha256: str | None = Field(None, description="its content's sha256 (set on load)")
+    file: str = Field(description=(
+        "the table of `aero.model: table` (CSV or Parquet, docs/model.md §4a), relative to the "
+        "YAML file; `aero.table: PATH` is short for `{file: PATH}`"))
+    sha256: str | None = Field(None, description=(
+        "its content's sha256: set on load, and refused when the file no longer has it"))
 
     @pydantic.model_validator(mode="before")
     @classmethod
