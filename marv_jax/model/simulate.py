@@ -747,7 +747,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
     if env.aerodynamics:
-        mach = speed / sound
+        mach = speed / sound if p.aero.model == AeroModel.TABLE else None
         F_b = aero.aero_force_body(p.aero, p.vehicle, q_pa, alpha, beta, mach)
         M_b = aero.aero_moment_body(p.aero, p.vehicle, q_pa, speed, alpha, beta, x.omega_radps,
                                     mach=mach)
@@ -760,7 +760,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     if env.aerodynamics and env.unsteady_aero:
         vel_dot, omega_dot = _unsteady_correction(p, x, C_gb, C_bg, v_air_b, q_pa, speed, P, P_dot,
                                                   P_ddot, M_b, F_b, G_g, omega_dot, vel_dot, w_g,
-                                                  (speed / sound, alpha, beta))
+                                                  (mach, alpha, beta))
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
                ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,

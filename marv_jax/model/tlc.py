@@ -22,6 +22,7 @@ from marv_jax.model.kinematics import euler_rates
 
 # The parameter types live in marv_jax.model.types.
 from marv_jax.model.types import (
+    AeroModel,
     Bandwidth,
     Controller,
     NominalModel,
@@ -156,6 +157,8 @@ def tlc_command_m(ctrl: Controller, c: Coupling, g_f, ref: Reference, gamma, gam
 
 def pd_design_gain(ctrl: Controller, model: NominalModel):
     """g_f at the PD design point: nominal trim α, β = 0, mass centred, q = ``pd_design_q_pa``."""
+    if model.aero.model == AeroModel.TABLE:  # refused by the configuration (no design Mach)
+        raise ValueError("controller.kind: pd has no design point with aero.model: table")
     alpha = trim_alpha_rad(model.aero)
     F_b = aero.aero_force_body(model.aero, model.vehicle, ctrl.pd_design_q_pa, alpha, 0.0 * alpha)
     P = jnp.zeros(3, dtype=jnp.result_type(alpha))
@@ -194,7 +197,8 @@ def nominal_roll_model(model: NominalModel, euler, omega, vel_b_inertial, rho_st
     v = model.vehicle
     speed, alpha, beta = aero.air_data(vel_b_inertial)
     q = aero.dynamic_pressure_pa(model.density_factor * rho_std, speed)
-    mach = None if sound_mps is None else speed / sound_mps
+    table = model.aero.model == AeroModel.TABLE
+    mach = speed / sound_mps if table and sound_mps is not None else None
     F_b = aero.aero_force_body(model.aero, v, q, alpha, beta, mach)
     M_b = aero.aero_moment_body(model.aero, v, q, speed, alpha, beta, omega, mach=mach)
     omega_dot = dynamics.angular_acceleration(v, omega, P, P_dot, jnp.zeros_like(P), M_b, F_b)
