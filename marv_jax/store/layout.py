@@ -123,10 +123,18 @@ def differing_fields(c, manifest: dict, limit: int = 6) -> list[str]:
     theirs = manifest.get("campaign")
     if not isinstance(theirs, dict):
         return []
+    # an aerodynamic table is compared by the content it had then, which the file on disk
+    # may no longer have (validating the recorded sha256 would refuse it)
+    table = theirs.get("aero", {}).get("table") if isinstance(theirs.get("aero"), dict) else None
+    recorded = table.get("sha256") if isinstance(table, dict) else None
+    if recorded is not None:
+        theirs = {**theirs, "aero": {**theirs["aero"], "table": {**table, "sha256": None}}}
     try:
         other = config.campaign_from_dict(theirs, "manifest.json")
         a = hashed_fields(rechunked(other, 1))
-    except (ConfigError, ValueError, TypeError, AttributeError):
+        if recorded is not None:
+            a["aero"]["table"]["sha256"] = recorded
+    except (ConfigError, ValueError, TypeError, AttributeError, KeyError):
         a = {k: v for k, v in theirs.items() if k not in NOT_HASHED}
     b = hashed_fields(rechunked(c, 1))
     for d in (a, b):

@@ -225,3 +225,14 @@ def test_dispersions_of_the_other_model_are_refused(tmp_path):
                     "dispersions:\n  - {path: aero.table_factors.cy, dist: relative, pct: 10}\n")
     with pytest.raises(config.ConfigError, match="used only with aero.model: table"):
         config.load_campaign(path)
+
+
+def test_a_folder_of_another_table_names_the_content_that_differs(tmp_path):
+    """The refusal of a results folder whose table has since changed names the sha256 only
+    (``store.layout.differing_fields``), though the recorded one no longer validates."""
+    _write(tmp_path / "t.csv")
+    c = _campaign(tmp_path, "t.csv")
+    manifest = {"campaign": layout.resolved_campaign(c)}
+    _write(tmp_path / "t.csv", seed=1)
+    diffs = layout.differing_fields(_campaign(tmp_path, "t.csv"), manifest)
+    assert len(diffs) == 1 and diffs[0].startswith("aero.table.sha256: "), diffs
