@@ -285,3 +285,28 @@ def test_a_table_of_the_default_model_flies_dispersed_quickstart_samples(tmp_pat
     for i in range(4):
         _assert_within_interpolation_error(a.loc[i, metrics].to_dict(),
                                            t.loc[i, metrics].to_dict(), eps)
+
+
+@pytest.mark.slow
+def test_a_table_edited_between_two_runs_never_runs_a_stale_program(tmp_path):
+    """The table is an argument of the compiled program, not a constant in it: the same grid
+    with other numbers reuses the kernel (same structure) and gives the other table's rows."""
+    from marv_jax.engine import kernel
+    from marv_jax.scenario import config
+    from marv_jax.store import layout
+
+    tool = _tool()
+    path = tmp_path / "t.csv"
+    yaml_path = tmp_path / "c.yaml"
+    yaml_path.write_text("name: c\nseed: 2\nsamples: 2\nsim: {duration_s: 2.0}\n"
+                         "aero: {model: table, table: t.csv}\ndispersions:\n"
+                         "  - {path: aero.table_factors.cy, dist: relative, pct: 10}\n")
+    rows, hashes = [], []
+    for scale in (1.0, 1.2):
+        tool.write_analytic_table(path, dataclasses.replace(Aero(), cy_alpha=1.94 * scale),
+                                  alpha_deg=(30.0, 5.0), beta_deg=(30.0, 5.0))
+        c = config.load_campaign(yaml_path)
+        hashes.append(layout.config_hash(c))
+        rows.append(kernel.compute_rows(c, np.arange(2), devices=1))
+    assert hashes[0] != hashes[1]
+    assert not np.allclose(rows[0]["max_alpha_deg"], rows[1]["max_alpha_deg"], rtol=1e-6)
