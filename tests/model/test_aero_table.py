@@ -215,8 +215,9 @@ def _tool():
 # sensitivity to a relative drag error taken ≤ 1; near zero (a final error, an overshoot) the
 # floor is the metric's resolution: 1e-3°, 1e-3 % or a step dt = 1 ms, for the mass 1e-5 m,
 # 1e-4 m/s (atol by unit). Measured (1°): the largest |Δ| is 9 % of its tolerance on
-# paper_nominal (max_beta_deg), 22 % on eight quickstart samples (peak_mass_offset_m). Not a law: on a 2° grid the peak mass force moves by 1.24 ε (its
-# sensitivity to the drag exceeds 1), so the bound is asserted where it was measured, at 1°.
+# paper_nominal (max_beta_deg), 22 % on eight quickstart samples (peak_mass_offset_m). Not a
+# law: on a 2° grid the peak mass force moves by 1.24 ε (its sensitivity to the drag exceeds
+# 1), so the bound is asserted where it was measured, at 1°.
 _ATOL = {"_deg": 1e-3, "_pct": 1e-3, "_s": 1e-3, "_m": 1e-5, "_mps": 1e-4, "_pa": 1.0,
          "_n": 1e-2, "_w": 1e-2, "_dps": 1e-3}
 

@@ -80,15 +80,17 @@ def _check_grid(path: Path, cols: dict[str, np.ndarray]) -> tuple[np.ndarray, ..
     as many rows as the axes' product (so every point present)."""
     grid = np.stack([cols[name] for name in AXES], axis=1)  # (n_rows, 3)
     step = np.diff(grid, axis=0)
-    for r in range(step.shape[0]):  # the first column that changes must increase
-        moved = np.flatnonzero(step[r])
-        if moved.size == 0 or step[r, moved[0]] < 0:
-            k = int(moved[0]) if moved.size else len(AXES) - 1
-            raise ValueError(
-                f"{_where(path, r + 2, AXES[k])}: ({', '.join(f'{v:g}' for v in grid[r + 1])})"
-                f" after ({', '.join(f'{v:g}' for v in grid[r])}) in row {r + 1}: the rows must "
-                f"run over the grid in order ({', '.join(AXES)} from slowest to fastest), "
-                "each axis strictly increasing and each point once")
+    moved = step != 0
+    first = moved.argmax(axis=1)  # the first column that changes from one row to the next
+    back = np.flatnonzero(~moved.any(axis=1) | (step[np.arange(step.shape[0]), first] < 0))
+    if back.size:  # ... must increase
+        r = int(back[0])
+        k = int(first[r]) if moved[r].any() else len(AXES) - 1
+        raise ValueError(
+            f"{_where(path, r + 2, AXES[k])}: ({', '.join(f'{v:g}' for v in grid[r + 1])})"
+            f" after ({', '.join(f'{v:g}' for v in grid[r])}) in row {r + 1}: the rows must "
+            f"run over the grid in order ({', '.join(AXES)} from slowest to fastest), "
+            "each axis strictly increasing and each point once")
     axes = tuple(np.unique(cols[name]) for name in AXES)
     for axis, name in zip(axes, AXES, strict=True):
         if axis.size < MIN_POINTS:
