@@ -179,6 +179,14 @@ def test_factors_and_offsets_are_dispersible_paths_and_group(tmp_path):
         "pct: 20}", "{path: aero.table_offsets.mz, dist: uniform, low: -0.001, high: 0.001}"))
     assert [d.targets for d in c.dispersions][1:] == [
         ["aero.table_factors.cz", "aero.table_factors.mz"], ["aero.table_offsets.mz"]]
+    from marv_jax.engine.sampling import Sampler
+
+    values = Sampler(c).values(np.arange(4))
+    # one draw scales both members of the group (their nominals are both 1)
+    np.testing.assert_array_equal(values["aero.table_factors.cz"],
+                                  values["aero.table_factors.mz"])
+    assert np.all(np.abs(values["aero.table_factors.cz"] - 1.0) <= 0.2)
+    assert np.all(np.abs(values["aero.table_offsets.mz"]) <= 0.001)
 
 
 def test_to_params_converts_to_si_and_keeps_the_nominal_table_for_the_controller(tmp_path):
