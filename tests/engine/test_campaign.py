@@ -497,7 +497,8 @@ def test_shipped_campaigns_validate():
     assert paper.samples == 10000
     aero = [d.path for d in paper.dispersions if d.path and d.path.startswith("aero.")]
     nonzero = [p for p in config.scalar_paths() if p.startswith("aero.")
-               and config.nominal_value(paper, p) != 0.0]
+               and not p.startswith(("aero.table_factors.", "aero.table_offsets."))
+               and config.nominal_value(paper, p) != 0.0]  # the analytic constants
     assert sorted(aero) == sorted(nonzero)
     grouped = names["paper_dispersion_grouped"].dispersions[0]
     assert grouped.dist == "relative" and grouped.pct == 30 and sorted(grouped.paths) == sorted(
