@@ -5,12 +5,16 @@
 VARIANT: ``base`` (the study as ``marv dgsm`` runs it: ``worst_case.Search``'s jitted, vmapped
 ``value_and_grad`` of the smooth surrogate through the remat'ed RK4 scan, 64 points on one
 device), ``shard`` (the 64 points sharded over the two CPU devices), ``unroll`` (the RK4 stages
-unrolled, ``stage_unroll=4``, inside the gradient's scan). The main job's plant
-(``campaigns/paper_dispersion.yaml``) shortened to DURATION_S (default 2 s: the cost of a step
-does not depend on the values, and in 2 s the roll command has not fired, so the gradients are
-0 — a measurement of cost, not of sensitivities). Prints the first call (trace, compile, run)
-and a second call, wall and process CPU seconds. Each run uses a cache folder of its own under
-/tmp, emptied first, so the first call compiles. Results: benchmarks/RESULTS.md.
+unrolled, ``stage_unroll=4``, inside the gradient's scan), ``forward`` (one JVP per box
+coordinate, vmapped: ``Search(mode="forward")``), ``central`` (central differences in u: the
+surrogate's forward pass at 2k + 1 points a point, one batched call: ``Search(mode="central")``).
+The main job's plant (``campaigns/paper_dispersion.yaml``, its flight computer continuous:
+the search's smooth surrogate has no sampled law) shortened to DURATION_S (default 2 s: the
+cost of a step does not depend on the values, and in 2 s the roll command has not fired, so
+the gradients are 0 — a measurement of cost, not of sensitivities). Prints the first call
+(trace, compile, run) and a second call, wall and process CPU seconds. Each run uses a cache
+folder of its own under /tmp, emptied first, so the first call compiles. Results:
+benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("base", "shard", "unroll")
+VARIANTS = ("base", "shard", "unroll", "forward", "central")
 POINTS = 64  # marv dgsm's default and the main job's --points
 
 
@@ -58,8 +62,10 @@ def main(argv=None) -> int:
         worst_case.integrate = functools.partial(integrate.integrate, stage_unroll=4)
     root = Path(__file__).resolve().parent.parent
     c = config.load_campaign(root / "campaigns" / "paper_dispersion.yaml",
-                             [f"sim.duration_s={duration}"])
-    search = worst_case.Search(c)
+                             [f"sim.duration_s={duration}", "controller.rate_hz=0",
+                              "controller.delay_s=0"])
+    mode = variant if variant in ("forward", "central") else "reverse"
+    search = worst_case.Search(c, mode=mode)
     u = dgsm.dgsm_points(search.box, POINTS, 1)
     held = dgsm._held_values(search, POINTS)
     x = jnp.asarray(search.box.values(u, held))
@@ -76,6 +82,8 @@ def main(argv=None) -> int:
         jax.block_until_ready(search._value_and_grad(x, jac))
         times.append((time.perf_counter() - t0, _cpu_s() - c0))
     (w1, c1), (w2, c2) = times
+    out = search._value_and_grad(x, jac)
+    np.save(folder.parent / f"marv_dgsm_gradient_{variant}.npy", np.asarray(out[1]))
     print(f"{variant}, {duration} s, {POINTS} points, {jac.shape[1]} coordinates: first call "
           f"{w1:.1f} s wall ({c1:.1f} CPU-s), second {w2:.1f} s wall ({c2:.1f} CPU-s); "
           f"load {os.getloadavg()[0]:.2f}")

@@ -272,7 +272,9 @@ def _report(args) -> int:
     tolerance = ([_parse_tolerance(t) for t in args.tolerance] if args.tolerance
                  else tables.DEFAULT_TOLERANCE)
     if args.dgsm:  # the shorthand of `marv dgsm DIR --points N --metric M`, then the report
-        _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None)
+        from marv_jax.studies.dgsm import DERIVATIVE
+
+        _dgsm_study(args.results_dir, args.dgsm, args.dgsm_metric, None, DERIVATIVE)
     path = report.write_report(args.results_dir, args.out, tolerance=tolerance,
                                sobol=args.sobol, map_axes=args.map,
                                map_metric=args.map_metric, map_stat=args.map_stat,
@@ -287,10 +289,11 @@ def _report(args) -> int:
     return 0
 
 
-def _dgsm_study(results_dir, points: int, metric: str, seed: int | None):
+def _dgsm_study(results_dir, points: int, metric: str, seed: int | None, derivative: str):
     from marv_jax.studies import dgsm
 
-    result, folder = dgsm.run_study(results_dir, points, metric, seed=seed)
+    result, folder = dgsm.run_study(results_dir, points, metric, seed=seed,
+                                    derivative=derivative)
     print(f"wrote {folder} (DGSM of {metric}: {result.n_points} points, {result.n_dropped} "
           f"dropped, {result.timings['grad_s']:.1f} s)")
 
@@ -298,7 +301,7 @@ def _dgsm_study(results_dir, points: int, metric: str, seed: int | None):
 def _dgsm(args) -> int:
     """``marv dgsm DIR``: derivative-based indices of the campaign a results directory ran,
     stored in DIR/dgsm/ (``marv report DIR`` shows them)."""
-    _dgsm_study(args.results_dir, args.points, args.metric, args.seed)
+    _dgsm_study(args.results_dir, args.points, args.metric, args.seed, args.derivative)
     return 0
 
 
@@ -473,8 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="report a folder that fails verification (missing sample ids: a run "
                           "still going or stopped) with a warning, instead of exit 2")
     rep.set_defaults(func=_report)
-    dgs = sub.add_parser("dgsm", help="derivative-based sensitivity indices (jax.grad of the "
-                         "smooth surrogate) of the campaign a results directory ran, stored in "
+    dgs = sub.add_parser("dgsm", help="derivative-based sensitivity indices (the gradients of "
+                         "a smooth surrogate) of the campaign a results directory ran, stored in "
                          "RESULTS_DIR/dgsm/ for `marv report`")
     dgs.add_argument("results_dir", help="results directory written by `marv run`")
     dgs.add_argument("--points", type=int, default=64, metavar="N",
@@ -484,6 +487,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "peak_mass_offset_m (default overshoot_pct)")
     dgs.add_argument("--seed", type=int, default=None,
                      help="seed of the points (default: the campaign's seed)")
+    dgs.add_argument("--derivative", choices=("reverse", "central", "forward"),
+                     default="reverse",
+                     help="how the gradients are taken: reverse mode (jax.grad, default: an "
+                          "input without effect gets exactly 0), central differences of the "
+                          "surrogate's forward pass (≈ 2× less CPU for one call of 64 points, "
+                          "inputs without effect ≈ 1e-23), forward mode (one JVP a coordinate)")
     dgs.set_defaults(func=_dgsm)
     chk = sub.add_parser("check", help="envelope gate: exit 0 when every bound holds, 1 when "
                          "one fails, 2 on bad input")

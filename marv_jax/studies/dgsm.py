@@ -4,8 +4,9 @@
 coordinates (``worst_case.build_box``: one coordinate u_i per searched entry of the design —
 one path, or a whole group sharing one draw — the sampler's uniform for it, mapped to the
 values by the campaign's own inverse CDFs, ``Problem.values_at``), takes ∂f/∂u of the smooth
-surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the RK4 scan, vmapped
-over points, times the inverse CDF's slope dx/du) and reduces them (:func:`dgsm_indices`,
+surrogate f of the metric (``worst_case.Search``: ``jax.grad`` through the RK4 scan, or central
+differences of its forward pass — :data:`DERIVATIVE` —, vmapped over points, times the inverse
+CDF's slope dx/du) and reduces them (:func:`dgsm_indices`,
 Sobol' & Kucherenko 2009; Kucherenko et al. 2009) to ν_i = E[(∂f/∂u_i)²], the Poincaré bound
 ν_i / (π² Var f) on the total Sobol' index S_T,i, and μ*_i = E|∂f/∂u_i|. Every u_i is
 **uniform** on [0, 1], so every input is distributed as the campaign draws it (a normal entry
@@ -53,11 +54,20 @@ from marv_jax.store import results as results_mod
 # --- derivative-based global sensitivity measures (DGSM) -----------------------------------------
 
 DGSM_COLUMNS = ("input", "lo", "hi", "nu", "bound_st", "mu_star", "rank", "constant")
-# Points per gradient call: one compile per batch shape, memory ∝ chunk × steps (the remat'ed
-# scan keeps one carry per step: `marv report --dgsm 64` of the quickstart peaked at 2.2 GB). On
-# CPU the reverse pass is bound by XLA's per-op dispatch, not by the batch: 64 points in one call
-# cost 1.5× one call of 8 (benchmarks/RESULTS.md, 2026-12-16), so `--dgsm 64` is one call.
+# Points per gradient call: one compile per batch shape, memory ∝ chunk × steps in reverse mode
+# (the remat'ed scan keeps one carry per step: `marv report --dgsm 64` of the quickstart peaked
+# at 2.2 GB). On CPU the reverse pass is bound by XLA's per-op dispatch, not by the batch: 64
+# points in one call cost 1.5× one call of 8 (benchmarks/RESULTS.md, 2026-12-16), so `--dgsm 64`
+# is one call.
 DGSM_CHUNK = 64
+# How the gradients are taken (worst_case.Derivative): reverse mode by default. Central
+# differences (``marv dgsm --derivative central``: 2k + 1 forward passes a point, k = 40 box
+# coordinates on the main job, 5 184 lanes a call), side by side on the main job's plant, 64
+# points (benchmarks/RESULTS.md, 2026-12-24): compile and call 2.1× less CPU and 1.6–3.4× less
+# wall, a second call alone 1.2–1.4× more; but an input without effect gets round-off instead
+# of 0 (ν ≈ 1e-23: the lanes of one batch differ in their last bits), so the ranking of the
+# inputs that do nothing is noise. Reverse mode's zero is exact.
+DERIVATIVE = "reverse"
 
 
 def dgsm_indices(grad, values, lo, hi, names: Sequence[str],
@@ -161,16 +171,17 @@ def dgsm_points(box, n_points: int, seed: int) -> np.ndarray:
 _SEARCHES: dict = {}  # (config hash, metric) → worst_case.Search: one compile per campaign
 
 
-def dgsm_search(c, metric: str = "overshoot_pct"):
+def dgsm_search(c, metric: str = "overshoot_pct", derivative: str = DERIVATIVE):
     """The (cached) ``worst_case.Search`` of a campaign: its ``value_and_grad(u, held)`` of the
-    surrogate (jitted, vmapped) compiles once per batch shape."""
+    surrogate (jitted, vmapped; ``derivative`` a ``worst_case.Derivative``) compiles once per
+    batch shape."""
     from marv_jax.studies import worst_case
 
-    key = (layout.config_hash(c), metric)
+    key = (layout.config_hash(c), metric, str(derivative))
     if key not in _SEARCHES:
         if len(_SEARCHES) >= 4:
             _SEARCHES.pop(next(iter(_SEARCHES)))
-        _SEARCHES[key] = worst_case.Search(c, metric)
+        _SEARCHES[key] = worst_case.Search(c, metric, mode=derivative)
     return _SEARCHES[key]
 
 
@@ -293,12 +304,13 @@ class DgsmResult:
 
 
 def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | None = None,
-             chunk: int = DGSM_CHUNK) -> DgsmResult:
+             chunk: int = DGSM_CHUNK, derivative: str = DERIVATIVE) -> DgsmResult:
     """DGSM of the smooth surrogate of ``metric`` over the campaign's dispersion box in the
     sampler's coordinates u, at ``n_points`` scrambled Sobol' points (:func:`dgsm_points`,
-    seeded by the campaign's ``seed``); see the module doc and :func:`dgsm_indices`."""
+    seeded by the campaign's ``seed``), the gradients by ``derivative``; see the module doc and
+    :func:`dgsm_indices`."""
     n = check_dgsm_points(n_points)
-    search = dgsm_search(c, metric)
+    search = dgsm_search(c, metric, derivative)
     names, lo, hi, span, notes = dgsm_inputs(search)
     seed = int(search.campaign.seed if seed is None else seed)
     u = dgsm_points(search.box, n, seed)
@@ -311,7 +323,8 @@ def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | Non
     held_paths = [p for p, k in zip(search.box.paths, search.box.coord, strict=True) if k < 0]
     return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, u, f, g, df,
                       dropped, held_paths, held, notes,
-                      {"points": n, "grad_s": round(grad_s, 3), "chunk": min(chunk, n)})
+                      {"points": n, "grad_s": round(grad_s, 3), "chunk": min(chunk, n),
+                       "derivative": str(search.mode)})
 
 
 def write_dgsm(result: DgsmResult, results_dir: str | Path) -> Path:
@@ -336,7 +349,8 @@ def write_dgsm(result: DgsmResult, results_dir: str | Path) -> Path:
 
 
 def run_study(results_dir: str | Path, n_points: int, metric: str = "overshoot_pct", *,
-              seed: int | None = None) -> tuple[DgsmResult, Path]:
+              seed: int | None = None, derivative: str = DERIVATIVE
+              ) -> tuple[DgsmResult, Path]:
     """``marv dgsm DIR``: the DGSM of the campaign a results directory ran (its manifest),
     stored in ``DIR/dgsm/``. Bad input (too few points, a metric without a smooth surrogate, a
     folder that is not a campaign's) raises before anything runs (exit 2)."""
@@ -349,5 +363,5 @@ def run_study(results_dir: str | Path, n_points: int, metric: str = "overshoot_p
     path = Path(results_dir)
     manifest = results_mod.load_manifest(path)
     c = layout.campaign_from_manifest(manifest, path / results_mod.MANIFEST)
-    result = run_dgsm(c, n_points, metric, seed=seed)
+    result = run_dgsm(c, n_points, metric, seed=seed, derivative=derivative)
     return result, write_dgsm(result, path)

@@ -33,7 +33,10 @@ DGSM's) re-runs every step inside the backward scan and stacks the RK4 stages' �
 residuals per step, ≈ 40× a forward pass at a batch of 8; forward mode (one JVP per box
 coordinate, vmapped: the tangents are lanes of the same ops) stores nothing and costs 0.6× of
 it at the search's batch of 6, so the search runs forward mode. Reverse mode wins for many
-points at once (DGSM's 64: its cost hardly grows with the batch).
+points at once (DGSM's 64: its cost hardly grows with the batch). Central differences (one
+batched forward pass of 2k + 1 points a point) compile 2.5× faster than reverse mode and, for
+one call of 64 points, cost 2.1× less CPU in all; a compiled call alone costs 1.2–1.4× more
+(benchmarks/RESULTS.md, 2026-12-24).
 """
 
 from __future__ import annotations
@@ -62,10 +65,13 @@ SURROGATES = ("overshoot_pct", "overshoot_deg", "max_tracking_error_deg", "peak_
 _NEG = -1e30  # log-sum-exp mask value (finite: no NaN gradients through where)
 class Derivative(enum.StrEnum):
     """How :class:`Search` differentiates the surrogate: ``reverse`` (one ``jax.grad`` a point,
-    the steps remat'ed; DGSM) or ``forward`` (one JVP per box coordinate; the ascent)."""
+    the steps remat'ed; DGSM), ``forward`` (one JVP per box coordinate; the ascent) or
+    ``central`` (central differences along each coordinate: 2 n_coords + 1 values a point, one
+    batched call of the surrogate's forward pass)."""
 
     REVERSE = "reverse"
     FORWARD = "forward"
+    CENTRAL = "central"
 
 
 MODES = tuple(Derivative)  # every derivative mode (the tests run each)
@@ -232,12 +238,21 @@ def smooth_params(p: types.Params) -> types.Params:
     return dataclasses.replace(p, actuator=dataclasses.replace(p.actuator, smooth=True))
 
 
+# The central differences' step in the box coordinate u ∈ [0, 1] (x ± h ∂x/∂u: the sampler's
+# curve to first order, so the quotient is J ∂f/∂x up to O(h²)): the truncation error
+# ≈ h² |f‴| / 6 and the surrogate's round-off ≈ 1e-13 |f| / h (float64 through 18 000 RK4
+# steps) balance near h ≈ 1e-4, both then ≈ 1e-9 relative.
+CENTRAL_STEP_U = 1e-4
+
+
 def chain_rule(f, mode: Derivative = Derivative.REVERSE):
     """(x, J) ↦ (f(x), J ∂f/∂x) for one point: ``x`` (paths,) the path values, ``J``
     (n_coords, paths) = ∂x/∂u, so the second output is ∂f/∂u by the chain rule. Reverse mode:
     one ``jax.grad`` then the product; forward mode: one JVP per coordinate along its row of J
     (the tangent of the sampler's own curve through x), vmapped over the rows (the primal is
-    computed once: it does not depend on the tangent). ``f(x, remat)`` takes the remat flag."""
+    computed once: it does not depend on the tangent); central: f at x and at x ± h J_k
+    (:data:`CENTRAL_STEP_U`), vmapped over the 2k + 1 moves. ``f(x, remat)`` takes the remat
+    flag."""
     if Derivative(mode) == Derivative.REVERSE:
         def reverse(x, jac):
             value, gx = jax.value_and_grad(f)(x)
@@ -245,11 +260,21 @@ def chain_rule(f, mode: Derivative = Derivative.REVERSE):
 
         return reverse
 
-    def forward(x, jac):
-        return jax.vmap(lambda v: jax.jvp(lambda xx: f(xx, False), (x,), (v,)),
-                        out_axes=(None, 0))(jac)
+    if Derivative(mode) == Derivative.FORWARD:
+        def forward(x, jac):
+            return jax.vmap(lambda v: jax.jvp(lambda xx: f(xx, False), (x,), (v,)),
+                            out_axes=(None, 0))(jac)
 
-    return forward
+        return forward
+
+    def central(x, jac):
+        h = CENTRAL_STEP_U
+        moves = jnp.concatenate([jnp.zeros_like(x)[None], h * jac, -h * jac])  # (2k + 1, paths)
+        values = jax.vmap(lambda d: f(x + d, False))(moves)
+        k = jac.shape[0]
+        return values[0], (values[1:k + 1] - values[k + 1:]) / (2.0 * h)
+
+    return central
 
 
 class Search:

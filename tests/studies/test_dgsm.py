@@ -372,3 +372,27 @@ def test_report_dgsm_bad_input_is_exit_2(tmp_path, capsys):
     assert "no smooth surrogate" in capsys.readouterr().err
     assert cli.main(["report", str(path), "--dgsm", "1"]) == 2
     assert not (path / "report").exists() and not (path / "dgsm").exists()
+
+
+_CENTRAL_NU_RTOL = 1e-3  # ν from central differences (h = 1e-4 in u) against reverse mode
+_CENTRAL_NU_FLOOR = 1e-18  # an input without effect: round-off of the lanes, not 0 (≈ 1e-23)
+
+
+@pytest.mark.slow
+def test_dgsm_by_central_differences_gives_reverse_modes_indices(reported, tmp_path):
+    """``marv dgsm --derivative central`` on the same points: the indices of reverse mode, an
+    input without effect ≈ 0 (round-off, not exactly 0), and the method recorded."""
+    import shutil
+
+    _, path, _ = reported
+    other = tmp_path / "central"
+    shutil.copytree(path, other)
+    assert cli.main(["dgsm", str(other), "--points", str(_POINTS), "--derivative", "central"]) == 0
+    rev = pd.read_csv(path / "dgsm" / "indices.csv").set_index("input")
+    cen = pd.read_csv(other / "dgsm" / "indices.csv").set_index("input").loc[rev.index]
+    np.testing.assert_allclose(cen["nu"], rev["nu"], rtol=_CENTRAL_NU_RTOL,
+                               atol=_CENTRAL_NU_FLOOR)
+    assert json.loads((other / "dgsm" / "dgsm.json").read_text())["timings"]["derivative"] \
+        == "central"
+    assert json.loads((path / "dgsm" / "dgsm.json").read_text())["timings"]["derivative"] \
+        == "reverse"

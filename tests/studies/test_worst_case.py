@@ -161,6 +161,7 @@ def _stand_in(xp, x, mid, half):
 
 _CHAIN_H, _CHAIN_RTOL = 1e-5, 1e-6  # h in u; f‴ h² / 6 and ε |f| / h both below 1e-8
 _MODES_RTOL = 1e-12  # forward and reverse mode: the same products, reordered
+_CENTRAL_RTOL = 1e-6  # central mode, h = 1e-4 in u: f‴ h² / 6 ≲ 1e-8 here, ε |f| / h ≈ 1e-12
 
 
 def test_chain_rule_matches_central_differences(mixed_box):
@@ -185,6 +186,7 @@ def test_chain_rule_matches_central_differences(mixed_box):
         np.testing.assert_allclose(value, [_stand_in(np, row, mid, half) for row in x],
                                    rtol=_MODES_RTOL)
     np.testing.assert_allclose(grads["forward"], grads["reverse"], rtol=_MODES_RTOL, atol=0)
+    np.testing.assert_allclose(grads["central"], grads["reverse"], rtol=_CENTRAL_RTOL, atol=0)
     fd = np.zeros((len(u), box.n_coords))
     for k in range(box.n_coords):
         e = np.zeros(box.n_coords)
@@ -223,6 +225,21 @@ def test_gradient_matches_central_differences(search):
         fd = (f[2 * k] - f[2 * k + 1]) / (2 * h)
         grad = 0.5 * (g[2 * k, d] + g[2 * k + 1, d])  # = ∂f/∂z at z up to O(h²)
         assert grad == pytest.approx(fd, rel=_GRAD_RTOL), name
+
+
+@pytest.mark.slow
+def test_central_differences_match_forward_mode_on_the_surrogate(short_campaign, search):
+    """``Search(mode="central")`` (2k + 1 forward passes a point, one batched call) gives the
+    forward mode's ∂f/∂u of the real surrogate, every coordinate, at two points."""
+    central = worst_case.Search(short_campaign, "overshoot_pct", mode="central")
+    rng = np.random.default_rng(3)
+    z = rng.uniform(0.2, 0.8, (2, search.box.n_coords))
+    held = np.tile(np.nan_to_num(search.box.lo), (len(z), 1))
+    f_fwd, g_fwd = search.value_and_grad(z, held)
+    f_cd, g_cd = central.value_and_grad(z, held)
+    np.testing.assert_allclose(f_cd, f_fwd, rtol=_MODES_RTOL)
+    scale = np.abs(g_fwd).max(axis=1, keepdims=True)  # a coordinate without effect: ≈ 0 ± noise
+    np.testing.assert_allclose(g_cd / scale, g_fwd / scale, rtol=0, atol=_GRAD_RTOL)
 
 
 @pytest.mark.slow
