@@ -587,13 +587,16 @@ def _difference(metric: str, row_value, rerun_value) -> str:
     return f"{metric}: row {a!r}, re-run {b!r} (Δ {b - a:.3g}, relative {rel:.3g})"
 
 
-def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str):
-    """[(sample_id, 'first'|'worst')]: ids 0…first−1 and the ``worst`` largest ``metric``.
-    A failed run (status not 'ok', or a non-finite metric) ranks worst, as in ``marv check``
-    and ``marv report``; ties go to the smaller sample id."""
+def select_histories(rows: pd.DataFrame, first: int, worst: int, metric: str,
+                     lower_is_worse: bool = False):
+    """[(sample_id, 'first'|'worst')]: ids 0…first−1 and the ``worst`` largest ``metric``
+    (smallest with ``lower_is_worse``: a ``min`` requirement). A failed run (status not 'ok',
+    or a non-finite metric) ranks worst, as in ``marv check`` and ``marv report``; ties go to
+    the smaller sample id."""
     ids = rows["sample_id"].to_numpy()
     out = [(int(i), "first") for i in np.sort(ids)[:first]]
     value = rows[metric].to_numpy(dtype=np.float64)
+    value = -value if lower_is_worse else value
     failed = failed_mask(rows, metric)
     key = np.where(failed, np.inf, value)
     order = np.lexsort((ids, -key))
@@ -636,7 +639,8 @@ def write_histories(c, out_dir: str | Path) -> bool:
     if not histories_wanted(c, out):
         return False
     rows = pd.read_parquet(out / "runs", columns=["sample_id", "status", hcfg.metric])
-    picks = select_histories(rows, hcfg.first, hcfg.worst, hcfg.metric)
+    picks = select_histories(rows, hcfg.first, hcfg.worst, hcfg.metric,
+                             config.histories_lower_is_worse(c))
     unique = sorted({sid for sid, _ in picks})
     by_id = {}
     full = pd.read_parquet(out / "runs").set_index("sample_id")

@@ -83,3 +83,45 @@ def test_rare_takes_a_requirement_as_its_metric(ran):
     assert np.isfinite(y).any()
     assert np.array_equal(y[np.isfinite(y)],
                           rows["max_beta_after_cmd_deg"].to_numpy()[np.isfinite(y)])
+
+
+def test_the_histories_metric_is_a_metric_or_a_requirement():
+    """``outputs.histories.metric`` names a metric column or one of the requirements; anything
+    else is refused at its key with a hint."""
+    data = tiny(samples=8, chunk_size=8, requirements=REQUIREMENTS)
+    data["outputs"]["histories"]["metric"] = "min_alpha_span_deg"
+    c = config.campaign_from_dict(data)
+    assert config.histories_lower_is_worse(c)  # a min requirement: its worst are the smallest
+    data["outputs"]["histories"]["metric"] = "max_beta_after_cmd_dg"
+    with pytest.raises(config.ConfigError, match="outputs.histories.metric.*did you mean "
+                                                 "'max_beta_after_cmd_deg'"):
+        config.campaign_from_dict(data)
+
+
+def test_the_worst_histories_by_a_min_requirement_are_the_smallest():
+    """select_histories ranks a ``min`` requirement's worst samples smallest first (a failed
+    run still worst)."""
+    from marv_jax.engine.campaign import select_histories
+
+    rows = pd.DataFrame({"sample_id": [0, 1, 2, 3], "status": ["ok", "ok", "ok", "diverged"],
+                         "m": [3.0, 1.0, 2.0, 5.0]})
+    assert select_histories(rows, 0, 3, "m") == [(3, "worst"), (0, "worst"), (2, "worst")]
+    assert select_histories(rows, 0, 3, "m", lower_is_worse=True) == [
+        (3, "worst"), (1, "worst"), (2, "worst")]
+
+
+@pytest.mark.slow
+def test_histories_are_chosen_by_a_requirement(ran, tmp_path):
+    """A campaign whose histories' metric is a requirement re-runs its worst sample by it."""
+    import yaml
+
+    path, _ = ran
+    data = yaml.safe_load(path.read_text())
+    data["outputs"]["histories"].update(first=0, worst=1, metric="max_beta_after_cmd_deg")
+    other = write_yaml(tmp_path / "h.yaml", data)
+    folder = tmp_path / "h"
+    assert cli.main(["run", str(other), "--out", str(folder), "--quiet"]) == 0
+    rows = pd.read_parquet(folder / "runs")
+    hist = pd.read_parquet(folder / "histories.parquet")
+    worst = int(rows.loc[rows["max_beta_after_cmd_deg"].idxmax(), "sample_id"])
+    assert set(hist["sample_id"]) == {worst} and set(hist["selection"]) == {"worst"}

@@ -73,6 +73,8 @@ from marv_jax.scenario.config.campaign_checks import (
     campaign_warnings,
     check_campaign,
     grid_problems,
+    histories_lower_is_worse,
+    histories_metric_problems,
     support_problems,
 )
 from marv_jax.scenario.config.cases import CaseConfig, case_difference, has_cases, load_cases
@@ -177,7 +179,8 @@ __all__ = [
     "timing_problem", "flight_computer_problems", "ins_problems",
     # the campaign
     "Campaign", "HistoriesConfig", "OutputsConfig", "SamplerKind", "Precision", "SAMPLERS",
-    "PRECISIONS", "grid_cells", "check_campaign", "grid_problems", "support_problems",
+    "PRECISIONS", "grid_cells", "check_campaign", "histories_lower_is_worse",
+    "histories_metric_problems", "grid_problems", "support_problems",
     "campaign_warnings", "campaign_warning_lines",
     # loading
     "validate", "load_scenario", "campaign_from_dict", "load_campaign", "is_campaign_file",

@@ -18,7 +18,7 @@ whole multiple of the number of cells (sampling.py tells which sample goes to wh
 from __future__ import annotations
 
 import enum
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
@@ -51,12 +51,15 @@ PRECISIONS = tuple(s.value for s in Precision)
 
 class HistoriesConfig(BaseModel):
     """Full histories re-run after the sweep: the first ``first`` samples and the ``worst``
-    samples by ``metric`` (largest first; a NaN metric, i.e. a failed run, ranks worst)."""
+    samples by ``metric`` (a metric column, or the name of one of the campaign's
+    ``requirements``: largest first, smallest first for a ``min`` requirement; a NaN metric,
+    i.e. a failed run, ranks worst)."""
 
     model_config = ConfigDict(extra="forbid")
     first: int = Field(4, ge=0)
     worst: int = Field(4, ge=0)
-    metric: Literal[_metrics.METRIC_COLUMNS] = "overshoot_pct"  # type: ignore[valid-type]
+    metric: str = Field("overshoot_pct", description="a metric column ("
+                        + ", ".join(_metrics.METRIC_COLUMNS) + ") or a requirement's name")
     save_every: int = Field(10, ge=1)
 
 

@@ -11,6 +11,7 @@ import typing
 
 import pydantic
 
+from marv_jax.model.columns import METRIC_COLUMNS
 from marv_jax.scenario.config.campaign import Campaign, SamplerKind, grid_cells
 from marv_jax.scenario.config.checks import (
     GRID_TIMED,
@@ -19,7 +20,8 @@ from marv_jax.scenario.config.checks import (
     timing_problem,
 )
 from marv_jax.scenario.config.dispersions import clean_loc
-from marv_jax.scenario.config.errors import ConfigError, config_error
+from marv_jax.scenario.config.errors import ConfigError, config_error, did_you_mean
+from marv_jax.scenario.config.requirements import requirement_columns
 from marv_jax.scenario.config.schema import NON_NEGATIVE, POSITIVE
 from marv_jax.scenario.config.units import nominal_value, unit_slip
 from marv_jax.scenario.config.yamlio import read_yaml
@@ -88,6 +90,26 @@ def check_campaign(c) -> list[tuple[tuple, str]]:
     scenario_keys = {loc for loc, _ in handover_problems(c)}
     problems += [p for p in handover_problems(c, seen) if p[0] not in scenario_keys]
     return problems
+
+
+def histories_metric_problems(c) -> list[tuple[tuple, str]]:
+    """``outputs.histories.metric``: a metric column or the name of one of the campaign's
+    requirements (did-you-mean among both)."""
+    metric = c.outputs.histories.metric
+    known = [*METRIC_COLUMNS, *requirement_columns(c)]
+    if metric in known:
+        return []
+    return [(("outputs", "histories", "metric"),
+             f"'{metric}' is neither a metric column nor a requirement's name"
+             + did_you_mean(metric, known))]
+
+
+def histories_lower_is_worse(c) -> bool:
+    """Whether the histories' worst samples are the smallest ``metric``: a ``min`` requirement
+    (its natural bound is from below)."""
+    metric = c.outputs.histories.metric
+    return any(r.name == metric and r.reduce == "min"
+               for r in getattr(c, "requirements", None) or ())
 
 
 def _nearest_multiples(samples: int, n_cells: int) -> list[int]:

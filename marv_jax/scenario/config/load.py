@@ -12,7 +12,12 @@ from pydantic import BaseModel
 
 from marv_jax.scenario.config.aero_tables import resolve_table_path
 from marv_jax.scenario.config.campaign import Campaign
-from marv_jax.scenario.config.campaign_checks import check_campaign, grid_problems, support_problems
+from marv_jax.scenario.config.campaign_checks import (
+    check_campaign,
+    grid_problems,
+    histories_metric_problems,
+    support_problems,
+)
 from marv_jax.scenario.config.checks import scenario_problems
 from marv_jax.scenario.config.dispersions import DISTRIBUTIONS, clean_loc
 from marv_jax.scenario.config.errors import (
@@ -71,7 +76,8 @@ def campaign_from_dict(data: dict, source: str = "<campaign>", text: str | None 
                 msg = error_message(Campaign, e, loc)
             problems.append((loc, msg))
         raise config_error(problems, source, text, overrides) from None
-    problems = scenario_problems(c) + check_campaign(c) + grid_problems(c)
+    problems = (scenario_problems(c) + check_campaign(c) + grid_problems(c)
+                + histories_metric_problems(c))
     problems = problems or support_problems(data, c)
     if problems:
         raise config_error(problems, source, text, overrides)
