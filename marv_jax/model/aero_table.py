@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from marv_jax.model.types import TABLE_COEFFICIENTS, Aero, AeroModel, AeroTable
+from marv_jax.numerics import trig
 
 INDEX = {name: i for i, name in enumerate(TABLE_COEFFICIENTS)}
 
@@ -63,7 +64,10 @@ def interpolate(axes, values, point):
             up = (corner >> (d - 1 - k)) & 1
             index.append(i + up)
             weight = weight * (t if up else 1.0 - t)
-        out = out + weight * values[(Ellipsis, *index)]
+        # each term materialised (trig.materialize): a product left for XLA to contract
+        # into the sum (an FMA) is contracted in one program and not in another — the
+        # sweep's and the history's, which then differed in their last bits
+        out = out + trig.materialize(weight * values[(Ellipsis, *index)])
     return out
 
 
@@ -76,7 +80,7 @@ def raw_coefficients(table: AeroTable, mach, alpha_rad, beta_rad):
 def coefficients(a: Aero, mach, alpha_rad, beta_rad) -> Coefficients:
     """c = k_c c_table(M, α, β) + δ_c for every coefficient (docs/model.md §4a)."""
     raw = raw_coefficients(a.table, mach, alpha_rad, beta_rad)
-    return Coefficients(*(getattr(a.table_factors, name) * raw[i]
+    return Coefficients(*(trig.materialize(getattr(a.table_factors, name) * raw[i])
                           + getattr(a.table_offsets, name)
                           for i, name in enumerate(TABLE_COEFFICIENTS)))
 

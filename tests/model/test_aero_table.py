@@ -311,3 +311,48 @@ def test_a_table_edited_between_two_runs_never_runs_a_stale_program(tmp_path):
         rows.append(kernel.compute_rows(c, np.arange(2), devices=1))
     assert hashes[0] != hashes[1]
     assert not np.allclose(rows[0]["max_alpha_deg"], rows[1]["max_alpha_deg"], rtol=1e-6)
+
+
+_TWO_DEVICES = """
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+sys.path.insert(0, {root!r})
+import numpy as np
+import marv_jax
+from marv_jax.engine import kernel
+from marv_jax.scenario import config
+c = config.load_campaign({path!r}, ["samples=16", "chunk_size=16"])
+kernel.compute_rows(c, np.arange(16), devices=2, chunk_size=16).to_parquet({out!r})
+"""
+
+
+@pytest.mark.slow
+def test_the_shipped_table_campaign_is_bitwise_on_two_devices_and_in_its_histories(tmp_path):
+    """campaigns/quickstart_table.yaml (the shipped table, its factor dispersions): rows on two
+    XLA devices bitwise those of one, and the history re-runs bitwise their rows. Before the
+    interpolation's terms were materialised (trig.materialize), 16 of 16 samples differed
+    between one and two devices in the last bits of some metric (an FMA contracted in one
+    program and not the other), and a history re-run warned."""
+    import os
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    from marv_jax.engine import campaign, kernel
+    from marv_jax.model.columns import METRIC_COLUMNS
+    from marv_jax.scenario import config
+
+    path = ROOT / "campaigns/quickstart_table.yaml"
+    c = config.load_campaign(path, ["samples=16", "chunk_size=16"])
+    a = kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    assert (a["status"] == "ok").all()
+    out = tmp_path / "rows.parquet"
+    code = _TWO_DEVICES.format(root=str(ROOT), path=str(path), out=str(out))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, XLA_FLAGS=""))
+    assert r.returncode == 0, r.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(out), a, check_exact=True)
+    for sid, row, _ in kernel.rerun_samples(c, [0, 14], 100):
+        for m in METRIC_COLUMNS:
+            assert campaign._same(row[m], a.iloc[sid][m]), (sid, m, row[m], a.iloc[sid][m])
