@@ -204,7 +204,18 @@ def handover_body_rates(p: Params, euler_rad, v_air_g):
     det = J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]
     wy = (ta * J[1, 2] - J[0, 2] * tb) / det
     wz = (J[0, 1] * tb - ta * J[1, 1]) / det
-    return jnp.stack([wx, wy, wz])
+    # on the closure grid (2⁻³² rad/s): computed before the scan, these products are fused (an
+    # FMA contracted or not) differently by the programs of one and two devices, which moved
+    # ω_y, ω_z in their last bits (quickstart samples 0, 9, 15 of 16); the rounding is passed
+    # straight through by the derivatives (the gradient studies differentiate the hand-over)
+    return jnp.stack([wx, _on_grid_straight_through(wy), _on_grid_straight_through(wz)])
+
+
+def _on_grid_straight_through(v):
+    """:func:`on_closure_grid`'s value, the identity's derivative: v + (g − v) with the
+    difference held constant; g − v is exact (g within an ulp-sized step of v), so the sum is g
+    bit for bit."""
+    return v + jax.lax.stop_gradient(on_closure_grid(v) - v)
 
 
 def ins_on(p: Params) -> bool:

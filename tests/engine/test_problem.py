@@ -202,9 +202,11 @@ def test_a_grid_problem_runs_its_cells(tmp_path):
 # The digests of the quickstart's first 8 rows (its full flights) and sample 3's history (every
 # 50th step), computed on 2026-12-24 at 6b412f7 — before the Problem seam, the config and rare
 # packages and the moved modules — with the same code as below: they are pinned so that a
-# refactor that moves a row or a history by one bit fails here.
-_QUICKSTART_ROWS = "a3a7757100e766e06e01f3a753bef8fd5ef4d1bf32dbca6dcf1999aeea3b3fc9"
-_QUICKSTART_HISTORY = "4341308723a401c225708344b54fd56333d3e3aa483b4295888b402e663b4816"
+# refactor that moves a row or a history by one bit fails here. Re-pinned once, on purpose, when
+# the coning hand-over's body rates moved onto the closure grid (simulate.handover_body_rates:
+# the programs of one and two devices differed in their last bits), which moved every row.
+_QUICKSTART_ROWS = "ae15fd1409cbd730348dd2cb0b7071f6f8b4d5f8187377eac4946be84882f6f7"
+_QUICKSTART_HISTORY = "36697b278cb38f7b334372ddf5cbd7b2edb942f1f212de7995c6483394ea0912"
 _QUICKSTART_HASH = "1d3fc1c4318468769f0d340c63e97ff2aabadbcd4c2093087995f91376df5390"
 
 
