@@ -779,3 +779,32 @@ def test_a_history_rerun_that_differs_says_by_how_much(ref, work, monkeypatch):
     with pytest.warns(RuntimeWarning, match=r"in 1 metric\(s\): overshoot_pct: row [-0-9.e]+, "
                       r"re-run [-0-9.e]+ \(Δ 1e-09, relative"):
         campaign.write_histories(ref["campaign"], out)
+
+
+_QUICKSTART_TWO_DEVICES = """
+import sys
+sys.path.insert(0, {root!r})
+import numpy as np
+from marv_jax.engine import kernel
+from marv_jax.scenario import config
+c = config.load_campaign({path!r}, ["samples=16", "chunk_size=16"])
+kernel.compute_rows(c, np.arange(16), devices=2, chunk_size=16).to_parquet({out!r})
+"""
+
+
+@pytest.mark.slow
+def test_the_quickstart_is_bitwise_on_two_devices(tmp_path):
+    """The quickstart's first 16 samples (the coning hand-over, the realistic air, full 18 s
+    flights) on two XLA devices: bitwise the rows of one. The hand-over's body rates, solved
+    before the scan, once differed by an ulp between the two programs (samples 0, 9 and 15 then
+    differed in 10 metrics): they are on the closure grid now (simulate.handover_body_rates)."""
+    root = Path(__file__).resolve().parents[2]
+    path = root / "campaigns/quickstart.yaml"
+    c = config.load_campaign(path, ["samples=16", "chunk_size=16"])
+    one = kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    out = tmp_path / "rows.parquet"
+    code = _QUICKSTART_TWO_DEVICES.format(root=str(root), path=str(path), out=str(out))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(out), one, check_exact=True)
