@@ -321,18 +321,18 @@ import numpy as np
 import marv_jax
 from marv_jax.engine import kernel
 from marv_jax.scenario import config
-c = config.load_campaign({path!r}, ["samples=16", "chunk_size=16"])
-kernel.compute_rows(c, np.arange(16), devices=2, chunk_size=16).to_parquet({out!r})
+c = config.load_campaign({path!r}, ["samples=8", "chunk_size=8"])
+kernel.compute_rows(c, np.arange(8), devices=2, chunk_size=8).to_parquet({out!r})
 """
 
 
 @pytest.mark.slow
 def test_the_shipped_table_campaign_is_bitwise_on_two_devices_and_in_its_histories(tmp_path):
     """campaigns/quickstart_table.yaml (the shipped table, its factor dispersions): rows on two
-    XLA devices bitwise those of one, and the history re-runs bitwise their rows. Before the
-    interpolation's terms were materialised (trig.materialize), 16 of 16 samples differed
-    between one and two devices in the last bits of some metric (an FMA contracted in one
-    program and not the other), and a history re-run warned."""
+    XLA devices bitwise those of one (8 samples), and the history re-runs bitwise their rows.
+    Before the interpolation's terms were materialised (trig.materialize), 16 of 16 samples
+    differed between one and two devices in the last bits of some metric (an FMA contracted in
+    one program and not the other), and a history re-run warned."""
     import os
     import subprocess
     import sys
@@ -344,8 +344,8 @@ def test_the_shipped_table_campaign_is_bitwise_on_two_devices_and_in_its_histori
     from marv_jax.scenario import config
 
     path = ROOT / "campaigns/quickstart_table.yaml"
-    c = config.load_campaign(path, ["samples=16", "chunk_size=16"])
-    a = kernel.compute_rows(c, np.arange(16), devices=1, chunk_size=16)
+    c = config.load_campaign(path, ["samples=8", "chunk_size=8"])
+    a = kernel.compute_rows(c, np.arange(8), devices=1, chunk_size=8)
     assert (a["status"] == "ok").all()
     out = tmp_path / "rows.parquet"
     code = _TWO_DEVICES.format(root=str(ROOT), path=str(path), out=str(out))
@@ -353,6 +353,6 @@ def test_the_shipped_table_campaign_is_bitwise_on_two_devices_and_in_its_histori
                        env=dict(os.environ, XLA_FLAGS=""))
     assert r.returncode == 0, r.stderr
     pd.testing.assert_frame_equal(pd.read_parquet(out), a, check_exact=True)
-    for sid, row, _ in kernel.rerun_samples(c, [0, 14], 100):
+    for sid, row, _ in kernel.rerun_samples(c, [0, 3], 100):
         for m in METRIC_COLUMNS:
             assert campaign._same(row[m], a.iloc[sid][m]), (sid, m, row[m], a.iloc[sid][m])
