@@ -22,6 +22,8 @@ CONING = ["initial.handover=coning", "initial.alpha_offset_deg=0.4", "initial.be
 
 _ROUNDOFF = 1e-12  # float64 trigonometry of the same angles (rad)
 _FD_TOL = 2e-7  # rad/s: central differences over ±1 µs of a rotation (O(h²) ≈ 1e-12 · ω³)
+_GRID_TOL = 2.0**-32  # rad/s: ω_y, ω_z rounded to the closure grid (simulate.on_closure_grid),
+# and α̇, β̇ through the air-data rates' unit-size Jacobian
 
 
 def _state(*sets):
@@ -61,7 +63,7 @@ def test_coning_body_rates_give_the_stated_alpha_and_beta_rates():
     a_dot, b_dot = aero.air_data_rates(jnp.asarray(v_b), -jnp.cross(jnp.asarray(omega),
                                                                      jnp.asarray(v_b)))
     np.testing.assert_allclose([float(a_dot), float(b_dot)], np.deg2rad([1.5, -0.8]),
-                               rtol=0, atol=_ROUNDOFF)
+                               rtol=0, atol=_GRID_TOL)
 
 
 def test_a_roll_rate_alone_moves_beta_at_trim():
@@ -69,8 +71,9 @@ def test_a_roll_rate_alone_moves_beta_at_trim():
     state with β̇ = 0 needs ω_y = −ω_x tan α, which ``body_rates`` (ω_y = 0) does not have."""
     p, x0 = _state("initial.handover=coning", "initial.wx_dps=3.0")
     alpha = 0.006807 / 0.078
-    assert float(x0.omega_radps[1]) == pytest.approx(-np.deg2rad(3.0) * np.tan(alpha), rel=1e-9)
-    assert abs(float(x0.omega_radps[2])) < _ROUNDOFF
+    assert float(x0.omega_radps[1]) == pytest.approx(-np.deg2rad(3.0) * np.tan(alpha),
+                                                     abs=_GRID_TOL)
+    assert abs(float(x0.omega_radps[2])) <= _GRID_TOL
 
 
 def test_coning_at_rest_is_the_trim():
