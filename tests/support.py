@@ -12,6 +12,7 @@ on ``sys.path`` for its ``conftest.py``).
 from __future__ import annotations
 
 import copy
+import importlib.util
 import math
 import subprocess
 import sys
@@ -252,3 +253,12 @@ def rk4_states(f, y0, dt: float, n: int):
 
     _, ys = jax.lax.scan(step, y0, None, length=n)
     return jnp.concatenate([y0[None], ys])
+
+
+def load_tool(name: str):
+    """The module ``tools/<name>.py`` (the repository's tools are scripts, not a package)."""
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(name, root / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -7,7 +7,6 @@ error."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 from pathlib import Path
 
 import jax
@@ -15,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
+from support import load_tool
 
 from marv_jax.model import aero, aero_table, tlc
 from marv_jax.model.types import (
@@ -201,11 +201,7 @@ def test_the_tlc_linearisation_goes_through_the_table():
 # --- the default flights with a table of the default model ---------------------------------------
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("aero_table_tool",
-                                                  ROOT / "tools" / "aero_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("aero_table")
 
 
 # The tolerance of a metric flown with the table (1° grid) against the analytic model: the only

@@ -3,11 +3,11 @@ schema by tools/yaml_reference.py, and this test fails when the file is not curr
 
 from __future__ import annotations
 
-import importlib.util
 import re
 from pathlib import Path
 
 import yaml
+from support import load_tool
 
 from marv_jax.analysis import check
 from marv_jax.scenario import config
@@ -17,11 +17,7 @@ DOC = ROOT / "docs" / "yaml.md"
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("yaml_reference",
-                                                  ROOT / "tools" / "yaml_reference.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("yaml_reference")
 
 
 def test_docs_yaml_is_current():
