@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
+from marv_jax.engine import cache
 from marv_jax.engine.problem import Problem
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io, layout
@@ -168,7 +169,9 @@ def dgsm_points(box, n_points: int, seed: int) -> np.ndarray:
     return box.u_lo + s * (box.u_hi - box.u_lo)
 
 
-_SEARCHES: dict = {}  # (config hash, metric) → worst_case.Search: one compile per campaign
+# (config hash, metric, derivative) → worst_case.Search: one compile per campaign, the 4
+# most recent kept (engine.cache.Recent: each holds its compiled programs)
+_SEARCHES = cache.Recent(4)
 
 
 def dgsm_search(c, metric: str = "overshoot_pct", derivative: str = DERIVATIVE):
@@ -178,11 +181,9 @@ def dgsm_search(c, metric: str = "overshoot_pct", derivative: str = DERIVATIVE):
     from marv_jax.studies import worst_case
 
     key = (layout.config_hash(c), metric, str(derivative))
-    if key not in _SEARCHES:
-        if len(_SEARCHES) >= 4:
-            _SEARCHES.pop(next(iter(_SEARCHES)))
-        _SEARCHES[key] = worst_case.Search(c, metric, mode=derivative)
-    return _SEARCHES[key]
+    if _SEARCHES.get(key) is None:
+        _SEARCHES.put(key, worst_case.Search(c, metric, mode=derivative))
+    return _SEARCHES.get(key)
 
 
 def dgsm_inputs(search) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, list[str]]:

@@ -12,6 +12,7 @@ import typing
 import pydantic
 
 from marv_jax.model.columns import METRIC_COLUMNS
+from marv_jax.model.types import RequirementReduce
 from marv_jax.scenario.config.campaign import Campaign, SamplerKind, grid_cells
 from marv_jax.scenario.config.checks import (
     GRID_TIMED,
@@ -108,7 +109,7 @@ def histories_lower_is_worse(c) -> bool:
     """Whether the histories' worst samples are the smallest ``metric``: a ``min`` requirement
     (its natural bound is from below)."""
     metric = c.outputs.histories.metric
-    return any(r.name == metric and r.reduce == "min"
+    return any(r.name == metric and r.reduce == RequirementReduce.MIN
                for r in getattr(c, "requirements", None) or ())
 
 
