@@ -224,3 +224,23 @@ def test_gpu_plant_file_is_current():
     want = kernel.Plant(c)
     assert (jax.tree_util.tree_structure(got["plants"]["float64"]["nominal"])
             == jax.tree_util.tree_structure(want.nominal)), "re-run --prepare"
+
+
+def test_hlo_thunks_counts_a_loops_work():
+    """benchmarks.hlo_thunks on a compiled scan: one loop whose body holds the step's fusions;
+    a step with more independent outputs has more thunks in its loop."""
+    import jax.numpy as jnp
+
+    from benchmarks import hlo_thunks
+
+    def program(n_outputs):
+        def f(x):
+            def marv_step(c, _):
+                return tuple(jnp.sin(c[0] * (k + 1)) + c[k] for k in range(n_outputs)), None
+            return jax.lax.scan(marv_step, (x,) * n_outputs, None, length=10)[0]
+        return jax.jit(f).lower(jnp.ones(128)).compile().as_text()
+
+    one, four = program(1), program(4)
+    (loop,) = hlo_thunks.loop_bodies(one)
+    assert loop["fusions"] >= 1
+    assert sum(hlo_thunks.attribute(four).values()) > sum(hlo_thunks.attribute(one).values())
