@@ -575,9 +575,9 @@ class _CliRuns:
 
 @pytest.fixture(scope="module", autouse=True)
 def _cli_runs_background(request, tmp_path_factory):
-    """Start the CLI subprocesses early (only if a CLI test of this module is selected), so that
-    they overlap the in-process compilations."""
-    selected = any(item.module is request.module and "cli" in item.name
+    """Start the CLI subprocesses early (only if a test of this module that reads them is
+    selected: one that takes ``cli_runs``), so that they overlap the in-process compilations."""
+    selected = any(item.module is request.module and "cli_runs" in item.fixturenames
                    for item in request.session.items)
     runs = _CliRuns(tmp_path_factory.mktemp("cli")) if selected else None
     yield runs
