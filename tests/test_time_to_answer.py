@@ -160,19 +160,20 @@ def _post(p, x, x_next, out, c, t):
     return x_next, {"alive": alive, "steps": c["steps"] + 1}
 
 
-def _integrate(rates, done):
+def _integrate(rates, done, n_steps=1000):
     def one(p):
         x, c, _, _ = integrate.integrate(_growth, _post, p, {"y": jnp.asarray(1.0)},
                                          {"alive": jnp.asarray(True),
                                           "steps": jnp.asarray(0)},
-                                         dt=0.01, n_steps=1000, done=done)
+                                         dt=0.01, n_steps=n_steps, done=done, done_axis="lanes")
         return x["y"], c["alive"], c["steps"]
-    return jax.jit(jax.vmap(one))(jnp.asarray(rates))
+    return jax.jit(jax.vmap(one, axis_name="lanes"))(jnp.asarray(rates))
 
 
 def test_early_exit_stops_a_batch_once_every_run_is_done():
-    """ẏ = p·y from 1 fails at |y| > 10 (t = ln 10 / p). With ``done`` a batch whose runs all
-    failed stops within one block of the last failure; the frozen states are the scan's."""
+    """ẏ = p·y from 1 fails at |y| > 10 (t = ln 10 / p). With ``done`` (reduced over the
+    vmapped axis) a batch whose runs all failed stops within one block of the last failure,
+    every lane having stepped as often; the frozen states are the scan's, bitwise."""
     done = lambda c: ~c["alive"]  # noqa: E731
     fast = [4.0, 5.0, 6.0, 8.0]  # all fail by t ≈ 0.58 s (58 steps)
     y0, alive0, steps0 = _integrate(fast, None)
@@ -180,12 +181,30 @@ def test_early_exit_stops_a_batch_once_every_run_is_done():
     np.testing.assert_array_equal(np.asarray(y0), np.asarray(y1))
     assert not np.any(alive0) and not np.any(alive1)
     assert np.all(np.asarray(steps0) == 1000)
-    assert np.all(np.asarray(steps1) == min(integrate.EXIT_BLOCK, 1000))  # one block, not 1000
+    assert np.all(np.asarray(steps1) == integrate.exit_block(1000))  # one block, not 1000
+    slow = [4.0, 0.5, 5.0, 6.0]  # the last fails at t ≈ 4.6 s: every lane steps 2 blocks
+    y0, _, _ = _integrate(slow, None)
+    y1, _, steps1 = _integrate(slow, done)
+    np.testing.assert_array_equal(np.asarray(y0), np.asarray(y1))
+    assert np.all(np.asarray(steps1) == 2 * integrate.exit_block(1000))
     mixed = [4.0, 0.1, 5.0, 6.0]  # one run never fails: the batch runs to the end
     y0, _, _ = _integrate(mixed, None)
     y1, _, steps1 = _integrate(mixed, done)
     assert np.max(np.abs(np.asarray(y0) - np.asarray(y1))) <= _EXACT
-    assert int(np.max(np.asarray(steps1))) == 1000
+    assert np.all(np.asarray(steps1) == 1000)
+
+
+def test_exit_block_divides_the_run():
+    """The early-exit block divides the step count (no padded block: the full scan's step
+    body), or there is no early exit (0) when no divisor is large enough."""
+    assert integrate.exit_block(18000) == integrate.EXIT_BLOCK
+    assert integrate.exit_block(3000) == integrate.EXIT_BLOCK
+    assert integrate.exit_block(120) == 120  # one block
+    assert integrate.exit_block(1001) == 143  # 7 · 11 · 13
+    assert integrate.exit_block(10007) == 0  # a prime: the full scan
+    for n in (500, 1000, 2750, 12345, 18000):
+        k = integrate.exit_block(n)
+        assert k == 0 or n % k == 0
 
 
 def test_simulate_validates_before_jax_starts(tmp_path):

@@ -140,13 +140,18 @@ def sample_keys(seed: int, ids) -> np.ndarray:
     return np.asarray(_sample_keys_jit(int(seed), jnp.asarray(ids)), dtype=np.uint32)
 
 
+BATCH_AXIS = "lanes"  # the vmapped axis's name: the early-exit test reduces over it
+
+
 def batched_run(p: types.Params, in_axes, save_every: int, dtype, early_exit: bool = False):
     """``simulate.run`` over a batch of plants (the one vmap of the model). ``early_exit``
     (static; ignored with a history): the batch stops stepping once every run in it has a
-    terminal status (``sim.early_exit``)."""
+    terminal status (``sim.early_exit``; the test reduced over the batch, :data:`BATCH_AXIS`,
+    so the rows are bitwise the full-length program's: docs/model.md §10a)."""
+    early_exit = early_exit and save_every == 0
     run = functools.partial(simulate.run, save_every=save_every, dtype=dtype,
-                            early_exit=early_exit and save_every == 0)
-    return jax.vmap(run, in_axes=(in_axes,))(p)
+                            early_exit=early_exit, batch_axis=BATCH_AXIS if early_exit else None)
+    return jax.vmap(run, in_axes=(in_axes,), axis_name=BATCH_AXIS if early_exit else None)(p)
 
 
 @dataclasses.dataclass

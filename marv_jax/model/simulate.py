@@ -997,21 +997,25 @@ def start(p: Params, dtype: Any = jnp.float64) -> tuple[State, Discrete]:
 
 
 def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
-        stage_unroll: int = STAGE_UNROLL, early_exit: bool = False):
+        stage_unroll: int = STAGE_UNROLL, early_exit: bool = False,
+        batch_axis: str | None = None):
     """Simulate one vehicle. Returns (metrics dict, status code, history or None).
 
     The history (``save_every`` > 0) is ``(State, signals)`` stacked over the saved samples.
     ``stage_unroll`` (static) is :func:`integrate.integrate`'s: the same formulas either way
     (results agree to round-off, not bitwise); unrolled stages let XLA fuse across them.
     ``early_exit`` (static, no history): stop stepping once the run has a terminal status
-    (under ``vmap``: once every run of the batch has; ``integrate``'s ``done``).
+    (``integrate``'s ``done``); under ``vmap`` pass the mapped axis's name as ``batch_axis``:
+    the batch then stops once every run in it has one, bitwise the full-length rows
+    (docs/model.md §10a).
     """
     p = with_draws(p, dtype)
     x0, d0 = start(p, dtype)
     x_f, d_f, out_f, history = integrate(vector_field, post_step, p, x0, d0, dt=p.dt_s,
                                          n_steps=p.n_steps, save_every=save_every,
                                          stage_unroll=stage_unroll, pre=pre_step,
-                                         done=_finished if early_exit else None)
+                                         done=_finished if early_exit else None,
+                                         done_axis=batch_axis)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
     if p.requirements:

@@ -35,7 +35,19 @@ from marv_jax.numerics import trig
 
 _RK4_NODES = (0.0, 0.5, 0.5, 1.0)  # c_i = a_{i,i−1} of the classical tableau
 _RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-EXIT_BLOCK = 250  # steps between the early-exit tests of ``integrate(done=...)``
+EXIT_BLOCK = 250  # most steps between the early-exit tests of ``integrate(done=...)``
+EXIT_BLOCK_MIN = 50  # fewest: below, the test's cost is not worth it and the full scan runs
+
+
+def exit_block(n_steps: int) -> int:
+    """Steps between the early-exit tests for a run of ``n_steps``: the largest divisor of
+    ``n_steps`` that is at most :data:`EXIT_BLOCK` (so no block is padded), or 0 — no early
+    exit, the full scan — when that divisor is below :data:`EXIT_BLOCK_MIN` (a prime step
+    count, say) and ``n_steps`` itself is more than :data:`EXIT_BLOCK`."""
+    if n_steps <= EXIT_BLOCK:
+        return n_steps
+    k = max(d for d in range(1, EXIT_BLOCK + 1) if n_steps % d == 0)
+    return k if k >= EXIT_BLOCK_MIN else 0
 
 
 def _axpy(x, k, h):
@@ -123,7 +135,8 @@ def assembler(x: Any) -> Callable[[tuple], Any]:
 
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
               n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
-              remat: bool = False, pre: Callable | None = None, done: Callable | None = None):
+              remat: bool = False, pre: Callable | None = None, done: Callable | None = None,
+              done_axis: str | None = None):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
     ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
@@ -138,11 +151,16 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     the scan is fused with its surroundings, differently in the sweep and history programs).
 
     ``done(c) -> bool``, when given (and no history is asked for), ends the run early: the steps
-    become a ``lax.while_loop`` that stops once ``done`` holds. Under ``vmap`` the loop runs
-    while any run of the batch is not done, and a run that is done keeps its carry (a batched
-    ``while_loop``'s semantics): a batch stops stepping when every run in it has finished. Only
-    valid when nothing observable changes after ``done`` (a terminal status freezes the state
-    and the metrics, docs/model.md §10a); ``out_final`` is then evaluated on the frozen state.
+    become a ``lax.while_loop`` over blocks of :func:`exit_block` steps that stops once ``done``
+    holds. Under ``vmap`` name the mapped axis ``done_axis`` (``jax.vmap(..., axis_name=)``): the
+    loop then stops once ``done`` holds for every lane, its test and block counter the same for
+    all lanes, so each lane steps exactly as in the full scan until then and its results are
+    bitwise the full scan's (docs/model.md §10a). Without ``done_axis`` under ``vmap`` the test
+    is per lane (a batched while loop), which changes the step's compiled code and is not
+    bitwise. Only valid when nothing reported changes after ``done`` (a terminal status freezes
+    the state and the metrics, docs/model.md §10a); ``out_final`` is then evaluated on the state
+    at the stop. A step count with no divisor in [EXIT_BLOCK_MIN, EXIT_BLOCK] runs the full
+    scan.
 
     Returns (xs_final, c_final, out_final, history), ``out_final`` the signals at the end.
     """
@@ -197,24 +215,31 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
 
         (xs_final, c_final), history = lax.scan(block, (xs0, c0),
                                                 jnp.arange(math.ceil(n_steps / k)))
-    elif done is not None:
-        # Blocks of EXIT_BLOCK steps in a while loop: the test (and, under vmap, the select of
-        # every carry element that a batched loop does) once per block, not once per step.
-        k = min(EXIT_BLOCK, n_steps)
-        n_blocks = math.ceil(n_steps / k)
+    elif done is not None and exit_block(n_steps) > 0:
+        # Blocks of k steps (k divides n_steps: no padded block, so the step body is the full
+        # scan's, unselected) in a while loop whose test is the same for every lane: with
+        # ``done_axis`` the lanes' ``done`` are reduced over the vmapped axis (``lax.psum``),
+        # so the block counter, and with it every step's time i·dt, stays one scalar for the
+        # batch as in the full scan. A per-lane counter (a batched while loop's) made t a
+        # per-lane vector, which XLA computes with differently: the knife-edge divergence test
+        # t − t_beyond ≥ 0.25 s flipped by one step (docs/model.md §10a). Every lane steps
+        # every block (a finished one is frozen by ``post``), as in the full scan.
+        k = exit_block(n_steps)
+        n_blocks = n_steps // k
+
+        def all_done(c):
+            d = jnp.asarray(done(c))
+            if done_axis is None:
+                return d
+            return lax.psum(jnp.where(d, 0, 1).astype(jnp.int32), done_axis) == 0
 
         def inner(carry, i):
-            x, c = carry
-            x_next, c_next, _ = step(x, c, i)
-            if n_blocks * k != n_steps:  # the last block is padded
-                live = i < n_steps
-                x_next, c_next = jax.tree_util.tree_map(
-                    lambda new, old: jnp.where(live, new, old), (x_next, c_next), (x, c))
-            return (x_next, c_next), None
+            x, c, _ = step(*carry, i)
+            return (x, c), None
 
         def going(carry):
             j, _, c = carry
-            return (j < n_blocks) & ~done(c)
+            return (j < n_blocks) & ~all_done(c)
 
         def advance(carry):
             j, x, c = carry
