@@ -53,7 +53,7 @@ from marv_jax.engine.kernel import (
 from marv_jax.engine.problem import Problem
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
-from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS, Status
+from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
@@ -648,8 +648,6 @@ def write_histories(c, out_dir: str | Path) -> bool:
         by_id[sid] = traj
         bad = [m for m in [*METRIC_COLUMNS, *config.requirement_columns(c)]
                if not _same(row[m], full.loc[sid, m])]
-        if c.sim.early_exit and full.loc[sid, "status"] != Status.OK:
-            bad = []  # a failed run of an early-exit sweep: its last digits may differ (§10a)
         if bad:
             warnings.warn(f"history re-run of sample {sid} differs from its row in "
                           f"{len(bad)} metric(s): " + "; ".join(

@@ -54,8 +54,9 @@ def hashed_fields(c) -> dict:
     for key in NOT_HASHED:
         d.pop(key, None)
     d["sim"].pop("save_every", None)
-    if not d["sim"].get("early_exit"):  # off, the default: the hash of the rows before it existed
-        d["sim"].pop("early_exit", None)
+    # early exit gives bitwise the rows of the full-length run (docs/model.md §10a): the hash of
+    # the rows as before it existed, on or off (a folder written with it off grows with it on)
+    d["sim"].pop("early_exit", None)
     for key in ("force_max_n", "power_max_w"):  # +∞, no limit (the default, docs/model.md
         if d["actuator"].get(key) == math.inf:  # §6b): the hash of the rows before it existed
             d["actuator"].pop(key)

@@ -107,10 +107,10 @@ class SimConfig(BaseModel):
     duration_s: float = Field(10.0, gt=0.0, allow_inf_nan=False)
     dt_s: float = Field(1e-3, gt=0.0, allow_inf_nan=False)
     save_every: int = Field(10, ge=1, description="history decimation for `marv simulate`")
-    early_exit: bool = Field(False, description=(
+    early_exit: bool = Field(True, description=(
         "a chunk stops stepping once every run in it has a terminal status (pays where whole "
-        "chunks fail early; failed runs' metrics may then differ from a full-length run in "
-        "the last digits, see docs/model.md §10a)"))
+        "chunks fail early; the rows are bitwise the full-length run's, see docs/model.md "
+        "§10a; not part of the config hash)"))
 
     @pydantic.model_validator(mode="after")
     def _whole_steps(self):
