@@ -6,8 +6,8 @@ one chunk, interleaved rounds (ABBA order), each variant's compile timed apart. 
 rows of the two variants are compared bitwise (early exit's promise). ``--set`` adds overrides
 (e.g. ``controller.gain_factor=8`` on the benchmark scenario to make runs fail).
 
-    python -m benchmarks.early_exit_cost [--campaign campaigns/quickstart.yaml] [--duration 3]
-        [--samples 64] [--rounds 6] [--devices 1] [--set key=value ...]
+    python -m benchmarks.early_exit_cost [--campaign campaigns/quickstart.yaml|benchmark]
+        [--duration 3] [--samples 64] [--rounds 6] [--devices 1] [--set key=value ...]
 
 Prints the statuses, the per-round times and ratios on/off, their median and min; RESULTS.md
 keeps a dated sitting.
@@ -43,7 +43,8 @@ def _same(a, b) -> bool:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--campaign", default=str(ROOT / "campaigns" / "quickstart.yaml"))
+    ap.add_argument("--campaign", default=str(ROOT / "campaigns" / "quickstart.yaml"),
+                    help="a campaign file, or 'benchmark': benchmarks/scenario.py's campaign")
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--rounds", type=int, default=6)
@@ -63,7 +64,15 @@ def main(argv=None) -> None:
     setup = {}
     devs = kernel.select_devices(a.devices)
     for name, sets in variants.items():
-        c = config.load_campaign(Path(a.campaign), sets)
+        if a.campaign == "benchmark":
+            from benchmarks import scenario
+
+            c = scenario.campaign_config(samples=a.samples, chunk_size=a.samples,
+                                         steps=round(a.duration / scenario.DT),
+                                         extra=[s for s in sets if not s.startswith(
+                                             ("samples=", "chunk_size=", "sim.duration_s="))])
+        else:
+            c = config.load_campaign(Path(a.campaign), sets)
         plant = Problem(c)
         t0 = time.perf_counter()
         kern = kernel.get_kernel(plant, kernel.kernel_batch(c.chunk_size, len(devs)), devs)
