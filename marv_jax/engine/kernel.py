@@ -176,7 +176,7 @@ def get_kernel(plant: Plant, batch: int, devices, save_every: int = 0) -> Kernel
     # the code the trace reaches, as it is in memory now (a law patched from outside the
     # package is another kernel: cache.code_hash)
     key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every,
-           traced_code_hash())
+           traced_code_hash(plant))
     kern = _KERNELS.get(key)
     if kern is not None:
         return dataclasses.replace(kern, compile_s=0.0, cache="process", export="process",
@@ -232,10 +232,23 @@ def clear_kernels() -> None:
     _KERNELS.clear()
 
 
-def traced_code_hash() -> str:
+def traced_code_hash(plant: Plant | None = None) -> str:
     """``cache.code_hash`` of :func:`batched_run`: the Python code a kernel's trace can reach
-    (``simulate.run`` and everything it names), as it is in memory now."""
-    return cache.code_hash(batched_run)
+    (``simulate.run`` and everything it names), as it is in memory now — and with a ``plant``
+    whose autopilot is a plug-in (docs/autopilot.md), the plug-in's class and its ``Gains``
+    class with all they name: the law reaches the trace as a static field of the parameters
+    (``Controller.plugin``), an object the names from ``batched_run`` do not lead to, so an
+    edited plug-in is another kernel, never a stale one."""
+    return cache.code_hash(batched_run, *plugin_code_roots(plant))
+
+
+def plugin_code_roots(plant: Plant | None) -> tuple:
+    """The roots of a plug-in autopilot's code for :func:`traced_code_hash`: its class (or the
+    object itself when it is a class) and its ``Gains``; () for a built-in law."""
+    if plant is None or plant.nominal.controller.kind != types.ControllerKind.PLUGIN:
+        return ()
+    obj = plant.nominal.controller.plugin
+    return (obj if isinstance(obj, type) else type(obj), obj.Gains)
 
 
 def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
@@ -260,7 +273,7 @@ def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
                    bool(jax.config.jax_threefry_partitionable),
                    str(jax.config.jax_default_matmul_precision),
                    str(jax.config.jax_numpy_dtype_promotion))
-    return cache.export_key(description, traced_code_hash())
+    return cache.export_key(description, traced_code_hash(plant))
 
 
 def kernel_cached(plant: Plant, batch: int, devices, save_every: int = 0) -> bool:
@@ -269,7 +282,7 @@ def kernel_cached(plant: Plant, batch: int, devices, save_every: int = 0) -> boo
     JAX's cache). A hint for the messages, never for correctness."""
     devices = tuple(devices)
     key = (plant.structure_key(), batch, tuple(d.id for d in devices), save_every,
-           traced_code_hash())
+           traced_code_hash(plant))
     return key in _KERNELS or export_ready(plant, batch, devices, save_every)
 
 
@@ -418,5 +431,6 @@ def rerun_samples(c, ids, save_every: int):
 __all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batch",
            "select_devices", "sample_keys", "pad_ids", "rows_frame", "compute_rows",
            "compute_rows_from_values", "rerun_samples",
-           "export_key", "export_ready", "kernel_cached", "traced_code_hash", "TRACE_COUNT",
+           "export_key", "export_ready", "kernel_cached", "traced_code_hash", "plugin_code_roots",
+           "TRACE_COUNT",
            "LOAD_COUNT"]

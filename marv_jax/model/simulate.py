@@ -19,6 +19,7 @@ from marv_jax.model import (
     aero,
     aero_table,
     atmosphere,
+    autopilot,
     columns,
     dynamics,
     metrics,
@@ -45,7 +46,6 @@ from marv_jax.model.tlc import Reference
 # The parameter types live in marv_jax.model.types.
 from marv_jax.model.types import (
     AeroModel,
-    Bandwidth,
     Capture,
     CommandTrigger,
     Controller,
@@ -332,9 +332,20 @@ def _initial_state(p: Params, dtype) -> State:
 
 def _zero_rate_state(k: Controller, roll_rad) -> tuple:
     """The filters at rest on ``roll_rad``: prefilter (γ, 0), pseudo-differentiators (γ, 0),
-    and for ``tlc_dob`` the observer at (0, 0) (``LoopClosure.ZERO_RATE``)."""
+    then the law's own state from its ``init`` at rest (γ_m, 0) — for ``tlc_dob`` the observer
+    at (0, 0) (``LoopClosure.ZERO_RATE``)."""
     base = (roll_rad, 0.0, roll_rad, 0.0)
-    return base + (0.0, 0.0) if k.kind == ControllerKind.TLC_DOB else base
+    return base + law_state0(k, roll_rad, 0.0)
+
+
+def law_state0(k: Controller, roll_rad, roll_rate_radps) -> tuple:
+    """The autopilot's own state s(0) (docs/autopilot.md) from its ``init`` at the first
+    reading's (γ_m, γ̇_m), as a tuple of ``n_states`` scalars; () for ``open_loop``."""
+    if k.kind == ControllerKind.OPEN_LOOP:
+        return ()
+    law = autopilot.of(k)
+    s0 = law.init(autopilot.gains_of(k), autopilot.FirstReading(roll_rad, roll_rate_radps))
+    return tuple(s0) if isinstance(s0, (tuple, list)) else tuple(jnp.reshape(s0, (-1,)))
 
 
 def bumpless_reference_state(p: Params, roll_rad, roll_rate_radps,
@@ -384,9 +395,10 @@ def on_closure_grid(v):
 
 def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
     """The controller's filter states at t = 0 from its first reading ``m`` (docs/model.md
-    §7c): prefilter (γ, γ̇), the two pseudo-differentiators, and for ``tlc_dob`` the observer's
-    (ẑ = γ̇ estimate, d̂). ``bumpless`` (the default) starts them on the reading's roll and Euler
-    roll rate γ̇_m = ω_x − tan ϑ (ω_y cos γ − ω_z sin γ); ``zero_rate`` at rest on its roll."""
+    §7c): prefilter (γ, γ̇), the two pseudo-differentiators, then the law's own state from its
+    ``init`` (:func:`law_state0`; for ``tlc_dob`` the observer's ẑ = γ̇ estimate, d̂).
+    ``bumpless`` (the default) starts them on the reading's roll and Euler roll rate
+    γ̇_m = ω_x − tan ϑ (ω_y cos γ − ω_z sin γ); ``zero_rate`` at rest on its roll."""
     k = p.controller
     roll = m.euler_rad[2]
     if k.loop_closure == LoopClosure.ZERO_RATE:
@@ -395,7 +407,7 @@ def controller_state0(p: Params, x0: State, m: Measurement) -> tuple:
     w_cap = capture_omega_radps(p, x0, m) if capture_on(p) else None
     roll, rate = on_closure_grid(roll), on_closure_grid(rate)
     base = bumpless_reference_state(p, roll, rate, w_cap)
-    return base + (rate, 0.0 * rate) if k.kind == ControllerKind.TLC_DOB else base
+    return base + law_state0(k, roll, rate)
 
 
 def _initial_gust_time_s(p: Params):
@@ -559,16 +571,9 @@ def current_reference(p: Params, x: State, d: Discrete, t_s, u_rad):
 
 
 def scheduled_spectrum(p: Params, m: Measurement, t_s, rho_std):
-    """(λ1, λ2) for a dynamic-pressure bandwidth schedule, from the controller's own estimate
-    q̂ = ½ ρ_nom(h) |v_g|² and q̂̇ = q̂ (d ln ρ/dh · ḣ) (V̇ neglected: |V̇/V| ≪ |ρ̇/ρ| in entry);
-    None for the other schedules (they depend on t only)."""
-    k = p.controller
-    if k.bandwidth != Bandwidth.DYNAMIC_PRESSURE:
-        return None
-    speed2 = jnp.sum(m.vel_g_mps**2)
-    q_hat = 0.5 * p.model.density_factor * rho_std * speed2
-    dlnrho_dh = jax.grad(lambda h: jnp.log(atmosphere.us76(h)[0]))(m.alt_m)
-    return tlc.pd_spectrum(k, t_s, q_hat, q_hat * dlnrho_dh * m.vel_g_mps[1])
+    """(λ1, λ2) of ``p.controller``'s dynamic-pressure bandwidth schedule
+    (:func:`autopilot.scheduled_spectrum`); None for the other schedules."""
+    return autopilot.scheduled_spectrum(p.controller, p.model, m, t_s, rho_std)
 
 
 def true_channels(x: State):
@@ -600,41 +605,32 @@ def measurement(p: Params, x: State, noise=None, ins_noise=None) -> Measurement:
 
 def controller_command_m(p: Params, x: State, m: Measurement, ref: Reference, t_s,
                          derived=None):
-    """Mass command (q_c, r_c), m, and the observer-state rates (empty unless ``tlc_dob``).
+    """Mass command (q_c, r_c), m, and the law's own state rates ṡ (``ctrl[4:]``'s: empty
+    for a stateless law).
 
-    The roll autopilot drives r from the reading ``m`` (its mass position and filter states
-    from x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b, a(h)) of the
+    The roll autopilot (``autopilot.of(p.controller)``: a built-in or a plug-in,
+    docs/autopilot.md) drives r from the reading ``m`` (its mass position and law state from
+    x); q follows the open-loop command. ``derived`` = (γ̇, ρ_std(h), C_g^b, a(h)) of the
     reading, when the caller has them (the truth, without sensors); else computed from ``m``.
     r_c is multiplied by ``controller.gain_factor`` (docs/model.md §7a).
     """
     open_loop = open_loop_mass_command_m(p.mass_command, t_s)
     k = p.controller
-    no_obs = jnp.zeros((0,), x.ctrl.dtype)
     if k.kind == ControllerKind.OPEN_LOOP:
-        return open_loop, no_obs
+        return open_loop, jnp.zeros((0,), x.ctrl.dtype)
     if derived is None:
         air = atmosphere.us76(m.alt_m)
         derived = (euler_rates(m.euler_rad, m.omega_radps)[2], air[0],
                    dcm_ground_to_body(m.euler_rad), air[3])
     roll_dot, rho_std, C_gb, sound = derived
-    gamma = m.euler_rad[2]
-    spectrum = scheduled_spectrum(p, m, t_s, rho_std)
-    if k.kind == ControllerKind.PD:
-        r_c = tlc.pd_command_m(k, p.model, ref, gamma, roll_dot, t_s, spectrum)
-        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
-    P = dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m)
-    P_dot = dynamics.lift_to_3(x.mass_vel_mps)
-    coupling, g_f = tlc.nominal_roll_model(p.model, m.euler_rad, m.omega_radps,
-                                           C_gb @ m.vel_g_mps, rho_std, P, P_dot,
-                                           sound_mps=sound)
-    r_c = tlc.tlc_command_m(k, coupling, g_f, ref, gamma, roll_dot, t_s, spectrum)
-    if k.kind != ControllerKind.TLC_DOB:
-        return jnp.stack([open_loop[0], k.gain_factor * r_c]), no_obs
-    z, d_hat = x.ctrl[4], x.ctrl[5]
-    f_f = tlc.roll_coupling(coupling, gamma, roll_dot)
-    z_dot, d_hat_dot = tlc.disturbance_observer_rates(k, f_f, g_f, P[2], roll_dot, z, d_hat)
-    r_c = r_c - d_hat / tlc.safe_gain(g_f)
-    return jnp.stack([open_loop[0], k.gain_factor * r_c]), jnp.stack([z_dot, d_hat_dot])
+    reading = autopilot.Reading(
+        measurement=m, roll_rad=m.euler_rad[2], roll_rate_radps=roll_dot,
+        rho_std_kgpm3=rho_std, sound_mps=sound, C_gb=C_gb,
+        mass_pos_body_m=dynamics.mass_position_body(p.model.vehicle, x.mass_pos_m),
+        mass_vel_body_mps=dynamics.lift_to_3(x.mass_vel_mps), t_s=t_s)
+    r_c, rates = autopilot.of(k).step(autopilot.gains_of(k),
+                                      autopilot.LawInput(reading, ref, x.ctrl[4:], p.model))
+    return jnp.stack([open_loop[0], k.gain_factor * r_c]), rates
 
 
 def mass_motion(p: Params, x: State, r_cmd):

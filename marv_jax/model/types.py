@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -430,6 +430,7 @@ class ControllerKind(enum.StrEnum):
     TLC_DOB = "tlc_dob"
     PD = "pd"
     OPEN_LOOP = "open_loop"
+    PLUGIN = "plugin"
 
 
 class ReferenceSource(enum.StrEnum):
@@ -509,6 +510,11 @@ class Controller:
     §7c); ``bumpless`` by default. capture (static, :class:`Capture`): the capture phase,
     with ``capture_authority`` κ (the fraction of γ̈_max its feed-forward may ask) and
     ``capture_omega_max`` (rad/s, its bandwidth for a vehicle already at rest).
+
+    ``kind: plugin`` (docs/autopilot.md): the roll law is ``plugin`` (static: the object the
+    YAML's ``controller.entry`` names, following ``model.autopilot.Autopilot``) with ``gains``
+    (its frozen pytree dataclass of array leaves, the YAML's ``controller.gains``); both are
+    None for the built-in kinds, whose gains are this dataclass's own fields.
     """
 
     zeta: float = 0.8
@@ -525,12 +531,14 @@ class Controller:
     gain_factor: float = 1.0
     capture_authority: float = 0.08
     capture_omega_max: float = 5.0
+    gains: Any = dataclasses.field(default=None, metadata={"plugin": "gains"})
     kind: ControllerKind = static_field(ControllerKind.TLC)
     feedforward: bool = static_field(True)
     reference: ReferenceSource = static_field(ReferenceSource.DIFFERENTIATOR)
     bandwidth: Bandwidth = static_field(Bandwidth.CONSTANT)
     loop_closure: LoopClosure = static_field(LoopClosure.BUMPLESS)
     capture: Capture = static_field(Capture.AUTHORITY)
+    plugin: Any = dataclasses.field(default=None, metadata={"static": True, "plugin": "entry"})
 
 
 @pytree_dataclass

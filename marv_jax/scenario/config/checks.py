@@ -23,6 +23,7 @@ from marv_jax.model.types import (
     friction_stiffness_problem,
     spacing_problem,
 )
+from marv_jax.scenario.config.plugins import plugin_problems, plugin_states
 from marv_jax.scenario.config.requirements import requirement_problems
 from marv_jax.scenario.config.units import nominal_value, scalar_paths
 
@@ -33,7 +34,7 @@ GRID_TIMED = ("controller.rate_hz", "controller.delay_s")
 def scenario_problems(sc) -> list[tuple[tuple, str]]:
     """Checks of the environment that need several keys, each located at the offending key:
     a gust longer than the flight, a noise tick or a knot spacing that does not fit."""
-    problems: list[tuple[tuple, str]] = []
+    problems: list[tuple[tuple, str]] = plugin_problems(sc)
     g = sc.gust
     if g.shape != GustShape.OFF:
         extent = (2.0 if g.shape == GustShape.PULSE else 1.0) * g.length_m
@@ -202,6 +203,11 @@ def flight_computer_problems(sc) -> list[tuple[tuple, str]]:
         problems.append((("controller", "rate_hz"),
                          f"a sampled flight computer runs the roll law; controller.kind "
                          f"'{k.kind}' has {why} (use rate_hz: 0)"))
+    if sampled and k.kind == ControllerKind.PLUGIN and (n := plugin_states(k)):
+        problems.append((("controller", "rate_hz"),
+                         f"a sampled flight computer holds the law's output and does not "
+                         f"integrate its state: the autopilot '{k.entry}' has {n} continuous "
+                         "states (use rate_hz: 0, or a stateless law: docs/autopilot.md)"))
     if not sampled and (k.delay_s > 0 or "controller.delay_s" in dispersed):
         problems.append((("controller", "delay_s"),
                          "a transport delay needs a sampled flight computer (controller.rate_hz "

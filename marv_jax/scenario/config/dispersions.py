@@ -35,7 +35,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
 from marv_jax.scenario.config.errors import did_you_mean
-from marv_jax.scenario.config.units import scalar_paths
+from marv_jax.scenario.config.units import is_gain_path, scalar_paths
 
 DISTRIBUTIONS = ("uniform", "normal", "relative", "choice", "fixed", "grid")
 _FINITE = {"allow_inf_nan": False}
@@ -83,7 +83,7 @@ class _DispersionBase(BaseModel):
     @pydantic.field_validator("path")
     @classmethod
     def _known_path(cls, v):
-        if v is not None and v not in scalar_paths():
+        if v is not None and v not in scalar_paths() and not is_gain_path(v):
             raise ValueError(_unknown_path(v))
         return v
 
@@ -94,7 +94,7 @@ class _DispersionBase(BaseModel):
             return v
         known = scalar_paths()
         for p in v:
-            if p not in known:
+            if p not in known and not is_gain_path(p):
                 raise ValueError(_unknown_path(p))
         if len(set(v)) != len(v):
             raise ValueError("a path appears twice in the group")

@@ -19,6 +19,8 @@ from marv_jax.model.types import (
     Aero,
     AeroModel,
     AeroTable,
+    Controller,
+    ControllerKind,
     Draws,
     Environment,
     NominalModel,
@@ -33,6 +35,7 @@ from marv_jax.scenario.config.schema import DRIVE_LIMIT_PATHS
 from marv_jax.scenario.config.units import (
     SECTIONS,
     field_default,
+    is_gain_path,
     nominal_value,
     scalar_paths,
     yaml_name,
@@ -44,6 +47,8 @@ def _section_params(cls: type, cfg: BaseModel, dtype):
 
     kwargs = {}
     for f in dataclasses.fields(cls):
+        if f.metadata.get("plugin"):  # a plug-in's entry and gains: _with_plugin
+            continue
         key, factor = yaml_name(f.name, f.metadata)
         value = getattr(cfg, key)
         default = field_default(f)
@@ -126,6 +131,7 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
     import jax.numpy as jnp
 
     sections = {key: _section_params(cls, getattr(sc, key), dtype) for key, cls in SECTIONS.items()}
+    sections["controller"] = _with_plugin(sections["controller"], sc.controller, dtype)
     nom = sc if nominal is None else nominal
     nominal_vehicle = _section_params(Vehicle, nom.vehicle, dtype)
     nominal_aero = _section_params(Aero, nom.aero, dtype)
@@ -145,9 +151,41 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
         ws, wd = (np.asarray(v, dtype=np.dtype(dtype)) for v in (a.wind_speed, a.wind_direction))
         draws = Draws(np.stack([ws, wd], -1).reshape(len(ws), 2),
                       np.asarray(a.density, dtype=np.dtype(dtype)), normals=True)
-    return Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
-                  draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps,
-                  requirements=requirements(sc, dtype))
+    p = Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
+               draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps,
+               requirements=requirements(sc, dtype))
+    if p.controller.kind == ControllerKind.PLUGIN:
+        _check_plugin_shapes(p, sc.controller.entry)
+    return p
+
+
+def _with_plugin(k: Controller, cfg, dtype) -> Controller:
+    """``controller`` with its plug-in (kind: plugin, docs/autopilot.md): the object the entry
+    names (static) and its gains as arrays of ``dtype``; the shapes its ``init`` and ``step``
+    return checked once, abstractly (ConfigError naming the entry: never an error from inside
+    the run's trace)."""
+    if k.kind != ControllerKind.PLUGIN:
+        return k
+    from marv_jax.scenario.config.plugins import PluginError, gains_params, load_autopilot
+
+    try:
+        obj = load_autopilot(cfg.entry)
+    except PluginError as exc:
+        raise ConfigError(f"controller.entry '{cfg.entry}': {exc}") from None
+    try:
+        gains = gains_params(obj, cfg.gains, dtype)
+    except Exception as exc:  # noqa: BLE001 — the user's Gains class
+        raise ConfigError(f"controller.gains: entry '{cfg.entry}': its Gains cannot be built "
+                          f"({type(exc).__name__}: {exc})") from None
+    return dataclasses.replace(k, plugin=obj, gains=gains)
+
+
+def _check_plugin_shapes(p: Params, entry: str) -> None:
+    from marv_jax.model.autopilot import shape_problem
+
+    why = shape_problem(p.controller, p.model, p.dt_s)
+    if why is not None:
+        raise ConfigError(f"controller.entry '{entry}': {why} (docs/autopilot.md)")
 
 
 def requirements(sc, dtype=np.float64) -> tuple[Requirement, ...]:
@@ -179,6 +217,8 @@ def sample_key_data(seed: int, sample_id: int) -> np.ndarray:
 def param_attr_path(yaml_path: str) -> tuple[tuple[str, ...], float]:
     """YAML path ('wind.azimuth_deg') → attribute path in Params (('wind', 'azimuth_rad')) and
     the factor SI → YAML."""
+    if is_gain_path(yaml_path):  # a plug-in's gain (docs/autopilot.md): unitless
+        return ("controller", "gains", yaml_path.split(".")[2]), 1.0
     paths = scalar_paths()
     if yaml_path not in paths:
         raise KeyError(yaml_path)

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, Strict, create_model
 
 from marv_jax.model.types import (
     INS_GRADES,
@@ -67,6 +67,16 @@ def _section_model(cls: type, path: str) -> type[BaseModel]:
         key, factor = yaml_name(f.name, f.metadata)
         full = f"{path}.{key}"
         default = field_default(f)
+        if f.metadata.get("plugin") == "entry":  # a plug-in autopilot (docs/autopilot.md)
+            fields["entry"] = (str | None, Field(None, description=(
+                "kind: plugin — the autopilot, 'package.module:Name' or an entry point of "
+                "the group marv_jax.autopilots (docs/autopilot.md)")))
+            continue
+        if f.metadata.get("plugin") == "gains":
+            fields["gains"] = (dict[str, Annotated[float, Strict()]] | None, Field(
+                None, description="kind: plugin — the autopilot's gains by name "
+                                  "(controller.gains.NAME; its defaults where left out)"))
+            continue
         if f.metadata.get("file"):  # data read from a file the key names (aero.table)
             fields[key] = (TableFile | None, None)
             continue
@@ -195,6 +205,10 @@ def resolved_dict(sc) -> dict:
     every hash of it, is what it was before the keys existed). ``aero.table`` is {file,
     sha256}: the file's content is in the hash."""
     d = sc.model_dump(mode="json")
+    ctrl = d.get("controller", {})
+    for key in ("entry", "gains"):  # a plug-in's keys only with kind: plugin (as before them)
+        if ctrl.get(key, 0) is None:
+            ctrl.pop(key)
     if not d.get("requirements", 0):
         d.pop("requirements", None)
     if d.get("air_normals", 0) is None:

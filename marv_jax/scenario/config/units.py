@@ -78,6 +78,8 @@ def _scalar_paths() -> dict[str, float]:
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):
+            if f.metadata.get("plugin"):  # a plug-in's entry and gains: is_gain_path
+                continue
             key, factor = yaml_name(f.name, f.metadata)
             default = field_default(f)
             if dataclasses.is_dataclass(default):
@@ -90,8 +92,23 @@ def _scalar_paths() -> dict[str, float]:
     return out
 
 
+GAIN_PREFIX = "controller.gains."  # a plug-in autopilot's gain (docs/autopilot.md)
+
+
+def is_gain_path(yaml_path: str) -> bool:
+    """Whether a path names a plug-in's gain, ``controller.gains.NAME`` (checked against the
+    plug-in's gains by ``plugins.plugin_problems``; unitless: factor 1)."""
+    name = yaml_path[len(GAIN_PREFIX):]
+    return yaml_path.startswith(GAIN_PREFIX) and name.isidentifier()
+
+
 def nominal_value(sc, yaml_path: str) -> float:
-    """The scenario's value of a scalar path, in YAML units."""
+    """The scenario's value of a scalar path, in YAML units (a plug-in's gain: its given value
+    or default, NaN for an unknown one)."""
+    if is_gain_path(yaml_path):
+        from marv_jax.scenario.config.plugins import gain_value
+
+        return gain_value(sc, yaml_path[len(GAIN_PREFIX):])
     node = sc
     for part in yaml_path.split("."):
         node = getattr(node, part)
