@@ -513,8 +513,8 @@ class Controller:
 
     ``kind: plugin`` (docs/autopilot.md): the roll law is ``plugin`` (static: the object the
     YAML's ``controller.entry`` names, following ``model.autopilot.Autopilot``) with ``gains``
-    (its frozen pytree dataclass of array leaves, the YAML's ``controller.gains``); both are
-    None for the built-in kinds, whose gains are this dataclass's own fields.
+    (its frozen pytree dataclass of array leaves, the YAML's ``controller.gains``); None and
+    () for the built-in kinds, whose gains are this dataclass's own fields.
     """
 
     zeta: float = 0.8
@@ -531,7 +531,8 @@ class Controller:
     gain_factor: float = 1.0
     capture_authority: float = 0.08
     capture_omega_max: float = 5.0
-    gains: Any = dataclasses.field(default=None, metadata={"plugin": "gains"})
+    # () not None: an empty node, so that in_axes (None per leaf) keeps the nominal's leaves
+    gains: Any = dataclasses.field(default=(), metadata={"plugin": "gains"})
     kind: ControllerKind = static_field(ControllerKind.TLC)
     feedforward: bool = static_field(True)
     reference: ReferenceSource = static_field(ReferenceSource.DIFFERENTIATOR)

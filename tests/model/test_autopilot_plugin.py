@@ -1,0 +1,264 @@
+"""Autopilot plug-ins (docs/autopilot.md, issue 29 item 1): the protocol, the built-ins through
+it, a plug-in of this folder (``plugin_laws``) flown by the engine, dispersed, linearised by the
+margins, refused by the sampled flight computer when it has a state, bad input as ConfigError
+(exit 2) naming the key, and the export cache's key holding the plug-in's code."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import support
+
+from marv_jax.engine import cache, kernel
+from marv_jax.engine.problem import Problem
+from marv_jax.model import autopilot, simulate
+from marv_jax.model.types import ControllerKind
+from marv_jax.scenario import config
+from marv_jax.scenario.config import plugins
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+NOMINAL = ROOT / "campaigns" / "paper_nominal.yaml"
+SHORT = ["initial.alt_m=36000", "sim.duration_s=2.5"]
+PID = ["controller.kind=plugin", "controller.entry=plugin_laws:RollPID"]
+
+_EXACT = 0.0  # the same program on the same inputs: bitwise
+_STEADY_DEG = 2.0  # the PID's tracking is loose (no feed-forward): |final error| below this, °
+
+
+def _scenario(*sets):
+    return config.load_scenario(NOMINAL, [*SHORT, *sets])
+
+
+def _tiny_plugin(**changes):
+    d = support.tiny(**changes)
+    d["controller"] = {"kind": "plugin", "entry": "plugin_laws:RollPID",
+                       "gains": {"k_p": 2500.0, "k_d": 80.0}}
+    return d
+
+
+# --- the protocol and the built-ins -----------------------------------------------------------
+
+def test_the_built_ins_are_autopilots_of_the_protocol():
+    """Every closed-loop built-in kind maps to an object of the protocol (the registry replaces
+    the if-chains); tlc_dob's observer is its own 2-state; open_loop has no law."""
+    kinds = {k for k in ControllerKind if k not in (ControllerKind.OPEN_LOOP,
+                                                   ControllerKind.PLUGIN)}
+    assert set(autopilot.BUILT_IN) == kinds
+    for law in autopilot.BUILT_IN.values():
+        assert isinstance(law, autopilot.Autopilot)
+        assert plugins.protocol_problem(law) is None
+    assert autopilot.BUILT_IN[ControllerKind.TLC_DOB].n_states == 2
+    assert autopilot.BUILT_IN[ControllerKind.TLC].n_states == 0
+
+
+def test_a_plugin_loads_with_its_gains_as_array_leaves():
+    sc = _scenario(*PID, "controller.gains={k_p: 1600.0}")
+    p = config.to_params(sc, jnp.float64)
+    k = p.controller
+    assert k.kind == ControllerKind.PLUGIN and type(k.plugin).__name__ == "RollPID"
+    assert float(k.gains.k_p) == 1600.0 and float(k.gains.k_d) == 80.0  # given, then default
+    assert all(isinstance(leaf, jax.Array) and leaf.shape == ()
+               for leaf in jax.tree_util.tree_leaves(k.gains))
+    # the same static object each load: no retrace between two loads
+    assert config.to_params(sc, jnp.float64).controller.plugin is k.plugin
+    # the resolved scenario names the entry and the gains (the run's identity)
+    assert config.resolved_dict(sc)["controller"]["entry"] == "plugin_laws:RollPID"
+    # and a built-in's resolved scenario is as before the keys existed
+    assert "entry" not in config.resolved_dict(_scenario())["controller"]
+
+
+def test_a_plugin_flies_its_state_integrated_by_the_rk4():
+    """The PID flies the nominal 40° manoeuvre; its integrator state is ctrl[4] (after the four
+    reference-filter states), at 0 at t = 0 (bumpless) and moving in flight."""
+    p = config.to_params(_scenario(*PID), jnp.float64)
+    x0, _ = simulate.start(p)
+    assert x0.ctrl.shape == (5,) and float(x0.ctrl[4]) == 0.0
+    m, status = jax.device_get(simulate.run(p))[:2]
+    assert int(status) == 0
+    assert np.isfinite(m["final_error_deg"]) and abs(m["final_error_deg"]) < _STEADY_DEG
+    assert m["peak_mass_offset_m"] > 0.0
+
+
+# --- the engine, the margins, the flight computer ----------------------------------------------
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(HERE), env.get("PYTHONPATH", "")])
+    return env
+
+
+@pytest.mark.slow
+def test_marv_run_flies_a_plugin_campaign_with_a_dispersed_gain(tmp_path):
+    """``marv run`` of the tiny campaign with the PID and a grid over controller.gains.k_p:
+    every run ok, the gain's column in the rows holds the grid's values."""
+    data = _tiny_plugin(samples=8, chunk_size=8)
+    data["dispersions"] = data["dispersions"][:1] + [
+        {"path": "controller.gains.k_p", "dist": "choice", "values": [1600.0, 2500.0]}]
+    camp = support.write_yaml(tmp_path / "c.yaml", data)
+    res = support.marv("run", str(camp), "--out", str(tmp_path / "out"), "--quiet",
+                       "--devices", "1", env=_env())
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = support.read_rows(tmp_path / "out")
+    assert (rows["status"].astype(str) == "ok").all()
+    assert set(rows["controller.gains.k_p"]) == {1600.0, 2500.0}
+    by_gain = rows.groupby("controller.gains.k_p")["peak_mass_offset_m"].mean()
+    assert by_gain[1600.0] != by_gain[2500.0]  # the dispersed gain reaches the law
+
+
+def test_a_plugin_gain_is_set_per_sample_by_the_plant():
+    """The plant (the engine's seam) sets a dispersed gain as a batched leaf: what a grid,
+    choice or uniform dispersion writes is what the law reads."""
+    data = _tiny_plugin()
+    data["dispersions"] = [{"path": "controller.gains.k_p", "dist": "uniform", "low": 1000.0,
+                            "high": 3000.0}]
+    plant = Problem(config.campaign_from_dict(data))
+    assert plant.attrs == [(("controller", "gains", "k_p"), 1.0)]
+    assert plant.in_axes.controller.gains.k_p == 0 and plant.in_axes.controller.gains.k_d is None
+    p = plant.params([jnp.asarray([1234.0, 2345.0])])
+    np.testing.assert_array_equal(p.controller.gains.k_p, [1234.0, 2345.0])
+
+
+@pytest.mark.slow
+def test_margins_linearise_through_the_plugin():
+    """``marv margins``' Python path on the PID: the law's integrator state is one of the
+    loop's (``_observer_indices``), and the loop has finite margins."""
+    from marv_jax.studies import margins
+
+    p = config.to_params(_scenario(*PID), jnp.float64)
+    tr = margins.fly(p)
+    x = jax.tree_util.tree_map(lambda a: a[0], tr.states)
+    assert margins._observer_indices(x).size == 1
+    out = margins.loop_margins(tr, at_time=1.0)
+    assert np.isfinite(out["pm_deg"]) and np.isfinite(out["gm_db"])
+    assert out["closed_loop_unstable"] == 0  # the linearised PID loop is stable there
+
+
+@pytest.mark.slow
+def test_marv_margins_cli_takes_a_plugin():
+    res = support.marv("margins", str(NOMINAL), *sum((["--set", s] for s in SHORT + PID), []),
+                       "--at-time", "1.0", env=_env())
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "PM" in res.stdout or "pm" in res.stdout.lower()
+
+
+def test_a_sampled_flight_computer_refuses_a_plugin_with_state_and_runs_one_without():
+    with pytest.raises(config.ConfigError, match=r"controller\.rate_hz.*1 continuous states"):
+        _scenario(*PID, "controller.rate_hz=500")
+    sc = _scenario("controller.kind=plugin", "controller.entry=plugin_laws:RollPD",
+                   "controller.rate_hz=500", "controller.delay_s=0.002")
+    m, status = jax.device_get(simulate.run(config.to_params(sc, jnp.float64)))[:2]
+    assert int(status) == 0 and abs(m["final_error_deg"]) < _STEADY_DEG
+
+
+# --- bad input -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("sets", "match"), [
+    (["controller.entry=no_such_module_xyz:Law"],
+     r"controller\.entry.*cannot import module 'no_such_module_xyz'"),
+    (["controller.entry=plugin_laws:Missing"], r"controller\.entry.*no attribute 'Missing'"),
+    (["controller.entry=not_an_entry_point"], r"controller\.entry.*marv_jax\.autopilots"),
+    (["controller.entry=plugin_laws:NoStep"], r"controller\.entry.*not an autopilot.*'step'"),
+    (["controller.entry=plugin_laws:RollPID", "controller.gains={k_q: 1.0}"],
+     r"controller\.gains\.k_q.*unknown gain 'k_q'"),
+    (["controller.entry=plugin_laws:RollPID", "controller.gains={k_p: fast}"],
+     r"controller\.gains\.k_p"),
+    (["controller.entry=plugin_laws:RollPID", "controller.gains={k_p: true}"],
+     r"controller\.gains\.k_p"),
+    ([], r"controller\.entry.*needs controller\.entry"),
+])
+def test_bad_plugin_input_is_a_config_error_naming_the_key(sets, match):
+    with pytest.raises(config.ConfigError, match=match):
+        _scenario("controller.kind=plugin", *sets)
+
+
+@pytest.mark.parametrize(("entry", "match"), [
+    ("plugin_laws:WrongShape", r"r_c must be a scalar"),
+    ("plugin_laws:NotJittable", r"cannot be traced"),
+])
+def test_a_step_of_the_wrong_shape_or_not_jittable_is_refused_before_the_run(entry, match):
+    sc = _scenario("controller.kind=plugin", f"controller.entry={entry}")
+    with pytest.raises(config.ConfigError, match=rf"controller\.entry '{entry}'.*{match}"):
+        config.to_params(sc, jnp.float64)
+
+
+def test_a_dispersed_gain_the_plugin_lacks_and_gains_of_a_built_in_are_refused():
+    data = _tiny_plugin()
+    data["dispersions"] = [{"path": "controller.gains.k_z", "dist": "uniform", "low": 1.0,
+                            "high": 2.0}]
+    with pytest.raises(config.ConfigError, match=r"controller\.gains\.k_z.*no gain 'k_z'"):
+        config.campaign_from_dict(data)
+    with pytest.raises(config.ConfigError, match=r"controller\.gains is for kind: plugin"):
+        _scenario("controller.gains={k_p: 1.0}")
+
+
+def test_the_cli_exits_2_on_an_entry_that_does_not_import(tmp_path):
+    camp = support.write_yaml(tmp_path / "c.yaml", {
+        **_tiny_plugin(), "controller": {"kind": "plugin", "entry": "no_such_module_xyz:L"}})
+    res = support.marv("run", str(camp), "--out", str(tmp_path / "out"), "--quiet", env=_env())
+    assert res.returncode == 2
+    assert "controller.entry" in res.stderr and "no_such_module_xyz" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+# --- the export cache knows the plug-in's code ---------------------------------------------------
+
+_LAW = '''
+import dataclasses
+import jax.numpy as jnp
+from marv_jax.numerics.tree import pytree_dataclass
+
+SCALE = {scale}
+
+@pytree_dataclass
+class Gains:
+    k_p: float = 2500.0
+
+@dataclasses.dataclass(frozen=True)
+class Law:
+    n_states: int = 0
+    Gains: type = Gains
+
+    def init(self, gains, first):
+        return ()
+
+    def step(self, gains, law):
+        return -SCALE * gains.k_p * (law.reading.roll_rad - law.ref.gamma), law.state
+'''
+
+
+def test_an_edited_plugin_is_another_exported_program(tmp_path, monkeypatch):
+    """A plug-in's code is reached through a static field (an object), which the names from
+    the kernel do not lead to: the key holds it (kernel.plugin_code_roots). The plug-in's
+    module edited between two loads (as between two runs) gives another export key, where
+    the package's own code hash alone would not see it."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    path = tmp_path / "edited_law_mod.py"
+    data = support.tiny(samples=8, chunk_size=8)
+    data["controller"] = {"kind": "plugin", "entry": "edited_law_mod:Law"}
+    devices = kernel.select_devices(1)
+
+    def key(scale):
+        path.write_text(textwrap.dedent(_LAW.format(scale=scale)))
+        if "edited_law_mod" in sys.modules:
+            importlib.reload(sys.modules["edited_law_mod"])
+        plant = Problem(config.campaign_from_dict(data))
+        return (kernel.export_key(plant, kernel.LANES, devices),
+                cache.code_hash(kernel.batched_run), kernel.traced_code_hash(plant))
+
+    try:
+        key_a, package_a, traced_a = key(1e-4)
+        assert key(1e-4)[0] == key_a  # unedited: the same program
+        key_b, package_b, traced_b = key(2e-4)  # SCALE edited
+    finally:
+        sys.modules.pop("edited_law_mod", None)
+    assert key_b != key_a and traced_b != traced_a
+    assert package_b == package_a  # what the key held before: blind to the plug-in
