@@ -10,8 +10,10 @@ is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/of
 One concept a module. Each imports only modules above it in this list, never this package
 (``tests/test_layout.py`` checks this order and fails on a circle)::
 
+    plugins          autopilot plug-ins: load_autopilot (controller.entry), the protocol's
+                     and the gains' checks (plugin_problems), gains_params
     units            paths and units: SECTIONS, yaml_name, scalar_paths, nominal_value,
-                     UNIT_SLIPS and unit_slip
+                     UNIT_SLIPS and unit_slip                            ← plugins
     errors           ConfigError, config_error (file, key, line or --set item), the hints
                      (did_you_mean, known_keys, error_message)              ← units
     yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set),

@@ -7,6 +7,7 @@ own module may import it when it is loaded)."""
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import importlib
 import importlib.metadata
 import math
@@ -24,6 +25,12 @@ _INSTANCES: dict[type, Any] = {}  # a class named by an entry → its one instan
 
 class PluginError(Exception):
     """An entry that cannot be used: the message names the entry and the reason."""
+
+
+def did_you_mean(name: str, known) -> str:
+    """' (did you mean …?)' for the known gains close to ``name`` ('' when none is)."""
+    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    return f" (did you mean {', '.join(close)}?)" if close else ""
 
 
 def load_autopilot(entry: str) -> Any:
@@ -100,8 +107,6 @@ def gain_problems(obj: Any, given: dict[str, Any]) -> list[tuple[str, str]]:
     out = []
     for name, value in given.items():
         if name not in fields:
-            from marv_jax.scenario.config.errors import did_you_mean
-
             out.append((name, f"unknown gain '{name}' of the autopilot (its gains: "
                               f"{', '.join(fields) or 'none'})" + did_you_mean(name, fields)))
             continue
@@ -190,8 +195,6 @@ def plugin_problems(sc) -> list[tuple[tuple, str]]:
     for i, d in enumerate(getattr(sc, "dispersions", None) or ()):
         for path in d.targets:
             if path.startswith(GAIN_PREFIX) and path[len(GAIN_PREFIX):] not in fields:
-                from marv_jax.scenario.config.errors import did_you_mean
-
                 name = path[len(GAIN_PREFIX):]
                 out.append((("dispersions", i), f"'{path}': entry '{k.entry}' has no gain "
                                                 f"'{name}' (its gains: "
