@@ -75,6 +75,9 @@ def design_model_run(sc) -> dict:
 
     if sc.command.trigger != "time":
         raise ValueError("the design model needs a time-triggered command")
+    if sc.controller.kind == ControllerKind.PLUGIN:  # its eq. (19) is the built-ins' (TLC, PD)
+        raise config.ConfigError("the design model runs the built-in laws only, not "
+                                 f"controller.kind: plugin ({sc.controller.entry})")
     p = config.to_params(sc)
     (roll, ref), g_f = _design_model(p)
     t = history_times(p.n_steps, p.dt_s, 1)
