@@ -236,7 +236,9 @@ def campaign_warnings(c) -> list[tuple[tuple, str]]:
             section = c
             for part in path.split(".")[:-1]:
                 section = getattr(section, part)
-            written = path.split(".")[-1] in section.model_fields_set
+            name = path.split(".")[-1]  # a plug-in's gains are a mapping (docs/autopilot.md)
+            written = name in (section if isinstance(section, dict)
+                               else section.model_fields_set if section is not None else ())
             if d.dist != "relative" and written and not lo <= nominal <= hi:
                 keeps = ("; the controller's nominal model keeps it"
                          if path.startswith(_NOMINAL_MODEL) else "")
