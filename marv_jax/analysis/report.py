@@ -628,7 +628,7 @@ def what_ran_markdown(manifest: dict) -> list[str]:
           f"dt {sim.get('dt_s', '?')} s, duration {sim.get('duration_s', '?')} s", ""]
     ctrl = manifest.get("controller") or campaign.get("controller")
     if isinstance(ctrl, dict) and ctrl:
-        head = ", ".join(f"{k} `{ctrl[k]}`" for k in ("kind", "loop_closure", "bandwidth",
+        head = ", ".join(f"{k} `{ctrl[k]}`" for k in ("kind", "entry", "loop_closure", "bandwidth",
                                                        "reference", "capture") if k in ctrl)
         md += [f"Controller: {head}.", "",
                md_table(["controller key", "value"],

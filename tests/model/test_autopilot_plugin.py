@@ -180,6 +180,19 @@ def test_bad_plugin_input_is_a_config_error_naming_the_key(sets, match):
         _scenario("controller.kind=plugin", *sets)
 
 
+def test_an_entry_point_of_the_group_names_a_plugin(monkeypatch):
+    """``entry: NAME`` finds the entry point NAME of the group ``marv_jax.autopilots`` (what an
+    installed package declares in its pyproject.toml)."""
+    import importlib.metadata as md
+
+    ep = md.EntryPoint(name="roll_pid", value="plugin_laws:RollPID",
+                       group=plugins.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(plugins.importlib.metadata, "entry_points",
+                        lambda group=None: [ep] if group == plugins.ENTRY_POINT_GROUP else [])
+    sc = _scenario("controller.kind=plugin", "controller.entry=roll_pid")
+    assert type(config.to_params(sc, jnp.float64).controller.plugin).__name__ == "RollPID"
+
+
 @pytest.mark.parametrize(("entry", "match"), [
     ("plugin_laws:WrongShape", r"r_c must be a scalar"),
     ("plugin_laws:NotJittable", r"cannot be traced"),
