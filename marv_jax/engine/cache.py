@@ -383,6 +383,9 @@ class _CodeHasher:
                 if callable(inner):
                     self.feed(inner, d)
             if not _library(type(obj).__module__):
+                # an instance of our own (or a plug-in's) class: its class too, methods and
+                # all (the built-in autopilots are instances in a registry: model.autopilot)
+                self.feed(type(obj), d)
                 fields = getattr(obj, "__dict__", None)
                 if isinstance(fields, dict):
                     self.feed(fields, d)
@@ -432,9 +435,12 @@ def code_hash(*roots) -> str:
     The standard library and the libraries in :data:`LIBRARY_ROOTS` are not walked (JAX's
     version is in the key). ≈ 10–30 ms for the model (measured in tests/engine/test_export.py).
 
-    Not seen: code reached only through an object's attribute at run time (``obj.method``
-    where neither the object's class nor the method is named), code found with ``getattr``
-    by a computed name, and patches inside the libraries. Why not the traced program itself
+    An object reached by name that is an instance of a class outside the libraries is fed
+    with its class (its methods) and its fields. Not seen: code reached only through an
+    object's attribute at run time (``obj.method`` where the object itself is not reached by
+    name: a plug-in autopilot, a static field of the parameters — ``kernel.traced_code_hash``
+    adds those), code found with ``getattr`` by a computed name, and patches inside the
+    libraries. Why not the traced program itself
     (its jaxpr or StableHLO text): that needs the trace, ≈ 2–4 s a kernel, which is what the
     export cache exists to skip."""
     hasher = _CodeHasher()

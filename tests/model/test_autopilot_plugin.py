@@ -275,3 +275,16 @@ def test_an_edited_plugin_is_another_exported_program(tmp_path, monkeypatch):
         sys.modules.pop("edited_law_mod", None)
     assert key_b != key_a and traced_b != traced_a
     assert package_b == package_a  # what the key held before: blind to the plug-in
+
+
+def test_the_code_hash_reaches_the_built_ins_through_the_registry(monkeypatch):
+    """The built-in laws are instances in ``autopilot.BUILT_IN``: the code hash walks their
+    classes, so a law function they call patched from outside (tlc.tlc_command_m) is another
+    program, as it was when controller_command_m named it."""
+    from marv_jax.model import tlc
+
+    h = kernel.traced_code_hash()
+    with monkeypatch.context() as m:
+        m.setattr(tlc, "tlc_command_m", lambda *a, **k: 0.0)
+        assert kernel.traced_code_hash() != h
+    assert kernel.traced_code_hash() == h
