@@ -194,6 +194,12 @@ def plugin_problems(sc) -> list[tuple[tuple, str]]:
     fields = gain_fields(obj)
     for i, d in enumerate(getattr(sc, "dispersions", None) or ()):
         for path in d.targets:
+            name = path[len(GAIN_PREFIX):]
+            if (path.startswith(GAIN_PREFIX) and name in fields
+                    and np.shape(_default(fields[name]) if _default(fields[name])
+                                 is not dataclasses.MISSING else 0.0) != ()):
+                out.append((("dispersions", i), f"'{path}': entry '{k.entry}''s gain '{name}' "
+                                                "is an array: only a scalar gain is dispersed"))
             if path.startswith(GAIN_PREFIX) and path[len(GAIN_PREFIX):] not in fields:
                 name = path[len(GAIN_PREFIX):]
                 out.append((("dispersions", i), f"'{path}': entry '{k.entry}' has no gain "
