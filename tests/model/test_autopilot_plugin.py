@@ -22,7 +22,6 @@ from marv_jax.engine.problem import Problem
 from marv_jax.model import autopilot, simulate
 from marv_jax.model.types import ControllerKind
 from marv_jax.scenario import config
-from marv_jax.scenario.config import plugins
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -55,7 +54,7 @@ def test_the_built_ins_are_autopilots_of_the_protocol():
     assert set(autopilot.BUILT_IN) == kinds
     for law in autopilot.BUILT_IN.values():
         assert isinstance(law, autopilot.Autopilot)
-        assert plugins.protocol_problem(law) is None
+        assert config.protocol_problem(law) is None
     assert autopilot.BUILT_IN[ControllerKind.TLC_DOB].n_states == 2
     assert autopilot.BUILT_IN[ControllerKind.TLC].n_states == 0
 
@@ -186,9 +185,9 @@ def test_an_entry_point_of_the_group_names_a_plugin(monkeypatch):
     import importlib.metadata as md
 
     ep = md.EntryPoint(name="roll_pid", value="plugin_laws:RollPID",
-                       group=plugins.ENTRY_POINT_GROUP)
-    monkeypatch.setattr(plugins.importlib.metadata, "entry_points",
-                        lambda group=None: [ep] if group == plugins.ENTRY_POINT_GROUP else [])
+                       group=config.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(md, "entry_points",
+                        lambda group=None: [ep] if group == config.ENTRY_POINT_GROUP else [])
     sc = _scenario("controller.kind=plugin", "controller.entry=roll_pid")
     assert type(config.to_params(sc, jnp.float64).controller.plugin).__name__ == "RollPID"
 

@@ -125,6 +125,13 @@ from marv_jax.scenario.config.params import (
     unsteady_aero_needed,
     with_leaf,
 )
+from marv_jax.scenario.config.plugins import (
+    ENTRY_POINT_GROUP,
+    PluginError,
+    load_autopilot,
+    plugin_problems,
+    protocol_problem,
+)
 from marv_jax.scenario.config.requirements import (
     NAMED_WINDOWS,
     RESERVED_COLUMNS,
@@ -179,6 +186,8 @@ __all__ = [
     # the scenario's checks
     "GRID_TIMED", "scenario_problems", "handover_problems", "hardware_problems",
     "timing_problem", "flight_computer_problems", "ins_problems",
+    # autopilot plug-ins (docs/autopilot.md)
+    "ENTRY_POINT_GROUP", "PluginError", "load_autopilot", "protocol_problem", "plugin_problems",
     # the campaign
     "Campaign", "HistoriesConfig", "OutputsConfig", "SamplerKind", "Precision", "SAMPLERS",
     "PRECISIONS", "grid_cells", "check_campaign", "histories_lower_is_worse",
