@@ -46,6 +46,49 @@ def _tiny_plugin(**changes):
 
 # --- the protocol and the built-ins -----------------------------------------------------------
 
+# The digests (tests/engine/test_problem.py's _digest) of the quickstart's first 4 rows (full
+# flights) with each built-in kind but tlc (pinned there), computed on 2026-12-24 at 8b208be:
+# the commit before the protocol, whose if-chains the registry replaced. Pinned so that the
+# built-ins through the protocol stay bitwise the laws before it.
+_BUILT_IN_ROWS = {
+    "tlc_dob": (["controller.kind=tlc_dob"],
+                "8d591aa0d0c49d6825ff88d27d2a365211dd33fcae8bf6aeecfc66ada8f41d5c"),
+    "tlc_tvb": (["controller.bandwidth=dynamic_pressure"],
+                "331f7748af30c61d1f23e1a2f9056671133a44173f2ed67985371cbcdf1b11d9"),
+    "pd": (["controller.kind=pd"],
+           "0c047e1391e7a02aaec883e5fa852070d171e732a343dae310fcd244864521ba"),
+    "pd_500hz": (["controller.kind=pd", "controller.rate_hz=500"],
+                 "6047be3e86422500c772725ed64f3dec373133e6b5f02d06226b85f28ba508db"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(_BUILT_IN_ROWS))
+def test_the_built_ins_rows_are_those_before_the_protocol(name):
+    sets, pinned = _BUILT_IN_ROWS[name]
+    c = config.load_campaign(ROOT / "campaigns" / "quickstart.yaml",
+                             ["samples=4", "chunk_size=4", *sets])
+    rows = kernel.compute_rows(c, np.arange(4), devices=1)
+    assert _digest(rows.sort_values("sample_id").reset_index(drop=True)) == pinned
+
+
+def _digest(df) -> str:
+    """tests/engine/test_problem.py's: sha256 of the columns (sorted by name), numbers as
+    float64/int64 bytes, the rest as text."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for col in sorted(df.columns):
+        h.update(col.encode())
+        v = df[col].to_numpy()
+        if v.dtype.kind in "fiub":
+            v = v.astype(np.float64 if v.dtype.kind == "f" else np.int64)
+            h.update(np.ascontiguousarray(v).tobytes())
+        else:
+            h.update("\x00".join(map(str, v)).encode())
+    return h.hexdigest()
+
+
 def test_the_built_ins_are_autopilots_of_the_protocol():
     """Every closed-loop built-in kind maps to an object of the protocol (the registry replaces
     the if-chains); tlc_dob's observer is its own 2-state; open_loop has no law."""
