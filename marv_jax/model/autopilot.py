@@ -206,14 +206,13 @@ def gains_of(k: Controller) -> Any:
 
 def shape_problem(k: Controller, model: NominalModel, dt_s: float = 1e-3) -> str | None:
     """Why the autopilot of ``k`` cannot be flown, or None: its ``init`` and ``step`` traced
-    abstractly (``jax.eval_shape``, nothing computed) on a reading of the gains' dtype must
+    abstractly (``jax.eval_shape``, nothing computed) on a reading of the run's dtype must
     give s(0) of ``n_states`` and (r_c (), ṡ (``n_states``,)) of that dtype. Called at the
     YAML boundary, so that a plug-in's mistake is a ConfigError there, not an error from
     inside the run's trace."""
     law, gains = of(k), gains_of(k)
     n = int(law.n_states)
-    leaves = jax.tree_util.tree_leaves(gains)
-    dtype = jnp.result_type(*leaves) if leaves else jnp.float64
+    dtype = jnp.asarray(k.zeta).dtype  # the run's dtype (every leaf of Params has it)
     z = lambda *shape: jnp.zeros(shape, dtype)  # noqa: E731
     reading = Reading(Measurement(z(3), z(3), z(3), z()), z(), z(), z(), z(), z(3, 3), z(3),
                       z(3), z())
