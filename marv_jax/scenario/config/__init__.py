@@ -10,8 +10,10 @@ is ``*_deg`` in YAML and ``*_radps`` is ``*_dps``. Static switches (enums, on/of
 One concept a module. Each imports only modules above it in this list, never this package
 (``tests/test_layout.py`` checks this order and fails on a circle)::
 
+    plugins          autopilot plug-ins: load_autopilot (controller.entry), the protocol's
+                     and the gains' checks (plugin_problems), gains_params
     units            paths and units: SECTIONS, yaml_name, scalar_paths, nominal_value,
-                     UNIT_SLIPS and unit_slip
+                     UNIT_SLIPS and unit_slip                            ← plugins
     errors           ConfigError, config_error (file, key, line or --set item), the hints
                      (did_you_mean, known_keys, error_message)              ← units
     yamlio           read_yaml (UTF-8, duplicate keys), apply_overrides (--set),
@@ -123,6 +125,13 @@ from marv_jax.scenario.config.params import (
     unsteady_aero_needed,
     with_leaf,
 )
+from marv_jax.scenario.config.plugins import (
+    ENTRY_POINT_GROUP,
+    PluginError,
+    load_autopilot,
+    plugin_problems,
+    protocol_problem,
+)
 from marv_jax.scenario.config.requirements import (
     NAMED_WINDOWS,
     RESERVED_COLUMNS,
@@ -177,6 +186,8 @@ __all__ = [
     # the scenario's checks
     "GRID_TIMED", "scenario_problems", "handover_problems", "hardware_problems",
     "timing_problem", "flight_computer_problems", "ins_problems",
+    # autopilot plug-ins (docs/autopilot.md)
+    "ENTRY_POINT_GROUP", "PluginError", "load_autopilot", "protocol_problem", "plugin_problems",
     # the campaign
     "Campaign", "HistoriesConfig", "OutputsConfig", "SamplerKind", "Precision", "SAMPLERS",
     "PRECISIONS", "grid_cells", "check_campaign", "histories_lower_is_worse",
