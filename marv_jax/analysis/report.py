@@ -635,4 +635,10 @@ def what_ran_markdown(manifest: dict) -> list[str]:
                         [(k, str(v)) for k, v in ctrl.items()]), ""]
     else:
         md += ["Controller: not recorded in the manifest.", ""]
+    ap = manifest.get("autopilot")
+    if isinstance(ap, dict) and not ap.get("built_in", True):
+        version = (f"{ap.get('distribution')} {ap.get('version')}" if ap.get("version")
+                   else "not installed as a distribution (a module on the path)")
+        md += [f"Autopilot: the plug-in `{ap.get('object')}` (entry `{ap.get('entry')}`; "
+               f"{version}; code sha256 `{str(ap.get('code_sha256'))[:16]}…`).", ""]
     return md

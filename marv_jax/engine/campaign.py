@@ -54,6 +54,7 @@ from marv_jax.engine.problem import Problem
 from marv_jax.engine.sampling import Sampler
 from marv_jax.model import simulate
 from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
+from marv_jax.model.types import ControllerKind
 from marv_jax.scenario import config
 from marv_jax.scenario.config import ConfigError
 from marv_jax.store import io
@@ -172,7 +173,35 @@ def provenance(c, overrides=None, source=None) -> dict:
     units)."""
     return {"campaign_file": None if source is None else str(source),
             "overrides": None if overrides is None else [str(o) for o in overrides],
-            "controller": resolved_campaign(c).get("controller")}
+            "controller": resolved_campaign(c).get("controller"),
+            "autopilot": autopilot_identity(c)}
+
+
+def autopilot_identity(c) -> dict:
+    """Which law flew (the manifest's ``autopilot``, docs/autopilot.md): a built-in's kind; a
+    plug-in's entry, its object (``module:qualname``), the distribution that installs its
+    module and that distribution's version (None when it is not installed, e.g. a module on
+    the path), and ``code_sha256``: ``cache.code_hash`` of its class and its ``Gains`` (the
+    code the kernel's key holds, ``kernel.plugin_code_roots``)."""
+    import importlib.metadata
+
+    k = c.controller
+    if k.kind != ControllerKind.PLUGIN:
+        return {"kind": k.kind.value, "built_in": True}
+    obj = config.load_autopilot(k.entry)
+    cls = obj if isinstance(obj, type) else type(obj)
+    top = cls.__module__.split(".")[0]
+    dists = importlib.metadata.packages_distributions().get(top) or []
+    dist = dists[0] if dists else None
+    version = None
+    if dist is not None:
+        try:
+            version = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            version = None
+    return {"kind": k.kind.value, "built_in": False, "entry": k.entry,
+            "object": f"{cls.__module__}:{cls.__qualname__}", "distribution": dist,
+            "version": version, "code_sha256": cache.code_hash(cls, obj.Gains)}
 
 
 def _independent_inputs(c) -> list[str]:

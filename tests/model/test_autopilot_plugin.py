@@ -6,7 +6,9 @@ margins, refused by the sampled flight computer when it has a state, bad input a
 from __future__ import annotations
 
 import importlib
+import json
 import os
+import re
 import sys
 import textwrap
 from pathlib import Path
@@ -154,6 +156,15 @@ def test_marv_run_flies_a_plugin_campaign_with_a_dispersed_gain(tmp_path):
     assert set(rows["controller.gains.k_p"]) == {1600.0, 2500.0}
     by_gain = rows.groupby("controller.gains.k_p")["peak_mass_offset_m"].mean()
     assert by_gain[1600.0] != by_gain[2500.0]  # the dispersed gain reaches the law
+    # the manifest says which law flew (issue 29 item 6), and the report names it
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    ap = manifest["autopilot"]
+    assert ap["built_in"] is False and ap["object"] == "plugin_laws:RollPID"
+    assert ap["version"] is None  # a module on the path, not an installed distribution
+    assert re.fullmatch(r"[0-9a-f]{64}", ap["code_sha256"])
+    from marv_jax.analysis.report import what_ran_markdown
+    assert any("Autopilot: the plug-in `plugin_laws:RollPID`" in line
+               for line in what_ran_markdown(manifest))
 
 
 def test_a_plugin_gain_is_set_per_sample_by_the_plant():
