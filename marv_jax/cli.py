@@ -567,7 +567,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("campaign", help="campaign YAML file")
     cmp.add_argument("--controllers", default="tlc,tlc_dob,tlc_tvb,pd",
                      help="comma-separated variants among tlc, tlc_dob, tlc_tvb (TLC with "
-                          "bandwidth dynamic_pressure), pd (default: all four)")
+                          "bandwidth dynamic_pressure), pd (default: these four), and "
+                          "plugin:ENTRY (your own law: docs/autopilot.md)")
     cmp.add_argument("--samples", type=int, default=None, help="override `samples`")
     cmp.add_argument("--out", default=None,
                      help="output directory (default results/<name>-compare); each controller "

@@ -6,6 +6,9 @@ A *variant* is a set of ``--set`` overrides applied after the user's own (so the
 * ``tlc_dob``  controller.kind=tlc_dob (TLC plus the disturbance observer)
 * ``tlc_tvb``  controller.kind=tlc, controller.bandwidth=dynamic_pressure (time-varying bandwidth)
 * ``pd``       controller.kind=pd (fixed gains designed at ``controller.pd_design_q_pa``)
+* ``plugin:ENTRY``  controller.kind=plugin, controller.entry=ENTRY (your own law,
+  docs/autopilot.md; its gains the law's defaults unless ``--set controller.gains.NAME=…``),
+  into ``OUT/plugin-ENTRY/`` (the entry's ``:`` written ``-``)
 
 The variants share every field the sampler reads (seed, samples, sampler, dispersions), so sample
 i has the same dispersed inputs under every controller (``sampling``: a sample depends on (seed,
@@ -28,6 +31,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import os
+import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -56,16 +60,35 @@ QUANTILES = (0.5, 0.99)
 OVERSHOOT = "overshoot_pct"
 
 
+PLUGIN_PREFIX = "plugin:"
+
+
+def variant_overrides(name: str) -> tuple[str, ...]:
+    """The ``--set`` overrides of a variant: a built-in's (:data:`VARIANTS`), or for
+    ``plugin:ENTRY`` the plug-in's kind and entry."""
+    if name.startswith(PLUGIN_PREFIX):
+        return ("controller.kind=plugin", f"controller.entry={name[len(PLUGIN_PREFIX):]}")
+    return VARIANTS[name]
+
+
+def variant_dir(name: str) -> str:
+    """The variant's results folder under OUT: its name, ``:`` and other characters a folder
+    name should not hold written ``-`` (``plugin:pkg.mod:Name`` → ``plugin-pkg.mod-Name``)."""
+    return re.sub(r"[^\w.\-]", "-", name)
+
+
 def parse_controllers(text: str | Sequence[str]) -> list[str]:
-    """``"tlc,pd"`` → ["tlc", "pd"]; ConfigError on an unknown, repeated or empty name."""
+    """``"tlc,pd"`` → ["tlc", "pd"] (and ``plugin:ENTRY`` names); ConfigError on an unknown,
+    repeated or empty name."""
     names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text)]
     names = [n for n in names if n]
     if not names:
         raise ConfigError("--controllers: no controller named (e.g. tlc,tlc_dob,tlc_tvb,pd)")
-    unknown = [n for n in names if n not in VARIANTS]
+    unknown = [n for n in names if n not in VARIANTS
+               and not (n.startswith(PLUGIN_PREFIX) and len(n) > len(PLUGIN_PREFIX))]
     if unknown:
         raise ConfigError(f"--controllers: unknown controller(s) {', '.join(map(repr, unknown))}"
-                          f" (known: {', '.join(VARIANTS)})")
+                          f" (known: {', '.join(VARIANTS)}, and plugin:ENTRY for your own law)")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"--controllers: {', '.join(dup)} named twice")
@@ -77,8 +100,8 @@ def variant_campaigns(path: str | Path, controllers: Sequence[str],
     """Variant name → its validated campaign (the user's overrides, then the variant's)."""
     out = {}
     for v in parse_controllers(controllers):
-        c = config.load_campaign(path, [*overrides, *VARIANTS[v]])
-        out[v] = c.model_copy(update={"name": f"{c.name}-{v}"})
+        c = config.load_campaign(path, [*overrides, *variant_overrides(v)])
+        out[v] = c.model_copy(update={"name": f"{c.name}-{variant_dir(v)}"})
     return out
 
 
@@ -157,16 +180,17 @@ def run_compare(path: str | Path, controllers: Sequence[str] | str = DEFAULT_CON
     if problem := io.writable_dir_problem(out):
         raise ConfigError(f"{out}: output directory not writable: {problem}")
     for v, c in camps.items():  # refuse before running anything (run_campaign checks again)
-        layout.preflight(c, out / v, force)
+        layout.preflight(c, out / variant_dir(v), force)
     compile_s = precompile({v: c for v, c in camps.items()
-                            if force or not _complete(c, out / v)}, devices)
+                            if force or not _complete(c, out / variant_dir(v))}, devices)
     rows, timings = {}, {}
     for v, c in camps.items():
         if not quiet:
-            print(f"compare: {v} ({', '.join(VARIANTS[v])}) → {out / v}", flush=True)
+            print(f"compare: {v} ({', '.join(variant_overrides(v))}) → {out / variant_dir(v)}",
+                  flush=True)
         t0 = time.perf_counter()
-        res = campaign.run_campaign(c, out / v, force=force, quiet=quiet, devices=devices,
-                                    histories=histories)
+        res = campaign.run_campaign(c, out / variant_dir(v), force=force, quiet=quiet,
+                                    devices=devices, histories=histories)
         if res.interrupted:
             raise KeyboardInterrupt
         if not res.complete:
@@ -174,7 +198,7 @@ def run_compare(path: str | Path, controllers: Sequence[str] | str = DEFAULT_CON
         timings[v] = {**res.timings, "wall_s": round(time.perf_counter() - t0, 3)}
         if v in compile_s:
             timings[v]["compile_s"] = round(compile_s[v], 3)
-        rows[v] = _read_rows(out / v)
+        rows[v] = _read_rows(out / variant_dir(v))
     from marv_jax.engine.problem import Problem
 
     columns = Problem(base).columns
@@ -278,7 +302,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
           "(`marv report`, `marv check` work on it)", ""]
     md += [md_table(["controller", "overrides", "kind", "bandwidth", "config hash",
                 "samples run now", "compile [s]", "run [s]"],
-               [(v, ", ".join(VARIANTS[v]), c.controller.kind, c.controller.bandwidth,
+               [(v, ", ".join(variant_overrides(v)), c.controller.kind, c.controller.bandwidth,
                  f"`{layout.config_hash(c)[:12]}`", result.timings[v].get("samples_run", 0),
                  result.timings[v].get("compile_s", 0.0), result.timings[v].get("run_s", 0.0))
                 for v, c in result.campaigns.items()]),
@@ -311,6 +335,7 @@ def write_compare(result: CompareResult, source: str | Path = "") -> Path:
     return path
 
 
-__all__ = ["VARIANTS", "DEFAULT_CONTROLLERS", "METRICS", "parse_controllers",
+__all__ = ["VARIANTS", "DEFAULT_CONTROLLERS", "METRICS", "PLUGIN_PREFIX", "variant_overrides",
+           "variant_dir", "parse_controllers",
            "variant_campaigns", "run_compare", "comparison_table", "status_table",
            "plot_overlay", "write_compare", "check_same_inputs", "CompareResult"]

@@ -341,3 +341,33 @@ def test_the_code_hash_reaches_the_built_ins_through_the_registry(monkeypatch):
         m.setattr(tlc, "tlc_command_m", lambda *a, **k: 0.0)
         assert kernel.traced_code_hash() != h
     assert kernel.traced_code_hash() == h
+
+
+_GRAD_RTOL = 1e-4  # jax.grad against central differences, h = 1e-4 in box units, float64
+_H = 1e-4
+
+
+@pytest.mark.slow
+def test_dgsm_and_the_worst_case_differentiate_through_a_plugin_and_its_gain():
+    """The gradient studies (``marv dgsm``, ``marv worst-case``: one smooth surrogate, one
+    search in the sampler's coordinates) take a plug-in: ∂(peak mass offset)/∂u through the
+    PID's step, with its gain k_p dispersed, is finite, not zero along k_p, and equals central
+    differences of the same surrogate."""
+    from marv_jax.studies import dgsm
+
+    data = _tiny_plugin(samples=8, chunk_size=8)
+    data["dispersions"] = [data["dispersions"][0],
+                           {"path": "controller.gains.k_p", "dist": "uniform", "low": 1600.0,
+                            "high": 3600.0}]
+    c = config.campaign_from_dict(data)
+    search = dgsm.dgsm_search(c, metric="peak_mass_offset_m")
+    names = list(search.box.names)
+    k = names.index("controller.gains.k_p")
+    z0 = np.full(len(names), 0.5)
+    e = np.zeros(len(names))
+    e[k] = _H
+    rows = np.stack([z0, z0 + e, z0 - e, z0])
+    f, g = dgsm.surrogate_value_and_grad(search, rows, np.zeros((4, len(search.box.paths))))
+    assert np.isfinite(f).all() and np.isfinite(g).all()
+    fd = (f[1] - f[2]) / (2 * _H)
+    assert g[0, k] != 0.0 and g[0, k] == pytest.approx(fd, rel=_GRAD_RTOL)

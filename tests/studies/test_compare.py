@@ -128,3 +128,38 @@ def test_variant_overrides_win_over_set():
     assert camps["tlc_tvb"].controller.bandwidth == "dynamic_pressure"
     assert camps["pd"].controller.kind == "pd"
     assert camps["pd"].name == "quickstart-pd"
+
+
+_LAWS = REPO / "tests" / "model"  # plugin_laws.py: the plug-in laws of the tests
+PLUGIN = "plugin:plugin_laws:RollPD"
+
+
+@pytest.fixture()
+def laws_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(_LAWS))
+
+
+def test_a_plugin_variant_is_its_kind_and_entry(laws_on_path):
+    """``plugin:ENTRY`` names your own law beside the built-ins; its folder name has no ':'."""
+    assert compare.parse_controllers(f"tlc,{PLUGIN}") == ["tlc", PLUGIN]
+    assert compare.variant_dir(PLUGIN) == "plugin-plugin_laws-RollPD"
+    camps = compare.variant_campaigns(QUICKSTART, ["tlc", PLUGIN], [f"samples={N}"])
+    k = camps[PLUGIN].controller
+    assert k.kind == "plugin" and k.entry == "plugin_laws:RollPD"
+    assert camps[PLUGIN].name == "quickstart-plugin-plugin_laws-RollPD"
+    with pytest.raises(ConfigError, match="plugin:ENTRY"):
+        compare.parse_controllers("tlc,plugin:")
+
+
+@pytest.mark.slow
+def test_compare_flies_a_plugin_beside_a_built_in_on_the_same_samples(laws_on_path, tmp_path):
+    """``marv compare --controllers tlc,plugin:plugin_laws:RollPD``: both folders written, the
+    same sample ids and bitwise the same inputs (checked by run_compare), the plug-in's own
+    rows differ from the TLC's (another law flew)."""
+    res = compare.run_compare(QUICKSTART, ["tlc", PLUGIN], out=tmp_path / "c", samples=N,
+                              overrides=SHORT, quiet=True, devices=1)
+    assert list(res.rows) == ["tlc", PLUGIN]
+    assert (tmp_path / "c" / "plugin-plugin_laws-RollPD" / "manifest.json").is_file()
+    a, b = res.rows["tlc"], res.rows[PLUGIN]
+    assert not np.array_equal(a["peak_mass_offset_m"], b["peak_mass_offset_m"])
+    assert "plugin:plugin_laws:RollPD" in (tmp_path / "c" / "compare.md").read_text()
