@@ -371,3 +371,30 @@ def test_dgsm_and_the_worst_case_differentiate_through_a_plugin_and_its_gain():
     assert np.isfinite(f).all() and np.isfinite(g).all()
     fd = (f[1] - f[2]) / (2 * _H)
     assert g[0, k] != 0.0 and g[0, k] == pytest.approx(fd, rel=_GRAD_RTOL)
+
+
+@pytest.mark.slow
+def test_rare_and_converge_fly_a_plugin(tmp_path):
+    """``marv rare``'s campaign adapter (coordinates → the kernel) and ``marv converge`` (the
+    campaign at two steps) take a plug-in campaign: the adapter's row of a point is bitwise the
+    kernel's for the same values, and the PID's rows at 1 and 0.5 ms agree within converge's
+    default tolerances."""
+    from marv_jax.engine import kernel as engine_kernel
+    from marv_jax.studies import converge, rare
+
+    data = _tiny_plugin(samples=8, chunk_size=8)
+    data["dispersions"] = [data["dispersions"][0],
+                           {"path": "controller.gains.k_p", "dist": "uniform", "low": 1600.0,
+                            "high": 3600.0}]
+    c = config.campaign_from_dict(data)
+    prob = rare.CampaignProblem(c, "peak_mass_offset_m", batch=8, devices=1)
+    u = np.random.default_rng(1).standard_normal((2, prob.dim))
+    _, rows = prob(u, np.array([c.seed, 5]))
+    values = {k: v[:1] for k, v in prob.values(u).items()}
+    ref = engine_kernel.compute_rows_from_values(c, values, devices=1, chunk_size=8)
+    assert "controller.gains.k_p" in values
+    np.testing.assert_array_equal(ref["controller.gains.k_p"].to_numpy(),
+                                  rows["controller.gains.k_p"].to_numpy()[:1])
+    camp = support.write_yaml(tmp_path / "c.yaml", data)
+    res = converge.run_converge(camp, [0.001, 0.0005], 4, devices=1)
+    assert res["ok"], res
