@@ -398,3 +398,31 @@ def test_rare_and_converge_fly_a_plugin(tmp_path):
     camp = support.write_yaml(tmp_path / "c.yaml", data)
     res = converge.run_converge(camp, [0.001, 0.0005], 4, devices=1)
     assert res["ok"], res
+
+
+@pytest.mark.slow
+def test_a_plugin_edited_between_two_runs_flies_its_new_code(tmp_path, monkeypatch):
+    """Two runs of the same campaign file in one process (as a notebook runs them), the
+    plug-in's module edited between them: the second flies the edited law (other rows), and
+    the law edited back flies the first rows again, bit for bit (its program, not a stale
+    one, in the process's kernels and the export cache)."""
+    from marv_jax import api
+
+    monkeypatch.syspath_prepend(str(tmp_path))
+    path = tmp_path / "edited_run_mod.py"
+    data = support.tiny(samples=8, chunk_size=8)
+    data["controller"] = {"kind": "plugin", "entry": "edited_run_mod:Law"}
+    camp = support.write_yaml(tmp_path / "c.yaml", data)
+
+    def rows(scale):
+        path.write_text(textwrap.dedent(_LAW.format(scale=scale)))
+        if "edited_run_mod" in sys.modules:
+            importlib.reload(sys.modules["edited_run_mod"])
+        return api.rows(camp, devices=1)
+
+    try:
+        first, edited, back = rows(1e-4), rows(2e-4), rows(1e-4)
+    finally:
+        sys.modules.pop("edited_run_mod", None)
+    assert not np.array_equal(first["peak_mass_offset_m"], edited["peak_mass_offset_m"])
+    support.assert_rows_equal(first, back)
