@@ -12,8 +12,10 @@ on ``sys.path`` for its ``conftest.py``).
 from __future__ import annotations
 
 import copy
+import hashlib
 import importlib.util
 import math
+import os
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -262,3 +264,42 @@ def load_tool(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def rows_digest(df: pd.DataFrame) -> str:
+    """sha256 of a frame's columns (sorted by name): numbers as float64/int64 bytes, the rest as
+    text (the pinned-rows tests' digest)."""
+    h = hashlib.sha256()
+    for col in sorted(df.columns):
+        h.update(col.encode())
+        v = df[col].to_numpy()
+        if v.dtype.kind in "fiub":
+            v = v.astype(np.float64 if v.dtype.kind == "f" else np.int64)
+            h.update(np.ascontiguousarray(v).tobytes())
+        else:
+            h.update("\x00".join(map(str, v)).encode())
+    return h.hexdigest()
+
+
+def execute_notebook(nb, env: dict[str, str], cwd: Path, timeout_s: float) -> float:
+    """Execute the notebook ``nb`` (nbformat, in place) with nbclient in the folder ``cwd``,
+    the environment variables ``env`` set for its kernel (restored after) and its own inline
+    backend (MPLBACKEND unset); returns the seconds it took."""
+    import time
+
+    from nbclient import NotebookClient
+
+    saved = {k: os.environ.get(k) for k in (*env, "MPLBACKEND")}
+    os.environ.update(env)
+    os.environ.pop("MPLBACKEND", None)  # the kernel's own inline backend
+    t0 = time.perf_counter()
+    try:
+        NotebookClient(nb, timeout=timeout_s, kernel_name="python3",
+                       resources={"metadata": {"path": str(cwd)}}).execute()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return time.perf_counter() - t0

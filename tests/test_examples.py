@@ -6,16 +6,14 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import os
 import sys
-import time
 import tomllib
 from pathlib import Path
 
 import nbformat
 import pytest
+import support
 import yaml
-from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "marv_lqr"
@@ -66,23 +64,11 @@ def test_the_own_autopilot_notebook_executes(tmp_path):
     nb = nbformat.read(NOTEBOOK, as_version=4)
     env = {"MARV_NB_SAMPLES": "4", "MARV_NB_DURATION_S": "2", "MARV_NB_OUT": str(tmp_path / "o"),
            "JAX_PLATFORMS": "cpu"}
-    saved = {k: os.environ.get(k) for k in (*env, "MPLBACKEND")}
-    os.environ.update(env)
-    os.environ.pop("MPLBACKEND", None)
-    t0 = time.perf_counter()
-    try:
-        NotebookClient(nb, timeout=_KERNEL_TIMEOUT_S, kernel_name="python3",
-                       resources={"metadata": {"path": str(ROOT)}}).execute()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    seconds = support.execute_notebook(nb, env, ROOT, _KERNEL_TIMEOUT_S)
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     text = " ".join(str(o.get("text", "")) + str(o.get("data", {}).get("text/plain", ""))
                     for o in outputs)
     assert "marv_lqr.lqr:ScheduledLQR" in text and "failed runs: LQR" in text
     assert (tmp_path / "o" / "manifest.json").is_file()
-    assert time.perf_counter() - t0 < _KERNEL_TIMEOUT_S
+    assert seconds < _KERNEL_TIMEOUT_S

@@ -120,6 +120,17 @@ def roll_channel(law: LawInput):
                                   sound_mps=r.sound_mps)
 
 
+def tlc_channel_command(gains: Controller, law: LawInput):
+    """The TLC's mass command r_c (m, paper eq. 24) at the reading, with the nominal roll
+    channel it used: (r_c, coupling, g_f) (``roll_channel``)."""
+    r = law.reading
+    spectrum = scheduled_spectrum(gains, law.model, r.measurement, r.t_s, r.rho_std_kgpm3)
+    coupling, g_f = roll_channel(law)
+    r_c = tlc.tlc_command_m(gains, coupling, g_f, law.ref, r.roll_rad, r.roll_rate_radps,
+                            r.t_s, spectrum)
+    return r_c, coupling, g_f
+
+
 @dataclasses.dataclass(frozen=True)
 class TLC:
     """The trajectory-linearisation law of paper eq. (24) (docs/model.md §7); TVB with
@@ -132,11 +143,7 @@ class TLC:
         return ()
 
     def step(self, gains: Controller, law: LawInput):
-        r = law.reading
-        spectrum = scheduled_spectrum(gains, law.model, r.measurement, r.t_s, r.rho_std_kgpm3)
-        coupling, g_f = roll_channel(law)
-        r_c = tlc.tlc_command_m(gains, coupling, g_f, law.ref, r.roll_rad, r.roll_rate_radps,
-                                r.t_s, spectrum)
+        r_c, _, _ = tlc_channel_command(gains, law)
         return r_c, jnp.zeros_like(law.state)
 
 
@@ -154,10 +161,7 @@ class TLCWithObserver:
 
     def step(self, gains: Controller, law: LawInput):
         r = law.reading
-        spectrum = scheduled_spectrum(gains, law.model, r.measurement, r.t_s, r.rho_std_kgpm3)
-        coupling, g_f = roll_channel(law)
-        r_c = tlc.tlc_command_m(gains, coupling, g_f, law.ref, r.roll_rad, r.roll_rate_radps,
-                                r.t_s, spectrum)
+        r_c, coupling, g_f = tlc_channel_command(gains, law)
         z, d_hat = law.state[0], law.state[1]
         f_f = tlc.roll_coupling(coupling, r.roll_rad, r.roll_rate_radps)
         z_dot, d_hat_dot = tlc.disturbance_observer_rates(gains, f_f, g_f,
@@ -248,6 +252,5 @@ def n_states(k: Controller) -> int:
 
 
 __all__ = ["FirstReading", "Reading", "LawInput", "Autopilot", "scheduled_spectrum", "roll_channel",
-           "TLC",
-           "TLCWithObserver", "FixedGainPD", "BUILT_IN", "of", "gains_of", "shape_problem",
-           "n_states"]
+           "tlc_channel_command", "TLC", "TLCWithObserver", "FixedGainPD", "BUILT_IN", "of",
+           "gains_of", "shape_problem", "n_states"]

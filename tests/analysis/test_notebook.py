@@ -7,16 +7,13 @@ With the campaign runner (``marv run``) present, the campaign is real: campaigns
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import nbformat
 import pytest
-from nbclient import NotebookClient
-from support import make_results
+from support import execute_notebook, make_results
 
 from marv_jax import cli
 
@@ -47,21 +44,9 @@ def executed(tmp_path_factory):
         out = make_results(tmp / "synthetic", 64, failures={"not_settled": 3})
         kind = "synthetic"
     nb = nbformat.read(NOTEBOOK, as_version=4)
-    env = {"MARV_RESULTS_DIR": str(out), "JAX_PLATFORMS": "cpu"}
-    saved = {k: os.environ.get(k) for k in (*env, "MPLBACKEND")}
-    os.environ.update(env)
-    os.environ.pop("MPLBACKEND", None)  # the kernel's own inline backend
-    t0 = time.perf_counter()
-    try:
-        NotebookClient(nb, timeout=_KERNEL_TIMEOUT_S, kernel_name="python3",
-                       resources={"metadata": {"path": str(tmp)}}).execute()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    return kind, out, nb, time.perf_counter() - t0
+    seconds = execute_notebook(nb, {"MARV_RESULTS_DIR": str(out), "JAX_PLATFORMS": "cpu"},
+                               tmp, _KERNEL_TIMEOUT_S)
+    return kind, out, nb, seconds
 
 
 def test_notebook_is_stored_clean_with_a_parameters_cell():

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+import support
 from support import TINY, assert_rows_equal, read_rows, tiny
 
 from marv_jax.engine import campaign, sampling
@@ -210,23 +211,6 @@ _QUICKSTART_HISTORY = "36697b278cb38f7b334372ddf5cbd7b2edb942f1f212de7995c648339
 _QUICKSTART_HASH = "1d3fc1c4318468769f0d340c63e97ff2aabadbcd4c2093087995f91376df5390"
 
 
-def _digest(df: pd.DataFrame) -> str:
-    """sha256 of a frame's columns (sorted by name): numbers as float64/int64 bytes, the rest as
-    text."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for col in sorted(df.columns):
-        h.update(col.encode())
-        v = df[col].to_numpy()
-        if v.dtype.kind in "fiub":
-            v = v.astype(np.float64 if v.dtype.kind == "f" else np.int64)
-            h.update(np.ascontiguousarray(v).tobytes())
-        else:
-            h.update("\x00".join(map(str, v)).encode())
-    return h.hexdigest()
-
-
 @pytest.mark.slow
 def test_the_quickstart_rows_and_history_are_those_before_the_refactor():
     from marv_jax.engine import kernel, problem
@@ -235,6 +219,7 @@ def test_the_quickstart_rows_and_history_are_those_before_the_refactor():
     c = config.load_campaign("campaigns/quickstart.yaml", ["samples=8", "chunk_size=8"])
     assert layout.config_hash(c) == _QUICKSTART_HASH
     rows = kernel.compute_rows(c, np.arange(8), devices=1)
-    assert _digest(rows.sort_values("sample_id").reset_index(drop=True)) == _QUICKSTART_ROWS
+    ordered = rows.sort_values("sample_id").reset_index(drop=True)
+    assert support.rows_digest(ordered) == _QUICKSTART_ROWS
     _, traj = problem.rerun_sample(c, 3, 50)
-    assert _digest(traj.reset_index(drop=True)) == _QUICKSTART_HISTORY
+    assert support.rows_digest(traj.reset_index(drop=True)) == _QUICKSTART_HISTORY

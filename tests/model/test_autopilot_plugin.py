@@ -48,7 +48,7 @@ def _tiny_plugin(**changes):
 
 # --- the protocol and the built-ins -----------------------------------------------------------
 
-# The digests (tests/engine/test_problem.py's _digest) of the quickstart's first 4 rows (full
+# The digests (support.rows_digest) of the quickstart's first 4 rows (full
 # flights) with each built-in kind but tlc (pinned there), computed on 2026-12-24 at 8b208be:
 # the commit before the protocol, whose if-chains the registry replaced. Pinned so that the
 # built-ins through the protocol stay bitwise the laws before it.
@@ -71,24 +71,7 @@ def test_the_built_ins_rows_are_those_before_the_protocol(name):
     c = config.load_campaign(ROOT / "campaigns" / "quickstart.yaml",
                              ["samples=4", "chunk_size=4", *sets])
     rows = kernel.compute_rows(c, np.arange(4), devices=1)
-    assert _digest(rows.sort_values("sample_id").reset_index(drop=True)) == pinned
-
-
-def _digest(df) -> str:
-    """tests/engine/test_problem.py's: sha256 of the columns (sorted by name), numbers as
-    float64/int64 bytes, the rest as text."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for col in sorted(df.columns):
-        h.update(col.encode())
-        v = df[col].to_numpy()
-        if v.dtype.kind in "fiub":
-            v = v.astype(np.float64 if v.dtype.kind == "f" else np.int64)
-            h.update(np.ascontiguousarray(v).tobytes())
-        else:
-            h.update("\x00".join(map(str, v)).encode())
-    return h.hexdigest()
+    assert support.rows_digest(rows.sort_values("sample_id").reset_index(drop=True)) == pinned
 
 
 def test_the_built_ins_are_autopilots_of_the_protocol():
