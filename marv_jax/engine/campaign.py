@@ -45,6 +45,7 @@ from marv_jax.engine import cache
 from marv_jax.engine.kernel import (
     LANES,
     Kernel,
+    autopilot_code_roots,
     export_ready,
     kernel_batch,
     kernel_cached,
@@ -182,14 +183,14 @@ def autopilot_identity(c) -> dict:
     plug-in's entry, its object (``module:qualname``), the distribution that installs its
     module and that distribution's version (None when it is not installed, e.g. a module on
     the path), and ``code_sha256``: ``cache.code_hash`` of its class and its ``Gains`` (the
-    code the kernel's key holds, ``kernel.plugin_code_roots``)."""
+    code the kernel's key holds, ``kernel.autopilot_code_roots``)."""
     import importlib.metadata
 
     k = c.controller
     if k.kind != ControllerKind.PLUGIN:
         return {"kind": k.kind.value, "built_in": True}
-    obj = config.load_autopilot(k.entry)
-    cls = obj if isinstance(obj, type) else type(obj)
+    roots = autopilot_code_roots(config.load_autopilot(k.entry))
+    cls = roots[0]
     top = cls.__module__.split(".")[0]
     dists = importlib.metadata.packages_distributions().get(top) or []
     dist = dists[0] if dists else None
@@ -201,7 +202,7 @@ def autopilot_identity(c) -> dict:
             version = None
     return {"kind": k.kind.value, "built_in": False, "entry": k.entry,
             "object": f"{cls.__module__}:{cls.__qualname__}", "distribution": dist,
-            "version": version, "code_sha256": cache.code_hash(cls, obj.Gains)}
+            "version": version, "code_sha256": cache.code_hash(*roots)}
 
 
 def _independent_inputs(c) -> list[str]:

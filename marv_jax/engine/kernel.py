@@ -248,11 +248,16 @@ def traced_code_hash(plant: Plant | None = None) -> str:
 
 
 def plugin_code_roots(plant: Plant | None) -> tuple:
-    """The roots of a plug-in autopilot's code for :func:`traced_code_hash`: its class (or the
-    object itself when it is a class) and its ``Gains``; () for a built-in law."""
+    """The roots of a plug-in autopilot's code for :func:`traced_code_hash`
+    (:func:`autopilot_code_roots`); () for a built-in law."""
     if plant is None or plant.nominal.controller.kind != types.ControllerKind.PLUGIN:
         return ()
-    obj = plant.nominal.controller.plugin
+    return autopilot_code_roots(plant.nominal.controller.plugin)
+
+
+def autopilot_code_roots(obj) -> tuple:
+    """A plug-in autopilot's code roots: its class (or the object itself when it is a class)
+    and its ``Gains`` — what the kernel's key hashes and the manifest's ``autopilot`` records."""
     return (obj if isinstance(obj, type) else type(obj), obj.Gains)
 
 
@@ -437,5 +442,6 @@ __all__ = ["LANES", "Plant", "Kernel", "batched_run", "get_kernel", "kernel_batc
            "select_devices", "sample_keys", "pad_ids", "rows_frame", "compute_rows",
            "compute_rows_from_values", "rerun_samples",
            "export_key", "export_ready", "kernel_cached", "traced_code_hash", "plugin_code_roots",
+           "autopilot_code_roots",
            "TRACE_COUNT",
            "LOAD_COUNT"]
