@@ -62,11 +62,19 @@ def _stats(store: Path) -> dict:
             "q99_90_all": float(stats.quantile_upper_bound(worst, 0.99, 0.90).value)}
 
 
-def measure(tree: Path, label: str, work: Path, main_samples: int, quick: bool) -> dict:
+def measure(tree: Path, label: str, work: Path, main_samples: int, quick: bool,
+            camp: Path | None = None, report_args: tuple = ("--dgsm", "64"),
+            main_warm: bool = False, main_only: bool = False) -> dict:
+    """One tree's times. ``camp``: the campaign folder (default this tree's); ``report_args``:
+    the main job's ``marv report`` flags; ``main_warm``: the main job a second time on the same
+    cache (``--force``), its times under ``main_warm_*``; ``main_only``: skip the command line
+    and the quickstart."""
     cache = work / f"cache_{label}"
     env = {"MARV_CACHE_DIR": str(cache)}
-    camp = ROOT / "campaigns"
+    camp = ROOT / "campaigns" if camp is None else camp
     out: dict = {"tree": label}
+    if main_only:
+        return _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out)
     bad = work / "bad.yaml"
     text = (camp / "quickstart.yaml").read_text()
     bad.write_text(text + "\nseed: 1\n")  # a key given twice
@@ -84,19 +92,26 @@ def measure(tree: Path, label: str, work: Path, main_samples: int, quick: bool) 
         out[f"quickstart_{phase}_timings"] = timings
     if quick:
         return out
+    return _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out)
+
+
+def _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out) -> dict:
     main = work / f"main_{label}"
     sets = ["--set", f"samples={main_samples}"]
-    t_run, rc, err = _run(tree, ["run", str(camp / "paper_dispersion.yaml"), "--out", str(main),
-                                 "--quiet", *sets], env, work)
-    assert rc == 0, err
-    t_rep, rc, err = _run(tree, ["report", str(main), "--dgsm", "64"], env, work)
-    assert rc == 0, err
-    t_chk, rc, err = _run(tree, ["check", str(main), "--bounds",
-                                 str(camp / "bounds" / "paper.yaml")], env, work)
-    out.update(main_run_s=t_run, main_report_s=t_rep, main_check_s=t_chk, main_check_rc=rc,
-               main_total_s=t_run + t_rep + t_chk, main_samples=main_samples,
-               main_timings=json.loads((main / "manifest.json").read_text()).get("timings"),
-               main_stats=_stats(main))
+    for prefix in ("main", "main_warm") if main_warm else ("main",):
+        t_run, rc, err = _run(tree, ["run", str(camp / "paper_dispersion.yaml"), "--out",
+                                     str(main), "--quiet", "--force", *sets], env, work)
+        assert rc == 0, err
+        t_rep, rc, err = _run(tree, ["report", str(main), *report_args], env, work)
+        assert rc == 0, err
+        t_chk, rc, err = _run(tree, ["check", str(main), "--bounds",
+                                     str(camp / "bounds" / "paper.yaml")], env, work)
+        out.update({f"{prefix}_run_s": t_run, f"{prefix}_report_s": t_rep,
+                    f"{prefix}_check_s": t_chk, f"{prefix}_check_rc": rc,
+                    f"{prefix}_total_s": t_run + t_rep + t_chk,
+                    f"{prefix}_timings": json.loads((main / "manifest.json").read_text())
+                    .get("timings"), f"{prefix}_stats": _stats(main)})
+    out["main_samples"] = main_samples
     return out
 
 
@@ -104,21 +119,27 @@ def _fmt(x) -> str:
     return f"{x:.1f}" if isinstance(x, float) else str(x)
 
 
-def table(base: dict, new: dict, quick: bool) -> str:
-    rows = [("`marv --help`", "help_s"), ("validation error (exit 2)", "validation_error_s"),
-            ("quickstart, cold (empty cache)", "quickstart_cold_s"),
-            ("quickstart, warm (second run)", "quickstart_warm_s")]
+def table(base: dict, new: dict, quick: bool, report: str = "--dgsm 64") -> str:
+    main_only = "help_s" not in new
+    rows = [] if main_only else [
+        ("`marv --help`", "help_s"), ("validation error (exit 2)", "validation_error_s"),
+        ("quickstart, cold (empty cache)", "quickstart_cold_s"),
+        ("quickstart, warm (second run)", "quickstart_warm_s")]
     if not quick:
-        rows += [("main job: `marv run`", "main_run_s"), ("main job: `marv report --dgsm 64`",
-                                                         "main_report_s"),
-                 ("main job: `marv check`", "main_check_s"), ("main job, end to end",
-                                                              "main_total_s")]
+        for prefix, phase in (("main", "cold"), ("main_warm", "warm")):
+            if f"{prefix}_run_s" not in new:
+                continue
+            rows += [(f"main job ({phase}): `marv run`", f"{prefix}_run_s"),
+                     (f"main job ({phase}): `marv report {report}`".replace(" `", "`"),
+                      f"{prefix}_report_s"),
+                     (f"main job ({phase}): `marv check`", f"{prefix}_check_s"),
+                     (f"main job ({phase}), end to end", f"{prefix}_total_s")]
     lines = ["| what (wall s, interpreter start included) | before | after | speed-up |",
              "|---|---|---|---|"]
     for name, key in rows:
         b, n = base[key], new[key]
         lines.append(f"| {name} | {b:.1f} | {n:.1f} | {b / n:.2f}× |")
-    for label, d in (("before", base), ("after", new)):
+    for label, d in (("before", base), ("after", new)) if not main_only else ():
         for phase in ("cold", "warm"):
             t = d[f"quickstart_{phase}_timings"]
             lines.append("")
@@ -140,6 +161,15 @@ def main(argv=None) -> int:
     ap.add_argument("--main-samples", type=int, default=10_000)
     ap.add_argument("--quick", action="store_true", help="the command line and quickstart only")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--campaigns", choices=("self", "baseline", "own"), default="self",
+                    help="whose campaign files both trees run: this tree's, the baseline's "
+                         "(like for like on its main job), or each tree its own (as shipped)")
+    ap.add_argument("--report-args", default="--dgsm 64",
+                    help="the main job's report flags ('' = the README's command 1)")
+    ap.add_argument("--main-warm", action="store_true",
+                    help="the main job a second time on the same cache (warm)")
+    ap.add_argument("--main-only", action="store_true", help="skip the command line, quickstart")
+    ap.add_argument("--json", help="write the raw times here (with --no-write too)")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="marv_tta_"))
     base_tree = work / "baseline"
@@ -147,9 +177,14 @@ def main(argv=None) -> int:
                     args.baseline], check=True, capture_output=True)
     t0 = time.time()
     load0 = os.getloadavg()
+    camps = {"self": (None, None), "baseline": (base_tree / "campaigns",) * 2,
+             "own": (base_tree / "campaigns", None)}[args.campaigns]
+    opts = {"report_args": tuple(args.report_args.split()), "main_warm": args.main_warm,
+            "main_only": args.main_only}
     try:
-        base = measure(base_tree, "before", work, args.main_samples, args.quick)
-        new = measure(ROOT, "after", work, args.main_samples, args.quick)
+        base = measure(base_tree, "before", work, args.main_samples, args.quick, camps[0],
+                       **opts)
+        new = measure(ROOT, "after", work, args.main_samples, args.quick, camps[1], **opts)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],
                        capture_output=True)
@@ -160,11 +195,15 @@ def main(argv=None) -> int:
             f"{dt.date.today().isoformat()}, {platform.processor() or platform.machine()}, "
             f"{os.cpu_count()} cores, in {time.time() - t0:.0f} s; load average at start "
             f"{[round(x, 2) for x in load0]}, at end {[round(x, 2) for x in load1]}. "
-            f"*Before*: {args.baseline}; *after*: this tree ({head} + working tree). The same "
-            f"campaign files; a fresh cache folder for each tree. Main job: "
-            f"{args.main_samples} samples.\n\n{table(base, new, args.quick)}\n{MARK}\n")
+            f"*Before*: {args.baseline}; *after*: this tree ({head} + working tree). Campaign "
+            f"files: {args.campaigns}; a fresh cache folder for each tree. Main job: "
+            f"{args.main_samples} samples.\n\n"
+            f"{table(base, new, args.quick, args.report_args)}\n{MARK}\n")
     print(text)
     (work / "raw.json").write_text(json.dumps({"before": base, "after": new}, indent=1))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"before": base, "after": new, "args": vars(args)},
+                                              indent=1, default=str))
     if not args.no_write:
         path = ROOT / "benchmarks" / "RESULTS.md"
         old = path.read_text()

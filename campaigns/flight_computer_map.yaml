@@ -3,7 +3,7 @@
 # realistic world iv-c, docs/findings.md). The sensors are perfect here: this map isolates the
 # sampling, the hold and the transport delay (docs/model.md §7a).
 #
-# Grid: controller.rate_hz 500/250/100/50 Hz (periods of 2, 4, 10 and 20 steps of 1 ms) ×
+# Grid: controller.rate_hz 500/250/100/50 Hz (periods of 1, 2, 5 and 10 steps of 2 ms) ×
 # controller.delay_s 0/2/4/10/20 ms: the diagonal is one frame of delay at each rate. A cell's
 # repeats are samples i ≡ cell (mod 20) (sampling.py: the grid sampler).
 #
@@ -29,7 +29,7 @@ command:
   trigger: dynamic_pressure
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
-sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+sim: {duration_s: 18.0, dt_s: 0.002, save_every: 10}
 wind: {model: layered, scale: 1.0, correlation_length_m: 5000.0, direction_std_deg: 30.0,
        knot_spacing_m: 1000.0}
 atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}

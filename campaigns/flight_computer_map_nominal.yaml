@@ -23,7 +23,7 @@ command:
   trigger: dynamic_pressure
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
-sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+sim: {duration_s: 18.0, dt_s: 0.002, save_every: 10}
 dispersions:
   - {path: controller.rate_hz, dist: grid, values: [500.0, 250.0, 100.0, 50.0]}
   - {path: controller.delay_s, dist: grid, values: [0.0, 0.002, 0.004, 0.01, 0.02]}

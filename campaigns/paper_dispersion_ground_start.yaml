@@ -24,7 +24,7 @@ command:
   trigger: dynamic_pressure
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
-sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+sim: {duration_s: 18.0, dt_s: 0.002, save_every: 10}
 dispersions:
   - {path: aero.cx0, dist: relative, pct: 30}
   - {path: aero.cx_alpha2, dist: relative, pct: 30}

@@ -36,7 +36,7 @@ command:
   trigger: dynamic_pressure
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
-sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+sim: {duration_s: 18.0, dt_s: 0.002, save_every: 10}
 dispersions:
   - group: aero_all
     paths: [aero.cx0, aero.cx_alpha2, aero.cx_beta2, aero.cy_alpha, aero.cz_beta, aero.mx_beta,

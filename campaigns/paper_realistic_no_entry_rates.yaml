@@ -23,7 +23,7 @@ command:
   trigger: dynamic_pressure
   trigger_q_pa: 200000.0
 actuator: {omega_a: 300.0, zeta_a: 0.7, rate_max_mps: 2.0, r_max_m: 0.5, r_stop_m: 0.55}
-sim: {duration_s: 18.0, dt_s: 0.001, save_every: 10}
+sim: {duration_s: 18.0, dt_s: 0.002, save_every: 10}
 wind: {model: layered, scale: 1.0, correlation_length_m: 5000.0, direction_std_deg: 30.0,
        knot_spacing_m: 1000.0}
 atmosphere: {model: layered, layered_std: 0.02, correlation_length_m: 5000.0}

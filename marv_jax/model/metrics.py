@@ -17,6 +17,8 @@ a drawn wind profile.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -99,6 +101,11 @@ class Running:
     peak_force_n: jnp.ndarray
     peak_power_w: jnp.ndarray
     drive_count: jnp.ndarray
+    # the two samples before this one (rows: a step earlier, two steps earlier) of the
+    # signals whose maxima are refined by a parabola (PEAK_SIGNALS; NaN before there are any):
+    # |α|, |β|, q, |w_mean|², −h; and the mean wind (3,) a step earlier, for the wind at t_c
+    prev_peaks: jnp.ndarray
+    prev_wind_g_mps: jnp.ndarray
     # the user requirements' reductions (docs/model.md §10b): one (value, samples) pair per
     # requirement (:func:`init_requirements`); () without requirements, so no leaf is added
     user: tuple = ()
@@ -118,7 +125,63 @@ def init_running(dtype, requirements: tuple[Requirement, ...] = ()) -> Running:
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
                    prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
                    peak_force_n=z, peak_power_w=z, drive_count=z, handover_q_pa=nan,
-                   handover_roll_rate_radps=nan, user=init_requirements(requirements, dtype))
+                   handover_roll_rate_radps=nan,
+                   prev_peaks=jnp.full((2, len(PEAK_SIGNALS)), jnp.nan, dtype),
+                   prev_wind_g_mps=jnp.zeros((3,), dtype),
+                   user=init_requirements(requirements, dtype))
+
+
+# The signals that are not states, whose running maxima (a minimum: −h) a parabola through
+# three consecutive samples refines (:func:`parabola_peak`, docs/model.md §10).
+PEAK_SIGNALS = ("abs_alpha", "abs_beta", "q", "wind2", "neg_alt")
+
+
+def parabola_peak(y0, y1, y2):
+    """The vertex of the parabola through three equally spaced samples where the middle one is
+    a discrete maximum (y1 ≥ y0, y1 ≥ y2, curvature y0 − 2y1 + y2 < 0): y1 + (y0 − y2)²/(8(2y1 −
+    y0 − y2)), its abscissa within half a step of the middle sample; y1 otherwise (any shape,
+    element-wise; NaN inputs give y1). For a smooth signal its error is O(dt³) where the
+    sample's is O(dt²); at a corner (a tent y = A − s|t − t_k|, the linear knots of a layered
+    wind) it stays below the corner's value A."""
+    curv = y0 - 2.0 * y1 + y2
+    peak = (y1 >= y0) & (y1 >= y2) & (curv < 0)
+    safe = jnp.where(peak, curv, -1.0)
+    return jnp.where(peak, y1 - trig.materialize((y0 - y2) ** 2) / (8.0 * safe), y1)
+
+
+@pytree_dataclass
+class StepExtrema:
+    """The extrema over one step [t, t + dt] of the states the running metrics reduce, from the
+    step's dense output (integrate.hermite_extrema; docs/model.md §10), scalars: γ's least and
+    largest value (rad), and the largest |r| (m), |ṙ| (m/s) and |γ − γ̄| (rad; NaN: not taken
+    over the step, the reference not held in it); NaN where there is no state (the ideal
+    actuator's mass)."""
+
+    roll_lo_rad: jnp.ndarray
+    roll_hi_rad: jnp.ndarray
+    mass_m: jnp.ndarray
+    mass_rate_mps: jnp.ndarray
+    track_rad: jnp.ndarray
+
+
+def fold_step_extrema(m: Running, e: StepExtrema, roll_final_rad, sgn, after, active) -> Running:
+    """Fold a step's extrema ``e`` into the maxima (docs/model.md §10): the overshoot and the
+    tracking error where the step starts after the command (``after``), the mass's offset and
+    rate while the run is ``active`` (alive after the step). ``sgn``: the command's direction
+    (±1). NaN extrema leave their maxima as they were."""
+    def fold(old, new, on):
+        return jnp.where(on & ~jnp.isnan(new), jnp.maximum(old, new), old)
+
+    dev = jnp.maximum(sgn * (e.roll_lo_rad - roll_final_rad),
+                      sgn * (e.roll_hi_rad - roll_final_rad))
+    return _replace(m, max_dev_rad=fold(m.max_dev_rad, dev, after),
+                    max_track_err_rad=fold(m.max_track_err_rad, e.track_rad, after),
+                    peak_mass_m=fold(m.peak_mass_m, e.mass_m, active),
+                    peak_mass_rate_mps=fold(m.peak_mass_rate_mps, e.mass_rate_mps, active))
+
+
+def _replace(m: Running, **kw) -> Running:
+    return dataclasses.replace(m, **kw)
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
@@ -196,8 +259,23 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     cause = jnp.where(rate_onset, float(ONSET_CAUSES.index("rate_limit")),
                       float(ONSET_CAUSES.index("tracking")))
     latch = jnp.isnan(m.wind_cmd_mps) & (t_s >= t_cmd_s)
-    wx, wz = sig["mean_wind_x_mps"], sig["mean_wind_z_mps"]
-    wind2 = wx**2 + sig["mean_wind_y_mps"] ** 2 + wz**2
+    w_now = jnp.stack([sig["mean_wind_x_mps"], sig["mean_wind_y_mps"], sig["mean_wind_z_mps"]])
+    wind2 = jnp.sum(w_now**2)
+    # the mean wind at t_c: on the line through the sample a step ago and this one (t_c lies
+    # between them for a time trigger, up to a step before the earlier for a q or h trigger,
+    # whose t_c is known a sample late: extrapolated, fraction clipped to [−1, 1])
+    span_t = t_s - prev_t
+    lined = jnp.isfinite(prev_t) & (span_t > 0)
+    frac = jnp.where(lined, (jnp.where(latch, t_cmd_s, t_s) - jnp.where(lined, prev_t, t_s))
+                     / jnp.where(lined, span_t, 1.0), 1.0)
+    w_cmd = m.prev_wind_g_mps + trig.materialize(jnp.clip(frac, -1.0, 1.0)
+                                                 * (w_now - m.prev_wind_g_mps))
+    wx, wz = w_cmd[0], w_cmd[2]
+    # the signals that are not states: each sample, and the vertex of the parabola through the
+    # two before it and it (PEAK_SIGNALS), which lies within the last two steps
+    now = jnp.stack([jnp.abs(sig["alpha_rad"]), jnp.abs(sig["beta_rad"]), sig["q_pa"], wind2,
+                     -sig["alt_m"]])
+    peaks = jnp.fmax(now, parabola_peak(m.prev_peaks[1], m.prev_peaks[0], now))
 
     err = roll - roll_final_rad
     progress = sgn * (roll - roll0_rad)
@@ -230,18 +308,19 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
                                m.peak_mass_rate_mps),
         sat_count=upd(m.sat_count + sig["at_position_limit"], m.sat_count),
         rate_count=upd(m.rate_count + sig["at_rate_limit"], m.rate_count),
-        max_alpha_rad=upd(jnp.maximum(m.max_alpha_rad, jnp.abs(sig["alpha_rad"])), m.max_alpha_rad),
-        max_beta_rad=upd(jnp.maximum(m.max_beta_rad, jnp.abs(sig["beta_rad"])), m.max_beta_rad),
-        max_q_pa=upd(jnp.maximum(m.max_q_pa, sig["q_pa"]), m.max_q_pa),
-        min_alt_m=upd(jnp.minimum(m.min_alt_m, sig["alt_m"]), m.min_alt_m),
+        max_alpha_rad=upd(jnp.maximum(m.max_alpha_rad, peaks[0]), m.max_alpha_rad),
+        max_beta_rad=upd(jnp.maximum(m.max_beta_rad, peaks[1]), m.max_beta_rad),
+        max_q_pa=upd(jnp.maximum(m.max_q_pa, peaks[2]), m.max_q_pa),
+        min_alt_m=upd(jnp.minimum(m.min_alt_m, -peaks[4]), m.min_alt_m),
         t_beyond_s=upd(t_beyond, m.t_beyond_s),
         t_rate_s=upd(t_rate, m.t_rate_s),
         onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
         onset_cause=upd(jnp.where(first, cause, m.onset_cause), m.onset_cause),
-        max_wind2_m2ps2=upd(jnp.maximum(m.max_wind2_m2ps2, wind2), m.max_wind2_m2ps2),
+        max_wind2_m2ps2=upd(jnp.maximum(m.max_wind2_m2ps2, peaks[3]), m.max_wind2_m2ps2),
         wind_cmd_x_mps=upd(jnp.where(latch, wx, m.wind_cmd_x_mps), m.wind_cmd_x_mps),
         wind_cmd_z_mps=upd(jnp.where(latch, wz, m.wind_cmd_z_mps), m.wind_cmd_z_mps),
-        wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(wind2), m.wind_cmd_mps), m.wind_cmd_mps),
+        wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(jnp.sum(w_cmd**2)), m.wind_cmd_mps),
+                         m.wind_cmd_mps),
         prev_t_s=upd(t_s, m.prev_t_s),
         prev_roll_rad=upd(roll, m.prev_roll_rad),
         prev_track_rad=upd(track_signed, m.prev_track_rad),
@@ -253,6 +332,8 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         peak_force_n=upd(jnp.maximum(m.peak_force_n, sig["mass_force_n"]), m.peak_force_n),
         peak_power_w=upd(jnp.maximum(m.peak_power_w, sig["mass_power_w"]), m.peak_power_w),
         drive_count=upd(m.drive_count + sig["at_drive_limit"], m.drive_count),
+        prev_peaks=upd(jnp.stack([now, m.prev_peaks[0]]), m.prev_peaks),
+        prev_wind_g_mps=upd(w_now, m.prev_wind_g_mps),
         user=m.user,
     )
 
@@ -450,11 +531,29 @@ def _crossing_np(t0, y0, t1, y1, level) -> float:
     return float(t0 + min(max((level - y0) / (y1 - y0), 0.0), 1.0) * (t1 - t0))
 
 
-def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s):
+def _hermite_max(t, y, dydt) -> float:
+    """The largest value of scipy's piecewise cubic Hermite interpolant through the samples
+    (t, y) with slopes ``dydt``: at a sample or at a root of its derivative (numpy)."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    if t.size < 2:
+        return float(np.max(y)) if y.size else np.nan
+    spline = CubicHermiteSpline(t, y, dydt)
+    roots = spline.derivative().roots(extrapolate=False)
+    roots = roots[np.isfinite(roots)]
+    return float(max(np.max(y), np.max(spline(roots)) if roots.size else -np.inf))
+
+
+def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_rad, t_end_s,
+                 roll_rate_radps=None):
     """The roll metrics of docs/model.md §10 from a saved history (numpy; an independent check).
 
     Uses every sample of the history (save every step to compare with the online metrics); the
-    crossing times are interpolated between a sample and the one before it, as online.
+    crossing times are interpolated between a sample and the one before it, as online. With
+    ``roll_rate_radps`` (the Euler roll rate at each sample) the overshoot is the maximum of
+    scipy's ``CubicHermiteSpline`` through the samples after t_c, the online dense output's
+    twin (whose slope at a step's end is the RK4's k₄, not the rate at the next sample: they
+    differ by the local error); without it, the largest sample.
     """
     t = np.asarray(t_s)
     roll = np.asarray(roll_rad)
@@ -464,6 +563,8 @@ def from_history(t_s, roll_rad, roll_ref_rad, *, t_cmd_s, roll0_rad, roll_final_
     err = roll - roll_final_rad
     ea = err[after]
     dev = np.max(sgn * ea) if ea.size else np.nan
+    if roll_rate_radps is not None and ea.size:
+        dev = _hermite_max(t[after], sgn * ea, sgn * np.asarray(roll_rate_radps)[after])
     overshoot = max(0.0, dev)
     progress = sgn * (roll - roll0_rad)
     idx = np.nonzero(after)[0]

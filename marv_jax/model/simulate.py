@@ -64,7 +64,7 @@ from marv_jax.model.types import (
 )
 from marv_jax.model.vehicle import trim_alpha_rad
 from marv_jax.numerics import trig
-from marv_jax.numerics.integrate import integrate
+from marv_jax.numerics.integrate import hermite_extrema, integrate
 from marv_jax.numerics.tree import pytree_dataclass
 
 _CAPTURE_GRID = 2.0**16  # ω_cap is rounded down to a multiple of 1/_CAPTURE_GRID rad/s
@@ -906,10 +906,53 @@ def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
     return jnp.asarray(t_s)
 
 
-def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
+def dense_states(x: State):
+    """The state components whose extrema the metrics take over each step (docs/model.md §10):
+    (γ, r, ṙ) — the roll, the mass's z offset and rate (scalars); of a derivative, theirs. What
+    ``integrate(dense=...)`` selects from the step's first and last stage derivatives."""
+    return x.euler_rad[2], x.mass_pos_m[1], x.mass_vel_mps[1]
+
+
+def step_extrema(p: Params, x: State, x_next: State, sig: dict, dense) -> metrics.StepExtrema:
+    """The extrema over the step [t, t + dt] of the states the metrics reduce (docs/model.md
+    §10), from its dense output (integrate.hermite_extrema on x, x_next and the first and last
+    stages' derivatives of :func:`dense_states`, ``dense`` = (k_1's, k_4's)): the roll γ, the
+    mass's offset r and rate ṙ (NaN for the ideal actuator: no mass state), and |γ − γ̄| where
+    the reference is held over the step (the sampled flight computer's; NaN otherwise: the
+    continuous law's γ̄ is no single state, and its sampled maximum is within 10⁻⁴° of the
+    0.5 ms one at 2 ms)."""
+    # the three at once, element-wise on (3,) stacks: one set of fusions, not three
+    y0, y1, f0, f1 = (jnp.stack(v) for v in (dense_states(x), dense_states(x_next), *dense))
+    lows, highs = hermite_extrema(y0, y1, f0, f1, p.dt_s)
+    lo, hi = lows[0], highs[0]
+    nan = jnp.full_like(lo, jnp.nan)
+    mass = rate = nan
+    if not p.actuator.ideal:
+        mass, rate = jnp.maximum(-lows[1], highs[1]), jnp.maximum(-lows[2], highs[2])
+    track = nan
+    if p.env.sampled:
+        ref = sig["roll_ref_rad"]
+        track = jnp.maximum(hi - ref, ref - lo)
+    return metrics.StepExtrema(roll_lo_rad=lo, roll_hi_rad=hi, mass_m=mass, mass_rate_mps=rate,
+                               track_rad=track)
+
+
+def gust_lead_m(x: State, sig: dict, t_next_s, t_gust_s, begun):
+    """The distance flown through the mean air between the gust's onset ``t_gust_s`` and the
+    boundary ``t_next_s`` from which the gust acts (docs/model.md §3c), m, where it ``begun``
+    at that boundary (else 0): |v_g − w_mean|·(t_next − t_onset), at the step's start. The gust
+    then joins its line s(t) at the boundary instead of starting up to two steps late: an O(dt²)
+    error where the latched onset was O(dt)."""
+    w_mean = jnp.stack([sig["mean_wind_x_mps"], sig["mean_wind_y_mps"], sig["mean_wind_z_mps"]])
+    speed = jnp.sqrt(jnp.sum((x.vel_g_mps - w_mean) ** 2))
+    return jnp.where(begun, speed * (t_next_s - jnp.where(begun, t_gust_s, t_next_s)), 0.0)
+
+
+def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, dense=None):
     """Metrics at t, the command-trigger (interpolated: :func:`trigger_time_s`) and gust-onset
     latches, the next step's turbulence noise, failure checks on the new state (terminal ones
-    freeze it)."""
+    freeze it); with ``dense`` (the step's (k_1, k_4), integrate's ``dense``) the maxima over the
+    step's dense output too (:func:`step_extrema`), where the run is still alive after it."""
     prev = d.running  # the sample before t (for the interpolated trigger time)
     d = update_running(p, d, sig, t_s)
     t_next = t_s + p.dt_s
@@ -920,9 +963,15 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
         d = _update_requirements(p, d, sig, t_s, t_cmd, starts_step=True)
     t_gust = d.t_gust_s
     if gust_on(p) and p.gust.onset == GustOnset.ALTITUDE:
+        # the onset where the line through the previous sample and this one crosses h_onset
         reached = sig["alt_m"] <= p.gust.onset_alt_m
-        t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_next, t_gust)
+        t_on = metrics.crossing_time_s(prev.prev_t_s, -prev.prev_alt_m, t_s, -sig["alt_m"],
+                                       -p.gust.onset_alt_m)
+        t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_on, t_gust)
     gust_active = t_next >= t_gust
+    if gust_on(p):
+        x_next = dataclasses.replace(x_next, gust_dist_m=x_next.gust_dist_m + gust_lead_m(
+            x, sig, t_next, t_gust, gust_active & ~d.gust_active))
     noise = d.turb_noise
     if turbulence_on(p):
         noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),
@@ -958,6 +1007,12 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s):
     status_t = jnp.where(first, t_next, d.status_t_s)
     alive = d.alive & ~fatal
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
+    if dense is not None:
+        delta = final_value_rad(p.command) - p.initial.roll_rad
+        running = metrics.fold_step_extrema(
+            d.running, step_extrema(p, x, x_next, sig, dense), final_value_rad(p.command),
+            jnp.where(delta >= 0, 1.0, -1.0), alive & (t_s >= t_cmd), alive)
+        d = dataclasses.replace(d, running=running)
     d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
                                 turb_noise=noise, alive=alive, status=status,
                                 status_t_s=status_t, sensor_noise=sensor_noise,
@@ -1011,7 +1066,7 @@ def run(p: Params, *, save_every: int = 0, dtype: Any = jnp.float64,
                                          n_steps=p.n_steps, save_every=save_every,
                                          stage_unroll=stage_unroll, pre=pre_step,
                                          done=_finished if early_exit else None,
-                                         done_axis=batch_axis)
+                                         done_axis=batch_axis, dense=dense_states)
     t_end = p.n_steps * p.dt_s
     d_f = update_running(p, d_f, out_f, jnp.asarray(t_end, dtype))
     if p.requirements:

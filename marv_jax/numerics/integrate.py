@@ -54,11 +54,16 @@ def _axpy(x, k, h):
     return jax.tree_util.tree_map(lambda xi, ki: xi + h * ki, x, k)
 
 
-def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: int = 1):
+def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: int = 1,
+             dense: Callable | None = None):
     """One classical Runge–Kutta 4 step of ``f`` from (x, t) to t + dt.
 
     Stage i evaluates k_i = f(x + c_i dt k_{i−1}, t + c_i dt); x_next = x + dt Σ b_i k_i.
-    Returns (x_next, out) with ``out`` the signals of the first stage (at t, x).
+    Returns (x_next, out) with ``out`` the signals of the first stage (at t, x); with ``dense``
+    (a function of a derivative shaped like ``x``, selecting the parts wanted) (x_next, out,
+    (dense(k_1), dense(k_4))): the first and last stages' derivatives, which with x and x_next
+    make the step's dense output (:func:`hermite_extrema`). Only the selection leaves the
+    stages' loop: k_4 is its final carry, k_1's selection its only stacked output.
     """
     dtype = jnp.result_type(dt)
     nodes = jnp.asarray(_RK4_NODES, dtype)
@@ -73,8 +78,55 @@ def rk4_step(f: Callable, p: Any, x: Any, t, dt, c: Any = None, stage_unroll: in
     # k_prev of stage 1 is multiplied by c_1 = 0: x serves (not zeros) because it is batched like
     # the state under vmap, so JAX batches the stage body once instead of twice (its carry
     # fixpoint), which cut the campaign kernel's tracing time.
-    (_, x_next), outs = lax.scan(stage, (x, x), (nodes, weights), unroll=stage_unroll)
-    return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
+    if dense is None:
+        (_, x_next), outs = lax.scan(stage, (x, x), (nodes, weights), unroll=stage_unroll)
+        return x_next, jax.tree_util.tree_map(lambda o: o[0], outs)
+
+    def stage_k(carry, coef):
+        carry, out = stage(carry, coef)
+        return carry, (out, dense(carry[0]))
+
+    (k_last, x_next), (outs, ks) = lax.scan(stage_k, (x, x), (nodes, weights),
+                                            unroll=stage_unroll)
+    first = jax.tree_util.tree_map(lambda k: k[0], ks)
+    return x_next, jax.tree_util.tree_map(lambda o: o[0], outs), (first, dense(k_last))
+
+
+def hermite_extrema(y0, y1, f0, f1, h):
+    """The least and the largest value over the step of the cubic Hermite interpolant through
+    (0, y0) and (h, y1) with slopes f0 and f1 (scalars, y's unit; h in s): RK4's dense output
+    of a state component when f0 = k_1 and f1 = k_4 (its continuous extension of order 3,
+    b_1(θ) = θ − 3θ²/2 + 2θ³/3, b_2 = b_3 = θ² − 2θ³/3, b_4 = −θ²/2 + 2θ³/3, is exactly this
+    interpolant; Hairer, Nørsett & Wanner, *Solving ODEs I*, §II.6).
+
+    y(θ) = y0 + c₁θ + c₂θ² + c₃θ³ on θ ∈ [0, 1], c₁ = h f0, c₂ = 3Δ − h(2f0 + f1),
+    c₃ = h(f0 + f1) − 2Δ, Δ = y1 − y0. Its extrema are at the ends or at the roots of
+    y'(θ) = 3c₃θ² + 2c₂θ + c₁, taken in the cancellation-free form (q = −(c₂ + sgn(c₂)√D),
+    θ = q/(3c₃) and c₁/q, D = c₂² − 3c₁c₃; c₃ = 0 gives −c₁/(2c₂) through the second). Each root
+    is clipped to [0, 1] (a root outside, or none when D < 0, is replaced by a point inside),
+    so the result is the interpolant's value at four points of the step: never beyond its true
+    extrema, and equal to them. No branch: the products are materialised
+    (``trig.materialize``) so that the sweep and the history programs round alike.
+    """
+    m = trig.materialize
+    y0, y1, f0, f1 = (m(jnp.asarray(v)) for v in (y0, y1, f0, f1))
+    dy = y1 - y0
+    c1 = m(h * f0)
+    c2 = 3.0 * dy - m(h * (2.0 * f0 + f1))
+    c3 = m(h * (f0 + f1)) - 2.0 * dy
+    disc = m(c2 * c2) - m(3.0 * c1 * c3)
+    q = -(c2 + jnp.where(c2 >= 0, 1.0, -1.0) * jnp.sqrt(jnp.maximum(disc, 0.0)))
+    th1 = jnp.where(c3 != 0, q / jnp.where(c3 != 0, 3.0 * c3, 1.0), 0.0)
+    th2 = jnp.where(q != 0, c1 / jnp.where(q != 0, q, 1.0), 0.0)
+
+    def at(theta):
+        theta = jnp.clip(jnp.where(jnp.isfinite(theta), theta, 0.0), 0.0, 1.0)
+        return y0 + m(theta * (c1 + m(theta * (c2 + m(theta * c3)))))
+
+    v1, v2 = at(th1), at(th2)
+    lo = jnp.minimum(jnp.minimum(y0, y1), jnp.minimum(v1, v2))
+    hi = jnp.maximum(jnp.maximum(y0, y1), jnp.maximum(v1, v2))
+    return lo, hi
 
 
 def _batched_like(p: Any, tree: Any) -> Any:
@@ -136,7 +188,7 @@ def assembler(x: Any) -> Callable[[tuple], Any]:
 def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, dt: float,
               n_steps: int, save_every: int = 0, unroll: int = 1, stage_unroll: int = 1,
               remat: bool = False, pre: Callable | None = None, done: Callable | None = None,
-              done_axis: str | None = None):
+              done_axis: str | None = None, dense: Callable | None = None):
     """Integrate ``n_steps`` fixed RK4 steps of size ``dt`` from t = 0.
 
     ``n_steps``, ``dt``, ``save_every``, ``unroll`` and ``stage_unroll`` are static. Time is
@@ -149,6 +201,11 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
     ``pre(p, x, c, t) -> (x, c)``, when given, runs at the start of every step, inside the scan
     (e.g. a discrete update at t = 0 that must be compiled as part of the loop body: code before
     the scan is fused with its surroundings, differently in the sweep and history programs).
+
+    ``dense(k) -> selection``, when given: ``post`` is called with the keyword
+    ``dense=(dense(k_1), dense(k_4))``, the selection from the step's first and last stage
+    derivatives (``k`` shaped like the state; :func:`rk4_step`), for extrema taken over the
+    step's dense output (:func:`hermite_extrema`) rather than at its ends.
 
     ``done(c) -> bool``, when given (and no history is asked for), ends the run early: the steps
     become a ``lax.while_loop`` over blocks of :func:`exit_block` steps that stops once ``done``
@@ -179,10 +236,17 @@ def integrate(f: Callable, post: Callable | None, p: Any, x0: Any, c0: Any, *, d
         if pre is not None:
             x_pre, c = pre(p, assemble(xs), c, t)
             xs = components(x_pre)
-        xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
-        if post is not None:
+        if dense is not None and post is not None:
+            xs_next, out, ks = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll,
+                                        dense=lambda k: dense(assemble(k)))
+            x_next, c = post(p, assemble(xs), assemble(xs_next), out, c, t, dense=ks)
+            xs_next = components(x_next)
+        elif post is not None:
+            xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
             x_next, c = post(p, assemble(xs), assemble(xs_next), out, c, t)
             xs_next = components(x_next)
+        else:
+            xs_next, out = rk4_step(f_comp, p, xs, t, dt_arr, c, stage_unroll)
         return xs_next, c, out
 
     xs0, c0 = _batched_like(p, (components(x0), c0))

@@ -19,17 +19,18 @@ them, ``none`` reports a metric without checking it) and why:
 * angles (``steady_state_error_deg``, ``final_error_deg``, ``max_tracking_error_deg``,
   ``max_alpha_deg``, ``max_beta_deg``) 0.01°;
 * ``peak_mass_offset_m`` 1 mm (the gates sit at 0.3 m); ``peak_mass_rate_mps`` 0.05 m/s
-  (2.5 % of the 2 m/s rate limit): a maximum sampled at the step boundaries of a signal the
-  300 rad/s servo makes fast, so its sampling error is ⅛ dt² |r⃛| (measured on 64 quickstart
-  samples: 0.018 m/s between 1 and 0.5 ms, 0.08 at 2 ms, 0.35 at 4 ms);
+  (2.5 % of the 2 m/s rate limit): the maximum over each step's dense output of a signal the
+  300 rad/s servo makes fast and the rate limit's clip makes kinked (docs/model.md §10; sampled
+  at the step boundaries it was off by 0.08 m/s at 2 ms, with the dense output by 0.015 m/s on
+  128 samples of the main job);
 * ``saturation_time_s``, ``rate_limit_time_s`` 10 ms: step counts × dt, quantised at each
   episode's two edges (2 × 4 ms, plus margin);
 * ``max_q_pa`` 100 Pa (0.05 % of the 200 kPa trigger), ``min_alt_m`` 1 m;
 * the air met, inputs of the sensitivity ranking rather than results: ``max_wind_mps``
-  0.05 m/s (a 1 − cosine gust of 21–210 ms sampled at its peak, its altitude onset latched on
-  the step grid), ``wind_at_command_mps`` 0.1 m/s and ``wind_dir_at_command_deg`` 0.5° (read at
-  the first step boundary after t_c, 1–2 dt late, in shear of up to ≈ 40 m/s per s of flight;
-  measured on quickstart at 1 against 0.5 ms: 0.02 m/s, 0.04 m/s, 0.06°);
+  0.05 m/s (its maximum often sits on a knot of the layered profile, a corner that converges as
+  O(dt) in shear of up to ≈ 40 m/s per s of flight: 0.02 m/s at 1 ms, 0.03 at 2 ms on the main
+  job), ``wind_at_command_mps`` 0.1 m/s and ``wind_dir_at_command_deg`` 0.5° (interpolated to
+  t_c; read at the first step boundary after it, they were off by 0.04 m/s and 0.06° at 1 ms);
 * ``status_mismatches`` 0 and ``failure_difference`` 0: every sample has the same status at
   every step, and so the same failure count.
 
@@ -210,7 +211,7 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
     finest = dts[0]
     c0 = variants[finest]
     comparisons = {repr(dt): compare_rows(rows[finest], rows[dt], tol) for dt in dts[1:]}
-    return {
+    res = {
         "campaign": str(path), "name": c0.name, "samples": samples, "seed": c0.seed,
         "sampler": c0.sampler, "overrides": list(overrides or []), "dts": dts,
         "reference_dt": finest, "tolerance": tol,
@@ -219,6 +220,35 @@ def run_converge(path: str | Path, dts: list[float], samples: int, *,
         "comparisons": comparisons,
         "ok": not any(cmp["broken"] for cmp in comparisons.values()),
     }
+    res["largest_passing_dt"] = largest_passing_dt(res)
+    return res
+
+
+def largest_passing_dt(res: dict) -> float:
+    """The largest step of a study whose comparison with the finest holds every tolerance,
+    every step between them holding them too (s); the finest itself when the next one fails.
+    What a campaign's ``sim.dt_s`` should be (benchmarks/step_choice.py)."""
+    best = res["dts"][0]
+    for dt in res["dts"][1:]:
+        if res["comparisons"][repr(dt)]["broken"]:
+            break
+        best = dt
+    return best
+
+
+def accepted_dts(path: str | Path, candidates, overrides: list[str] | None = None) -> list[float]:
+    """The steps of ``candidates`` (s) that the campaign at ``path`` accepts: those dividing its
+    duration, ticks and the flight computer's period into whole steps (config.load_campaign)."""
+    from marv_jax.scenario import config
+
+    out = []
+    for dt in sorted(candidates):
+        try:
+            config.load_campaign(path, list(overrides or []) + [f"sim.dt_s={dt!r}"])
+        except ConfigError:
+            continue
+        out.append(dt)
+    return out
 
 
 def _fmt(v) -> str:
@@ -238,7 +268,8 @@ def markdown(res: dict) -> str:
             f"Campaign `{res['campaign']}`" + (f", overrides {res['overrides']}"
                                                if res["overrides"] else "") + ". Largest "
             "|difference| against the finest step over the samples `ok` at both steps "
-            f"(docs/model.md §10). Verdict: **{'pass' if res['ok'] else 'FAIL'}**.", ""]
+            f"(docs/model.md §10). Verdict: **{'pass' if res['ok'] else 'FAIL'}**. Largest "
+            f"step holding every tolerance: **{largest_passing_dt(res):g} s**.", ""]
     cols = " | ".join(f"dt = {float(d):g} s" for d in dts)
     lines = [f"| metric | tolerance | {cols} |", "|---|---|" + "---|" * len(dts)]
     for m in COMPARED:

@@ -205,10 +205,14 @@ def test_a_grid_problem_runs_its_cells(tmp_path):
 # packages and the moved modules — with the same code as below: they are pinned so that a
 # refactor that moves a row or a history by one bit fails here. Re-pinned once, on purpose, when
 # the coning hand-over's body rates moved onto the closure grid (simulate.handover_body_rates:
-# the programs of one and two devices differed in their last bits), which moved every row.
-_QUICKSTART_ROWS = "ae15fd1409cbd730348dd2cb0b7071f6f8b4d5f8187377eac4946be84882f6f7"
-_QUICKSTART_HISTORY = "36697b278cb38f7b334372ddf5cbd7b2edb942f1f212de7995c6483394ea0912"
-_QUICKSTART_HASH = "1d3fc1c4318468769f0d340c63e97ff2aabadbcd4c2093087995f91376df5390"
+# the programs of one and two devices differed in their last bits), which moved every row;
+# and a second time when the maxima came from each step's dense output and the gust's altitude
+# onset was interpolated (docs/model.md §3c, §10; issue 30 item 2: with the gust off only the
+# nine maxima and wind-at-command columns moved, CHANGELOG 2026-12-24), and with them the
+# config hash when the quickstart's step became 2 ms (benchmarks/step_choice.py).
+_QUICKSTART_ROWS = "90d8807364e7e27f1a6a005b6f59abcbb69d76323adcd9d6a24f056a0f9d6765"
+_QUICKSTART_HISTORY = "cf8113947dd6ce17f2ef3203c85ff1fd1134df34590199033c7dd7c55d9a88a7"
+_QUICKSTART_HASH = "c9616ca6ad6dbd10fa75a7d556b6ca42210075d25bcba5226b841f4714882d7f"
 
 
 @pytest.mark.slow

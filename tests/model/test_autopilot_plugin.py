@@ -51,16 +51,21 @@ def _tiny_plugin(**changes):
 # The digests (support.rows_digest) of the quickstart's first 4 rows (full
 # flights) with each built-in kind but tlc (pinned there), computed on 2026-12-24 at 8b208be:
 # the commit before the protocol, whose if-chains the registry replaced. Pinned so that the
-# built-ins through the protocol stay bitwise the laws before it.
+# built-ins through the protocol stay bitwise the laws before it. Re-pinned once, on purpose
+# (2026-12-24, issue 30 item 2), when the maxima came from each step's dense output and the
+# gust's altitude onset was interpolated (docs/model.md §3c, §10): with the gust off, the rows
+# before and after that change differ in the nine maxima and wind-at-command columns only
+# (the new maxima ≥ the sampled ones), the other 51 columns bit for bit (CHANGELOG); and
+# again when the quickstart's step became 2 ms (benchmarks/step_choice.py).
 _BUILT_IN_ROWS = {
     "tlc_dob": (["controller.kind=tlc_dob"],
-                "8d591aa0d0c49d6825ff88d27d2a365211dd33fcae8bf6aeecfc66ada8f41d5c"),
+                "2b6c1921d214cb1a77a4e8579aad07476bcfe816133c4ff615556178bfba781a"),
     "tlc_tvb": (["controller.bandwidth=dynamic_pressure"],
-                "331f7748af30c61d1f23e1a2f9056671133a44173f2ed67985371cbcdf1b11d9"),
+                "69480ededd7a387db9587be9fa20955659ad9ba5cf8eab6866feced2540949c8"),
     "pd": (["controller.kind=pd"],
-           "0c047e1391e7a02aaec883e5fa852070d171e732a343dae310fcd244864521ba"),
+           "80e32c8a9c2595d92c90284161c252bf4d75a10a2cde0e068961706c301e2a27"),
     "pd_500hz": (["controller.kind=pd", "controller.rate_hz=500"],
-                 "6047be3e86422500c772725ed64f3dec373133e6b5f02d06226b85f28ba508db"),
+                 "2389b1d5ae975e09495f2a1853508513782f734ea6659ff929df7e035d1bc3db"),
 }
 
 

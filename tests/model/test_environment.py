@@ -516,6 +516,45 @@ def test_gust_distance_is_zero_at_a_time_onset(gust_flight):
     assert s[i0] < _GUST_DIST_TOL_M, s[i0 - 1: i0 + 2]
 
 
+_LEAD_TOL_M = 1e-9  # the lead against speed·(t − t_onset) recomputed here: float round-off
+
+
+def _first_active(states, sig, t):
+    """(index of the first boundary where s > 0, the mean-air speed at the step before it)."""
+    s = np.asarray(states.gust_dist_m).reshape(len(t))
+    k = int(np.argmax(s > 0))
+    w_mean = np.stack([sig[f"mean_wind_{a}_mps"] for a in "xyz"], axis=-1)
+    speed = np.linalg.norm(np.asarray(states.vel_g_mps)[k - 1] - w_mean[k - 1])
+    return k, s[k], speed
+
+
+def test_an_onset_between_steps_starts_the_gust_on_its_line(nominal_air):
+    """docs/model.md §3c: an onset between two step boundaries (a time onset 0.4 ms past a
+    step; an altitude onset crossed between two samples) starts s at the next boundary at
+    |v_g − w_mean|·(t − t_onset), the distance flown since the onset, not at 0 up to two steps
+    late. The altitude onset t_onset is recomputed here by linear interpolation of the recorded
+    altitudes."""
+    p = _params(NOMINAL, *_CROSSWIND, *_NOMINAL_EXTRAS, *_GUST, "gust.onset_time_s=0.2004")
+    _, _, (states, sig) = _flight(p)
+    t = np.arange(p.n_steps + 1) * p.dt_s
+    k, s_k, speed = _first_active(states, sig, t)
+    assert t[k] == pytest.approx(0.201, abs=1e-12)
+    assert s_k == pytest.approx(speed * (0.201 - 0.2004), abs=_LEAD_TOL_M)
+
+    h = np.asarray(_flight(_params(NOMINAL, *_CROSSWIND))[2][1]["alt_m"])
+    h_on = 0.5 * (h[300] + h[301]) + 0.123 * (h[301] - h[300])  # between samples 300 and 301
+    p = _params(NOMINAL, *_CROSSWIND, *_NOMINAL_EXTRAS, *_GUST, "gust.onset=altitude",
+                f"gust.onset_alt_m={float(h_on)!r}")
+    _, _, (states, sig) = _flight(p)
+    alt = np.asarray(sig["alt_m"])
+    j = int(np.argmax(alt <= h_on))  # the first sample at or below the onset altitude
+    t_on = t[j - 1] + (h_on - alt[j - 1]) / (alt[j] - alt[j - 1]) * p.dt_s
+    k, s_k, speed = _first_active(states, sig, t)
+    assert j == 301 and k == j + 1  # latched at the sample that shows it, acting from the next
+    assert t[j - 1] < t_on < t[j]
+    assert s_k == pytest.approx(speed * (t[k] - t_on), abs=_LEAD_TOL_M)
+
+
 # === 5. Dryden turbulence (§3d) ===================================================================
 def _dryden(omega, sigma, length, speed, component):
     """One-sided Dryden spectra in time (MIL-F-8785C, docs/model.md §3d), (m/s)²/(rad/s)."""

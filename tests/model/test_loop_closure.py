@@ -92,24 +92,29 @@ def test_zero_rate_steps_the_command_by_k2_times_the_roll_rate():
 
 # Rows of f2e564b (the engine before the loop closure existed), pinned bit for bit: with
 # ``zero_rate`` they must not move. Flights with entry body rates, so the closure matters.
+# Re-pinned once, on purpose (2026-12-24), when the maxima came to be taken over each step's
+# dense output (docs/model.md §10): the peak mass offset and rate, and the held-reference
+# tracking error of the sampled case, moved up by what lies between two samples; the settling
+# times (and the continuous laws' tracking errors) are still f2e564b's bit for bit, so the
+# flights themselves did not move.
 _F2E564B = {
     "continuous": (["initial.wx_dps=0.3", "initial.wy_dps=0.2", "initial.wz_dps=-0.1"],
-                   {"peak_mass_rate_mps": "0x1.eb9e2c653edabp+0",
+                   {"peak_mass_rate_mps": "0x1.ec524f7a48ac0p+0",
                     "max_tracking_error_deg": "0x1.bea448633b89bp-3",
                     "settling_time_s": "0x1.cc95648f2ec8ep+0",
-                    "peak_mass_offset_m": "0x1.cead159dc3407p-5"}),
+                    "peak_mass_offset_m": "0x1.cead300b964fep-5"}),
     "sampled_sensors": (["initial.wx_dps=0.3", "initial.wy_dps=0.2", "controller.rate_hz=250",
                          "controller.delay_s=0.002", "sensors.roll.noise_deg=0.001",
                          "sensors.rate_x.noise_dps=0.01", "sensors.roll.bias_deg=0.01"],
-                        {"peak_mass_rate_mps": "0x1.f44c69e0ab18ap+0",
-                         "max_tracking_error_deg": "0x1.0e18abf598692p-2",
+                        {"peak_mass_rate_mps": "0x1.f4ed95964316ep+0",
+                         "max_tracking_error_deg": "0x1.253727e019a44p-2",
                          "settling_time_s": "0x1.cdb298878bb66p+0",
-                         "peak_mass_offset_m": "0x1.e44bf20de78d0p-5"}),
+                         "peak_mass_offset_m": "0x1.e45067dd7995bp-5"}),
     "dob": (["initial.wx_dps=0.3", "controller.kind=tlc_dob"],
-            {"peak_mass_rate_mps": "0x1.e6db68f72e201p+0",
+            {"peak_mass_rate_mps": "0x1.ea60154838b1ap+0",
              "max_tracking_error_deg": "0x1.b931e875df4abp-3",
              "settling_time_s": "0x1.cc4c351fbf772p+0",
-             "peak_mass_offset_m": "0x1.c9706e9ba218dp-5"}),
+             "peak_mass_offset_m": "0x1.c9706f21e3e98p-5"}),
 }
 
 

@@ -112,17 +112,59 @@ def test_compare_rows_counts_differences_over_healthy_runs_and_status_changes():
                                             ("ok", "ok", "ok")), lenient)["broken"] == []
 
 
+def test_the_largest_passing_step_stops_at_the_first_broken_one():
+    def study(broken):
+        dts = [0.0005, 0.001, 0.002, 0.004]
+        return {"dts": dts, "comparisons": {repr(d): {"broken": b}
+                                            for d, b in zip(dts[1:], broken, strict=True)}}
+    assert converge.largest_passing_dt(study([[], [], []])) == 0.004
+    assert converge.largest_passing_dt(study([[], ["max_wind_mps"], []])) == 0.001
+    assert converge.largest_passing_dt(study([["onset_s"], [], []])) == 0.0005
+
+
+def test_accepted_steps_are_those_the_campaign_divides_into():
+    """The main job's 500 Hz computer and its 2 ms INS tick refuse a 4 ms step (exit 2 there);
+    the continuous world takes it."""
+    assert converge.accepted_dts(ROOT / "campaigns/paper_dispersion.yaml",
+                                 (0.0005, 0.001, 0.002, 0.004)) == [0.0005, 0.001, 0.002]
+    assert converge.accepted_dts(ROOT / "campaigns/paper_continuous.yaml",
+                                 (0.002, 0.004)) == [0.002, 0.004]
+
+
+_STEP_CHOICE = ROOT / "benchmarks" / "step_choice.json"
+
+
+def test_each_campaign_carries_the_step_converge_chose():
+    """Every campaign benchmarks/step_choice.py studied carries the step it chose (the largest
+    holding every tolerance against 0.5 ms), so a step is never set by hand past its evidence;
+    a campaign it could not study (a scenario file, no dispersions) keeps 1 ms."""
+    chosen = json.loads(_STEP_CHOICE.read_text())
+    for path in sorted((ROOT / "campaigns").glob("*.yaml")):
+        entry = chosen.get(str(path.relative_to(ROOT)))
+        want = entry["choice_dt"] if entry else 0.001
+        try:
+            dt = config.load_campaign(path).sim.dt_s
+        except config.ConfigError:  # a scenario file
+            dt = config.load_scenario(path).sim.dt_s
+        assert dt == want, path.name
+
+
 @pytest.mark.slow
-def test_default_step_agrees_with_half_of_it_on_the_realistic_world(tmp_path, capsys):
-    """The CI gate of the step: 16 quickstart samples (layered wind and density, a gust,
-    severe Dryden turbulence on its 4 ms tick, dispersed entry) at the campaigns' 1 ms and at
-    0.5 ms agree within converge.DEFAULT_TOLERANCE, statuses included."""
+def test_the_shipped_step_agrees_with_half_a_millisecond_on_the_realistic_world(tmp_path,
+                                                                                capsys):
+    """The CI gate of the step: 16 quickstart samples (the main job's physics: layered wind and
+    density, a gust, severe Dryden turbulence on its 4 ms tick, dispersed entry) at the step
+    the campaign ships and at 0.5 ms agree within converge.DEFAULT_TOLERANCE, statuses
+    included."""
+    dt = config.load_campaign(ROOT / "campaigns/quickstart.yaml").sim.dt_s
+    assert dt > 0.0005
     out = tmp_path / "conv"
     rc = cli.main(["converge", "campaigns/quickstart.yaml", "--samples", "16",
-                   "--dt", "0.0005,0.001", "--out", str(out), "--quiet"])
+                   "--dt", f"0.0005,{dt!r}", "--out", str(out), "--quiet"])
     res = json.loads((out / "converge.json").read_text())
-    cmp = res["comparisons"]["0.001"]
+    cmp = res["comparisons"][repr(dt)]
     assert rc == 0 and res["ok"], (cmp["broken"], capsys.readouterr().out)
     assert cmp["status_mismatches"] == 0 and cmp["healthy_in_both"] >= 12
     assert cmp["metrics"]["rise_time_s"]["compared"] == cmp["healthy_in_both"]
     assert "| `rise_time_s` | 0.001 |" in (out / "converge.md").read_text()
+    assert res["largest_passing_dt"] == dt

@@ -20,6 +20,14 @@ from marv_jax.studies import cases
 
 ROOT = Path(__file__).resolve().parents[2]
 _ONLINE_TOL = 1e-12  # online vs history metrics: the same samples, the same float64 arithmetic
+# The overshoot over the steps' dense output (docs/model.md §10) against scipy's Hermite spline
+# through the saved samples: the online slope at a step's end is RK4's k₄, the spline's the
+# roll rate at the next sample; they differ by the local error (≈ dt⁴|γ⁽⁵⁾|), so the peaks by
+# ≈ dt·that: 1e-9 points is six orders above the measured 4e-16.
+_DENSE_TOL_PCT = 1e-9
+# The dense output's peak above the largest sample: ⅛ dt²|γ̈| at most, |γ̈| ≲ 50 °/s² at the
+# nominal peak: 6e-6° = 1.6e-5 points of the 40° command (measured: 1.3e-8).
+_INTERSAMPLE_PCT = 2e-5
 _README_RTOL = 5e-4  # the README prints 4 significant digits
 _DT = 1e-3
 
@@ -42,9 +50,17 @@ def test_online_metrics_equal_history_metrics(nominal):
     assert status == columns.STATUS["ok"]
     h = metrics.from_history(t, sig["roll_rad"], sig["roll_ref_rad"], t_cmd_s=m["command_time_s"],
                              roll0_rad=0.0, roll_final_rad=float(final_value_rad(p.command)),
-                             t_end_s=p.n_steps * p.dt_s)
+                             t_end_s=p.n_steps * p.dt_s, roll_rate_radps=sig["roll_rate_radps"])
     for key, value in h.items():
-        assert m[key] == pytest.approx(value, abs=_ONLINE_TOL), key
+        tol = _DENSE_TOL_PCT if key == "overshoot_pct" else _ONLINE_TOL
+        if key == "overshoot_deg":
+            tol = _DENSE_TOL_PCT * 0.4  # 1 point of the 40° command is 0.4°
+        assert m[key] == pytest.approx(value, abs=tol), key
+    sampled = metrics.from_history(t, sig["roll_rad"], sig["roll_ref_rad"],
+                                   t_cmd_s=m["command_time_s"], roll0_rad=0.0,
+                                   roll_final_rad=float(final_value_rad(p.command)),
+                                   t_end_s=p.n_steps * p.dt_s)
+    assert 0 < m["overshoot_pct"] - sampled["overshoot_pct"] < _INTERSAMPLE_PCT
 
 
 def test_metrics_agree_with_python_control_step_info(nominal):
@@ -53,8 +69,10 @@ def test_metrics_agree_with_python_control_step_info(nominal):
     y = np.rad2deg(sig["roll_rad"][after])
     info = control.step_info(y, T=t[after] - m["command_time_s"], yfinal=40.0,
                              SettlingTimeThreshold=0.02, RiseTimeLimits=(0.1, 0.9))
-    # python-control measures overshoot against yfinal exactly as docs/model.md §10 does (γ0 = 0)
-    assert m["overshoot_pct"] == pytest.approx(info["Overshoot"], abs=1e-9)
+    # python-control measures overshoot against yfinal exactly as docs/model.md §10 does (γ0 = 0),
+    # over the samples; ours is over the steps' dense output, so above it by the peak between
+    # two samples
+    assert 0 <= m["overshoot_pct"] - info["Overshoot"] < _INTERSAMPLE_PCT
     # rise and settling: python-control takes the sample after the crossing or the last
     # out-of-band sample; ours takes the sample itself: one step apart at most
     assert m["rise_time_s"] == pytest.approx(info["RiseTime"], abs=1.01 * _DT)
