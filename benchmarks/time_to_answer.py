@@ -166,6 +166,9 @@ def main(argv=None) -> int:
                          "(like for like on its main job), or each tree its own (as shipped)")
     ap.add_argument("--report-args", default="--dgsm 64",
                     help="the main job's report flags ('' = the README's command 1)")
+    ap.add_argument("--baseline-report-args", default=None,
+                    help="the baseline's report flags when its README's command differs "
+                         "(default: --report-args)")
     ap.add_argument("--main-warm", action="store_true",
                     help="the main job a second time on the same cache (warm)")
     ap.add_argument("--main-only", action="store_true", help="skip the command line, quickstart")
@@ -181,9 +184,12 @@ def main(argv=None) -> int:
              "own": (base_tree / "campaigns", None)}[args.campaigns]
     opts = {"report_args": tuple(args.report_args.split()), "main_warm": args.main_warm,
             "main_only": args.main_only}
+    base_opts = dict(opts)
+    if args.baseline_report_args is not None:
+        base_opts["report_args"] = tuple(args.baseline_report_args.split())
     try:
         base = measure(base_tree, "before", work, args.main_samples, args.quick, camps[0],
-                       **opts)
+                       **base_opts)
         new = measure(ROOT, "after", work, args.main_samples, args.quick, camps[1], **opts)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],

@@ -143,10 +143,13 @@ def parabola_peak(y0, y1, y2):
     element-wise; NaN inputs give y1). For a smooth signal its error is O(dt³) where the
     sample's is O(dt²); at a corner (a tent y = A − s|t − t_k|, the linear knots of a layered
     wind) it stays below the corner's value A."""
-    curv = y0 - 2.0 * y1 + y2
+    m = trig.materialize  # every product once, so the sweep and history programs round alike
+    y0, y1, y2 = (m(jnp.asarray(v)) for v in (y0, y1, y2))
+    curv = m(y0 + y2) - m(2.0 * y1)
     peak = (y1 >= y0) & (y1 >= y2) & (curv < 0)
-    safe = jnp.where(peak, curv, -1.0)
-    return jnp.where(peak, y1 - trig.materialize((y0 - y2) ** 2) / (8.0 * safe), y1)
+    safe = m(8.0 * jnp.where(peak, curv, -1.0))
+    diff = m(y0 - y2)
+    return jnp.where(peak, y1 - m(m(diff * diff) / safe), y1)
 
 
 @pytree_dataclass
@@ -260,7 +263,7 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
                       float(ONSET_CAUSES.index("tracking")))
     latch = jnp.isnan(m.wind_cmd_mps) & (t_s >= t_cmd_s)
     w_now = jnp.stack([sig["mean_wind_x_mps"], sig["mean_wind_y_mps"], sig["mean_wind_z_mps"]])
-    wind2 = jnp.sum(w_now**2)
+    wind2 = jnp.sum(trig.materialize(w_now * w_now))
     # the mean wind at t_c: on the line through the sample a step ago and this one (t_c lies
     # between them for a time trigger, up to a step before the earlier for a q or h trigger,
     # whose t_c is known a sample late: extrapolated, fraction clipped to [−1, 1])

@@ -943,9 +943,12 @@ def gust_lead_m(x: State, sig: dict, t_next_s, t_gust_s, begun):
     at that boundary (else 0): |v_g − w_mean|·(t_next − t_onset), at the step's start. The gust
     then joins its line s(t) at the boundary instead of starting up to two steps late: an O(dt²)
     error where the latched onset was O(dt)."""
+    m = trig.materialize  # the products once: the sweep and history programs round alike
     w_mean = jnp.stack([sig["mean_wind_x_mps"], sig["mean_wind_y_mps"], sig["mean_wind_z_mps"]])
-    speed = jnp.sqrt(jnp.sum((x.vel_g_mps - w_mean) ** 2))
-    return jnp.where(begun, speed * (t_next_s - jnp.where(begun, t_gust_s, t_next_s)), 0.0)
+    v_air = m(x.vel_g_mps - w_mean)
+    speed = jnp.sqrt(jnp.sum(m(v_air * v_air)))
+    flown = m(t_next_s - jnp.where(begun, t_gust_s, t_next_s))
+    return jnp.where(begun, m(speed * flown), 0.0)
 
 
 def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, dense=None):
@@ -969,9 +972,10 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
                                        -p.gust.onset_alt_m)
         t_gust = jnp.where(jnp.isinf(t_gust) & reached & d.alive, t_on, t_gust)
     gust_active = t_next >= t_gust
-    if gust_on(p):
-        x_next = dataclasses.replace(x_next, gust_dist_m=x_next.gust_dist_m + gust_lead_m(
-            x, sig, t_next, t_gust, gust_active & ~d.gust_active))
+    if gust_on(p):  # s was 0 over the step (the gust not yet begun): it starts at the lead
+        begun = gust_active & ~d.gust_active
+        x_next = dataclasses.replace(x_next, gust_dist_m=jnp.where(
+            begun, gust_lead_m(x, sig, t_next, t_gust, begun), x_next.gust_dist_m))
     noise = d.turb_noise
     if turbulence_on(p):
         noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),

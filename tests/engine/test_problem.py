@@ -211,7 +211,7 @@ def test_a_grid_problem_runs_its_cells(tmp_path):
 # nine maxima and wind-at-command columns moved, CHANGELOG 2026-12-24), and with them the
 # config hash when the quickstart's step became 2 ms (benchmarks/step_choice.py).
 _QUICKSTART_ROWS = "90d8807364e7e27f1a6a005b6f59abcbb69d76323adcd9d6a24f056a0f9d6765"
-_QUICKSTART_HISTORY = "cf8113947dd6ce17f2ef3203c85ff1fd1134df34590199033c7dd7c55d9a88a7"
+_QUICKSTART_HISTORY = "ad837902779b2333c3089921eedce73d667fa5bb8709c68d6d642494d0b47957"
 _QUICKSTART_HASH = "c9616ca6ad6dbd10fa75a7d556b6ca42210075d25bcba5226b841f4714882d7f"
 
 

@@ -59,9 +59,9 @@ def _tiny_plugin(**changes):
 # again when the quickstart's step became 2 ms (benchmarks/step_choice.py).
 _BUILT_IN_ROWS = {
     "tlc_dob": (["controller.kind=tlc_dob"],
-                "2b6c1921d214cb1a77a4e8579aad07476bcfe816133c4ff615556178bfba781a"),
+                "d5f510d15bcf4fc7c1efe5482301f93bf8aa54f76e949d9c054d4ea9b47c2b7b"),
     "tlc_tvb": (["controller.bandwidth=dynamic_pressure"],
-                "69480ededd7a387db9587be9fa20955659ad9ba5cf8eab6866feced2540949c8"),
+                "f2b25e55a6684a22e293ba34e17c614412fdb1e048ffc44f7021ae109a99426b"),
     "pd": (["controller.kind=pd"],
            "80e32c8a9c2595d92c90284161c252bf4d75a10a2cde0e068961706c301e2a27"),
     "pd_500hz": (["controller.kind=pd", "controller.rate_hz=500"],
