@@ -277,7 +277,11 @@ def test_air_trim_keeps_the_mass_rate_off_its_limit(nominal_air):
     rate_max = float(p.actuator.rate_max_mps)
     assert values["rate_limit_time_s"] == 0.0
     assert values["peak_mass_rate_mps"] < _RATE_FRACTION * rate_max, values["peak_mass_rate_mps"]
-    assert np.max(np.abs(history[1]["mass_vz_mps"])) == values["peak_mass_rate_mps"]
+    # the peak is over each step's dense output (docs/model.md §10): at or above the largest
+    # sample, by less than one step's change of ṙ (a peak between two samples)
+    rate = np.abs(np.asarray(history[1]["mass_vz_mps"]))
+    above = values["peak_mass_rate_mps"] - np.max(rate)
+    assert 0.0 <= above < np.max(np.abs(np.diff(rate))), above
     p_ground = _params(NOMINAL, *_CROSSWIND, *_NOMINAL_EXTRAS, "initial.trim_to=ground")
     ground, _, _ = _flight(p_ground, save_every=0)
     assert ground["rate_limit_time_s"] > 0.0, ground
