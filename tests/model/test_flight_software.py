@@ -143,8 +143,11 @@ def test_gain_factor_multiplies_the_command_exactly():
 # command starts at the interpolated trigger time 12.383236 s instead of the step boundary
 # 12.385 s (docs/model.md §10): overshoot +2.9e-6°, final error +4.2e-5°, mass +1.6e-5 m,
 # min altitude −0.083 m, max q +5.8 Pa.
-_PARENT_NOMINAL = {"overshoot_deg": 0.006750086945632108, "final_error_deg": -0.005768946929550542,
-                   "peak_mass_offset_m": 0.05579889518892139, "min_alt_m": 29364.193638369834,
+# (overshoot and peak mass offset re-pinned on 2026-12-24, night, when the maxima came to be
+# taken over each step's dense output: 5e-9° and 2e-9 m above the sampled ones; the final error,
+# the least altitude and the largest q, which did not move, are still the parent's)
+_PARENT_NOMINAL = {"overshoot_deg": 0.006750092178535114, "final_error_deg": -0.005768946929550542,
+                   "peak_mass_offset_m": 0.0557988976259702, "min_alt_m": 29364.193638369834,
                    "max_q_pa": 462673.00931807765}
 
 
