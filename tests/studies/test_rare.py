@@ -683,8 +683,9 @@ def test_campaign_surrogate_matches_the_pinned():
     the values, 7e-12 on the gradients)."""
     from marv_jax.scenario import config
 
+    # at the 1 ms the values were pinned at (the campaign ships 2 ms since 2026-12-24, night)
     c = config.load_campaign("campaigns/paper_continuous.yaml",
-                             ["sim.duration_s=0.5", "samples=8", "chunk_size=8"])
+                             ["sim.duration_s=0.5", "samples=8", "chunk_size=8", "sim.dt_s=0.001"])
     prob = rare.CampaignProblem(c, "max_alpha_deg", batch=8, devices=1)
     surr = rare.CampaignSurrogate(prob, 0, np.zeros(prob.dim))
     n = len(prob.coords)
