@@ -25,7 +25,11 @@ PINNED_HASHES = {
 
 @pytest.mark.parametrize("path", sorted(PINNED_HASHES))
 def test_config_hash_is_unchanged(path):
-    assert layout.config_hash(config.load_campaign(ROOT / path)) == PINNED_HASHES[path]
+    # at the 1 ms step the hashes were pinned at: since 2026-12-24 (night) the campaigns ship the
+    # step marv converge chose (2 ms), the only change to their content
+    c = config.load_campaign(ROOT / path, ["sim.dt_s=0.001"])
+    assert layout.config_hash(c) == PINNED_HASHES[path]
+    assert config.load_campaign(ROOT / path).sim.dt_s == 0.002
 
 
 def _uses_of_config() -> dict[str, set[str]]:
