@@ -177,14 +177,11 @@ def fold_step_extrema(m: Running, e: StepExtrema, roll_final_rad, sgn, after, ac
 
     dev = jnp.maximum(sgn * (e.roll_lo_rad - roll_final_rad),
                       sgn * (e.roll_hi_rad - roll_final_rad))
-    return _replace(m, max_dev_rad=fold(m.max_dev_rad, dev, after),
-                    max_track_err_rad=fold(m.max_track_err_rad, e.track_rad, after),
-                    peak_mass_m=fold(m.peak_mass_m, e.mass_m, active),
-                    peak_mass_rate_mps=fold(m.peak_mass_rate_mps, e.mass_rate_mps, active))
-
-
-def _replace(m: Running, **kw) -> Running:
-    return dataclasses.replace(m, **kw)
+    return dataclasses.replace(
+        m, max_dev_rad=fold(m.max_dev_rad, dev, after),
+        max_track_err_rad=fold(m.max_track_err_rad, e.track_rad, after),
+        peak_mass_m=fold(m.peak_mass_m, e.mass_m, active),
+        peak_mass_rate_mps=fold(m.peak_mass_rate_mps, e.mass_rate_mps, active))
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
