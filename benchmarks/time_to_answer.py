@@ -64,17 +64,18 @@ def _stats(store: Path) -> dict:
 
 def measure(tree: Path, label: str, work: Path, main_samples: int, quick: bool,
             camp: Path | None = None, report_args: tuple = ("--dgsm", "64"),
-            main_warm: bool = False, main_only: bool = False) -> dict:
+            main_warm: bool = False, main_only: bool = False, extra_sets: tuple = ()) -> dict:
     """One tree's times. ``camp``: the campaign folder (default this tree's); ``report_args``:
     the main job's ``marv report`` flags; ``main_warm``: the main job a second time on the same
     cache (``--force``), its times under ``main_warm_*``; ``main_only``: skip the command line
-    and the quickstart."""
+    and the quickstart; ``extra_sets``: ``--set`` overrides of the main job's ``marv run``."""
     cache = work / f"cache_{label}"
     env = {"MARV_CACHE_DIR": str(cache)}
     camp = ROOT / "campaigns" if camp is None else camp
     out: dict = {"tree": label}
     if main_only:
-        return _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out)
+        return _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out,
+                         extra_sets)
     bad = work / "bad.yaml"
     text = (camp / "quickstart.yaml").read_text()
     bad.write_text(text + "\nseed: 1\n")  # a key given twice
@@ -95,9 +96,12 @@ def measure(tree: Path, label: str, work: Path, main_samples: int, quick: bool,
     return _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out)
 
 
-def _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out) -> dict:
+def _main_job(tree, label, work, env, camp, main_samples, report_args, main_warm, out,
+              extra_sets=()) -> dict:
     main = work / f"main_{label}"
     sets = ["--set", f"samples={main_samples}"]
+    for s in extra_sets:
+        sets += ["--set", s]
     for prefix in ("main", "main_warm") if main_warm else ("main",):
         t_run, rc, err = _run(tree, ["run", str(camp / "paper_dispersion.yaml"), "--out",
                                      str(main), "--quiet", "--force", *sets], env, work)
@@ -130,7 +134,7 @@ def table(base: dict, new: dict, quick: bool, report: str = "--dgsm 64") -> str:
             if f"{prefix}_run_s" not in new:
                 continue
             rows += [(f"main job ({phase}): `marv run`", f"{prefix}_run_s"),
-                     (f"main job ({phase}): `marv report {report}`".replace(" `", "`"),
+                     (f"main job ({phase}): `{' '.join(['marv report', *report.split()])}`",
                       f"{prefix}_report_s"),
                      (f"main job ({phase}): `marv check`", f"{prefix}_check_s"),
                      (f"main job ({phase}), end to end", f"{prefix}_total_s")]
@@ -161,9 +165,13 @@ def main(argv=None) -> int:
     ap.add_argument("--main-samples", type=int, default=10_000)
     ap.add_argument("--quick", action="store_true", help="the command line and quickstart only")
     ap.add_argument("--no-write", action="store_true")
-    ap.add_argument("--campaigns", choices=("self", "baseline", "own"), default="self",
+    ap.add_argument("--campaigns", choices=("self", "baseline", "own", "both"), default="self",
                     help="whose campaign files both trees run: this tree's, the baseline's "
-                         "(like for like on its main job), or each tree its own (as shipped)")
+                         "(like for like on its main job), each tree its own (as shipped), or "
+                         "both: the baseline once, this tree as shipped and like for like")
+    ap.add_argument("--after-sets", default="",
+                    help="--set overrides of this tree's main job when it runs the baseline's "
+                         "campaign (e.g. 'sim.dt_s=0.002': the step marv converge chose)")
     ap.add_argument("--report-args", default="--dgsm 64",
                     help="the main job's report flags ('' = the README's command 1)")
     ap.add_argument("--baseline-report-args", default=None,
@@ -181,7 +189,8 @@ def main(argv=None) -> int:
     t0 = time.time()
     load0 = os.getloadavg()
     camps = {"self": (None, None), "baseline": (base_tree / "campaigns",) * 2,
-             "own": (base_tree / "campaigns", None)}[args.campaigns]
+             "own": (base_tree / "campaigns", None),
+             "both": (base_tree / "campaigns", None)}[args.campaigns]
     opts = {"report_args": tuple(args.report_args.split()), "main_warm": args.main_warm,
             "main_only": args.main_only}
     base_opts = dict(opts)
@@ -191,6 +200,11 @@ def main(argv=None) -> int:
         base = measure(base_tree, "before", work, args.main_samples, args.quick, camps[0],
                        **base_opts)
         new = measure(ROOT, "after", work, args.main_samples, args.quick, camps[1], **opts)
+        like = None
+        if args.campaigns == "both":
+            like_opts = {**base_opts, "extra_sets": tuple(args.after_sets.split())}
+            like = measure(ROOT, "after_like", work, args.main_samples, args.quick,
+                           base_tree / "campaigns", **like_opts)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],
                        capture_output=True)
@@ -204,12 +218,17 @@ def main(argv=None) -> int:
             f"*Before*: {args.baseline}; *after*: this tree ({head} + working tree). Campaign "
             f"files: {args.campaigns}; a fresh cache folder for each tree. Main job: "
             f"{args.main_samples} samples.\n\n"
-            f"{table(base, new, args.quick, args.report_args)}\n{MARK}\n")
+            f"{table(base, new, args.quick, args.report_args)}\n"
+            + ("" if like is None else
+               f"\nLike for like (this tree on the baseline's campaign files, its report "
+               f"flags, and `{args.after_sets}`):\n\n"
+               f"{table(base, like, args.quick, args.baseline_report_args or args.report_args)}\n")
+            + f"{MARK}\n")
     print(text)
-    (work / "raw.json").write_text(json.dumps({"before": base, "after": new}, indent=1))
+    raw = {"before": base, "after": new, "after_like": like}
+    (work / "raw.json").write_text(json.dumps(raw, indent=1, default=str))
     if args.json:
-        Path(args.json).write_text(json.dumps({"before": base, "after": new, "args": vars(args)},
-                                              indent=1, default=str))
+        Path(args.json).write_text(json.dumps({**raw, "args": vars(args)}, indent=1, default=str))
     if not args.no_write:
         path = ROOT / "benchmarks" / "RESULTS.md"
         old = path.read_text()
@@ -221,7 +240,7 @@ def main(argv=None) -> int:
             new_text = old.rstrip() + "\n\n" + text
         path.write_text(new_text)
         (ROOT / "benchmarks" / "time_to_answer.json").write_text(
-            json.dumps({"before": base, "after": new}, indent=1, default=str))
+            json.dumps(raw, indent=1, default=str))
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
