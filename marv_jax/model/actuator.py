@@ -28,14 +28,18 @@ def limited_command_m(a: Actuator, r_cmd_m):
     return _clip(a, r_cmd_m, a.r_max_m)
 
 
-def sensed_position_m(a: Actuator, r_m):
+def sensed_position_m(a: Actuator, r_m, hardware: bool = True):
     """The servo's position feedback r_q = Δq·round(r/Δq), Δq = ``quantum_m`` (docs/model.md §6a).
 
     Δq = 0 (the default) is an ideal sensor: r_q is r itself, bitwise (a ``where``, not a
-    division by zero). Under ``smooth`` the reading is the same staircase but its derivative is
-    passed straight through (dr_q/dr = 1 instead of the staircase's 0 almost everywhere), so that
-    the surrogate's gradient still sees the position loop; the staircase itself is not smoothed.
+    division by zero). ``hardware`` (static) False: r itself, nothing computed (the scenario
+    has every hardware term at 0 and undispersed: ``Environment.servo_hardware``). Under
+    ``smooth`` the reading is the same staircase but its derivative is passed straight through
+    (dr_q/dr = 1 instead of the staircase's 0 almost everywhere), so that the surrogate's
+    gradient still sees the position loop; the staircase itself is not smoothed.
     """
+    if not hardware:
+        return r_m
     q = a.quantum_m
     on = q > 0
     q_safe = jnp.where(on, q, 1.0)  # no 0/0 in the unselected branch (NaN-free gradients)
@@ -45,7 +49,7 @@ def sensed_position_m(a: Actuator, r_m):
     return jnp.where(on, stair, r_m)
 
 
-def dead_zone_m(a: Actuator, e_m):
+def dead_zone_m(a: Actuator, e_m, hardware: bool = True):
     """The servo's position error through a dead zone of total width b = ``deadband_m``
     (docs/model.md §6a): e → sign(e)·max(|e| − b/2, 0), m.
 
@@ -54,7 +58,10 @@ def dead_zone_m(a: Actuator, e_m):
     not depend on the direction from which the error arrived, and the mass is not free to
     wander inside the play. b = 0 (the default) leaves e bitwise unchanged (a ``where``). Under
     ``smooth`` the dead zone is e − soft_clip(e, b/2), C^∞ with corners 1 % of b/2 wide.
+    ``hardware`` (static) False: e itself, nothing computed.
     """
+    if not hardware:
+        return e_m
     b = a.deadband_m
     on = b > 0
     half = jnp.where(on, 0.5 * b, 1.0)  # a soft clip of limit 0 would divide by 0
@@ -85,12 +92,13 @@ def friction_accel_mps2(a: Actuator, r_dot_mps):
     return a.friction_mps2 * jnp.tanh(r_dot_mps / a.friction_speed_mps)
 
 
-def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m):
+def servo_rate_demand_mps(a: Actuator, r_cmd_m, r_m, hardware: bool = True):
     """The servo's unlimited rate demand ω_a/(2ζ_a)·dz(clip(r_c) − r_q), m/s: r_q the quantised
     position feedback (``sensed_position_m``), dz the dead zone (``dead_zone_m``). With both
-    non-idealities at 0 this is ω_a/(2ζ_a)(clip(r_c) − r), bitwise."""
-    error = limited_command_m(a, r_cmd_m) - sensed_position_m(a, r_m)
-    return a.omega_a / (2.0 * a.zeta_a) * dead_zone_m(a, error)
+    non-idealities at 0 this is ω_a/(2ζ_a)(clip(r_c) − r), bitwise; ``hardware`` (static)
+    False computes that directly."""
+    error = limited_command_m(a, r_cmd_m) - sensed_position_m(a, r_m, hardware)
+    return a.omega_a / (2.0 * a.zeta_a) * dead_zone_m(a, error, hardware)
 
 
 def drive_accel_limit_mps2(a: Actuator, mass_kg, r_dot_mps):
@@ -118,24 +126,26 @@ def _clip_to(a: Actuator, x, limit):
     return jnp.where(finite, soft_clip(x, jnp.where(finite, limit, 1.0)), x)
 
 
-def drive_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg):
+def drive_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bool = True):
     """The drive's acceleration of the mass a_d = clip(a_s, ±min(F_max/m, P_max/(m|ṙ|))), m/s²
     (docs/model.md §6b): a_s = 2ζ_aω_a [clip(ω_a/(2ζ_a) dz(clip(r_c) − r_q), ±ṙ_max) − ṙ] the
     servo's demand (§6, §6a), m = ``mass_kg``. Its force is F = m a_d and its power F ṙ; the
-    mass's acceleration is r̈ = a_d − f_c tanh(ṙ/v_s) (``servo_accel_mps2``). Element-wise."""
-    rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m), a.rate_max_mps)
+    mass's acceleration is r̈ = a_d − f_c tanh(ṙ/v_s) (``servo_accel_mps2``). Element-wise.
+    ``hardware``: as for ``servo_rate_demand_mps``."""
+    rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m, hardware), a.rate_max_mps)
     demand = 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
     return _clip_to(a, demand, drive_accel_limit_mps2(a, mass_kg, r_dot_mps))
 
 
-def at_drive_limit(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg):
+def at_drive_limit(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bool = True):
     """True where the servo's demand a_s exceeds the drive's bound (force or power, §6b)."""
-    rate = jnp.clip(servo_rate_demand_mps(a, r_cmd_m, r_m), -a.rate_max_mps, a.rate_max_mps)
+    rate = jnp.clip(servo_rate_demand_mps(a, r_cmd_m, r_m, hardware), -a.rate_max_mps,
+                    a.rate_max_mps)
     demand = 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
     return jnp.abs(demand) > drive_accel_limit_mps2(a, mass_kg, r_dot_mps)
 
 
-def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None):
+def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None, hardware: bool = True):
     """r̈ = 2ζ_aω_a [clip(ω_a/(2ζ_a) dz(clip(r_c, ±r_max) − r_q), ±ṙ_max) − ṙ] − f_c tanh(ṙ/v_s)
     (docs/model.md §6, §6a), m/s²; with ``mass_kg`` (m, kg: vehicle.moving_mass_kg) the drive's
     part is clipped to its force and power limits first, r̈ = a_d − f_c tanh(ṙ/v_s)
@@ -145,12 +155,18 @@ def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None):
     defaults (r_q = r, no dead zone, f_c = 0, and no ``mass_kg``) it is bitwise the ideal servo
     of §6, which equals the linear servo r̈ = ω_a²(r_c − r) − 2ζ_aω_aṙ whenever neither limit is
     active. The rate feedback ṙ is exact (only the position is quantised).
+
+    ``hardware`` (static) False: the scenario has the three hardware terms at 0 and undispersed
+    (``Environment.servo_hardware``), and the servo of §6 is computed without them: the same
+    numbers (each term at 0 leaves its operand bitwise unchanged), fewer operations.
     """
     if mass_kg is not None:
-        return drive_accel_mps2(a, r_cmd_m, r_m, r_dot_mps, mass_kg) - friction_accel_mps2(
-            a, r_dot_mps)
-    rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m), a.rate_max_mps)
+        drive = drive_accel_mps2(a, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware)
+        return drive - friction_accel_mps2(a, r_dot_mps) if hardware else drive
+    rate = _clip(a, servo_rate_demand_mps(a, r_cmd_m, r_m, hardware), a.rate_max_mps)
     gain = 2.0 * a.zeta_a * a.omega_a
+    if not hardware:
+        return gain * (rate - r_dot_mps)
     # The friction enters as an addition to the rate feedback, ṙ + f_c tanh(ṙ/v_s)/(2ζ_aω_a), so
     # that with f_c = 0 the operations on the servo's path are exactly the ideal servo's
     # (ṙ + (±0) = ṙ). A trailing "− 0" would be exact too, but XLA contracts products into the
@@ -163,7 +179,7 @@ def at_position_limit(a: Actuator, r_cmd_m):
     return jnp.abs(r_cmd_m) > a.r_max_m
 
 
-def at_rate_limit(a: Actuator, r_cmd_m, r_m):
+def at_rate_limit(a: Actuator, r_cmd_m, r_m, hardware: bool = True):
     """True where the servo's rate demand (with the quantised feedback and the dead zone, as
     ``servo_accel_mps2`` uses it) is clipped at ±ṙ_max."""
-    return jnp.abs(servo_rate_demand_mps(a, r_cmd_m, r_m)) > a.rate_max_mps
+    return jnp.abs(servo_rate_demand_mps(a, r_cmd_m, r_m, hardware)) > a.rate_max_mps

@@ -644,7 +644,7 @@ def mass_motion(p: Params, x: State, r_cmd):
     else:
         pos, vel = x.mass_pos_m, x.mass_vel_mps
         mass = p.vehicle.moving_mass_kg if p.env.drive_limits else None  # §6b
-        acc = act.servo_accel_mps2(a, r_cmd, pos, vel, mass)
+        acc = act.servo_accel_mps2(a, r_cmd, pos, vel, mass, p.env.servo_hardware)
         d_pos, d_vel = vel, acc
     v = p.vehicle
     return (dynamics.mass_position_body(v, pos), dynamics.lift_to_3(vel), dynamics.lift_to_3(acc),
@@ -661,11 +661,14 @@ def drive_signals(p: Params, x: State, r_cmd):
         return {"mass_force_n": zero, "mass_power_w": zero, "at_drive_limit": zero}
     m = p.vehicle.moving_mass_kg
     pos, vel = x.mass_pos_m, x.mass_vel_mps
+    hw = p.env.servo_hardware
     if p.env.drive_limits:
-        accel = act.drive_accel_mps2(a, r_cmd, pos, vel, m)
-        at_limit = jnp.any(act.at_drive_limit(a, r_cmd, pos, vel, m)).astype(zero.dtype)
+        accel = act.drive_accel_mps2(a, r_cmd, pos, vel, m, hw)
+        at_limit = jnp.any(act.at_drive_limit(a, r_cmd, pos, vel, m, hw)).astype(zero.dtype)
     else:  # the unlimited drive: r̈ + f_c tanh(ṙ/v_s), r̈ the very expression mass_motion uses
-        accel = act.servo_accel_mps2(a, r_cmd, pos, vel) + act.friction_accel_mps2(a, vel)
+        accel = act.servo_accel_mps2(a, r_cmd, pos, vel, hardware=hw)
+        if hw:
+            accel = accel + act.friction_accel_mps2(a, vel)
         at_limit = zero
     force = m * accel
     return {"mass_force_n": jnp.max(jnp.abs(force)), "mass_power_w": jnp.max(jnp.abs(force * vel)),
@@ -788,7 +791,8 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         "mass_vz_mps": P_dot[2],
         "at_position_limit": act.at_position_limit(p.actuator, r_cmd[1]).astype(alt.dtype)
         * (not p.actuator.ideal),
-        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2]).astype(alt.dtype)
+        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2],
+                                           p.env.servo_hardware).astype(alt.dtype)
         * (not p.actuator.ideal),
         **drive_signals(p, x, r_cmd),
         "alpha_rad": alpha,

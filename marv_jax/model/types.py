@@ -803,6 +803,10 @@ class Environment:
     ``drive_limits``: the mass's drive is limited in force and power (docs/model.md §6b; set
     where ``actuator.force_max_n`` or ``power_max_w`` is finite or dispersed). Off, the servo is
     computed as before the limits existed, bitwise, whatever the two values hold.
+    ``servo_hardware``: the servo's hardware terms (docs/model.md §6a: friction, dead zone,
+    quantised feedback) are evaluated; off (set where all three are 0 and undispersed), the
+    servo is computed without them: the same numbers, bitwise, fewer operations. On by default,
+    so that a hand-built ``Params`` never drops a term it holds.
     """
 
     aerodynamics: bool = static_field(True)
@@ -813,6 +817,7 @@ class Environment:
     sensors: bool = static_field(False)
     delay_steps: int = static_field(0)
     drive_limits: bool = static_field(False)
+    servo_hardware: bool = static_field(True)
 
 
 # --- user requirements: a reduction of a signal over a window (docs/model.md §10b) ----------------

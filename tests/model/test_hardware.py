@@ -17,6 +17,7 @@ functions.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import jax
@@ -295,6 +296,34 @@ def test_servo_defaults_bitwise():
     np.testing.assert_array_equal(
         np.asarray(act.at_rate_limit(a, r_cmd, r)),
         np.abs(np.asarray(_old_rate_demand(a, r_cmd, r))) > a.rate_max_mps)
+
+
+def test_servo_without_its_hardware_terms_is_bitwise_the_servo_with_them_at_zero():
+    """``hardware=False`` (``Environment.servo_hardware`` off: every term at 0, undispersed)
+    leaves the three terms out of the servo, and its numbers are bitwise those with the terms at
+    0: r̈ (without and with the drive's limits), the rate demand and the rate-limit flag, hard
+    and smooth, eager and jitted. ``config.to_params`` turns the terms off only where none is
+    set or dispersed."""
+    r_cmd, r, r_dot = _servo_inputs()
+    for smooth in (False, True):
+        a = Actuator(smooth=smooth, force_max_n=2000.0, power_max_w=3000.0)
+        for wrap in (lambda f: f, jax.jit):
+            for mass in (None, 90.0):
+                off = functools.partial(act.servo_accel_mps2, mass_kg=mass, hardware=False)
+                on = functools.partial(act.servo_accel_mps2, mass_kg=mass)
+                np.testing.assert_array_equal(_bits(wrap(off)(a, r_cmd, r, r_dot)),
+                                              _bits(wrap(on)(a, r_cmd, r, r_dot)))
+            np.testing.assert_array_equal(
+                _bits(act.servo_rate_demand_mps(a, r_cmd, r, False)),
+                _bits(act.servo_rate_demand_mps(a, r_cmd, r)))
+            np.testing.assert_array_equal(np.asarray(act.at_rate_limit(a, r_cmd, r, False)),
+                                          np.asarray(act.at_rate_limit(a, r_cmd, r)))
+    assert not config.to_params(config.load_scenario(NOMINAL)).env.servo_hardware
+    for path in config.SERVO_HARDWARE_PATHS:
+        assert config.to_params(config.load_scenario(NOMINAL, [f"{path}=0.001"])).env.servo_hardware
+        p = config.to_params(config.load_scenario(NOMINAL), dispersed=(path,))
+        assert p.env.servo_hardware, path
+    assert types.Environment().servo_hardware  # a hand-built Params keeps every term
 
 
 def test_servo_each_term_alone_changes_only_its_part():

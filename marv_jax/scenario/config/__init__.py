@@ -121,6 +121,7 @@ from marv_jax.scenario.config.params import (
     param_attr_path,
     sample_key_data,
     sensors_on,
+    servo_hardware_needed,
     to_params,
     unsteady_aero_needed,
     with_leaf,
@@ -145,6 +146,7 @@ from marv_jax.scenario.config.schema import (
     MAY_BE_INFINITE,
     NON_NEGATIVE,
     POSITIVE,
+    SERVO_HARDWARE_PATHS,
     AirNormalsConfig,
     EnvironmentConfig,
     Scenario,
@@ -179,6 +181,7 @@ __all__ = [
     # the scenario's schema
     "Scenario", "SimConfig", "EnvironmentConfig", "AirNormalsConfig", "MassAxisCommand",
     "MassCommand", "POSITIVE", "NON_NEGATIVE", "MAY_BE_INFINITE", "DRIVE_LIMIT_PATHS",
+    "SERVO_HARDWARE_PATHS",
     "resolved_dict",
     # dispersions
     "Dispersion", "UniformDispersion", "NormalDispersion", "RelativeDispersion",
@@ -200,4 +203,5 @@ __all__ = [
     # parameters
     "to_params", "sample_key_data", "param_attr_path", "with_leaf", "sensors_on",
     "max_delay_steps", "unsteady_aero_needed", "drive_limits_needed",
+    "servo_hardware_needed",
 ]

@@ -31,7 +31,7 @@ from marv_jax.model.types import (
 )
 from marv_jax.scenario.config.aero_tables import deg_to_rad, file_sha256, read_table
 from marv_jax.scenario.config.errors import ConfigError
-from marv_jax.scenario.config.schema import DRIVE_LIMIT_PATHS
+from marv_jax.scenario.config.schema import DRIVE_LIMIT_PATHS, SERVO_HARDWARE_PATHS
 from marv_jax.scenario.config.units import (
     SECTIONS,
     field_default,
@@ -105,6 +105,15 @@ def drive_limits_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
             or any(p in DRIVE_LIMIT_PATHS for p in dispersed))
 
 
+def servo_hardware_needed(sc, dispersed: typing.Iterable[str] = ()) -> bool:
+    """The servo's hardware terms (docs/model.md §6a) are evaluated only if a scenario sets one
+    non-zero or disperses one; at 0 (the default) each leaves the servo's numbers unchanged, so
+    the sweep computes the servo without them (``Environment.servo_hardware``)."""
+    dispersed = tuple(dispersed)
+    return (any(nominal_value(sc, p) != 0.0 for p in SERVO_HARDWARE_PATHS)
+            or any(p in SERVO_HARDWARE_PATHS for p in dispersed))
+
+
 def sensors_on(sc, dispersed: typing.Iterable[str] = ()) -> bool:
     """Whether the sensor model runs (static): the INS is on (docs/model.md §7d), or some
     channel's parameter is set or dispersed."""
@@ -142,7 +151,8 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
                       unsteady_aero=unsteady_aero_needed(sc, dispersed),
                       sampled=sc.controller.rate_hz > 0 or "controller.rate_hz" in dispersed,
                       sensors=sensors_on(sc, dispersed), delay_steps=max_delay_steps(sc),
-                      drive_limits=drive_limits_needed(sc, dispersed))
+                      drive_limits=drive_limits_needed(sc, dispersed),
+                      servo_hardware=servo_hardware_needed(sc, dispersed))
     model = NominalModel(vehicle=nominal_vehicle, aero=nominal_aero,
                          density_factor=nominal_density)
     draws = Draws(np.zeros((0, 2), np.dtype(dtype)), np.zeros((0,), np.dtype(dtype)))

@@ -59,6 +59,9 @@ NON_NEGATIVE |= {"sensors.ins.arw_deg_rthr", "sensors.ins.bias_instability_dph",
 POSITIVE |= {"sensors.ins.bias_tau_s"}
 # the drive's limits, each left out of ``resolved_dict`` at +∞ (the default: no limit)
 DRIVE_LIMIT_PATHS = ("actuator.force_max_n", "actuator.power_max_w")
+# the servo's hardware terms (docs/model.md §6a): all at 0 and undispersed, the sweep leaves them
+# out (params.servo_hardware_needed, Environment.servo_hardware)
+SERVO_HARDWARE_PATHS = ("actuator.friction_mps2", "actuator.deadband_m", "actuator.quantum_m")
 
 
 def _section_model(cls: type, path: str) -> type[BaseModel]:
