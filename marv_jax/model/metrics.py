@@ -71,19 +71,16 @@ class Running:
     ss_count: jnp.ndarray
     last_err_rad: jnp.ndarray
     max_track_err_rad: jnp.ndarray
-    peak_mass_m: jnp.ndarray
-    peak_mass_rate_mps: jnp.ndarray
-    sat_count: jnp.ndarray
-    rate_count: jnp.ndarray
-    max_alpha_rad: jnp.ndarray
-    max_beta_rad: jnp.ndarray
-    max_q_pa: jnp.ndarray
-    min_alt_m: jnp.ndarray
+    # the running maxima taken while the run is active, stacked (one ``maximum`` and one
+    # ``where`` a step for all of them, exact: neither rounds): (len(MAXIMA),), in MAXIMA's
+    # order (|r| m, |ṙ| m/s, |F| N, |F ṙ| W, then PEAK_SIGNALS': |α| rad, |β| rad, q Pa,
+    # |w_mean|² m²/s², −h m); and the samples at the position, rate and drive limits (3,)
+    maxima: jnp.ndarray
+    counts: jnp.ndarray
     t_beyond_s: jnp.ndarray  # start of the current |γ − γ̄| > diverged-bound stretch (+∞: none)
     t_rate_s: jnp.ndarray  # start of the current rate-limit episode (+∞: none)
     onset_s: jnp.ndarray  # +∞ until trouble begins
     onset_cause: jnp.ndarray  # index into ONSET_CAUSES
-    max_wind2_m2ps2: jnp.ndarray  # the largest |w_mean|² so far (its root at the end)
     wind_cmd_x_mps: jnp.ndarray  # the mean wind's x, z at the command (NaN until then)
     wind_cmd_z_mps: jnp.ndarray
     wind_cmd_mps: jnp.ndarray
@@ -97,10 +94,6 @@ class Running:
     # the hand-over (t = 0, the first sample): dynamic pressure and Euler roll rate (NaN before)
     handover_q_pa: jnp.ndarray
     handover_roll_rate_radps: jnp.ndarray
-    # the drive (docs/model.md §6b): the largest |F| and |F ṙ| so far, samples at its limit
-    peak_force_n: jnp.ndarray
-    peak_power_w: jnp.ndarray
-    drive_count: jnp.ndarray
     # the two samples before this one (rows: a step earlier, two steps earlier) of the
     # signals whose maxima are refined by a parabola (PEAK_SIGNALS; NaN before there are any):
     # |α|, |β|, q, |w_mean|², −h; and the mean wind (3,) a step earlier, for the wind at t_c
@@ -119,13 +112,13 @@ def init_running(dtype, requirements: tuple[Requirement, ...] = ()) -> Running:
     nan = jnp.asarray(jnp.nan, dtype)
     return Running(max_dev_rad=-inf, t_rise_low_s=inf, t_rise_high_s=inf, t_last_out_s=-inf,
                    last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
-                   max_track_err_rad=z, peak_mass_m=z, peak_mass_rate_mps=z, sat_count=z,
-                   rate_count=z, max_alpha_rad=z, max_beta_rad=z, max_q_pa=z, min_alt_m=inf,
-                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z, max_wind2_m2ps2=z,
+                   max_track_err_rad=z,
+                   maxima=jnp.asarray([0.0] * (len(MAXIMA) - 1) + [-jnp.inf], dtype),
+                   counts=jnp.zeros((3,), dtype),
+                   t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z,
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
                    prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
-                   peak_force_n=z, peak_power_w=z, drive_count=z, handover_q_pa=nan,
-                   handover_roll_rate_radps=nan,
+                   handover_q_pa=nan, handover_roll_rate_radps=nan,
                    prev_peaks=jnp.full((2, len(PEAK_SIGNALS)), jnp.nan, dtype),
                    prev_wind_g_mps=jnp.zeros((3,), dtype),
                    user=init_requirements(requirements, dtype))
@@ -134,6 +127,10 @@ def init_running(dtype, requirements: tuple[Requirement, ...] = ()) -> Running:
 # The signals that are not states, whose running maxima (a minimum: −h) a parabola through
 # three consecutive samples refines (:func:`parabola_peak`, docs/model.md §10).
 PEAK_SIGNALS = ("abs_alpha", "abs_beta", "q", "wind2", "neg_alt")
+# Running.maxima's entries: the mass's offset and rate (refined over the step by
+# fold_step_extrema), the drive's force and power, then the PEAK_SIGNALS (the last, −h: −∞ at
+# the start, the least altitude's negative)
+MAXIMA = ("mass_m", "mass_rate_mps", "force_n", "power_w", *PEAK_SIGNALS)
 
 
 def parabola_peak(y0, y1, y2):
@@ -177,11 +174,11 @@ def fold_step_extrema(m: Running, e: StepExtrema, roll_final_rad, sgn, after, ac
 
     dev = jnp.maximum(sgn * (e.roll_lo_rad - roll_final_rad),
                       sgn * (e.roll_hi_rad - roll_final_rad))
+    mass = fold(m.maxima[:2], jnp.stack([e.mass_m, e.mass_rate_mps]), active)
     return dataclasses.replace(
         m, max_dev_rad=fold(m.max_dev_rad, dev, after),
         max_track_err_rad=fold(m.max_track_err_rad, e.track_rad, after),
-        peak_mass_m=fold(m.peak_mass_m, e.mass_m, active),
-        peak_mass_rate_mps=fold(m.peak_mass_rate_mps, e.mass_rate_mps, active))
+        maxima=jnp.concatenate([mass, m.maxima[2:]]))
 
 
 def crossing_time_s(t0_s, y0, t1_s, y1, level):
@@ -303,20 +300,15 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         last_err_rad=jnp.where(after, err, m.last_err_rad),
         max_track_err_rad=jnp.where(after, jnp.maximum(m.max_track_err_rad, track),
                                     m.max_track_err_rad),
-        peak_mass_m=upd(jnp.maximum(m.peak_mass_m, jnp.abs(sig["mass_z_m"])), m.peak_mass_m),
-        peak_mass_rate_mps=upd(jnp.maximum(m.peak_mass_rate_mps, jnp.abs(sig["mass_vz_mps"])),
-                               m.peak_mass_rate_mps),
-        sat_count=upd(m.sat_count + sig["at_position_limit"], m.sat_count),
-        rate_count=upd(m.rate_count + sig["at_rate_limit"], m.rate_count),
-        max_alpha_rad=upd(jnp.maximum(m.max_alpha_rad, peaks[0]), m.max_alpha_rad),
-        max_beta_rad=upd(jnp.maximum(m.max_beta_rad, peaks[1]), m.max_beta_rad),
-        max_q_pa=upd(jnp.maximum(m.max_q_pa, peaks[2]), m.max_q_pa),
-        min_alt_m=upd(jnp.minimum(m.min_alt_m, -peaks[4]), m.min_alt_m),
+        maxima=upd(jnp.maximum(m.maxima, jnp.concatenate([jnp.stack(
+            [jnp.abs(sig["mass_z_m"]), jnp.abs(sig["mass_vz_mps"]), sig["mass_force_n"],
+             sig["mass_power_w"]]), peaks])), m.maxima),
+        counts=upd(m.counts + jnp.stack([sig["at_position_limit"], sig["at_rate_limit"],
+                                         sig["at_drive_limit"]]), m.counts),
         t_beyond_s=upd(t_beyond, m.t_beyond_s),
         t_rate_s=upd(t_rate, m.t_rate_s),
         onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
         onset_cause=upd(jnp.where(first, cause, m.onset_cause), m.onset_cause),
-        max_wind2_m2ps2=upd(jnp.maximum(m.max_wind2_m2ps2, peaks[3]), m.max_wind2_m2ps2),
         wind_cmd_x_mps=upd(jnp.where(latch, wx, m.wind_cmd_x_mps), m.wind_cmd_x_mps),
         wind_cmd_z_mps=upd(jnp.where(latch, wz, m.wind_cmd_z_mps), m.wind_cmd_z_mps),
         wind_cmd_mps=upd(jnp.where(latch, jnp.sqrt(jnp.sum(w_cmd**2)), m.wind_cmd_mps),
@@ -329,9 +321,6 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         handover_q_pa=jnp.where(jnp.isnan(m.handover_q_pa), sig["q_pa"], m.handover_q_pa),
         handover_roll_rate_radps=jnp.where(jnp.isnan(m.handover_roll_rate_radps),
                                            sig["roll_rate_radps"], m.handover_roll_rate_radps),
-        peak_force_n=upd(jnp.maximum(m.peak_force_n, sig["mass_force_n"]), m.peak_force_n),
-        peak_power_w=upd(jnp.maximum(m.peak_power_w, sig["mass_power_w"]), m.peak_power_w),
-        drive_count=upd(m.drive_count + sig["at_drive_limit"], m.drive_count),
         prev_peaks=upd(jnp.stack([now, m.prev_peaks[0]]), m.prev_peaks),
         prev_wind_g_mps=upd(w_now, m.prev_wind_g_mps),
         user=m.user,
@@ -462,6 +451,8 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
     status = jnp.where(ok & ~settled, STATUS["not_settled"], status)
     status_t_s = jnp.where(ok & ~settled, t_end_s, status_t_s)
     deg = 180.0 / jnp.pi
+    peak = dict(zip(MAXIMA, (m.maxima[i] for i in range(len(MAXIMA))), strict=True))
+    sat_count, rate_count, drive_count = m.counts[0], m.counts[1], m.counts[2]
     metrics = {
         "overshoot_deg": overshoot * deg,
         "overshoot_pct": 100.0 * overshoot / safe_delta,
@@ -471,25 +462,25 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
                                             jnp.nan) * deg,
         "final_error_deg": jnp.where(triggered, m.last_err_rad, jnp.nan) * deg,
         "max_tracking_error_deg": m.max_track_err_rad * deg,
-        "peak_mass_offset_m": m.peak_mass_m,
-        "peak_mass_rate_mps": m.peak_mass_rate_mps,
-        "saturation_time_s": m.sat_count * dt_s,
-        "rate_limit_time_s": m.rate_count * dt_s,
-        "max_alpha_deg": m.max_alpha_rad * deg,
-        "max_beta_deg": m.max_beta_rad * deg,
-        "max_q_pa": m.max_q_pa,
-        "min_alt_m": m.min_alt_m,
+        "peak_mass_offset_m": peak["mass_m"],
+        "peak_mass_rate_mps": peak["mass_rate_mps"],
+        "saturation_time_s": sat_count * dt_s,
+        "rate_limit_time_s": rate_count * dt_s,
+        "max_alpha_deg": peak["abs_alpha"] * deg,
+        "max_beta_deg": peak["abs_beta"] * deg,
+        "max_q_pa": peak["q"],
+        "min_alt_m": -peak["neg_alt"],
         "command_time_s": jnp.where(triggered, t_cmd_s, jnp.nan),
         "status_time_s": jnp.where(status == STATUS["ok"], jnp.nan, status_t_s),
         "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
-        "peak_mass_force_n": m.peak_force_n,
-        "peak_mass_power_w": m.peak_power_w,
-        "drive_limit_time_s": m.drive_count * dt_s,
+        "peak_mass_force_n": peak["force_n"],
+        "peak_mass_power_w": peak["power_w"],
+        "drive_limit_time_s": drive_count * dt_s,
         "capture_end_s": capture_end_s(t_cmd_s, capture_omega_radps),
         "handover_q_pa": m.handover_q_pa,
         "handover_roll_rate_dps": m.handover_roll_rate_radps * deg,
         "onset_cause_code": m.onset_cause,
-        "max_wind_mps": jnp.sqrt(m.max_wind2_m2ps2),
+        "max_wind_mps": jnp.sqrt(peak["wind2"]),
         "wind_at_command_mps": m.wind_cmd_mps,
         "wind_dir_at_command_deg": jnp.mod(
             jnp.arctan2(m.wind_cmd_z_mps, m.wind_cmd_x_mps) * deg, 360.0),
