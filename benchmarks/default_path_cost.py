@@ -2,15 +2,16 @@
 added since the baseline switched off, side by side in interleaved rounds (issue 30, item 1).
 
     python -m benchmarks.default_path_cost [--baseline 41db241] [--samples 2000] [--rounds 5]
-        [--json OUT.json]
+        [--baseline-file old|new] [--json OUT.json]
 
 The campaign is the baseline's ``campaigns/quickstart.yaml`` without its wind dispersions and
 with ``wind.scale: 0`` (no wind, no gust, no turbulence), ``--samples`` samples in chunks of
 half of them, no histories. This tree flies the same file with the loop closure of the
 baseline's day (``controller.loop_closure: zero_rate``, ``controller.capture: none``); every
 other new effect is off by default (no flight computer, no sensors, no hardware terms, no drive
-limits, an ideal hand-over). Both trees keep the 1 ms step the file states: this measures the
-cost of a step, not the step's size.
+limits, an ideal hand-over). ``--baseline-file new`` gives the baseline this tree's file too (a
+baseline that knows the loop-closure keys: a commit after issue 26). Both trees keep the 1 ms
+step the file states: this measures the cost of a step, not the step's size.
 
 Each round runs one ``marv run`` per tree (``python -m marv_jax.cli``, ``PYTHONPATH`` = the
 tree, a fresh empty compilation cache folder each, so every process compiles), in the order
@@ -85,6 +86,9 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", default="41db241")
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--baseline-file", choices=("old", "new"), default="old",
+                    help="the baseline's campaign file: the baseline's quickstart without wind "
+                         "(old), or this tree's, with the zero-rate closure (new)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="marv_dpc_"))
@@ -96,7 +100,8 @@ def main(argv=None) -> int:
     try:
         old, new = campaign_files(base_tree, work, args.samples)
         for i in range(args.rounds):
-            order = (("old", base_tree, old), ("new", ROOT, new))
+            base_file = old if args.baseline_file == "old" else new
+            order = (("old", base_tree, base_file), ("new", ROOT, new))
             r = {}
             for tag, tree, camp in order if i % 2 == 0 else order[::-1]:
                 r[tag] = one_run(tree, camp, work, tag)
