@@ -245,6 +245,48 @@ def test_depth_setting_reaches_1e_6():
                       max_runs=rare.DEPTH_MAX_RUNS)
 
 
+def test_level_sizes_and_the_noise_moves():
+    """``level_sizes``: level 0 has N_0 samples, every later level the last size (its chains
+    the previous level's p0·N seeds); the estimate stays within 3σ; bad sizes are refused.
+    ``noise_alone`` and ``adapt_held`` do nothing without noise (bitwise), with held noise a
+    redrawn noise seed keeps the state's coordinates, and P(u₁ + ω > b) stays within 3σ."""
+    f, _ = linear(3.0, 10)
+    p = stats.norm.sf(3.0)
+    res = rare.subset_simulation(f, 10, seed=4, threshold=3.0, noise=False,
+                                 level_sizes=(300, 600))
+    assert res.reached and [lv["n"] for lv in res.levels][:2] == [300, 600]
+    assert all(600 <= lv["n"] < 630 for lv in res.levels[1:])  # ⌈600/seeds⌉·seeds
+    assert res.levels[1]["chains"] == 30 and res.summary()["level_sizes"] == [300, 600]
+    assert _within(res.p, res.cov, p), (res.p, res.cov)
+    plain = rare.subset_simulation(f, 10, seed=4, threshold=3.0, noise=False, n_per_level=600)
+    moves = rare.subset_simulation(f, 10, seed=4, threshold=3.0, noise=False, n_per_level=600,
+                                   noise_alone=True, adapt_held=True)
+    assert (plain.p, plain.cov, plain.runs) == (moves.p, moves.cov, moves.runs)
+    for bad in ((), [1], (0,), (500, 10), ("a",), (True,), 500, (2.5,)):
+        with pytest.raises(rare.ConfigError, match="level-sizes"):
+            rare.subset_simulation(f, 10, level_sizes=bad)
+    b = 3.0 * math.sqrt(2)
+    g = lambda u, nz: u[:, 0] + _noise_fast(nz)  # noqa: E731
+    res = rare.subset_simulation(g, 2, seed=3, n_per_level=500, threshold=b, noise=True,
+                                 noise_refresh=0.3, noise_alone=True, adapt_held=True,
+                                 level_sizes=(400, 500))
+    assert res.reached and _within(res.p, res.cov, stats.norm.sf(3.0)), (res.p, res.cov)
+    rng = np.random.default_rng(0)
+    lev0 = rare.Level(0, -math.inf, rng.standard_normal((200, 2)), np.zeros(200),
+                      rng.integers(0, rare.NOISE_SEEDS, 200), np.full(200, -1),
+                      np.zeros(200, int), np.zeros(200, bool), 200, 0.6)
+    lev0.y = g(lev0.u, lev0.noise)
+    b0, _ = rare.level_threshold(lev0.y, 0.1)
+    lev = rare.markov_level(g, lev0, b0, 1, 0.1, 200, 0.6, rng, True, 0.5, rare.Proposal.ACS,
+                            0.44, noise_alone=True, adapt_held=True)
+    prev = np.roll(np.arange(lev.n), 1)  # the previous state of the same chain
+    step = lev.step > 0
+    new_noise = step & (lev.noise != lev.noise[prev])
+    moved_u = step & np.any(lev.u != lev.u[prev], axis=1)
+    assert new_noise.any() and moved_u.any() and not np.any(new_noise & moved_u)
+    assert np.all(lev.y > b0)
+
+
 def test_budget_ends_the_levels():
     """``max_runs``: a true cap on the model runs; where it leaves no room for another level
     and the last level sees the event, P(F | F_m) < p0 is estimated from that level (reached,

@@ -36,7 +36,8 @@ START_SPREAD = {Proposal.MMA: 1.0, Proposal.ACS: 0.6}  # σ (mma) or λ (acs) at
 def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0: float,
                  n: int, sigma: float, rng: np.random.Generator, noise: bool,
                  refresh: float = 1.0, proposal: Proposal = Proposal.MMA,
-                 step_target: float | None = None) -> Level:
+                 step_target: float | None = None, noise_alone: bool = False,
+                 adapt_held: bool = False) -> Level:
     """Level ``index``: Markov chains from the samples of ``prev`` above b, ⌈n / n_seeds⌉
     states each (the seed counted), all chains one batched call per step.
 
@@ -53,7 +54,10 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
     ``step_target`` a*: σ (λ) is adapted within the level, after each step k of all chains,
     σ ← σ·exp((a_k − a*)/√k) with a_k that step's acceptance rate (Papaioannou et al. 2015's
     rule, applied per batched step rather than per group of chains: each step's kernel is
-    reversible for the target given σ, and σ depends on the chains' past only)."""
+    reversible for the target given σ, and σ depends on the chains' past only); with
+    ``adapt_held`` a_k counts the held-noise proposals only. ``noise_alone``: a proposal that
+    redraws the noise keeps u (a move on ω alone, reversible: an independence proposal from
+    ω's prior); the others move u with ω held."""
     order = seed_order(prev.y, b)
     nc = len(order)
     length = max(1, math.ceil(n / nc))
@@ -77,9 +81,13 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
             keep = rng.random((nc, d)) < np.minimum(1.0, ratio)
             cand = np.where(keep, xi, u)
         fresh = rng.integers(0, NOISE_SEEDS, nc)
+        redraw = np.full(nc, noise)
         if noise and refresh < 1.0:
-            fresh = np.where(rng.random(nc) < refresh, fresh, nz)
+            redraw = rng.random(nc) < refresh
+            fresh = np.where(redraw, fresh, nz)
         cand_noise = fresh if noise else nz
+        if noise_alone:  # a fresh noise seed with the coordinates held (a move on ω alone)
+            cand = np.where(redraw[:, None], u, cand)
         y_c, rows_c = to_y(limit_state(cand, cand_noise))
         frames.append(rows_c)
         runs += nc
@@ -94,8 +102,10 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
         ptrs.append(ptr.copy())
         steps.append(np.full(nc, k))
         accs.append(acc.copy())
-        if step_target is not None:
-            sigma = float(np.clip(sigma * math.exp((acc.mean() - step_target) / math.sqrt(k)),
+        held = ~redraw
+        if step_target is not None and (not adapt_held or held.any()):
+            a_k = acc[held].mean() if adapt_held else acc.mean()
+            sigma = float(np.clip(sigma * math.exp((a_k - step_target) / math.sqrt(k)),
                                   0.05, 3.0))
             if proposal == Proposal.ACS:
                 step_k = np.minimum(1.0, sigma * spread)

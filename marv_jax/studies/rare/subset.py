@@ -38,7 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +86,7 @@ class SubsetResult:
     cov_upper: float = math.nan  # Σ δ_i: Au & Beck's bound for fully correlated levels
     cov_au_beck: float = math.nan  # √(Σ δ_i²): Au & Beck's CoV for independent levels
     cov_method: str = "jackknife"  # how ``cov`` was estimated (genealogy_variance)
+    level_sizes: tuple[int, ...] | None = None  # N_0, N_1, … (the last repeats) if not N each
 
     @property
     def interval_au_beck(self) -> tuple[float, float]:
@@ -99,12 +100,15 @@ class SubsetResult:
                 "cov_upper": self.cov_upper, "runs": self.runs,
                 "reached": self.reached,
                 "threshold": self.threshold, "p0": self.p0, "n_per_level": self.n_per_level,
+                **({"level_sizes": list(self.level_sizes)} if self.level_sizes else {}),
                 "levels": self.levels, "note": self.note}
 
 
-def check_subset_settings(p0: float, n_per_level: int, noise_refresh: float = 1.0) -> None:
-    """ConfigError (exit 2) for a level probability outside (0, 0.5), fewer than 2 chains or a
-    noise-refresh fraction outside (0, 1]."""
+def check_subset_settings(p0: float, n_per_level: int, noise_refresh: float = 1.0,
+                          level_sizes: Sequence[int] | None = None) -> None:
+    """ConfigError (exit 2) for a level probability outside (0, 0.5), fewer than 2 chains (at
+    any level of ``level_sizes`` too), a noise-refresh fraction outside (0, 1] or level sizes
+    that are not a non-empty sequence of integers."""
     if not 0 < p0 < 0.5:
         raise ConfigError(f"--level-probability: {p0} must be in (0, 0.5)")
     if n_per_level * p0 < 2 or n_per_level < 4:
@@ -112,6 +116,15 @@ def check_subset_settings(p0: float, n_per_level: int, noise_refresh: float = 1.
     if not (isinstance(noise_refresh, (int, float)) and 0 < noise_refresh <= 1):
         raise ConfigError(f"--noise-refresh: {noise_refresh} must be in (0, 1] (the fraction of "
                           "Markov proposals that redraw the noise seed)")
+    if level_sizes is not None:
+        sizes = list(level_sizes) if isinstance(level_sizes, (list, tuple)) else None
+        if not sizes or not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+                                for x in sizes):
+            raise ConfigError(f"--level-sizes: {level_sizes!r} must be a non-empty list of "
+                              "integers (the samples of levels 0, 1, …; the last repeats)")
+        for x in sizes:
+            if x * p0 < 2 or x < 4:
+                raise ConfigError(f"--level-sizes: {x} × {p0} gives fewer than 2 chains")
 
 
 def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: float = DEFAULT_P0,
@@ -122,6 +135,8 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                       noise_refresh: float = DEFAULT_NOISE_REFRESH,
                       proposal: Proposal = DEFAULT_PROPOSAL,
                       adapt_within: bool = DEFAULT_ADAPT_WITHIN,
+                      noise_alone: bool = False, adapt_held: bool = False,
+                      level_sizes: Sequence[int] | None = None,
                       state_dir: str | Path | None = None,
                       settings: dict | None = None,
                       progress: Callable[[str], None] | None = None) -> SubsetResult:
@@ -157,13 +172,26 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     noise at every step is rarely accepted; without ``noise``, the seed travels with the state
     for ever (the chains then never explore the noise: biased, for tests only).
 
+    ``level_sizes`` (N_0, N_1, …; the last repeats): the samples of each level instead of
+    ``n_per_level`` at every one (level i + 1 runs the p0·N_i seeds of level i, chains of
+    ⌈N_{i+1}/(p0 N_i)⌉);
+    ``noise_alone``: a proposal that redraws the noise holds the coordinates (a move on ω
+    alone; the held-noise proposals move u alone: a random scan of the two blocks);
+    ``adapt_held``: the within-level adaptation counts the acceptance of the held-noise
+    proposals only (a refresh that fails for the noise does not shrink λ). All three keep the
+    chains reversible for the level's conditional law (a fixed size, a fixed mixture of
+    reversible kernels), so the estimator and its genealogy jackknife are unchanged (measured
+    at P = 1e-6 with held noise: benchmarks/RESULTS.md, 2026-12-25).
+
     Resumable: with ``state_dir`` each finished level is saved (``level-NN.npz``/.json,
     ``.parquet`` for rows) under a fingerprint of the settings; a re-run with the same settings
     loads the levels it finds and continues. Level i's random numbers come from
     ``numpy.random.default_rng([seed, i])``, so a resumed run gives the same result as one that
     was never interrupted. Returns a :class:`SubsetResult`.
     """
-    check_subset_settings(p0, n_per_level, noise_refresh)
+    check_subset_settings(p0, n_per_level, noise_refresh, level_sizes)
+    if level_sizes:  # n_per_level is the sizes' last (repeated) one
+        n_per_level = int(level_sizes[-1])
     if proposal not in PROPOSALS:
         raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     proposal = Proposal(proposal)
@@ -174,10 +202,15 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                         "threshold": float(threshold), "sigma": float(proposal_std),
                         "adapt": bool(adapt), "target": float(target_acceptance),
                         "noise": bool(noise), **(settings or {}),
+                        **({"noise_alone": True} if noise_alone else {}),
+                        **({"adapt_held": True} if adapt_held else {}),
+                        **({"level_sizes": [int(x) for x in level_sizes]} if level_sizes else {}),
                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {}),
                         **({"proposal": proposal.value} if proposal != Proposal.MMA else {}),
                         **({"adapt_within": True} if adapt_within else {})})
     sdir = Path(state_dir) if state_dir is not None else None
+    n_at = ((lambda j: int(level_sizes[min(j, len(level_sizes) - 1)])) if level_sizes
+            else (lambda j: int(n_per_level)))
     levels: list[Level] = []
     info: list[dict] = []
     runs = 0
@@ -193,16 +226,18 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
             rng = np.random.default_rng([int(seed), i])
             t0 = time.perf_counter()
             if i == 0:
-                u = rng.standard_normal((n_per_level, dim))
-                nz = rng.integers(0, NOISE_SEEDS, n_per_level)
+                n0 = n_at(0)
+                u = rng.standard_normal((n0, dim))
+                nz = rng.integers(0, NOISE_SEEDS, n0)
                 y, rows = to_y(limit_state(u, nz))
-                lev = Level(0, -math.inf, u, y, nz, np.full(n_per_level, -1),
-                            np.zeros(n_per_level, int), np.zeros(n_per_level, bool),
-                            n_per_level, sigma, rows)
+                lev = Level(0, -math.inf, u, y, nz, np.full(n0, -1),
+                            np.zeros(n0, int), np.zeros(n0, bool),
+                            n0, sigma, rows)
             else:
-                lev = markov_level(limit_state, levels[-1], b, i, p0, n_per_level, sigma, rng,
+                lev = markov_level(limit_state, levels[-1], b, i, p0, n_at(i), sigma, rng,
                                    noise, noise_refresh, proposal,
-                                   target_acceptance if adapt and adapt_within else None)
+                                   target_acceptance if adapt and adapt_within else None,
+                                   noise_alone, adapt_held)
             lev.seconds = time.perf_counter() - t0
             if sdir is not None:
                 save_level(sdir, lev, fp)
@@ -219,7 +254,7 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
         # more than N − n_above where tied states put more than N·p0 seeds above b)
         over_budget = (i == max_levels - 1 or (
             max_runs is not None and n_above > 0
-            and runs + n_above * (math.ceil(n_per_level / n_above) - 1) > max_runs))
+            and runs + n_above * (math.ceil(n_at(i + 1) / n_above) - 1) > max_runs))
         n_hit = int(np.sum(lev.y > threshold))
         budget_final = not final and over_budget and n_hit > 0
         if budget_final:
@@ -284,4 +319,5 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     cov_g = math.sqrt(math.expm1(var)) if math.isfinite(var) else math.inf
     return SubsetResult(p, cov_g, lognormal_interval(p, cov_g), runs, info, levels[-1],
                         float(threshold) if reached else float(info[-1]["threshold"]), reached,
-                        p0, n_per_level, note.lstrip("; "), cov_upper, cov, cov_method)
+                        p0, n_per_level, note.lstrip("; "), cov_upper, cov, cov_method,
+                        tuple(int(x) for x in level_sizes) if level_sizes else None)
