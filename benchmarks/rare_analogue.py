@@ -67,6 +67,17 @@ SETTINGS = {
     "depth_p0.1_N2700": _acs(0.1, 2700),
     "depth_p0.2_N2000": _acs(0.2, 2000),
     "depth_p0.15_N2300": _acs(0.15, 2300),
+    # depth with the noise held (2026-12-25; --p 1e-6 --max-runs 15000 --c 0.4): λ adapted on
+    # the held-noise moves (adapt_held), level 0 of 2 000 then 2 800 a level, the noise
+    # refreshed on ω alone (noise_alone) in 0.2 of the proposals (a setting's own
+    # "noise_refresh" overrides --refresh)
+    "depth_held": _acs(0.1, 2800, adapt_held=True, noise_alone=True, level_sizes=(2000, 2800),
+                       noise_refresh=0.2),
+    "depth_N2700_adapt_held": _acs(0.1, 2700, adapt_held=True),
+    "depth_N2700_alone_held": _acs(0.1, 2700, adapt_held=True, noise_alone=True),
+    "depth_2000_2800_adapt_held": _acs(0.1, 2800, adapt_held=True, level_sizes=(2000, 2800)),
+    "depth_1800_2880_alone_held": _acs(0.1, 2880, adapt_held=True, noise_alone=True,
+                                       level_sizes=(1800, 2880)),
 }
 
 
@@ -88,6 +99,8 @@ def measure(kw: dict, seeds: int, dim: int, beta: float, c: float, max_runs: int
             refresh: float, seed0: int = 0) -> dict:
     p = float(stats.norm.sf(beta))
     f = analogue(dim, c)
+    kw = dict(kw)
+    refresh = kw.pop("noise_refresh", refresh)  # a setting's own refresh wins
     ratio, covs, ups, hits, hits_up, runs, reached, gam = [], [], [], [], [], [], [], []
     abs_ = []
     for s in range(seed0, seed0 + seeds):
