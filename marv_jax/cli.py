@@ -404,7 +404,7 @@ def _rare(args) -> int:
                       is_samples=args.samples, mc_samples=args.samples,
                       verify=not args.no_verify, noise_refresh=args.noise_refresh,
                       air=args.air == "coordinates", proposal=args.proposal,
-                      adapt_within=args.adapt_within,
+                      adapt_within=args.adapt_within, depth=args.depth,
                       devices=args.devices)
     if s.get("declined"):
         print(f"{s['method']}: declined: {s['reason']}")
@@ -671,6 +671,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "per coordinate by the seeds' spread, Papaioannou et al. 2015; the "
                           "default) or mma (component-wise Metropolis, one spread for every "
                           "coordinate)")
+    rar.add_argument("--depth", action="store_true",
+                     help="subset: the setting for P ≈ 1e-6 (rare.DEPTH: level 0 of 2000, "
+                          "then 2800 a level, --max-runs 15000 unless given, noise refresh 0.2 "
+                          "on the noise alone; --per-level is not used). Measured on the "
+                          "held-noise analogue: benchmarks/RESULTS.md, 2026-12-25")
     rar.add_argument("--adapt-within", action=argparse.BooleanOptionalAction, default=True,
                      help="subset: adapt the proposal's spread after every Markov step of a "
                           "level (towards 44 %% acceptance; the default), or "

@@ -245,6 +245,49 @@ def test_depth_setting_reaches_1e_6():
                       max_runs=rare.DEPTH_MAX_RUNS)
 
 
+def test_depth_setting_reaches_1e_6_in_its_level_sizes():
+    """P = 1e-6 with ``rare.DEPTH`` (levels of 2 000 then 2 800, ≤ 15 000 runs) over 200 seeds
+    (``_check_over_seeds``, actual CoV ≤ ``_DEPTH_ACTUAL_COV_MAX``); without noise its noise
+    options do nothing, so this is its level-size schedule alone (measured in 266 dimensions,
+    1 000 seeds: 0.263, benchmarks/RESULTS.md, 2026-12-25)."""
+    results = _check_over_seeds(1e-6, _DEPTH_ACTUAL_COV_MAX, **rare.DEPTH)
+    # a level's size is ⌈N_i / seeds⌉ × seeds: N_i, or a few chains' lengths more where tied states
+    # (rejected moves) put more than p0·N_{i-1} seeds above the threshold
+    for res in results:
+        for lv in res.levels:
+            size = rare.DEPTH_LEVEL_SIZES[min(lv["level"], 1)]
+            assert size <= lv["n"] <= 1.05 * size, (lv["level"], lv["n"])  # a few tied seeds
+
+
+# The depth setting where the event depends on the held noise: the 266-dimension analogue of
+# benchmarks/rare_analogue.py, y = √(1 − c²)·aᵀu + c·ω(seed), c = 0.4, P = 1e-6, 200 seeds.
+# Measured (seeds 0–199) actual CoV 0.302, stated 0.296, coverage 96 %, ≤ 14 914 runs;
+# 2 200 seeds: benchmarks/RESULTS.md, 2026-12-25. The same bounds as the linear rows above.
+@pytest.mark.slow
+def test_depth_setting_with_held_noise():
+    """``rare.DEPTH`` on the held-noise analogue over 200 seeds: every run reaches P = 1e-6
+    within 15 000 runs by the jackknife, mean p̂/P within 3 standard errors of 1, actual CoV
+    ≤ ``_DEPTH_ACTUAL_COV_MAX``, coverage ≥ ``_COVERAGE_MIN``, stated over actual within
+    ``_STATED_OVER_ACTUAL``."""
+    d, c, p = 266, 0.4, 1e-6
+    a = np.ones(d) / math.sqrt(d)
+    f = lambda u, nz: math.sqrt(1 - c * c) * (u @ a) + c * _noise_fast(nz)  # noqa: E731
+    beta = float(stats.norm.isf(p))
+    results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=True, **rare.DEPTH)
+               for seed in range(200)]
+    for seed, res in enumerate(results):
+        assert res.reached and res.runs <= rare.DEPTH_MAX_RUNS, (seed, res.runs, res.note)
+        assert res.cov_method == "jackknife", (seed, res.note)
+    r = np.array([res.p / p for res in results])
+    actual = float(np.std(r, ddof=1))
+    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
+    assert actual <= _DEPTH_ACTUAL_COV_MAX, actual
+    hit = sum(res.interval[0] <= p <= res.interval[1] for res in results)
+    assert hit / len(results) >= _COVERAGE_MIN, hit / len(results)
+    lo, hi = _STATED_OVER_ACTUAL
+    assert lo <= np.mean([res.cov for res in results]) / actual <= hi
+
+
 def test_level_sizes_and_the_noise_moves():
     """``level_sizes``: level 0 has N_0 samples, every later level the last size (its chains
     the previous level's p0·N seeds); the estimate stays within 3σ; bad sizes are refused.
@@ -520,6 +563,9 @@ def test_rare_cli_refuses_a_bad_noise_refresh(tmp_path, capsys):
         assert "--noise-refresh" in capsys.readouterr().err
     assert cli.main(base + ["--noise-refresh", "0.5", "--method", "mc"]) == 2
     assert "--noise-refresh" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    assert cli.main(base + ["--depth", "--method", "mc"]) == 2  # --depth: subset only
+    assert "--depth" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 

@@ -65,8 +65,11 @@ from marv_jax.studies.rare.subset import (
     DEFAULT_NOISE_REFRESH,
     DEFAULT_P0,
     DEFAULT_PROPOSAL,
+    DEPTH,
+    DEPTH_LEVEL_SIZES,
     DEPTH_MAX_RUNS,
     DEPTH_N,
+    DEPTH_NOISE_REFRESH,
     SubsetResult,
     check_subset_settings,
     subset_simulation,
@@ -80,7 +83,8 @@ __all__ = [
     # subset simulation's settings, defaults and pieces
     "check_subset_settings", "Proposal", "PROPOSALS", "START_SPREAD", "DEFAULT_P0", "DEFAULT_N",
     "DEFAULT_PROPOSAL", "DEFAULT_ADAPT_WITHIN", "DEFAULT_NOISE_REFRESH", "DEPTH_N",
-    "DEPTH_MAX_RUNS", "COVERAGE_TEXT", "Level", "level_threshold", "seed_order", "markov_level",
+    "DEPTH_MAX_RUNS", "DEPTH", "DEPTH_LEVEL_SIZES", "DEPTH_NOISE_REFRESH", "COVERAGE_TEXT",
+    "Level", "level_threshold", "seed_order", "markov_level",
     "level_roots", "Genealogy", "genealogy_variance",
     # statistics
     "Z95", "lognormal_interval", "correlation_factor",

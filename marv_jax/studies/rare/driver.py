@@ -26,6 +26,7 @@ from marv_jax.studies.rare.subset import (
     DEFAULT_NOISE_REFRESH,
     DEFAULT_P0,
     DEFAULT_PROPOSAL,
+    DEPTH,
     check_subset_settings,
     subset_simulation,
 )
@@ -41,7 +42,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
              mc_samples: int = 10000, n_cases: int = 3, verify: bool = True,
              noise_refresh: float | None = None, air: bool = True,
              proposal: Proposal = DEFAULT_PROPOSAL, adapt_within: bool = DEFAULT_ADAPT_WITHIN,
-             devices: int | None = None, quiet: bool = False) -> dict:
+             depth: bool = False, devices: int | None = None, quiet: bool = False) -> dict:
     """``marv rare``: estimate P(metric > threshold) (failed runs +∞) or, with ``failed_only``,
     P(failure) with ``surrogate`` as the continuous level metric; write ``rare.json``,
     ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
@@ -53,17 +54,28 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     (subset): "acs" (λ = 0.6 at level 1, Papaioannou et al.'s start; the default) or "mma"
     (σ = 1 at level 1), ``adapt_within`` (subset, default true): the spread adapted after every
     Markov step (:func:`subset_simulation`; the defaults' measured actual CoV and coverage:
-    benchmarks/RESULTS.md, 2026-12-24, and docs/findings.md §5)."""
+    benchmarks/RESULTS.md, 2026-12-24, and docs/findings.md §5). ``depth`` (subset): the
+    setting measured for P ≈ 1e-6 (:data:`DEPTH`: levels of 2 000 then 2 800 samples, the
+    noise refreshed on ω alone in 0.2 of the proposals, λ adapted on the held-noise moves,
+    ``max_runs`` 15 000 unless given; ``n_per_level`` is then not used)."""
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
         raise ConfigError(f"--method: '{method}' (choose subset, is or mc)")
     if noise_refresh is not None and method != "subset":
         raise ConfigError(f"--noise-refresh: only with --method subset (not {method})")
+    if depth and method != "subset":
+        raise ConfigError(f"--depth: only with --method subset (not {method})")
+    depth_kw: dict[str, Any] = {}
+    if depth:
+        depth_kw = {k: v for k, v in DEPTH.items() if k not in ("noise_refresh", "max_runs")}
+        n_per_level = int(DEPTH["level_sizes"][-1])
+        noise_refresh = DEPTH["noise_refresh"] if noise_refresh is None else noise_refresh
+        max_runs = DEPTH["max_runs"] if max_runs is None else max_runs
     if noise_refresh is None:  # subset's default; mc and is draw fresh noise for every run
         noise_refresh = DEFAULT_NOISE_REFRESH if method == "subset" else 1.0
     if method == "subset":
-        check_subset_settings(p0, n_per_level, noise_refresh)
+        check_subset_settings(p0, n_per_level, noise_refresh, depth_kw.get("level_sizes"))
         if proposal not in PROPOSALS:
             raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     if method == "is" and not failed_only:
@@ -99,7 +111,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                                 max_levels=max_levels, max_runs=max_runs,
                                 noise=prob.plant.random, noise_refresh=noise_refresh,
                                 proposal=proposal, adapt_within=adapt_within,
-                                state_dir=outp / "levels",
+                                **depth_kw, state_dir=outp / "levels",
                                 settings=settings, progress=say)
         summary = res.summary()
         u_last, y_last, rows_last = res.last.u, res.last.y, res.last.rows
@@ -127,6 +139,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                     "noise_refresh": noise_refresh, "noise": _noise_text(prob, noise_refresh),
                     **({"proposal": proposal, "adapt_within": adapt_within}
                        if method == "subset" else {}),
+                    **({"depth": True} if depth else {}),
                     **extra})
     if method != "subset" and summary.get("p") is not None:
         summary["interval_95"] = list(summary["interval_95"])

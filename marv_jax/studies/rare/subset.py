@@ -68,6 +68,17 @@ DEFAULT_NOISE_REFRESH = 0.5
 # measured on the 266-dimension problems (benchmarks/rare_validation.py; benchmarks/RESULTS.md)
 DEPTH_N = 2700
 DEPTH_MAX_RUNS = 15000
+# depth with the noise held (2026-12-25, issue 31): the same budget, level 0 of 2 000 (plain
+# Monte Carlo, γ = 0: the cheapest level to shrink) and 2 800 at every later level (chains of
+# 14 at level 1, 10 after), a noise refresh of 0.2 on ω alone and λ adapted on the held-noise
+# moves; 14 680 runs for six levels. Measured on the 266-dimension analogue with held noise
+# (c = 0.4, P = 1e-6; benchmarks/rare_analogue.py --only depth_held; benchmarks/RESULTS.md,
+# 2026-12-25), 2 200 seeds: actual CoV 0.302 ± 0.007 (0.348 at DEPTH_N), coverage 94.3 %,
+# ≤ 14 986 runs; the linear problem 0.263 (1 000 seeds; the noise options then do nothing)
+DEPTH_LEVEL_SIZES = (2000, 2800)
+DEPTH_NOISE_REFRESH = 0.2
+DEPTH = {"level_sizes": DEPTH_LEVEL_SIZES, "noise_refresh": DEPTH_NOISE_REFRESH,
+         "noise_alone": True, "adapt_held": True, "max_runs": DEPTH_MAX_RUNS}
 
 
 @dataclasses.dataclass
