@@ -68,7 +68,7 @@ DEFAULT_NOISE_REFRESH = 0.5
 # measured on the 266-dimension problems (benchmarks/rare_validation.py; benchmarks/RESULTS.md)
 DEPTH_N = 2700
 DEPTH_MAX_RUNS = 15000
-# depth with the noise held (2026-12-25, issue 31): the same budget, level 0 of 2 000 (plain
+# depth with the noise held (2026-12-25): the same budget, level 0 of 2 000 (plain
 # Monte Carlo, γ = 0: the cheapest level to shrink) and 2 800 at every later level (chains of
 # 14 at level 1, 10 after), a noise refresh of 0.2 on ω alone and λ adapted on the held-noise
 # moves; 14 680 runs for six levels. Measured on the 266-dimension analogue with held noise
