@@ -37,6 +37,8 @@ from pathlib import Path
 
 import yaml
 
+from benchmarks.worktree import checked_out
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -93,11 +95,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="marv_dpc_"))
     base_tree = work / "baseline"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base_tree),
-                    args.baseline], check=True, capture_output=True)
     load0 = os.getloadavg()
     rounds = []
-    try:
+    with checked_out(args.baseline, base_tree):
         old, new = campaign_files(base_tree, work, args.samples)
         for i in range(args.rounds):
             base_file = old if args.baseline_file == "old" else new
@@ -111,9 +111,6 @@ def main(argv=None) -> int:
                   f"{r['new']['samples_per_s']:.1f} samples/s (compile "
                   f"{r['new']['compile_s']:.1f} s): "
                   f"{r['new']['samples_per_s'] / r['old']['samples_per_s']:.3f}×", flush=True)
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],
-                       capture_output=True)
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()
     result = {"baseline": args.baseline, "head": head, "samples": args.samples,

@@ -34,6 +34,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.worktree import checked_out
+
 ROOT = Path(__file__).resolve().parents[1]
 MARK = "<!-- time_to_answer -->"
 
@@ -184,8 +186,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="marv_tta_"))
     base_tree = work / "baseline"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base_tree),
-                    args.baseline], check=True, capture_output=True)
     t0 = time.time()
     load0 = os.getloadavg()
     camps = {"self": (None, None), "baseline": (base_tree / "campaigns",) * 2,
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
     base_opts = dict(opts)
     if args.baseline_report_args is not None:
         base_opts["report_args"] = tuple(args.baseline_report_args.split())
-    try:
+    with checked_out(args.baseline, base_tree):
         base = measure(base_tree, "before", work, args.main_samples, args.quick, camps[0],
                        **base_opts)
         new = measure(ROOT, "after", work, args.main_samples, args.quick, camps[1], **opts)
@@ -205,9 +205,6 @@ def main(argv=None) -> int:
             like_opts = {**base_opts, "extra_sets": tuple(args.after_sets.split())}
             like = measure(ROOT, "after_like", work, args.main_samples, args.quick,
                            base_tree / "campaigns", **like_opts)
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],
-                       capture_output=True)
     load1 = os.getloadavg()
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()

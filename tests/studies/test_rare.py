@@ -197,6 +197,25 @@ _COVERAGE_MIN = 0.90  # 3.3 binomial sd (1.5 %) below 95 % at 200 seeds
 _STATED_OVER_ACTUAL = (0.8, 1.3)
 
 
+def _check_results(results: list, p: float, max_cov: float, max_runs: int) -> None:
+    """Over one run per seed: every run ends at the target within ``max_runs`` (the jackknife's
+    CoV), mean p̂/P within 3 standard errors of 1, the actual CoV (the spread of p̂/P) ≤
+    ``max_cov``, coverage ≥ ``_COVERAGE_MIN``, the mean stated CoV over the actual within
+    ``_STATED_OVER_ACTUAL``."""
+    for seed, res in enumerate(results):
+        assert res.reached and res.runs <= max_runs, (seed, res.runs, res.note)
+        assert res.cov_method == "jackknife", (seed, res.note)
+    r = np.array([res.p / p for res in results])
+    actual = float(np.std(r, ddof=1))
+    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
+    assert actual <= max_cov, actual
+    hit = sum(res.interval[0] <= p <= res.interval[1] for res in results)
+    assert hit / len(results) >= _COVERAGE_MIN, hit / len(results)
+    stated = np.mean([res.cov for res in results])
+    lo, hi = _STATED_OVER_ACTUAL
+    assert lo <= stated / actual <= hi, (stated, actual)
+
+
 def _check_over_seeds(p: float, max_cov: float, seeds: int = 200, **settings) -> list:
     """Subset simulation of P = ``p`` (a linear limit state in 30 dimensions) over ``seeds``
     seeds with ``settings``: every run ends at the target within its budget, without bias (mean
@@ -208,18 +227,7 @@ def _check_over_seeds(p: float, max_cov: float, seeds: int = 200, **settings) ->
     beta = float(stats.norm.isf(p))
     results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=False, **settings)
                for seed in range(seeds)]
-    for seed, res in enumerate(results):
-        assert res.reached and res.runs <= settings["max_runs"], (seed, res.runs, res.note)
-        assert res.cov_method == "jackknife", (seed, res.note)
-    r = np.array([res.p / p for res in results])
-    actual = float(np.std(r, ddof=1))
-    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
-    assert actual <= max_cov, actual
-    hit = sum(res.interval[0] <= p <= res.interval[1] for res in results)
-    assert hit / seeds >= _COVERAGE_MIN, hit / seeds
-    stated = np.mean([res.cov for res in results])
-    lo, hi = _STATED_OVER_ACTUAL
-    assert lo <= stated / actual <= hi, (stated, actual)
+    _check_results(results, p, max_cov, settings["max_runs"])
     return results
 
 
@@ -275,17 +283,7 @@ def test_depth_setting_with_held_noise():
     beta = float(stats.norm.isf(p))
     results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=True, **rare.DEPTH)
                for seed in range(200)]
-    for seed, res in enumerate(results):
-        assert res.reached and res.runs <= rare.DEPTH_MAX_RUNS, (seed, res.runs, res.note)
-        assert res.cov_method == "jackknife", (seed, res.note)
-    r = np.array([res.p / p for res in results])
-    actual = float(np.std(r, ddof=1))
-    assert abs(r.mean() - 1) < 3 * actual / math.sqrt(len(r)), r.mean()
-    assert actual <= _DEPTH_ACTUAL_COV_MAX, actual
-    hit = sum(res.interval[0] <= p <= res.interval[1] for res in results)
-    assert hit / len(results) >= _COVERAGE_MIN, hit / len(results)
-    lo, hi = _STATED_OVER_ACTUAL
-    assert lo <= np.mean([res.cov for res in results]) / actual <= hi
+    _check_results(results, p, _DEPTH_ACTUAL_COV_MAX, rare.DEPTH_MAX_RUNS)
 
 
 def test_level_sizes_and_the_noise_moves():
