@@ -71,8 +71,8 @@ SETTINGS = {
     # the held-noise moves (adapt_held), level 0 of 2 000 then 2 800 a level, the noise
     # refreshed on ω alone (noise_alone) in 0.2 of the proposals (a setting's own
     # "noise_refresh" overrides --refresh)
-    "depth_held": _acs(0.1, 2800, adapt_held=True, noise_alone=True, level_sizes=(2000, 2800),
-                       noise_refresh=0.2),
+    "depth_held": _acs(0.1, rare.DEPTH_LEVEL_SIZES[-1],
+                       **{k: v for k, v in rare.DEPTH.items() if k != "max_runs"}),  # --depth
     "depth_N2700_adapt_held": _acs(0.1, 2700, adapt_held=True),
     "depth_N2700_alone_held": _acs(0.1, 2700, adapt_held=True, noise_alone=True),
     "depth_2000_2800_adapt_held": _acs(0.1, 2800, adapt_held=True, level_sizes=(2000, 2800)),
