@@ -76,13 +76,20 @@ def main(argv=None) -> int:
         mesh = jax.sharding.Mesh(np.array(jax.devices()[:2]), ("points",))
         sharding = NamedSharding(mesh, PartitionSpec("points"))
         x, jac = jax.device_put(x, sharding), jax.device_put(jac, sharding)
+    nominal = jax.tree_util.tree_leaves(search.smooth_nominal)
+    call = jax.jit(search.batched)  # shard: one device's program, its points sharded by jit
     times = []
     for _ in range(2):
         c0, t0 = _cpu_s(), time.perf_counter()
-        jax.block_until_ready(search._value_and_grad(x, jac))
+        if variant == "shard":
+            jax.block_until_ready(call(x, jac, search.smooth_nominal))
+        else:
+            compiled, _ = search.program(POINTS)
+            jax.block_until_ready(compiled(x, jac, *nominal))
         times.append((time.perf_counter() - t0, _cpu_s() - c0))
     (w1, c1), (w2, c2) = times
-    out = search._value_and_grad(x, jac)
+    out = (call(x, jac, search.smooth_nominal) if variant == "shard"
+           else search.program(POINTS)[0](x, jac, *nominal))
     np.save(folder.parent / f"marv_dgsm_gradient_{variant}.npy", np.asarray(out[1]))
     print(f"{variant}, {duration} s, {POINTS} points, {jac.shape[1]} coordinates: first call "
           f"{w1:.1f} s wall ({c1:.1f} CPU-s), second {w2:.1f} s wall ({c2:.1f} CPU-s); "

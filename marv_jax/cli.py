@@ -295,7 +295,8 @@ def _dgsm_study(results_dir, points: int, metric: str, seed: int | None, derivat
     result, folder = dgsm.run_study(results_dir, points, metric, seed=seed,
                                     derivative=derivative)
     print(f"wrote {folder} (DGSM of {metric}: {result.n_points} points, {result.n_dropped} "
-          f"dropped, {result.timings['grad_s']:.1f} s)")
+          f"dropped, {result.timings['grad_s']:.1f} s; compile {result.timings['compile_s']:.1f} "
+          f"s, cache {result.timings['cache']})")
 
 
 def _dgsm(args) -> int:

@@ -524,6 +524,43 @@ def save_export(key: str, exported, out_tree) -> bool:
         return False
 
 
+def exported_program(key: str, flat_fn, flat_abstract: tuple, in_shardings=None):
+    """A program of flat array arguments through ``jax.export``: the one stored under ``key``
+    (:func:`load_export`: no trace), else ``flat_fn`` traced, exported and stored
+    (:func:`save_export`). ``flat_fn(*leaves)`` returns a pytree; ``flat_abstract`` is the
+    arguments' abstract values (``jax.ShapeDtypeStruct``), ``in_shardings`` their shardings
+    (a tuple) or None. Either way the program compiled is the exported one
+    (``jit(exported.call)``, a hit in JAX's persistent cache from the second process on), so a
+    cold and a warm run run the same executable. Returns (the compiled ``f(*leaves)`` → the
+    flat outputs, the output treedef, 'hit' | 'miss'). The caller's ``key``
+    (:func:`export_key`) covers everything static the trace depends on; values closed over by
+    ``flat_fn`` are constants of the program, so they belong in the key or, better, in the
+    arguments."""
+    import jax
+
+    stored = load_export(key)
+    if stored is not None:
+        exported, out_tree = stored
+        state = "hit"
+    else:
+        box = []
+
+        def flat(*leaves):
+            out, tree = jax.tree_util.tree_flatten(flat_fn(*leaves))
+            box.append(tree)
+            return out
+
+        jitted = jax.jit(flat) if in_shardings is None else jax.jit(flat,
+                                                                   in_shardings=in_shardings)
+        exported = jax.export.export(jitted)(*flat_abstract)
+        out_tree = box[-1]
+        save_export(key, exported, out_tree)
+        state = "miss"
+    call = (jax.jit(exported.call) if in_shardings is None
+            else jax.jit(exported.call, in_shardings=in_shardings))
+    return call.lower(*flat_abstract).compile(), out_tree, state
+
+
 def evict_exports(folder: str | Path, limit: int, keep: Path | None = None) -> list[Path]:
     """Delete the least recently used exported programs (``*.bin`` in ``folder``, oldest
     modification time first: :func:`load_export` touches an entry it loads) until their total

@@ -316,11 +316,10 @@ class _FlatCall:
 
 def _exported_kernel(plant: Plant, fn, kind: str, save_every: int, batch: int, devices,
                      shardings, abstract) -> tuple[_FlatCall, str]:
-    """The kernel through ``jax.export`` (``marv_jax.engine.cache``'s exported programs): loaded
-    from the cache folder when a run of the same source, JAX and static structure stored it (no
-    trace), else traced, exported and stored. Either way the program compiled is the exported
-    one — ``jit(exported.call)``, a hit in JAX's persistent cache from the second run on — so a
-    cold and a warm run run the same executable. Returns (callable, 'hit' | 'miss').
+    """The kernel through ``jax.export`` (``cache.exported_program``): loaded from the cache
+    folder when a run of the same source, JAX and static structure stored it (no trace), else
+    traced, exported and stored; either way the exported program is compiled, so a cold and a
+    warm run run the same executable. Returns (callable, 'hit' | 'miss').
 
     The exported function takes the plant's leaves flat (the ``Params`` classes need no
     serialisation) and returns its outputs flat; the output treedef is stored beside it.
@@ -331,26 +330,14 @@ def _exported_kernel(plant: Plant, fn, kind: str, save_every: int, batch: int, d
     flat_abs = tuple(jax.tree_util.tree_leaves(abstract))
     if not len(flat_sh) == len(flat_abs) == ptree.num_leaves:
         raise ValueError("the plant's leaves and shardings do not line up")
-    key = export_key(plant, batch, devices, save_every)
-    stored = cache.load_export(key)
-    if stored is not None:
-        exported, out_tree = stored
+
+    def flat_kernel(*leaves):
+        return fn(jax.tree_util.tree_unflatten(ptree, leaves))
+
+    compiled, out_tree, state = cache.exported_program(
+        export_key(plant, batch, devices, save_every), flat_kernel, flat_abs, flat_sh)
+    if state == "hit":
         LOAD_COUNT[kind] += 1
-        state = "hit"
-    else:
-        box = []
-
-        def flat_kernel(*leaves):
-            out = fn(jax.tree_util.tree_unflatten(ptree, leaves))
-            flat, tree = jax.tree_util.tree_flatten(out)
-            box.append(tree)
-            return flat
-
-        exported = jax.export.export(jax.jit(flat_kernel, in_shardings=flat_sh))(*flat_abs)
-        out_tree = box[-1]
-        cache.save_export(key, exported, out_tree)
-        state = "miss"
-    compiled = jax.jit(exported.call, in_shardings=flat_sh).lower(*flat_abs).compile()
     return _FlatCall(compiled, out_tree), state
 
 

@@ -317,15 +317,18 @@ def run_dgsm(c, n_points: int, metric: str = "overshoot_pct", *, seed: int | Non
     u = dgsm_points(search.box, n, seed)
     held = _held_values(search, n)
     t0 = time.perf_counter()
+    search.program(max(1, min(int(chunk), n)))  # trace or load, compile or load
+    compile_s = time.perf_counter() - t0
     f, g = surrogate_value_and_grad(search, u, held, chunk)
-    grad_s = time.perf_counter() - t0
+    grad_s = time.perf_counter() - t0 - compile_s
     sigma, slope = gaussian_coordinates(search.box, u)
     df, dropped = dgsm_indices(g, f, lo, hi, names, span, sigma, slope)
     held_paths = [p for p, k in zip(search.box.paths, search.box.coord, strict=True) if k < 0]
     return DgsmResult(search.campaign, metric, search.temperature, names, lo, hi, u, f, g, df,
                       dropped, held_paths, held, notes,
-                      {"points": n, "grad_s": round(grad_s, 3), "chunk": min(chunk, n),
-                       "derivative": str(search.mode)})
+                      {"points": n, "compile_s": round(compile_s, 3),
+                       "grad_s": round(grad_s, 3), "chunk": min(chunk, n),
+                       "derivative": str(search.mode), "cache": search.compile_state})
 
 
 def write_dgsm(result: DgsmResult, results_dir: str | Path) -> Path:

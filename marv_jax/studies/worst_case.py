@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from marv_jax.engine import sampling
+from marv_jax.engine import cache, kernel, sampling
 from marv_jax.engine.problem import Problem
 from marv_jax.model import simulate, types
 from marv_jax.model.columns import AIR_COLUMNS, LABEL_COLUMNS, METRIC_COLUMNS
@@ -305,29 +305,91 @@ class Search:
                        else 1e-4 * abs(float(final_value_rad(self.problem.nominal.command))
                                         - float(self.problem.nominal.initial.roll_rad)))
         self.temperature = float(temperature or default_tau)
-        smooth_nominal = smooth_params(self.problem.nominal)
         # reverse mode: recompute steps in the backward pass only for long runs (memory ∝ steps
         # otherwise); forward mode stores nothing per step
-        remat = self.campaign.sim.n_steps > 5000 if remat is None else remat
-        problem = self.problem
+        self.remat = self.campaign.sim.n_steps > 5000 if remat is None else bool(remat)
+        # the nominal is an argument of the program, not a constant in it: the program is
+        # then a function of the campaign's structure only (and so can be stored)
+        self.smooth_nominal = smooth_params(self.problem.nominal)
+        self._programs: dict[int, Any] = {}  # batch → (compiled, output treedef)
+        self.compile_state = "none"  # the last compile: 'hit', 'miss', 'off' or 'fallback: …'
 
-        def surrogate(x, remat=remat):
-            """The surrogate at path values ``x`` (paths,), YAML units."""
-            p = problem.params(problem.leaves_jnp(x), smooth_nominal)
-            return surrogate_run(p, metric, self.temperature, remat)
+    def batched(self, x, jac, nominal):
+        """(f (n,), ∂f/∂u (n, n_coords)) at path values ``x`` (n, paths), YAML units, and
+        ∂x/∂u ``jac`` (n, n_coords, paths), for the smooth ``nominal`` Params (traced)."""
+        problem, metric, tau, remat = self.problem, self.metric, self.temperature, self.remat
 
-        self._value_and_grad = jax.jit(jax.vmap(chain_rule(surrogate, mode), in_axes=(0, 0)))
+        def surrogate(xx, remat=remat):
+            """The surrogate at path values ``xx`` (paths,), YAML units."""
+            p = problem.params(problem.leaves_jnp(xx), nominal)
+            return surrogate_run(p, metric, tau, remat)
+
+        return jax.vmap(chain_rule(surrogate, self.mode), in_axes=(0, 0))(x, jac)
+
+    def export_key(self, n: int) -> str:
+        """The key of the program of ``n`` points (``cache.export_key``): the metric, the
+        derivative, τ, remat, the batch, the smooth nominal's structure (tree with its static
+        fields, leaf shapes and dtypes), the searched paths, the JAX flags that change a trace,
+        and the code the trace reaches as it is in memory (a patched law is another key)."""
+        leaves, treedef = jax.tree_util.tree_flatten(self.smooth_nominal)
+        description = ("search", self.metric, str(self.mode), repr(self.temperature),
+                       self.remat, int(n), len(self.problem.paths), self.box.n_coords,
+                       repr(treedef), tuple((np.shape(v), str(np.asarray(v).dtype))
+                                            for v in leaves),
+                       tuple(self.problem.paths), bool(jax.config.jax_enable_x64),
+                       bool(jax.config.jax_threefry_partitionable),
+                       str(jax.config.jax_default_matmul_precision),
+                       str(jax.config.jax_numpy_dtype_promotion))
+        code = cache.code_hash(Search, surrogate_run, chain_rule,
+                               *kernel.plugin_code_roots(self.problem))
+        return cache.export_key(description, code)
+
+    def program(self, n: int):
+        """The compiled program of ``n`` points, ``f(x, jac, *nominal_leaves)`` → (f, ∂f/∂u):
+        compiled once per batch in this object; through the persistent cache
+        (``engine.cache``): its exported program loaded (no trace) when a run stored it, and
+        its executable a hit in JAX's cache; traced and compiled without the cache."""
+        if n in self._programs:
+            return self._programs[n]
+        cache.ensure_configured()
+        nominal = self.smooth_nominal
+        leaves, ptree = jax.tree_util.tree_flatten(nominal)
+        n_paths, n_coords = len(self.problem.paths), self.box.n_coords
+        abstract = (jax.ShapeDtypeStruct((n, n_paths), jnp.float64),
+                    jax.ShapeDtypeStruct((n, n_coords, n_paths), jnp.float64),
+                    *(jax.ShapeDtypeStruct(np.shape(v), np.asarray(v).dtype) for v in leaves))
+
+        def flat(x, jac, *leaves):
+            return self.batched(x, jac, jax.tree_util.tree_unflatten(ptree, leaves))
+
+        why = cache.export_available()
+        if why is None:
+            try:
+                compiled, out_tree, state = cache.exported_program(self.export_key(n), flat,
+                                                                   abstract)
+            except Exception as exc:  # noqa: BLE001 — a program that cannot be exported is traced
+                why = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        if why is not None:
+            compiled = jax.jit(lambda *a: jax.tree_util.tree_leaves(flat(*a))).lower(
+                *abstract).compile()
+            out_tree = jax.tree_util.tree_structure((0, 0))
+            state = "off" if cache.current_dir() is None else f"fallback: {why}"
+        self.compile_state = state
+        self._programs[n] = (compiled, out_tree)
+        return self._programs[n]
 
     def value_and_grad(self, u, held) -> tuple[np.ndarray, np.ndarray]:
         """Surrogate values (n,) and ∂f/∂u (n, n_coords) at the box coordinates ``u``
         (n, n_coords), ``held`` (n, paths) supplying the held paths: the path values and
         ∂x/∂u come from the sampler's maps on the host (:meth:`Box.values`,
         :meth:`Box.jacobian`), the chain rule runs inside the compiled function
-        (:func:`chain_rule`); one compile per batch shape."""
+        (:func:`chain_rule`); one compile per batch shape (:meth:`program`)."""
         u = np.asarray(u, dtype=np.float64)
         x = self.box.values(u, np.asarray(held, dtype=np.float64))
-        f, g = jax.device_get(self._value_and_grad(jnp.asarray(x),
-                                                   jnp.asarray(self.box.jacobian(u))))
+        compiled, out_tree = self.program(len(u))
+        out = compiled(jnp.asarray(x), jnp.asarray(self.box.jacobian(u)),
+                       *jax.tree_util.tree_leaves(self.smooth_nominal))
+        f, g = jax.tree_util.tree_unflatten(out_tree, jax.device_get(list(out)))
         return np.asarray(f), np.asarray(g)
 
     def exact(self, values: np.ndarray) -> list[dict]:

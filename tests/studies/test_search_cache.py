@@ -1,0 +1,123 @@
+"""The gradient studies' programs (``worst_case.Search``: DGSM, worst case) through the
+persistent cache (``engine.cache.exported_program``): a program stored by one study is loaded by
+the next without a trace, gives the traced program's values and gradients bitwise, and — the
+campaign's nominal values being arguments of the program, not constants in it — serves every
+campaign of the same structure, with that campaign's values.
+
+In process, on a tiny campaign (forward mode: the cheapest compile), with a cache folder of the
+test's own; the cache's state of this process is put back afterwards.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from marv_jax.engine import cache
+from marv_jax.scenario import config
+from marv_jax.studies import worst_case
+
+_EXACT = 0.0  # the same program on the same inputs: bitwise
+
+TINY = {
+    "name": "tiny_search",
+    "seed": 3,
+    "samples": 8,
+    "chunk_size": 8,
+    "initial": {"alt_m": 25000.0},
+    "command": {"profile": "step", "final_deg": 3.0},
+    "sim": {"duration_s": 0.05, "dt_s": 0.001},
+    "dispersions": [
+        {"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
+        {"path": "atmosphere.density_factor", "dist": "uniform", "low": 0.9, "high": 1.1},
+    ],
+}
+
+
+def _search(alt_m: float = 25000.0, **kw):
+    c = config.campaign_from_dict({**TINY, "initial": {"alt_m": alt_m}})
+    return worst_case.Search(c, "peak_mass_offset_m", mode="forward", **kw)
+
+
+def _u(search, n: int = 3):
+    return np.random.default_rng(0).uniform(0.1, 0.9, (n, search.box.n_coords))
+
+
+def _at(search, u):
+    return search.value_and_grad(u, np.zeros((len(u), len(search.box.paths))))
+
+
+def test_the_key_is_the_programs_structure_not_the_campaigns_values():
+    """No compile: the key covers the batch, the derivative, the metric and τ, and not a
+    nominal value (another entry altitude is the same program with another argument)."""
+    a = _search()
+    key = a.export_key(3)
+    assert _search(26000.0).export_key(3) == key
+    assert a.export_key(4) != key
+    assert _search(temperature=2e-4).export_key(3) != key
+    c = config.campaign_from_dict(TINY)
+    assert worst_case.Search(c, "peak_mass_offset_m", mode="central").export_key(3) != key
+    assert worst_case.Search(c, "overshoot_pct", mode="forward").export_key(3) != key
+
+
+@pytest.fixture(scope="module")
+def searched(tmp_path_factory):
+    """In a fresh cache folder: the tiny campaign traced without the export layer (the
+    reference), then exported and stored (a miss), then loaded by a new Search (a hit); the
+    campaign at another entry altitude traced without the layer, then loaded from the first
+    campaign's stored program. Three traces of the forward-mode program are this file's time."""
+    state = dict(cache._STATE)
+    previous = jax.config.jax_compilation_cache_dir
+    folder = tmp_path_factory.mktemp("search") / "cache"
+    out = {"dir": folder}
+    try:
+        cache.configure(True, folder)
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(cache, "export_available", lambda: "switched off by the test")
+            traced = _search()
+            out["u"] = u = _u(traced)
+            out["ref"] = _at(traced, u)
+            other = _search(26000.0)
+            out["other_ref"] = _at(other, u)
+            out["traced_state"] = traced.compile_state
+        stored = _search()
+        out["stored"] = _at(stored, u), stored.compile_state
+        loaded = _search()
+        out["loaded"] = _at(loaded, u), loaded.compile_state
+        other = _search(26000.0)
+        out["other"] = _at(other, u), other.compile_state
+        yield out
+    finally:
+        cache._STATE.update(state)
+        jax.config.update("jax_compilation_cache_dir", previous)
+        cache._reset()
+
+
+def _max_diff(a, b) -> float:
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)), initial=0.0))
+               for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.slow
+def test_a_stored_search_program_round_trips_bitwise(searched):
+    """Traced (no export), exported and stored (a miss), loaded (a hit): the same surrogate
+    values and gradients, bitwise; one entry in the folder."""
+    assert searched["traced_state"] == "fallback: switched off by the test"
+    (stored, s_state), (loaded, l_state) = searched["stored"], searched["loaded"]
+    assert (s_state, l_state) == ("miss", "hit")
+    assert len(list((searched["dir"] / cache.EXPORT_DIR).glob("*.bin"))) == 1
+    f, g = searched["ref"]
+    assert np.all(np.isfinite(f)) and np.any(g != 0)  # a real gradient, not zeros
+    assert _max_diff(searched["ref"], stored) <= _EXACT
+    assert _max_diff(searched["ref"], loaded) <= _EXACT
+
+
+@pytest.mark.slow
+def test_a_stored_program_serves_another_campaign_with_its_own_values(searched):
+    """The entry altitude 26 km instead of 25 km: the stored program (a hit) gives what that
+    campaign's own trace gives, bitwise — not the stored campaign's numbers."""
+    other, state = searched["other"]
+    assert state == "hit"
+    assert _max_diff(searched["other_ref"], other) <= _EXACT
+    assert _max_diff(searched["ref"], other) > 0  # the altitude is seen
