@@ -33,7 +33,9 @@ shape never loads a stale program. (Hashing the traced program itself, its jaxpr
 StableHLO text, would see everything but needs the trace, ≈ 2–4 s a kernel, that the export
 exists to skip; :func:`code_hash` costs ≈ 20 ms. What it cannot see is listed there; with
 such code, switch the cache off.) The entry repeats its key's text and is used only if that
-matches too. Off with the cache (``MARV_CACHE_DIR=off``, ``--no-cache``). Serialisation needs
+matches too. The gradient studies' programs (``worst_case.Search``: ``marv dgsm``, ``marv
+worst-case``) go the same way (:func:`exported_program`), keyed by their own static
+description. Off with the cache (``MARV_CACHE_DIR=off``, ``--no-cache``). Serialisation needs
 the ``flatbuffers`` package (a dependency); without it the kernels are traced as before.
 
 JAX is imported inside the functions: importing this module costs nothing.

@@ -36,7 +36,11 @@ it at the search's batch of 6, so the search runs forward mode. Reverse mode win
 points at once (DGSM's 64: its cost hardly grows with the batch). Central differences (one
 batched forward pass of 2k + 1 points a point) compile 2.5× faster than reverse mode and, for
 one call of 64 points, cost 2.1× less CPU in all; a compiled call alone costs 1.2–1.4× more
-(benchmarks/RESULTS.md, 2026-12-24).
+(benchmarks/RESULTS.md, 2026-12-24). Most of a first reverse-mode study is its trace and compile
+(on the main job's plant at 2 ms, ≈ 50 s of ≈ 70 s): the program goes through the persistent
+cache (:meth:`Search.program`, ``engine.cache.exported_program``), the campaign's nominal an
+argument of it, so a later study of a campaign of the same structure loads it in ≈ 5 s
+(benchmarks/RESULTS.md, 2026-12-25).
 """
 
 from __future__ import annotations
