@@ -49,11 +49,18 @@ def _at(search, u):
 
 
 def test_the_key_is_the_programs_structure_not_the_campaigns_values():
-    """No compile: the key covers the batch, the derivative, the metric and τ, and not a
-    nominal value (another entry altitude is the same program with another argument)."""
+    """No compile: the key covers the batch, the derivative, the metric, τ and the static
+    structure (the step count, the law), and not a nominal value (another entry altitude is
+    the same program with another argument)."""
     a = _search()
     key = a.export_key(3)
     assert _search(26000.0).export_key(3) == key
+    for other in ({"sim": {"duration_s": 0.06, "dt_s": 0.001}},
+                  {"sim": {"duration_s": 0.05, "dt_s": 0.0005}},
+                  {"controller": {"kind": "pd"}}):
+        s = worst_case.Search(config.campaign_from_dict({**TINY, **other}), "peak_mass_offset_m",
+                              mode="forward")
+        assert s.export_key(3) != key, other
     assert a.export_key(4) != key
     assert _search(temperature=2e-4).export_key(3) != key
     c = config.campaign_from_dict(TINY)
