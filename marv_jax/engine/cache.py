@@ -463,6 +463,18 @@ def export_key(description, code: str = "") -> str:
                  description, code))
 
 
+def trace_flags(x64: bool | None = None) -> tuple:
+    """The JAX flags that change a trace, for an export key's description: 64-bit types
+    (``x64``, default JAX's own: a float32 plant's kernel traces with them off), threefry's
+    partitioning, the default matmul precision, the dtype promotion."""
+    import jax
+
+    return (bool(jax.config.jax_enable_x64) if x64 is None else bool(x64),
+            bool(jax.config.jax_threefry_partitionable),
+            str(jax.config.jax_default_matmul_precision),
+            str(jax.config.jax_numpy_dtype_promotion))
+
+
 def _export_path(key: str) -> Path | None:
     if _STATE["dir"] is None:
         return None
@@ -561,6 +573,34 @@ def exported_program(key: str, flat_fn, flat_abstract: tuple, in_shardings=None)
     call = (jax.jit(exported.call) if in_shardings is None
             else jax.jit(exported.call, in_shardings=in_shardings))
     return call.lower(*flat_abstract).compile(), out_tree, state
+
+
+def stored_program(key, flat_fn, flat_abstract: tuple):
+    """A study's program of flat array arguments (a gradient study's, FORM's) through the
+    persistent cache: (the compiled ``f(*leaves)`` → its flat outputs, the output treedef,
+    state). Configures the cache (:func:`ensure_configured`); where exported programs can be
+    used, :func:`exported_program` under ``key()`` (a callable: the key is computed only then)
+    and state 'hit' or 'miss'; else, or where the program cannot be exported, ``flat_fn``
+    traced and compiled by ``jax.jit`` (its executable still a hit in JAX's own cache) and
+    state 'off' (the cache is off) or 'fallback: why'."""
+    import jax
+
+    ensure_configured()
+    why = export_available()
+    if why is None:
+        try:
+            return exported_program(key(), flat_fn, flat_abstract)
+        except Exception as exc:  # noqa: BLE001 — a program that cannot be exported is traced
+            why = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+    box = []
+
+    def flat(*leaves):
+        out, tree = jax.tree_util.tree_flatten(flat_fn(*leaves))
+        box.append(tree)
+        return out
+
+    compiled = jax.jit(flat).lower(*flat_abstract).compile()
+    return compiled, box[-1], "off" if current_dir() is None else f"fallback: {why}"
 
 
 def evict_exports(folder: str | Path, limit: int, keep: Path | None = None) -> list[Path]:

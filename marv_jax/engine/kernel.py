@@ -279,10 +279,8 @@ def export_key(plant: Plant, batch: int, devices, save_every: int = 0) -> str:
     description = ("history" if save_every else "sweep", int(save_every), int(batch),
                    len(devices), devices[0].platform, devices[0].device_kind,
                    repr(plant.structure_key()), axes,
-                   tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves), x64,
-                   bool(jax.config.jax_threefry_partitionable),
-                   str(jax.config.jax_default_matmul_precision),
-                   str(jax.config.jax_numpy_dtype_promotion))
+                   tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves),
+                   *cache.trace_flags(x64))
     return cache.export_key(description, traced_code_hash(plant))
 
 

@@ -340,10 +340,7 @@ class Search:
                        self.remat, int(n), len(self.problem.paths), self.box.n_coords,
                        repr(treedef), tuple((np.shape(v), str(np.asarray(v).dtype))
                                             for v in leaves),
-                       tuple(self.problem.paths), bool(jax.config.jax_enable_x64),
-                       bool(jax.config.jax_threefry_partitionable),
-                       str(jax.config.jax_default_matmul_precision),
-                       str(jax.config.jax_numpy_dtype_promotion))
+                       tuple(self.problem.paths), *cache.trace_flags())
         code = cache.code_hash(Search, surrogate_run, chain_rule,
                                *kernel.plugin_code_roots(self.problem))
         return cache.export_key(description, code)
@@ -355,7 +352,6 @@ class Search:
         its executable a hit in JAX's cache; traced and compiled without the cache."""
         if n in self._programs:
             return self._programs[n]
-        cache.ensure_configured()
         nominal = self.smooth_nominal
         leaves, ptree = jax.tree_util.tree_flatten(nominal)
         n_paths, n_coords = len(self.problem.paths), self.box.n_coords
@@ -366,18 +362,8 @@ class Search:
         def flat(x, jac, *leaves):
             return self.batched(x, jac, jax.tree_util.tree_unflatten(ptree, leaves))
 
-        why = cache.export_available()
-        if why is None:
-            try:
-                compiled, out_tree, state = cache.exported_program(self.export_key(n), flat,
-                                                                   abstract)
-            except Exception as exc:  # noqa: BLE001 — a program that cannot be exported is traced
-                why = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
-        if why is not None:
-            compiled = jax.jit(lambda *a: jax.tree_util.tree_leaves(flat(*a))).lower(
-                *abstract).compile()
-            out_tree = jax.tree_util.tree_structure((0, 0))
-            state = "off" if cache.current_dir() is None else f"fallback: {why}"
+        compiled, out_tree, state = cache.stored_program(lambda: self.export_key(n), flat,
+                                                         abstract)
         self.compile_state = state
         self._programs[n] = (compiled, out_tree)
         return self._programs[n]

@@ -2,10 +2,13 @@
 persistent cache (``engine.cache.exported_program``): a program stored by one study is loaded by
 the next without a trace, gives the traced program's values and gradients bitwise, and — the
 campaign's nominal values being arguments of the program, not constants in it — serves every
-campaign of the same structure, with that campaign's values.
+campaign of the same structure, with that campaign's values. FORM's surrogate
+(``rare.CampaignSurrogate``, ``marv rare --method is``) goes through the same cache
+(``cache.stored_program``), its noise key an argument too.
 
-In process, on a tiny campaign (forward mode: the cheapest compile), with a cache folder of the
-test's own; the cache's state of this process is put back afterwards.
+In process, on a tiny campaign (forward mode: the cheapest compile; FORM's is reverse mode),
+with a cache folder of the test's own; the cache's state of this process is put back
+afterwards.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ TINY = {
     "samples": 8,
     "chunk_size": 8,
     "initial": {"alt_m": 25000.0},
-    "command": {"profile": "step", "final_deg": 3.0},
+    "command": {"profile": "step", "final_deg": -3.0},
     "sim": {"duration_s": 0.05, "dt_s": 0.001},
     "dispersions": [
         {"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
@@ -128,3 +131,58 @@ def test_a_stored_program_serves_another_campaign_with_its_own_values(searched):
     assert state == "hit"
     assert _max_diff(searched["other_ref"], other) <= _EXACT
     assert _max_diff(searched["ref"], other) > 0  # the altitude is seen
+
+
+# --- FORM's surrogate (rare.CampaignSurrogate): the same cache, the noise key an argument ---
+
+# a roll step that moves the mass past its trim offset within the flight, below the servo's
+# rate limit (so the peak mass offset is the flight's, not the trim's at t = 0, and moves with
+# the dispersions), through turbulence (so the program takes a noise key)
+TURBULENT = {**TINY, "name": "tiny_form", "command": {"profile": "step", "final_deg": -3.0},
+             "sim": {"duration_s": 0.1, "dt_s": 0.001},
+             "turbulence": {"intensity": "severe", "length_m": 533.4, "tick_s": 0.002}}
+
+
+def _form(seed: int):
+    from marv_jax.studies import rare
+
+    prob = rare.CampaignProblem(config.campaign_from_dict(TURBULENT), "max_alpha_deg", batch=8,
+                                devices=1)
+    return rare.CampaignSurrogate(prob, seed, np.zeros(prob.dim)), prob
+
+
+@pytest.mark.slow
+def test_forms_surrogate_round_trips_and_serves_another_noise_seed(tmp_path):
+    """FORM's program through the cache (``cache.stored_program``): stored (a miss), then
+    loaded (a hit), the same value and gradient bitwise; the noise key being an argument, a
+    surrogate at another noise seed loads the same entry and gets what its own trace (no
+    export) gives, bitwise, not the first seed's. (That an exported program is the traced
+    one is also pinned by test_rare's ``test_campaign_surrogate_matches_the_pinned``.) Two
+    traces of the reverse-mode program are this test's time."""
+    state = dict(cache._STATE)
+    previous = jax.config.jax_compilation_cache_dir
+    try:
+        cache.configure(True, tmp_path / "cache")
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(cache, "export_available", lambda: "switched off by the test")
+            traced, prob = _form(5)
+            u = np.random.default_rng(1).standard_normal(prob.dim)
+            other_ref = traced.value_and_grad(u)
+            assert traced.compile_state == "fallback: switched off by the test"
+        stored = _form(0)[0]
+        assert stored.export_key() == _form(5)[0].export_key()  # the seed is an argument
+        got = stored.value_and_grad(u)
+        loaded = _form(0)[0]
+        again = loaded.value_and_grad(u)
+        other = _form(5)[0]
+        other_got = other.value_and_grad(u)
+        assert (stored.compile_state, loaded.compile_state, other.compile_state) == (
+            "miss", "hit", "hit")
+    finally:
+        cache._STATE.update(state)
+        jax.config.update("jax_compilation_cache_dir", previous)
+        cache._reset()
+    assert np.isfinite(got[0]) and np.all(np.abs(got[1]) > 1e-6)  # a real gradient
+    assert _max_diff(got, again) <= _EXACT
+    assert _max_diff(other_ref, other_got) <= _EXACT
+    assert _max_diff(got, other_got) > 0  # the seed is seen

@@ -33,10 +33,6 @@ class CampaignSurrogate:
 
     def __init__(self, problem: CampaignProblem, noise_seed: int, u_hold: np.ndarray,
                  temperature: float = 1e-4):
-        import jax
-        import jax.numpy as jnp
-
-        from marv_jax.model.types import Draws
         from marv_jax.studies import worst_case
 
         self.problem = problem
@@ -47,25 +43,91 @@ class CampaignSurrogate:
         self.u_hold = np.asarray(u_hold, dtype=np.float64)
         self.held = np.array([d.entry.dist == "choice" for d in problem.coords], dtype=bool)
         self.column = {path: j for j, path in enumerate(plant.paths)}
-        smooth = worst_case.smooth_params(plant.nominal)
-        key = noise_keys([noise_seed])[0] if plant.random else None
-        n_x, remat = len(plant.paths), problem.campaign.sim.n_steps > 5000
+        self.temperature = float(temperature)
+        self.remat = problem.campaign.sim.n_steps > 5000
+        # the nominal and the noise key are arguments of the program, not constants in it:
+        # the program is a function of the campaign's structure only (and so can be stored)
+        self.smooth_nominal = worst_case.smooth_params(plant.nominal)
+        self.key = noise_keys([noise_seed])[0] if plant.random else None
+        self._program = None  # (compiled, output treedef), on the first call
+        self.compile_state = "none"  # 'hit', 'miss', 'off' or 'fallback: …' (cache.stored_program)
+
+    def gradient(self, xz, jac, key, nominal):
+        """(s, ∂s/∂u (d,)) at the surrogate's input ``xz`` (paths + air,: the path values in
+        YAML units and the air's ε) and ∂(x, ε)/∂u ``jac`` (d, paths + air), for the noise key
+        data ``key`` (None without random air) and the smooth ``nominal`` Params (traced)."""
+        import jax.numpy as jnp
+
+        from marv_jax.model.types import Draws
+        from marv_jax.studies import worst_case
+
+        problem, plant = self.problem, self.problem.plant
+        n_x, tau, remat = len(plant.paths), self.temperature, self.remat
 
         def surrogate(xz):
-            """The surrogate at the path values (YAML units) and the air's ε, ``xz`` (paths +
-            air,)."""
             leaves = plant.leaves_jnp(xz[:n_x])
             if key is not None:
-                leaves.append(jnp.asarray(key))
-            p = plant.params(leaves, smooth)
+                leaves.append(key)
+            p = plant.params(leaves, nominal)
             if problem.air:  # the profiles from the air's coordinates (differentiable)
                 z, nw, nd = xz[n_x:], problem.n_wind, problem.n_density
                 draws = Draws(jnp.stack([z[:nw], z[nw:2 * nw]], -1), z[2 * nw:2 * nw + nd],
                               normals=True)
                 p = dataclasses.replace(p, draws=draws)
-            return worst_case.surrogate_run(p, FORM_SURROGATE, temperature, remat)
+            return worst_case.surrogate_run(p, FORM_SURROGATE, tau, remat)
 
-        self._vg = jax.jit(worst_case.chain_rule(surrogate))
+        return worst_case.chain_rule(surrogate)(xz, jac)
+
+    def export_key(self) -> str:
+        """The key of the program (``cache.export_key``): the surrogate, τ, remat, the input's
+        and the coordinates' sizes, the air's split, the smooth nominal's structure (tree with
+        its static fields, leaf shapes and dtypes), the paths, the key's shape, JAX's flags,
+        and the code the trace reaches as it is in memory."""
+        import jax
+
+        from marv_jax.engine import cache, kernel
+        from marv_jax.studies import worst_case
+
+        prob = self.problem
+        leaves, treedef = jax.tree_util.tree_flatten(self.smooth_nominal)
+        description = ("form_surrogate", FORM_SURROGATE, repr(self.temperature), self.remat,
+                       prob.dim, len(self.column), bool(prob.air), int(prob.n_wind),
+                       int(prob.n_density), repr(treedef),
+                       tuple((np.shape(v), str(np.asarray(v).dtype)) for v in leaves),
+                       tuple(self.column), None if self.key is None else np.shape(self.key),
+                       *cache.trace_flags())
+        code = cache.code_hash(CampaignSurrogate, worst_case.surrogate_run,
+                               worst_case.chain_rule, *kernel.plugin_code_roots(prob.plant))
+        return cache.export_key(description, code)
+
+    def program(self):
+        """The compiled ``f(xz, jac, [key,] *nominal_leaves)`` → (s, ∂s/∂u): once per object,
+        through the persistent cache (``cache.stored_program``: loaded without a trace when an
+        earlier run of a campaign of the same structure stored it)."""
+        if self._program is not None:
+            return self._program
+        import jax
+
+        from marv_jax.engine import cache
+
+        leaves, ptree = jax.tree_util.tree_flatten(self.smooth_nominal)
+        n_in = len(self.column) + self.problem.dim - len(self.problem.coords)
+        spec = [jax.ShapeDtypeStruct((n_in,), np.float64),
+                jax.ShapeDtypeStruct((self.problem.dim, n_in), np.float64)]
+        if self.key is not None:
+            spec.append(jax.ShapeDtypeStruct(np.shape(self.key), np.asarray(self.key).dtype))
+        abstract = (*spec, *(jax.ShapeDtypeStruct(np.shape(v), np.asarray(v).dtype)
+                             for v in leaves))
+        k = 3 if self.key is not None else 2
+
+        def flat(xz, jac, *rest):
+            key = rest[0] if self.key is not None else None
+            return self.gradient(xz, jac, key, jax.tree_util.tree_unflatten(ptree, rest[k - 2:]))
+
+        compiled, out_tree, self.compile_state = cache.stored_program(self.export_key, flat,
+                                                                      abstract)
+        self._program = compiled, out_tree
+        return self._program
 
     def point(self, u) -> tuple[np.ndarray, np.ndarray]:
         """The surrogate's input at u (d,): the path values and the air's ε (paths + air,), and
@@ -93,5 +155,8 @@ class CampaignSurrogate:
         import jax
 
         xz, jac = self.point(u)
-        v, g = jax.device_get(self._vg(xz, jac))
+        compiled, out_tree = self.program()
+        args = [xz, jac] + ([] if self.key is None else [np.asarray(self.key)])
+        out = compiled(*args, *jax.tree_util.tree_leaves(self.smooth_nominal))
+        v, g = jax.tree_util.tree_unflatten(out_tree, jax.device_get(list(out)))
         return float(v), np.asarray(g)
