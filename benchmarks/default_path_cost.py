@@ -2,7 +2,7 @@
 added since the baseline switched off, side by side in interleaved rounds (issue 30, item 1).
 
     python -m benchmarks.default_path_cost [--baseline 41db241] [--samples 2000] [--rounds 5]
-        [--baseline-file old|new] [--json OUT.json]
+        [--baseline-file old|new] [--campaign FILE] [--json OUT.json]
 
 The campaign is the baseline's ``campaigns/quickstart.yaml`` without its wind dispersions and
 with ``wind.scale: 0`` (no wind, no gust, no turbulence), ``--samples`` samples in chunks of
@@ -11,7 +11,9 @@ baseline's day (``controller.loop_closure: zero_rate``, ``controller.capture: no
 other new effect is off by default (no flight computer, no sensors, no hardware terms, no drive
 limits, an ideal hand-over). ``--baseline-file new`` gives the baseline this tree's file too (a
 baseline that knows the loop-closure keys: a commit after issue 26). Both trees keep the 1 ms
-step the file states: this measures the cost of a step, not the step's size.
+step the file states: this measures the cost of a step, not the step's size. ``--campaign FILE``
+gives both trees that file instead (``--samples`` and its chunk size as above, no histories):
+the same measurement for any campaign both trees can read, e.g. the main job's world.
 
 Each round runs one ``marv run`` per tree (``python -m marv_jax.cli``, ``PYTHONPATH`` = the
 tree, a fresh empty compilation cache folder each, so every process compiles), in the order
@@ -57,6 +59,16 @@ def campaign_files(base_tree: Path, work: Path, samples: int) -> tuple[Path, Pat
     return old, new
 
 
+def given_file(campaign: Path, work: Path, samples: int) -> Path:
+    """``campaign`` with ``samples`` samples in chunks of half of them and no histories."""
+    doc = yaml.safe_load(Path(campaign).read_text())
+    doc.update(samples=samples, chunk_size=max(1, samples // 2))
+    doc.pop("outputs", None)
+    out = work / "given.yaml"
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return out
+
+
 def one_run(tree: Path, campaign: Path, work: Path, tag: str) -> dict:
     """One ``marv run`` of ``campaign`` by ``tree`` with a fresh cache: its timings."""
     cache = Path(tempfile.mkdtemp(prefix=f"cache_{tag}_", dir=work))
@@ -91,6 +103,8 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-file", choices=("old", "new"), default="old",
                     help="the baseline's campaign file: the baseline's quickstart without wind "
                          "(old), or this tree's, with the zero-rate closure (new)")
+    ap.add_argument("--campaign", help="a campaign file both trees fly (instead of the "
+                                       "no-wind quickstart)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="marv_dpc_"))
@@ -99,6 +113,8 @@ def main(argv=None) -> int:
     rounds = []
     with checked_out(args.baseline, base_tree):
         old, new = campaign_files(base_tree, work, args.samples)
+        if args.campaign:
+            old = new = given_file(Path(args.campaign).resolve(), work, args.samples)
         for i in range(args.rounds):
             base_file = old if args.baseline_file == "old" else new
             order = (("old", base_tree, base_file), ("new", ROOT, new))
@@ -114,6 +130,7 @@ def main(argv=None) -> int:
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()
     result = {"baseline": args.baseline, "head": head, "samples": args.samples,
+              "campaign": args.campaign or "no-wind quickstart",
               "load_start": load0, "load_end": os.getloadavg(), "rounds": rounds,
               **summarise(rounds)}
     s, c = result["speed_ratio"], result["compile_ratio"]
