@@ -182,8 +182,15 @@ def _importance(prob: CampaignProblem, c, x: float, failed_only: bool, n: int, s
     surr = CampaignSurrogate(prob, noise_seed, np.zeros(prob.dim))
     say(f"FORM: HL-RF on the smooth peak mass offset ≥ {s_threshold:g} m (air of noise seed "
         f"{noise_seed})")
+    t0 = time.perf_counter()
+    surr.program()  # compiled, or loaded from the persistent cache
+    compile_s = time.perf_counter() - t0
+    say(f"FORM: its gradient program ready in {compile_s:.1f} s (cache: {surr.compile_state})")
+    t0 = time.perf_counter()
     form = form_search(surr.value_and_grad, prob.dim, s_threshold, iterations=20)
     info = {"surrogate": f"smooth {FORM_SURROGATE} ≥ {s_threshold:g} m",
+            "compile_s": compile_s, "cache": surr.compile_state,
+            "search_s": time.perf_counter() - t0,
             "noise_seed": noise_seed, "beta": form.beta, "converged": form.converged,
             "iterations": form.iterations, "value": form.value, "grad_norm": form.grad_norm,
             "reason": form.reason, "trace": form.trace,
