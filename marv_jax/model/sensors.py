@@ -259,6 +259,19 @@ def ins_noise(key_data, tick, dtype):
     return jax.random.normal(key, (N_INS_NOISE,), dtype)
 
 
+# INS ticks drawn together (:func:`ins_noise_block`): the rolled threefry loops of one draw cost
+# about as much as the rest of the INS per step, a block of them costs that once per block
+INS_NOISE_BLOCK = 64
+
+
+def ins_noise_block(key_data, first_tick, n: int, dtype):
+    """The (n, 6) normals of INS ticks first_tick … first_tick + n − 1 in one batched draw: row
+    j is :func:`ins_noise` of tick first_tick + j, bit for bit (counter based; docs/model.md
+    §7d). ``n`` static."""
+    ticks = jnp.asarray(first_tick, jnp.uint32) + jnp.arange(n, dtype=jnp.uint32)
+    return jax.vmap(lambda k: ins_noise(key_data, k, dtype))(ticks)
+
+
 def ins_initial(ins: Ins, key_data, dtype):
     """(δφ(0), b_GM(0)): the alignment error (3,), rad, and the bias-instability state drawn
     stationary, σ_GM N(0, 1)³ (stream ``ins_initial``), rad/s."""
@@ -273,5 +286,5 @@ __all__ = ["AngleSensor", "RateSensor", "VelocitySensor", "AltitudeSensor", "Sen
            "lag_rates", "measure", "noise", "Ins", "SensorModel", "ins_on", "gm_sigma_radps",
            "gyro_matrix", "gyro_error_radps", "gyro_reading_radps", "ins_rates",
            "gyro_matrix_times", "error_rotation", "navigated_euler",
-           "navigated_euler_exact", "ins_noise",
+           "navigated_euler_exact", "ins_noise", "INS_NOISE_BLOCK", "ins_noise_block",
            "ins_initial"]

@@ -23,7 +23,6 @@ from marv_jax.model import (
     columns,
     dynamics,
     metrics,
-    noise_block,
     sensors,
     tlc,
     types,
@@ -106,10 +105,9 @@ class Discrete:
     ((10,), or (0,) without sensors or on a sampled computer), the roll the command holds
     before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``), the
     INS's held driving noise of the current tick ((6,), or (0,) without the INS, either law;
-    docs/model.md §7d), the blocks the three noises are read from (``noise_block.held``:
-    (BLOCK, 3), (BLOCK, 10) with sensors on either law, (BLOCK, 6); (0,) where the effect is
-    off), the flight computer's carry (None for the continuous law; §7a) and the capture
-    filter's bandwidth ω_cap, rad/s (None without a capture phase; §7c)."""
+    docs/model.md §7d) and the block of ticks it is read from ((INS_NOISE_BLOCK, 6), or (0,):
+    :func:`held_ins_noise`), the flight computer's carry (None for the continuous law; §7a) and the
+    capture filter's bandwidth ω_cap, rad/s (None without a capture phase; §7c)."""
 
     t_cmd_s: jnp.ndarray
     t_gust_s: jnp.ndarray
@@ -123,8 +121,6 @@ class Discrete:
     hold_rad: jnp.ndarray
     ins_noise: jnp.ndarray
     ins_noise_block: jnp.ndarray
-    turb_noise_block: jnp.ndarray
-    sensor_noise_block: jnp.ndarray
     fc: fcomp.Carry | None = None
     capture_omega_radps: jnp.ndarray | None = None
 
@@ -234,16 +230,12 @@ def initial_ins_noise(p: Params, dtype):
     return sensors.ins_noise(p.key, 0, dtype)
 
 
-def initial_noise_blocks(p: Params, dtype):
-    """The first blocks of the turbulence's, the sensors' and the INS's noise
-    (``noise_block.initial``: ticks 0 … BLOCK − 1; (0,) where the effect is off), in that
-    order: what :func:`post_step` and :func:`flight_computer_boundary` read until the first
-    redraw."""
-    empty = jnp.zeros((0,), dtype)
-    return (noise_block.initial(wind.turbulence_noise, p.key, dtype) if turbulence_on(p)
-            else empty,
-            noise_block.initial(sensors.noise, p.key, dtype) if p.env.sensors else empty,
-            noise_block.initial(sensors.ins_noise, p.key, dtype) if ins_on(p) else empty)
+def initial_ins_noise_block(p: Params, dtype):
+    """The INS's driving noise of ticks 0 … INS_NOISE_BLOCK − 1 ((INS_NOISE_BLOCK, 6), or (0,)
+    without the INS): :func:`held_ins_noise`'s first block."""
+    if not ins_on(p):
+        return jnp.zeros((0,), dtype)
+    return sensors.ins_noise_block(p.key, 0, sensors.INS_NOISE_BLOCK, dtype)
 
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
@@ -428,7 +420,6 @@ def _initial_gust_time_s(p: Params):
 
 
 def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
-    turb_block, sensor_block, ins_block = initial_noise_blocks(p, dtype)
     t_gust = (_initial_gust_time_s(p).astype(dtype) if gust_on(p)
               else jnp.asarray(jnp.inf, dtype))
     return Discrete(
@@ -445,9 +436,7 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
                       else jnp.zeros((0,), dtype)),
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
         ins_noise=initial_ins_noise(p, dtype),
-        ins_noise_block=ins_block,
-        turb_noise_block=turb_block,
-        sensor_noise_block=sensor_block,
+        ins_noise_block=initial_ins_noise_block(p, dtype),
     )
 
 
@@ -512,17 +501,15 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
         capture = t_s < d.t_cmd_s
         ref_c = reference(p, x.ctrl, u, d.capture_omega_radps)[0]
         ref = Reference(*(jnp.where(capture, a, b) for a, b in zip(ref_c, ref, strict=True)))
-    noise, sensor_block = None, d.sensor_noise_block
-    if p.env.sensors:  # the noise of frame i/n_T (n_T traced: the rate may be dispersed)
-        noise, sensor_block = noise_block.held(sensors.noise, p.key, sensor_block, i, n_T)
+    noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
+             if p.env.sensors else None)
     law = controller_command_m(p, x, measurement(p, x, noise, d.ins_noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
     fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     if capture is not None:
         x_ref = jnp.where(capture, x.ctrl[:4], x_ref)
     x_ref = jnp.concatenate([x_ref, x.ctrl[4:]]) if x.ctrl.shape[0] > 4 else x_ref
-    return (dataclasses.replace(x, ctrl=x_ref),
-            dataclasses.replace(d, fc=fc, sensor_noise_block=sensor_block))
+    return dataclasses.replace(x, ctrl=x_ref), dataclasses.replace(d, fc=fc)
 
 
 # --- the pieces of one evaluation ----------------------------------------------------------------
@@ -877,9 +864,33 @@ def _update_requirements(p: Params, d: Discrete, sig: dict, t_s, t_cmd_s,
     return dataclasses.replace(d, running=dataclasses.replace(d.running, user=user))
 
 
-def steps_per_tick(p: Params, tick_s: float) -> int:
-    """The steps of a noise tick of period ``tick_s`` (static: a whole number of steps)."""
-    return max(1, int(round(tick_s / p.dt_s)))
+def _noise_tick(p: Params, t_s, tick_s: float):
+    """Index of the noise tick (period ``tick_s``, static) holding time ``t_s`` (a step
+    boundary), uint32: the step index round(t/dt) divided by the steps per tick (tick_s is a
+    whole number of steps)."""
+    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
+    step = jnp.round(t_s / p.dt_s)
+    return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
+
+
+def held_ins_noise(p: Params, block, t_s):
+    """The INS's driving noise held over the step from the boundary ``t_s`` (docs/model.md
+    §7d) and the block it is read from: (tick k's normals (6,), the block (K, 6)), K =
+    ``sensors.INS_NOISE_BLOCK``. The block holds ticks K⌊k/K⌋ … K⌊k/K⌋ + K − 1, drawn at once
+    at the step where the first of them begins (``lax.cond`` on the step index, the same for
+    every lane, so a batch skips the draw in between: under ``vmap`` a draw in ``jnp.where``
+    or a batched ``cond`` runs every step); ``block`` in between. The same numbers as a draw of
+    tick k at every step (counter based): one draw's rolled hash loops cost about as much as
+    the rest of the INS's step, K of them in one go cost that once (benchmarks/ins_cost.py)."""
+    n = sensors.INS_NOISE_BLOCK
+    steps_per_tick = max(1, int(round(p.sensors.tick_s / p.dt_s)))
+    tick = _noise_tick(p, t_s, p.sensors.tick_s)
+    step = jnp.round(t_s / p.dt_s).astype(jnp.int32)
+    block = jax.lax.cond(step % (steps_per_tick * n) == 0,
+                         lambda: sensors.ins_noise_block(p.key, tick, n, block.dtype),
+                         lambda: block)
+    row = (tick % jnp.uint32(n)).astype(jnp.int32)
+    return jax.lax.dynamic_index_in_dim(block, row, keepdims=False), block
 
 
 def trigger_time_s(p: Params, prev: metrics.Running, sig: dict, t_s):
@@ -969,20 +980,17 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
         begun = gust_active & ~d.gust_active
         x_next = dataclasses.replace(x_next, gust_dist_m=jnp.where(
             begun, gust_lead_m(x, sig, t_next, t_gust, begun), x_next.gust_dist_m))
-    # the next step's held noises (noise_block.held: drawn a block of ticks at a time)
-    i_next = fcomp.step_index(t_next, p.dt_s)
-    noise, turb_block = d.turb_noise, d.turb_noise_block
+    noise = d.turb_noise
     if turbulence_on(p):
-        noise, turb_block = noise_block.held(wind.turbulence_noise, p.key, turb_block, i_next,
-                                             steps_per_tick(p, p.turbulence.tick_s))
-    sensor_noise, sensor_block = d.sensor_noise, d.sensor_noise_block
+        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),
+                                      noise.dtype)
+    sensor_noise = d.sensor_noise
     if continuous_sensor_noise(p):
-        sensor_noise, sensor_block = noise_block.held(sensors.noise, p.key, sensor_block,
-                                                      i_next, steps_per_tick(p, p.sensors.tick_s))
+        sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
+                                     sensor_noise.dtype)
     ins_noise, ins_block = d.ins_noise, d.ins_noise_block
     if ins_on(p):
-        ins_noise, ins_block = noise_block.held(sensors.ins_noise, p.key, ins_block, i_next,
-                                                steps_per_tick(p, p.sensors.tick_s))
+        ins_noise, ins_block = held_ins_noise(p, ins_block, t_next)
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
     nonfinite = ~_finite(x_next)
@@ -1016,8 +1024,7 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
     d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
                                 turb_noise=noise, alive=alive, status=status,
                                 status_t_s=status_t, sensor_noise=sensor_noise,
-                                ins_noise=ins_noise, ins_noise_block=ins_block,
-                                turb_noise_block=turb_block, sensor_noise_block=sensor_block)
+                                ins_noise=ins_noise, ins_noise_block=ins_block)
     if p.env.sampled:
         x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
     return x_out, d_out

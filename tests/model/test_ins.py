@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from marv_jax import cli
-from marv_jax.model import noise_block, sensors, simulate, types
+from marv_jax.model import sensors, simulate, types
 from marv_jax.numerics import integrate
 from marv_jax.scenario import config
 
@@ -204,23 +204,22 @@ def test_gyro_quantisation_rounds_to_the_rate_quantum():
 
 @pytest.mark.parametrize("tick_s", [0.001, 0.002])
 def test_held_noise_is_each_ticks_own_draw_across_blocks(tick_s):
-    """The carry's held noise, read from blocks of noise_block.BLOCK ticks drawn at once
-    (noise_block.held, as post_step calls it), is bit for bit ``sensors.ins_noise`` of the
-    step's tick, across block boundaries and with a tick of two steps (docs/model.md §7d)."""
+    """The carry's held noise, read from blocks of INS_NOISE_BLOCK ticks drawn at once
+    (simulate.held_ins_noise), is bit for bit ``sensors.ins_noise`` of the step's tick, across
+    block boundaries and with a tick of two steps (docs/model.md §7d)."""
     p = _params("sensors.model=ins", "sensors.ins.grade=tactical", f"sensors.tick_s={tick_s}")
-    spt = simulate.steps_per_tick(p, p.sensors.tick_s)
-    n_steps = int(2.5 * noise_block.BLOCK * spt)
+    n_steps = int(2.5 * sensors.INS_NOISE_BLOCK * round(tick_s / p.dt_s))
     d0 = simulate.initial_discrete(p)
     assert np.array_equal(np.asarray(d0.ins_noise), np.asarray(d0.ins_noise_block[0]))
 
     @jax.jit
     def held(block):
         def step(block, i):
-            noise, block = noise_block.held(sensors.ins_noise, p.key, block, i, spt)
+            noise, block = simulate.held_ins_noise(p, block, i * p.dt_s)
             return block, noise
         return jax.lax.scan(step, block, jnp.arange(1, n_steps + 1))[1]
 
-    ticks = np.arange(1, n_steps + 1) // spt
+    ticks = np.arange(1, n_steps + 1) // round(tick_s / p.dt_s)
     own = np.stack([np.asarray(sensors.ins_noise(p.key, int(k), jnp.float64)) for k in ticks])
     assert np.array_equal(np.asarray(held(d0.ins_noise_block)), own)
 
