@@ -23,7 +23,8 @@ from marv_jax.scenario import config
 
 DUR = sys.argv[1] if len(sys.argv) > 1 else "3.0"
 ROUNDS = int(sys.argv[2]) if len(sys.argv) > 2 else 3
-base = ["samples=64", f"sim.duration_s={DUR}"]
+# the noise grid on the campaign's step (the quickstart flies 2 ms since 2026-12-24, night)
+base = ["samples=64", f"sim.duration_s={DUR}", "sensors.tick_s=0.002"]
 variants = {"white": base, "ins": base + ["sensors.model=ins", "sensors.ins.grade=tactical"],
             "white_sensors_on": base + ["sensors.velocity.noise_mps=0.1"]}
 setup = {}
@@ -47,7 +48,7 @@ for r in range(ROUNDS):
             campaign.chunk_frame(c, plant, kern, k)
         times[name].append(time.perf_counter() - t0)
         print(r, name, round(times[name][-1], 3), flush=True)
-steps = 64 * round(float(DUR) / 1e-3)
+steps = 64 * round(float(DUR) / setup["white"][0].sim.dt_s)
 for name, t in times.items():
     print(name, "min", round(min(t), 3), "median", round(float(np.median(t)), 3), "s;",
           "µs per sample-step (min)", round(1e6 * min(t) / steps, 3))
