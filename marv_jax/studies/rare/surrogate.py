@@ -118,11 +118,11 @@ class CampaignSurrogate:
             spec.append(jax.ShapeDtypeStruct(np.shape(self.key), np.asarray(self.key).dtype))
         abstract = (*spec, *(jax.ShapeDtypeStruct(np.shape(v), np.asarray(v).dtype)
                              for v in leaves))
-        k = 3 if self.key is not None else 2
+        n_key = 0 if self.key is None else 1  # the key, where there is one, then the nominal
 
         def flat(xz, jac, *rest):
-            key = rest[0] if self.key is not None else None
-            return self.gradient(xz, jac, key, jax.tree_util.tree_unflatten(ptree, rest[k - 2:]))
+            key = rest[0] if n_key else None
+            return self.gradient(xz, jac, key, jax.tree_util.tree_unflatten(ptree, rest[n_key:]))
 
         compiled, out_tree, self.compile_state = cache.stored_program(self.export_key, flat,
                                                                       abstract)
