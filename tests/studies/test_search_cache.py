@@ -29,7 +29,7 @@ TINY = {
     "samples": 8,
     "chunk_size": 8,
     "initial": {"alt_m": 25000.0},
-    "command": {"profile": "step", "final_deg": -3.0},
+    "command": {"profile": "step", "final_deg": 3.0},
     "sim": {"duration_s": 0.05, "dt_s": 0.001},
     "dispersions": [
         {"path": "aero.cy_alpha", "dist": "relative", "pct": 30},
