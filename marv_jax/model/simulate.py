@@ -85,7 +85,8 @@ def with_draws(p: Params, dtype=jnp.float64) -> Params:
     if not random_environment(p):
         return p
     given = p.draws if p.draws.normals else None
-    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, p.key, dtype, given))
+    return dataclasses.replace(p, draws=wind.draw(p.wind, p.atmosphere, noise_key(p, 0), dtype,
+                                                 given))
 
 
 def gust_on(p: Params) -> bool:
@@ -138,7 +139,7 @@ def initial_turbulence(p: Params, dtype):
     """The Dryden filter states at t = 0, drawn stationary ((0,) without turbulence)."""
     if not turbulence_on(p):
         return jnp.zeros((0,), dtype)
-    return wind.turbulence_initial_states(p.key, dtype)
+    return wind.turbulence_initial_states(noise_key(p, 0), dtype)
 
 
 def initial_trim_alpha_rad(p: Params):
@@ -227,7 +228,7 @@ def initial_ins_noise(p: Params, dtype):
     """The INS's driving noise of tick 0 ((6,), or (0,) without the INS)."""
     if not ins_on(p):
         return jnp.zeros((0,), dtype)
-    return sensors.ins_noise(p.key, 0, dtype)
+    return sensors.ins_noise(noise_key(p, 0), 0, dtype)
 
 
 def initial_ins_noise_block(p: Params, dtype):
@@ -235,7 +236,7 @@ def initial_ins_noise_block(p: Params, dtype):
     without the INS): :func:`held_ins_noise`'s first block."""
     if not ins_on(p):
         return jnp.zeros((0,), dtype)
-    return sensors.ins_noise_block(p.key, 0, sensors.INS_NOISE_BLOCK, dtype)
+    return ins_noise_block(p, 0, dtype)
 
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
@@ -245,7 +246,7 @@ def initial_state(p: Params, dtype=jnp.float64) -> State:
     reading as ``controller.loop_closure`` says: docs/model.md §7c)."""
     x = _initial_state(p, dtype)
     if ins_on(p):
-        att0, bias0 = sensors.ins_initial(p.sensors.ins, p.key, dtype)
+        att0, bias0 = sensors.ins_initial(p.sensors.ins, noise_key(p, 0), dtype)
         x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
@@ -271,7 +272,8 @@ def first_reading(p: Params, x0: State, dtype=jnp.float64) -> Measurement:
     reading of frame/tick 0 (the one the law reads at t = 0)."""
     if not p.env.sensors:
         return measurement(p, x0)
-    return measurement(p, x0, sensors.noise(p.key, 0, dtype), initial_ins_noise(p, dtype))
+    return measurement(p, x0, sensors.noise(noise_key(p, 0), 0, dtype),
+                       initial_ins_noise(p, dtype))
 
 
 def capture_on(p: Params) -> bool:
@@ -426,13 +428,13 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         t_cmd_s=initial_command_time_s(p.command).astype(dtype),
         t_gust_s=t_gust,
         gust_active=t_gust <= 0.0,
-        turb_noise=(wind.turbulence_noise(p.key, 0, dtype) if turbulence_on(p)
+        turb_noise=(wind.turbulence_noise(noise_key(p, 0), 0, dtype) if turbulence_on(p)
                     else jnp.zeros((0,), dtype)),
         alive=jnp.asarray(True),
         status=jnp.asarray(columns.STATUS["ok"], jnp.int32),
         status_t_s=jnp.asarray(jnp.nan, dtype),
         running=metrics.init_running(dtype, p.requirements),
-        sensor_noise=(sensors.noise(p.key, 0, dtype) if continuous_sensor_noise(p)
+        sensor_noise=(sensors.noise(noise_key(p, 0), 0, dtype) if continuous_sensor_noise(p)
                       else jnp.zeros((0,), dtype)),
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
         ins_noise=initial_ins_noise(p, dtype),
@@ -501,7 +503,8 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
         capture = t_s < d.t_cmd_s
         ref_c = reference(p, x.ctrl, u, d.capture_omega_radps)[0]
         ref = Reference(*(jnp.where(capture, a, b) for a, b in zip(ref_c, ref, strict=True)))
-    noise = (sensors.noise(p.key, (i // n_T).astype(jnp.uint32), x.vel_g_mps.dtype)
+    noise = (sensors.noise(noise_key(p, (i // n_T) * n_T), (i // n_T).astype(jnp.uint32),
+                           x.vel_g_mps.dtype)
              if p.env.sensors else None)
     law = controller_command_m(p, x, measurement(p, x, noise, d.ins_noise), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
@@ -873,6 +876,45 @@ def _noise_tick(p: Params, t_s, tick_s: float):
     return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
 
 
+def noise_key(p: Params, step) -> jnp.ndarray:
+    """The key data (2,) uint32 of the noise of a tick that begins at step ``step`` (int):
+    ``p.key`` itself where it is one key (2,) — every run but a ``marv rare`` point's or a
+    case's ``noise_seeds`` — else the row of ``p.key`` (B, 2) of the block holding the step:
+    the last of ``p.noise_block_starts`` (static, the blocks' first steps, 0 first) at or
+    before it, or with no starts given block ⌊step·B/n_steps⌋ of B equal ones. Each block
+    draws as a run with its key alone would (counter based; docs/model.md §3d). What is drawn
+    at t = 0 (the turbulence's and the INS's initial states, the profiles from the key) is
+    block 0's."""
+    if p.key.ndim == 1:
+        return p.key
+    n_blocks = p.key.shape[0]
+    step = jnp.asarray(step, jnp.int32)
+    if p.noise_block_starts:
+        later = jnp.asarray(p.noise_block_starts[1:], jnp.int32)
+        b = jnp.searchsorted(later, step, side="right").astype(jnp.int32)
+    else:
+        b = jnp.minimum((step * n_blocks) // p.n_steps, n_blocks - 1)
+    return jax.lax.dynamic_index_in_dim(p.key, b, keepdims=False)
+
+
+def _tick_key(p: Params, tick, tick_s: float) -> jnp.ndarray:
+    """:func:`noise_key` of noise tick ``tick`` of period ``tick_s`` (static, whole steps)."""
+    if p.key.ndim == 1:
+        return p.key
+    return noise_key(p, tick.astype(jnp.int32) * max(1, int(round(tick_s / p.dt_s))))
+
+
+def ins_noise_block(p: Params, first_tick, dtype):
+    """``sensors.ins_noise_block`` of ticks first_tick … + INS_NOISE_BLOCK − 1 with each tick's
+    :func:`noise_key` (the block may straddle two noise blocks)."""
+    n = sensors.INS_NOISE_BLOCK
+    if p.key.ndim == 1:
+        return sensors.ins_noise_block(p.key, first_tick, n, dtype)
+    ticks = jnp.asarray(first_tick, jnp.uint32) + jnp.arange(n, dtype=jnp.uint32)
+    keys = jax.vmap(lambda k: _tick_key(p, k, p.sensors.tick_s))(ticks)
+    return jax.vmap(lambda key, k: sensors.ins_noise(key, k, dtype))(keys, ticks)
+
+
 def held_ins_noise(p: Params, block, t_s):
     """The INS's driving noise held over the step from the boundary ``t_s`` (docs/model.md
     §7d) and the block it is read from: (tick k's normals (6,), the block (K, 6)), K =
@@ -887,7 +929,7 @@ def held_ins_noise(p: Params, block, t_s):
     tick = _noise_tick(p, t_s, p.sensors.tick_s)
     step = jnp.round(t_s / p.dt_s).astype(jnp.int32)
     block = jax.lax.cond(step % (steps_per_tick * n) == 0,
-                         lambda: sensors.ins_noise_block(p.key, tick, n, block.dtype),
+                         lambda: ins_noise_block(p, tick, block.dtype),
                          lambda: block)
     row = (tick % jnp.uint32(n)).astype(jnp.int32)
     return jax.lax.dynamic_index_in_dim(block, row, keepdims=False), block
@@ -982,11 +1024,12 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
             begun, gust_lead_m(x, sig, t_next, t_gust, begun), x_next.gust_dist_m))
     noise = d.turb_noise
     if turbulence_on(p):
-        noise = wind.turbulence_noise(p.key, _noise_tick(p, t_next, p.turbulence.tick_s),
-                                      noise.dtype)
+        tick = _noise_tick(p, t_next, p.turbulence.tick_s)
+        noise = wind.turbulence_noise(_tick_key(p, tick, p.turbulence.tick_s), tick, noise.dtype)
     sensor_noise = d.sensor_noise
     if continuous_sensor_noise(p):
-        sensor_noise = sensors.noise(p.key, _noise_tick(p, t_next, p.sensors.tick_s),
+        tick = _noise_tick(p, t_next, p.sensors.tick_s)
+        sensor_noise = sensors.noise(_tick_key(p, tick, p.sensors.tick_s), tick,
                                      sensor_noise.dtype)
     ins_noise, ins_block = d.ins_noise, d.ins_noise_block
     if ins_on(p):

@@ -943,3 +943,6 @@ class Params:
     dt_s: float = static_field(1e-3)
     n_steps: int = static_field(10_000)
     requirements: tuple[Requirement, ...] = ()  # user metrics (docs/model.md §10b)
+    # the first step of each noise block when ``key`` is one key per block (B, 2); () with B
+    # blocks: equal ones (docs/model.md §3d, ``simulate.noise_key``)
+    noise_block_starts: tuple[int, ...] = static_field(())

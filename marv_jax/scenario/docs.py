@@ -245,7 +245,9 @@ def campaign_table() -> str:
     """The keys a campaign adds to (or changes in) a scenario's, and its dispersion entries."""
     scenario = config.Scenario.model_fields
     rows = [r for r in key_rows(config.Campaign, skip=("dispersions",))
-            if r[0].split(".")[0] not in scenario or r[0] in ("name", "seed", "air_normals")]
+            if r[0].split(".")[0] not in scenario or r[0] in ("name", "seed", "air_normals",
+                                                              "noise_seeds",
+                                                              "noise_block_starts_s")]
     members = union_members(config.Campaign.model_fields["dispersions"].annotation)
     rows.append(("dispersions", "**required**", "list of entries (≥ 1 item)", "",
                  "the dispersed parameters (keys below, `dispersions[].…`)"))

@@ -71,6 +71,8 @@ class OutputsConfig(BaseModel):
 Campaign = create_model(
     "Campaign", __base__=Scenario,
     air_normals=(None, Field(None, description="not in a campaign: each sample draws its own")),
+    noise_seeds=(None, Field(None, description="not in a campaign: each sample draws its own")),
+    noise_block_starts_s=(None, Field(None, description="not in a campaign")),
     name=(str, Field(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
                      description="campaign name; the default output is results/<name>/")),
     seed=(int, Field(..., ge=0, lt=2**63)),

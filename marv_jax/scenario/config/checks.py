@@ -70,8 +70,8 @@ def scenario_problems(sc) -> list[tuple[tuple, str]]:
                 problems.append((("air_normals", key),
                                  f"{got} values; the {key.split('_')[0]} profile needs {size} "
                                  f"(one per knot{' of its layered grid' if size else ''})"))
-    return (problems + flight_computer_problems(sc) + hardware_problems(sc)
-            + handover_problems(sc) + requirement_problems(sc)
+    return (problems + noise_block_problems(sc) + flight_computer_problems(sc)
+            + hardware_problems(sc) + handover_problems(sc) + requirement_problems(sc)
             + aero_problems(sc))
 
 
@@ -171,6 +171,28 @@ def hardware_problems(sc) -> list[tuple[tuple, str]]:
 def _whole_steps(x: float, dt: float) -> bool:
     steps = x / dt
     return abs(steps - round(steps)) <= 1e-6 * max(1.0, steps)
+
+
+def noise_block_problems(sc) -> list:
+    """``noise_block_starts_s`` (docs/model.md §3d): only with ``noise_seeds``, one start per
+    seed, 0 first, strictly increasing, whole steps of ``sim.dt_s``, inside the run."""
+    starts = getattr(sc, "noise_block_starts_s", None)
+    if starts is None:
+        return []
+    seeds = getattr(sc, "noise_seeds", None)
+    key = ("noise_block_starts_s",)
+    if seeds is None:
+        return [(key, "needs noise_seeds (a seed per block)")]
+    if len(starts) != len(seeds):
+        return [(key, f"{len(starts)} starts for {len(seeds)} noise_seeds (one per block)")]
+    dt = sc.sim.dt_s
+    steps = [t / dt for t in starts]
+    if starts[0] != 0 or any(b <= a for a, b in zip(starts, starts[1:], strict=False)):
+        return [(key, "must begin at 0 and increase strictly")]
+    if not all(_whole_steps(t, dt) for t in starts) or steps[-1] >= sc.sim.n_steps:
+        return [(key, f"every start must be a whole number of steps of sim.dt_s = {dt:g} s "
+                      f"inside the run's {sc.sim.duration_s:g} s")]
+    return []
 
 
 def timing_problem(path: str, value: float, dt: float) -> str | None:

@@ -161,7 +161,13 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
         ws, wd = (np.asarray(v, dtype=np.dtype(dtype)) for v in (a.wind_speed, a.wind_direction))
         draws = Draws(np.stack([ws, wd], -1).reshape(len(ws), 2),
                       np.asarray(a.density, dtype=np.dtype(dtype)), normals=True)
-    p = Params(**sections, model=model, env=env, key=sample_key_data(sc.seed, 0),
+    seeds = getattr(sc, "noise_seeds", None)
+    key = (sample_key_data(sc.seed, 0) if seeds is None  # one key, or one per noise block
+           else np.stack([sample_key_data(s, 0) for s in seeds]))
+    starts = getattr(sc, "noise_block_starts_s", None) if seeds is not None else None
+    p = Params(**sections, model=model, env=env, key=key,
+               noise_block_starts=(tuple(int(round(t / sc.sim.dt_s)) for t in starts)
+                                   if starts else ()),
                draws=draws, dt_s=float(sc.sim.dt_s), n_steps=sc.sim.n_steps,
                requirements=requirements(sc, dtype))
     if p.controller.kind == ControllerKind.PLUGIN:

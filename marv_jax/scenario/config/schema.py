@@ -166,6 +166,14 @@ class _ScenarioBase(BaseModel):
     air_normals: AirNormalsConfig | None = Field(None, description=(
         "the layered profiles' standard normals in place of the key's (written by `marv rare`;"
         " absent: drawn from `seed`)"))
+    noise_seeds: list[Annotated[int, Field(ge=0, lt=2**63)]] | None = Field(
+        None, min_length=1, description=(
+            "the run's turbulence and sensor noise in as many blocks of equal steps, block b "
+            "drawn as a run with `seed` s_b draws it, and what is drawn at t = 0 from s_0 "
+            "(written by `marv rare --noise-blocks`; absent: all from `seed`)"))
+    noise_block_starts_s: list[float] | None = Field(None, description=(
+        "with `noise_seeds`: each block's start time, s (0 first, increasing, whole steps of "
+        "`sim.dt_s`); absent: blocks of equal steps"))
     requirements: list[RequirementConfig] = Field(default_factory=list, description=(
         "user metrics: a reduction of a signal over a window, each a row column "
         "(docs/model.md §10b; keys below, `requirements[].…`)"))
@@ -202,9 +210,9 @@ Scenario = create_model(
 
 def resolved_dict(sc) -> dict:
     """The full resolved scenario as plain data (every number included): reproduces the run.
-    ``air_normals`` appears only where it is set, the drive's limits only where finite, the
-    INS only with ``sensors.model: ins``, ``requirements`` only where there are some and
-    the table model's keys only with ``aero.model: table`` or where set (so the dict, and
+    ``air_normals`` and ``noise_seeds`` appear only where set, the drive's limits only where
+    finite, the INS only with ``sensors.model: ins``, ``requirements`` only where there are
+    some and the table model's keys only with ``aero.model: table`` or where set (so the dict, and
     every hash of it, is what it was before the keys existed). ``aero.table`` is {file,
     sha256}: the file's content is in the hash."""
     d = sc.model_dump(mode="json")
@@ -214,8 +222,9 @@ def resolved_dict(sc) -> dict:
             ctrl.pop(key)
     if not d.get("requirements", 0):
         d.pop("requirements", None)
-    if d.get("air_normals", 0) is None:
-        d.pop("air_normals")
+    for key in ("air_normals", "noise_seeds", "noise_block_starts_s"):  # only where set
+        if d.get(key, 0) is None:
+            d.pop(key)
     for path in DRIVE_LIMIT_PATHS:  # +∞ (no limit, the default: docs/model.md §6b) is left out,
         section, key = path.split(".")  # as before the key existed (JSON has no ∞)
         if d[section][key] == math.inf:
