@@ -71,8 +71,19 @@ SETTINGS = {
     # the held-noise moves (adapt_held), level 0 of 2 000 then 2 800 a level, the noise
     # refreshed on ω alone (noise_alone) in 0.2 of the proposals (a setting's own
     # "noise_refresh" overrides --refresh)
-    "depth_held": _acs(0.1, rare.DEPTH_LEVEL_SIZES[-1],
-                       **{k: v for k, v in rare.DEPTH.items() if k != "max_runs"}),  # --depth
+    "depth_held": _acs(0.1, rare.DEPTH_LEVEL_SIZES[-1],  # --depth --noise-blocks 1
+                       **{k: v for k, v in rare.DEPTH_HELD.items() if k != "max_runs"}),
+    # the noise in blocks (2026-12-25): 64 blocks of the run's steps with their own seeds,
+    # each redrawn on its own in 0.1 of the proposals with the move of u (--noise-share says
+    # how the event depends on the blocks)
+    "depth_blocks": _acs(0.1, rare.DEPTH_LEVEL_SIZES[-1],  # --depth
+                         **{k: v for k, v in rare.DEPTH.items() if k != "max_runs"}),
+    "depth_blocks16": _acs(0.1, 2800, level_sizes=(2000, 2800), noise_blocks=16,
+                           noise_refresh=0.2),
+    "depth_blocks64_q0.2": _acs(0.1, 2800, level_sizes=(2000, 2800), noise_blocks=64,
+                                noise_refresh=0.2),
+    "depth_blocks64_q0.05": _acs(0.1, 2800, level_sizes=(2000, 2800), noise_blocks=64,
+                                 noise_refresh=0.05),
     "depth_N2700_adapt_held": _acs(0.1, 2700, adapt_held=True),
     "depth_N2700_alone_held": _acs(0.1, 2700, adapt_held=True, noise_alone=True),
     "depth_2000_2800_adapt_held": _acs(0.1, 2800, adapt_held=True, level_sizes=(2000, 2800)),
@@ -81,24 +92,47 @@ SETTINGS = {
 }
 
 
-def analogue(dim: int, c: float):
-    """y(u (N, dim), noise (N,) int) → (N,): √(1 − c²)·aᵀu + c·ω(noise), a = 1/√dim."""
+def shares(blocks: int, share: str = "equal") -> np.ndarray:
+    """The blocks' shares h (B,), |h| = 1, of ω = Σ_b h_b ω_b: ``equal`` (1/√B each) or
+    ``geometric:R`` (h_b ∝ Rᵇ: the event hangs on the first blocks, R = 0 on block 0 only) or
+    ``file:SHARES.json`` (a campaign's measured h_b², benchmarks/noise_shares.py)."""
+    if share == "equal":
+        h = np.ones(blocks)
+    elif share.startswith("geometric:"):
+        h = float(share.split(":", 1)[1]) ** np.arange(blocks, dtype=float)
+    elif share.startswith("file:"):  # a campaign's own (benchmarks/noise_shares.py --json)
+        with open(share.split(":", 1)[1]) as fh:
+            h = np.sqrt(np.asarray(json.load(fh)["shares"], dtype=float))
+        if len(h) != blocks:
+            raise SystemExit(f"--noise-share: {share} has {len(h)} blocks, the setting {blocks}")
+    else:
+        raise SystemExit(f"--noise-share: '{share}' (equal, geometric:R or file:SHARES.json)")
+    return h / np.linalg.norm(h)
+
+
+def analogue(dim: int, c: float, share: str = "equal"):
+    """y(u (N, dim), noise (N,) or (N, B) int) → (N,): √(1 − c²)·aᵀu + c·ω(noise), a = 1/√dim;
+    with noise blocks ω = Σ_b h_b ω(s_b) (:func:`shares`), each ω(s_b) ~ N(0, 1): a campaign
+    whose noise is B blocks of the run's steps with their own seeds (rare's ``noise_blocks``),
+    the event depending on each block's noise by its share."""
     a = np.ones(dim) / math.sqrt(dim)
     w = math.sqrt(1.0 - c * c)
 
     def y(u, noise):
         out = w * (u @ a)
         if c:
-            out = out + c * special.ndtri((np.asarray(noise, np.float64) + 0.5)
-                                          / rare.NOISE_SEEDS)
+            om = special.ndtri((np.asarray(noise, np.float64) + 0.5) / rare.NOISE_SEEDS)
+            if om.ndim == 2:
+                om = om @ shares(om.shape[1], share)
+            out = out + c * om
         return out
     return y
 
 
 def measure(kw: dict, seeds: int, dim: int, beta: float, c: float, max_runs: int,
-            refresh: float, seed0: int = 0) -> dict:
+            refresh: float, seed0: int = 0, share: str = "equal") -> dict:
     p = float(stats.norm.sf(beta))
-    f = analogue(dim, c)
+    f = analogue(dim, c, share)
     kw = dict(kw)
     refresh = kw.pop("noise_refresh", refresh)  # a setting's own refresh wins
     ratio, covs, ups, hits, hits_up, runs, reached, gam = [], [], [], [], [], [], [], []
@@ -145,6 +179,9 @@ def main(argv=None) -> None:
     ap.add_argument("--c", type=float, default=0.0, help="the noise's share: y = √(1−c²)aᵀu + cω")
     ap.add_argument("--refresh", type=float, default=0.5, help="noise_refresh when c > 0")
     ap.add_argument("--max-runs", type=int, default=5000)
+    ap.add_argument("--noise-share", default="equal",
+                    help="with noise blocks: the blocks' shares of ω (equal, geometric:R, "
+                         "file:SHARES.json)")
     ap.add_argument("--only", default=None)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -162,7 +199,8 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in names:
         t0 = time.perf_counter()
-        m = measure(SETTINGS[n], a.seeds, a.dim, a.beta, a.c, a.max_runs, a.refresh, a.seed0)
+        m = measure(SETTINGS[n], a.seeds, a.dim, a.beta, a.c, a.max_runs, a.refresh, a.seed0,
+                    a.noise_share)
         m["seconds"] = round(time.perf_counter() - t0, 1)
         out[n] = m
         print(f"| {n} | {m['stated_cov']:.3f} | {m['au_beck_cov']:.3f} | {m['upper_cov']:.3f} "

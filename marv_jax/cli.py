@@ -406,7 +406,7 @@ def _rare(args) -> int:
                       verify=not args.no_verify, noise_refresh=args.noise_refresh,
                       air=args.air == "coordinates", proposal=args.proposal,
                       adapt_within=args.adapt_within, depth=args.depth,
-                      devices=args.devices)
+                      noise_blocks=args.noise_blocks, devices=args.devices)
     if s.get("declined"):
         print(f"{s['method']}: declined: {s['reason']}")
     else:
@@ -667,6 +667,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="subset: the fraction 0 < Q ≤ 1 of Markov proposals that redraw the "
                           "noise seed (turbulence, sensor noise); the others keep the state's. "
                           "Any Q estimates the same P (default 0.5)")
+    rar.add_argument("--noise-blocks", type=int, default=None, metavar="B",
+                     help="subset: the run's noise (turbulence, sensors) in B blocks of its "
+                          "steps, each its own seed, each redrawn on its own in a fraction Q "
+                          "(--noise-refresh) of the proposals; failures.yaml lists a case's "
+                          "noise_seeds (docs/model.md §3d)")
     rar.add_argument("--proposal", default="acs", choices=("acs", "mma"),
                      help="subset: the chains' proposal: acs (conditional sampling scaled "
                           "per coordinate by the seeds' spread, Papaioannou et al. 2015; the "
@@ -674,9 +679,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "coordinate)")
     rar.add_argument("--depth", action="store_true",
                      help="subset: the setting for P ≈ 1e-6 (rare.DEPTH: level 0 of 2000, "
-                          "then 2800 a level, --max-runs 15000 unless given, noise refresh 0.2 "
-                          "on the noise alone; --per-level is not used). Measured on the "
-                          "held-noise analogue: benchmarks/RESULTS.md, 2026-12-25")
+                          "then 2800 a level, --max-runs 15000 unless given, the noise in 64 "
+                          "blocks each redrawn in 0.1 of the proposals; with --noise-blocks 1 "
+                          "rare.DEPTH_HELD, the noise redrawn alone in 0.2; --per-level is not "
+                          "used). Measured: benchmarks/RESULTS.md, 2026-12-25")
     rar.add_argument("--adapt-within", action=argparse.BooleanOptionalAction, default=True,
                      help="subset: adapt the proposal's spread after every Markov step of a "
                           "level (towards 44 %% acceptance; the default), or "

@@ -269,19 +269,34 @@ def test_depth_setting_reaches_1e_6_in_its_level_sizes():
 
 # The depth setting where the event depends on the held noise: the 266-dimension analogue of
 # benchmarks/rare_analogue.py, y = √(1 − c²)·aᵀu + c·ω(seed), c = 0.4, P = 1e-6, 200 seeds.
-# Measured (seeds 0–199) actual CoV 0.302, stated 0.296, coverage 96 %, ≤ 14 914 runs;
-# 2 200 seeds: benchmarks/RESULTS.md, 2026-12-25. The same bounds as the linear rows above.
+# Held (``DEPTH_HELD``): measured (seeds 0–199) actual CoV 0.302, stated 0.296, coverage 96 %,
+# ≤ 14 914 runs; 2 200 seeds: benchmarks/RESULTS.md, 2026-12-25. In blocks (``DEPTH``) with
+# ω = Σ_b h_b ω(s_b) and shares h_b ∝ 0.7ᵇ (about three effective blocks: fewer than the main
+# job's measured 7.4, so a harder case than the campaign's): measured 0.267, stated 0.277,
+# coverage 96 %. The same bounds as the linear rows above.
+_GEOMETRIC_SHARES = 0.7 ** np.arange(rare.DEPTH_NOISE_BLOCKS)
+_GEOMETRIC_SHARES = _GEOMETRIC_SHARES / np.linalg.norm(_GEOMETRIC_SHARES)
+
+
 @pytest.mark.slow
-def test_depth_setting_with_held_noise():
-    """``rare.DEPTH`` on the held-noise analogue over 200 seeds: every run reaches P = 1e-6
-    within 15 000 runs by the jackknife, mean p̂/P within 3 standard errors of 1, actual CoV
-    ≤ ``_DEPTH_ACTUAL_COV_MAX``, coverage ≥ ``_COVERAGE_MIN``, stated over actual within
-    ``_STATED_OVER_ACTUAL``."""
+@pytest.mark.parametrize("setting", ["held", "blocks"])
+def test_depth_setting_with_held_noise(setting):
+    """``rare.DEPTH_HELD`` (one held seed) and ``rare.DEPTH`` (the noise in blocks) on the
+    held-noise analogue over 200 seeds: every run reaches P = 1e-6 within 15 000 runs by the
+    jackknife, mean p̂/P within 3 standard errors of 1, actual CoV ≤ ``_DEPTH_ACTUAL_COV_MAX``,
+    coverage ≥ ``_COVERAGE_MIN``, stated over actual within ``_STATED_OVER_ACTUAL``."""
     d, c, p = 266, 0.4, 1e-6
     a = np.ones(d) / math.sqrt(d)
-    f = lambda u, nz: math.sqrt(1 - c * c) * (u @ a) + c * _noise_fast(nz)  # noqa: E731
+
+    def omega(nz):
+        if nz.ndim == 1:
+            return _noise_fast(nz)
+        return special.ndtri((nz + 0.5) / rare.NOISE_SEEDS) @ _GEOMETRIC_SHARES
+
+    f = lambda u, nz: math.sqrt(1 - c * c) * (u @ a) + c * omega(nz)  # noqa: E731
     beta = float(stats.norm.isf(p))
-    results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=True, **rare.DEPTH)
+    kw = rare.DEPTH_HELD if setting == "held" else rare.DEPTH
+    results = [rare.subset_simulation(f, d, seed=seed, threshold=beta, noise=True, **kw)
                for seed in range(200)]
     _check_results(results, p, _DEPTH_ACTUAL_COV_MAX, rare.DEPTH_MAX_RUNS)
 

@@ -43,7 +43,12 @@ import them inside their functions, so ``marv rare`` checks its arguments before
 """
 
 from marv_jax.scenario.config import ConfigError
-from marv_jax.studies.rare.campaign import CampaignProblem, noise_keys
+from marv_jax.studies.rare.campaign import (
+    NOISE_BLOCK_POWER,
+    CampaignProblem,
+    noise_block_starts,
+    noise_keys,
+)
 from marv_jax.studies.rare.driver import DEFAULT_SURROGATE, run_rare
 from marv_jax.studies.rare.failures import cases_file, most_probable, verify_cases
 from marv_jax.studies.rare.form import FormResult, form_search
@@ -66,10 +71,14 @@ from marv_jax.studies.rare.subset import (
     DEFAULT_P0,
     DEFAULT_PROPOSAL,
     DEPTH,
+    DEPTH_HELD,
+    DEPTH_HELD_NOISE_REFRESH,
     DEPTH_LEVEL_SIZES,
     DEPTH_MAX_RUNS,
     DEPTH_N,
+    DEPTH_NOISE_BLOCKS,
     DEPTH_NOISE_REFRESH,
+    MAX_NOISE_BLOCKS,
     SubsetResult,
     check_subset_settings,
     subset_simulation,
@@ -83,7 +92,9 @@ __all__ = [
     # subset simulation's settings, defaults and pieces
     "check_subset_settings", "Proposal", "PROPOSALS", "START_SPREAD", "DEFAULT_P0", "DEFAULT_N",
     "DEFAULT_PROPOSAL", "DEFAULT_ADAPT_WITHIN", "DEFAULT_NOISE_REFRESH", "DEPTH_N",
-    "DEPTH_MAX_RUNS", "DEPTH", "DEPTH_LEVEL_SIZES", "DEPTH_NOISE_REFRESH", "COVERAGE_TEXT",
+    "DEPTH_MAX_RUNS", "DEPTH", "DEPTH_LEVEL_SIZES", "DEPTH_NOISE_REFRESH", "MAX_NOISE_BLOCKS",
+    "DEPTH_HELD", "DEPTH_HELD_NOISE_REFRESH", "DEPTH_NOISE_BLOCKS",
+    "COVERAGE_TEXT",
     "Level", "level_threshold", "seed_order", "markov_level",
     "level_roots", "Genealogy", "genealogy_variance",
     # statistics
@@ -91,7 +102,8 @@ __all__ = [
     # the limit state
     "LimitState", "NOISE_SEEDS", "FAIL_ONLY_THRESHOLD",
     # the campaign
-    "CampaignProblem", "noise_keys", "CampaignSurrogate", "FORM_SURROGATE", "DEFAULT_SURROGATE",
+    "CampaignProblem", "noise_keys", "noise_block_starts", "NOISE_BLOCK_POWER",
+    "CampaignSurrogate", "FORM_SURROGATE", "DEFAULT_SURROGATE",
     "most_probable", "cases_file", "verify_cases",
     # the command
     "run_rare", "markdown", "jsonable", "ConfigError",

@@ -21,7 +21,9 @@ state and white noise and the sensor noise, thousands of numbers a run. They are
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -65,6 +67,25 @@ def _air_plant(c, n_wind: int, n_density: int):
     return AirPlant(c)
 
 
+# The noise blocks' layout: block b of B begins at step ⌈n (b/B)^k⌉, k = NOISE_BLOCK_POWER — short
+# blocks where the flight starts (where the capture's failures hang on the noise: the main job's
+# event on its first ≈ 100 ms, benchmarks/RESULTS.md, 2026-12-25), long ones at the end
+NOISE_BLOCK_POWER = 3.0
+
+
+def noise_block_starts(n_steps: int, blocks: int, power: float = NOISE_BLOCK_POWER
+                       ) -> tuple[int, ...]:
+    """The first step of each of ``blocks`` noise blocks of a run of ``n_steps``:
+    ⌈n (b/B)^power⌉, at least one step each (power 1: equal blocks), (B,) ints from 0."""
+    starts = [0]
+    for b in range(1, blocks):
+        starts.append(max(starts[-1] + 1, math.ceil(n_steps * (b / blocks) ** power - 1e-9)))
+    if starts[-1] >= n_steps:
+        raise ConfigError(f"--noise-blocks: {blocks} blocks do not fit {n_steps} steps")
+    return tuple(starts)
+
+
+
 class CampaignProblem:
     """A campaign as a limit state in standard-normal space.
 
@@ -84,12 +105,16 @@ class CampaignProblem:
     locally. The rest of the air (the turbulence's initial state and white noise, the sensor
     noise: thousands of numbers) stays the per-run noise seed s (N,): each run's key is
     ``fold_in(key(s), 0)`` (a scenario with ``seed: s``). Without ``air`` the profiles too come
-    from s (the behaviour before the coordinates existed). ``__call__`` → (level values y (N,),
+    from s (the behaviour before the coordinates existed). With ``noise_blocks`` B > 1 the noise
+    of a point is B seeds (N, B), one per block of the run's steps (:func:`noise_block_starts`
+    with ``noise_block_power``), its key (B, 2) (a scenario with ``noise_seeds`` and
+    ``noise_block_starts_s``, docs/model.md §3d). ``__call__`` → (level values y (N,),
     rows): y = the metric, +∞ for a failed run (status not ``ok`` or a non-finite metric).
     """
 
     def __init__(self, c, metric: str, *, batch: int = 104, devices: int | None = None,
-                 air: bool = True):
+                 air: bool = True, noise_blocks: int = 1,
+                 noise_block_power: float = NOISE_BLOCK_POWER):
         from marv_jax.engine import kernel
         from marv_jax.engine.problem import Problem
         from marv_jax.model import wind
@@ -127,6 +152,17 @@ class CampaignProblem:
         self.batch = kernel.kernel_batch(batch, len(self.devs))
         self.run_plant = (_air_plant(c, self.n_wind, self.n_density) if self.air
                           else self.plant)
+        self.noise_blocks = int(noise_blocks) if self.plant.random else 1
+        self.noise_block_starts: tuple[int, ...] = ()
+        if self.noise_blocks > 1:  # a key per noise block (B, 2): another program
+            self.noise_block_starts = noise_block_starts(nominal.n_steps, self.noise_blocks,
+                                                         noise_block_power)
+            self.run_plant = copy.copy(self.run_plant)
+            self.run_plant.nominal = dataclasses.replace(
+                self.run_plant.nominal, key=np.zeros((self.noise_blocks, 2), np.uint32),
+                noise_block_starts=self.noise_block_starts)
+            self.run_plant.in_axes = dataclasses.replace(  # (its static fields: the nominal's)
+                self.run_plant.in_axes, noise_block_starts=self.noise_block_starts)
         self.kern = self.run_plant.kernel(self.batch, self.devs)
         self.runs = 0
         self.seconds = 0.0
@@ -162,21 +198,24 @@ class CampaignProblem:
 
     def rows(self, u: np.ndarray, noise: np.ndarray) -> pd.DataFrame:
         """The campaign rows of the points (``sample_id`` = index in the call) with
-        ``noise_seed`` and the coordinates ``u.<name>``."""
+        ``noise_seed`` (with noise blocks, noise (N, B): the list of a row's B seeds) and the
+        coordinates ``u.<name>``."""
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
         noise = np.asarray(noise, dtype=np.int64)
         frames = []
         t0 = time.perf_counter()
         for a in range(0, len(u), self.batch):
             part = np.arange(a, min(a + self.batch, len(u)))
-            keys = noise_keys(noise[part]) if self.plant.random else None
+            keys = (noise_keys(noise[part].ravel()).reshape(noise[part].shape + (2,))
+                    if self.plant.random else None)
             extra = self.air_normals(u[part]) if self.air else ()
             frames.append(self.run_plant.frame(self.run_plant.submit(
                 self.kern, part, self.values(u[part]), keys=keys, extra=extra)))
         self.seconds += time.perf_counter() - t0
         self.runs += len(u)
         df = pd.concat(frames, ignore_index=True)
-        df.insert(2, "noise_seed", noise)
+        df.insert(2, "noise_seed", noise if noise.ndim == 1 else [list(map(int, s))
+                                                                  for s in noise])
         for j, name in enumerate(self.names):  # (the air's ε: the levels' u arrays, not here)
             df[f"u.{name}"] = u[:, j]
         return df

@@ -27,6 +27,7 @@ from marv_jax.studies.rare.subset import (
     DEFAULT_P0,
     DEFAULT_PROPOSAL,
     DEPTH,
+    DEPTH_HELD,
     check_subset_settings,
     subset_simulation,
 )
@@ -42,7 +43,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
              mc_samples: int = 10000, n_cases: int = 3, verify: bool = True,
              noise_refresh: float | None = None, air: bool = True,
              proposal: Proposal = DEFAULT_PROPOSAL, adapt_within: bool = DEFAULT_ADAPT_WITHIN,
-             depth: bool = False, devices: int | None = None, quiet: bool = False) -> dict:
+             depth: bool = False, noise_blocks: int | None = None,
+             devices: int | None = None, quiet: bool = False) -> dict:
     """``marv rare``: estimate P(metric > threshold) (failed runs +∞) or, with ``failed_only``,
     P(failure) with ``surrogate`` as the continuous level metric; write ``rare.json``,
     ``rare.md``, ``samples.parquet`` (the last level's / the sampled points' rows),
@@ -56,8 +58,13 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     Markov step (:func:`subset_simulation`; the defaults' measured actual CoV and coverage:
     benchmarks/RESULTS.md, 2026-12-24, and docs/findings.md §5). ``depth`` (subset): the
     setting measured for P ≈ 1e-6 (:data:`DEPTH`: levels of 2 000 then 2 800 samples, the
-    noise refreshed on ω alone in 0.2 of the proposals, λ adapted on the held-noise moves,
-    ``max_runs`` 15 000 unless given; ``n_per_level`` is then not used)."""
+    noise in 64 blocks each redrawn on its own in 0.1 of the proposals; with
+    ``noise_blocks`` 1 :data:`DEPTH_HELD`, the noise refreshed on ω alone in 0.2 of the
+    proposals, λ adapted on the held-noise moves; ``max_runs`` 15 000 unless given;
+    ``n_per_level`` is then not used). ``noise_blocks``
+    (subset): the run's noise in that many blocks of its steps, each with its own seed,
+    redrawn on its own in a fraction ``noise_refresh`` of the proposals (``subset_simulation``;
+    docs/model.md §3d)."""
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
@@ -66,16 +73,22 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
         raise ConfigError(f"--noise-refresh: only with --method subset (not {method})")
     if depth and method != "subset":
         raise ConfigError(f"--depth: only with --method subset (not {method})")
+    if noise_blocks is not None and method != "subset":
+        raise ConfigError(f"--noise-blocks: only with --method subset (not {method})")
     depth_kw: dict[str, Any] = {}
-    if depth:
-        depth_kw = {k: v for k, v in DEPTH.items() if k not in ("noise_refresh", "max_runs")}
-        n_per_level = int(DEPTH["level_sizes"][-1])
-        noise_refresh = DEPTH["noise_refresh"] if noise_refresh is None else noise_refresh
-        max_runs = DEPTH["max_runs"] if max_runs is None else max_runs
+    if depth:  # the measured setting of the noise's structure (blocks, or one held seed)
+        base = DEPTH_HELD if noise_blocks == 1 else DEPTH
+        depth_kw = {k: v for k, v in base.items()
+                    if k not in ("noise_refresh", "max_runs", "noise_blocks")}
+        n_per_level = int(base["level_sizes"][-1])
+        noise_refresh = base["noise_refresh"] if noise_refresh is None else noise_refresh
+        max_runs = base["max_runs"] if max_runs is None else max_runs
+        noise_blocks = base.get("noise_blocks", 1) if noise_blocks is None else noise_blocks
     if noise_refresh is None:  # subset's default; mc and is draw fresh noise for every run
         noise_refresh = DEFAULT_NOISE_REFRESH if method == "subset" else 1.0
     if method == "subset":
-        check_subset_settings(p0, n_per_level, noise_refresh, depth_kw.get("level_sizes"))
+        check_subset_settings(p0, n_per_level, noise_refresh, depth_kw.get("level_sizes"),
+                              1 if noise_blocks is None else noise_blocks)
         if proposal not in PROPOSALS:
             raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     if method == "is" and not failed_only:
@@ -99,7 +112,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     say = (lambda m: None) if quiet else (lambda m: print(f"marv rare: {m}", flush=True))
     n_chains = max(2, math.ceil(n_per_level * p0))
     prob = CampaignProblem(c, level_metric, batch={"subset": n_chains, "is": 64}.get(method, 256),
-                           devices=devices, air=air)
+                           devices=devices, air=air, noise_blocks=noise_blocks or 1)
     event = ("failure (any status but ok)" if failed_only
              else f"{metric} > {threshold:g} (failed runs +∞)")
     settings = {"campaign": layout.config_hash(c), "metric": level_metric, "event": event,
@@ -111,6 +124,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                                 max_levels=max_levels, max_runs=max_runs,
                                 noise=prob.plant.random, noise_refresh=noise_refresh,
                                 proposal=proposal, adapt_within=adapt_within,
+                                noise_blocks=prob.noise_blocks,
                                 **depth_kw, state_dir=outp / "levels",
                                 settings=settings, progress=say)
         summary = res.summary()
@@ -137,6 +151,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
                     "wall_s": round(wall, 1), "coordinates": prob.names,
                     "air_coordinates": len(prob.air_names),
                     "noise_refresh": noise_refresh, "noise": _noise_text(prob, noise_refresh),
+                    **({"noise_blocks": prob.noise_blocks} if prob.noise_blocks > 1 else {}),
                     **({"proposal": proposal, "adapt_within": adapt_within}
                        if method == "subset" else {}),
                     **({"depth": True} if depth else {}),
@@ -170,6 +185,9 @@ def _noise_text(prob: CampaignProblem, refresh: float) -> str:
     how = ("a fresh noise seed per model run" if refresh == 1.0 else
            f"a fresh noise seed for a fraction {refresh:g} of the Markov proposals (the others "
            "keep the state's)")
+    if prob.noise_blocks > 1:
+        how = (f"{prob.noise_blocks} noise blocks of the run's steps, each its own seed, "
+               f"redrawn on its own in a fraction {refresh:g} of the Markov proposals")
     return (f"{air} {how} (the air of fold_in(key(s), 0)): p̂ is over coordinates and noise "
             "jointly, the same P as plain Monte Carlo")
 

@@ -25,7 +25,7 @@ def most_probable(rows: pd.DataFrame, u: np.ndarray, failed: np.ndarray, k: int)
     order = idx[np.argsort(r2, kind="stable")]
     seen, out = set(), []
     for i in order:
-        key = (int(rows["noise_seed"].iloc[i]), tuple(np.round(u[i], 12)))
+        key = (repr(rows["noise_seed"].iloc[i]), tuple(np.round(u[i], 12)))
         if key in seen:
             continue
         seen.add(key)
@@ -39,9 +39,10 @@ def cases_file(c, problem: CampaignProblem, rows: pd.DataFrame, picks: list[int]
                u: np.ndarray) -> dict:
     """A scenario file (``cases:`` form) of the campaign's scenario with one case per pick:
     every dispersed path's value, ``seed`` = the point's noise seed (its turbulence and sensor
-    noise; all its air without the air's coordinates) and, with them, ``air_normals``: the
-    point's ε of the layered profiles (``config.AirNormalsConfig``, exact: floats round-trip
-    through the YAML)."""
+    noise; all its air without the air's coordinates; with noise blocks ``noise_seeds``, one
+    per block, with ``noise_block_starts_s``, and ``seed`` its first) and, with them,
+    ``air_normals``: the point's ε of the layered profiles (``config.AirNormalsConfig``, exact:
+    floats round-trip through the YAML)."""
     from marv_jax.scenario import config
 
     base = {k: v for k, v in config.resolved_dict(c).items()
@@ -51,7 +52,14 @@ def cases_file(c, problem: CampaignProblem, rows: pd.DataFrame, picks: list[int]
     for rank, i in enumerate(picks):
         sets: dict[str, Any] = {p: float(rows[p].iloc[i]) for p in problem.plant.paths}
         if problem.plant.random:
-            sets["seed"] = int(rows["noise_seed"].iloc[i])
+            seeds = rows["noise_seed"].iloc[i]
+            if np.ndim(seeds):  # noise blocks: a seed per block (docs/model.md §3d)
+                sets["seed"] = int(seeds[0])
+                sets["noise_seeds"] = [int(s) for s in seeds]
+                sets["noise_block_starts_s"] = [k * c.sim.dt_s
+                                                for k in problem.noise_block_starts]
+            else:
+                sets["seed"] = int(seeds)
         if problem.air:
             w, dn = problem.air_normals(u[i][None])
             sets["air_normals"] = {"wind_speed": w[0, :, 0].tolist(),

@@ -57,7 +57,13 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
     reversible for the target given σ, and σ depends on the chains' past only); with
     ``adapt_held`` a_k counts the held-noise proposals only. ``noise_alone``: a proposal that
     redraws the noise keeps u (a move on ω alone, reversible: an independence proposal from
-    ω's prior); the others move u with ω held."""
+    ω's prior); the others move u with ω held.
+
+    Noise in blocks (``prev.noise`` (N, B), a seed per block of the run's steps: docs/model.md
+    §3d): each block is redrawn with probability ``refresh`` on its own, independently, with
+    the move of u — a component-wise independence proposal on the blocks (as modified
+    Metropolis moves a coordinate), reversible for their prior, so the level's law is kept;
+    a proposal counts as held (``adapt_held``, ``noise_alone``) where it redraws no block."""
     order = seed_order(prev.y, b)
     nc = len(order)
     length = max(1, math.ceil(n / nc))
@@ -80,12 +86,14 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
             ratio = np.exp(-0.5 * (xi * xi - u * u))
             keep = rng.random((nc, d)) < np.minimum(1.0, ratio)
             cand = np.where(keep, xi, u)
-        fresh = rng.integers(0, NOISE_SEEDS, nc)
-        redraw = np.full(nc, noise)
+        fresh = rng.integers(0, NOISE_SEEDS, nz.shape)  # (nc,) or (nc, B): a seed per block
+        redraw = np.full(nz.shape, noise)
         if noise and refresh < 1.0:
-            redraw = rng.random(nc) < refresh
+            redraw = rng.random(nz.shape) < refresh
             fresh = np.where(redraw, fresh, nz)
         cand_noise = fresh if noise else nz
+        if redraw.ndim == 2:  # noise blocks: a proposal redraws the noise if any block
+            redraw = redraw.any(axis=1)
         if noise_alone:  # a fresh noise seed with the coordinates held (a move on ω alone)
             cand = np.where(redraw[:, None], u, cand)
         y_c, rows_c = to_y(limit_state(cand, cand_noise))
@@ -94,7 +102,7 @@ def markov_level(limit_state: LimitState, prev: Level, b: float, index: int, p0:
         acc = y_c > b
         u = np.where(acc[:, None], cand, u)
         y = np.where(acc, y_c, y)
-        nz = np.where(acc, cand_noise, nz)
+        nz = np.where(acc.reshape(acc.shape + (1,) * (nz.ndim - 1)), cand_noise, nz)
         ptr = np.where(acc[:, None], np.stack([np.full(nc, k), np.arange(nc)], axis=1), ptr)
         us.append(u.copy())
         ys.append(y.copy())

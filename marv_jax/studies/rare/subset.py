@@ -74,12 +74,23 @@ DEPTH_MAX_RUNS = 15000
 # moves; 14 680 runs for six levels. Measured on the 266-dimension analogue with held noise
 # (c = 0.4, P = 1e-6; benchmarks/rare_analogue.py --only depth_held; benchmarks/RESULTS.md,
 # 2026-12-25), 2 200 seeds: actual CoV 0.302 ± 0.007 (0.348 at DEPTH_N), coverage 94.3 %,
-# ≤ 14 986 runs; the linear problem 0.263 (1 000 seeds; the noise options then do nothing)
+# ≤ 14 986 runs; the linear problem 0.263 (1 000 seeds; the noise options then do nothing).
+# Since the noise blocks, the setting of ``--depth --noise-blocks 1``.
 DEPTH_LEVEL_SIZES = (2000, 2800)
-DEPTH_NOISE_REFRESH = 0.2
+DEPTH_HELD_NOISE_REFRESH = 0.2
+DEPTH_HELD = {"level_sizes": DEPTH_LEVEL_SIZES, "noise_refresh": DEPTH_HELD_NOISE_REFRESH,
+              "noise_alone": True, "adapt_held": True, "max_runs": DEPTH_MAX_RUNS}
+# depth with the noise in blocks (2026-12-25, later): the same levels, the noise in 64 blocks of
+# the run's steps (a seed each; the campaign lays them out short where the flight starts,
+# rare.NOISE_BLOCK_POWER), each redrawn on its own in 0.1 of the proposals with the move of u.
+# Measured on the analogue whose noise has the main job's own block shares (c = 0.4,
+# P = 1e-6, benchmarks/noise_shares_main.json; benchmarks/RESULTS.md, 2026-12-25): see
+# DEPTH's row there; equal shares 0.255, the worst case (all on block 0) 0.31 as held.
+DEPTH_NOISE_REFRESH = 0.1
+DEPTH_NOISE_BLOCKS = 64
+MAX_NOISE_BLOCKS = 1024  # a seed per block and point: more blocks than steps would be idle
 DEPTH = {"level_sizes": DEPTH_LEVEL_SIZES, "noise_refresh": DEPTH_NOISE_REFRESH,
-         "noise_alone": True, "adapt_held": True, "max_runs": DEPTH_MAX_RUNS}
-
+         "noise_blocks": DEPTH_NOISE_BLOCKS, "max_runs": DEPTH_MAX_RUNS}
 
 @dataclasses.dataclass
 class SubsetResult:
@@ -116,10 +127,16 @@ class SubsetResult:
 
 
 def check_subset_settings(p0: float, n_per_level: int, noise_refresh: float = 1.0,
-                          level_sizes: Sequence[int] | None = None) -> None:
+                          level_sizes: Sequence[int] | None = None,
+                          noise_blocks: int = 1) -> None:
     """ConfigError (exit 2) for a level probability outside (0, 0.5), fewer than 2 chains (at
-    any level of ``level_sizes`` too), a noise-refresh fraction outside (0, 1] or level sizes
-    that are not a non-empty sequence of integers."""
+    any level of ``level_sizes`` too), a noise-refresh fraction outside (0, 1], level sizes
+    that are not a non-empty sequence of integers or a noise-block count that is not an
+    integer in [1, MAX_NOISE_BLOCKS]."""
+    if (not isinstance(noise_blocks, (int, np.integer)) or isinstance(noise_blocks, bool)
+            or not 1 <= noise_blocks <= MAX_NOISE_BLOCKS):
+        raise ConfigError(f"--noise-blocks: {noise_blocks!r} must be an integer in "
+                          f"[1, {MAX_NOISE_BLOCKS}] (the run's noise in that many blocks)")
     if not 0 < p0 < 0.5:
         raise ConfigError(f"--level-probability: {p0} must be in (0, 0.5)")
     if n_per_level * p0 < 2 or n_per_level < 4:
@@ -147,6 +164,7 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                       proposal: Proposal = DEFAULT_PROPOSAL,
                       adapt_within: bool = DEFAULT_ADAPT_WITHIN,
                       noise_alone: bool = False, adapt_held: bool = False,
+                      noise_blocks: int = 1,
                       level_sizes: Sequence[int] | None = None,
                       state_dir: str | Path | None = None,
                       settings: dict | None = None,
@@ -189,7 +207,11 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     ``noise_alone``: a proposal that redraws the noise holds the coordinates (a move on ω
     alone; the held-noise proposals move u alone: a random scan of the two blocks);
     ``adapt_held``: the within-level adaptation counts the acceptance of the held-noise
-    proposals only (a refresh that fails for the noise does not shrink λ). All three keep the
+    proposals only (a refresh that fails for the noise does not shrink λ);
+    ``noise_blocks`` B > 1: the noise of a point is B seeds (noise (N, B)), one per block of
+    the run's steps (the campaign's ``noise_seeds``, docs/model.md §3d), and a Markov proposal
+    redraws each block on its own with probability ``noise_refresh``, with the move of u
+    (:func:`markov_level`). All four keep the
     chains reversible for the level's conditional law (a fixed size, a fixed mixture of
     reversible kernels), so the estimator and its genealogy jackknife are unchanged (measured
     at P = 1e-6 with held noise: benchmarks/RESULTS.md, 2026-12-25).
@@ -200,7 +222,7 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
     ``numpy.random.default_rng([seed, i])``, so a resumed run gives the same result as one that
     was never interrupted. Returns a :class:`SubsetResult`.
     """
-    check_subset_settings(p0, n_per_level, noise_refresh, level_sizes)
+    check_subset_settings(p0, n_per_level, noise_refresh, level_sizes, noise_blocks)
     if level_sizes:  # n_per_level is the sizes' last (repeated) one
         n_per_level = int(level_sizes[-1])
     if proposal not in PROPOSALS:
@@ -214,6 +236,7 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
                         "adapt": bool(adapt), "target": float(target_acceptance),
                         "noise": bool(noise), **(settings or {}),
                         **({"noise_alone": True} if noise_alone else {}),
+                        **({"noise_blocks": int(noise_blocks)} if noise_blocks != 1 else {}),
                         **({"adapt_held": True} if adapt_held else {}),
                         **({"level_sizes": [int(x) for x in level_sizes]} if level_sizes else {}),
                         **({"refresh": float(noise_refresh)} if noise_refresh != 1.0 else {}),
@@ -239,7 +262,8 @@ def subset_simulation(limit_state: LimitState, dim: int, seed: int = 0, p0: floa
             if i == 0:
                 n0 = n_at(0)
                 u = rng.standard_normal((n0, dim))
-                nz = rng.integers(0, NOISE_SEEDS, n0)
+                blocks = noise_blocks if noise else 1  # (without noise: inert, bitwise)
+                nz = rng.integers(0, NOISE_SEEDS, (n0,) if blocks == 1 else (n0, blocks))
                 y, rows = to_y(limit_state(u, nz))
                 lev = Level(0, -math.inf, u, y, nz, np.full(n0, -1),
                             np.zeros(n0, int), np.zeros(n0, bool),
