@@ -132,3 +132,37 @@ def test_campaign_points_with_noise_blocks_reproduce_from_their_cases(blocked, t
     last = seeds.copy()
     last[:, 3] += 1
     assert not np.array_equal(prob(u, last)[0], y)
+
+
+def test_rare_cli_refuses_noise_blocks_without_chains(tmp_path, capsys):
+    """``marv rare --noise-blocks B``: B not in [1, MAX_NOISE_BLOCKS], or with a method that has
+    no chains, exits 2 with the flag named, before anything is compiled or written."""
+    from marv_jax import cli
+
+    base = ["rare", "campaigns/paper_continuous.yaml", "--metric", "overshoot_pct",
+            "--threshold", "0.5", "--out", str(tmp_path / "r")]
+    for b in ("0", "-3", str(rare.MAX_NOISE_BLOCKS + 1)):
+        assert cli.main(base + ["--noise-blocks", b]) == 2
+        assert "--noise-blocks" in capsys.readouterr().err
+    assert cli.main(base + ["--noise-blocks", "8", "--method", "mc"]) == 2
+    assert "--noise-blocks" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow
+def test_marv_rare_with_noise_blocks_writes_cases_that_reproduce(tmp_path):
+    """``run_rare`` end to end with 4 noise blocks (test_rare's tiny campaign, 40 a level): the
+    summary says the blocks, the samples' rows list each point's four seeds, and the written
+    failures.yaml re-runs its cases (``noise_seeds``, ``noise_block_starts_s``) to their
+    events (the driver's own check)."""
+    import pandas as pd
+
+    from marv_jax.scenario import config
+
+    c = config.load_campaign("campaigns/paper_continuous.yaml", SHORT)
+    s = rare.run_rare(c, "max_alpha_deg", 7.0, tmp_path, n_per_level=40, max_levels=3,
+                      seed=1, devices=1, quiet=True, noise_blocks=4, noise_refresh=0.3)
+    assert s["noise_blocks"] == 4 and "4 noise blocks" in s["noise"]
+    rows = pd.read_parquet(tmp_path / "samples.parquet")
+    assert all(len(v) == 4 for v in rows["noise_seed"])
+    assert s["cases_check"] and all(cc["reproduced"] for cc in s["cases_check"])

@@ -31,6 +31,15 @@ then changes rarely along a chain (≈ q(L − 1) times in a chain of L states),
 level share their seeds' noise: that correlation is within chains and between levels, and the
 stated CoV (the genealogy's jackknife: a held seed travels down its root's subtree) sees both,
 where Au & Beck's δ saw only the first.
+
+**The noise in blocks** (``noise_blocks`` B): the noise of a point is B seeds, one per block of
+the run's steps (a campaign's ``noise_seeds``, docs/model.md §3d), and each proposal redraws
+each block on its own with probability q, with the move of u: the noise then moves by small
+steps, as the coordinates do, where a fresh seed for the whole run is rarely accepted deep in
+an event that hangs on it. Each block's redraw is an independence proposal from its prior, so
+the mixture is reversible for the same law and p̂ estimates the same P. Measured at P = 10⁻⁶
+with the main job's own block shares: actual CoV 0.27 against 0.30 held (benchmarks/RESULTS.md,
+2026-12-25 09:00).
 """
 
 from __future__ import annotations
@@ -56,7 +65,9 @@ from marv_jax.studies.rare.statistics import correlation_factor, lognormal_inter
 COVERAGE_TEXT = ("in 266 dimensions 96.0 % at P = 1e-4 (N = 1250, ≤ 5 000 runs) and 95.7 % at "
                  "1e-6 (N = 2700, ≤ 15 000 runs), 96.1 % and 94.4 % where the event depends "
                  "on the held per-run noise (Au & Beck's interval: 93.6 %, 91.2 %, 92.6 %, "
-                 "85.5 %); 91–97.5 % on the smaller exact problems")
+                 "85.5 %); at the depth setting with the noise in blocks (--depth, the main "
+                 "job's block shares) 94.7 % at 1e-6 (2 000 seeds, 2026-12-25); 91–97.5 % on "
+                 "the smaller exact problems")
 # The defaults (2026-12-17): the settings that gave the smallest actual CoV at
 # P = 1e-4 in 5 000 runs on the exact analogue (benchmarks/rare_analogue.py; docs/findings.md §5)
 DEFAULT_P0 = 0.1
@@ -80,12 +91,13 @@ DEPTH_LEVEL_SIZES = (2000, 2800)
 DEPTH_HELD_NOISE_REFRESH = 0.2
 DEPTH_HELD = {"level_sizes": DEPTH_LEVEL_SIZES, "noise_refresh": DEPTH_HELD_NOISE_REFRESH,
               "noise_alone": True, "adapt_held": True, "max_runs": DEPTH_MAX_RUNS}
-# depth with the noise in blocks (2026-12-25, later): the same levels, the noise in 64 blocks of
+# depth with the noise in blocks (2026-12-25 09:00): the same levels, the noise in 64 blocks of
 # the run's steps (a seed each; the campaign lays them out short where the flight starts,
 # rare.NOISE_BLOCK_POWER), each redrawn on its own in 0.1 of the proposals with the move of u.
 # Measured on the analogue whose noise has the main job's own block shares (c = 0.4,
-# P = 1e-6, benchmarks/noise_shares_main.json; benchmarks/RESULTS.md, 2026-12-25): see
-# DEPTH's row there; equal shares 0.255, the worst case (all on block 0) 0.31 as held.
+# P = 1e-6, benchmarks/noise_shares_main.json; benchmarks/RESULTS.md, 2026-12-25 09:00),
+# 2 000 seeds: actual CoV 0.266 ± 0.005 (held: 0.302 ± 0.007), stated 0.266, coverage 94.7 %,
+# ≤ 14 995 runs; with equal shares 0.255, with all on block 0 (the worst case) 0.31, as held.
 DEPTH_NOISE_REFRESH = 0.1
 DEPTH_NOISE_BLOCKS = 64
 MAX_NOISE_BLOCKS = 1024  # a seed per block and point: more blocks than steps would be idle
