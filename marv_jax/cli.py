@@ -670,8 +670,8 @@ def build_parser() -> argparse.ArgumentParser:
     rar.add_argument("--noise-blocks", type=int, default=None, metavar="B",
                      help="subset: the run's noise (turbulence, sensors) in B blocks of its "
                           "steps, each its own seed, each redrawn on its own in a fraction Q "
-                          "(--noise-refresh) of the proposals; failures.yaml lists a case's "
-                          "noise_seeds (docs/model.md §3d)")
+                          "(--noise-refresh, default then 0.1) of the proposals; failures.yaml "
+                          "lists a case's noise_seeds (docs/model.md §3d)")
     rar.add_argument("--proposal", default="acs", choices=("acs", "mma"),
                      help="subset: the chains' proposal: acs (conditional sampling scaled "
                           "per coordinate by the seeds' spread, Papaioannou et al. 2015; the "

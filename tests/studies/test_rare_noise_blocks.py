@@ -161,8 +161,9 @@ def test_marv_rare_with_noise_blocks_writes_cases_that_reproduce(tmp_path):
 
     c = config.load_campaign("campaigns/paper_continuous.yaml", SHORT)
     s = rare.run_rare(c, "max_alpha_deg", 7.0, tmp_path, n_per_level=40, max_levels=3,
-                      seed=1, devices=1, quiet=True, noise_blocks=4, noise_refresh=0.3)
+                      seed=1, devices=1, quiet=True, noise_blocks=4)
     assert s["noise_blocks"] == 4 and "4 noise blocks" in s["noise"]
+    assert s["noise_refresh"] == rare.DEPTH_NOISE_REFRESH  # a block's default, not 0.5
     rows = pd.read_parquet(tmp_path / "samples.parquet")
     assert all(len(v) == 4 for v in rows["noise_seed"])
     assert s["cases_check"] and all(cc["reproduced"] for cc in s["cases_check"])

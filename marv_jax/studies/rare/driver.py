@@ -28,6 +28,7 @@ from marv_jax.studies.rare.subset import (
     DEFAULT_PROPOSAL,
     DEPTH,
     DEPTH_HELD,
+    DEPTH_NOISE_REFRESH,
     check_subset_settings,
     subset_simulation,
 )
@@ -63,8 +64,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     proposals, λ adapted on the held-noise moves; ``max_runs`` 15 000 unless given;
     ``n_per_level`` is then not used). ``noise_blocks``
     (subset): the run's noise in that many blocks of its steps, each with its own seed,
-    redrawn on its own in a fraction ``noise_refresh`` of the proposals (``subset_simulation``;
-    docs/model.md §3d)."""
+    redrawn on its own in a fraction ``noise_refresh`` of the proposals (default then 0.1,
+    :data:`DEPTH_NOISE_REFRESH`; ``subset_simulation``; docs/model.md §3d)."""
     from marv_jax.store import io
 
     if method not in ("subset", "is", "mc"):
@@ -84,6 +85,8 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
         noise_refresh = base["noise_refresh"] if noise_refresh is None else noise_refresh
         max_runs = base["max_runs"] if max_runs is None else max_runs
         noise_blocks = base.get("noise_blocks", 1) if noise_blocks is None else noise_blocks
+    if noise_refresh is None and method == "subset" and (noise_blocks or 1) > 1:
+        noise_refresh = DEPTH_NOISE_REFRESH  # a block's own (the measured 0.1: RESULTS.md)
     if noise_refresh is None:  # subset's default; mc and is draw fresh noise for every run
         noise_refresh = DEFAULT_NOISE_REFRESH if method == "subset" else 1.0
     if method == "subset":
