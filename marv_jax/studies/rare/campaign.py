@@ -69,7 +69,7 @@ def _air_plant(c, n_wind: int, n_density: int):
 
 # The noise blocks' layout: block b of B begins at step ⌈n (b/B)^k⌉, k = NOISE_BLOCK_POWER — short
 # blocks where the flight starts (where the capture's failures hang on the noise: the main job's
-# event on its first ≈ 100 ms, benchmarks/RESULTS.md, 2026-12-25), long ones at the end
+# deep states on its first ≈ 150 ms, benchmarks/RESULTS.md, 2026-12-25 09:00), long ones after
 NOISE_BLOCK_POWER = 3.0
 
 
@@ -83,7 +83,6 @@ def noise_block_starts(n_steps: int, blocks: int, power: float = NOISE_BLOCK_POW
     if starts[-1] >= n_steps:
         raise ConfigError(f"--noise-blocks: {blocks} blocks do not fit {n_steps} steps")
     return tuple(starts)
-
 
 
 class CampaignProblem:
