@@ -267,8 +267,11 @@ INS_NOISE_BLOCK = 64
 def ins_noise_block(key_data, first_tick, n: int, dtype):
     """The (n, 6) normals of INS ticks first_tick … first_tick + n − 1 in one batched draw: row
     j is :func:`ins_noise` of tick first_tick + j, bit for bit (counter based; docs/model.md
-    §7d). ``n`` static."""
+    §7d), with the run's key data (2,) or each tick's (n, 2) (noise blocks, §3d). ``n``
+    static."""
     ticks = jnp.asarray(first_tick, jnp.uint32) + jnp.arange(n, dtype=jnp.uint32)
+    if key_data.ndim == 2:
+        return jax.vmap(lambda key, k: ins_noise(key, k, dtype))(key_data, ticks)
     return jax.vmap(lambda k: ins_noise(key_data, k, dtype))(ticks)
 
 

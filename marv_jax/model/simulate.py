@@ -867,13 +867,17 @@ def _update_requirements(p: Params, d: Discrete, sig: dict, t_s, t_cmd_s,
     return dataclasses.replace(d, running=dataclasses.replace(d.running, user=user))
 
 
+def steps_per_tick(p: Params, tick_s: float) -> int:
+    """The steps of a noise tick of period ``tick_s`` (static: a whole number of steps)."""
+    return max(1, int(round(tick_s / p.dt_s)))
+
+
 def _noise_tick(p: Params, t_s, tick_s: float):
     """Index of the noise tick (period ``tick_s``, static) holding time ``t_s`` (a step
     boundary), uint32: the step index round(t/dt) divided by the steps per tick (tick_s is a
     whole number of steps)."""
-    steps_per_tick = max(1, int(round(tick_s / p.dt_s)))
     step = jnp.round(t_s / p.dt_s)
-    return jnp.floor(step / steps_per_tick).astype(jnp.uint32)
+    return jnp.floor(step / steps_per_tick(p, tick_s)).astype(jnp.uint32)
 
 
 def noise_key(p: Params, step) -> jnp.ndarray:
@@ -899,20 +903,18 @@ def noise_key(p: Params, step) -> jnp.ndarray:
 
 def _tick_key(p: Params, tick, tick_s: float) -> jnp.ndarray:
     """:func:`noise_key` of noise tick ``tick`` of period ``tick_s`` (static, whole steps)."""
-    if p.key.ndim == 1:
-        return p.key
-    return noise_key(p, tick.astype(jnp.int32) * max(1, int(round(tick_s / p.dt_s))))
+    return noise_key(p, tick.astype(jnp.int32) * steps_per_tick(p, tick_s))
 
 
 def ins_noise_block(p: Params, first_tick, dtype):
     """``sensors.ins_noise_block`` of ticks first_tick … + INS_NOISE_BLOCK − 1 with each tick's
     :func:`noise_key` (the block may straddle two noise blocks)."""
     n = sensors.INS_NOISE_BLOCK
-    if p.key.ndim == 1:
-        return sensors.ins_noise_block(p.key, first_tick, n, dtype)
-    ticks = jnp.asarray(first_tick, jnp.uint32) + jnp.arange(n, dtype=jnp.uint32)
-    keys = jax.vmap(lambda k: _tick_key(p, k, p.sensors.tick_s))(ticks)
-    return jax.vmap(lambda key, k: sensors.ins_noise(key, k, dtype))(keys, ticks)
+    keys = p.key
+    if p.key.ndim == 2:  # noise blocks: each tick's own key (n, 2)
+        ticks = jnp.asarray(first_tick, jnp.uint32) + jnp.arange(n, dtype=jnp.uint32)
+        keys = jax.vmap(lambda k: _tick_key(p, k, p.sensors.tick_s))(ticks)
+    return sensors.ins_noise_block(keys, first_tick, n, dtype)
 
 
 def held_ins_noise(p: Params, block, t_s):
@@ -925,10 +927,9 @@ def held_ins_noise(p: Params, block, t_s):
     tick k at every step (counter based): one draw's rolled hash loops cost about as much as
     the rest of the INS's step, K of them in one go cost that once (benchmarks/ins_cost.py)."""
     n = sensors.INS_NOISE_BLOCK
-    steps_per_tick = max(1, int(round(p.sensors.tick_s / p.dt_s)))
     tick = _noise_tick(p, t_s, p.sensors.tick_s)
     step = jnp.round(t_s / p.dt_s).astype(jnp.int32)
-    block = jax.lax.cond(step % (steps_per_tick * n) == 0,
+    block = jax.lax.cond(step % (steps_per_tick(p, p.sensors.tick_s) * n) == 0,
                          lambda: ins_noise_block(p, tick, block.dtype),
                          lambda: block)
     row = (tick % jnp.uint32(n)).astype(jnp.int32)

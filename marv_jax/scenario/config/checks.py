@@ -186,10 +186,9 @@ def noise_block_problems(sc) -> list:
     if len(starts) != len(seeds):
         return [(key, f"{len(starts)} starts for {len(seeds)} noise_seeds (one per block)")]
     dt = sc.sim.dt_s
-    steps = [t / dt for t in starts]
     if starts[0] != 0 or any(b <= a for a, b in zip(starts, starts[1:], strict=False)):
         return [(key, "must begin at 0 and increase strictly")]
-    if not all(_whole_steps(t, dt) for t in starts) or steps[-1] >= sc.sim.n_steps:
+    if not all(_whole_steps(t, dt) for t in starts) or starts[-1] / dt >= sc.sim.n_steps:
         return [(key, f"every start must be a whole number of steps of sim.dt_s = {dt:g} s "
                       f"inside the run's {sc.sim.duration_s:g} s")]
     return []

@@ -164,7 +164,7 @@ def to_params(sc, dtype=np.float64, dispersed: typing.Iterable[str] = (), nomina
     seeds = getattr(sc, "noise_seeds", None)
     key = (sample_key_data(sc.seed, 0) if seeds is None  # one key, or one per noise block
            else np.stack([sample_key_data(s, 0) for s in seeds]))
-    starts = getattr(sc, "noise_block_starts_s", None) if seeds is not None else None
+    starts = getattr(sc, "noise_block_starts_s", None)  # only with noise_seeds (checks.py)
     p = Params(**sections, model=model, env=env, key=key,
                noise_block_starts=(tuple(int(round(t / sc.sim.dt_s)) for t in starts)
                                    if starts else ()),

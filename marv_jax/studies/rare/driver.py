@@ -85,13 +85,14 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
         noise_refresh = base["noise_refresh"] if noise_refresh is None else noise_refresh
         max_runs = base["max_runs"] if max_runs is None else max_runs
         noise_blocks = base.get("noise_blocks", 1) if noise_blocks is None else noise_blocks
-    if noise_refresh is None and method == "subset" and (noise_blocks or 1) > 1:
+    blocks = 1 if noise_blocks is None else noise_blocks
+    if noise_refresh is None and method == "subset" and blocks != 1:
         noise_refresh = DEPTH_NOISE_REFRESH  # a block's own (the measured 0.1: RESULTS.md)
     if noise_refresh is None:  # subset's default; mc and is draw fresh noise for every run
         noise_refresh = DEFAULT_NOISE_REFRESH if method == "subset" else 1.0
     if method == "subset":
         check_subset_settings(p0, n_per_level, noise_refresh, depth_kw.get("level_sizes"),
-                              1 if noise_blocks is None else noise_blocks)
+                              blocks)
         if proposal not in PROPOSALS:
             raise ConfigError(f"--proposal: '{proposal}' (choose {' or '.join(PROPOSALS)})")
     if method == "is" and not failed_only:
@@ -115,7 +116,7 @@ def run_rare(c, metric: str | None, threshold: float | None, out: str | Path, *,
     say = (lambda m: None) if quiet else (lambda m: print(f"marv rare: {m}", flush=True))
     n_chains = max(2, math.ceil(n_per_level * p0))
     prob = CampaignProblem(c, level_metric, batch={"subset": n_chains, "is": 64}.get(method, 256),
-                           devices=devices, air=air, noise_blocks=noise_blocks or 1)
+                           devices=devices, air=air, noise_blocks=blocks)
     event = ("failure (any status but ok)" if failed_only
              else f"{metric} > {threshold:g} (failed runs +∞)")
     settings = {"campaign": layout.config_hash(c), "metric": level_metric, "event": event,
