@@ -30,9 +30,8 @@ class State:
         when there is no gust).
     sensor_lag (10,) or (0,): the sensors' first-order lag states in channel order (§7a,
         ``sensors.py``; empty when the sensor model is off).
-    ins_att_rad (3,) or (0,): the INS's attitude error δφ, a rotation vector in body axes
-        (§7d: Ĉ_g^b = exp(−[δφ×]) C_g^b; empty unless ``sensors.model: ins``).
-    ins_bias_radps (3,) or (0,): the gyros' Gauss–Markov bias-instability state (§7d).
+    (The INS's error states are the flight software's, stepped once a step in the discrete
+    carry: simulate.Discrete, docs/model.md §7d.)
     """
 
     pos_g_m: jnp.ndarray
@@ -45,8 +44,6 @@ class State:
     turb: jnp.ndarray
     gust_dist_m: jnp.ndarray
     sensor_lag: jnp.ndarray
-    ins_att_rad: jnp.ndarray
-    ins_bias_radps: jnp.ndarray
 
 
 def mass_position_body(v: Vehicle, mass_pos_m):

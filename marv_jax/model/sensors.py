@@ -201,6 +201,22 @@ def ins_rates(ins: Ins, omega_radps, att_err_rad, bias_gm_radps, noise, tick_s: 
     return d_att, d_bias
 
 
+def ins_step(ins: Ins, omega0_radps, omega1_radps, att_err_rad, bias_gm_radps, noise,
+             tick_s: float, dt_s: float):
+    """The INS's error states over one step of the run, (δφ, b_GM) at its end (docs/model.md
+    §7d): the navigation computer's attitude update of one gyro increment, with the body rate
+    ω0 at the step's start and ω1 at its end (Heun's rule on :func:`ins_rates`, the tick's held
+    ``noise`` over the step). Second order in dt: its local error O(dt³ |ω|² |δφ|), against
+    errors of O(|δφ||ε|) the first-order kinematics already drop. Products materialised (the
+    note above)."""
+    k0_att, k0_bias = ins_rates(ins, omega0_radps, att_err_rad, bias_gm_radps, noise, tick_s)
+    att_p, bias_p = att_err_rad + _m(dt_s * k0_att), bias_gm_radps + _m(dt_s * k0_bias)
+    k1_att, k1_bias = ins_rates(ins, omega1_radps, att_p, bias_p, noise, tick_s)
+    half = 0.5 * dt_s
+    return (att_err_rad + _m(half * (k0_att + k1_att)),
+            bias_gm_radps + _m(half * (k0_bias + k1_bias)))
+
+
 def _skew(v):
     z = jnp.zeros_like(v[0])
     return jnp.stack([jnp.stack([z, -v[2], v[1]]), jnp.stack([v[2], z, -v[0]]),
@@ -287,7 +303,7 @@ def ins_initial(ins: Ins, key_data, dtype):
 __all__ = ["AngleSensor", "RateSensor", "VelocitySensor", "AltitudeSensor", "Sensors",
            "Measurement", "CHANNELS", "N_CHANNELS", "true_vector", "as_measurement", "lagged",
            "lag_rates", "measure", "noise", "Ins", "SensorModel", "ins_on", "gm_sigma_radps",
-           "gyro_matrix", "gyro_error_radps", "gyro_reading_radps", "ins_rates",
+           "gyro_matrix", "gyro_error_radps", "gyro_reading_radps", "ins_rates", "ins_step",
            "gyro_matrix_times", "error_rotation", "navigated_euler",
            "navigated_euler_exact", "ins_noise", "INS_NOISE_BLOCK", "ins_noise_block",
            "ins_initial"]

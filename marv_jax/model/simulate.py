@@ -107,7 +107,10 @@ class Discrete:
     before t_c (the first reading of the roll with sensors, else ``initial.roll_rad``), the
     INS's held driving noise of the current tick ((6,), or (0,) without the INS, either law;
     docs/model.md §7d) and the block of ticks it is read from ((INS_NOISE_BLOCK, 6), or (0,):
-    :func:`held_ins_noise`), the flight computer's carry (None for the continuous law; §7a) and the
+    :func:`held_ins_noise`), the INS's error states — the attitude error δφ (3,), rad, body
+    axes (Ĉ_g^b = exp(−[δφ×]) C_g^b), and the gyros' Gauss–Markov bias (3,), rad/s, each (0,)
+    without the INS: the navigation computer's, stepped once a step (sensors.ins_step) —, the
+    flight computer's carry (None for the continuous law; §7a) and the
     capture filter's bandwidth ω_cap, rad/s (None without a capture phase; §7c)."""
 
     t_cmd_s: jnp.ndarray
@@ -122,6 +125,8 @@ class Discrete:
     hold_rad: jnp.ndarray
     ins_noise: jnp.ndarray
     ins_noise_block: jnp.ndarray
+    ins_att_rad: jnp.ndarray
+    ins_bias_radps: jnp.ndarray
     fc: fcomp.Carry | None = None
     capture_omega_radps: jnp.ndarray | None = None
 
@@ -231,6 +236,19 @@ def initial_ins_noise(p: Params, dtype):
     return sensors.ins_noise(noise_key(p, 0), 0, dtype)
 
 
+def initial_ins_states(p: Params, dtype):
+    """(δφ(0), b_GM(0)), each (3,) (or (0,) without the INS): the alignment error and the
+    bias-instability state drawn stationary (sensors.ins_initial; docs/model.md §7d)."""
+    if not ins_on(p):
+        return jnp.zeros((0,), dtype), jnp.zeros((0,), dtype)
+    return sensors.ins_initial(p.sensors.ins, noise_key(p, 0), dtype)
+
+
+def ins_of(d: Discrete) -> tuple:
+    """What the INS's reading needs from the carry: (δφ, b_GM, the tick's held normals)."""
+    return d.ins_att_rad, d.ins_bias_radps, d.ins_noise
+
+
 def initial_ins_noise_block(p: Params, dtype):
     """The INS's driving noise of ticks 0 … INS_NOISE_BLOCK − 1 ((INS_NOISE_BLOCK, 6), or (0,)
     without the INS): :func:`held_ins_noise`'s first block."""
@@ -241,13 +259,10 @@ def initial_ins_noise_block(p: Params, dtype):
 
 def initial_state(p: Params, dtype=jnp.float64) -> State:
     """The continuous state at t = 0 (velocity along the flight path and heading; sensor lags
-    settled on the true values; the INS's attitude error at its alignment error, its
-    bias-instability state drawn stationary; the controller's filters closed on the first
-    reading as ``controller.loop_closure`` says: docs/model.md §7c)."""
+    settled on the true values; the controller's filters closed on the first reading — with
+    the INS's errors at t = 0, :func:`initial_ins_states` — as ``controller.loop_closure``
+    says: docs/model.md §7c)."""
     x = _initial_state(p, dtype)
-    if ins_on(p):
-        att0, bias0 = sensors.ins_initial(p.sensors.ins, noise_key(p, 0), dtype)
-        x = dataclasses.replace(x, ins_att_rad=att0, ins_bias_radps=bias0)
     if p.env.sensors:
         x = dataclasses.replace(x, sensor_lag=true_channels(x))
     if p.env.sensors or bumpless(p):
@@ -273,7 +288,7 @@ def first_reading(p: Params, x0: State, dtype=jnp.float64) -> Measurement:
     if not p.env.sensors:
         return measurement(p, x0)
     return measurement(p, x0, sensors.noise(noise_key(p, 0), 0, dtype),
-                       initial_ins_noise(p, dtype))
+                       (*initial_ins_states(p, dtype), initial_ins_noise(p, dtype)))
 
 
 def capture_on(p: Params) -> bool:
@@ -327,8 +342,6 @@ def _initial_state(p: Params, dtype) -> State:
         turb=turb0,
         gust_dist_m=jnp.zeros((), dtype) if gust_on(p) else jnp.zeros((0,), dtype),
         sensor_lag=jnp.zeros((0,), dtype),
-        ins_att_rad=jnp.zeros((0,), dtype),
-        ins_bias_radps=jnp.zeros((0,), dtype),
     )
 
 
@@ -439,6 +452,8 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
         ins_noise=initial_ins_noise(p, dtype),
         ins_noise_block=initial_ins_noise_block(p, dtype),
+        ins_att_rad=initial_ins_states(p, dtype)[0],
+        ins_bias_radps=initial_ins_states(p, dtype)[1],
     )
 
 
@@ -506,7 +521,7 @@ def flight_computer_boundary(p: Params, x: State, d: Discrete, t_s,
     noise = (sensors.noise(noise_key(p, (i // n_T) * n_T), (i // n_T).astype(jnp.uint32),
                            x.vel_g_mps.dtype)
              if p.env.sensors else None)
-    law = controller_command_m(p, x, measurement(p, x, noise, d.ins_noise), ref, t_s)[0][1]
+    law = controller_command_m(p, x, measurement(p, x, noise, ins_of(d)), ref, t_s)[0][1]
     n_d = fcomp.delay_steps(k.delay_s, p.dt_s, p.env.delay_steps)
     fc, x_ref = fcomp.advance(fc, is_frame, law, jnp.stack(ref), x.ctrl[:4], u, n_d, first)
     if capture is not None:
@@ -584,12 +599,13 @@ def true_channels(x: State):
     return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
 
 
-def measurement(p: Params, x: State, noise=None, ins_noise=None) -> Measurement:
+def measurement(p: Params, x: State, noise=None, ins=None) -> Measurement:
     """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
     off, else lag + bias + σ·``noise``; with the INS (§7d) the attitude is the navigated one,
     that of exp(−[δφ×]) C_g^b to first order in δφ (sensors.navigated_euler), and the rates
-    the quantised gyro reading (``ins_noise`` the tick's (6,) held normals; None: without
-    noise)."""
+    the quantised gyro reading. ``ins`` = (δφ (3,), b_GM (3,), the tick's (6,) held normals),
+    :func:`ins_of` the carry's; None: the INS without its errors (the margins' linearisation,
+    where they are exogenous like the noise)."""
     if not p.env.sensors:
         return Measurement(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
     dtype = x.vel_g_mps.dtype
@@ -598,11 +614,12 @@ def measurement(p: Params, x: State, noise=None, ins_noise=None) -> Measurement:
     m = sensors.measure(p.sensors, true_channels(x), x.sensor_lag, noise)
     if not ins_on(p):
         return m
-    if ins_noise is None or ins_noise.shape[0] == 0:
-        ins_noise = jnp.zeros((sensors.N_INS_NOISE,), dtype)
+    zero3 = jnp.zeros((3,), dtype)
+    att, bias, ins_noise = (zero3, zero3, jnp.zeros((sensors.N_INS_NOISE,), dtype)) \
+        if ins is None else ins
     ins, tick = p.sensors.ins, p.sensors.tick_s
-    err = sensors.gyro_error_radps(ins, x.omega_radps, x.ins_bias_radps, ins_noise, tick)
-    return m._replace(euler_rad=sensors.navigated_euler(x.euler_rad, x.ins_att_rad),
+    err = sensors.gyro_error_radps(ins, x.omega_radps, bias, ins_noise, tick)
+    return m._replace(euler_rad=sensors.navigated_euler(x.euler_rad, att),
                       omega_radps=sensors.gyro_reading_radps(ins, x.omega_radps, err, tick))
 
 
@@ -745,17 +762,11 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         r_cmd = jnp.stack([open_loop_mass_command_m(p.mass_command, t_s)[0], d.fc.applied_m])
     else:
         ref, d_ctrl = current_reference(p, x, d, t_s, u_rad)
-        m = measurement(p, x, d.sensor_noise, d.ins_noise)
+        m = measurement(p, x, d.sensor_noise, ins_of(d))
         derived = None if env.sensors else (euler_dot[2], rho_std, C_gb, sound)
         r_cmd, d_obs = controller_command_m(p, x, m, ref, t_s, derived)
     d_lag = (sensors.lag_rates(p.sensors, true_channels(x), x.sensor_lag) if env.sensors
              else jnp.zeros((0,), x.vel_g_mps.dtype))
-    if ins_on(p):  # the INS's error states (docs/model.md §7d), on either law
-        d_ins_att, d_ins_bias = sensors.ins_rates(p.sensors.ins, x.omega_radps, x.ins_att_rad,
-                                                  x.ins_bias_radps, d.ins_noise,
-                                                  p.sensors.tick_s)
-    else:
-        d_ins_att = d_ins_bias = jnp.zeros((0,), x.vel_g_mps.dtype)
     # Actuator (docs/model.md §6)
     P, P_dot, P_ddot, d_mass_pos, d_mass_vel = mass_motion(p, x, r_cmd)
     # Aerodynamics (paper eqs. 11, 14)
@@ -777,7 +788,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
     dx = State(pos_g_m=x.vel_g_mps, vel_g_mps=vel_dot, euler_rad=euler_dot, omega_radps=omega_dot,
                mass_pos_m=d_mass_pos, mass_vel_mps=d_mass_vel,
                ctrl=jnp.concatenate([d_ctrl, d_obs]), turb=d_turb, gust_dist_m=d_gust,
-               sensor_lag=d_lag, ins_att_rad=d_ins_att, ins_bias_radps=d_ins_bias)
+               sensor_lag=d_lag)
     turb = zero3 if turb_uvw is None else turb_uvw
     if env.sampled:  # the held law output before the delay line (docs/model.md §7a)
         fc_signals = {"law_output_m": d.fc.outputs_m[0], "ref_rate_radps": d.fc.ref[1],
@@ -1033,7 +1044,11 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
         sensor_noise = sensors.noise(_tick_key(p, tick, p.sensors.tick_s), tick,
                                      sensor_noise.dtype)
     ins_noise, ins_block = d.ins_noise, d.ins_noise_block
-    if ins_on(p):
+    ins_att, ins_bias = d.ins_att_rad, d.ins_bias_radps
+    if ins_on(p):  # the navigation computer's step on this tick's noise, then the next tick's
+        ins_att, ins_bias = sensors.ins_step(p.sensors.ins, x.omega_radps, x_next.omega_radps,
+                                             ins_att, ins_bias, ins_noise, p.sensors.tick_s,
+                                             p.dt_s)
         ins_noise, ins_block = held_ins_noise(p, ins_block, t_next)
     # Failure checks (docs/model.md §10, §10a): terminal ones freeze the state at its last good
     # value and override a non-terminal status recorded before.
@@ -1059,6 +1074,8 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
     status_t = jnp.where(first, t_next, d.status_t_s)
     alive = d.alive & ~fatal
     x_out = jax.tree_util.tree_map(lambda new, old: jnp.where(alive, new, old), x_next, x)
+    ins_att = jnp.where(alive, ins_att, d.ins_att_rad)
+    ins_bias = jnp.where(alive, ins_bias, d.ins_bias_radps)
     if dense is not None:
         delta = final_value_rad(p.command) - p.initial.roll_rad
         running = metrics.fold_step_extrema(
@@ -1068,7 +1085,8 @@ def post_step(p: Params, x: State, x_next: State, sig: dict, d: Discrete, t_s, d
     d_out = dataclasses.replace(d, t_cmd_s=t_cmd, t_gust_s=t_gust, gust_active=gust_active,
                                 turb_noise=noise, alive=alive, status=status,
                                 status_t_s=status_t, sensor_noise=sensor_noise,
-                                ins_noise=ins_noise, ins_noise_block=ins_block)
+                                ins_noise=ins_noise, ins_noise_block=ins_block,
+                                ins_att_rad=ins_att, ins_bias_radps=ins_bias)
     if p.env.sampled:
         x_out, d_out = flight_computer_boundary(p, x_out, d_out, t_next)
     return x_out, d_out

@@ -33,18 +33,15 @@ def _ins(**kw) -> types.Ins:
 
 @functools.partial(jax.jit, static_argnames=("n", "tick_s"))
 def _error_walk(ins, key, omega, n: int, tick_s: float):
-    """The INS's error states over n ticks of RK4 (one step per tick, the noise held over it,
+    """The INS's error states over n ticks, one run step per tick (the noise held over it,
     drawn by the model's own counter-based ``sensors.ins_noise``), from ``ins_initial``:
-    δφ (n, 3) at the end of each tick and the final bias. The model's own functions:
-    ``ins_rates`` through ``integrate.rk4_step``."""
+    δφ (n, 3) at the end of each tick and the final bias. The model's own functions: the
+    navigation computer's step ``sensors.ins_step``, as the run takes it."""
     att0, bias0 = sensors.ins_initial(ins, key, jnp.float64)
-
-    def f(_, x, t, noise):
-        return sensors.ins_rates(ins, omega, x[0], x[1], noise, tick_s), None
 
     def step(x, k):
         noise = sensors.ins_noise(key, k, jnp.float64)
-        x_next, _ = integrate.rk4_step(f, None, x, k * tick_s, tick_s, noise)
+        x_next = sensors.ins_step(ins, omega, omega, x[0], x[1], noise, tick_s, tick_s)
         return x_next, x_next[0]
 
     x, att = jax.lax.scan(step, (att0, bias0), jnp.arange(n, dtype=jnp.uint32))
@@ -100,8 +97,8 @@ def test_allan_deviation_has_the_bias_instability_floor():
 
 # === the attitude error ===========================================================================
 def test_attitude_error_grows_like_bias_times_t():
-    """A turn-on bias alone (no rotation): δφ = b₀ t, exact for RK4 on a constant rate (the only
-    error is the sum's round-off: 1e-12 relative over 1000 steps)."""
+    """A turn-on bias alone (no rotation): δφ = b₀ t, exact for the step's trapezoid on a
+    constant rate (the only error is the sum's round-off: 1e-12 relative over 1000 steps)."""
     ins = _ins(turn_on_bias_x_radps=10 * DPH, turn_on_bias_y_radps=-3 * DPH,
                turn_on_bias_z_radps=1 * DPH, bias_instability_radps=0.0)
     att, _ = _error_walk(ins, config.sample_key_data(1, 0), jnp.zeros(3), 1000, _TICK)
@@ -154,6 +151,46 @@ def test_small_angle_error_kinematics_match_the_exact_dcms():
     naive = np.asarray(sensors.error_rotation(jnp.asarray(
         np.array([2e-4, -1e-4, 1.5e-4]) * 5.0)))
     assert np.abs(naive - E).max() > 1e-4
+
+
+# the navigation computer's step against RK4 at 1/20 of its step: second order, so halving
+# dt quarters the error (ratio 4 ± 0.4: the next order's share at these steps is ≤ 5 %)
+_ORDER_TOL = 0.4
+
+
+def test_ins_step_is_second_order_through_a_coning_motion():
+    """``sensors.ins_step`` (the run's once-a-step update, ω at both ends of the step) through
+    the coning motion above, 5 s with scale-factor, misalignment and bias errors: against RK4
+    of ``ins_rates`` at 0.1 ms its error falls by 4× per halving of dt (Heun's second order;
+    measured 3.95, 3.97), and at the run's 2 ms, with |ω| ≈ 3.6 rad/s (five times the roll
+    manoeuvre's), it is < 1e-7 rad on |δφ| ≈ 1e-3 rad (measured 3e-8): a tenth of the
+    O(|δφ|²) ≈ 1e-6 rad the first-order kinematics drop."""
+    ins = _ins(turn_on_bias_x_radps=2e-4, turn_on_bias_y_radps=-1e-4, turn_on_bias_z_radps=1.5e-4,
+               scale_factor_x=1e-4, misalignment_yz_rad=2e-4, bias_instability_radps=0.0)
+    T = 5.0
+
+    def omega(t):
+        return jnp.stack([3.0 + 0.0 * t, 2.0 * jnp.sin(4.0 * t), 2.0 * jnp.cos(4.0 * t)])
+
+    def f(_, x, t, c):
+        return sensors.ins_rates(ins, omega(t), x[0], x[1], jnp.zeros(6), 1.0), None
+
+    zero = (jnp.zeros(3), jnp.zeros(3))
+    ref, *_ = integrate.integrate(f, None, None, zero, None, dt=1e-4, n_steps=int(T / 1e-4))
+
+    def stepped(dt):
+        def step(x, i):
+            t = i * dt
+            return sensors.ins_step(ins, omega(t), omega(t + dt), x[0], x[1], jnp.zeros(6), 1.0,
+                                    dt), None
+        return jax.lax.scan(step, zero, jnp.arange(round(T / dt)))[0]
+
+    errs = [float(np.linalg.norm(np.asarray(stepped(dt)[0]) - np.asarray(ref[0])))
+            for dt in (4e-3, 2e-3, 1e-3)]
+    assert 5e-4 < float(np.linalg.norm(np.asarray(ref[0]))) < 2e-3
+    assert errs[1] < 1e-7, errs
+    for coarse, fine in zip(errs[:-1], errs[1:], strict=True):
+        assert abs(coarse / fine - 4.0) < _ORDER_TOL, errs
 
 
 def test_navigated_euler_is_the_rotated_attitude():
@@ -241,7 +278,7 @@ def test_ins_without_errors_reads_the_truth():
     p = _params("sensors.model=ins", "sensors.ins.grade=custom")
     assert p.env.sensors and simulate.ins_on(p)
     x = simulate.initial_state(p)
-    m = simulate.measurement(p, x, jnp.zeros(10), jnp.zeros(6))
+    m = simulate.measurement(p, x, jnp.zeros(10), simulate.ins_of(simulate.initial_discrete(p)))
     np.testing.assert_allclose(np.asarray(m.euler_rad), np.asarray(x.euler_rad), rtol=0,
                                atol=1e-15)
     assert np.array_equal(np.asarray(m.omega_radps), np.asarray(x.omega_radps))
