@@ -437,6 +437,7 @@ def _initial_gust_time_s(p: Params):
 def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
     t_gust = (_initial_gust_time_s(p).astype(dtype) if gust_on(p)
               else jnp.asarray(jnp.inf, dtype))
+    ins_att, ins_bias = initial_ins_states(p, dtype)
     return Discrete(
         t_cmd_s=initial_command_time_s(p.command).astype(dtype),
         t_gust_s=t_gust,
@@ -452,8 +453,8 @@ def initial_discrete(p: Params, dtype=jnp.float64) -> Discrete:
         hold_rad=jnp.asarray(p.initial.roll_rad, dtype),
         ins_noise=initial_ins_noise(p, dtype),
         ins_noise_block=initial_ins_noise_block(p, dtype),
-        ins_att_rad=initial_ins_states(p, dtype)[0],
-        ins_bias_radps=initial_ins_states(p, dtype)[1],
+        ins_att_rad=ins_att,
+        ins_bias_radps=ins_bias,
     )
 
 
@@ -599,11 +600,11 @@ def true_channels(x: State):
     return sensors.true_vector(x.euler_rad, x.omega_radps, x.vel_g_mps, x.pos_g_m[1])
 
 
-def measurement(p: Params, x: State, noise=None, ins=None) -> Measurement:
+def measurement(p: Params, x: State, noise=None, nav=None) -> Measurement:
     """What the controller reads at x (docs/model.md §7a): the truth when the sensor model is
     off, else lag + bias + σ·``noise``; with the INS (§7d) the attitude is the navigated one,
     that of exp(−[δφ×]) C_g^b to first order in δφ (sensors.navigated_euler), and the rates
-    the quantised gyro reading. ``ins`` = (δφ (3,), b_GM (3,), the tick's (6,) held normals),
+    the quantised gyro reading. ``nav`` = (δφ (3,), b_GM (3,), the tick's (6,) held normals),
     :func:`ins_of` the carry's; None: the INS without its errors (the margins' linearisation,
     where they are exogenous like the noise)."""
     if not p.env.sensors:
@@ -615,8 +616,8 @@ def measurement(p: Params, x: State, noise=None, ins=None) -> Measurement:
     if not ins_on(p):
         return m
     zero3 = jnp.zeros((3,), dtype)
-    att, bias, ins_noise = (zero3, zero3, jnp.zeros((sensors.N_INS_NOISE,), dtype)) \
-        if ins is None else ins
+    att, bias, ins_noise = ((zero3, zero3, jnp.zeros((sensors.N_INS_NOISE,), dtype))
+                            if nav is None else nav)
     ins, tick = p.sensors.ins, p.sensors.tick_s
     err = sensors.gyro_error_radps(ins, x.omega_radps, bias, ins_noise, tick)
     return m._replace(euler_rad=sensors.navigated_euler(x.euler_rad, att),
