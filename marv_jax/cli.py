@@ -643,7 +643,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the event is a failed run (any status but ok), levels on --surrogate")
     rar.add_argument("--surrogate", default="rate_limit_time_s",
                      help="continuous level metric of --failed-only (default rate_limit_time_s: "
-                          "the time at the mass rate limit, where every failure began)")
+                          "the time at the mass rate limit, interpolated between the steps, "
+                          "where every failure began)")
     rar.add_argument("--method", default="subset", choices=("subset", "is", "mc"))
     rar.add_argument("--level-probability", type=float, default=0.1, metavar="P0",
                      help="subset: conditional probability of each level (default 0.1)")

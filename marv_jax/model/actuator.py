@@ -137,12 +137,21 @@ def drive_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bo
     return _clip_to(a, demand, drive_accel_limit_mps2(a, mass_kg, r_dot_mps))
 
 
-def at_drive_limit(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bool = True):
-    """True where the servo's demand a_s exceeds the drive's bound (force or power, §6b)."""
+def drive_limit_excess(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bool = True):
+    """|a_s| / min(F_max/m, P_max/(m|ṙ|)) − 1 (dimensionless, ≥ −1; −1 where neither bound
+    binds): positive where the servo's demand a_s exceeds the drive's bound (force or power,
+    §6b). Element-wise. A ratio, not a difference, so that it stays finite where the bound is
+    +∞ (the power bound at rest), as the time at the limit's interpolation needs
+    (``metrics.time_above_s``)."""
     rate = jnp.clip(servo_rate_demand_mps(a, r_cmd_m, r_m, hardware), -a.rate_max_mps,
                     a.rate_max_mps)
     demand = 2.0 * a.zeta_a * a.omega_a * (rate - r_dot_mps)
-    return jnp.abs(demand) > drive_accel_limit_mps2(a, mass_kg, r_dot_mps)
+    return jnp.abs(demand) / drive_accel_limit_mps2(a, mass_kg, r_dot_mps) - 1.0
+
+
+def at_drive_limit(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware: bool = True):
+    """True where the servo's demand a_s exceeds the drive's bound (force or power, §6b)."""
+    return drive_limit_excess(a, r_cmd_m, r_m, r_dot_mps, mass_kg, hardware) > 0.0
 
 
 def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None, hardware: bool = True):
@@ -174,12 +183,23 @@ def servo_accel_mps2(a: Actuator, r_cmd_m, r_m, r_dot_mps, mass_kg=None, hardwar
     return gain * (rate - (r_dot_mps + friction_accel_mps2(a, r_dot_mps) / gain))
 
 
+def position_limit_excess_m(a: Actuator, r_cmd_m):
+    """|r_c| − r_max, m: positive where the command is clipped at ±r_max."""
+    return jnp.abs(r_cmd_m) - a.r_max_m
+
+
 def at_position_limit(a: Actuator, r_cmd_m):
-    """True where the command is clipped at ±r_max."""
-    return jnp.abs(r_cmd_m) > a.r_max_m
+    """True where the command is clipped at ±r_max (its excess > 0: exactly |r_c| > r_max, as
+    x − y > 0 ⇔ x > y in IEEE arithmetic)."""
+    return position_limit_excess_m(a, r_cmd_m) > 0.0
+
+
+def rate_limit_excess_mps(a: Actuator, r_cmd_m, r_m, hardware: bool = True):
+    """|ṙ_d| − ṙ_max, m/s, ṙ_d the servo's rate demand (with the quantised feedback and the dead
+    zone, as ``servo_accel_mps2`` uses it): positive where it is clipped at ±ṙ_max."""
+    return jnp.abs(servo_rate_demand_mps(a, r_cmd_m, r_m, hardware)) - a.rate_max_mps
 
 
 def at_rate_limit(a: Actuator, r_cmd_m, r_m, hardware: bool = True):
-    """True where the servo's rate demand (with the quantised feedback and the dead zone, as
-    ``servo_accel_mps2`` uses it) is clipped at ±ṙ_max."""
-    return jnp.abs(servo_rate_demand_mps(a, r_cmd_m, r_m, hardware)) > a.rate_max_mps
+    """True where the servo's rate demand is clipped at ±ṙ_max (its excess > 0)."""
+    return rate_limit_excess_mps(a, r_cmd_m, r_m, hardware) > 0.0

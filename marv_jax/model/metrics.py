@@ -74,9 +74,11 @@ class Running:
     # the running maxima taken while the run is active, stacked (one ``maximum`` and one
     # ``where`` a step for all of them, exact: neither rounds): (len(MAXIMA),), in MAXIMA's
     # order (|r| m, |ṙ| m/s, |F| N, |F ṙ| W, then PEAK_SIGNALS': |α| rad, |β| rad, q Pa,
-    # |w_mean|² m²/s², −h m); and the samples at the position, rate and drive limits (3,)
+    # |w_mean|² m²/s², −h m); the time at the position, rate and drive limits (3,), s
+    # (:func:`time_above_s`), and their excesses at the previous sample (3,: m, m/s, 1)
     maxima: jnp.ndarray
-    counts: jnp.ndarray
+    limit_time_s: jnp.ndarray
+    prev_excess: jnp.ndarray
     t_beyond_s: jnp.ndarray  # start of the current |γ − γ̄| > diverged-bound stretch (+∞: none)
     t_rate_s: jnp.ndarray  # start of the current rate-limit episode (+∞: none)
     onset_s: jnp.ndarray  # +∞ until trouble begins
@@ -114,7 +116,7 @@ def init_running(dtype, requirements: tuple[Requirement, ...] = ()) -> Running:
                    last_out=jnp.asarray(False), ss_sum_rad=z, ss_count=z, last_err_rad=z,
                    max_track_err_rad=z,
                    maxima=jnp.asarray([0.0] * (len(MAXIMA) - 1) + [-jnp.inf], dtype),
-                   counts=jnp.zeros((3,), dtype),
+                   limit_time_s=jnp.zeros((3,), dtype), prev_excess=jnp.full((3,), -1.0, dtype),
                    t_beyond_s=inf, t_rate_s=inf, onset_s=inf, onset_cause=z,
                    wind_cmd_x_mps=nan, wind_cmd_z_mps=nan, wind_cmd_mps=nan, prev_t_s=-inf,
                    prev_roll_rad=z, prev_track_rad=z, prev_q_pa=z, prev_alt_m=z,
@@ -199,6 +201,27 @@ def crossing_time_s(t0_s, y0, t1_s, y1, level):
     return jnp.where(ok, t0_s + m(frac * (t1_s - jnp.where(ok, t0_s, t1_s))), t1_s)
 
 
+def time_above_s(t0_s, e0, t1_s, e1):
+    """How long the straight line through (t0, e0) and (t1, e1) is above 0, s (element-wise;
+    docs/model.md §10): t1 − t0 where both samples are positive, the part from or up to the
+    interpolated crossing where one is, 0 where neither is or there is no earlier sample
+    (t0 = −∞). Continuous in e0 and e1, so a time at a limit moves smoothly with the inputs
+    instead of in whole steps (a subset simulation's levels on it do not tie). Products
+    materialised for the sweep and history programs to round alike (as
+    :func:`crossing_time_s`)."""
+    m = trig.materialize
+    t0_s, e0, t1_s, e1 = (m(jnp.asarray(v)) for v in (t0_s, e0, t1_s, e1))
+    up0, up1 = e0 > 0, e1 > 0
+    # a crossing inside the interval (e0 − e1 ≠ 0, of e0's sign); a non-finite excess (a state
+    # gone non-finite, a terminal status) adds nothing rather than NaN (materialize: ±∞ → NaN)
+    one = (up0 != up1) & jnp.isfinite(e0) & jnp.isfinite(e1)
+    pos = jnp.where(up0, e0, e1)
+    frac = m(pos / jnp.where(one, jnp.abs(e0 - e1), 1.0))
+    frac = jnp.where(one, jnp.clip(frac, 0.0, 1.0), jnp.where(up0 & up1, 1.0, 0.0))
+    span = jnp.where(jnp.isfinite(t0_s), t1_s - jnp.where(jnp.isfinite(t0_s), t0_s, t1_s), 0.0)
+    return m(frac * span)
+
+
 def diverged_bound_rad(span_rad):
     """|γ − γ̄| beyond which a run counts as out of control: 90° + the command's largest jump
     ``span_rad`` (|Δγ| of a step or ramp; the largest change of a ``steps`` profile)."""
@@ -231,7 +254,8 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
     track = jnp.abs(track_signed)
     span = jnp.abs(roll_final_rad - roll0_rad) if span_rad is None else span_rad
     beyond = track > diverged_bound_rad(span)
-    at_rate = sig["at_rate_limit"] > 0
+    at_rate = sig["rate_excess_mps"] > 0
+    excess = jnp.stack([sig["position_excess_m"], sig["rate_excess_mps"], sig["drive_excess"]])
     t_beyond = jnp.where(beyond, jnp.minimum(m.t_beyond_s, t_s), inf)
     t_rate = jnp.where(at_rate, jnp.minimum(m.t_rate_s, t_s), inf)
     rate_onset = at_rate & ((t_s - t_rate) >= ONSET_RATE_LIMIT_S)
@@ -303,8 +327,9 @@ def update_running(m: Running, sig: dict, t_s, t_cmd_s, roll0_rad, roll_final_ra
         maxima=upd(jnp.maximum(m.maxima, jnp.concatenate([jnp.stack(
             [jnp.abs(sig["mass_z_m"]), jnp.abs(sig["mass_vz_mps"]), sig["mass_force_n"],
              sig["mass_power_w"]]), peaks])), m.maxima),
-        counts=upd(m.counts + jnp.stack([sig["at_position_limit"], sig["at_rate_limit"],
-                                         sig["at_drive_limit"]]), m.counts),
+        limit_time_s=upd(m.limit_time_s + time_above_s(prev_t, m.prev_excess, t_s, excess),
+                         m.limit_time_s),
+        prev_excess=upd(excess, m.prev_excess),
         t_beyond_s=upd(t_beyond, m.t_beyond_s),
         t_rate_s=upd(t_rate, m.t_rate_s),
         onset_s=upd(jnp.where(first, candidate, m.onset_s), m.onset_s),
@@ -452,7 +477,6 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
     status_t_s = jnp.where(ok & ~settled, t_end_s, status_t_s)
     deg = 180.0 / jnp.pi
     peak = dict(zip(MAXIMA, (m.maxima[i] for i in range(len(MAXIMA))), strict=True))
-    sat_count, rate_count, drive_count = m.counts[0], m.counts[1], m.counts[2]
     metrics = {
         "overshoot_deg": overshoot * deg,
         "overshoot_pct": 100.0 * overshoot / safe_delta,
@@ -464,8 +488,8 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "max_tracking_error_deg": m.max_track_err_rad * deg,
         "peak_mass_offset_m": peak["mass_m"],
         "peak_mass_rate_mps": peak["mass_rate_mps"],
-        "saturation_time_s": sat_count * dt_s,
-        "rate_limit_time_s": rate_count * dt_s,
+        "saturation_time_s": m.limit_time_s[0],
+        "rate_limit_time_s": m.limit_time_s[1],
         "max_alpha_deg": peak["abs_alpha"] * deg,
         "max_beta_deg": peak["abs_beta"] * deg,
         "max_q_pa": peak["q"],
@@ -475,7 +499,7 @@ def finalize(m: Running, *, dt_s, t_cmd_s, roll0_rad, roll_final_rad, status, st
         "onset_s": jnp.where(jnp.isfinite(m.onset_s), m.onset_s, jnp.nan),
         "peak_mass_force_n": peak["force_n"],
         "peak_mass_power_w": peak["power_w"],
-        "drive_limit_time_s": drive_count * dt_s,
+        "drive_limit_time_s": m.limit_time_s[2],
         "capture_end_s": capture_end_s(t_cmd_s, capture_omega_radps),
         "handover_q_pa": m.handover_q_pa,
         "handover_roll_rate_dps": m.handover_roll_rate_radps * deg,

@@ -672,28 +672,43 @@ def mass_motion(p: Params, x: State, r_cmd):
             d_pos, d_vel)
 
 
+def limit_signals(p: Params, r_cmd_m, r_m):
+    """How far the z-axis command is past the stroke limit, |r_c| − r_max (m), and the servo's
+    rate demand past the rate limit, |ṙ_d| − ṙ_max (m/s) (docs/model.md §6, §10: positive at the
+    limit; their time above 0 is interpolated between the samples, ``metrics.time_above_s``);
+    −1 for the ideal actuator, which has neither limit."""
+    a = p.actuator
+    if a.ideal:
+        off = jnp.full_like(jnp.asarray(r_cmd_m), -1.0)
+        return {"position_excess_m": off, "rate_excess_mps": off}
+    return {"position_excess_m": act.position_limit_excess_m(a, r_cmd_m),
+            "rate_excess_mps": act.rate_limit_excess_mps(a, r_cmd_m, r_m, p.env.servo_hardware)}
+
+
 def drive_signals(p: Params, x: State, r_cmd):
     """The drive's force and power and whether it is at its limit (docs/model.md §6b, §10): the
-    largest |F| = m|a_d| (N) and |F ṙ| (W) of the two axes' drives, and 1.0 where either drive's
-    demand exceeds its force or power bound; all 0 for the ideal actuator."""
+    largest |F| = m|a_d| (N) and |F ṙ| (W) of the two axes' drives, and the larger of the two
+    drives' excess over their force or power bound (``actuator.drive_limit_excess``: positive at
+    the limit; −1 with the limits off); 0, 0 and −1 for the ideal actuator."""
     a = p.actuator
     zero = jnp.zeros_like(x.pos_g_m[1])
+    off = jnp.full_like(zero, -1.0)
     if a.ideal:
-        return {"mass_force_n": zero, "mass_power_w": zero, "at_drive_limit": zero}
+        return {"mass_force_n": zero, "mass_power_w": zero, "drive_excess": off}
     m = p.vehicle.moving_mass_kg
     pos, vel = x.mass_pos_m, x.mass_vel_mps
     hw = p.env.servo_hardware
     if p.env.drive_limits:
         accel = act.drive_accel_mps2(a, r_cmd, pos, vel, m, hw)
-        at_limit = jnp.any(act.at_drive_limit(a, r_cmd, pos, vel, m, hw)).astype(zero.dtype)
+        excess = jnp.max(act.drive_limit_excess(a, r_cmd, pos, vel, m, hw))
     else:  # the unlimited drive: r̈ + f_c tanh(ṙ/v_s), r̈ the very expression mass_motion uses
         accel = act.servo_accel_mps2(a, r_cmd, pos, vel, hardware=hw)
         if hw:
             accel = accel + act.friction_accel_mps2(a, vel)
-        at_limit = zero
+        excess = off
     force = m * accel
     return {"mass_force_n": jnp.max(jnp.abs(force)), "mass_power_w": jnp.max(jnp.abs(force * vel)),
-            "at_drive_limit": at_limit}
+            "drive_excess": excess}
 
 
 def air_motion(p: Params, alt_m, v_g, turb, gust_dist_m=None):
@@ -804,11 +819,7 @@ def vector_field(p: Params, x: State, t_s, d: Discrete):
         "mass_cmd_z_m": r_cmd[1],
         "mass_z_m": P[2],
         "mass_vz_mps": P_dot[2],
-        "at_position_limit": act.at_position_limit(p.actuator, r_cmd[1]).astype(alt.dtype)
-        * (not p.actuator.ideal),
-        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2],
-                                           p.env.servo_hardware).astype(alt.dtype)
-        * (not p.actuator.ideal),
+        **limit_signals(p, r_cmd[1], P[2]),
         **drive_signals(p, x, r_cmd),
         "alpha_rad": alpha,
         "beta_rad": beta,

@@ -23,8 +23,10 @@ them, ``none`` reports a metric without checking it) and why:
   300 rad/s servo makes fast and the rate limit's clip makes kinked (docs/model.md §10; sampled
   at the step boundaries it was off by 0.08 m/s at 2 ms, with the dense output by 0.015 m/s on
   128 samples of the main job);
-* ``saturation_time_s``, ``rate_limit_time_s`` 10 ms: step counts × dt, quantised at each
-  episode's two edges (2 × 4 ms, plus margin);
+* ``saturation_time_s``, ``rate_limit_time_s`` 10 ms: interpolated at each episode's two
+  edges (docs/model.md §10: O(dt²) there), but a servo that chatters at its limit under sensor
+  noise has many short episodes, each resolved only by the samples (the tolerance was set when
+  they were step counts: 2 × 4 ms, plus margin);
 * ``max_q_pa`` 100 Pa (0.05 % of the 200 kPa trigger), ``min_alt_m`` 1 m;
 * the air met, inputs of the sensitivity ranking rather than results: ``max_wind_mps``
   0.05 m/s (its maximum often sits on a knot of the layered profile, a corner that converges as

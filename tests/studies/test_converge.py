@@ -7,10 +7,12 @@ third of it idle): the nominal study 24 s (three single-run compiles), the quick
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
@@ -37,6 +39,65 @@ def test_crossing_time_interpolates_clips_and_falls_back():
     assert c(1.0, 0.0, 2.0, 0.5, 1.0) == 2.0  # not reached: clipped to t1
     assert c(-np.inf, 0.0, 2.0, 4.0, 1.0) == 2.0  # no earlier sample
     assert c(1.0, 3.0, 2.0, 3.0, 1.0) == 2.0  # flat: no line
+
+
+def test_time_above_zero_is_the_lines_time_above_zero():
+    """metrics.time_above_s on the four sign cases, the first sample and a non-finite excess."""
+    t = lambda *a: float(metrics.time_above_s(*map(np.float64, a)))  # noqa: E731
+    assert t(1.0, 1.0, 3.0, 2.0) == 2.0  # above throughout
+    assert t(1.0, -1.0, 3.0, 0.0) == 0.0  # never above (0 is not above)
+    assert t(1.0, -1.0, 3.0, 3.0) == pytest.approx(1.5, abs=_EXACT)  # up through 0 at t = 1.5
+    assert t(1.0, 3.0, 3.0, -1.0) == pytest.approx(1.5, abs=_EXACT)  # down through 0 at 2.5
+    assert t(-np.inf, 1.0, 3.0, 2.0) == 0.0  # no earlier sample: no interval yet
+    assert t(1.0, np.nan, 3.0, 2.0) == 0.0 and t(1.0, 1.0, 3.0, np.inf) == 0.0  # not finite
+
+
+@pytest.mark.parametrize("level", [0.3, 0.7])
+def test_time_above_a_sampled_sine_is_within_the_interpolation_bound(level):
+    """The time above 0 of e(t) = sin t − s over one period, sampled with step h: each of the
+    two crossings of the interpolated line is off by at most h²·max|e''|/(8|e'(root)|) (the
+    linear interpolant's error over its cell, divided by the slope), |e''| ≤ 1 and
+    |e'(root)| = √(1 − s²): so |error| ≤ h²/(4√(1 − s²)), O(h²), where the step count it
+    replaced is off by O(h)."""
+    exact = np.pi - 2.0 * np.arcsin(level)
+    for n in (100, 200, 400):
+        t = np.linspace(0.0, 2.0 * np.pi, n + 1)
+        h = t[1] - t[0]
+        e = np.sin(t) - level
+        total = float(np.sum(metrics.time_above_s(t[:-1], e[:-1], t[1:], e[1:])))
+        bound = h * h / (4.0 * np.sqrt(1.0 - level * level))
+        assert abs(total - exact) <= bound, (n, total - exact, bound)
+        count = float(np.sum(e[:-1] > 0)) * h  # the step count it replaced
+        assert abs(total - exact) < 0.2 * abs(count - exact), (n, total - exact, count - exact)
+
+
+# paper_nominal's peak mass rate is 0.563 m/s; with ṙ_max at 0.520–0.521 m/s the 40° roll spends
+# ≈ 62 ms at the limit (measured at 2 ms: 61.6–63.8 ms over 0.52–0.53 m/s, 2.2 ms less per
+# 0.002 m/s). A step count at 2 ms would give most of these six 0.2 mm/s apart the same value.
+_RATE_MAXES = np.linspace(0.520, 0.521, 6)
+
+
+@pytest.mark.slow
+def test_time_at_the_rate_limit_moves_smoothly_with_the_limit():
+    """The time at the rate limit of one run, as ṙ_max rises in steps of 0.2 mm/s at dt = 2 ms:
+    it falls strictly with every step (no two tie, as whole steps would) and is not on the step
+    grid; the runs stay ok."""
+    sc = config.load_scenario(ROOT / "campaigns/paper_nominal.yaml",
+                              ["sim.dt_s=0.002", "sim.duration_s=15"])
+    p = config.to_params(sc)
+
+    def one(rate_max):
+        q = dataclasses.replace(p, actuator=dataclasses.replace(p.actuator,
+                                                                 rate_max_mps=rate_max))
+        m, status, _ = simulate.run(q)
+        return m["rate_limit_time_s"], status
+
+    times, status = map(np.asarray, jax.jit(jax.vmap(one))(jnp.asarray(_RATE_MAXES)))
+    assert (status == columns.STATUS["ok"]).all()
+    assert (np.diff(times) < 0).all(), times
+    assert 0.04 < times.min() and times.max() < 0.08, times
+    off_grid = np.abs(times / 0.002 - np.round(times / 0.002))
+    assert (off_grid > 1e-6).all(), times
 
 
 @pytest.fixture(scope="module")
