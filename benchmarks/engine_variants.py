@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from marv_jax.model import actuator as act
 from marv_jax.model import aero, atmosphere, dynamics, metrics, simulate, tlc
 from marv_jax.model.command import final_value_rad, raw_command_rad
 from marv_jax.model.kinematics import dcm_ground_to_body, euler_rates
@@ -190,8 +189,7 @@ def vector_field_variant(p, x, t_s, d, *, lookup=False, matvec=False, trig=False
         "roll_rad": x.euler_rad[2], "roll_rate_radps": euler_dot[2], "roll_cmd_rad": u_rad,
         "roll_ref_rad": ref.gamma, "mass_cmd_z_m": r_cmd[1], "mass_z_m": P[2],
         "mass_vz_mps": P_dot[2],
-        "at_position_limit": act.at_position_limit(p.actuator, r_cmd[1]).astype(alt.dtype),
-        "at_rate_limit": act.at_rate_limit(p.actuator, r_cmd[1], P[2]).astype(alt.dtype),
+        **simulate.limit_signals(p, r_cmd[1], P[2]),
         "alpha_rad": alpha, "beta_rad": beta, "q_pa": q_pa, "alt_m": alt, "speed_mps": speed,
         "mach": speed / sound,
     }
