@@ -190,7 +190,7 @@ def position_limit_excess_m(a: Actuator, r_cmd_m):
 
 def at_position_limit(a: Actuator, r_cmd_m):
     """True where the command is clipped at ±r_max (its excess > 0: exactly |r_c| > r_max, as
-    x − y > 0 ⇔ x > y in IEEE arithmetic)."""
+    x − y > 0 ⇔ x > y in IEEE arithmetic with subnormals)."""
     return position_limit_excess_m(a, r_cmd_m) > 0.0
 
 

@@ -209,8 +209,11 @@ def test_a_grid_problem_runs_its_cells(tmp_path):
 # and a second time when the maxima came from each step's dense output and the gust's altitude
 # onset was interpolated (docs/model.md §3c, §10; issue 30 item 2: with the gust off only the
 # nine maxima and wind-at-command columns moved, CHANGELOG 2026-12-24), and with them the
-# config hash when the quickstart's step became 2 ms (benchmarks/step_choice.py).
-_QUICKSTART_ROWS = "90d8807364e7e27f1a6a005b6f59abcbb69d76323adcd9d6a24f056a0f9d6765"
+# config hash when the quickstart's step became 2 ms (benchmarks/step_choice.py); and a third
+# time when the times at a limit were interpolated between the steps (docs/model.md §10,
+# CHANGELOG 2026-12-25 15:00: of these 8 rows only `rate_limit_time_s` moved, 0.006 → 0.0048 s
+# and so on; every other column and the history bitwise the old digests' tree, 375f609).
+_QUICKSTART_ROWS = "0e78a6afe8417cde8362a6a6025f4d32f051f086f84529a0a318c842f19a4294"
 _QUICKSTART_HISTORY = "ad837902779b2333c3089921eedce73d667fa5bb8709c68d6d642494d0b47957"
 _QUICKSTART_HASH = "c9616ca6ad6dbd10fa75a7d556b6ca42210075d25bcba5226b841f4714882d7f"
 

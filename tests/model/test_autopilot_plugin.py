@@ -56,12 +56,15 @@ def _tiny_plugin(**changes):
 # gust's altitude onset was interpolated (docs/model.md §3c, §10): with the gust off, the rows
 # before and after that change differ in the nine maxima and wind-at-command columns only
 # (the new maxima ≥ the sampled ones), the other 51 columns bit for bit (CHANGELOG); and
-# again when the quickstart's step became 2 ms (benchmarks/step_choice.py).
+# again when the quickstart's step became 2 ms (benchmarks/step_choice.py); and tlc_dob and
+# tlc_tvb once more when the times at a limit were interpolated between the steps
+# (docs/model.md §10, CHANGELOG 2026-12-25 15:00: only their `rate_limit_time_s` moved, every
+# other column bitwise 375f609's; pd and pd_500hz never reach the rate limit here: unchanged).
 _BUILT_IN_ROWS = {
     "tlc_dob": (["controller.kind=tlc_dob"],
-                "d5f510d15bcf4fc7c1efe5482301f93bf8aa54f76e949d9c054d4ea9b47c2b7b"),
+                "5bfda93c4d78af406ab42b8476286277406dda343ad86d99ff1cd53c4aadfb79"),
     "tlc_tvb": (["controller.bandwidth=dynamic_pressure"],
-                "f2b25e55a6684a22e293ba34e17c614412fdb1e048ffc44f7021ae109a99426b"),
+                "a31ff8eb39dfba9f07e7409407661ff5fa0b73ffa33bc5ec126c038c529b61f4"),
     "pd": (["controller.kind=pd"],
            "80e32c8a9c2595d92c90284161c252bf4d75a10a2cde0e068961706c301e2a27"),
     "pd_500hz": (["controller.kind=pd", "controller.rate_hz=500"],
