@@ -52,13 +52,18 @@ def test_time_above_zero_is_the_lines_time_above_zero():
     assert t(1.0, np.nan, 3.0, 2.0) == 0.0 and t(1.0, 1.0, 3.0, np.inf) == 0.0  # not finite
 
 
+# The interpolated time's error against the step count's on the sampled sine below: measured
+# 0.003–0.04× at 100–400 samples a period (the count's error is O(h), this one O(h²)).
+_BETTER_THAN_COUNT = 0.2
+
+
 @pytest.mark.parametrize("level", [0.3, 0.7])
 def test_time_above_a_sampled_sine_is_within_the_interpolation_bound(level):
     """The time above 0 of e(t) = sin t − s over one period, sampled with step h: each of the
-    two crossings of the interpolated line is off by at most h²·max|e''|/(8|e'(root)|) (the
-    linear interpolant's error over its cell, divided by the slope), |e''| ≤ 1 and
-    |e'(root)| = √(1 − s²): so |error| ≤ h²/(4√(1 − s²)), O(h²), where the step count it
-    replaced is off by O(h)."""
+    two crossings of the interpolated line is off by h²·max|e''|/(8|e'|) at most, to first
+    order in h (the linear interpolant's error over its cell, divided by the slope), with
+    |e''| ≤ 1 and |e'| = √(1 − s²) at the root: |error| ≤ h²/(4√(1 − s²)), O(h²), where the
+    step count it replaced is off by O(h)."""
     exact = np.pi - 2.0 * np.arcsin(level)
     for n in (100, 200, 400):
         t = np.linspace(0.0, 2.0 * np.pi, n + 1)
@@ -68,7 +73,8 @@ def test_time_above_a_sampled_sine_is_within_the_interpolation_bound(level):
         bound = h * h / (4.0 * np.sqrt(1.0 - level * level))
         assert abs(total - exact) <= bound, (n, total - exact, bound)
         count = float(np.sum(e[:-1] > 0)) * h  # the step count it replaced
-        assert abs(total - exact) < 0.2 * abs(count - exact), (n, total - exact, count - exact)
+        assert abs(total - exact) < _BETTER_THAN_COUNT * abs(count - exact), (n, total - exact,
+                                                                            count - exact)
 
 
 # paper_nominal's peak mass rate is 0.563 m/s; with ṙ_max at 0.520–0.521 m/s the 40° roll spends
